@@ -1,0 +1,3 @@
+from drotrack_annotate.cli import main
+
+main()
