@@ -1,0 +1,175 @@
+"""Drawing a frame's labels into the frame and encoding the letterboxed JPEG sent to a browser.
+
+viser has no 2D overlay API (scene objects live in 3D and drift off the background when the
+camera moves), so boxes, tracked corners, search area and segment are drawn into the pixels
+with cv2, then the picture is padded to the client's canvas aspect and JPEG-encoded once.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import cv2
+import numpy as np
+
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.types import Box, BoxSource, FrameState, TrackStatus
+from drotrack_annotate.ui.layout import Letterbox
+
+#: BGR colour per label source: what a reviewer must tell apart at a glance.
+SOURCE_COLOURS: dict[BoxSource, tuple[int, int, int]] = {
+    BoxSource.PROPOSAL: (0, 200, 255),  # amber: tracker output, not yet reviewed
+    BoxSource.CORRECTED: (255, 0, 255),  # magenta: a reviewer drew it
+    BoxSource.ACCEPTED: (0, 220, 0),  # green: a reviewer accepted the proposal
+    BoxSource.IMPORTED: (255, 200, 0),  # cyan-blue: imported ground truth
+    BoxSource.INTERPOLATED: (200, 200, 200),  # grey: between keyframes
+    BoxSource.NONE: (128, 128, 128),
+}
+CORNER_COLOUR = (0, 255, 255)  # yellow dots: the corners the tracker follows
+SEARCH_COLOUR = (255, 128, 0)  # blue: the search area
+SEGMENT_COLOUR = (0, 128, 255)  # orange: the FCM segment
+BAR_COLOUR = (24, 24, 24)  # letterbox bars: dark, not black, so they read as "outside"
+
+
+@dataclass(frozen=True, slots=True)
+class Overlay:
+    """What to draw on one frame. Hashable, so that a rendered JPEG can be cached by it.
+
+    ``corners`` is a tuple of ``(x, y)`` image pixels; ``segment`` a polygon as ``(x, y)``
+    tuples (or a box's four corners).
+    """
+
+    box: Box | None = None
+    source: BoxSource = BoxSource.NONE
+    state: FrameState = FrameState.PRESENT
+    confidence: float | None = None
+    status: TrackStatus | None = None
+    corners: tuple[tuple[float, float], ...] = ()
+    search_area: Box | None = None
+    segment: tuple[tuple[float, float], ...] = ()
+    caption: str = ""
+
+
+def _pt(x: float, y: float) -> tuple[int, int]:
+    return (int(round(x)), int(round(y)))
+
+
+def _thickness(img: np.ndarray) -> int:
+    # 2 px on 640-wide frames, 3 px at 1280: visible without hiding the object's edge.
+    return max(1, round(img.shape[1] / 450))
+
+
+def _dashed_rect(img: np.ndarray, box: Box, colour: tuple[int, int, int], t: int) -> None:
+    x1, y1, x2, y2 = (int(round(v)) for v in box.as_xyxy())
+    dash = max(4, 4 * t)
+    for a, b, horiz, fixed in ((x1, x2, True, y1), (x1, x2, True, y2), (y1, y2, False, x1),
+                               (y1, y2, False, x2)):
+        for s in range(a, b, 2 * dash):
+            e = min(s + dash, b)
+            p, q = ((s, fixed), (e, fixed)) if horiz else ((fixed, s), (fixed, e))
+            cv2.line(img, p, q, colour, t, cv2.LINE_AA)
+
+
+def draw_overlay(frame_bgr: np.ndarray, ov: Overlay) -> np.ndarray:
+    """A copy of ``frame_bgr`` (H, W, 3) uint8 BGR with ``ov`` drawn into it."""
+    if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.dtype != np.uint8:
+        raise InputError(f"frame must be (H, W, 3) uint8, got {frame_bgr.shape} {frame_bgr.dtype}")
+    img = frame_bgr.copy()
+    t = _thickness(img)
+    if ov.search_area is not None and not ov.search_area.is_empty():
+        _dashed_rect(img, ov.search_area, SEARCH_COLOUR, max(1, t - 1))
+    if len(ov.segment) >= 3:
+        pts = np.array([_pt(x, y) for x, y in ov.segment], np.int32).reshape(-1, 1, 2)
+        cv2.polylines(img, [pts], True, SEGMENT_COLOUR, max(1, t - 1), cv2.LINE_AA)
+    r = max(2, t)
+    for x, y in ov.corners:
+        cv2.circle(img, _pt(x, y), r, CORNER_COLOUR, -1, cv2.LINE_AA)
+    colour = SOURCE_COLOURS.get(ov.source, SOURCE_COLOURS[BoxSource.NONE])
+    if ov.box is not None and not ov.box.is_empty() and ov.state in (
+        FrameState.PRESENT, FrameState.OCCLUDED
+    ):
+        if ov.state is FrameState.OCCLUDED or ov.status is TrackStatus.LOST:
+            _dashed_rect(img, ov.box, colour, t)  # dashed: "the box is a guess"
+        else:
+            x1, y1, x2, y2 = ov.box.as_xyxy()
+            cv2.rectangle(img, _pt(x1, y1), _pt(x2, y2), colour, t, cv2.LINE_AA)
+    caption = ov.caption
+    if caption:
+        scale = img.shape[1] / 1600
+        (tw, th), base = cv2.getTextSize(caption, cv2.FONT_HERSHEY_SIMPLEX, scale, 1 + t // 2)
+        # Bottom-left keeps clear of the box and of viser's toasts in the top-left corner.
+        y = img.shape[0] - 8
+        cv2.rectangle(img, (4, y - th - base - 4), (12 + tw, y + 2), (0, 0, 0), -1)
+        cv2.putText(img, caption, (8, y - base), cv2.FONT_HERSHEY_SIMPLEX, scale, colour,
+                    1 + t // 2, cv2.LINE_AA)
+    return img
+
+
+def pad_to_letterbox(img_bgr: np.ndarray, lb: Letterbox) -> np.ndarray:
+    """``img_bgr`` (image_h, image_w, 3) padded to ``lb`` and resized by ``lb.scale``."""
+    h, w = img_bgr.shape[:2]
+    if (w, h) != (lb.image_w, lb.image_h):
+        raise InputError(f"frame is {w}x{h}, letterbox expects {lb.image_w}x{lb.image_h}")
+    right = lb.pad_w - lb.image_w - lb.off_x
+    bottom = lb.pad_h - lb.image_h - lb.off_y
+    out = img_bgr
+    if lb.off_x or lb.off_y or right or bottom:
+        out = cv2.copyMakeBorder(img_bgr, lb.off_y, bottom, lb.off_x, right,
+                                 cv2.BORDER_CONSTANT, value=BAR_COLOUR)
+    if lb.scale < 1.0:
+        out = cv2.resize(out, lb.out_size, interpolation=cv2.INTER_AREA)
+    return out
+
+
+def encode_jpeg(img_bgr: np.ndarray, quality: int = 80) -> bytes:
+    """JPEG bytes of a BGR uint8 image (q80: sharp box edges at ~60 KiB for 1280x720)."""
+    ok, buf = cv2.imencode(".jpg", img_bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise InputError(f"could not JPEG-encode a {img_bgr.shape} image")
+    return buf.tobytes()
+
+
+def render_jpeg(frame_bgr: np.ndarray, ov: Overlay, lb: Letterbox, quality: int = 80) -> bytes:
+    """The letterboxed JPEG a client is shown for one frame and its overlay."""
+    return encode_jpeg(pad_to_letterbox(draw_overlay(frame_bgr, ov), lb), quality)
+
+
+K = TypeVar("K", bound=Hashable)
+V = TypeVar("V")
+
+
+class LruCache(Generic[K, V]):
+    """A small thread-safe LRU cache (viser callbacks run on a thread pool)."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise InputError(f"cache capacity must be >= 1, got {capacity}")
+        self._cap = capacity
+        self._d: OrderedDict[K, V] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get_or_make(self, key: K, make: Callable[[], V]) -> V:
+        with self._lock:
+            if key in self._d:
+                self._d.move_to_end(key)
+                return self._d[key]
+        value = make()  # outside the lock: decoding/encoding must not serialise all clients
+        with self._lock:
+            self._d[key] = value
+            self._d.move_to_end(key)
+            while len(self._d) > self._cap:
+                self._d.popitem(last=False)
+        return value
+
+    def discard_where(self, pred: Callable[[K], bool]) -> None:
+        with self._lock:
+            for k in [k for k in self._d if pred(k)]:
+                del self._d[k]
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._d)

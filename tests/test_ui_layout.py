@@ -1,0 +1,170 @@
+"""The letterbox and screen->image mapping: exact values, round trips, edge cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.types import Box, BoxSource, FrameState
+from drotrack_annotate.ui.layout import (
+    Letterbox,
+    image_to_screen,
+    letterbox,
+    rect_to_box,
+    screen_to_image,
+)
+from drotrack_annotate.ui.render import (
+    LruCache,
+    Overlay,
+    SOURCE_COLOURS,
+    draw_overlay,
+    pad_to_letterbox,
+    render_jpeg,
+)
+import cv2
+
+
+@pytest.mark.parametrize(
+    "w,h,aspect,expect",
+    [
+        (1280, 720, 16 / 9, (1280, 720, 0, 0)),  # same aspect: no bars
+        (1280, 720, 2.0, (1440, 720, 80, 0)),  # wide canvas: bars left/right
+        (1280, 720, 1.0, (1280, 1280, 0, 280)),  # square canvas: bars top/bottom
+        (640, 360, 1000 / 900, (640, 576, 0, 108)),
+        (720, 1280, 16 / 9, (2276, 1280, 778, 0)),  # portrait video in a landscape window
+        (1280, 720, None, (1280, 720, 0, 0)),  # unknown aspect: none
+        (1280, 720, float("nan"), (1280, 720, 0, 0)),
+        (1280, 720, -3.0, (1280, 720, 0, 0)),
+        (100, 100, 1000.0, (500, 100, 200, 0)),  # absurd aspect clamped to 5
+    ],
+)
+def test_letterbox_values(w, h, aspect, expect):
+    lb = letterbox(w, h, aspect)
+    assert (lb.pad_w, lb.pad_h, lb.off_x, lb.off_y) == expect
+    assert lb.image_w == w and lb.image_h == h
+
+
+def test_letterbox_max_width_scales_output():
+    lb = letterbox(1280, 720, 2.0, max_width=720)
+    assert lb.scale == pytest.approx(0.5)
+    assert lb.out_size == (720, 360)
+    # The mapping is in image pixels, so it does not depend on the output scale.
+    assert screen_to_image(lb, 0.5, 0.5) == screen_to_image(letterbox(1280, 720, 2.0), 0.5, 0.5)
+
+
+@pytest.mark.parametrize("bad", [(0, 720), (1280, 0), (-1, 5)])
+def test_letterbox_rejects_bad_image(bad):
+    with pytest.raises(InputError, match="image size"):
+        letterbox(*bad, 1.5)
+
+
+def test_letterbox_validation():
+    with pytest.raises(InputError, match="smaller than the image"):
+        Letterbox(100, 100, 90, 100, 0, 0)
+    with pytest.raises(InputError, match="scale"):
+        Letterbox(100, 100, 100, 100, 0, 0, scale=0.0)
+
+
+def test_screen_to_image_matches_viser_note():
+    # From the viser notes: at 1000x900 a 1280x720 frame letterboxed; dragging image pixels
+    # (320,160)-(640,480) must come back exactly.
+    lb = letterbox(1280, 720, 1000 / 900)
+    a = image_to_screen(lb, 320, 160)
+    b = image_to_screen(lb, 640, 480)
+    box = rect_to_box(lb, a, b)
+    assert box is not None
+    assert box.as_tuple() == pytest.approx((320, 160, 320, 320))
+
+
+def test_rect_to_box_order_clip_and_clicks():
+    lb = letterbox(640, 360, 2.0)  # pad 720x360, bars of 40 px
+    # Corners given in reverse order still make a positive box.
+    box = rect_to_box(lb, image_to_screen(lb, 300, 200), image_to_screen(lb, 100, 50))
+    assert box.as_tuple() == pytest.approx((100, 50, 200, 150))
+    # A drag starting in the left bar is clipped to the image.
+    box = rect_to_box(lb, (0.0, 0.0), image_to_screen(lb, 50, 60))
+    assert box.as_tuple() == pytest.approx((0, 0, 50, 60))
+    # A click (no extent) or a drag entirely inside a bar is not a box.
+    assert rect_to_box(lb, (0.3, 0.3), (0.3, 0.3)) is None
+    assert rect_to_box(lb, (0.0, 0.1), (0.05, 0.9)) is None
+    with pytest.raises(InputError, match="finite"):
+        rect_to_box(lb, (float("nan"), 0.1), (0.5, 0.5))
+
+
+@given(
+    w=st.integers(16, 4000),
+    h=st.integers(16, 4000),
+    aspect=st.floats(0.2, 5.0),
+    fx=st.floats(0, 1),
+    fy=st.floats(0, 1),
+)
+def test_round_trip_and_image_inside_canvas(w, h, aspect, fx, fy):
+    lb = letterbox(w, h, aspect)
+    x, y = fx * w, fy * h
+    u, v = image_to_screen(lb, x, y)
+    assert 0.0 <= u <= 1.0 + 1e-9 and 0.0 <= v <= 1.0 + 1e-9
+    x2, y2 = screen_to_image(lb, u, v)
+    assert math.isclose(x, x2, abs_tol=1e-6) and math.isclose(y, y2, abs_tol=1e-6)
+    # Uniform stretch: the padded picture has the canvas aspect to within one pixel.
+    assert abs(lb.pad_w / lb.pad_h - aspect) <= max(1 / lb.pad_h, aspect / lb.pad_h) + 1e-9 or (
+        lb.pad_w == w and lb.pad_h == h
+    )
+
+
+# -- rendering ---------------------------------------------------------------------------------
+
+
+def _grey(w=320, h=180):
+    return np.full((h, w, 3), 90, np.uint8)
+
+
+def test_draw_overlay_box_in_source_colour_at_exact_place():
+    img = draw_overlay(_grey(), Overlay(box=Box(40, 30, 100, 60), source=BoxSource.CORRECTED))
+    colour = np.array(SOURCE_COLOURS[BoxSource.CORRECTED])
+    assert np.abs(img[30, 90].astype(int) - colour).max() < 40  # top edge
+    assert np.abs(img[60, 40].astype(int) - colour).max() < 40  # left edge
+    assert (img[60, 90] == 90).all()  # inside untouched
+    assert (img[5, 5] == 90).all()  # far away untouched
+
+
+def test_draw_overlay_absent_draws_no_box_and_keeps_input():
+    src = _grey()
+    img = draw_overlay(src, Overlay(box=Box(40, 30, 100, 60), state=FrameState.ABSENT))
+    assert (img == 90).all()
+    assert src is not img
+
+
+def test_draw_overlay_corners_and_bad_frame():
+    img = draw_overlay(_grey(), Overlay(corners=((100.0, 100.0),)))
+    assert tuple(img[100, 100]) == (0, 255, 255)
+    with pytest.raises(InputError, match="uint8"):
+        draw_overlay(np.zeros((10, 10), np.uint8), Overlay())
+
+
+def test_pad_and_jpeg_places_frame_in_letterbox():
+    frame = np.zeros((180, 320, 3), np.uint8)
+    frame[:, :] = (0, 0, 255)
+    lb = letterbox(320, 180, 2.0)  # pad to 360x180, 20-px bars
+    padded = pad_to_letterbox(frame, lb)
+    assert padded.shape == (180, 360, 3)
+    assert tuple(padded[90, 10]) != (0, 0, 255) and tuple(padded[90, 30]) == (0, 0, 255)
+    dec = cv2.imdecode(np.frombuffer(render_jpeg(frame, Overlay(), lb), np.uint8), 1)
+    assert dec.shape == (180, 360, 3)
+    assert dec[90, 180, 2] > 200 and dec[90, 5, 2] < 60
+    with pytest.raises(InputError, match="letterbox expects"):
+        pad_to_letterbox(np.zeros((10, 10, 3), np.uint8), lb)
+
+
+def test_lru_cache_evicts_oldest():
+    c: LruCache[int, int] = LruCache(2)
+    calls = []
+    for k in (1, 2, 1, 3, 2):
+        c.get_or_make(k, lambda k=k: calls.append(k) or k * 10)
+    assert calls == [1, 2, 3, 2]  # 1 was kept (recently used), 2 evicted by 3
+    c.discard_where(lambda k: k == 3)
+    assert len(c) == 1
