@@ -1,1 +1,85 @@
-"""CLI commands (being written)."""
+"""``ingest`` and ``info``: build a session from a video or frame folder, and describe one."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+from tqdm import tqdm
+
+from drotrack_annotate.cli.app import main
+from drotrack_annotate.ingest import ingest, session_info
+
+
+def progress_bar(total: int, quiet: bool, desc: str) -> tuple[tqdm, Any]:
+    """A tqdm bar on stderr (silent when ``quiet`` or stderr is not a terminal) + a callback."""
+    bar = tqdm(total=total or None, unit="frame", desc=desc, disable=quiet or not sys.stderr.isatty(),
+               dynamic_ncols=True, leave=False)
+
+    def update(done: int, total_now: int) -> None:
+        if total_now and bar.total != max(total_now, done):
+            bar.total = max(total_now, done)  # a video's estimated count can be short
+        bar.update(done - bar.n)
+
+    return bar, update
+
+
+@main.command("ingest")
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option("-o", "--output", "session", required=True, type=click.Path(path_type=Path),
+              help="Session folder to create (holds frames.mcap).")
+@click.option("--gt", type=click.Path(path_type=Path),
+              help="Ground truth to import: 1-based x,y,w,h per frame (UAV123/OTB/DTB70), NaN = absent.")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True),
+              help="Frame rate (image folders: default 30; videos: overrides the container's).")
+@click.option("--quality", type=click.IntRange(1, 100), default=90, show_default=True,
+              help="JPEG quality for frames that are not JPEG already (JPEG input is stored as is).")
+@click.option("--force", is_flag=True, help="Replace an existing session (only once the new one is complete).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+def ingest_cmd(source: Path, session: Path, gt: Path | None, fps: float | None, quality: int,
+               force: bool, quiet: bool) -> None:
+    """Create session folder SESSION from SOURCE: a video file or a folder of frames.
+
+    \b
+    Examples:
+      drotrack-annotate ingest clip.mp4 -o clip.session
+      drotrack-annotate ingest DTB70/Gull2 --gt DTB70/Gull2/Gull2.txt -o gull2.session
+    """
+    bar, update = progress_bar(0, quiet, "ingest")
+    try:
+        info = ingest(source, session, gt=gt, quality=quality, fps=fps, force=force, progress=update)
+    finally:
+        bar.close()
+    gt_note = f", ground truth from {gt}" if gt is not None else ""
+    click.echo(f"{session}: {info.frame_count} frames {info.width}x{info.height} at {info.fps:g} fps{gt_note}")
+
+
+def format_info(d: dict[str, Any], indent: int = 0) -> str:
+    """Aligned ``key: value`` lines; nested dicts indented (any key other modules add shows up)."""
+    width = max((len(str(k)) for k in d), default=0)
+    lines = []
+    for k, v in d.items():
+        pad = " " * indent
+        if isinstance(v, dict):
+            lines.append(f"{pad}{k}:")
+            lines.append(format_info(v, indent + 2) if v else f"{pad}  (none)")
+        else:
+            lines.append(f"{pad}{str(k) + ':':<{width + 1}} {'-' if v is None else v}")
+    return "\n".join(lines)
+
+
+@main.command("info")
+@click.argument("session", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def info_cmd(session: Path, as_json: bool) -> None:
+    """Describe SESSION: frames, resolution, fps, topics with message counts, source.
+
+    \b
+    Example:
+      drotrack-annotate info clip.session --json
+    """
+    d = session_info(session)
+    click.echo(json.dumps(d) if as_json else format_info(d))

@@ -1,0 +1,156 @@
+"""Ingest: turn a video / image folder (+ optional ground truth) into a session folder.
+
+The session is built in a hidden sibling folder and renamed into place only once
+``frames.mcap`` is complete and fsynced, so an error, Ctrl-C or a full disk never leaves a
+half-written session behind, and ``force`` replaces an existing session only at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from drotrack_annotate import boxio
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.fileio import fsync_dir
+from drotrack_annotate.store.frames import (
+    FRAMES_FILE,
+    GT_BOX_TOPIC,
+    FrameStore,
+    write_frames,
+)
+from drotrack_annotate.types import Box, SequenceInfo
+from drotrack_annotate.video import open_source
+
+
+def check_session_output(session_dir: Path, force: bool) -> None:
+    """Refuse an existing output unless ``force``; even then, only replace a session.
+
+    ``--force`` on a folder that is not a session (say ``-o ~``) would delete someone's files,
+    so only an empty folder or one holding ``frames.mcap`` may be replaced.
+    """
+    if session_dir.exists() or session_dir.is_symlink():
+        if not force:
+            raise InputError(f"{session_dir}: already exists (use --force to replace it)")
+        if not session_dir.is_dir():
+            raise InputError(f"{session_dir}: exists and is not a folder; refusing to replace it")
+        if any(session_dir.iterdir()) and not (session_dir / FRAMES_FILE).is_file():
+            raise InputError(f"{session_dir}: exists and is not a session (no {FRAMES_FILE}); refusing to replace it")
+    parent = session_dir.parent
+    if not parent.is_dir():
+        raise InputError(f"{session_dir}: parent folder {parent} does not exist")
+
+
+def ingest(
+    source: Path | str,
+    session_dir: Path | str,
+    *,
+    gt: Path | str | None = None,
+    quality: int = 90,
+    fps: float | None = None,
+    force: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    cancel: threading.Event | None = None,
+) -> SequenceInfo:
+    """Create ``session_dir/frames.mcap`` from ``source``; returns the sequence's info.
+
+    ``gt`` is a 1-based x,y,w,h file with one line per frame (NaN rows = absent), stored in
+    the frames file. JPEG frames are stored as they are; others are encoded at ``quality``.
+    ``progress(done, total)`` is called per frame (``total`` may be an estimate for videos).
+    """
+    source = Path(source)
+    session_dir = Path(session_dir)
+    if not 1 <= int(quality) <= 100:
+        raise InputError(f"--quality must be 1..100, got {quality}")
+    check_session_output(session_dir, force)
+    with contextlib.suppress(OSError):
+        if session_dir.exists() and source.resolve().is_relative_to(session_dir.resolve()):
+            raise InputError(f"{source}: is inside the output {session_dir}; ingest into another folder")
+
+    with open_source(source, fps) as src:
+        boxes: list[Box | None] | None = None
+        if gt is not None:
+            # Videos: their exact count is known only after decoding, checked then by write_frames.
+            boxes = boxio.read_boxes(gt, expected=len(src) if src.exact_length_known else None)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{session_dir.name}.ingest-", dir=session_dir.parent))
+        try:
+            info = write_frames(
+                tmp / FRAMES_FILE,
+                src.iter_jpeg(quality),
+                fps=src.fps,
+                width=src.width,
+                height=src.height,
+                source=str(source.resolve()),
+                name=src.name,
+                gt=boxes,
+                gt_source=str(gt) if gt is not None else "",
+                total=src.length_hint(),
+                progress=progress,
+                cancel=cancel,
+            )
+            fsync_dir(tmp)
+            _place(tmp, session_dir)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    return info
+
+
+def _place(tmp: Path, session_dir: Path) -> None:
+    """Move the finished ``tmp`` folder to ``session_dir``, replacing an old one last."""
+    # mkdtemp/mkstemp make private files; a session is an ordinary folder the user may share.
+    with contextlib.suppress(OSError):
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o777 & ~mask)
+        for f in tmp.iterdir():
+            os.chmod(f, 0o666 & ~mask)
+    old: Path | None = None
+    if session_dir.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{session_dir.name}.old-", dir=session_dir.parent))
+        os.replace(session_dir, old / "session")
+    try:
+        os.replace(tmp, session_dir)
+    except BaseException:
+        if old is not None:
+            os.replace(old / "session", session_dir)  # put the previous session back
+            shutil.rmtree(old, ignore_errors=True)
+        raise
+    fsync_dir(session_dir.parent)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def session_info(session_dir: Path | str) -> dict[str, Any]:
+    """What ``info`` prints: a JSON-ready dict. Other modules add their keys to it.
+
+    Always has ``frames``, ``width``, ``height``, ``fps``.
+    """
+    session_dir = Path(session_dir)
+    with FrameStore.open(session_dir) as fs:
+        info = fs.info
+        topics = fs.topics()
+        md = fs.metadata
+        size = fs.path.stat().st_size
+        has_gt = fs.has_topic(GT_BOX_TOPIC)
+    return {
+        "session": str(session_dir),
+        "name": info.name,
+        "frames": info.frame_count,
+        "width": info.width,
+        "height": info.height,
+        "fps": info.fps,
+        "duration_s": round(info.frame_count / info.fps, 3),
+        "source": info.source,
+        "ground_truth": (md.get("gt_source") or "imported") if has_gt else None,
+        "topics": topics,
+        "frames_mcap_bytes": size,
+        "format_version": int(md["format_version"]),
+        "tool_version": md.get("tool_version", ""),
+    }

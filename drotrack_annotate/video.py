@@ -1,0 +1,469 @@
+"""Frame sources by exact index: video files, image folders and sessions behind one interface.
+
+``open_source(path)`` picks the kind:
+- a session folder (holding ``frames.mcap``) or a ``.mcap`` file -> :class:`SessionSource`
+  (wraps :class:`~drotrack_annotate.store.frames.FrameStore`),
+- a folder of images -> :class:`FolderSource`: OTB/DTB70 ``<seq>/img/*.jpg`` (the sequence
+  folder or its ``img/``), the UAV123 flat layout, GOT-10k, any folder of jpg/png/bmp/tif;
+  natural sort so ``2.jpg`` comes before ``10.jpg``,
+- any other file -> :class:`VideoSource` (mp4/avi/mov/mkv... through OpenCV's FFmpeg).
+
+Every source gives frames as BGR uint8 ``(H, W, 3)`` arrays. Video containers often lie about
+their frame count, so a video's ``len()`` is counted by decoding it (once, on first use);
+:meth:`FrameSource.length_hint` is the cheap estimate. Unreadable input raises
+:class:`~drotrack_annotate.errors.SourceError` naming the file.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from drotrack_annotate.errors import InputError, SourceError
+from drotrack_annotate.store.frames import (
+    DECODE_FULL,
+    FRAMES_FILE,
+    FrameOutOfRange,
+    FrameStore,
+    read_ahead,
+)
+from drotrack_annotate.types import SequenceInfo
+
+#: Frame rate assumed for image folders (UAV123, DTB70 and OTB are 30 fps) unless given.
+DEFAULT_FOLDER_FPS = 30.0
+#: Frame rate assumed when a video container reports none (some AVI/MKV files).
+DEFAULT_VIDEO_FPS = 30.0
+
+IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"})
+JPEG_EXTENSIONS = frozenset({".jpg", ".jpeg"})
+
+_DIGITS = re.compile(r"(\d+)")
+
+
+def natural_key(name: str) -> list[int | str]:
+    """Sort key that orders ``2.jpg`` before ``10.jpg`` (numbers compare as numbers).
+
+    ``re.split`` with a capture group alternates text and digits starting with text, so
+    positions always hold the same type and the keys compare safely.
+    """
+    return [int(t) if i % 2 else t.lower() for i, t in enumerate(_DIGITS.split(name))]
+
+
+def encode_jpeg(img: np.ndarray, quality: int = 90) -> bytes:
+    """JPEG bytes of a BGR uint8 ``(H, W, 3)`` image (or grey ``(H, W)``)."""
+    if not 1 <= quality <= 100:
+        raise InputError(f"JPEG quality must be 1..100, got {quality}")
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise InputError(f"cannot encode a {img.shape} {img.dtype} image as JPEG")
+    return buf.tobytes()
+
+
+def decode_image(data: bytes, where: str) -> np.ndarray:
+    """Decode image bytes to BGR uint8 ``(H, W, 3)``; SourceError naming ``where`` if it fails."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), DECODE_FULL)
+    if img is None:
+        raise SourceError(f"{where}: cannot decode image (corrupt or unsupported)")
+    return _as_bgr8(img)
+
+
+def _as_bgr8(img: np.ndarray) -> np.ndarray:
+    # IMREAD_COLOR already gives 8-bit BGR; keep the guarantee explicit for every caller.
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if img.dtype != np.uint8:
+        img = cv2.convertScaleAbs(img, alpha=255.0 / 65535.0)
+    return img
+
+
+# --------------------------------------------------------------------------------------------
+# Image headers: sizes without decoding (checks thousands of frames in a fraction of a second)
+# --------------------------------------------------------------------------------------------
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def jpeg_header(data: bytes) -> tuple[int, int, int] | None:
+    """``(width, height, components)`` from a JPEG's SOF segment; None if not found."""
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    n = len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # stand-alone markers
+            i += 2
+            continue
+        (seg_len,) = struct.unpack_from(">H", data, i + 2)
+        if marker in _SOF_MARKERS:
+            if i + 10 > n:
+                return None
+            h, w, comps = struct.unpack_from(">HHB", data, i + 5)
+            return (w, h, comps)
+        if marker == 0xDA:  # start of scan before any SOF: broken
+            return None
+        i += 2 + seg_len
+    return None
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """``(width, height)`` of an image file, from its header when it is JPEG/PNG."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(256 * 1024)
+    except OSError as e:
+        raise SourceError(f"{path}: cannot read ({e.strerror})") from None
+    if not head:
+        raise SourceError(f"{path}: empty file")
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24 and head[12:16] == b"IHDR":
+        w, h = struct.unpack_from(">II", head, 16)
+        return (int(w), int(h))
+    jh = jpeg_header(head)
+    if jh is not None:
+        return (jh[0], jh[1])
+    img = decode_image(path.read_bytes(), str(path))
+    return (img.shape[1], img.shape[0])
+
+
+# --------------------------------------------------------------------------------------------
+# The interface
+# --------------------------------------------------------------------------------------------
+class FrameSource:
+    """Frames by exact index. Subclasses set ``path``, ``name``, ``width``, ``height``, ``fps``."""
+
+    path: Path
+    name: str
+    width: int
+    height: int
+    fps: float
+
+    def __len__(self) -> int:
+        raise NotImplementedError
+
+    def length_hint(self) -> int:
+        """The frame count without decoding (exact except for videos, whose header may lie)."""
+        return len(self)
+
+    @property
+    def exact_length_known(self) -> bool:
+        return True
+
+    @property
+    def info(self) -> SequenceInfo:
+        return SequenceInfo(self.width, self.height, float(self.fps), len(self), str(self.path), self.name)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame ``i``: BGR uint8 ``(H, W, 3)``."""
+        raise NotImplementedError
+
+    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """``(i, frame)`` for ``start <= i < stop`` in order, decoded ahead on a thread."""
+        raise NotImplementedError
+
+    def iter_jpeg(self, quality: int = 90) -> Iterator[bytes]:
+        """Every frame as JPEG bytes, in order: stored JPEGs as they are, others encoded."""
+        for _i, img in self.iter_frames():
+            yield encode_jpeg(img, quality)
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> "FrameSource":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _check_shape(self, img: np.ndarray, where: str) -> np.ndarray:
+        if img.shape[1] != self.width or img.shape[0] != self.height:
+            raise SourceError(
+                f"{where}: frame is {img.shape[1]}x{img.shape[0]} but the sequence is "
+                f"{self.width}x{self.height} (mixed frame sizes)"
+            )
+        return img
+
+
+def _check_range(src: FrameSource, i: int, n: int) -> int:
+    if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+        raise FrameOutOfRange(f"{src.path}: frame index must be an integer, got {i!r}")
+    if not 0 <= i < n:
+        raise FrameOutOfRange(f"{src.path}: frame {i} out of range 0..{n - 1}")
+    return int(i)
+
+
+# --------------------------------------------------------------------------------------------
+# Image folders
+# --------------------------------------------------------------------------------------------
+def list_frame_files(folder: Path) -> list[Path]:
+    """The image files of a frame folder in natural order (hidden files ignored).
+
+    Looks in ``folder`` itself, then in ``folder/img`` (OTB/DTB70 sequence folders).
+    """
+    def images(d: Path) -> list[Path]:
+        try:
+            entries = list(d.iterdir())
+        except OSError as e:
+            raise SourceError(f"{d}: cannot list folder ({e.strerror})") from None
+        return sorted(
+            (p for p in entries if p.suffix.lower() in IMAGE_EXTENSIONS and not p.name.startswith(".") and p.is_file()),
+            key=lambda p: natural_key(p.name),
+        )
+
+    files = images(folder)
+    if not files and (folder / "img").is_dir():
+        files = images(folder / "img")
+    return files
+
+
+class FolderSource(FrameSource):
+    """A folder of numbered images. Sizes are checked for every file at open (headers only)."""
+
+    def __init__(self, folder: Path, fps: float | None = None) -> None:
+        self.path = folder
+        self.files = list_frame_files(folder)
+        if not self.files:
+            raise SourceError(f"{folder}: no image frames (jpg/png/bmp/tif) in folder or its img/")
+        # The sequence name: the folder, or its parent for OTB/DTB70's <seq>/img/.
+        parent = self.files[0].parent
+        self.name = parent.parent.name if parent.name == "img" else parent.name
+        self.fps = float(fps) if fps is not None else DEFAULT_FOLDER_FPS
+        self.width, self.height = image_size(self.files[0])
+        for p in self.files[1:]:
+            w, h = image_size(p)
+            if (w, h) != (self.width, self.height):
+                raise SourceError(
+                    f"{p}: frame is {w}x{h} but {self.files[0].name} is {self.width}x{self.height} (mixed frame sizes)"
+                )
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def _read(self, p: Path) -> bytes:
+        try:
+            return p.read_bytes()
+        except OSError as e:
+            raise SourceError(f"{p}: cannot read ({e.strerror})") from None
+
+    def frame(self, i: int) -> np.ndarray:
+        p = self.files[_check_range(self, i, len(self))]
+        return self._check_shape(decode_image(self._read(p), str(p)), str(p))
+
+    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        stop = len(self) if stop is None else min(stop, len(self))
+        return read_ahead((i, self.frame(i)) for i in range(start, stop))
+
+    def iter_jpeg(self, quality: int = 90) -> Iterator[bytes]:
+        def gen() -> Iterator[bytes]:
+            for p in self.files:
+                data = self._read(p)
+                yield self._passthrough(p, data) or encode_jpeg(
+                    self._check_shape(decode_image(data, str(p)), str(p)), quality
+                )
+
+        # Reading files (and re-encoding PNGs) overlaps with writing the MCAP.
+        return read_ahead(gen())
+
+    def _passthrough(self, p: Path, data: bytes) -> bytes | None:
+        """``data`` itself when it is a JPEG we can store as is (no re-encode), else None.
+
+        Checked by decoding at 1/8 scale (libjpeg still walks the whole entropy-coded data,
+        so truncated or corrupt files are caught, at a fraction of a full decode). CMYK
+        JPEGs are re-encoded: browsers do not show them.
+        """
+        if p.suffix.lower() not in JPEG_EXTENSIONS:
+            return None
+        jh = jpeg_header(data)
+        if jh is None or jh[2] not in (1, 3):
+            return None
+        if (jh[0], jh[1]) != (self.width, self.height):
+            raise SourceError(f"{p}: frame is {jh[0]}x{jh[1]} but the sequence is {self.width}x{self.height} (mixed frame sizes)")
+        if cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
+            raise SourceError(f"{p}: cannot decode image (corrupt or truncated JPEG)")
+        return data
+
+
+# --------------------------------------------------------------------------------------------
+# Video files
+# --------------------------------------------------------------------------------------------
+def _open_capture(path: Path) -> cv2.VideoCapture:
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    if not cap.isOpened():
+        cap.release()
+        raise SourceError(f"{path}: cannot open as a video (corrupt or unsupported format)")
+    return cap
+
+
+class VideoSource(FrameSource):
+    """A video file read through OpenCV's FFmpeg backend, by exact decoded frame index.
+
+    Random access decodes forward from the nearest earlier position (FFmpeg seeking by frame
+    number is not exact for many codecs), so it is meant for occasional use: ingest the video
+    into a session for fast random access.
+    """
+
+    def __init__(self, path: Path, fps: float | None = None) -> None:
+        self.path = path
+        self.name = path.stem
+        cap = _open_capture(path)
+        try:
+            ok, first = cap.read()
+            if not ok or first is None:
+                raise SourceError(f"{path}: no decodable video frames (corrupt or unsupported codec)")
+            first = _as_bgr8(first)
+            self.height, self.width = first.shape[:2]
+            container_fps = cap.get(cv2.CAP_PROP_FPS)
+            self._hint = int(max(0.0, cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0))
+        finally:
+            cap.release()
+        if fps is not None:
+            self.fps = float(fps)
+        elif container_fps and math.isfinite(container_fps) and 0 < container_fps < 1000:
+            self.fps = float(container_fps)
+        else:
+            self.fps = DEFAULT_VIDEO_FPS
+        self._count: int | None = None
+        self._lock = threading.Lock()
+        self._cap: cv2.VideoCapture | None = None
+        self._pos = 0  # index of the next frame self._cap will return
+
+    def length_hint(self) -> int:
+        return self._count if self._count is not None else max(self._hint, 1)
+
+    @property
+    def exact_length_known(self) -> bool:
+        return self._count is not None
+
+    def __len__(self) -> int:
+        if self._count is None:
+            self._count = self._count_frames()
+        return self._count
+
+    def _count_frames(self) -> int:
+        # grab() demuxes and decodes but skips the colour conversion: the cheapest exact count.
+        cap = _open_capture(self.path)
+        try:
+            n = 0
+            while cap.grab():
+                n += 1
+        finally:
+            cap.release()
+        return n
+
+    def frame(self, i: int) -> np.ndarray:
+        with self._lock:
+            i = _check_range(self, i, len(self))
+            if self._cap is None or i < self._pos:
+                if self._cap is not None:
+                    self._cap.release()
+                self._cap, self._pos = _open_capture(self.path), 0
+            while self._pos < i:
+                if not self._cap.grab():
+                    raise SourceError(f"{self.path}: video ended at frame {self._pos} while seeking frame {i}")
+                self._pos += 1
+            ok, img = self._cap.read()
+            if not ok or img is None:
+                raise SourceError(f"{self.path}: cannot decode frame {i}")
+            self._pos += 1
+            return self._check_shape(_as_bgr8(img), f"{self.path} frame {i}")
+
+    def _decode_all(self, start: int, stop: int | None) -> Iterator[tuple[int, np.ndarray]]:
+        cap = _open_capture(self.path)
+        try:
+            i = 0
+            while stop is None or i < stop:
+                if i < start:
+                    if not cap.grab():
+                        return
+                    i += 1
+                    continue
+                ok, img = cap.read()
+                if not ok or img is None:
+                    break
+                yield i, self._check_shape(_as_bgr8(img), f"{self.path} frame {i}")
+                i += 1
+            if stop is None and self._count is None:
+                self._count = i  # a full pass is an exact count, for free
+        finally:
+            cap.release()
+
+    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        """Decode sequentially (one pass, own capture) on a read-ahead thread."""
+        return read_ahead(self._decode_all(start, stop))
+
+    def close(self) -> None:
+        with self._lock:
+            if self._cap is not None:
+                self._cap.release()
+                self._cap = None
+
+
+# --------------------------------------------------------------------------------------------
+# Sessions
+# --------------------------------------------------------------------------------------------
+class SessionSource(FrameSource):
+    """The frames of an ingested session (fast random access)."""
+
+    def __init__(self, path: Path) -> None:
+        self.store = FrameStore.open(path)
+        info = self.store.info
+        self.path = path
+        self.name = info.name or path.name
+        self.width, self.height, self.fps = info.width, info.height, info.fps
+
+    def __len__(self) -> int:
+        return len(self.store)
+
+    def frame(self, i: int) -> np.ndarray:
+        return self.store.frame(i)
+
+    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+        return self.store.iter_frames(start, stop)
+
+    def iter_jpeg(self, quality: int = 90) -> Iterator[bytes]:
+        return (self.store.jpeg(i) for i in range(len(self.store)))
+
+    def close(self) -> None:
+        self.store.close()
+
+
+def open_source(path: Path | str, fps: float | None = None) -> FrameSource:
+    """Open a video file, an image folder or a session as a :class:`FrameSource`.
+
+    ``fps`` overrides the frame rate (image folders have none; default 30).
+    """
+    p = Path(path)
+    if fps is not None and (not math.isfinite(fps) or fps <= 0):
+        raise InputError(f"fps must be positive, got {fps:g}")
+    if not p.exists():
+        raise SourceError(f"{p}: no such file or folder")
+    if p.is_dir():
+        if (p / FRAMES_FILE).is_file():
+            return SessionSource(p)
+        return FolderSource(p, fps)
+    if p.suffix.lower() == ".mcap":
+        return SessionSource(p)
+    if p.suffix.lower() in IMAGE_EXTENSIONS:
+        raise SourceError(f"{p}: is a single image; pass the folder that holds the frames")
+    try:
+        size = p.stat().st_size
+    except OSError as e:
+        raise SourceError(f"{p}: cannot read ({e.strerror})") from None
+    if size == 0:
+        raise SourceError(f"{p}: empty file (0 bytes)")
+    try:
+        with open(p, "rb"):
+            pass
+    except OSError as e:
+        raise SourceError(f"{p}: cannot read ({e.strerror})") from None
+    return VideoSource(p, fps)
