@@ -1,0 +1,335 @@
+"""DroTrack parameters: frozen, validated dataclasses with the paper's defaults, and the presets.
+
+One dataclass per stage (the tracker's modules take only their own group), gathered in
+:class:`DroTrackParams`. Every group validates itself on construction and names the bad
+value in an :class:`~drotrack_annotate.errors.InputError`. ``to_dict``/``from_dict`` give a
+JSON round trip; ``from_dict`` accepts a *partial* nested dict over a base, which is how
+``--params FILE`` overrides single values (``{"fcm": {"clusters": 3}}``).
+
+Preset names: the variant (``angular``, ``fcm``, ``full``), then ``-norc`` (no optical-flow
+relative correction), then ``-hs`` (work on half-size frames, report full-size boxes), e.g.
+``angular``, ``angular-hs``, ``full-norc``, ``fcm-norc-hs``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, TypeVar
+
+from drotrack_annotate.errors import InputError
+
+#: Bumped when a parameter changes meaning, so stored runs say which reading produced them.
+PARAMS_VERSION = 1
+
+
+def _check(cond: bool, what: str, value: object, need: str) -> None:
+    if not cond:
+        raise InputError(f"parameter {what}={value!r}: must be {need}")
+
+
+def _num(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _in(v: object, lo: float, hi: float) -> bool:
+    return _num(v) and lo <= v <= hi  # type: ignore[operator]
+
+
+def _int_ge(v: object, lo: int) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= lo
+
+
+@dataclass(frozen=True)
+class CornerParams:
+    """Adaptive corner detection (paper: Adaptive Corner Detection Algorithm, Eq. 1-3).
+
+    The search starts strict (high quality, few corners, small minDistance/blockSize) and
+    relaxes one step per iteration, at most ``max_iterations`` times.
+    """
+
+    alpha: float = 0.5  # histogram correlation threshold (Eq. 1, HISTCMP_CORREL)
+    beta: float = 0.5  # distance threshold as a fraction of (w + h) (Eq. 3)
+    n_points: int = 4  # closest accepted corners kept (their hull centre is the CC)
+    max_corners_start: int = 8
+    max_corners_step: int = 8
+    quality_start: float = 0.5
+    quality_decay: float = 0.6  # quality *= decay per iteration
+    quality_min: float = 0.005
+    min_distance_start: int = 1
+    block_size_start: int = 3
+    max_iterations: int = 8
+    hist_bins: int = 8  # per BGR channel
+
+    def __post_init__(self) -> None:
+        _check(_in(self.alpha, -1.0, 1.0), "corners.alpha", self.alpha, "in [-1, 1]")
+        _check(_in(self.beta, 0.0, 10.0) and self.beta > 0, "corners.beta", self.beta, "in (0, 10]")
+        _check(_int_ge(self.n_points, 1), "corners.n_points", self.n_points, "an integer >= 1")
+        _check(_int_ge(self.max_corners_start, 1), "corners.max_corners_start", self.max_corners_start, "an integer >= 1")
+        _check(_int_ge(self.max_corners_step, 0), "corners.max_corners_step", self.max_corners_step, "an integer >= 0")
+        _check(_in(self.quality_start, 1e-6, 1.0), "corners.quality_start", self.quality_start, "in (0, 1]")
+        _check(_in(self.quality_decay, 0.01, 1.0), "corners.quality_decay", self.quality_decay, "in (0, 1]")
+        _check(_in(self.quality_min, 1e-6, 1.0), "corners.quality_min", self.quality_min, "in (0, 1]")
+        _check(_int_ge(self.min_distance_start, 1), "corners.min_distance_start", self.min_distance_start, "an integer >= 1")
+        _check(_int_ge(self.block_size_start, 2), "corners.block_size_start", self.block_size_start, "an integer >= 2")
+        _check(_int_ge(self.max_iterations, 1) and self.max_iterations <= 50, "corners.max_iterations", self.max_iterations, "an integer in [1, 50]")
+        _check(_int_ge(self.hist_bins, 2) and self.hist_bins <= 64, "corners.hist_bins", self.hist_bins, "an integer in [2, 64]")
+
+
+@dataclass(frozen=True)
+class FlowParams:
+    """Pyramidal Lucas-Kanade on the selected corner(s), with a forward-backward check."""
+
+    win_size: int = 21
+    max_level: int = 3
+    iterations: int = 30
+    epsilon: float = 0.01
+    fb_threshold: float = 1.5  # px (work resolution); a point returning further is lost
+    err_threshold: float = 40.0  # LK mean absolute patch difference (0..255) for a kept point
+    min_eig_threshold: float = 1e-4
+    roi_margin: float = 1.5  # ROI around the box: margin * max(w, h) on each side (LK range)
+    roi_margin_min: int = 48  # px at least, so small targets still get a pyramid
+
+    def __post_init__(self) -> None:
+        _check(_int_ge(self.win_size, 5) and self.win_size <= 101, "flow.win_size", self.win_size, "an integer in [5, 101]")
+        _check(_int_ge(self.max_level, 0) and self.max_level <= 8, "flow.max_level", self.max_level, "an integer in [0, 8]")
+        _check(_int_ge(self.iterations, 1), "flow.iterations", self.iterations, "an integer >= 1")
+        _check(_num(self.epsilon) and self.epsilon > 0, "flow.epsilon", self.epsilon, "> 0")
+        _check(_num(self.fb_threshold) and self.fb_threshold > 0, "flow.fb_threshold", self.fb_threshold, "> 0")
+        _check(_num(self.err_threshold) and self.err_threshold > 0, "flow.err_threshold", self.err_threshold, "> 0")
+        _check(_num(self.min_eig_threshold) and self.min_eig_threshold > 0, "flow.min_eig_threshold", self.min_eig_threshold, "> 0")
+        _check(_in(self.roi_margin, 0.1, 20.0), "flow.roi_margin", self.roi_margin, "in [0.1, 20]")
+        _check(_int_ge(self.roi_margin_min, 8), "flow.roi_margin_min", self.roi_margin_min, "an integer >= 8")
+
+
+@dataclass(frozen=True)
+class CorrectionParams:
+    """Optical-flow relative correction (Eq. 3-6)."""
+
+    enabled: bool = True  # the paper's "rc"; off = the box is centred on the tracked corner(s)
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "correction.enabled", self.enabled, "true or false")
+
+
+@dataclass(frozen=True)
+class FCMParams:
+    """Spatial intuitionistic fuzzy c-means (Tripathy et al. 2014) on a search area."""
+
+    enabled: bool = False
+    clusters: int = 5  # c
+    m: float = 2.0  # fuzzifier
+    lam: float = 0.5  # Sugeno lambda of the non-membership
+    p: float = 1.0  # weight of the membership
+    q: float = 2.0  # weight of the spatial function
+    window: int = 5  # spatial window (odd)
+    tolerance: float = 1e-3  # max |U - U_old| to stop
+    max_iterations: int = 30
+    search_scale: float = 2.0  # search area = search_scale * box size, around the corrected centre
+    max_side: int = 64  # the search area is resized so its longer side is at most this (speed)
+    morph_kernel: int = 3  # erosion then dilation (opening) kernel, px of the resized area
+    min_area_ratio: float = 0.25  # a segment's box area vs the current box area: kept range
+    max_area_ratio: float = 3.0
+    run_every: int = 10  # also run at least this often (frames); 0 = only when uncertain
+    run_below_confidence: float = 0.7  # run when the flow confidence falls below this
+    blend: float = 0.5  # weight of the chosen segment's box in the fused box
+    min_similarity: float = 0.6  # cosine similarity (CNN) a segment must beat to be used
+    min_hist_similarity: float = 0.5  # histogram correlation when the CNN is unavailable
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "fcm.enabled", self.enabled, "true or false")
+        _check(_int_ge(self.clusters, 2) and self.clusters <= 16, "fcm.clusters", self.clusters, "an integer in [2, 16]")
+        _check(_num(self.m) and self.m > 1.0 and self.m <= 10, "fcm.m", self.m, "in (1, 10]")
+        _check(_in(self.lam, 0.0, 100.0), "fcm.lam", self.lam, "in [0, 100]")
+        _check(_in(self.p, 0.0, 10.0), "fcm.p", self.p, "in [0, 10]")
+        _check(_in(self.q, 0.0, 10.0), "fcm.q", self.q, "in [0, 10]")
+        _check(_int_ge(self.window, 1) and self.window % 2 == 1, "fcm.window", self.window, "an odd integer >= 1")
+        _check(_num(self.tolerance) and self.tolerance > 0, "fcm.tolerance", self.tolerance, "> 0")
+        _check(_int_ge(self.max_iterations, 1) and self.max_iterations <= 500, "fcm.max_iterations", self.max_iterations, "an integer in [1, 500]")
+        _check(_in(self.search_scale, 1.0, 10.0), "fcm.search_scale", self.search_scale, "in [1, 10]")
+        _check(_int_ge(self.max_side, 8) and self.max_side <= 512, "fcm.max_side", self.max_side, "an integer in [8, 512]")
+        _check(_int_ge(self.morph_kernel, 1), "fcm.morph_kernel", self.morph_kernel, "an integer >= 1")
+        _check(_in(self.min_area_ratio, 0.0, 1.0), "fcm.min_area_ratio", self.min_area_ratio, "in [0, 1]")
+        _check(_in(self.max_area_ratio, 1.0, 100.0), "fcm.max_area_ratio", self.max_area_ratio, "in [1, 100]")
+        _check(_int_ge(self.run_every, 0), "fcm.run_every", self.run_every, "an integer >= 0")
+        _check(_in(self.run_below_confidence, 0.0, 1.0), "fcm.run_below_confidence", self.run_below_confidence, "in [0, 1]")
+        _check(_in(self.blend, 0.0, 1.0), "fcm.blend", self.blend, "in [0, 1]")
+        _check(_in(self.min_similarity, -1.0, 1.0), "fcm.min_similarity", self.min_similarity, "in [-1, 1]")
+        _check(_in(self.min_hist_similarity, -1.0, 1.0), "fcm.min_hist_similarity", self.min_hist_similarity, "in [-1, 1]")
+
+
+_CNN_LAYERS = ("pool2", "pool3", "conv4_3", "pool4")
+
+
+@dataclass(frozen=True)
+class CNNParams:
+    """CNN similarity of segments to the reference template (Eq. 7)."""
+
+    backbone: str = "vgg16"
+    layer: str = "pool3"  # VGG16 is truncated here (speed); global average pooled
+    crop_size: int = 48  # every crop is resized to crop_size x crop_size
+    device: str = "auto"  # "auto" (cuda when available), "cpu", "cuda"
+    threads: int = 0  # torch CPU threads; 0 = leave torch's default
+
+    def __post_init__(self) -> None:
+        _check(self.backbone in ("vgg16",), "cnn.backbone", self.backbone, "'vgg16'")
+        _check(self.layer in _CNN_LAYERS, "cnn.layer", self.layer, f"one of {', '.join(_CNN_LAYERS)}")
+        _check(_int_ge(self.crop_size, 16) and self.crop_size <= 256, "cnn.crop_size", self.crop_size, "an integer in [16, 256]")
+        _check(self.device in ("auto", "cpu", "cuda"), "cnn.device", self.device, "'auto', 'cpu' or 'cuda'")
+        _check(_int_ge(self.threads, 0), "cnn.threads", self.threads, "an integer >= 0")
+
+
+@dataclass(frozen=True)
+class ScalingParams:
+    """Relative angular scaling (Eq. 8-9). See :mod:`drotrack_annotate.tracker.scaling`."""
+
+    enabled: bool = True
+    gain: float = 1.0  # multiplies the planar-scene size ratio's deviation from 1
+    max_step: float = 0.05  # the size changes at most this fraction per frame
+    min_size: float = 4.0  # px (full resolution), a box never shrinks below this
+    min_motion: float = 0.5  # px of centre motion below which "no motion" (case 1)
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "scaling.enabled", self.enabled, "true or false")
+        _check(_in(self.gain, 0.0, 10.0), "scaling.gain", self.gain, "in [0, 10]")
+        _check(_in(self.max_step, 0.0, 1.0), "scaling.max_step", self.max_step, "in [0, 1]")
+        _check(_in(self.min_size, 1.0, 1e4), "scaling.min_size", self.min_size, "in [1, 10000]")
+        _check(_in(self.min_motion, 0.0, 100.0), "scaling.min_motion", self.min_motion, "in [0, 100]")
+
+
+@dataclass(frozen=True)
+class ConfidenceParams:
+    """How confidence and status are derived from the stages' signals."""
+
+    fb_scale: float = 1.0  # px: confidence factor exp(-median FB error / fb_scale)
+    err_scale: float = 20.0  # LK error scale
+    hist_weight: float = 0.5  # weight of the histogram similarity of the box vs template
+    uncertain_below: float = 0.5
+    lost_below: float = 0.15
+    recover_similarity: float = 0.6  # histogram correlation to leave LOST
+
+    def __post_init__(self) -> None:
+        _check(_num(self.fb_scale) and self.fb_scale > 0, "confidence.fb_scale", self.fb_scale, "> 0")
+        _check(_num(self.err_scale) and self.err_scale > 0, "confidence.err_scale", self.err_scale, "> 0")
+        _check(_in(self.hist_weight, 0.0, 1.0), "confidence.hist_weight", self.hist_weight, "in [0, 1]")
+        _check(_in(self.uncertain_below, 0.0, 1.0), "confidence.uncertain_below", self.uncertain_below, "in [0, 1]")
+        _check(_in(self.lost_below, 0.0, 1.0), "confidence.lost_below", self.lost_below, "in [0, 1]")
+        _check(self.lost_below <= self.uncertain_below, "confidence.lost_below", self.lost_below, "<= confidence.uncertain_below")
+        _check(_in(self.recover_similarity, -1.0, 1.0), "confidence.recover_similarity", self.recover_similarity, "in [-1, 1]")
+
+
+@dataclass(frozen=True)
+class DroTrackParams:
+    """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
+
+    name: str = "full"
+    half_size: bool = False  # work on half-resolution frames, report full-resolution boxes
+    corners: CornerParams = field(default_factory=CornerParams)
+    flow: FlowParams = field(default_factory=FlowParams)
+    correction: CorrectionParams = field(default_factory=CorrectionParams)
+    fcm: FCMParams = field(default_factory=FCMParams)
+    cnn: CNNParams = field(default_factory=CNNParams)
+    scaling: ScalingParams = field(default_factory=ScalingParams)
+    confidence: ConfidenceParams = field(default_factory=ConfidenceParams)
+    version: int = PARAMS_VERSION
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.name, str), "name", self.name, "a string")
+        _check(isinstance(self.half_size, bool), "half_size", self.half_size, "true or false")
+        for f in fields(self):
+            t = _GROUPS.get(f.name)
+            if t is not None and not isinstance(getattr(self, f.name), t):
+                raise InputError(f"parameter {f.name}: expected {t.__name__}, got {type(getattr(self, f.name)).__name__}")
+        _check(self.version == PARAMS_VERSION, "version", self.version, f"{PARAMS_VERSION} (this tool's parameter version)")
+
+    @property
+    def scale(self) -> float:
+        """Work resolution / full resolution."""
+        return 0.5 if self.half_size else 1.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any], base: "DroTrackParams | None" = None) -> "DroTrackParams":
+        """``base`` (default: paper defaults) with the values in ``d`` replaced; partial dicts ok."""
+        return _replace(base or DroTrackParams(), d, "")
+
+    @staticmethod
+    def from_json(text: str, base: "DroTrackParams | None" = None, where: str = "params") -> "DroTrackParams":
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise InputError(f"{where}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        if not isinstance(d, dict):
+            raise InputError(f"{where}: expected a JSON object of parameters")
+        return DroTrackParams.from_dict(d, base)
+
+
+_GROUPS: dict[str, type] = {
+    "corners": CornerParams,
+    "flow": FlowParams,
+    "correction": CorrectionParams,
+    "fcm": FCMParams,
+    "cnn": CNNParams,
+    "scaling": ScalingParams,
+    "confidence": ConfidenceParams,
+}
+
+T = TypeVar("T")
+
+
+def _replace(obj: T, d: dict[str, Any], prefix: str) -> T:
+    names = {f.name: f for f in fields(obj)}  # type: ignore[arg-type]
+    changes: dict[str, Any] = {}
+    for k, v in d.items():
+        if k not in names:
+            raise InputError(
+                f"unknown parameter {prefix}{k!s}; valid: {', '.join(sorted(names))}"
+            )
+        cur = getattr(obj, k)
+        if dataclasses.is_dataclass(cur):
+            if not isinstance(v, dict):
+                raise InputError(f"parameter {prefix}{k}: expected an object of {type(cur).__name__} values")
+            changes[k] = _replace(cur, v, f"{prefix}{k}.")
+        else:
+            # JSON has no int/float distinction for 2.0; accept whole floats for ints.
+            if isinstance(cur, int) and not isinstance(cur, bool) and isinstance(v, float) and v.is_integer():
+                v = int(v)
+            if isinstance(cur, float) and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            changes[k] = v
+    return dataclasses.replace(obj, **changes)  # type: ignore[type-var]
+
+
+VARIANTS = ("angular", "fcm", "full")
+
+
+def preset_names() -> list[str]:
+    """Every valid preset name: variant[-norc][-hs]."""
+    return [v + rc + hs for v in VARIANTS for rc in ("", "-norc") for hs in ("", "-hs")]
+
+
+def preset(name: str) -> DroTrackParams:
+    """The named preset's parameters (paper defaults with that variant's stages on/off)."""
+    if not isinstance(name, str) or name not in preset_names():
+        raise InputError(f"unknown preset {name!r}; valid: {', '.join(preset_names())}")
+    parts = name.split("-")
+    variant = parts[0]
+    norc = "norc" in parts[1:]
+    hs = "hs" in parts[1:]
+    base = DroTrackParams()
+    return dataclasses.replace(
+        base,
+        name=name,
+        half_size=hs,
+        correction=CorrectionParams(enabled=not norc),
+        fcm=dataclasses.replace(base.fcm, enabled=variant in ("fcm", "full")),
+        # DroTrack-FCM is the variant without the angular scaling module.
+        scaling=dataclasses.replace(base.scaling, enabled=variant in ("angular", "full")),
+    )

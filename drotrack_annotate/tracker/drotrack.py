@@ -1,0 +1,445 @@
+"""The DroTrack tracker: the paper's pipeline, stage by stage.
+
+``init(frame, box)`` selects the corner(s) closest to the box centre (stage 1) and fixes their
+offsets to the centre; every ``update(frame)`` then runs
+
+2. pyramidal LK with a forward-backward check on those points (a ROI around the box only),
+   re-detecting corners around the last good box when they are lost;
+3. the relative correction of the tracked point(s) to the box centre;
+4-5. (fcm/full) FCM segmentation of a search area + CNN (or histogram) similarity of the
+   segments to the template, run when the flow is uncertain or every ``fcm.run_every`` frames;
+6. relative angular scaling of the box size;
+7. fusion (centre from correction/FCM, size from scaling and the chosen segment) and a
+   confidence from the stages' signals.
+
+Half-size presets (``half_size``) crop the needed regions from the full frame and halve only
+them (INTER_AREA of an even-aligned crop equals the same region of a halved frame); boxes come
+back in full-resolution coordinates.
+
+Lost target: ``status = LOST`` and ``box = None`` (no guess). While lost, each new frame is
+checked at the last good box; the track resumes there when its colour histogram matches the
+template again and corners are found.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.params import DroTrackParams, preset
+from drotrack_annotate.tracker import corners as corners_mod
+from drotrack_annotate.tracker.correction import anchor_offsets, corrected_centre
+from drotrack_annotate.tracker.diagnostics import (
+    ConfidenceDiagnostics,
+    CornerDiagnostics,
+    FCMDiagnostics,
+    FlowDiagnostics,
+    FrameDiagnostics,
+    FrameResult,
+    TimingDiagnostics,
+)
+from drotrack_annotate.tracker.fcm import segments, sifcm
+from drotrack_annotate.tracker.features import FeatureExtractor, cosine_similarities, load_extractor
+from drotrack_annotate.tracker.flow import roi_around, track_points
+from drotrack_annotate.tracker.scaling import angular_scale
+from drotrack_annotate.types import Box, TrackStatus
+
+_ms = 1000.0
+
+
+def _check_frame(frame: object, what: str = "frame") -> np.ndarray:
+    if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:
+        desc = f"{frame.dtype} {frame.shape}" if isinstance(frame, np.ndarray) else type(frame).__name__
+        raise InputError(f"{what}: expected a BGR uint8 (H, W, 3) image, got {desc}")
+    if frame.shape[0] < 8 or frame.shape[1] < 8:
+        raise InputError(f"{what}: image {frame.shape[1]}x{frame.shape[0]} is too small")
+    return frame
+
+
+class DroTrack:
+    """DroTrack-Angular / -FCM / full, as chosen by ``params`` (or a preset name)."""
+
+    def __init__(self, params: DroTrackParams | str | None = None, weights: str | Path | None = None) -> None:
+        if params is None:
+            params = preset("full")
+        elif isinstance(params, str):
+            params = preset(params)
+        self.params: DroTrackParams = params
+        self.s = params.scale
+        self._weights = weights
+        self._extractor: FeatureExtractor | None = None
+        self._cnn_reason = "FCM off"
+        if params.fcm.enabled:
+            # Loaded once here (not per init) so a re-initialisation costs no model load;
+            # an explicit --weights that is bad raises now, before any frame is read.
+            self._extractor, self._cnn_reason = load_extractor(params.cnn, weights)
+        self._initialised = False
+
+    # ------------------------------------------------------------------ public
+    @property
+    def cnn_available(self) -> bool:
+        return self._extractor is not None
+
+    @property
+    def cnn_status(self) -> str:
+        """Where the CNN weights came from, or why the CNN stage is off."""
+        return self._cnn_reason
+
+    def init(self, frame_bgr: np.ndarray, box: Box) -> FrameResult:
+        """(Re-)initialise on a full-resolution BGR uint8 frame and the object's box.
+
+        May be called again on any later frame (a reviewer's corrected box). Raises
+        :class:`InputError` for a box of zero size or outside the frame.
+        """
+        t0 = time.perf_counter()
+        frame = _check_frame(frame_bgr)
+        fh, fw = frame.shape[:2]
+        if not isinstance(box, Box):
+            raise InputError(f"init box: expected a Box, got {type(box).__name__}")
+        box = box.validate_in_frame(fw, fh)
+        if box.w < 2 or box.h < 2:
+            raise InputError(f"init box {box.w:g}x{box.h:g} is too small to track (2 px at least)")
+        self._full_size = (fw, fh)
+        self._wsize = (fw // 2, fh // 2) if self.params.half_size else (fw, fh)
+        s = self.s
+        bx, by, bw, bh = box.x * s, box.y * s, max(box.w * s, 1.0), max(box.h * s, 1.0)
+        self._template = self._work_crop(frame, bx, by, bx + bw, by + bh)
+        self._template_hist = corners_mod.color_hist(self._template, self.params.corners.hist_bins)
+        self._template_emb: np.ndarray | None = None
+        if self._extractor is not None:
+            full = corners_mod.crop(frame, box.x, box.y, box.x2, box.y2)
+            self._template_emb = self._extractor.embed([full], self.params.cnn.crop_size)[0]
+        self._cx, self._cy, self._w, self._h = bx + bw / 2, by + bh / 2, bw, bh
+        self._min_size = self.params.scaling.min_size * s
+        cdiag = self._detect(frame, "init")
+        self._lost = False
+        self._count = 0
+        self._since_fcm = 0
+        self._last_conf = 1.0
+        self._store_prev(frame)
+        self._initialised = True
+        tot = (time.perf_counter() - t0) * _ms
+        diag = FrameDiagnostics(frame=0, corners=cdiag, timing=TimingDiagnostics(corners=tot, total=tot))
+        return FrameResult(box=self._box_out(), status=TrackStatus.TRACKING, confidence=1.0, diagnostics=diag)
+
+    def update(self, frame_bgr: np.ndarray) -> FrameResult:
+        """Track into the next full-resolution BGR uint8 frame."""
+        if not self._initialised:
+            raise InputError("tracker.update called before tracker.init")
+        t_start = time.perf_counter()
+        frame = _check_frame(frame_bgr)
+        if (frame.shape[1], frame.shape[0]) != self._full_size:
+            raise InputError(
+                f"frame size {frame.shape[1]}x{frame.shape[0]} differs from the initial "
+                f"{self._full_size[0]}x{self._full_size[1]}"
+            )
+        self._count += 1
+        if self._lost:
+            return self._try_recover(frame, t_start)
+        p = self.params
+        tm: dict[str, float] = {}
+
+        # -- prepare: the same ROI of the current frame as stored for the previous one
+        t = time.perf_counter()
+        x0, y0, x1, y1 = self._roi
+        cur_gray = cv2.cvtColor(self._work_crop(frame, x0, y0, x1, y1), cv2.COLOR_BGR2GRAY)
+        tm["prepare"] = (time.perf_counter() - t) * _ms
+
+        # -- stage 2: LK + FB on the selected corner(s)
+        t = time.perf_counter()
+        org = np.array([x0, y0], np.float32)
+        new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow)
+        cdiag = CornerDiagnostics()
+        tm["corners"] = 0.0
+        if not good.any():
+            # Lost points: re-detect corners in the previous frame around the last good box
+            # and track those; only if they fail too is the target lost.
+            tc = time.perf_counter()
+            cdiag = self._detect_prev("redetect: all points lost")
+            tm["corners"] = (time.perf_counter() - tc) * _ms
+            new, good, fdiag2 = track_points(self._prev_gray, cur_gray, self._points - org, p.flow)
+            fdiag = replace(fdiag2, redetected=True)
+        tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
+        if not good.any():
+            return self._declare_lost(frame, fdiag, cdiag, "points lost (LK/forward-backward failed)", tm, t_start)
+        pts = new[good] + org
+        offsets = self._offsets[good]
+
+        # -- stage 3: relative correction
+        t = time.perf_counter()
+        (cx, cy), rdiag = corrected_centre(pts, offsets, self._h, self._h_ref, p.correction.enabled)
+        tm["correction"] = (time.perf_counter() - t) * _ms
+
+        # -- stage 6: relative angular scaling (size from the motion of the centre)
+        t = time.perf_counter()
+        (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size)
+        tm["scaling"] = (time.perf_counter() - t) * _ms
+
+        # -- flow confidence (before FCM: it decides whether FCM runs)
+        t = time.perf_counter()
+        survival = fdiag.survived / max(fdiag.tracked, 1)
+        fb_c = math.exp(-fdiag.fb_error / p.confidence.fb_scale) if math.isfinite(fdiag.fb_error) else 0.0
+        lk_c = math.exp(-fdiag.lk_error / p.confidence.err_scale) if math.isfinite(fdiag.lk_error) else 0.0
+        flow_conf = (survival * fb_c * lk_c) ** (1.0 / 3.0)
+        tm["confidence"] = (time.perf_counter() - t) * _ms
+
+        # -- stages 4-5: FCM + CNN, uncertainty-driven
+        self._since_fcm += 1
+        mdiag, seg = self._maybe_fcm(frame, (cx, cy), (w, h), flow_conf, fdiag.redetected, tm)
+        if seg is not None:
+            # -- stage 7: fusion. The segment pulls the centre and the size; the points keep
+            # following the object, re-anchored to the fused centre so the fix persists.
+            b = p.fcm.blend
+            sx, sy, sw, sh = seg
+            cx = (1 - b) * cx + b * (sx + sw / 2)
+            cy = (1 - b) * cy + b * (sy + sh / 2)
+            w = (1 - b) * w + b * sw
+            h = (1 - b) * h + b * sh
+
+        # -- out of the frame?
+        ww, wh = self._wsize
+        if not (0 <= cx < ww and 0 <= cy < wh):
+            return self._declare_lost(frame, fdiag, cdiag, "target left the frame", tm, t_start)
+
+        # -- confidence from the box's appearance
+        t = time.perf_counter()
+        hist = corners_mod.hist_similarity(
+            self._template_hist,
+            corners_mod.color_hist(self._work_crop(frame, cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), p.corners.hist_bins),
+        )
+        hist_c = min(1.0, max(0.0, hist))
+        hw = p.confidence.hist_weight
+        conf = (flow_conf ** (1 - hw)) * (hist_c**hw)
+        cnn_c = float("nan")
+        if mdiag.used and mdiag.similarity_kind == "cnn" and mdiag.chosen >= 0:
+            cnn_c = max(0.0, min(1.0, mdiag.similarities[mdiag.chosen]))
+            conf = 0.5 * (conf + cnn_c)
+        conf = float(min(1.0, max(0.0, conf)))
+        reason = ""
+        if conf < p.confidence.lost_below:
+            reason = "confidence below lost threshold"
+        elif conf < p.confidence.uncertain_below:
+            reason = "low confidence"
+        tm["confidence"] += (time.perf_counter() - t) * _ms
+        kdiag = ConfidenceDiagnostics(survival=survival, fb=fb_c, lk=lk_c, hist=hist_c, cnn=cnn_c, reason=reason)
+        if conf < p.confidence.lost_below:
+            return self._declare_lost(frame, fdiag, cdiag, reason, tm, t_start, kdiag=kdiag, confidence=conf)
+
+        # -- commit the state
+        self._cx, self._cy, self._w, self._h = cx, cy, w, h
+        self._points = pts.astype(np.float32)
+        if seg is not None or not p.correction.enabled:
+            self._offsets = anchor_offsets(self._points, (cx, cy), h)
+            self._h_ref = h
+        else:
+            self._offsets = offsets
+        # Too few points left: replenish around the new box now, while it is good.
+        if fdiag.survived < max(1, (fdiag.tracked + 1) // 2) and conf >= p.confidence.uncertain_below:
+            tc = time.perf_counter()
+            cdiag = self._detect(frame, "replenish: points dropped")
+            tm["corners"] += (time.perf_counter() - tc) * _ms
+        self._last_conf = conf
+        t = time.perf_counter()
+        self._store_prev(frame)
+        tm["prepare"] += (time.perf_counter() - t) * _ms
+        status = TrackStatus.TRACKING if conf >= p.confidence.uncertain_below else TrackStatus.UNCERTAIN
+        return self._result(self._box_out(), status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start)
+
+    # ------------------------------------------------------------------ helpers
+    def _work_crop(self, frame: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+        """Crop [x0, x1) x [y0, y1) in *work* coordinates (half size: crop full-res, then halve)."""
+        if not self.params.half_size:
+            return corners_mod.crop(frame, x0, y0, x1, y1)
+        ww, wh = self._wsize
+        a, b = max(0, min(ww, int(round(x0)))), max(0, min(wh, int(round(y0))))
+        c, d = max(0, min(ww, int(round(x1)))), max(0, min(wh, int(round(y1))))
+        if c <= a or d <= b:
+            return frame[0:0, 0:0]
+        full = frame[2 * b : 2 * d, 2 * a : 2 * c]
+        return cv2.resize(full, (c - a, d - b), interpolation=cv2.INTER_AREA)
+
+    def _box_tuple(self) -> tuple[float, float, float, float]:
+        return (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h)
+
+    def _box_out(self) -> Box:
+        """The current box in full-resolution coordinates, clipped to the frame."""
+        x, y, w, h = self._box_tuple()
+        b = Box(x / self.s, y / self.s, w / self.s, h / self.s)
+        c = b.clipped(*self._full_size)
+        return c if not c.is_empty() else b
+
+    def _store_prev(self, frame: np.ndarray) -> None:
+        """Keep the ROI around the current box (grey and colour) for the next update."""
+        self._roi = roi_around(self._box_tuple(), self._wsize[0], self._wsize[1], self.params.flow)
+        x0, y0, x1, y1 = self._roi
+        self._prev_bgr = self._work_crop(frame, x0, y0, x1, y1).copy()
+        self._prev_gray = cv2.cvtColor(self._prev_bgr, cv2.COLOR_BGR2GRAY) if self._prev_bgr.size else np.zeros((0, 0), np.uint8)
+
+    def _select(self, region: np.ndarray, ox: float, oy: float) -> CornerDiagnostics:
+        """Run stage 1 on ``region`` (work-res BGR whose origin is (ox, oy)) for the current box."""
+        x, y, w, h = self._box_tuple()
+        sel, diag = corners_mod.select_corners(region, (x - ox, y - oy, w, h), self.params.corners, self._template_hist)
+        self._points = (sel.points + np.array([ox, oy], np.float32)).astype(np.float32)
+        self._offsets = anchor_offsets(self._points, (self._cx, self._cy), self._h)
+        self._h_ref = self._h
+        return diag
+
+    def _detect(self, frame: np.ndarray, reason: str) -> CornerDiagnostics:
+        """Stage 1 on the current frame around the current box (init, replenish)."""
+        x, y, w, h = self._box_tuple()
+        ox, oy = max(0, int(math.floor(x - w))), max(0, int(math.floor(y - h)))
+        region = self._work_crop(frame, ox, oy, x + 2 * w, y + 2 * h)
+        return replace(self._select(region, ox, oy), reason=reason)
+
+    def _detect_prev(self, reason: str) -> CornerDiagnostics:
+        """Stage 1 on the stored previous ROI around the last good box."""
+        x0, y0, _, _ = self._roi
+        return replace(self._select(self._prev_bgr, x0, y0), reason=reason)
+
+    def _maybe_fcm(
+        self,
+        frame: np.ndarray,
+        centre: tuple[float, float],
+        size: tuple[float, float],
+        flow_conf: float,
+        redetected: bool,
+        tm: dict[str, float],
+    ) -> tuple[FCMDiagnostics, tuple[float, float, float, float] | None]:
+        fp = self.params.fcm
+        tm["fcm"], tm["cnn"] = 0.0, 0.0
+        avail = self._extractor is not None
+        if not fp.enabled:
+            return FCMDiagnostics(ran=False, reason="variant without FCM", cnn_available=avail), None
+        if flow_conf < fp.run_below_confidence:
+            why = f"flow confidence {flow_conf:.2f} < {fp.run_below_confidence:g}"
+        elif redetected:
+            why = "corners re-detected"
+        elif fp.run_every and self._since_fcm >= fp.run_every:
+            why = f"periodic (every {fp.run_every} frames)"
+        else:
+            return FCMDiagnostics(ran=False, reason="flow confident", cnn_available=avail), None
+        self._since_fcm = 0
+        t = time.perf_counter()
+        cx, cy = centre
+        w, h = size
+        sw, sh = w * fp.search_scale, h * fp.search_scale
+        ax0, ay0 = max(0, int(round(cx - sw / 2))), max(0, int(round(cy - sh / 2)))
+        area = self._work_crop(frame, ax0, ay0, cx + sw / 2, cy + sh / 2)
+        if area.shape[0] < 4 or area.shape[1] < 4:
+            tm["fcm"] = (time.perf_counter() - t) * _ms
+            return FCMDiagnostics(ran=False, reason="search area outside the frame", cnn_available=avail), None
+        r = min(1.0, fp.max_side / max(area.shape[:2]))
+        small = cv2.resize(area, (max(4, int(area.shape[1] * r)), max(4, int(area.shape[0] * r))), interpolation=cv2.INTER_AREA) if r < 1 else area
+        rx, ry = area.shape[1] / small.shape[1], area.shape[0] / small.shape[0]
+        lab = cv2.cvtColor(small, cv2.COLOR_BGR2Lab)
+        res = sifcm(lab, fp)
+        box_area = w * h
+        cands: list[tuple[float, float, float, float]] = []
+        for sg in segments(res.labels, fp.clusters, fp.morph_kernel):
+            bx, by, bw, bh = sg.box
+            b = (ax0 + bx * rx, ay0 + by * ry, bw * rx, bh * ry)
+            a = b[2] * b[3]
+            if fp.min_area_ratio * box_area <= a <= fp.max_area_ratio * box_area:
+                cands.append(b)
+        tm["fcm"] = (time.perf_counter() - t) * _ms
+        base = dict(ran=True, reason=why, iterations=res.iterations, converged=res.converged, segments=len(cands), cnn_available=avail, ms_fcm=tm["fcm"])
+        if not cands:
+            return FCMDiagnostics(**base), None  # type: ignore[arg-type]
+        t = time.perf_counter()
+        if self._extractor is not None and self._template_emb is not None:
+            s = self.s
+            crops = [corners_mod.crop(frame, b[0] / s, b[1] / s, (b[0] + b[2]) / s, (b[1] + b[3]) / s) for b in cands]
+            keep = [i for i, c in enumerate(crops) if c.shape[0] >= 2 and c.shape[1] >= 2]
+            sims = np.full(len(cands), -1.0, np.float32)
+            if keep:
+                feats = self._extractor.embed([crops[i] for i in keep], self.params.cnn.crop_size)
+                sims[keep] = cosine_similarities(self._template_emb, feats)
+            kind, thr = "cnn", fp.min_similarity
+        else:
+            sims = np.array(
+                [
+                    corners_mod.hist_similarity(
+                        self._template_hist,
+                        corners_mod.color_hist(self._work_crop(frame, b[0], b[1], b[0] + b[2], b[1] + b[3]), self.params.corners.hist_bins),
+                    )
+                    for b in cands
+                ],
+                np.float32,
+            )
+            kind, thr = "hist", fp.min_hist_similarity
+        tm["cnn"] = (time.perf_counter() - t) * _ms
+        best = int(np.argmax(sims))
+        used = bool(sims[best] >= thr)
+        diag = FCMDiagnostics(
+            **base,  # type: ignore[arg-type]
+            similarities=[float(v) for v in sims[:16]],
+            similarity_kind=kind,
+            chosen=best,
+            used=used,
+            ms_cnn=tm["cnn"],
+        )
+        return diag, (cands[best] if used else None)
+
+    def _declare_lost(
+        self,
+        frame: np.ndarray,
+        fdiag: FlowDiagnostics,
+        cdiag: CornerDiagnostics,
+        reason: str,
+        tm: dict[str, float],
+        t_start: float,
+        kdiag: ConfidenceDiagnostics | None = None,
+        confidence: float = 0.0,
+    ) -> FrameResult:
+        # The last good box stays the place where recovery looks; the result carries no box.
+        self._lost = True
+        k = replace(kdiag, reason=reason) if kdiag is not None else ConfidenceDiagnostics(reason=reason)
+        return self._result(None, TrackStatus.LOST, confidence, cdiag, fdiag, None, None, None, k, tm, t_start)
+
+    def _try_recover(self, frame: np.ndarray, t_start: float) -> FrameResult:
+        """While lost: resume at the last good box when it looks like the template again."""
+        p = self.params
+        t = time.perf_counter()
+        x, y, w, h = self._box_tuple()
+        hist = corners_mod.hist_similarity(
+            self._template_hist, corners_mod.color_hist(self._work_crop(frame, x, y, x + w, y + h), p.corners.hist_bins)
+        )
+        tm = {"confidence": (time.perf_counter() - t) * _ms}
+        kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="lost")
+        if hist < p.confidence.recover_similarity:
+            return self._result(None, TrackStatus.LOST, 0.0, CornerDiagnostics(), FlowDiagnostics(), None, None, None, kdiag, tm, t_start)
+        tc = time.perf_counter()
+        cdiag = self._detect(frame, "recover: template matched at the last box")
+        tm["corners"] = (time.perf_counter() - tc) * _ms
+        if not cdiag.accepted:
+            return self._result(None, TrackStatus.LOST, 0.0, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start)
+        self._lost = False
+        self._store_prev(frame)
+        conf = float(min(p.confidence.uncertain_below, max(0.0, hist)))
+        kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="recovered")
+        return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start)
+
+    def _result(self, box, status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start) -> FrameResult:  # type: ignore[no-untyped-def]
+        tot = (time.perf_counter() - t_start) * _ms
+        timing = TimingDiagnostics(**{k: v for k, v in tm.items() if k in _TIMING_FIELDS}, total=tot)
+        d = FrameDiagnostics(frame=self._count, corners=cdiag, flow=fdiag, timing=timing, confidence=kdiag)
+        extra = {}
+        if rdiag is not None:
+            extra["correction"] = rdiag
+        if mdiag is not None:
+            extra["fcm"] = mdiag
+        if sdiag is not None:
+            extra["scaling"] = sdiag
+        if extra:
+            d = replace(d, **extra)
+        return FrameResult(box=box, status=status, confidence=float(conf), diagnostics=d)
+
+
+_TIMING_FIELDS = {f.name for f in dataclasses.fields(TimingDiagnostics)} - {"total"}

@@ -1,0 +1,131 @@
+"""Stage 4: spatial intuitionistic fuzzy c-means segmentation (Tripathy, Basu & Govel 2014).
+
+For pixel x_j and centre v_i with colour distance d_ij:
+
+- FCM membership ``u_ij = 1 / sum_k (d_ij / d_kj)^(2/(m-1))``
+- Sugeno non-membership ``nu = (1 - u) / (1 + lam*u)``, hesitation ``pi = 1 - u - nu``,
+  ``u* = u + pi``
+- spatial function ``h_ij = sum of u*_i over a window around j``
+- ``msh_ij = u*^p h^q / sum_k u*_k^p h_k^q`` (properly normalised: the authors' code and
+  ab93/SIFCM divide by an extra ``(j+1)`` that biases the argmax to cluster 0)
+- centres ``v_i = sum_j msh^m x_j / sum_j msh^m``; iterate until ``max |msh - msh_old| < tol``.
+
+Everything is vectorised over pixels (numpy, one small loop over the c clusters for the
+window sums). ``d = 0`` (a pixel exactly on a centre) is guarded by a floor, which gives
+the limit ``u -> 1`` for that cluster.
+
+Then each cluster's mask is opened (erosion, then dilation) and split into connected
+segments; every segment's bounding box is a candidate for the CNN (or histogram) test.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from drotrack_annotate.params import FCMParams
+
+_D_FLOOR = 1e-6
+
+
+def init_centres(x: np.ndarray, c: int) -> np.ndarray:
+    """Deterministic initial centres: pixels at evenly spaced brightness quantiles. (N, C) -> (c, C)."""
+    lum = x.mean(axis=1)
+    order = np.argsort(lum, kind="stable")
+    idx = order[((np.arange(c) + 0.5) / c * len(order)).astype(int).clip(0, len(order) - 1)]
+    return x[idx].astype(np.float64).copy()
+
+
+def memberships(x: np.ndarray, v: np.ndarray, m: float) -> np.ndarray:
+    """Standard FCM memberships of (N, C) pixels to (c, C) centres -> (c, N) float64, columns sum to 1."""
+    d = np.sqrt(((x[None, :, :] - v[:, None, :]) ** 2).sum(axis=2))  # (c, N)
+    d = np.maximum(d, _D_FLOOR)
+    inv = d ** (-2.0 / (m - 1.0))
+    return inv / inv.sum(axis=0, keepdims=True)
+
+
+def hesitant(u: np.ndarray, lam: float) -> np.ndarray:
+    """u* = u + pi with Sugeno non-membership: (1 + lam) u / (1 + lam u). Same shape."""
+    nu = (1.0 - u) / (1.0 + lam * u)
+    pi = 1.0 - u - nu
+    return u + pi
+
+
+def spatial(u_star: np.ndarray, shape: tuple[int, int], window: int) -> np.ndarray:
+    """h_ij: the sum of u*_i over a window x window neighbourhood of each pixel. (c, N) -> (c, N)."""
+    hh, ww = shape
+    out = np.empty_like(u_star)
+    for i in range(u_star.shape[0]):
+        img = u_star[i].reshape(hh, ww).astype(np.float32)
+        # BORDER_REFLECT: pixels at the area's edge see a full window of plausible neighbours.
+        out[i] = cv2.boxFilter(img, -1, (window, window), normalize=False, borderType=cv2.BORDER_REFLECT).reshape(-1)
+    return out
+
+
+def combined(u_star: np.ndarray, h: np.ndarray, p: float, q: float) -> np.ndarray:
+    """msh = u*^p h^q / sum_k u*_k^p h_k^q -> (c, N)."""
+    num = (u_star**p) * (np.maximum(h, 0.0) ** q)
+    den = num.sum(axis=0, keepdims=True)
+    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0 / u_star.shape[0])
+
+
+@dataclass(frozen=True)
+class FCMResult:
+    labels: np.ndarray  # (H, W) int32 cluster index per pixel (argmax msh)
+    centres: np.ndarray  # (c, C) float64
+    iterations: int
+    converged: bool
+
+
+def sifcm(image: np.ndarray, params: FCMParams) -> FCMResult:
+    """Segment an (H, W, C) image (any numeric dtype) into ``params.clusters`` clusters."""
+    hh, ww = image.shape[:2]
+    x = image.reshape(hh * ww, -1).astype(np.float64)
+    c = min(params.clusters, max(1, hh * ww))
+    v = init_centres(x, c)
+    msh = None
+    converged = False
+    it = 0
+    for it in range(1, params.max_iterations + 1):
+        u = memberships(x, v, params.m)
+        us = hesitant(u, params.lam)
+        h = spatial(us, (hh, ww), params.window)
+        new = combined(us, h, params.p, params.q)
+        w = new**params.m
+        den = w.sum(axis=1, keepdims=True)
+        v = np.where(den > 0, (w @ x) / np.where(den > 0, den, 1.0), v)
+        if msh is not None and float(np.abs(new - msh).max()) < params.tolerance:
+            msh = new
+            converged = True
+            break
+        msh = new
+    assert msh is not None
+    labels = np.argmax(msh, axis=0).reshape(hh, ww).astype(np.int32)
+    return FCMResult(labels=labels, centres=v, iterations=it, converged=converged)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One connected segment: its bounding box (x, y, w, h) in the segmented image and its area."""
+
+    box: tuple[int, int, int, int]
+    label: int
+    pixels: int
+
+
+def segments(labels: np.ndarray, clusters: int, kernel: int, min_pixels: int = 1) -> list[Segment]:
+    """Connected segments of every cluster after an opening (erosion then dilation)."""
+    k = cv2.getStructuringElement(cv2.MORPH_RECT, (kernel, kernel))
+    out: list[Segment] = []
+    for i in range(clusters):
+        mask = (labels == i).astype(np.uint8)
+        if kernel > 1:
+            mask = cv2.dilate(cv2.erode(mask, k), k)
+        n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        for j in range(1, n):
+            x, y, w, h, a = (int(s) for s in stats[j])
+            if a >= min_pixels:
+                out.append(Segment(box=(x, y, w, h), label=i, pixels=a))
+    return out

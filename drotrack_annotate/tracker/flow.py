@@ -1,0 +1,78 @@
+"""Stage 2: pyramidal Lucas-Kanade on the selected corner(s), with a forward-backward check.
+
+The authors' code ignored LK's status and error; here a point counts only when forward and
+backward LK both succeed, it returns within ``fb_threshold`` px of where it started (Kalal et
+al.'s forward-backward error) and its LK patch error is below ``err_threshold``. A lost point
+is dropped, never followed.
+
+Both images are regions of interest (ROI) of consecutive frames at the *same* frame
+coordinates, so only the pixels around the target are converted and pyramided.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from drotrack_annotate.params import FlowParams
+from drotrack_annotate.tracker.diagnostics import FlowDiagnostics
+
+
+def roi_around(
+    box: tuple[float, float, float, float], frame_w: int, frame_h: int, params: FlowParams
+) -> tuple[int, int, int, int]:
+    """The integer ROI ``(x0, y0, x1, y1)`` around ``box`` (x, y, w, h), clipped to the frame.
+
+    The margin bounds how far the target can move between frames and still be found (LK's
+    pyramid reaches about ``win_size * 2**max_level / 2`` px anyway).
+    """
+    x, y, w, h = box
+    m = max(float(params.roi_margin_min), params.roi_margin * max(w, h))
+    x0 = max(0, int(math.floor(x - m)))
+    y0 = max(0, int(math.floor(y - m)))
+    x1 = min(frame_w, int(math.ceil(x + w + m)))
+    y1 = min(frame_h, int(math.ceil(y + h + m)))
+    if x1 <= x0 or y1 <= y0:  # box entirely outside: an empty ROI the caller treats as lost
+        return (0, 0, 0, 0)
+    return (x0, y0, x1, y1)
+
+
+def track_points(
+    prev_gray: np.ndarray, cur_gray: np.ndarray, points: np.ndarray, params: FlowParams
+) -> tuple[np.ndarray, np.ndarray, FlowDiagnostics]:
+    """Track (N, 2) float32 points from ``prev_gray`` to ``cur_gray`` ((H, W) uint8, same size).
+
+    Returns ``(new_points (N, 2) float32, good (N,) bool, diagnostics)``; ``new_points`` of
+    bad points are meaningless.
+    """
+    n = len(points)
+    if n == 0 or prev_gray.size == 0 or prev_gray.shape != cur_gray.shape:
+        return np.zeros((n, 2), np.float32), np.zeros(n, bool), FlowDiagnostics(tracked=n)
+    p0 = points.reshape(-1, 1, 2).astype(np.float32)
+    lk = dict(
+        winSize=(params.win_size, params.win_size),
+        maxLevel=params.max_level,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, params.iterations, params.epsilon),
+        minEigThreshold=params.min_eig_threshold,
+    )
+    p1, st1, err1 = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, None, **lk)
+    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur_gray, prev_gray, p1, None, **lk)
+    p1 = p1.reshape(-1, 2)
+    fb = np.linalg.norm(p0r.reshape(-1, 2) - points.reshape(-1, 2), axis=1)
+    err = err1.reshape(-1)
+    ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1)
+    hh, ww = cur_gray.shape[:2]
+    inside = (p1[:, 0] >= 0) & (p1[:, 0] < ww) & (p1[:, 1] >= 0) & (p1[:, 1] < hh)
+    good = ok & inside & (fb < params.fb_threshold) & (err < params.err_threshold)
+    d = p1[good] - points.reshape(-1, 2)[good]
+    return p1.astype(np.float32), good, FlowDiagnostics(
+        tracked=n,
+        survived=int(good.sum()),
+        status_ok=int(ok.sum()),
+        fb_error=float(np.median(fb[ok])) if ok.any() else float("nan"),
+        lk_error=float(np.median(err[ok])) if ok.any() else float("nan"),
+        dx=float(np.median(d[:, 0])) if len(d) else float("nan"),
+        dy=float(np.median(d[:, 1])) if len(d) else float("nan"),
+    )

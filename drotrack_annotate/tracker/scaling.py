@@ -1,0 +1,92 @@
+"""Stage 6: relative angular scaling (paper Eq. 8-9).
+
+The motion angle is ``theta = atan2(dy, dx)`` between the previous and the current centre
+(image y points down, so theta > 0 is moving *down* the image). Eq. 9's seven cases give an
+angular weight in [0, 1] -- how vertical the motion is:
+
+=========================  ===================  ==========================
+case                       condition            weight
+=========================  ===================  ==========================
+``none``                   dx = dy = 0          (keep PRT)
+``down`` / ``up``          theta = +pi/2, -pi/2 1
+``right-down``/``right-up`` dx > 0             |theta| / (pi/2)
+``left-down``/``left-up``  dx < 0               (pi - |theta|) / (pi/2)
+=========================  ===================  ==========================
+
+(horizontal motion, theta = 0 or pi, is the limit of the quadrant cases with weight 0.)
+The paper writes ``theta/(pi/2)`` for theta < 0 too; we take its magnitude and put the sign
+in the direction rule the text states: moving down the image enlarges, moving up shrinks.
+
+**Our reading of "Scale" and "PRT".** PRT is the previous template size (w, h). The paper
+says the template scale is "its height over the height of the frame" and "the relative ratio
+is the ratio between the current frame y coordinate and the previous one". Taken literally,
+``RT = PRT * Scale * weight`` would shrink every box to a few per cent of its size in one frame,
+so the product must be read as a *change*. We use the ratio ``Scale = y_cur / y_prev``: in a
+drone's oblique view of a ground plane with the horizon at (or above) the top row, an object's
+apparent size grows linearly with its image row, so ``y_cur / y_prev`` is the planar-scene
+size ratio. The angular weight lets the vertical part of the motion act:
+``RT = PRT * (1 + gain * weight * (Scale - 1))``, clamped to ``max_step`` per frame (a bound
+on one frame's change, not the authors' +-5 % clamp against the *first* frame, which froze the
+size). The authors' additive update with a hidden /5 is not copied.
+"""
+
+from __future__ import annotations
+
+import math
+
+from drotrack_annotate.params import ScalingParams
+from drotrack_annotate.tracker.diagnostics import ScalingDiagnostics
+
+HALF_PI = math.pi / 2.0
+
+
+def angular_weight(dx: float, dy: float, min_motion: float = 0.0) -> tuple[str, float, float]:
+    """Eq. 9's case for a motion (dx, dy) -> ``(case, weight in [0, 1], theta)``."""
+    if math.hypot(dx, dy) <= min_motion or (dx == 0.0 and dy == 0.0):
+        return "none", 0.0, 0.0
+    theta = math.atan2(dy, dx)
+    if dx == 0.0:
+        return ("down" if dy > 0 else "up"), 1.0, theta
+    if dx > 0:
+        w = abs(theta) / HALF_PI
+        case = "right-down" if theta > 0 else ("right-up" if theta < 0 else "horizontal")
+    else:
+        w = (math.pi - abs(theta)) / HALF_PI
+        case = "left-down" if theta > 0 else ("left-up" if theta < 0 else "horizontal")
+    return case, min(1.0, max(0.0, w)), theta
+
+
+def angular_scale(
+    prev_centre: tuple[float, float],
+    centre: tuple[float, float],
+    prev_size: tuple[float, float],
+    frame_size: tuple[int, int],
+    params: ScalingParams,
+    min_size: float,
+) -> tuple[tuple[float, float], ScalingDiagnostics]:
+    """New (w, h) from the previous size and the motion prev_centre -> centre.
+
+    ``frame_size`` is (W, H) in the same coordinates; ``min_size`` the smallest side in px.
+    """
+    pw, ph = prev_size
+    if not params.enabled:
+        return (pw, ph), ScalingDiagnostics(enabled=False, case="off", factor=1.0)
+    dx, dy = centre[0] - prev_centre[0], centre[1] - prev_centre[1]
+    case, weight, theta = angular_weight(dx, dy, params.min_motion)
+    if case == "none":
+        return (pw, ph), ScalingDiagnostics(enabled=True, case=case, angle=0.0, weight=0.0, ratio=1.0, factor=1.0)
+    # Near the top row y_prev -> 0 and the ratio explodes; an object is at least its own
+    # height below the horizon.
+    y_prev = max(prev_centre[1], ph, 1.0)
+    y_cur = max(y_prev + dy, 1.0)
+    ratio = y_cur / y_prev
+    factor = 1.0 + params.gain * weight * (ratio - 1.0)
+    factor = min(1.0 + params.max_step, max(1.0 - params.max_step, factor))
+    # Never below min_size and never larger than the frame.
+    fw, fh = frame_size
+    k_lo = max(min_size / max(pw, 1e-6), min_size / max(ph, 1e-6))
+    k_hi = min(fw / max(pw, 1e-6), fh / max(ph, 1e-6))
+    factor = min(max(factor, min(k_lo, 1.0)), max(k_hi, 1.0))
+    return (pw * factor, ph * factor), ScalingDiagnostics(
+        enabled=True, case=case, angle=theta, weight=weight, ratio=ratio, factor=factor
+    )
