@@ -1,0 +1,155 @@
+"""The reviewer-edit journal: ``SESSION/journal.jsonl``, fsynced, append-only.
+
+Every edit is one JSON line ``{"v": 1, "seq": N, "id": ..., "op": ..., ...}`` written with a
+single ``write`` on an ``O_APPEND`` descriptor and ``fsync``-ed before the edit call returns, so
+an acknowledged edit survives a crash or a power cut.
+
+Crash rules (what makes replay exactly-once):
+
+* ``seq`` grows by one per edit and is never reused. ``annotations.mcap`` records the last seq
+  it folded; on open only records with a larger seq are replayed, so a crash between the fold's
+  rename and the journal's truncation never applies an edit twice.
+* A last line without its newline, or that is not valid JSON, is a write torn by a crash: it
+  was never acknowledged. It is ignored with a warning and cut off (saved beside the journal as
+  ``journal.jsonl.torn``) before anything new is appended, so it can never glue onto a new line.
+* A bad line *before* the last one is not a crash artefact: opening refuses with a
+  :class:`StoreError` naming the line rather than silently replaying edits out of order.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drotrack_annotate.errors import StoreError
+from drotrack_annotate.fileio import fsync_dir
+
+log = logging.getLogger(__name__)
+
+JOURNAL_NAME = "journal.jsonl"
+JOURNAL_VERSION = 1
+
+
+@dataclass(slots=True)
+class JournalRead:
+    """The records of a journal file, in order, and what was wrong with its tail."""
+
+    records: list[dict] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    #: Byte length of the valid prefix (everything after it is a torn last line).
+    valid_bytes: int = 0
+    torn_bytes: int = 0
+
+
+def read_journal(path: Path) -> JournalRead:
+    """Parse ``path``; a missing file is an empty journal. See the module doc for crash rules."""
+    out = JournalRead()
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return out
+    pos = 0
+    lines = data.split(b"\n")
+    # split leaves a final element: b"" when the file ends with "\n", the torn tail otherwise.
+    for i, raw in enumerate(lines):
+        last = i == len(lines) - 1
+        if last:
+            if raw.strip():
+                out.torn_bytes = len(raw)
+                out.warnings.append(
+                    f"{path}: ignored a torn last line ({len(raw)} bytes, no newline): "
+                    "an edit interrupted by a crash before it was acknowledged"
+                )
+            break
+        try:
+            rec = json.loads(raw)
+            if not isinstance(rec, dict) or "seq" not in rec:
+                raise ValueError("not an edit record")
+        except ValueError as e:
+            if i == len(lines) - 2 and not lines[-1].strip():
+                # A complete but unparsable last line: also a torn write (e.g. zero-filled
+                # blocks after a power cut). Ignore it like a line without its newline.
+                out.torn_bytes = len(raw) + 1
+                out.warnings.append(f"{path}: ignored an unreadable last line {i + 1} ({e})")
+                break
+            raise StoreError(
+                f"{path}: line {i + 1} is corrupt ({e}); move the file aside to open the "
+                "session without its unsaved edits"
+            ) from None
+        if int(rec.get("v", 1)) > JOURNAL_VERSION:
+            raise StoreError(
+                f"{path}: line {i + 1} has journal version {rec.get('v')}, newer than this "
+                f"tool supports ({JOURNAL_VERSION}); upgrade drotrack-annotate"
+            )
+        out.records.append(rec)
+        pos += len(raw) + 1
+    out.valid_bytes = pos
+    return out
+
+
+class Journal:
+    """An open journal: :meth:`append` is durable when it returns. Thread-safe."""
+
+    def __init__(self, path: Path, read_only: bool = False) -> None:
+        self.path = path
+        self.read_only = read_only
+        self._lock = threading.Lock()
+        self._fd: int | None = None
+
+    def repair(self, read: JournalRead) -> None:
+        """Cut a torn tail off (keeping a copy) so that new lines start on a fresh line."""
+        if self.read_only or read.torn_bytes == 0:
+            return
+        data = self.path.read_bytes()
+        torn = self.path.with_name(self.path.name + ".torn")
+        with open(torn, "ab") as fh:
+            fh.write(data[read.valid_bytes :] + b"\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        with open(self.path, "r+b") as fh:
+            fh.truncate(read.valid_bytes)
+            fh.flush()
+            os.fsync(fh.fileno())
+        log.warning("%s: cut a torn last line off (copy in %s)", self.path, torn)
+
+    def _open(self) -> int:
+        if self._fd is None:
+            existed = self.path.exists()
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            if not existed:
+                fsync_dir(self.path.parent)
+        return self._fd
+
+    def append(self, record: dict) -> None:
+        """Write one record as one line and fsync it. Raises OSError (disk full...) as is."""
+        if self.read_only:
+            raise StoreError(f"{self.path}: session is open read-only")
+        line = json.dumps(record, separators=(",", ":"), allow_nan=False).encode() + b"\n"
+        with self._lock:
+            fd = self._open()
+            # One write call on O_APPEND: the line lands whole at the end or (crash) torn at
+            # the very end, never in the middle of another line.
+            view = memoryview(line)
+            while view:
+                n = os.write(fd, view)
+                view = view[n:]
+            os.fsync(fd)
+
+    def truncate(self) -> None:
+        """Empty the journal after a successful fold (the fold recorded the last seq)."""
+        if self.read_only:
+            return
+        with self._lock:
+            fd = self._open()
+            os.ftruncate(fd, 0)
+            os.fsync(fd)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None

@@ -1,0 +1,106 @@
+"""Reading the small MCAP files of a session (runs, annotations) whole, even when torn.
+
+:func:`scan` reads every record of a file in file order and survives a truncated or unfinished
+file (no summary, torn last chunk): it returns every complete message it could recover and says
+how many, instead of raising like the seeking reader does. Writer set-up, schemas, metadata and
+box annotations are in :mod:`drotrack_annotate.store.mcapio`.
+
+Runs and annotations are small (a few KiB per frame at most), so reading one whole file once per
+open is cheaper and simpler than seeking; the frames file, which is large, has its own index in
+:mod:`drotrack_annotate.store.frames`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from drotrack_annotate.errors import StoreError
+
+
+@dataclass(frozen=True, slots=True)
+class ScannedMessage:
+    """One message recovered from a file: its topic, timestamps, sequence and raw bytes."""
+
+    topic: str
+    log_time: int
+    publish_time: int
+    sequence: int
+    data: bytes
+
+
+@dataclass(slots=True)
+class ScanResult:
+    """Everything recovered from one MCAP file, in file order."""
+
+    path: Path
+    messages: list[ScannedMessage] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: True when the footer was reached: the file was finished by its writer.
+    complete: bool = False
+    #: Why reading stopped early (None for a complete file).
+    error: str | None = None
+
+    @property
+    def recovered(self) -> int:
+        return len(self.messages)
+
+    def on(self, topic: str) -> list[ScannedMessage]:
+        return [m for m in self.messages if m.topic == topic]
+
+    def json_on(self, topic: str) -> list[dict]:
+        """Decode the JSON messages of one topic (a corrupt message is skipped, not fatal)."""
+        out = []
+        for m in self.on(topic):
+            try:
+                out.append(json.loads(m.data))
+            except (ValueError, UnicodeDecodeError):
+                continue
+        return out
+
+
+def scan(path: Path | str) -> ScanResult:
+    """Read every complete record of ``path`` in file order; never raises for a torn file.
+
+    Raises :class:`StoreError` only when the file is missing or is not MCAP at all.
+    """
+    path = Path(path)
+    res = ScanResult(path=path)
+    channels: dict[int, Channel] = {}
+    try:
+        fh = open(path, "rb")
+    except FileNotFoundError:
+        raise StoreError(f"{path}: file not found") from None
+    with fh:
+        if fh.read(8)[:5] != b"\x89MCAP":
+            raise StoreError(f"{path}: not an MCAP file")
+        fh.seek(0)
+        # CRC validation turns a chunk torn by a crash into an error rather than garbage.
+        reader = StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is None:
+                        continue
+                    res.messages.append(
+                        ScannedMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence, rec.data)
+                    )
+                elif isinstance(rec, Metadata):
+                    res.metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Footer):
+                    res.complete = True
+                elif isinstance(rec, Schema):
+                    pass
+        except (McapError, EOFError, ValueError, OSError, MemoryError) as e:
+            res.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+        except Exception as e:  # noqa: BLE001 - the mcap reader raises assorted errors on garbage
+            res.error = f"{type(e).__name__}: {e}"
+    return res

@@ -1,0 +1,262 @@
+"""Session model: tracks, keyframes, proposals, undo/redo, persistence, multi-client rules."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+from mcap.reader import NonSeekingReader, SeekingReader
+
+from drotrack_annotate.errors import InputError, SourceError, StoreError
+from drotrack_annotate.session import Session
+from drotrack_annotate.store.annotations import ANNOTATIONS_KIND
+from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, TrackStatus
+from tests.sessionkit import make_session
+
+
+@pytest.fixture()
+def sess(tmp_path: Path):
+    root, boxes = make_session(tmp_path / "s", n=30)
+    s = Session.create(root, autosave_s=None)
+    yield s
+    s.close()
+
+
+def _prop(frame: int, box: Box | None, conf: float = 0.9) -> FrameLabel:
+    return FrameLabel(frame, box, source=BoxSource.PROPOSAL, confidence=conf, status=TrackStatus.TRACKING, run_id="r1")
+
+
+def test_create_open_and_empty_track(sess: Session) -> None:
+    assert len(sess) == 30 and sess.info.width == 160
+    assert sess.tracks() == []
+    t = sess.add_track("car", reviewer="ann")
+    assert t == 1 and sess.tracks()[0].label == "car"
+    labs = sess.labels(t)
+    assert len(labs) == 30 and all(lab.source is BoxSource.NONE and lab.box is None for lab in labs)
+    assert sess.keyframes(t) == []
+    with pytest.raises(StoreError, match="already a labelling session"):
+        Session.create(sess.root)
+
+
+def test_ingest_ground_truth_becomes_track_1_imported(tmp_path: Path) -> None:
+    root, boxes = make_session(tmp_path / "s", n=12, gt=True)
+    with Session.create(root, autosave_s=None) as s:
+        assert [t.track_id for t in s.tracks()] == [1]
+        labs = s.labels(1)
+        assert [lab.box for lab in labs] == boxes
+        assert all(lab.source is BoxSource.IMPORTED and not lab.is_keyframe for lab in labs)
+        assert s.keyframes(1) == []
+        assert not s.can_undo()  # the ingest's ground truth is not an undoable edit
+    # Reopening does not import it twice.
+    with Session.open(root, autosave_s=None) as s:
+        assert len(s.tracks()) == 1 and len(s.history()) == 1
+
+
+def test_keyframes_override_proposals_and_clear_restores(sess: Session) -> None:
+    t = sess.add_track()
+    assert sess.set_proposals(t, [_prop(f, Box(10 + f, 10, 20, 20)) for f in range(30)]) == 30
+    sess.set_box(t, 4, Box(1, 2, 30, 40), reviewer="ann")
+    lab = sess.label(t, 4)
+    assert lab.source is BoxSource.CORRECTED and lab.box == Box(1, 2, 30, 40) and lab.reviewer == "ann"
+    assert sess.proposal(t, 4).box == Box(14, 10, 20, 20)  # the proposal is kept under it
+    acc = sess.accept(t, 9, reviewer="bob")
+    assert acc.source is BoxSource.ACCEPTED and acc.box == Box(19, 10, 20, 20) and acc.confidence == 0.9
+    sess.set_state(t, 12, FrameState.ABSENT, reviewer="ann")
+    assert sess.label(t, 12).box is None and sess.label(t, 12).state is FrameState.ABSENT
+    occ = sess.set_state(t, 13, FrameState.OCCLUDED, reviewer="ann")
+    assert occ.box == Box(23, 10, 20, 20) and occ.is_keyframe
+    assert sess.keyframes(t) == [4, 9, 12, 13]
+    # New proposals never overwrite keyframes.
+    assert sess.set_proposals(t, [_prop(f, Box(50, 50, 10, 10)) for f in range(30)]) == 26
+    assert sess.label(t, 4).box == Box(1, 2, 30, 40) and sess.label(t, 5).box == Box(50, 50, 10, 10)
+    sess.clear(t, 4, reviewer="ann")
+    assert sess.label(t, 4).source is BoxSource.PROPOSAL and 4 not in sess.keyframes(t)
+    s = sess.summary()["tracks"][0]
+    assert (s["keyframes"], s["accepted"], s["corrected"], s["proposed"], s["absent"]) == (3, 1, 2, 27, 1)
+    assert s["reviewed_fraction"] == pytest.approx(3 / 30)
+
+
+@pytest.mark.parametrize(
+    "box, match",
+    [
+        (Box(0, 0, 0, 10), "zero size"),
+        (Box(500, 500, 10, 10), "outside"),
+    ],
+)
+def test_bad_boxes_refused(sess: Session, box: Box, match: str) -> None:
+    t = sess.add_track()
+    with pytest.raises(InputError, match=match):
+        sess.set_box(t, 0, box)
+    assert sess.keyframes(t) == []
+
+
+def test_bad_track_frame_and_accept_refused(sess: Session) -> None:
+    t = sess.add_track()
+    with pytest.raises(InputError, match="no track 7"):
+        sess.label(7, 0)
+    with pytest.raises(InputError, match="out of range"):
+        sess.set_box(t, 30, Box(1, 1, 5, 5))
+    with pytest.raises(InputError, match="no proposal to accept"):
+        sess.accept(t, 0)
+    with pytest.raises(InputError, match="no box"):
+        sess.set_state(t, 0, FrameState.OCCLUDED)
+    with pytest.raises(InputError, match="non-empty"):
+        sess.add_track("  ")
+
+
+def test_box_partly_outside_is_clipped(sess: Session) -> None:
+    t = sess.add_track()
+    lab = sess.set_box(t, 0, Box(150, 100, 20, 40))
+    assert lab.box == Box(150, 100, 10, 20)
+
+
+def test_undo_redo_every_edit(sess: Session) -> None:
+    t = sess.add_track(reviewer="ann")
+    sess.set_proposals(t, [_prop(f, Box(10, 10, 20, 20)) for f in range(30)], reviewer="ann")
+    sess.set_box(t, 3, Box(1, 1, 9, 9), reviewer="ann")
+    sess.set_box(t, 3, Box(2, 2, 9, 9), reviewer="ann")
+    sess.accept(t, 5, reviewer="ann")
+    sess.set_state(t, 6, FrameState.OUT_OF_VIEW, reviewer="ann")
+    sess.clear(t, 5, reviewer="ann")
+    snapshots = []
+    while True:
+        snapshots.append(sess.labels(t) if sess.tracks() else None)
+        if not sess.undo():
+            break
+    assert sess.tracks() == [] and not sess.can_undo()
+    # 7 edits undone (clear, set_state, accept, set_box x2, proposals, add_track).
+    assert len(snapshots) == 8
+    redone = [None]
+    while sess.redo():
+        redone.append(sess.labels(t))
+    assert redone == list(reversed(snapshots))
+    assert sess.label(t, 3).box == Box(2, 2, 9, 9) and sess.label(t, 6).state is FrameState.OUT_OF_VIEW
+    # A new edit ends the redo chain.
+    sess.undo()
+    sess.set_box(t, 7, Box(3, 3, 9, 9), reviewer="ann")
+    assert not sess.can_redo()
+
+
+def test_undo_per_reviewer_and_last_writer_wins(sess: Session) -> None:
+    t = sess.add_track(reviewer="ann")
+    sess.set_box(t, 1, Box(1, 1, 10, 10), reviewer="ann")
+    sess.set_box(t, 2, Box(2, 2, 10, 10), reviewer="bob")
+    sess.set_box(t, 1, Box(5, 5, 10, 10), reviewer="bob")  # bob overwrites ann's frame 1
+    # Ann undoes her own newest edit: frame 1 was rewritten by bob since, so bob's box stays.
+    assert sess.undo(reviewer="ann")
+    assert sess.label(t, 1).box == Box(5, 5, 10, 10)
+    assert sess.label(t, 2).box == Box(2, 2, 10, 10)
+    hist = sess.history(t, 1)
+    assert [(e.op, e.reviewer) for e in hist] == [("set_box", "ann"), ("set_box", "bob")]
+    assert sess.undo(reviewer="bob")  # bob's frame-1 box goes, back to ann's
+    assert sess.label(t, 1).box == Box(1, 1, 10, 10)
+
+
+def test_persistence_fold_and_journal_replay(tmp_path: Path) -> None:
+    root, _ = make_session(tmp_path / "s", n=20)
+    s = Session.create(root, autosave_s=None)
+    t = s.add_track("boat", reviewer="ann")
+    s.set_box(t, 2, Box(3, 4, 20, 20), reviewer="ann")
+    s.save()
+    assert (root / "journal.jsonl").stat().st_size == 0
+    s.set_box(t, 8, Box(5, 6, 20, 20), reviewer="bob")  # journal only
+    s.undo(reviewer="ann")  # undo survives reopen too
+    s._release()  # simulate a process end without save
+    with Session.open(root, autosave_s=None) as s2:
+        assert s2.replayed == 2
+        assert s2.keyframes(t) == [8] and s2.label(t, 8).reviewer == "bob"
+        assert s2.redo(reviewer="ann") and s2.keyframes(t) == [2, 8]
+        assert [e.op for e in s2.history()] == ["add_track", "set_box", "set_box", "undo", "redo"]
+    # The fold is a finished MCAP that the mcap library's own readers read.
+    with open(root / "annotations.mcap", "rb") as fh:
+        r = SeekingReader(fh)
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+        assert meta[ANNOTATIONS_KIND]["last_seq"] == "5"
+        topics = {ch.topic for ch in r.get_summary().channels.values()}
+        assert {"/drotrack/labels", "/drotrack/edits", "/drotrack/annotations"} <= topics
+    with open(root / "annotations.mcap", "rb") as fh:
+        n = sum(1 for _ in NonSeekingReader(fh).iter_messages())
+        assert n > 20
+
+
+def test_crash_after_fold_before_truncate_does_not_double_apply(tmp_path: Path) -> None:
+    root, _ = make_session(tmp_path / "s", n=10)
+    s = Session.create(root, autosave_s=None)
+    t = s.add_track()
+    s.set_box(t, 1, Box(1, 1, 5, 5))
+    journal = (root / "journal.jsonl").read_bytes()
+    s.save()
+    s._release()
+    # Put the already-folded lines back, as if the crash hit between rename and truncate.
+    (root / "journal.jsonl").write_bytes(journal)
+    with Session.open(root, autosave_s=None) as s2:
+        assert s2.replayed == 0 and len(s2.history()) == 2
+        s2.set_box(t, 2, Box(1, 1, 5, 5))
+        assert s2.history()[-1].seq == 3
+
+
+def test_newer_format_refused(tmp_path: Path) -> None:
+    from drotrack_annotate.store.annotations import Folded, write_annotations
+    from drotrack_annotate.store import annotations as ann
+
+    root, _ = make_session(tmp_path / "s", n=5)
+    old = ann.FORMAT_VERSION
+    ann.FORMAT_VERSION = 99
+    try:
+        write_annotations(root / "annotations.mcap", Folded(), fps=30.0, frame_count=5)
+    finally:
+        ann.FORMAT_VERSION = old
+    with pytest.raises(StoreError, match="newer"):
+        Session.open(root, autosave_s=None)
+
+
+def test_second_writer_process_refused_read_only_allowed(sess: Session) -> None:
+    import subprocess
+    import sys
+
+    code = "from drotrack_annotate.session import Session; import sys; Session.open(sys.argv[1])"
+    r = subprocess.run([sys.executable, "-c", code, str(sess.root)], capture_output=True, text=True)
+    assert r.returncode != 0 and "open in another process" in r.stderr
+    sess.add_track("x")
+    with Session.open(sess.root, read_only=True) as ro:
+        assert [t.label for t in ro.tracks()] == ["x"]
+        with pytest.raises(StoreError, match="read-only"):
+            ro.add_track("y")
+
+
+def test_not_a_session(tmp_path: Path) -> None:
+    with pytest.raises(SourceError, match="no such session"):
+        Session.open(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SourceError, match="no frames.mcap"):
+        Session.open(tmp_path / "empty")
+
+
+def test_subscribe_and_threads(sess: Session) -> None:
+    t = sess.add_track()
+    seen: list[tuple[int, tuple[int, ...]]] = []
+    lock = threading.Lock()
+
+    def cb(track_id: int, frames: tuple[int, ...]) -> None:
+        with lock:
+            seen.append((track_id, frames))
+
+    unsub = sess.subscribe(cb)
+
+    def work(k: int) -> None:
+        for f in range(k, 30, 4):
+            sess.set_box(t, f, Box(f, k, 10, 10), reviewer=f"r{k}")
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert sess.keyframes(t) == list(range(30))
+    assert sorted(f for _, fr in seen for f in fr) == list(range(30))
+    seqs = [e.seq for e in sess.history()]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    unsub()
+    sess.set_box(t, 0, Box(1, 1, 4, 4))
+    assert len(seen) == 30
