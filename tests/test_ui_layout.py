@@ -168,3 +168,16 @@ def test_lru_cache_evicts_oldest():
     assert calls == [1, 2, 3, 2]  # 1 was kept (recently used), 2 evicted by 3
     c.discard_where(lambda k: k == 3)
     assert len(c) == 1
+
+
+def test_rect_to_box_removes_viser_half_pixel():
+    # viser reports (x + 0.5) / clientWidth; with the canvas size known the box is exact.
+    lb = letterbox(640, 360, 956 / 720)
+    cw, ch = 956, 720
+    def screen(x, y):  # what viser sends for a pointer exactly over image pixel edge (x, y)
+        u, v = image_to_screen(lb, x, y)
+        return ((u * cw + 0.5) / cw, (v * ch + 0.5) / ch)
+    box = rect_to_box(lb, screen(8, 150), screen(68, 210), canvas_px=(cw, ch))
+    assert box.as_tuple() == pytest.approx((8, 150, 60, 60), abs=1e-9)
+    biased = rect_to_box(lb, screen(8, 150), screen(68, 210))
+    assert biased.x == pytest.approx(8 + 0.5 * lb.pad_w / cw)

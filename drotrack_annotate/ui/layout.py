@@ -103,18 +103,23 @@ def rect_to_box(
     screen_a: tuple[float, float],
     screen_b: tuple[float, float],
     min_size: float = 2.0,
+    canvas_px: tuple[int, int] | None = None,
 ) -> Box | None:
     """A dragged screen rectangle (any two opposite corners) -> a Box in image pixels.
 
     The box is clipped to the image. Returns None when what is left is smaller than
     ``min_size`` pixels on a side (a click, or a drag entirely in a letterbox bar), so that a
-    stray click never becomes a label.
+    stray click never becomes a label. ``canvas_px`` (the canvas's width, height in CSS
+    pixels) removes the half pixel viser adds to pointer positions ((x + 0.5) / width).
     """
     for p in (screen_a, screen_b):
         if len(p) != 2 or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in p):
             raise InputError(f"screen point must be two finite numbers, got {p!r}")
-    x0, y0 = screen_to_image(lb, *screen_a)
-    x1, y1 = screen_to_image(lb, *screen_b)
+    du = dv = 0.0
+    if canvas_px is not None and canvas_px[0] > 0 and canvas_px[1] > 0:
+        du, dv = 0.5 / canvas_px[0], 0.5 / canvas_px[1]
+    x0, y0 = screen_to_image(lb, screen_a[0] - du, screen_a[1] - dv)
+    x1, y1 = screen_to_image(lb, screen_b[0] - du, screen_b[1] - dv)
     box = Box.from_xyxy(x0, y0, x1, y1).clipped(lb.image_w, lb.image_h)
     if box.w < min_size or box.h < min_size:
         return None

@@ -101,10 +101,10 @@ def draw_overlay(frame_bgr: np.ndarray, ov: Overlay) -> np.ndarray:
     if caption:
         scale = img.shape[1] / 1600
         (tw, th), base = cv2.getTextSize(caption, cv2.FONT_HERSHEY_SIMPLEX, scale, 1 + t // 2)
-        # Bottom-left keeps clear of the box and of viser's toasts in the top-left corner.
-        y = img.shape[0] - 8
-        cv2.rectangle(img, (4, y - th - base - 4), (12 + tw, y + 2), (0, 0, 0), -1)
-        cv2.putText(img, caption, (8, y - base), cv2.FONT_HERSHEY_SIMPLEX, scale, colour,
+        # Top-right: clear of viser's toasts (top-left) and its axes gizmo (bottom-left).
+        x0 = max(0, img.shape[1] - tw - 16)
+        cv2.rectangle(img, (x0, 0), (img.shape[1], th + base + 12), (0, 0, 0), -1)
+        cv2.putText(img, caption, (x0 + 8, th + 6), cv2.FONT_HERSHEY_SIMPLEX, scale, colour,
                     1 + t // 2, cv2.LINE_AA)
     return img
 

@@ -1,0 +1,1051 @@
+"""The review UI: a viser server showing one session to one or more reviewers in their browsers.
+
+Every client gets its own GUI, current frame, letterboxed background and reviewer name; the
+session (thread-safe, journalled) is the only shared state. Any edit anywhere reaches every
+client through ``Session.subscribe``: the changed frames' versions are bumped and a 30 Hz
+ticker re-renders what each client shows if its key changed. The same ticker drives playback
+and throttles the display while tracking, so the tracker never waits on the browser.
+
+Security: the server binds loopback by default. Beyond loopback a token is required: the
+printed URL carries it inside viser's ``?websocket=`` parameter, and the websocket handshake
+is checked before viser sends a single message (see :func:`_install_token_gate`). viser's
+share-link tunnel is disabled both in the UI and on the server.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import getpass
+import io
+import ipaddress
+import math
+import re
+import secrets
+import threading
+import time
+import urllib.parse
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import viser
+from viser import _messages
+
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
+from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
+from drotrack_annotate.ui.layout import Letterbox, letterbox, rect_to_box
+from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
+
+VARIANTS = ("full", "angular", "fcm")
+MAX_FPS = 120.0
+TICK_S = 1 / 60  # ticker period: playback up to 60 fps, tracking display throttled below
+TRACK_DISPLAY_HZ = 10.0  # how often a tracking client's view follows the newest proposal
+PLOT_HZ = 2.0  # how often the whole-video plot is re-sent while things change
+_NAME_RE = re.compile(r"^[\w.@+\- ]{1,64}$")
+
+#: (label, hotkey, modifier, help) of every command; the help panel is built from this.
+COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
+    ("Next frame", "arrowright", None, "→"),
+    ("Previous frame", "arrowleft", None, "←"),
+    ("Play / pause", "space", None, "Space"),
+    ("First frame", "home", None, "Home"),
+    ("Last frame", "end", None, "End"),
+    ("Track forward", "T", None, "T"),
+    ("Cancel tracking", "escape", None, "Esc"),
+    ("Accept frame", "A", None, "A"),
+    ("Correct (redraw)", "C", None, "C"),
+    ("Re-track from here", "R", None, "R"),
+    ("Mark absent", "X", None, "X"),
+    ("Mark occluded", "O", None, "O"),
+    ("Mark present", "P", None, "P"),
+    ("Undo", "Z", "cmd/ctrl", "Ctrl+Z"),
+    ("Redo", "Y", "cmd/ctrl", "Ctrl+Y"),
+    ("Next in review queue", "Q", None, "Q"),
+    ("Previous keyframe", "pageup", None, "PgUp"),
+    ("Next keyframe", "pagedown", None, "PgDn"),
+    ("Save", "S", None, "S"),
+)
+
+
+def default_reviewer() -> str:
+    """The OS user name, as a valid reviewer name (``reviewer`` when it cannot be read)."""
+    try:
+        name = getpass.getuser()
+    except Exception:  # no passwd entry in a container, no env vars
+        name = "reviewer"
+    return name if _NAME_RE.match(name) else "reviewer"
+
+
+def validate_reviewer(name: object) -> str:
+    """A reviewer name as typed by a user: 1-64 letters, digits, spaces and ``.@+-_``."""
+    if not isinstance(name, str) or not _NAME_RE.match(name.strip() or "!"):
+        raise InputError(
+            f"reviewer name {name!r}: use 1-64 letters, digits, spaces or . @ + - _"
+        )
+    return name.strip()
+
+
+def validate_token(token: object) -> str:
+    """An access token: 16-128 URL-safe characters (a short one would be guessable)."""
+    if not isinstance(token, str) or not re.fullmatch(r"[A-Za-z0-9_\-]{16,128}", token):
+        raise InputError("token must be 16-128 characters of A-Z a-z 0-9 _ -")
+    return token
+
+
+def is_loopback(host: str) -> bool:
+    """True when ``host`` only accepts connections from this machine."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def preset_name(variant: str, half: bool, norc: bool = False) -> str:
+    """The params preset name for a UI choice (``full-norc-hs`` style)."""
+    if variant not in VARIANTS:
+        raise InputError(f"unknown tracker variant {variant!r}; valid: {', '.join(VARIANTS)}")
+    return variant + ("-norc" if norc else "") + ("-hs" if half else "")
+
+
+def _int_in(v: object, lo: int, hi: int, what: str) -> int:
+    """A client-sent number as an int in [lo, hi], or InputError naming it."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise InputError(f"{what} must be a number, got {v!r}")
+    i = int(round(v))
+    if not lo <= i <= hi:
+        raise InputError(f"{what} {i} is outside {lo}..{hi}")
+    return i
+
+
+def _run_id(run: Any) -> str:
+    return str(getattr(run, "run_id", run))
+
+
+@dataclass
+class _Widgets:
+    """The handles of one client's GUI."""
+
+    status: Any = None
+    slider: Any = None
+    play: Any = None
+    fps: Any = None
+    jump: Any = None
+    progress: Any = None
+    track_info: Any = None
+    box: dict[str, Any] = field(default_factory=dict)
+    variant: Any = None
+    half: Any = None
+    norc: Any = None
+    show_corners: Any = None
+    show_search: Any = None
+    show_segment: Any = None
+    run: Any = None
+    track: Any = None
+    reviewer: Any = None
+    plot: Any = None
+    diag: Any = None
+    queue: Any = None
+
+
+@dataclass
+class ClientView:
+    """One browser tab's state. ``lock`` guards the fields; ``render_lock`` orders sends."""
+
+    client: Any  # viser.ClientHandle (None only in tests driving the app without a browser)
+    reviewer: str
+    frame: int = 0
+    track_id: int | None = None
+    run_id: str | None = None  # None: the label's own run (newest proposal)
+    aspect: float | None = None
+    playing: bool = False
+    last_play_step: float = 0.0
+    follow_tracking: bool = False
+    shown_key: tuple | None = None
+    shown_count: int = 0  # backgrounds sent (tests and benchmarks read it)
+    plot_key: tuple | None = None
+    plot_sent: float = 0.0
+    panel_key: tuple | None = None
+    w: _Widgets = field(default_factory=_Widgets)
+    lock: threading.RLock = field(default_factory=threading.RLock)
+    render_lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+@dataclass
+class _Job:
+    """The tracking run in progress (one per app: the tracker uses both cores anyway)."""
+
+    track_id: int
+    from_frame: int
+    preset: str
+    owner: int | None  # client id that started it (its view follows the proposals)
+    cancel: threading.Event = field(default_factory=threading.Event)
+    done: int = 0
+    total: int = 0
+    latest: int | None = None
+    finished: bool = False
+    error: str | None = None
+    run_id: str | None = None
+    thread: threading.Thread | None = None
+
+
+def _install_token_gate(server: viser.ViserServer, token: str, rejected: list[str]) -> None:
+    """Close every websocket whose URL lacks ``?token=<token>``, before viser sends anything.
+
+    viser 1.1.1's infra layer runs its connect callbacks after the handshake and before the
+    producer tasks start; the raw connection (with the request path) is already registered
+    in ``_live_connections``. Private API, hence ``viser==1.1.1`` is pinned.
+    """
+    ws = server._websock_server
+
+    async def gate(conn: Any) -> None:
+        raw = ws._live_connections.get(conn.client_id)
+        path = getattr(getattr(raw, "request", None), "path", "") or ""
+        query = urllib.parse.parse_qs(urllib.parse.urlsplit(path).query)
+        given = (query.get("token") or [""])[0]
+        if not secrets.compare_digest(given.encode(), token.encode()):
+            rejected.append(path.split("?")[0])
+            if raw is not None:
+                await raw.close(4401, "drotrack-annotate: missing or wrong access token")
+
+    ws.on_client_connect(gate)
+
+
+class ReviewApp:
+    """Serve ``session`` in the browser. ``start`` binds the port; ``stop`` releases it.
+
+    ``session`` follows the Session contract in docs/ARCHITECTURE.md. ``port`` 0 picks a free
+    port; with ``strict_port`` a busy port is an error instead of viser's silent port+1.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        reviewer: str | None = None,
+        token: str | None = None,
+        strict_port: bool = True,
+        jpeg_quality: int = 80,
+        max_width: int | None = None,
+        default_variant: str = "full",
+    ) -> None:
+        if not 0 <= int(port) <= 65535:
+            raise InputError(f"port {port} is outside 0..65535")
+        self.session = session
+        self.host = host
+        self.requested_port = int(port)
+        self.reviewer = validate_reviewer(reviewer) if reviewer else default_reviewer()
+        self.loopback = is_loopback(host)
+        if token is not None:
+            token = validate_token(token)
+        elif not self.loopback:
+            token = secrets.token_urlsafe(24)
+        self.token = token
+        self.strict_port = strict_port
+        self.jpeg_quality = int(jpeg_quality)
+        self.max_width = max_width
+        self.default_variant = default_variant if default_variant in VARIANTS else "full"
+        info = session.info
+        self.width, self.height, self.n = int(info.width), int(info.height), len(session)
+        self.fps = float(info.fps) if info.fps and info.fps > 0 else 25.0
+        self.rejected: list[str] = []  # paths of websocket handshakes refused by the token gate
+
+        self._views: dict[int, ClientView] = {}
+        self._views_lock = threading.Lock()
+        self._versions: dict[int, int] = {}
+        self._global_version = 0
+        self._change_seq = 0  # bumped on every session change (the plot's cache key)
+        self._ver_lock = threading.Lock()
+        self._frames: LruCache[int, np.ndarray] = LruCache(48)
+        self._jpegs: LruCache[tuple, bytes] = LruCache(96)
+        self._diag_cache: LruCache[tuple, Any] = LruCache(256)
+        self._job: _Job | None = None
+        self._job_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._server: viser.ViserServer | None = None
+        self._ticker: threading.Thread | None = None
+        self._unsubscribe: Callable[[], None] | None = None
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def start(self) -> "ReviewApp":
+        # viser prints its own banner (with a URL lacking the token): swallow it, we print ours.
+        with contextlib.redirect_stdout(io.StringIO()):
+            server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
+        actual = server.get_port()
+        if self.requested_port and actual != self.requested_port and self.strict_port:
+            with contextlib.redirect_stdout(io.StringIO()):
+                server.stop()
+            raise InputError(
+                f"port {self.requested_port} on {self.host} is already in use "
+                f"(choose another with --port, or 0 for any free port)"
+            )
+        self._server = server
+        # Never a share link: hide the button AND refuse the request a client can still send.
+        server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
+        server.gui.configure_theme(show_share_button=False, control_width="medium",
+                                   dark_mode=True, brand_color=(255, 170, 0))
+        # Docked, the panel takes its own column: it never hides part of the frame.
+        server.gui.main_panel.dock_right()
+        if self.token is not None:
+            _install_token_gate(server, self.token, self.rejected)
+        server.scene.set_up_direction("-y")
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
+        server.scene.on_rect_select()(self._on_rect)
+        self._unsubscribe = self.session.subscribe(self._on_session_change)
+        self._ticker = threading.Thread(target=self._tick_loop, name="review-ticker", daemon=True)
+        self._ticker.start()
+        return self
+
+    @property
+    def port(self) -> int:
+        assert self._server is not None, "start() first"
+        return self._server.get_port()
+
+    @property
+    def url(self) -> str:
+        """The URL to open (with the token inside viser's websocket parameter when needed)."""
+        host = self.host
+        if host in ("0.0.0.0", "::", ""):
+            import socket
+
+            host = socket.gethostname()
+        if ":" in host and not host.startswith("["):
+            host = f"[{host}]"
+        base = f"http://{host}:{self.port}/"
+        if self.token is None:
+            return base
+        ws = f"ws://{host}:{self.port}/?token={self.token}"
+        return base + "?websocket=" + urllib.parse.quote(ws, safe="")
+
+    def stop(self) -> None:
+        """Cancel tracking, stop the server, unsubscribe. Does not close the session."""
+        self._stop.set()
+        with self._job_lock:
+            job = self._job
+        if job is not None:
+            job.cancel.set()
+            if job.thread is not None:
+                job.thread.join(timeout=30)
+        if self._ticker is not None:
+            self._ticker.join(timeout=2)
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+            self._unsubscribe = None
+        if self._server is not None:
+            with contextlib.redirect_stdout(io.StringIO()):
+                self._server.stop()
+            self._server = None
+
+    def views(self) -> list[ClientView]:
+        with self._views_lock:
+            return list(self._views.values())
+
+    def view(self, client_id: int) -> ClientView:
+        with self._views_lock:
+            return self._views[client_id]
+
+    def job(self) -> _Job | None:
+        with self._job_lock:
+            return self._job
+
+    # -- session changes ---------------------------------------------------------------------
+    def _on_session_change(self, track_id: int | None, frames: Any) -> None:
+        # Called from whichever thread edited (a pool thread, the tracker thread, another
+        # process's journal replay...): only bump versions here; the ticker re-renders.
+        with self._ver_lock:
+            if frames is None:
+                self._global_version += 1
+            else:
+                for f in frames:
+                    self._versions[int(f)] = self._versions.get(int(f), 0) + 1
+            self._change_seq += 1
+
+    def _version(self, frame: int) -> tuple[int, int]:
+        with self._ver_lock:
+            return (self._global_version, self._versions.get(frame, 0))
+
+    def _change_count(self) -> int:
+        with self._ver_lock:
+            return self._change_seq
+
+    # -- per-client GUI ----------------------------------------------------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        view = ClientView(client=client, reviewer=self.reviewer)
+        view.aspect = float(client.camera.aspect) if client.camera.aspect else None
+        tracks = self._tracks()
+        view.track_id = tracks[0] if tracks else None
+        with self._views_lock:
+            self._views[client.client_id] = view
+        self._build_gui(view)
+
+        @client.camera.on_update
+        def _(cam: Any) -> None:
+            aspect = float(cam.aspect) if cam.aspect else None
+            if aspect != view.aspect:
+                with view.lock:
+                    view.aspect = aspect
+                self.refresh(view)
+
+        self.refresh(view, force_panels=True)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._views_lock:
+            self._views.pop(client.client_id, None)
+
+    def _tracks(self) -> list[int]:
+        return [int(getattr(t, "track_id", t)) for t in self.session.tracks()]
+
+    def _build_gui(self, view: ClientView) -> None:
+        client = view.client
+        gui = client.gui
+        w = view.w
+        w.status = gui.add_markdown(self._status_md(view))
+        with gui.add_folder("Playback"):
+            w.slider = gui.add_slider("Frame", min=0, max=max(0, self.n - 1), step=1, initial_value=0)
+            with gui.add_folder("Navigate", expand_by_default=True):
+                b_first = gui.add_button("|◀ First")
+                b_prev = gui.add_button("◀ Prev")
+                b_next = gui.add_button("Next ▶")
+                b_last = gui.add_button("Last ▶|")
+            w.play = gui.add_checkbox("Play", False)
+            w.fps = gui.add_number("Playback fps", round(self.fps, 3), min=1, max=MAX_FPS, step=1)
+            w.jump = gui.add_number("Jump to frame", 0, min=0, max=max(0, self.n - 1), step=1)
+            b_go = gui.add_button("Go to frame")
+        with gui.add_folder("Label"):
+            b_track = gui.add_button("Track forward", color="orange")
+            b_cancel = gui.add_button("Cancel tracking", color="red")
+            w.progress = gui.add_progress_bar(0.0, visible=False)
+            w.track_info = gui.add_markdown("")
+            b_accept = gui.add_button("Accept frame", color="green")
+            b_correct = gui.add_button("Correct (redraw)")
+            b_retrack = gui.add_button("Re-track from here")
+            b_absent = gui.add_button("Mark absent")
+            b_occl = gui.add_button("Mark occluded")
+            b_present = gui.add_button("Mark present")
+            b_undo = gui.add_button("Undo")
+            b_redo = gui.add_button("Redo")
+            b_save = gui.add_button("Save")
+        with gui.add_folder("Review"):
+            b_queue = gui.add_button("Next in review queue")
+            b_pkey = gui.add_button("Previous keyframe")
+            b_nkey = gui.add_button("Next keyframe")
+            w.queue = gui.add_markdown("")
+        with gui.add_folder("Box (pixels)", expand_by_default=False):
+            for k in ("x", "y", "w", "h"):
+                w.box[k] = gui.add_number(k, 0.0, step=0.5)
+            b_apply = gui.add_button("Apply box")
+        with gui.add_folder("Tracker and view", expand_by_default=False):
+            w.variant = gui.add_dropdown("Preset", VARIANTS, initial_value=self.default_variant)
+            w.half = gui.add_checkbox("Half size (faster)", False)
+            w.norc = gui.add_checkbox("No relative correction", False)
+            w.run = gui.add_dropdown("Show run", self._run_options(), initial_value="latest")
+            w.track = gui.add_dropdown("Object", self._track_options(), initial_value=self._track_value(view))
+            b_newtrack = gui.add_button("New object (draw its box)")
+            w.show_corners = gui.add_checkbox("Show tracked corners", True)
+            w.show_search = gui.add_checkbox("Show search area", False)
+            w.show_segment = gui.add_checkbox("Show FCM segment", False)
+            w.reviewer = gui.add_text("Reviewer", view.reviewer)
+        w.plot = gui.add_uplot(*self._plot_args(view), aspect=2.2)
+        with gui.add_folder("Diagnostics", expand_by_default=False):
+            w.diag = gui.add_markdown("")
+        with gui.add_folder("Keyboard shortcuts", expand_by_default=False):
+            gui.add_markdown(
+                "Drag on the frame to draw a box (the first box starts the object; later boxes "
+                "correct the current frame).\n\n| key | action |\n|---|---|\n"
+                + "\n".join(f"| {k} | {lbl} |" for lbl, _h, _m, k in COMMANDS)
+            )
+
+        # -- wiring: every handler validates, calls the session, reports errors as toasts --
+        def on(handle: Any, fn: Callable[[], None]) -> None:
+            handle.on_click(lambda _ev: self._guard(view, fn))
+
+        on(b_first, lambda: self.goto(view, 0))
+        on(b_prev, lambda: self.step(view, -1))
+        on(b_next, lambda: self.step(view, +1))
+        on(b_last, lambda: self.goto(view, self.n - 1))
+        on(b_go, lambda: self.goto(view, _int_in(w.jump.value, 0, self.n - 1, "frame")))
+        on(b_track, lambda: self.track_forward(view))
+        on(b_cancel, lambda: self.cancel_tracking())
+        on(b_accept, lambda: self.accept(view))
+        on(b_correct, lambda: self._notify(view, "Correct", "Drag the corrected box on the frame."))
+        on(b_retrack, lambda: self.retrack_here(view))
+        on(b_absent, lambda: self.mark(view, FrameState.ABSENT))
+        on(b_occl, lambda: self.mark(view, FrameState.OCCLUDED))
+        on(b_present, lambda: self.mark(view, FrameState.PRESENT))
+        on(b_undo, lambda: self.undo(view))
+        on(b_redo, lambda: self.redo(view))
+        on(b_save, lambda: self.save(view))
+        on(b_queue, lambda: self.next_in_queue(view))
+        on(b_pkey, lambda: self.keyframe_step(view, -1))
+        on(b_nkey, lambda: self.keyframe_step(view, +1))
+        on(b_apply, lambda: self.apply_box_fields(view))
+        on(b_newtrack, lambda: self.new_track(view))
+
+        @w.slider.on_update
+        def _(_ev: Any) -> None:
+            self._guard(view, lambda: self.goto(view, _int_in(w.slider.value, 0, self.n - 1, "frame")))
+
+        @w.play.on_update
+        def _(_ev: Any) -> None:
+            with view.lock:
+                view.playing = bool(w.play.value)
+                view.last_play_step = time.monotonic()
+
+        @w.reviewer.on_update
+        def _(_ev: Any) -> None:
+            def set_name() -> None:
+                try:
+                    name = validate_reviewer(w.reviewer.value)
+                except InputError:
+                    w.reviewer.value = view.reviewer  # put the valid name back
+                    raise
+                with view.lock:
+                    view.reviewer = name
+
+            self._guard(view, set_name)
+
+        @w.run.on_update
+        def _(_ev: Any) -> None:
+            def set_run() -> None:
+                value = w.run.value
+                if value != "latest" and value not in {_run_id(r) for r in self.session.runs()}:
+                    raise InputError(f"unknown run {value!r}")
+                with view.lock:
+                    view.run_id = None if value == "latest" else value
+                self.refresh(view, force_panels=True)
+
+            self._guard(view, set_run)
+
+        @w.track.on_update
+        def _(_ev: Any) -> None:
+            def set_track() -> None:
+                value = w.track.value
+                tid = None if value == "none" else _int_in(_parse_track(value), 0, 10**9, "object")
+                if tid is not None and tid not in self._tracks():
+                    raise InputError(f"unknown object {value!r}")
+                with view.lock:
+                    view.track_id = tid
+                self.refresh(view, force_panels=True)
+
+            self._guard(view, set_track)
+
+        for cb in (w.show_corners, w.show_search, w.show_segment):
+            cb.on_update(lambda _ev: self.refresh(view))
+
+        actions: dict[str, Callable[[], None]] = {
+            "Next frame": lambda: self.step(view, +1),
+            "Previous frame": lambda: self.step(view, -1),
+            "Play / pause": lambda: setattr(w.play, "value", not w.play.value),
+            "First frame": lambda: self.goto(view, 0),
+            "Last frame": lambda: self.goto(view, self.n - 1),
+            "Track forward": lambda: self.track_forward(view),
+            "Cancel tracking": self.cancel_tracking,
+            "Accept frame": lambda: self.accept(view),
+            "Correct (redraw)": lambda: self._notify(view, "Correct", "Drag the corrected box on the frame."),
+            "Re-track from here": lambda: self.retrack_here(view),
+            "Mark absent": lambda: self.mark(view, FrameState.ABSENT),
+            "Mark occluded": lambda: self.mark(view, FrameState.OCCLUDED),
+            "Mark present": lambda: self.mark(view, FrameState.PRESENT),
+            "Undo": lambda: self.undo(view),
+            "Redo": lambda: self.redo(view),
+            "Next in review queue": lambda: self.next_in_queue(view),
+            "Previous keyframe": lambda: self.keyframe_step(view, -1),
+            "Next keyframe": lambda: self.keyframe_step(view, +1),
+            "Save": lambda: self.save(view),
+        }
+        for label, hotkey, modifier, _k in COMMANDS:
+            cmd = gui.add_command(label, hotkey=hotkey, modifier=modifier)  # type: ignore[arg-type]
+            fn = actions[label]
+            cmd.on_trigger(lambda _ev, fn=fn: self._guard(view, fn))
+
+    def _guard(self, view: ClientView, fn: Callable[[], None]) -> None:
+        """Run a UI action; a user-facing error becomes a toast on that client, not a crash."""
+        try:
+            fn()
+        except InputError as e:
+            self._notify(view, "Not done", str(e), error=True)
+        except Exception as e:  # a bug must not kill the pool thread silently
+            self._notify(view, "Error", f"{type(e).__name__}: {e}", error=True)
+            raise
+
+    def _notify(self, view: ClientView, title: str, body: str, error: bool = False) -> None:
+        if view.client is None:
+            return
+        with contextlib.suppress(Exception):
+            view.client.add_notification(title, body, auto_close_seconds=4 if not error else 8,
+                                         color="red" if error else None)
+
+    # -- actions (called from callbacks, hotkeys, or tests) ----------------------------------
+    def goto(self, view: ClientView, frame: int) -> None:
+        frame = _int_in(frame, 0, self.n - 1, "frame")
+        with view.lock:
+            if frame != view.frame:
+                # The reviewer moved away: stop dragging their view along with the tracker.
+                view.follow_tracking = False
+            view.frame = frame
+        if view.w.slider is not None and view.w.slider.value != frame:
+            view.w.slider.value = frame  # its on_update sees the same frame: no loop
+        self.refresh(view)
+
+    def step(self, view: ClientView, delta: int) -> None:
+        with view.lock:
+            target = min(max(view.frame + delta, 0), self.n - 1)
+        self.goto(view, target)
+
+    def _owner_is(self, view: ClientView) -> bool:
+        job = self.job()
+        return job is not None and not job.finished and view.client is not None and job.owner == view.client.client_id
+
+    def _require_track(self, view: ClientView) -> int:
+        with view.lock:
+            tid = view.track_id
+        if tid is None:
+            raise InputError("draw a box on the frame first: it starts the object")
+        return tid
+
+    def draw_box(self, view: ClientView, box: Box) -> None:
+        """A box the reviewer drew on the current frame: starts a track, or corrects it."""
+        box = box.validate_in_frame(self.width, self.height)
+        with view.lock:
+            tid, frame, who = view.track_id, view.frame, view.reviewer
+        if tid is None:
+            tid = int(self.session.add_track(label="object", reviewer=who))
+            with view.lock:
+                view.track_id = tid
+            self._refresh_track_options()
+        self.session.set_box(tid, frame, box, who)
+        self.refresh(view, force_panels=True)
+
+    def new_track(self, view: ClientView) -> None:
+        with view.lock:
+            view.track_id = None
+        self._notify(view, "New object", "Drag its box on the frame.")
+        self.refresh(view, force_panels=True)
+
+    def accept(self, view: ClientView) -> None:
+        tid = self._require_track(view)
+        with view.lock:
+            frame, who = view.frame, view.reviewer
+        lab = self.session.label(tid, frame)
+        if lab.box is None and lab.state in (FrameState.PRESENT, FrameState.OCCLUDED):
+            raise InputError(f"frame {frame} has no box to accept: draw one")
+        self.session.accept(tid, frame, who)
+        self.refresh(view, force_panels=True)
+
+    def mark(self, view: ClientView, state: FrameState) -> None:
+        tid = self._require_track(view)
+        with view.lock:
+            frame, who = view.frame, view.reviewer
+        self.session.set_state(tid, frame, state, who)
+        self.refresh(view, force_panels=True)
+
+    def undo(self, view: ClientView) -> None:
+        if not self.session.undo(reviewer=view.reviewer):
+            raise InputError("nothing to undo")
+        self.refresh(view, force_panels=True)
+
+    def redo(self, view: ClientView) -> None:
+        if not self.session.redo(reviewer=view.reviewer):
+            raise InputError("nothing to redo")
+        self.refresh(view, force_panels=True)
+
+    def save(self, view: ClientView | None = None) -> None:
+        self.session.save()
+        if view is not None:
+            self._notify(view, "Saved", str(getattr(self.session, "path", "session")))
+
+    def apply_box_fields(self, view: ClientView) -> None:
+        vals = []
+        for k in ("x", "y", "w", "h"):
+            v = view.w.box[k].value
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InputError(f"box {k} must be a number, got {v!r}")
+            vals.append(float(v))
+        self.draw_box(view, Box(*vals))
+
+    def keyframe_step(self, view: ClientView, direction: int) -> None:
+        tid = self._require_track(view)
+        keys = list(self.session.keyframes(tid))
+        with view.lock:
+            cur = view.frame
+        cands = [k for k in keys if (k > cur if direction > 0 else k < cur)]
+        if not cands:
+            raise InputError("no keyframe " + ("after" if direction > 0 else "before") + f" frame {cur}")
+        self.goto(view, min(cands) if direction > 0 else max(cands))
+
+    def next_in_queue(self, view: ClientView) -> None:
+        tid = self._require_track(view)
+        items = list(self.session.queue(tid, n=50))
+        if not items:
+            raise InputError("the review queue is empty")
+        with view.lock:
+            cur = view.frame
+        # Walk the queue in frame order from the current frame, wrapping around, so repeated
+        # presses visit every queued frame once.
+        ordered = sorted(items, key=lambda q: (int(q.frame) <= cur, int(q.frame)))
+        item = ordered[0]
+        self.goto(view, int(item.frame))
+        reasons = ", ".join(getattr(item, "reasons", ()) or ()) or "low confidence"
+        if view.w.queue is not None:
+            view.w.queue.content = f"**Queue** ({len(items)} frames): frame {item.frame} — {reasons}"
+
+    def _preset(self, view: ClientView) -> str:
+        w = view.w
+        if w.variant is None:
+            return preset_name(self.default_variant, False)
+        return preset_name(str(w.variant.value), bool(w.half.value), bool(w.norc.value))
+
+    def track_forward(self, view: ClientView) -> None:
+        """Track from the last keyframe at or before the current frame, to the end."""
+        tid = self._require_track(view)
+        keys = [k for k in self.session.keyframes(tid)]
+        with view.lock:
+            cur = view.frame
+        before = [k for k in keys if k <= cur]
+        if not before:
+            raise InputError(f"no keyframe at or before frame {cur}: draw or accept a box first")
+        self._start_job(view, tid, max(before))
+
+    def retrack_here(self, view: ClientView) -> None:
+        """Re-track from the current frame; a proposal there is accepted first (the reviewer
+        asked to start from this box, so it is reviewed)."""
+        tid = self._require_track(view)
+        with view.lock:
+            cur, who = view.frame, view.reviewer
+        lab = self.session.label(tid, cur)
+        if not lab.is_keyframe:
+            if lab.box is None:
+                raise InputError(f"frame {cur} has no box: draw one, then re-track")
+            self.session.accept(tid, cur, who)
+        self._start_job(view, tid, cur)
+
+    def cancel_tracking(self) -> None:
+        job = self.job()
+        if job is None or job.finished:
+            raise InputError("no tracking in progress")
+        job.cancel.set()
+
+    def _start_job(self, view: ClientView, tid: int, from_frame: int) -> None:
+        preset = self._preset(view)
+        with self._job_lock:
+            if self._job is not None and not self._job.finished:
+                raise InputError(f"already tracking (frame {self._job.latest}); cancel it first")
+            owner = view.client.client_id if view.client is not None else None
+            job = _Job(track_id=tid, from_frame=from_frame, preset=preset, owner=owner)
+            self._job = job
+        with view.lock:
+            view.follow_tracking = True
+
+        def progress(done: int, total: int) -> None:
+            job.done, job.total = int(done), int(total)
+
+        def on_proposal(frame: int, _label: FrameLabel) -> None:
+            job.latest = int(frame)
+
+        def work() -> None:
+            try:
+                job.run_id = self.session.retrack(
+                    tid, from_frame, preset=preset, direction="forward",
+                    progress=progress, cancel=job.cancel, on_proposal=on_proposal,
+                )
+            except Exception as e:  # reported to the owner's UI; the server keeps running
+                job.error = str(e) or type(e).__name__
+            finally:
+                job.finished = True
+
+        job.thread = threading.Thread(target=work, name="review-track", daemon=True)
+        job.thread.start()
+
+    # -- rendering ---------------------------------------------------------------------------
+    def _frame_bgr(self, i: int) -> np.ndarray:
+        return self._frames.get_or_make(i, lambda: self.session.frames.frame(i))
+
+    def _label(self, tid: int | None, frame: int) -> FrameLabel:
+        if tid is None:
+            return FrameLabel(frame=frame, box=None)
+        return self.session.label(tid, frame)
+
+    def _diagnostics(self, tid: int | None, frame: int, run_id: str | None) -> Any:
+        get = getattr(self.session, "diagnostics", None)
+        if tid is None or get is None:
+            return None
+        key = (tid, frame, run_id, self._version(frame))
+        return self._diag_cache.get_or_make(key, lambda: get(tid, frame, run_id=run_id))
+
+    def _overlay(self, view: ClientView, lab: FrameLabel, diag: Any) -> Overlay:
+        w = view.w
+        corners, search, segment = overlay_geometry(diag)
+        on = lambda h, d: bool(h.value) if h is not None else d  # noqa: E731
+        conf = lab.confidence
+        who = lab.reviewer if lab.source.is_reviewed else None
+        parts = [f"{lab.frame + 1}/{self.n}", lab.source.value]
+        if lab.state is not FrameState.PRESENT:
+            parts.append(lab.state.value.upper())
+        if conf is not None and lab.source is BoxSource.PROPOSAL:
+            parts.append(f"conf {conf:.2f}")
+        if who:
+            parts.append(f"by {who}")
+        return Overlay(
+            box=lab.box, source=lab.source, state=lab.state, confidence=conf, status=lab.status,
+            corners=corners if on(w.show_corners, True) else (),
+            search_area=search if on(w.show_search, False) else None,
+            segment=segment if on(w.show_segment, False) else (),
+            caption="  ".join(parts),
+        )
+
+    def refresh(self, view: ClientView, force_panels: bool = False) -> bool:
+        """Send the client its current frame if what it should see changed. True if sent."""
+        with view.render_lock:
+            with view.lock:
+                frame, tid, run_id, aspect = view.frame, view.track_id, view.run_id, view.aspect
+            lab = self._label(tid, frame)
+            diag = self._diagnostics(tid, frame, run_id)
+            ov = self._overlay(view, lab, diag)
+            lb = letterbox(self.width, self.height, aspect, self.max_width)
+            key = (frame, ov, lb)
+            sent = False
+            if key != view.shown_key:
+                jpg = self._jpegs.get_or_make(
+                    key, lambda: render_jpeg(self._frame_bgr(frame), ov, lb, self.jpeg_quality)
+                )
+                self._send_background(view, jpg)
+                view.shown_key = key
+                view.shown_count += 1
+                sent = True
+            panel_key = (frame, lab, run_id, tid, self._version(frame))
+            if sent or force_panels or panel_key != view.panel_key:
+                view.panel_key = panel_key
+                self._update_panels(view, lab, diag, run_id)
+            return sent
+
+    def _send_background(self, view: ClientView, jpg: bytes) -> None:
+        if view.client is None:
+            return
+        # The JPEG is already encoded (and cached for every client at this aspect): send the
+        # bytes as they are rather than let viser decode-free re-encode an array.
+        view.client.scene._websock_interface.queue_message(
+            _messages.BackgroundImageMessage(format="jpeg", rgb_data=jpg, depth_data=None)
+        )
+        view.client.flush()
+
+    def _status_md(self, view: ClientView, lab: FrameLabel | None = None) -> str:
+        with view.lock:
+            frame, tid, who = view.frame, view.track_id, view.reviewer
+        obj = "no object yet — drag a box on the frame" if tid is None else f"object {tid}"
+        line = f"**Frame {frame + 1} / {self.n}** · {obj} · reviewer `{who}`"
+        if lab is not None and tid is not None:
+            src = lab.source.value
+            conf = f" · confidence {lab.confidence:.2f}" if lab.confidence is not None else ""
+            by = f" by `{lab.reviewer}`" if lab.reviewer and lab.source.is_reviewed else ""
+            line += f"\n\n{src}{by} · {lab.state.value}{conf}"
+        return line
+
+    def _update_panels(self, view: ClientView, lab: FrameLabel, diag: Any, run_id: str | None) -> None:
+        w = view.w
+        if w.status is None:
+            return
+        w.status.content = self._status_md(view, lab)
+        if lab.box is not None:
+            for k, v in zip(("x", "y", "w", "h"), lab.box.as_tuple()):
+                w.box[k].value = round(float(v), 2)
+        if w.diag is not None:
+            w.diag.content = diagnostics_markdown(diag, run_id or lab.run_id)
+        if w.jump is not None and w.jump.value != view.frame:
+            w.jump.value = view.frame
+
+    # -- plot --------------------------------------------------------------------------------
+    def _plot_args(self, view: ClientView) -> tuple[tuple[np.ndarray, ...], tuple[dict, ...]]:
+        """uPlot data over the whole video: confidence, corrected/accepted keyframes, queue,
+        and the client's current frame. Missing values are NaN (uPlot leaves gaps)."""
+        n = self.n
+        x = np.arange(n, dtype=np.float64)
+        conf = np.full(n, np.nan)
+        corrected = np.full(n, np.nan)
+        accepted = np.full(n, np.nan)
+        absent = np.full(n, np.nan)
+        queued = np.full(n, np.nan)
+        current = np.full(n, np.nan)
+        with view.lock:
+            tid, frame = view.track_id, view.frame
+        if tid is not None:
+            for lab in self.session.labels(tid):
+                f = int(lab.frame)
+                if lab.confidence is not None and lab.source is BoxSource.PROPOSAL:
+                    conf[f] = float(lab.confidence)
+                if lab.source is BoxSource.CORRECTED:
+                    corrected[f] = 1.0
+                elif lab.source is BoxSource.ACCEPTED:
+                    accepted[f] = 1.0
+                if lab.state in (FrameState.ABSENT, FrameState.OUT_OF_VIEW):
+                    absent[f] = 0.0
+            with contextlib.suppress(Exception):
+                for q in self.session.queue(tid, n=50):
+                    queued[int(q.frame)] = 0.05
+        current[frame] = 1.1
+        pts = lambda c, s=6: {"show": True, "size": s, "fill": c, "stroke": c}  # noqa: E731
+        series = (
+            {"label": "frame"},
+            {"label": "confidence", "stroke": "#ffaa00", "width": 1.5, "spanGaps": False},
+            {"label": "corrected", "stroke": "#ff00ff", "width": 0, "points": pts("#ff00ff")},
+            {"label": "accepted", "stroke": "#00dd00", "width": 0, "points": pts("#00dd00")},
+            {"label": "absent", "stroke": "#888888", "width": 0, "points": pts("#888888", 4)},
+            {"label": "queue", "stroke": "#ff3333", "width": 0, "points": pts("#ff3333")},
+            {"label": "current", "stroke": "#ffffff", "width": 0, "points": pts("#ffffff", 9)},
+        )
+        return (x, conf, corrected, accepted, absent, queued, current), series
+
+    def _refresh_plot(self, view: ClientView, now: float) -> None:
+        if view.w.plot is None:
+            return
+        key = (view.frame, view.track_id, self._change_count())
+        if key == view.plot_key or now - view.plot_sent < 1.0 / PLOT_HZ:
+            return
+        data, _series = self._plot_args(view)
+        view.w.plot.data = data
+        view.plot_key, view.plot_sent = key, now
+
+    def _run_options(self) -> tuple[str, ...]:
+        with contextlib.suppress(Exception):
+            return ("latest",) + tuple(_run_id(r) for r in self.session.runs())
+        return ("latest",)
+
+    def _track_options(self) -> tuple[str, ...]:
+        return ("none",) + tuple(f"object {t}" for t in self._tracks())
+
+    def _track_value(self, view: ClientView) -> str:
+        return "none" if view.track_id is None else f"object {view.track_id}"
+
+    def _refresh_track_options(self) -> None:
+        opts = self._track_options()
+        for v in self.views():
+            if v.w.track is not None and tuple(v.w.track.options) != opts:
+                v.w.track.options = opts
+                v.w.track.value = self._track_value(v)
+
+    # -- the ticker: playback, tracking display, edits from others (the session autosaves) -----
+    def _tick_loop(self) -> None:
+        last_track_show = 0.0
+        seen_tracks = -1
+        while not self._stop.wait(TICK_S):
+            now = time.monotonic()
+            try:
+                job = self.job()
+                ntracks = len(self.session.tracks())
+                if ntracks != seen_tracks:
+                    seen_tracks = ntracks
+                    self._refresh_track_options()
+                show_job = job is not None and now - last_track_show >= 1.0 / TRACK_DISPLAY_HZ
+                if show_job:
+                    last_track_show = now
+                for view in self.views():
+                    self._tick_view(view, job, show_job, now)
+                if job is not None and job.finished and not getattr(job, "_reported", False):
+                    job._reported = True  # type: ignore[attr-defined]
+                    self._finish_job(job)
+            except Exception as e:  # never let the ticker die: the UI would freeze
+                import traceback
+
+                traceback.print_exception(e)
+
+    def _tick_view(self, view: ClientView, job: _Job | None, show_job: bool, now: float) -> None:
+        w = view.w
+        if view.playing and w.fps is not None:
+            fps = float(w.fps.value) if isinstance(w.fps.value, (int, float)) else self.fps
+            fps = min(max(fps, 1.0), MAX_FPS) if math.isfinite(fps) else self.fps
+            if now - view.last_play_step >= 1.0 / fps:
+                # Catch up by whole frames when late, so playback keeps the video's speed.
+                n_steps = max(1, int((now - view.last_play_step) * fps))
+                view.last_play_step += n_steps / fps
+                if now - view.last_play_step > 0.5:
+                    view.last_play_step = now
+                nxt = view.frame + n_steps
+                if nxt >= self.n:
+                    nxt = self.n - 1
+                    view.playing = False
+                    if w.play is not None:
+                        w.play.value = False
+                self.goto(view, nxt)
+        if show_job and job is not None:
+            if w.progress is not None and not job.finished:
+                w.progress.visible = True
+                w.progress.value = 100.0 * job.done / job.total if job.total else 0.0
+                if w.track_info is not None:
+                    w.track_info.content = f"Tracking {job.preset}: {job.done}/{job.total or '?'}"
+            if view.follow_tracking and job.latest is not None and view.frame != job.latest:
+                with view.lock:
+                    view.frame = job.latest
+                if w.slider is not None:
+                    w.slider.value = job.latest
+        self.refresh(view)
+        self._refresh_plot(view, now)
+
+    def _finish_job(self, job: _Job) -> None:
+        opts = self._run_options()
+        for v in self.views():
+            if v.w.progress is not None:
+                v.w.progress.visible = False
+            if v.w.run is not None and tuple(v.w.run.options) != opts:
+                v.w.run.options = opts
+            with v.lock:
+                v.follow_tracking = False
+            is_owner = v.client is not None and v.client.client_id == job.owner
+            if v.w.track_info is not None:
+                if job.error:
+                    v.w.track_info.content = f"Tracking failed: {job.error}"
+                elif job.cancel.is_set():
+                    v.w.track_info.content = f"Tracking cancelled at frame {job.latest}"
+                else:
+                    v.w.track_info.content = f"Tracked to frame {job.latest} (run `{job.run_id}`)"
+            if is_owner:
+                if job.error:
+                    self._notify(v, "Tracking failed", job.error, error=True)
+                else:
+                    self._notify(v, "Tracking done" if not job.cancel.is_set() else "Tracking cancelled",
+                                 f"{job.done} frames")
+            v.plot_sent = 0.0  # the plot changed everywhere: let it through the throttle
+
+    # -- drawing -----------------------------------------------------------------------------
+    def _on_rect(self, ev: viser.SceneRectSelectEvent) -> None:
+        with self._views_lock:
+            view = self._views.get(ev.client_id)
+        if view is None:
+            return
+
+        def act() -> None:
+            with view.lock:
+                aspect = view.aspect
+            lb = letterbox(self.width, self.height, aspect, self.max_width)
+            cam = view.client.camera if view.client is not None else None
+            canvas = (int(cam.image_width), int(cam.image_height)) if cam is not None else None
+            box = rect_to_box(lb, tuple(ev.screen_min), tuple(ev.screen_max), canvas_px=canvas)
+            if box is None:
+                raise InputError("that drag is too small or outside the frame to be a box")
+            self.draw_box(view, box)
+
+        self._guard(view, act)
+
+
+def _parse_track(value: str) -> int:
+    m = re.fullmatch(r"object (\d{1,9})", value or "")
+    if not m:
+        raise InputError(f"unknown object {value!r}")
+    return int(m.group(1))
+
+
+__all__ = [
+    "COMMANDS",
+    "ClientView",
+    "Letterbox",
+    "ReviewApp",
+    "default_reviewer",
+    "is_loopback",
+    "preset_name",
+    "validate_reviewer",
+    "validate_token",
+]
