@@ -1,0 +1,22 @@
+"""Ground-truth file formats, one module each, over the neutral :class:`LabelTrack`.
+
+Every module offers ``write_<fmt>(tracks, info, out, *, force, decimals[, frames])`` and
+``read_<fmt>(path, info=None) -> ReadResult``; :mod:`drotrack_annotate.export` is the entry
+point (registry, sessions, CLI).
+"""
+
+from drotrack_annotate.formats._common import (
+    FrameBytes,
+    LabelTrack,
+    ReadResult,
+    imported,
+    kind,
+    unknown,
+    visible_box,
+)
+from drotrack_annotate.formats import coco, cvat, got10k, lasot, mot, otb, uav123, yolo  # noqa: E402
+
+__all__ = [
+    "FrameBytes", "LabelTrack", "ReadResult", "imported", "kind", "unknown", "visible_box",
+    "coco", "cvat", "got10k", "lasot", "mot", "otb", "uav123", "yolo",
+]  # fmt: skip

@@ -1,0 +1,264 @@
+"""What every ground-truth format module shares: the neutral track value, label kinds,
+file reading with line-numbered errors, and atomic writing of a whole output folder.
+
+The format modules never see a Session: they turn :class:`LabelTrack` values into files and
+files back into :class:`LabelTrack` values. :mod:`drotrack_annotate.export` connects them to
+sessions and the CLI.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.fileio import atomic_write_text, check_output_path, fsync_dir
+from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, SequenceInfo
+
+#: Returns the stored JPEG bytes of frame ``i`` (``Session.frames.jpeg``), written unchanged.
+FrameBytes = Callable[[int], bytes]
+
+
+@dataclass(frozen=True, slots=True)
+class LabelTrack:
+    """One object through a sequence: ``labels[i]`` is the label of frame ``i``.
+
+    ``track_id`` is the id the file (or the session) gives the object; ``label`` its class
+    name. Frames with nothing known carry ``FrameLabel(i, None, source=BoxSource.NONE)``.
+    """
+
+    track_id: int
+    label: str
+    labels: tuple[FrameLabel, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        labels = tuple(self.labels)
+        object.__setattr__(self, "labels", labels)
+        for i, lab in enumerate(labels):
+            if lab.frame != i:
+                raise InputError(f"track {self.track_id}: label {i} is for frame {lab.frame}")
+        if not self.label:
+            raise InputError(f"track {self.track_id}: empty label name")
+
+
+@dataclass(frozen=True, slots=True)
+class ReadResult:
+    """What a format file holds: the tracks, and what it says of the sequence (if anything).
+
+    ``info`` carries only what the file states (``width``/``height`` 0 when it does not).
+    """
+
+    tracks: tuple[LabelTrack, ...]
+    info: SequenceInfo | None = None
+
+
+# -- label kinds ---------------------------------------------------------------------------
+def kind(label: FrameLabel) -> FrameState | None:
+    """What a frame says about the object: a FrameState, or None when nothing is known.
+
+    ABSENT / OUT_OF_VIEW win over a stale box; PRESENT / OCCLUDED without a box is a frame
+    nobody has labelled yet (a fresh track, or a frame left out by ``--only-reviewed``).
+    """
+    if label.state in (FrameState.ABSENT, FrameState.OUT_OF_VIEW):
+        return label.state
+    if label.box is None:
+        return None
+    return label.state
+
+
+def visible_box(label: FrameLabel) -> Box | None:
+    """The box of a frame where the object can be seen (PRESENT or OCCLUDED), else None."""
+    return label.box if kind(label) in (FrameState.PRESENT, FrameState.OCCLUDED) else None
+
+
+def imported(frame: int, box: Box | None, state: FrameState = FrameState.PRESENT) -> FrameLabel:
+    """A label read from a ground-truth file (an absent state drops the box)."""
+    if state in (FrameState.ABSENT, FrameState.OUT_OF_VIEW):
+        box = None
+    elif box is None:
+        state = FrameState.ABSENT
+    return FrameLabel(frame, box, state, BoxSource.IMPORTED)
+
+
+def unknown(frame: int) -> FrameLabel:
+    """A frame the file says nothing about."""
+    return FrameLabel(frame, None, FrameState.PRESENT, BoxSource.NONE)
+
+
+def frame_count_of(tracks: Sequence[LabelTrack], info: SequenceInfo) -> int:
+    """The frame count every track must match (the sequence's)."""
+    for t in tracks:
+        if len(t.labels) != info.frame_count:
+            raise InputError(
+                f"track {t.track_id} has {len(t.labels)} labels but the sequence has "
+                f"{info.frame_count} frames"
+            )
+    return info.frame_count
+
+
+def fmt_num(v: float, decimals: int) -> str:
+    """A number with at most ``decimals`` decimals and no trailing zeros (``367``, ``0.5``)."""
+    s = f"{v:.{decimals}f}".rstrip("0").rstrip(".")
+    return "0" if s in ("-0", "") else s
+
+
+def class_ids(tracks: Iterable[LabelTrack], first: int) -> dict[str, int]:
+    """Label name -> class id, numbered from ``first`` in order of first appearance."""
+    out: dict[str, int] = {}
+    for t in tracks:
+        out.setdefault(t.label, first + len(out))
+    return out
+
+
+def single_object(tracks: Sequence[LabelTrack], fmt: str) -> LabelTrack:
+    if len(tracks) != 1:
+        ids = ", ".join(str(t.track_id) for t in tracks)
+        raise InputError(f"the {fmt} format holds one object, got {len(tracks)} tracks ({ids})")
+    return tracks[0]
+
+
+# -- reading -------------------------------------------------------------------------------
+def read_text(path: Path) -> str:
+    """A text file's content, or an InputError naming the file and why it cannot be read."""
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, expected a file")
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+
+
+def number(text: str, where: str, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"{where}: {what} is not a number: {text.strip()!r}") from None
+    if math.isinf(v):
+        raise InputError(f"{where}: {what} is infinite")
+    return v
+
+
+def integer(text: str, where: str, what: str) -> int:
+    v = number(text, where, what)
+    if math.isnan(v) or v != int(v):
+        raise InputError(f"{where}: {what} must be an integer, got {text.strip()!r}")
+    return int(v)
+
+
+def resolve_file(path: Path, default_name: str) -> Path:
+    """``path`` itself when it is a file, else ``path/default_name`` (folder formats)."""
+    return path / default_name if path.is_dir() else path
+
+
+def check_frame_count(where: Path, n: int, info: SequenceInfo | None, what: str = "lines") -> int:
+    if info is not None and n != info.frame_count:
+        raise InputError(f"{where}: {n} {what} but the sequence has {info.frame_count} frames")
+    return n
+
+
+def check_size(where: Path, width: int, height: int, info: SequenceInfo | None) -> None:
+    """Refuse a file made for frames of another size (the wrong file, or the wrong session)."""
+    if info is None or not info.width or not width:
+        return
+    if (width, height) != (info.width, info.height):
+        raise InputError(
+            f"{where}: made for {width}x{height} frames but the sequence is "
+            f"{info.width}x{info.height}"
+        )
+
+
+# -- writing -------------------------------------------------------------------------------
+def write_file(out: Path, text: str, force: bool) -> None:
+    """One output file, atomically (temporary sibling, fsync, rename)."""
+    if out.is_dir():
+        raise InputError(f"{out}: is a folder, expected a file name")
+    check_output_path(out, force)
+    atomic_write_text(out, text)
+
+
+@dataclass(frozen=True, slots=True)
+class FramesOut:
+    """Where ``--with-frames`` puts frame ``i``: ``name(i)`` relative to the output folder."""
+
+    name: Callable[[int], str]
+    frames: Sequence[int]
+    jpeg: FrameBytes
+
+
+def write_folder(
+    out: Path,
+    files: Mapping[str, str],
+    force: bool,
+    frames: FramesOut | None = None,
+) -> list[str]:
+    """Write an output folder atomically; returns the top-level entries written.
+
+    Everything is written into a temporary folder beside (or inside) ``out`` first. A new
+    ``out`` is then one rename. An existing ``out`` keeps every file this format does not
+    write (a dataset folder's other files stay), and each entry we do write (a file, or a
+    whole subfolder such as ``img/``) is swapped in by rename, so a reader never sees a
+    half-written file and an interrupted export leaves the previous output intact.
+    """
+    rel_files = dict(files)
+    frame_names = [frames.name(i) for i in frames.frames] if frames else []
+    entries = sorted({p.split("/")[0] for p in [*rel_files, *frame_names]})
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file, the output of this format is a folder")
+    if out.exists():
+        existing = [e for e in entries if (out / e).exists()]
+        if existing and not force:
+            raise InputError(f"{out / existing[0]}: already exists (use --force to overwrite)")
+        stage_parent = out
+    else:
+        check_output_path(out, force)
+        stage_parent = out.parent if str(out.parent) else Path(".")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=stage_parent))
+    try:
+        for rel, text in rel_files.items():
+            _write_durable(tmp / rel, text.encode("utf-8"))
+        if frames:
+            for i, rel in zip(frames.frames, frame_names):
+                _write_durable(tmp / rel, frames.jpeg(i))
+        for d in {p.parent for p in tmp.rglob("*") if p.is_file()}:
+            fsync_dir(d)
+        if not out.exists():
+            os.replace(tmp, out)
+            fsync_dir(out.parent if str(out.parent) else Path("."))
+            return entries
+        for e in entries:
+            _swap_in(tmp / e, out / e, tmp)
+        fsync_dir(out)
+        return entries
+    finally:
+        with contextlib.suppress(OSError):
+            shutil.rmtree(tmp)
+
+
+def _write_durable(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _swap_in(new: Path, target: Path, tmp: Path) -> None:
+    """Replace ``target`` by ``new`` with renames only (a folder is swapped as a whole)."""
+    if new.is_dir() and target.exists():
+        old = tmp / f".old-{target.name}"
+        os.replace(target, old)  # a folder cannot be renamed over a non-empty folder
+        os.replace(new, target)
+        return
+    if target.is_dir():
+        shutil.rmtree(target)
+    os.replace(new, target)
