@@ -103,7 +103,10 @@ def format_box(box: Box | None, one_based: bool = True, decimals: int = 2) -> st
 
 
 def _fmt(v: float, decimals: int) -> str:
-    s = f"{v:.{decimals}f}".rstrip("0").rstrip(".")
+    s = f"{v:.{decimals}f}"
+    # Strip trailing zeros of the fraction only: "100" with decimals=0 must stay "100".
+    if "." in s:
+        s = s.rstrip("0").rstrip(".")
     return "0" if s in ("-0", "") else s
 
 

@@ -36,6 +36,23 @@ def fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
+def _read_umask() -> int:
+    # os.umask can only be read by setting it; do it once, at import, before other threads.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
+
+
+def _final_mode(path: Path) -> int:
+    """The mode a normally created file would get (mkstemp's files are 0600)."""
+    with contextlib.suppress(OSError):
+        return path.stat().st_mode & 0o7777  # replacing a file keeps its permissions
+    return 0o666 & ~_UMASK
+
+
 @contextlib.contextmanager
 def atomic_write(path: Path | str, mode: str = "wb") -> Iterator[IO]:
     """Open a temporary file next to ``path``; on success fsync and rename it into place.
@@ -49,6 +66,7 @@ def atomic_write(path: Path | str, mode: str = "wb") -> Iterator[IO]:
         with os.fdopen(fd, mode) as fh:
             yield fh
             fh.flush()
+            os.fchmod(fh.fileno(), _final_mode(path))
             os.fsync(fh.fileno())
         os.replace(tmp_path, path)
         fsync_dir(path.parent)

@@ -18,7 +18,7 @@ from typing import Any
 
 from drotrack_annotate import boxio
 from drotrack_annotate.errors import InputError
-from drotrack_annotate.fileio import fsync_dir
+from drotrack_annotate.fileio import _UMASK, fsync_dir
 from drotrack_annotate.store.frames import (
     FRAMES_FILE,
     GT_BOX_TOPIC,
@@ -104,13 +104,9 @@ def ingest(
 
 def _place(tmp: Path, session_dir: Path) -> None:
     """Move the finished ``tmp`` folder to ``session_dir``, replacing an old one last."""
-    # mkdtemp/mkstemp make private files; a session is an ordinary folder the user may share.
+    # mkdtemp makes 0700 folders; a session is an ordinary folder the user may share.
     with contextlib.suppress(OSError):
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o777 & ~mask)
-        for f in tmp.iterdir():
-            os.chmod(f, 0o666 & ~mask)
+        os.chmod(tmp, 0o777 & ~_UMASK)
     old: Path | None = None
     if session_dir.exists():
         old = Path(tempfile.mkdtemp(prefix=f".{session_dir.name}.old-", dir=session_dir.parent))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import enum
 import math
+import numbers
 from dataclasses import dataclass
 
 from drotrack_annotate.errors import InputError
@@ -28,8 +29,12 @@ class Box:
     def __post_init__(self) -> None:
         for name in ("x", "y", "w", "h"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
+            # numbers.Real admits numpy scalars (np.float32 is not a float subclass, and
+            # tracker maths produces them); bool is a number only by accident.
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
                 raise InputError(f"box {name} must be a finite number, got {v!r}")
+            # Stored as plain float: equality, hashing and JSON behave the same for every input.
+            object.__setattr__(self, name, float(v))
         if self.w < 0 or self.h < 0:
             raise InputError(f"box size must not be negative, got w={self.w:g} h={self.h:g}")
 
