@@ -45,6 +45,8 @@ from drotrack_annotate.store.annotations import (
 )
 from drotrack_annotate.store.frames import FRAMES_FILE, FrameStore
 from drotrack_annotate.store.journal import JOURNAL_NAME, Journal, read_journal
+from drotrack_annotate.review_queue import QueueItem, box_iou
+from drotrack_annotate.store.runs import RunData, RunInfo
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, SequenceInfo, TrackStatus
 
 log = logging.getLogger(__name__)
@@ -248,6 +250,9 @@ class Session:
             s._load()
             if not read_only:
                 (root / "runs").mkdir(exist_ok=True)
+                from drotrack_annotate.store.runs import recover_partial
+
+                recover_partial(root)  # runs killed mid-way (kill -9, power cut)
                 s._import_ingest_gt()
                 if not (root / ANNOTATIONS_FILE).exists():
                     s.save()
@@ -703,6 +708,221 @@ class Session:
             self._journal.truncate()
             self._folded_seq = self._seq
 
+    # -- tracking -----------------------------------------------------------------------------
+    def retrack(
+        self,
+        track_id: int,
+        from_frame: int,
+        preset: str = "full",
+        direction: str = "forward",
+        progress: Callable[[int, int], None] | None = None,
+        cancel: threading.Event | None = None,
+        on_proposal: Callable[[int, FrameLabel], None] | None = None,
+        reviewer: str | None = None,
+        params: Any = None,
+        tracker_factory: Callable[[], Any] | None = None,
+    ) -> str:
+        """Re-initialise DroTrack on ``from_frame``'s box and re-propose up to the keyframes.
+
+        ``forward``: frames after ``from_frame`` up to (not including) the next keyframe, or
+        the end. ``backward``: the frames before it back to the previous keyframe (the
+        tracker runs on reversed frames). ``both``: both spans, and on each span a second pass
+        from the keyframe at its far end, where there is one with a box; where two passes
+        reach a frame they are blended (see :func:`blend_passes`), so with equal confidences
+        this is linear interpolation between keyframes, corrected by the tracker.
+
+        Only proposals change (tracker output never overwrites a keyframe); the whole retrack
+        is one undoable edit. ``cancel`` (or Ctrl-C) stops it, keeping what was proposed:
+        the run file is finished and the proposals so far are applied (then Ctrl-C is
+        re-raised). Frames where the tracker reports LOST become proposals with state ABSENT,
+        status LOST, no box and confidence <= 0.1. ``progress(done, total)`` after every
+        frame; ``on_proposal(frame, label)`` as each frame is proposed (a two-pass frame
+        is reported again when blended). Returns the run id (see :meth:`runs`).
+        """
+        from drotrack_annotate import params as params_mod
+        from drotrack_annotate.store.frames import read_ahead
+        from drotrack_annotate.store.runs import RunWriter, new_run_id
+
+        if direction not in ("forward", "backward", "both"):
+            raise InputError(f"direction must be forward, backward or both, got {direction!r}")
+        if params is None:
+            params = params_mod.preset(preset)
+        preset_name = getattr(params, "name", preset) or preset
+        rev = reviewer or default_reviewer()
+        with self._lock:
+            self._check_track(track_id)
+            self._check_frame(from_frame)
+            start = self._resolved(track_id, from_frame)
+            if start.box is None or start.state in (FrameState.ABSENT, FrameState.OUT_OF_VIEW):
+                raise InputError(f"track {track_id} frame {from_frame}: no box to start tracking from (draw one)")
+            keys = sorted(self._layers[track_id][KEY])
+            passes = plan_passes(len(self), from_frame, start.box, keys, {k: self._layers[track_id][KEY][k].box for k in keys}, direction)
+        run_id = new_run_id(track_id)
+        covered = [f for p in passes for f in p.frames]
+        span = (min(covered), max(covered)) if covered else (from_frame, from_frame)
+        make = tracker_factory or (lambda: _drotrack(params))
+        writer = RunWriter(
+            self.root,
+            run_id,
+            track_id=track_id,
+            preset=preset_name,
+            params=params.to_dict() if hasattr(params, "to_dict") else {},
+            direction=direction,
+            from_frame=from_frame,
+            span=span,
+            reviewer=rev,
+            fps=self.info.fps,
+            width=self.info.width,
+            height=self.info.height,
+        )
+        total = len(covered)
+        done = 0
+        now = time.time()
+        raw: list[dict[int, FrameLabel]] = [{} for _ in passes]
+        finals: dict[int, FrameLabel] = {}
+        fbious: dict[int, float] = {}
+        interrupted: BaseException | None = None
+
+        def finalise(frame: int, lab: FrameLabel, direction_: str, fb_iou: float | None = None) -> None:
+            finals[frame] = lab
+            writer.add_proposal(lab, direction_, fb_iou)
+            if fb_iou is not None:
+                fbious[frame] = fb_iou
+            if on_proposal is not None:
+                on_proposal(frame, lab)
+
+        try:
+            tracker = make() if passes else None
+            for pi, p in enumerate(passes):
+                if cancel is not None and cancel.is_set():
+                    break
+                tracker.init(self.frames.frame(p.init_frame), p.init_box)
+                frames_iter = read_ahead(((f, self.frames.frame(f)) for f in p.frames), 8)
+                try:
+                    for since, (f, img) in enumerate(frames_iter, start=1):
+                        if cancel is not None and cancel.is_set():
+                            break
+                        res = tracker.update(img)
+                        lab = result_label(f, res, self.info.width, self.info.height, rev, now, run_id)
+                        raw[pi][f] = lab
+                        d = res.diagnostics.to_dict() if getattr(res, "diagnostics", None) is not None else {}
+                        d = {**d, "since_init": d.get("frame", since), "frame": f, "direction": p.direction, "init_frame": p.init_frame,
+                             "status": lab.status.value if lab.status else None, "score": res.confidence,
+                             "box": None if res.box is None else list(res.box.as_tuple())}
+                        writer.add_diagnostics(f, d)
+                        if p.partner is None:
+                            finalise(f, lab, p.direction)
+                        elif p.partner > pi:
+                            # First of two passes over this span: provisional until the second.
+                            if on_proposal is not None:
+                                on_proposal(f, lab)
+                        else:
+                            other = raw[p.partner].get(f)
+                            if other is None:
+                                finalise(f, lab, p.direction)
+                            else:
+                                a_pass, b_pass = passes[p.partner], p
+                                blended, iou = blend_passes(other, a_pass.init_frame, lab, b_pass.init_frame, f)
+                                finalise(f, blended, "both", iou)
+                        done += 1
+                        if progress is not None:
+                            progress(done, total)
+                finally:
+                    frames_iter.close()  # type: ignore[attr-defined]
+        except BaseException as e:  # Ctrl-C included: keep what was proposed, then re-raise
+            interrupted = e
+        finally:
+            # Frames only the first of two passes reached keep its proposal.
+            for pi, p in enumerate(passes):
+                for f, lab in raw[pi].items():
+                    if f not in finals:
+                        finalise(f, lab, p.direction)
+            writer.finish(cancelled=interrupted is not None or (cancel is not None and cancel.is_set()))
+            self._runs_cache.pop(run_id, None)
+            if finals:
+                self.set_proposals(track_id, [finals[f] for f in sorted(finals)], op="retrack", reviewer=rev, run_id=run_id)
+        if interrupted is not None:
+            raise interrupted
+        return run_id
+
+    def runs(self, track_id: int | None = None) -> list["RunInfo"]:
+        """Every tracking run of the session (oldest first), optionally of one track."""
+        from drotrack_annotate.store.runs import list_runs
+
+        out = list_runs(self.root)
+        return [r for r in out if track_id is None or r.track_id == track_id]
+
+    def run_data(self, run_id: str) -> "RunData":
+        """A run's proposals and diagnostics, loaded once per open (runs are small)."""
+        from drotrack_annotate.store.runs import read_run, run_path
+
+        with self._lock:
+            data = self._runs_cache.get(run_id)
+        if data is None:
+            p = run_path(self.root, run_id)
+            if not p.is_file():
+                raise InputError(f"{self.root}: no run {run_id!r}")
+            data = read_run(p)
+            with self._lock:
+                self._runs_cache[run_id] = data
+        return data
+
+    def diagnostics(self, track_id: int, frame: int, run_id: str | None = None) -> dict | None:
+        """The tracker's per-stage figures for one frame (None when no run reached it).
+
+        ``run_id`` None: the run that proposed the frame's current label (or its proposal
+        under a keyframe), else the newest run of the track that reached it. A frame reached
+        by two passes gives the first pass's dict with every pass under ``"passes"``.
+        """
+        with self._lock:
+            self._check_track(track_id)
+            self._check_frame(frame)
+            if run_id is None:
+                lab = self._resolved(track_id, frame)
+                prop = self._layers[track_id][PROP].get(frame)
+                run_id = lab.run_id or (prop.run_id if prop else None)
+        candidates = [run_id] if run_id else [r.run_id for r in reversed(self.runs(track_id)) if r.span[0] <= frame <= r.span[1]]
+        for rid in candidates:
+            diags = self.run_data(rid).diagnostics.get(frame)
+            if diags:
+                out = dict(diags[0])
+                out["run_id"] = rid
+                if len(diags) > 1:
+                    out["passes"] = [dict(d) for d in diags]
+                return out
+        return None
+
+    def queue(self, track_id: int | None = None, n: int | None = 20) -> list[QueueItem]:
+        """Frames most likely wrong first (all tracks when ``track_id`` is None); see
+        :mod:`drotrack_annotate.review_queue`. Reviewed frames are never in it."""
+        from drotrack_annotate.review_queue import find_fb_error, rank, score_frames
+
+        with self._lock:
+            ids = [track_id] if track_id is not None else sorted(self._tracks)
+            for t in ids:
+                self._check_track(t)
+            per_track = {t: self.labels(t) for t in ids}
+        items: list[QueueItem] = []
+        for t, labs in per_track.items():
+            extras: dict[int, dict[str, float]] = {}
+            for lab in labs:
+                if lab.run_id is None or lab.is_keyframe:
+                    continue
+                try:
+                    data = self.run_data(lab.run_id)
+                except (InputError, StoreError):
+                    continue
+                ex: dict[str, float] = {}
+                p = data.proposals.get(lab.frame, {})
+                if isinstance(p.get("fb_iou"), (int, float)):
+                    ex["fb_iou"] = float(p["fb_iou"])
+                fbs = [v for v in (find_fb_error(d) for d in data.diagnostics.get(lab.frame, [])) if v is not None]
+                if fbs:
+                    ex["fb_error"] = max(fbs)
+                extras[lab.frame] = ex
+            items += score_frames(labs, extras, t)
+        return rank(items, n)
+
     # -- summary ------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
         """Counts for ``info`` and the UI: per track keyframes, proposed/corrected/... frames."""
@@ -736,7 +956,7 @@ class Session:
             return {
                 "frames": n,
                 "tracks": tracks,
-                "runs": len(self.runs()) if hasattr(self, "runs") else 0,
+                "runs": len(self.runs()),
                 "edits": len(self._history),
                 "pending_edits": self.pending_edits,
                 "last_seq": self._seq,
@@ -884,4 +1104,94 @@ def _lock_session(root: Path) -> int:
     return fd
 
 
-_ = math  # used by the retrack/queue sections below
+
+# --------------------------------------------------------------------------------------------
+# Retrack planning and blending (pure)
+# --------------------------------------------------------------------------------------------
+#: Confidence given to frames the tracker reports LOST (so they head the review queue).
+LOST_CONFIDENCE = 0.1
+#: Two passes agree when their boxes overlap at least this much; then they are averaged.
+AGREE_IOU = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class Pass:
+    """One tracker pass: init on ``init_frame``'s ``init_box``, then ``frames`` in order."""
+
+    direction: str  # "forward" | "backward"
+    init_frame: int
+    init_box: Box
+    frames: tuple[int, ...]
+    partner: int | None = None  # index of the other pass over the same span, if any
+
+
+def plan_passes(n: int, from_frame: int, box: Box, keys: Sequence[int], key_boxes: dict[int, Box | None], direction: str) -> list[Pass]:
+    """The passes of a retrack (see :meth:`Session.retrack`); ``keys`` sorted keyframes."""
+    nxt = next((k for k in keys if k > from_frame), None)
+    prv = next((k for k in reversed(keys) if k < from_frame), None)
+    after = tuple(range(from_frame + 1, nxt if nxt is not None else n))
+    before = tuple(range(from_frame - 1, prv if prv is not None else -1, -1))
+    out: list[Pass] = []
+    if direction in ("forward", "both") and after:
+        out.append(Pass("forward", from_frame, box, after))
+        if direction == "both" and nxt is not None and key_boxes.get(nxt) is not None:
+            out[-1] = Pass("forward", from_frame, box, after, partner=len(out))
+            out.append(Pass("backward", nxt, key_boxes[nxt], tuple(reversed(after)), partner=len(out) - 1))  # type: ignore[arg-type]
+    if direction in ("backward", "both") and before:
+        out.append(Pass("backward", from_frame, box, before))
+        if direction == "both" and prv is not None and key_boxes.get(prv) is not None:
+            out[-1] = Pass("backward", from_frame, box, before, partner=len(out))
+            out.append(Pass("forward", prv, key_boxes[prv], tuple(reversed(before)), partner=len(out) - 1))  # type: ignore[arg-type]
+    return out
+
+
+def result_label(frame: int, res: Any, width: int, height: int, reviewer: str, now: float, run_id: str) -> FrameLabel:
+    """A tracker FrameResult as a proposal. LOST (or no box) -> ABSENT, LOST, no box, low conf;
+    a box that left the image -> OUT_OF_VIEW."""
+    conf = float(res.confidence) if res.confidence is not None and math.isfinite(res.confidence) else 0.0
+    status = TrackStatus(res.status)
+    if status is TrackStatus.LOST or res.box is None:
+        return FrameLabel(frame, None, FrameState.ABSENT, BoxSource.PROPOSAL, reviewer, now, min(conf, LOST_CONFIDENCE), TrackStatus.LOST, run_id)
+    box = res.box.clipped(width, height)
+    if box.is_empty():
+        return FrameLabel(frame, None, FrameState.OUT_OF_VIEW, BoxSource.PROPOSAL, reviewer, now, min(conf, LOST_CONFIDENCE), status, run_id)
+    return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, reviewer, now, conf, status, run_id)
+
+
+def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, frame: int) -> tuple[FrameLabel, float | None]:
+    """Combine two passes' proposals for ``frame`` (started at ``a_anchor`` / ``b_anchor``).
+
+    Each pass is weighted by its closeness to its own anchor times its confidence. Boxes that
+    agree (IoU >= 0.5) are averaged with those weights -- with equal confidences this is
+    exactly linear interpolation between the anchors; boxes that disagree keep the
+    better-weighted one, marked UNCERTAIN with its confidence scaled down by the overlap.
+    Returns the label and the two passes' IoU (None when either had no box).
+    """
+    da, db = abs(frame - a_anchor), abs(frame - b_anchor)
+    wa, wb = (db / (da + db), da / (da + db)) if da + db > 0 else (0.5, 0.5)
+    ca = a.confidence if a.confidence is not None else 0.5
+    cb = b.confidence if b.confidence is not None else 0.5
+    if a.box is None and b.box is None:
+        return (a if wa * ca >= wb * cb else b), None
+    if a.box is None or b.box is None:
+        return (b if a.box is None else a), None
+    iou = box_iou(a.box, b.box)
+    sa, sb = wa * ca, wb * cb
+    if iou >= AGREE_IOU:
+        if sa + sb <= 0:
+            sa, sb = wa, wb
+        k = sb / (sa + sb)
+        box = lerp_box(a.box, b.box, k)
+        conf = (sa * ca + sb * cb) / (sa + sb) if sa + sb > 0 else min(ca, cb)
+        worst = TrackStatus.TRACKING if a.status is b.status is TrackStatus.TRACKING else TrackStatus.UNCERTAIN
+        base = a if sa >= sb else b
+        return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, base.reviewer, base.time, conf, worst, base.run_id), iou
+    best = a if sa >= sb else b
+    conf = (best.confidence if best.confidence is not None else 0.5) * (0.5 + iou)
+    return FrameLabel(frame, best.box, best.state, BoxSource.PROPOSAL, best.reviewer, best.time, conf, TrackStatus.UNCERTAIN, best.run_id), iou
+
+
+def _drotrack(params: Any) -> Any:
+    from drotrack_annotate.tracker import DroTrack
+
+    return DroTrack(params)
