@@ -52,7 +52,7 @@ class CornerParams:
 
     alpha: float = 0.5  # histogram correlation threshold (Eq. 1, HISTCMP_CORREL)
     beta: float = 0.5  # distance threshold as a fraction of (w + h) (Eq. 3)
-    n_points: int = 4  # closest accepted corners kept (their hull centre is the CC)
+    n_points: int = 8  # closest accepted corners kept (their hull centre is the CC)
     max_corners_start: int = 8
     max_corners_step: int = 8
     quality_start: float = 0.5
@@ -209,6 +209,7 @@ class ConfidenceParams:
     uncertain_below: float = 0.5
     lost_below: float = 0.15
     recover_similarity: float = 0.6  # histogram correlation to leave LOST
+    appearance_rate: float = 0.1  # update rate of the recent-appearance histogram (confident frames)
 
     def __post_init__(self) -> None:
         _check(_num(self.fb_scale) and self.fb_scale > 0, "confidence.fb_scale", self.fb_scale, "> 0")
@@ -218,6 +219,7 @@ class ConfidenceParams:
         _check(_in(self.lost_below, 0.0, 1.0), "confidence.lost_below", self.lost_below, "in [0, 1]")
         _check(self.lost_below <= self.uncertain_below, "confidence.lost_below", self.lost_below, "<= confidence.uncertain_below")
         _check(_in(self.recover_similarity, -1.0, 1.0), "confidence.recover_similarity", self.recover_similarity, "in [-1, 1]")
+        _check(_in(self.appearance_rate, 0.0, 1.0), "confidence.appearance_rate", self.appearance_rate, "in [0, 1]")
 
 
 @dataclass(frozen=True)

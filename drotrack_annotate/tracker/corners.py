@@ -14,7 +14,7 @@ bins per channel (colour, as the paper says; 8^3 bins is coarse enough for 20-px
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -73,17 +73,18 @@ def select_corners(
     image_bgr: np.ndarray,
     box: tuple[float, float, float, float],
     params: CornerParams,
-    reference_hist: np.ndarray | None = None,
+    references: list[np.ndarray] | None = None,
 ) -> tuple[CornerSelection, CornerDiagnostics]:
     """Adaptive search for the corner(s) closest to the centre of ``box`` (x, y, w, h).
 
     ``image_bgr`` is a (H, W, 3) uint8 image holding the box and, ideally, half a box of
-    context around it (test templates are centred on corners). ``reference_hist`` defaults to
-    the histogram of the box itself (the RT).
+    context around it (test templates are centred on corners). ``references`` are the
+    reference histograms (the best correlation counts: the first-frame RT and a recent
+    appearance); by default the histogram of the box itself (the RT).
     """
     x, y, w, h = box
     cx, cy = x + w / 2.0, y + h / 2.0
-    ref = reference_hist if reference_hist is not None else color_hist(crop(image_bgr, x, y, x + w, y + h), params.hist_bins)
+    refs = references or [color_hist(crop(image_bgr, x, y, x + w, y + h), params.hist_bins)]
     beta_px = params.beta * (w + h)
     # Detect on the box plus a small margin so corners on the box border are found, then keep
     # those inside the box.
@@ -94,12 +95,15 @@ def select_corners(
     best: tuple[float, np.ndarray, float] | None = None  # (sim, point, dist)
     found = 0
     sim_cache: dict[tuple[int, int], float] = {}
+    found_set: tuple[np.ndarray, CornerDiagnostics] | None = None
+    it = 0
 
     def similarity(px: float, py: float) -> float:
         key = (int(round(px)), int(round(py)))
         if key not in sim_cache:
             test = crop(image_bgr, px - w / 2.0, py - h / 2.0, px + w / 2.0, py + h / 2.0)
-            sim_cache[key] = hist_similarity(ref, color_hist(test, params.hist_bins))
+            th = color_hist(test, params.hist_bins)
+            sim_cache[key] = max(hist_similarity(r, th) for r in refs)
         return sim_cache[key]
 
     for it in range(params.max_iterations):
@@ -130,10 +134,10 @@ def select_corners(
                 accepted.append(int(i))
             if len(accepted) >= params.n_points:
                 break
-        if accepted:
+        if accepted and (found_set is None or len(accepted) > len(found_set[0])):
             sel = pts[accepted]
             sims = [similarity(float(p[0]), float(p[1])) for p in sel]
-            return CornerSelection(sel.astype(np.float32), True), CornerDiagnostics(
+            found_set = (sel, CornerDiagnostics(
                 ran=True,
                 iterations=it + 1,
                 found=found,
@@ -142,11 +146,17 @@ def select_corners(
                 alpha=float(np.mean(sims)),
                 beta=float(np.mean(dist[accepted])),
                 quality=quality,
-            )
+            ))
+        # Relax further only while fewer than n_points corners pass: the strict settings
+        # find the strongest corners, the relaxed ones add support points.
+        if found_set is not None and len(found_set[0]) >= params.n_points:
+            break
+    if found_set is not None:
+        return CornerSelection(found_set[0].astype(np.float32), True), replace(found_set[1], iterations=it + 1)
     if best is not None:
         return CornerSelection(best[1].reshape(1, 2).astype(np.float32), False), CornerDiagnostics(
             ran=True,
-            iterations=params.max_iterations,
+            iterations=it + 1,
             found=found,
             kept=1,
             accepted=False,

@@ -112,6 +112,7 @@ class DroTrack:
         bx, by, bw, bh = box.x * s, box.y * s, max(box.w * s, 1.0), max(box.h * s, 1.0)
         self._template = self._work_crop(frame, bx, by, bx + bw, by + bh)
         self._template_hist = corners_mod.color_hist(self._template, self.params.corners.hist_bins)
+        self._recent_hist = self._template_hist.copy()
         self._template_emb: np.ndarray | None = None
         if self._extractor is not None:
             full = corners_mod.crop(frame, box.x, box.y, box.x2, box.y2)
@@ -169,6 +170,8 @@ class DroTrack:
         tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
         if not good.any():
             return self._declare_lost(frame, fdiag, cdiag, "points lost (LK/forward-backward failed)", tm, t_start)
+        good = _consistent(new, self._points - org, good, p.flow.fb_threshold * 3)
+        fdiag = replace(fdiag, survived=int(good.sum()))
         pts = new[good] + org
         offsets = self._offsets[good]
 
@@ -210,10 +213,10 @@ class DroTrack:
 
         # -- confidence from the box's appearance
         t = time.perf_counter()
-        hist = corners_mod.hist_similarity(
-            self._template_hist,
-            corners_mod.color_hist(self._work_crop(frame, cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), p.corners.hist_bins),
-        )
+        box_hist = corners_mod.color_hist(self._work_crop(frame, cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), p.corners.hist_bins)
+        # Confidence compares with the first-frame RT only: the reviewer's box is the truth,
+        # and a recent appearance learnt while drifting would vouch for the drift.
+        hist = corners_mod.hist_similarity(self._template_hist, box_hist)
         hist_c = min(1.0, max(0.0, hist))
         hw = p.confidence.hist_weight
         conf = (flow_conf ** (1 - hw)) * (hist_c**hw)
@@ -221,6 +224,9 @@ class DroTrack:
         if mdiag.used and mdiag.similarity_kind == "cnn" and mdiag.chosen >= 0:
             cnn_c = max(0.0, min(1.0, mdiag.similarities[mdiag.chosen]))
             conf = 0.5 * (conf + cnn_c)
+        if cdiag.ran and not cdiag.accepted:
+            # Re-detected corners that failed the alpha/beta test may sit on the background.
+            conf *= 0.5
         conf = float(min(1.0, max(0.0, conf)))
         reason = ""
         if conf < p.confidence.lost_below:
@@ -241,10 +247,14 @@ class DroTrack:
         else:
             self._offsets = offsets
         # Too few points left: replenish around the new box now, while it is good.
-        if fdiag.survived < max(1, (fdiag.tracked + 1) // 2) and conf >= p.confidence.uncertain_below:
+        if fdiag.survived < max(1, (p.corners.n_points + 1) // 2):
             tc = time.perf_counter()
             cdiag = self._detect(frame, "replenish: points dropped")
             tm["corners"] += (time.perf_counter() - tc) * _ms
+        if conf >= p.confidence.uncertain_below:
+            # Only confident frames teach the appearance model, so drift cannot.
+            r = p.confidence.appearance_rate
+            self._recent_hist = ((1 - r) * self._recent_hist + r * box_hist).astype(np.float32)
         self._last_conf = conf
         t = time.perf_counter()
         self._store_prev(frame)
@@ -264,6 +274,14 @@ class DroTrack:
             return frame[0:0, 0:0]
         full = frame[2 * b : 2 * d, 2 * a : 2 * c]
         return cv2.resize(full, (c - a, d - b), interpolation=cv2.INTER_AREA)
+
+    def _appearance(self, hist: np.ndarray) -> float:
+        """Histogram correlation of a box to the template: the best of the first-frame RT and
+        the recent appearance (a gull's wings, a turning car change colour proportions)."""
+        return max(
+            corners_mod.hist_similarity(self._template_hist, hist),
+            corners_mod.hist_similarity(self._recent_hist, hist),
+        )
 
     def _box_tuple(self) -> tuple[float, float, float, float]:
         return (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h)
@@ -285,7 +303,7 @@ class DroTrack:
     def _select(self, region: np.ndarray, ox: float, oy: float) -> CornerDiagnostics:
         """Run stage 1 on ``region`` (work-res BGR whose origin is (ox, oy)) for the current box."""
         x, y, w, h = self._box_tuple()
-        sel, diag = corners_mod.select_corners(region, (x - ox, y - oy, w, h), self.params.corners, self._template_hist)
+        sel, diag = corners_mod.select_corners(region, (x - ox, y - oy, w, h), self.params.corners, [self._template_hist, self._recent_hist])
         self._points = (sel.points + np.array([ox, oy], np.float32)).astype(np.float32)
         self._offsets = anchor_offsets(self._points, (self._cx, self._cy), self._h)
         self._h_ref = self._h
@@ -365,10 +383,7 @@ class DroTrack:
         else:
             sims = np.array(
                 [
-                    corners_mod.hist_similarity(
-                        self._template_hist,
-                        corners_mod.color_hist(self._work_crop(frame, b[0], b[1], b[0] + b[2], b[1] + b[3]), self.params.corners.hist_bins),
-                    )
+                    self._appearance(corners_mod.color_hist(self._work_crop(frame, b[0], b[1], b[0] + b[2], b[1] + b[3]), self.params.corners.hist_bins))
                     for b in cands
                 ],
                 np.float32,
@@ -408,9 +423,7 @@ class DroTrack:
         p = self.params
         t = time.perf_counter()
         x, y, w, h = self._box_tuple()
-        hist = corners_mod.hist_similarity(
-            self._template_hist, corners_mod.color_hist(self._work_crop(frame, x, y, x + w, y + h), p.corners.hist_bins)
-        )
+        hist = self._appearance(corners_mod.color_hist(self._work_crop(frame, x, y, x + w, y + h), p.corners.hist_bins))
         tm = {"confidence": (time.perf_counter() - t) * _ms}
         kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="lost")
         if hist < p.confidence.recover_similarity:
@@ -440,6 +453,20 @@ class DroTrack:
         if extra:
             d = replace(d, **extra)
         return FrameResult(box=box, status=status, confidence=float(conf), diagnostics=d)
+
+
+def _consistent(new: np.ndarray, old: np.ndarray, good: np.ndarray, tol: float) -> np.ndarray:
+    """Drop good points whose displacement strays from the median displacement by > tol px.
+
+    A target moves (nearly) rigidly between two frames; a corner that slid onto the
+    background moves with it no longer. Needs 3+ points for the median to mean anything.
+    """
+    if good.sum() < 3:
+        return good
+    d = new - old
+    med = np.median(d[good], axis=0)
+    dev = np.linalg.norm(d - med, axis=1)
+    return good & (dev <= max(tol, 0.25 * float(np.median(dev[good])) * 4))
 
 
 _TIMING_FIELDS = {f.name for f in dataclasses.fields(TimingDiagnostics)} - {"total"}
