@@ -101,7 +101,7 @@ def box_annotations(
     empty message, which clears the overlay on frames where the object is absent.
     """
     ts = timestamp(t_ns)
-    msg = ImageAnnotations()
+    msg = ImageAnnotations(timestamp=ts)
     for box, (r, g, b, a) in boxes:
         pa = PointsAnnotation(
             timestamp=ts,
