@@ -1,0 +1,88 @@
+"""`eval` and `bench` through Click's CliRunner, on hand-made files and 20 frames of real footage."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from drotrack_annotate.cli import main
+
+
+def _write(p: Path, rows: list[str]) -> Path:
+    p.write_text("".join(r + "\n" for r in rows))
+    return p
+
+
+def test_eval_json_hand_computed(tmp_path: Path) -> None:
+    gt = _write(tmp_path / "gt.txt", ["11,21,10,10", "11,21,10,10", "NaN,NaN,NaN,NaN", "11,21,10,10"])
+    res = _write(tmp_path / "res.txt", ["11,21,10,10", "16,21,10,10", "11,21,10,10", "NaN,NaN,NaN,NaN"])
+    r = CliRunner().invoke(main, ["eval", str(res), str(gt), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["frames"] == 4 and d["lost_frames"] == 1
+    # frame 0 IoU 1, frame 1 IoU 1/3, frame 2 gt absent (0 in pysot mode), frame 3 lost (0)
+    assert d["mean_iou"] == pytest.approx((1 + 1 / 3) / 4)
+    # P@20: frames 0, 1 hit, frame 2 counts as hit (pysot), frame 3 lost
+    assert d["precision_20"] == pytest.approx(3 / 4) and d["precision_100"] == pytest.approx(3 / 4)
+    assert d["mean_center_error"] == pytest.approx(2.5)
+    for k in ("auc", "norm_precision"):
+        assert k in d
+    v = json.loads(CliRunner().invoke(main, ["eval", str(res), str(gt), "--json", "--valid-only"]).output)
+    assert v["frames"] == 3 and v["mean_iou"] == pytest.approx((1 + 1 / 3) / 3)
+    table = CliRunner().invoke(main, ["eval", str(res), str(gt)])
+    assert table.exit_code == 0 and "AUC" in table.output
+
+
+def test_eval_errors_are_one_line(tmp_path: Path) -> None:
+    gt = _write(tmp_path / "gt.txt", ["1,1,10,10"] * 3)
+    res = _write(tmp_path / "res.txt", ["1,1,10,10"] * 2)
+    r = CliRunner().invoke(main, ["eval", str(res), str(gt)])
+    assert r.exit_code != 0 and "res.txt has 2 lines but" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(main, ["eval", str(tmp_path / "missing.txt"), str(gt)])
+    assert r.exit_code != 0 and "missing.txt: no such file" in r.output
+    bad = _write(tmp_path / "bad.txt", ["1,1,ten,10"] * 3)
+    r = CliRunner().invoke(main, ["eval", str(bad), str(gt)])
+    assert r.exit_code != 0 and "not a number" in r.output
+
+
+def test_bench_two_real_sequences(tmp_path: Path, shared_data: Path, nanotrack_dir: Path) -> None:
+    out = tmp_path / "out"
+    args = ["bench", str(shared_data), "--trackers", "drotrack-angular,nano,csrt", "--max-frames", "20",
+            "-o", str(out), "--nano-models", str(nanotrack_dir), "--contrib-python", str(tmp_path / "no-python")]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    # paper-style table with both sequences, the effort table, CSRT reported unavailable (not zero)
+    assert "P@100" in r.output and "Dist." in r.output and "Gull2" in r.output and "wakeboard10" in r.output
+    assert "keyframes+interp" in r.output
+    assert "csrt: unavailable" in r.output
+    for name in ("success.png", "precision.png", "results.csv", "results.json", "report.txt"):
+        assert (out / name).stat().st_size > 0
+    assert (out / "success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    by = {(row["tracker"], row["sequence"]): row for row in rows}
+    assert by[("csrt", "*")]["status"].startswith("unavailable")
+    assert int(by[("nano", "Gull2")]["frames"]) == 20
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["mean"]) == {"drotrack-angular", "nano"} and "interpolation" in doc["effort"]
+    assert 0.0 <= doc["mean"]["nano"]["auc"] <= 1.0 and doc["mean"]["nano"]["fps"] > 0
+    # the written results file evaluates to the same figures through `eval`
+    e = CliRunner().invoke(main, ["eval", str(out / "results" / "nano" / "Gull2.txt"),
+                                  str(shared_data / "Gull2" / "Gull2.txt"), "--json"])
+    assert e.exit_code != 0 and "20 lines but" in e.output  # full gt has 237 lines: refused, not cut
+    gt20 = _write(tmp_path / "gt20.txt", (shared_data / "Gull2" / "Gull2.txt").read_text().splitlines()[:20])
+    e = CliRunner().invoke(main, ["eval", str(out / "results" / "nano" / "Gull2.txt"), str(gt20), "--json"])
+    assert json.loads(e.output)["auc"] == pytest.approx(doc["per_sequence"]["nano/Gull2"]["auc"], abs=2e-3)
+    # refusing to write into a non-empty folder without --force
+    r2 = CliRunner().invoke(main, args)
+    assert r2.exit_code != 0 and "--force" in r2.output
+
+
+def test_bench_bad_input(tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["bench", str(tmp_path / "nope"), "-t", "nano"])
+    assert r.exit_code != 0 and "no such folder" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(main, ["bench", str(tmp_path), "-t", "foo"])
+    assert r.exit_code != 0 and "unknown foo" in r.output
