@@ -1,1 +1,95 @@
-"""CLI commands (being written)."""
+"""``export`` and ``import``: ground truth out of a session, and into one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from drotrack_annotate.cli.app import main
+from drotrack_annotate.export import FORMATS, export_session, import_into_session
+
+_FORMAT = click.Choice(sorted(FORMATS), case_sensitive=False)
+
+
+def _formats_help() -> str:
+    return "; ".join(f"{s.name}: {s.title}" for s in FORMATS.values())
+
+
+@main.command("export")
+@click.argument("session", type=click.Path(path_type=Path))
+@click.option("-f", "--format", "fmt", required=True, type=_FORMAT, help=f"Output format ({_formats_help()}).")
+@click.option("-o", "--output", "out", required=True, type=click.Path(path_type=Path),
+              help="Output file (uav123 .txt, cvat .xml, coco .json) or sequence folder (the others).")
+@click.option("--track", "track_id", type=int, help="Export only this track (needed by one-object formats "
+              "uav123/otb/got10k/lasot when the session has several).")
+@click.option("--only-reviewed", is_flag=True,
+              help="Keep only frames a reviewer corrected or accepted (and imported ground truth); "
+                   "the others are written as absent or left out, as the format allows.")
+@click.option("--with-frames", is_flag=True,
+              help="Also write the session's JPEG frames, unchanged (otb/dtb70, got10k, lasot, mot, yolo).")
+@click.option("--decimals", type=click.IntRange(0, 10), default=4, show_default=True,
+              help="Decimals of pixel coordinates in text formats.")
+@click.option("--force", is_flag=True, help="Overwrite existing output files.")
+def export_cmd(session: Path, fmt: str, out: Path, track_id: int | None, only_reviewed: bool,
+               with_frames: bool, decimals: int, force: bool) -> None:
+    """Write the ground truth of SESSION in a dataset toolkit's format.
+
+    Unreviewed tracker proposals are exported too unless --only-reviewed; a warning on
+    stderr says how many there are.
+
+    \b
+    Examples:
+      drotrack-annotate export gull2.session --format otb -o out/Gull2 --with-frames
+      drotrack-annotate export gull2.session --format cvat -o gull2.xml --only-reviewed
+      drotrack-annotate export gull2.session --format uav123 --track 2 -o gull2.txt
+    """
+    from drotrack_annotate.session import Session
+
+    s = Session.open(session, read_only=True, autosave_s=None)
+    try:
+        summary = export_session(s, fmt, out, track_id=track_id, reviewed_only=only_reviewed,
+                                 force=force, with_frames=with_frames, decimals=decimals)
+    finally:
+        s.close()
+    tracks = ", ".join(str(t) for t in summary.tracks)
+    frames_note = f", {summary.frames} frames" + (" with JPEGs" if with_frames else "")
+    click.echo(f"{out}: {summary.format}, track {tracks}, {summary.boxes} boxes{frames_note}")
+    if only_reviewed and summary.left_out:
+        how = FORMATS[summary.format].keeps[None]
+        what = "written as absent" if how is not None else "left out"
+        click.echo(f"note: {summary.left_out} unreviewed frames {what} (--only-reviewed)", err=True)
+    elif summary.unreviewed:
+        click.echo(
+            f"warning: {summary.unreviewed} of {summary.frames * len(summary.tracks)} frames are "
+            "unreviewed tracker proposals (use --only-reviewed to leave them out)",
+            err=True,
+        )
+
+
+@main.command("import")
+@click.argument("session", type=click.Path(path_type=Path))
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option("-f", "--format", "fmt", type=_FORMAT, help="Input format (default: guessed from the layout).")
+@click.option("--track", "track_id", type=int, help="Import into this existing track (default: new tracks).")
+@click.option("--from-track", type=int, help="Take only this track id of a multi-object file (mot/cvat/coco/yolo).")
+@click.option("--label", help="Label of the new track(s) (default: the file's class name).")
+@click.option("--reviewer", help="Name recorded with the import (default: your user name).")
+def import_cmd(session: Path, path: Path, fmt: str | None, track_id: int | None, from_track: int | None,
+               label: str | None, reviewer: str | None) -> None:
+    """Import ground truth from PATH into SESSION as imported (not yet reviewed) labels.
+
+    Frames the file says nothing about keep what the session had.
+
+    \b
+    Examples:
+      drotrack-annotate import gull2.session DTB70/Gull2/Gull2.txt --format uav123 --label gull
+      drotrack-annotate import clip.session annotations.xml --format cvat --from-track 3 --track 1
+    """
+    from drotrack_annotate.session import Session
+
+    with Session.open(session) as s:
+        summary = import_into_session(s, fmt, path, track_id=track_id, from_track=from_track,
+                                      label=label, reviewer=reviewer)
+    for tid, name, n in summary.tracks:
+        click.echo(f"{session}: track {tid} ({name}): {n} frames imported from {path} ({summary.format})")
