@@ -1,1 +1,124 @@
-"""CLI commands (being written)."""
+"""``track``: run DroTrack over a video, a frame folder or a session and write a box file."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import threading
+from pathlib import Path
+
+import click
+
+from drotrack_annotate import boxio
+from drotrack_annotate.cli.app import main
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.fileio import check_output_path
+from drotrack_annotate.params import DroTrackParams, preset, preset_names
+from drotrack_annotate.tracker.drotrack import DroTrack
+from drotrack_annotate.tracker.run import RunStats, track_sequence
+from drotrack_annotate.types import Box, TrackStatus
+from drotrack_annotate.video import open_source
+
+
+def load_params(preset_name: str, params_file: Path | None) -> DroTrackParams:
+    """The preset, with single values overridden from a JSON file (``{"fcm": {"clusters": 3}}``)."""
+    base = preset(preset_name)
+    if params_file is None:
+        return base
+    try:
+        text = params_file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{params_file}: cannot read parameters ({e})") from None
+    return DroTrackParams.from_json(text, base=base, where=str(params_file))
+
+
+def initial_box(box_text: str | None, gt_file: Path | None) -> tuple[Box, int]:
+    """The init box (0-based) and its frame from ``--box`` (frame 0) or ``--gt`` (first valid row)."""
+    if (box_text is None) == (gt_file is None):
+        raise InputError("give exactly one of --box X,Y,W,H or --gt FILE")
+    if box_text is not None:
+        return boxio.parse_box(box_text), 0
+    assert gt_file is not None
+    boxes = boxio.read_boxes(gt_file)
+    for i, b in enumerate(boxes):
+        if b is not None:
+            return b, i
+    raise InputError(f"{gt_file}: no valid box in the file (every row is NaN or zero-size)")
+
+
+@main.command()
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.option("--box", "box_text", metavar="X,Y,W,H", help="Initial box on the first frame, 1-based pixels (as in UAV123/OTB files).")
+@click.option("--gt", "gt_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), help="Initialise from this box file's first valid row (and start at that frame).")
+@click.option("--preset", "preset_name", default="full", show_default=True, type=click.Choice(preset_names()), help="DroTrack variant: angular|fcm|full, -norc (no relative correction), -hs (half-size frames).")
+@click.option("--params", "params_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), help="JSON file overriding single parameters of the preset.")
+@click.option("--weights", type=click.Path(path_type=Path), help="VGG16 weights (.pth); default $DROTRACK_WEIGHTS or torch hub's cache. Never downloaded.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Box file to write: one 1-based x,y,w,h line per frame, NaN where lost.")
+@click.option("--force", is_flag=True, help="Overwrite the output file.")
+@click.option("--json-stats", is_flag=True, help="Print fps and per-stage timings as JSON at the end (stdout).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def track(
+    source: Path,
+    box_text: str | None,
+    gt_file: Path | None,
+    preset_name: str,
+    params_file: Path | None,
+    weights: Path | None,
+    output: Path,
+    force: bool,
+    json_stats: bool,
+    quiet: bool,
+) -> None:
+    """Track one object through SOURCE (video, frame folder or session) with DroTrack.
+
+    \b
+    Example:
+      drotrack-annotate track Gull2/img --box 666,12,29,24 --preset angular -o gull2.txt
+      drotrack-annotate track clip.mp4 --gt clip_gt.txt --preset full-hs -o boxes.txt --json-stats
+    """
+    params = load_params(preset_name, params_file)
+    box, start = initial_box(box_text, gt_file)
+    check_output_path(output, force)
+    with open_source(source) as src:
+        n = len(src)
+        if start >= n:
+            raise InputError(f"{gt_file}: first valid box is on frame {start + 1} but {source} has {n} frames")
+        info = src.info
+        try:
+            box.validate_in_frame(info.width, info.height)
+        except InputError as e:
+            given = box_text if box_text is not None else f"{gt_file} row {start + 1}"
+            raise InputError(f"initial box {given} (1-based): {e}") from None
+        # The CLI reports the missing-weights warning itself, once, as a line like any other.
+        logging.getLogger("drotrack_annotate").addHandler(logging.NullHandler())
+        tracker = DroTrack(params, weights)
+        if params.fcm.enabled and not tracker.cnn_available:
+            click.echo(f"warning: {tracker.cnn_status}", err=True)
+        boxes: list[Box | None] = [None] * start
+        stats = RunStats()
+        interrupted = False
+        from tqdm import tqdm
+
+        bar = tqdm(total=n - start, unit="frame", disable=quiet or not sys.stderr.isatty(), file=sys.stderr)
+        cancel = threading.Event()
+        try:
+            for _i, res in track_sequence(src, box, params, start, progress=lambda d, t: bar.update(1), cancel=cancel, tracker=tracker):
+                boxes.append(res.box if res.status is not TrackStatus.LOST else None)
+                stats.add(res)
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            bar.close()
+    boxio.write_boxes(output, boxes)
+    s = stats.to_dict()
+    lost = s["status"].get("lost", 0)
+    if interrupted:
+        click.echo(f"interrupted: wrote the {len(boxes)} frames done of {n} to {output}", err=True)
+    elif not quiet:
+        click.echo(f"tracked {len(boxes) - start} frames ({lost} lost) at {s['tracker_fps']} fps -> {output}", err=True)
+    if json_stats:
+        s.update(preset=params.name, cnn=tracker.cnn_status if params.fcm.enabled else "off", interrupted=interrupted, output=str(output))
+        click.echo(json.dumps(s, sort_keys=True))
+    if interrupted:
+        sys.exit(130)

@@ -1,0 +1,135 @@
+"""The frame loop: DroTrack over a frame source, shared by the CLI, the session and the UI.
+
+:func:`track_sequence` yields ``(frame_index, FrameResult)`` as each frame is tracked, so a
+caller can store, draw or stop at any point; the tracker itself never sees files.
+:class:`RunStats` accumulates fps and per-stage timings for ``--json-stats`` and benchmarks.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.params import DroTrackParams, preset
+from drotrack_annotate.tracker.diagnostics import FrameResult, TimingDiagnostics
+from drotrack_annotate.tracker.drotrack import DroTrack
+from drotrack_annotate.types import Box
+
+Progress = Callable[[int, int], None]
+
+
+class Frames(Protocol):
+    """What the loop needs of a source (``video.FrameSource``, a session's frames, a list)."""
+
+    def __len__(self) -> int: ...
+
+    def frame(self, i: int) -> np.ndarray: ...
+
+
+def _iter(source: Frames, indices: range) -> Iterator[tuple[int, np.ndarray]]:
+    it = getattr(source, "iter_frames", None)
+    if it is not None and indices.step == 1:
+        # Sequential sources decode ahead on a thread (video.FrameSource, FrameStore).
+        yield from it(indices.start, indices.stop)
+        return
+    for i in indices:
+        yield i, source.frame(i)
+
+
+def track_sequence(
+    source: Frames,
+    init_box: Box,
+    params: DroTrackParams | str = "full",
+    start: int = 0,
+    progress: Progress | None = None,
+    cancel: threading.Event | None = None,
+    *,
+    stop: int | None = None,
+    direction: str = "forward",
+    reinit: Mapping[int, Box] | None = None,
+    weights: str | Path | None = None,
+    tracker: DroTrack | None = None,
+) -> Iterator[tuple[int, FrameResult]]:
+    """Initialise on frame ``start`` with ``init_box`` and track ``forward`` (to ``stop``,
+    exclusive, default the end) or ``backward`` (down to ``stop``, inclusive, default 0).
+
+    The first item is the init frame itself (its result carries ``init_box`` and the corner
+    diagnostics). Frames in ``reinit`` (e.g. a reviewer's corrected keyframes) re-initialise
+    the tracker on their box instead of tracking. ``cancel`` stops the loop between frames;
+    ``progress(done, total)`` is called after every frame.
+    """
+    n = len(source)
+    if not 0 <= start < n:
+        raise InputError(f"start frame {start} is outside the sequence (0..{n - 1})")
+    if direction == "forward":
+        end = n if stop is None else min(max(stop, start + 1), n)
+        indices = range(start, end)
+    elif direction == "backward":
+        end = 0 if stop is None else max(0, min(stop, start))
+        indices = range(start, end - 1, -1)
+    else:
+        raise InputError(f"direction must be 'forward' or 'backward', got {direction!r}")
+    if tracker is None:
+        tracker = DroTrack(preset(params) if isinstance(params, str) else params, weights)
+    total = len(indices)
+    reinit = reinit or {}
+    for done, (i, frame) in enumerate(_iter(source, indices), start=1):
+        if cancel is not None and cancel.is_set():
+            return
+        if done == 1:
+            res = tracker.init(frame, init_box)
+        elif i in reinit:
+            res = tracker.init(frame, reinit[i])
+        else:
+            res = tracker.update(frame)
+        yield i, res
+        if progress is not None:
+            progress(done, total)
+
+
+_STAGES = [f for f in TimingDiagnostics.__dataclass_fields__ if f != "total"]
+
+
+@dataclass
+class RunStats:
+    """Per-stage timings and status counts over a run (init frames excluded from timings)."""
+
+    frames: int = 0
+    tracked: int = 0
+    wall_s: float = 0.0
+    ms: dict[str, float] = field(default_factory=lambda: {k: 0.0 for k in _STAGES + ["total"]})
+    status: dict[str, int] = field(default_factory=dict)
+    fcm_runs: int = 0
+    _t0: float = field(default_factory=time.perf_counter)
+
+    def add(self, res: FrameResult) -> None:
+        self.frames += 1
+        self.status[res.status.value] = self.status.get(res.status.value, 0) + 1
+        d = res.diagnostics
+        if d.frame == 0:
+            return
+        self.tracked += 1
+        for k in self.ms:
+            self.ms[k] += float(getattr(d.timing, k))
+        self.fcm_runs += int(d.fcm.ran)
+
+    def to_dict(self) -> dict[str, Any]:
+        self.wall_s = time.perf_counter() - self._t0
+        n = max(self.tracked, 1)
+        total = self.ms["total"] / n
+        return {
+            "frames": self.frames,
+            "tracked_frames": self.tracked,
+            "tracker_fps": round(1000.0 / total, 1) if total > 0 else None,
+            "wall_fps": round(self.frames / self.wall_s, 1) if self.wall_s > 0 else None,
+            "ms_per_frame": {k: round(v / n, 4) for k, v in self.ms.items()},
+            "status": dict(sorted(self.status.items())),
+            "fcm_runs": self.fcm_runs,
+        }
