@@ -122,7 +122,11 @@ class SyntheticSequence(Sequence[np.ndarray]):
         if not 0 <= i < len(self):
             raise IndexError(f"frame {i} out of range 0..{len(self) - 1}")
         m = self._poses[i].matrix(self.width, self.height)
-        img = cv2.warpAffine(self._world, m, (self.width, self.height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        # warpAffine maps pixel centres (integer coordinates in cv2); ours are at i + 0.5.
+        m_px = m.copy()
+        m_px[:, 2] += m[:, :2] @ (0.5, 0.5) - 0.5
+        img = cv2.warpAffine(self._world, m_px, (self.width, self.height), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REFLECT)
         target, distractor = self._cars[i]
         for corners in (distractor, target):
             _draw_car(img, _apply(m, corners))
@@ -137,12 +141,35 @@ class SyntheticSequence(Sequence[np.ndarray]):
 
 
 def _poly(pts: np.ndarray) -> np.ndarray:
-    return np.round(pts * _FIX).astype(np.int32).reshape(-1, 1, 2)
+    """Continuous 0-based points -> cv2 fixed-point vertices.
+
+    cv2 puts pixel centres at integer coordinates; in our convention pixel ``i`` spans
+    ``[i, i+1]`` with its centre at ``i + 0.5``, hence the half-pixel shift.
+    """
+    return np.round((pts - 0.5) * _FIX).astype(np.int32).reshape(-1, 1, 2)
+
+
+def _fix(v: float) -> int:
+    return int(round((v - 0.5) * _FIX))
+
+
+def _inset(corners: np.ndarray, d: float) -> np.ndarray:
+    """A convex quadrilateral ``(4, 2)`` with every edge moved ``d`` pixels inwards."""
+    out = corners.copy()
+    for k in range(4):
+        a = corners[(k + 1) % 4] - corners[k]
+        b = corners[(k - 1) % 4] - corners[k]
+        na, nb = np.linalg.norm(a), np.linalg.norm(b)
+        if na > 2 * d and nb > 2 * d:
+            out[k] = corners[k] + d * (a / na + b / nb)  # a rectangle: the edges are perpendicular
+    return out
 
 
 def _draw_car(img: np.ndarray, corners: np.ndarray) -> None:
     """A car from its 4 image corners (front first): body, windscreen, rear window."""
-    cv2.fillPoly(img, [_poly(corners)], _CAR, cv2.LINE_AA, _SHIFT)
+    # cv2's anti-aliased fill paints about half a pixel beyond the polygon (measured: 53 % of
+    # the pixel outside a left edge); the inset makes the paint end where the box does.
+    cv2.fillPoly(img, [_poly(_inset(corners, 0.5))], _CAR, cv2.LINE_AA, _SHIFT)
     f0, f1, r1, r0 = corners  # front-left, front-right, rear-right, rear-left
     def lerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
         return a + (b - a) * t
@@ -161,7 +188,7 @@ def _draw_trees(img: np.ndarray, m: np.ndarray, trees: list[tuple[float, float, 
     scale = math.hypot(m[0, 0], m[1, 0])
     for x, y, r, colour in trees:
         (u, v), = _apply(m, np.array([[x, y]]))
-        cv2.circle(img, (int(round(u * _FIX)), int(round(v * _FIX))), int(round(r * scale * _FIX)), colour, -1, cv2.LINE_AA, _SHIFT)
+        cv2.circle(img, (_fix(u), _fix(v)), int(round(r * scale * _FIX)), colour, -1, cv2.LINE_AA, _SHIFT)
 
 
 def _tree_mask(shape: tuple[int, int], m: np.ndarray, trees: list[tuple[float, float, float, tuple[int, int, int]]]) -> np.ndarray:
@@ -169,7 +196,7 @@ def _tree_mask(shape: tuple[int, int], m: np.ndarray, trees: list[tuple[float, f
     scale = math.hypot(m[0, 0], m[1, 0])
     for x, y, r, _c in trees:
         (u, v), = _apply(m, np.array([[x, y]]))
-        cv2.circle(mask, (int(round(u * _FIX)), int(round(v * _FIX))), int(round(r * scale * _FIX)), 255, -1, cv2.LINE_8, _SHIFT)
+        cv2.circle(mask, (_fix(u), _fix(v)), int(round(r * scale * _FIX)), 255, -1, cv2.LINE_8, _SHIFT)
     return mask
 
 
