@@ -435,3 +435,23 @@ def test_real_dtb70_gull2_reads_as_uav123_and_otb(shared_data: Path, tmp_path: P
     export_tracks([t], info, "otb", out, decimals=4)
     (back,) = read_tracks("otb", out, info).tracks
     assert [lab.box for lab in back.labels] == [lab.box for lab in t.labels]
+
+
+def test_interrupted_folder_export_leaves_nothing_half_written(tmp_path: Path) -> None:
+    t = mixed_track(n=4)
+
+    def failing_jpeg(i: int) -> bytes:
+        if i == 2:
+            raise OSError(28, "No space left on device")
+        return b"jpeg"
+
+    out = tmp_path / "Seq"
+    with pytest.raises(OSError, match="No space left"):
+        export_tracks([t], info_for(4), "otb", out, frames=failing_jpeg)
+    assert list(tmp_path.iterdir()) == [], "neither the output nor a temporary folder is left"
+    export_tracks([t], info_for(4), "otb", out)
+    before = (out / "groundtruth_rect.txt").read_text()
+    with pytest.raises(OSError, match="No space left"):
+        export_tracks([mixed_track(n=4, x0=5.0)], info_for(4), "otb", out, force=True, frames=failing_jpeg)
+    assert (out / "groundtruth_rect.txt").read_text() == before, "the previous export is intact"
+    assert sorted(p.name for p in out.iterdir()) == ["groundtruth_rect.txt"]
