@@ -59,8 +59,9 @@ def _pt(x: float, y: float) -> tuple[int, int]:
 
 
 def _thickness(img: np.ndarray) -> int:
-    # 2 px on 640-wide frames, 3 px at 1280: visible without hiding the object's edge.
-    return max(1, round(img.shape[1] / 450))
+    # 2 px on 640-wide frames, 3 px at 1280: visible (and surviving JPEG's chroma
+    # subsampling) without hiding the object's edge.
+    return max(2, round(img.shape[1] / 400))
 
 
 def _dashed_rect(img: np.ndarray, box: Box, colour: tuple[int, int, int], t: int) -> None:

@@ -1,0 +1,344 @@
+"""The review app on a real viser server (port 0) and a real Session, driven from Python and
+through a scripted websocket client (callbacks run on viser's thread pool as for a browser)."""
+
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.session import Session
+from drotrack_annotate.types import Box, BoxSource, FrameState
+from drotrack_annotate.ui.app import (
+    ReviewApp,
+    is_loopback,
+    preset_name,
+    validate_reviewer,
+    validate_token,
+)
+from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
+from drotrack_annotate.ui.layout import image_to_screen, letterbox
+from uikit import FakeClient, make_ui_session, wait_for
+
+
+@pytest.fixture(scope="module")
+def seq_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ui") / "base.session"
+    seq = make_ui_session(root, n=40)
+    return root, seq
+
+
+@pytest.fixture()
+def session(seq_dir, tmp_path):
+    import shutil
+
+    root = tmp_path / "s.session"
+    shutil.copytree(seq_dir[0], root)
+    s = Session.open(root, autosave_s=None)
+    yield s
+    s.close()
+
+
+@pytest.fixture()
+def app(session):
+    a = ReviewApp(session, port=0, reviewer="alice").start()
+    yield a
+    a.stop()
+
+
+def browser_screen(lb, x, y, w=1280, h=720):
+    """Where a browser reports a pointer over image pixel edge (x, y): viser's (px + 0.5) / W."""
+    u, v = image_to_screen(lb, x, y)
+    return ((u * w + 0.5) / w, (v * h + 0.5) / h)
+
+
+def drag(client: FakeClient, app: ReviewApp, box: Box) -> None:
+    lb = letterbox(app.width, app.height, client.width / client.height)
+    client.rect(browser_screen(lb, box.x, box.y, client.width, client.height),
+                browser_screen(lb, box.x2, box.y2, client.width, client.height))
+
+
+def connect(app: ReviewApp, **kw) -> tuple[FakeClient, object]:
+    before = {v.client.client_id for v in app.views()}
+    c = FakeClient(app.port, **kw)
+    view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before
+                                  and v.shown_count > 0), None), what="the client's first frame")
+    return c, view
+
+
+def journal_records(session: Session) -> list[dict]:
+    path = Path(session.root) / "journal.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+# -- pure helpers ------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["", "a" * 65, "x\ny", "<script>", "../etc", None, 5])
+def test_reviewer_names_are_validated(name):
+    with pytest.raises(InputError, match="reviewer name"):
+        validate_reviewer(name)
+
+
+def test_reviewer_ok_and_tokens():
+    assert validate_reviewer("  Ana María.b@lab ") == "Ana María.b@lab"
+    assert validate_token("A" * 16) == "A" * 16
+    for bad in ("short", "x" * 200, "has space" * 3, "tok/../en" * 3):
+        with pytest.raises(InputError, match="token"):
+            validate_token(bad)
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
+    assert preset_name("fcm", True, True) == "fcm-norc-hs"
+    with pytest.raises(InputError, match="variant"):
+        preset_name("../../x", False)
+
+
+def test_diagnostics_table_and_geometry_tolerate_odd_input():
+    d = {"frame": 3, "flow": {"points": [[1, 2], [3, "x"], [float("nan"), 1]], "fb_error": 0.25},
+         "fcm": {"search_area": [10, 20, 30, 40], "segment_box": [1, 1, 0, 5], "reason": "a|b\nc"}}
+    corners, search, segment = overlay_geometry(d)
+    assert corners == ((1.0, 2.0),)
+    assert search == Box(10, 20, 30, 40)
+    assert segment == ()  # zero-width segment box is ignored
+    md = diagnostics_markdown(d, "run1")
+    assert "| flow | fb_error | 0.25 |" in md and "a/b c" in md and "`run1`" in md
+    assert overlay_geometry(None) == ((), None, ())
+    assert "No tracker diagnostics" in diagnostics_markdown(None)
+
+
+# -- the server --------------------------------------------------------------------------------
+def test_client_gets_letterboxed_frame_and_draws_first_box(app, session, seq_dir):
+    _, seq = seq_dir
+    c, view = connect(app, width=1000, height=900)
+    try:
+        assert view.aspect == pytest.approx(1000 / 900)
+        lb = view.shown_key[2]
+        assert (lb.pad_w, lb.pad_h, lb.off_y) == (640, 576, 108)
+        gt = seq.boxes[0]
+        drag(c, app, gt)
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
+                 what="the first box to start a track")
+        tid = session.tracks()[0].track_id
+        lab = session.label(tid, 0)
+        assert lab.source is BoxSource.CORRECTED and lab.reviewer == "alice"
+        assert lab.box.as_tuple() == pytest.approx(gt.as_tuple(), abs=0.05)
+        assert view.track_id == tid
+        # The journal has it on disk (fsynced before set_box returned).
+        ops = [r.get("op") for r in journal_records(session)]
+        assert "set_box" in ops
+        # A click (no drag) is not a box, and the session is untouched.
+        n_hist = len(session.history())
+        c.rect((0.5, 0.5), (0.5, 0.5))
+        c.rect((0.01, 0.01), (0.99, 0.05))  # inside the top bar only
+        # Give the pool time to run both; nothing may have changed.
+        wait_for(lambda: c.received > 0, what="messages")
+        import time as _t
+
+        _t.sleep(0.3)
+        assert len(session.history()) == n_hist
+    finally:
+        c.close()
+
+
+def test_slider_step_correct_mark_undo_redo(app, session, seq_dir):
+    _, seq = seq_dir
+    c, view = connect(app)
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
+                 what="track")
+        tid = session.tracks()[0].track_id
+        view.w.slider.value = 7  # as if the slider moved: on_update -> goto
+        assert view.frame == 7
+        wait_for(lambda: view.shown_key[0] == 7, what="frame 7 shown")
+        app.step(view, +1)
+        assert view.frame == 8 and view.w.slider.value == 8
+        drag(c, app, seq.boxes[8])
+        wait_for(lambda: session.label(tid, 8).source is BoxSource.CORRECTED, what="correction")
+        assert session.keyframes(tid) == [0, 8]
+        app.mark(view, FrameState.ABSENT)
+        assert session.label(tid, 8).state is FrameState.ABSENT
+        app.undo(view)
+        assert session.label(tid, 8).state is FrameState.PRESENT
+        app.redo(view)
+        assert session.label(tid, 8).state is FrameState.ABSENT
+        app.undo(view)
+        app.mark(view, FrameState.OCCLUDED)
+        assert session.label(tid, 8).state is FrameState.OCCLUDED
+        # The numeric fields show the current box; editing and applying corrects it.
+        app.mark(view, FrameState.PRESENT)
+        app.refresh(view, force_panels=True)
+        assert view.w.box["x"].value == pytest.approx(seq.boxes[8].x, abs=0.05)
+        view.w.box["w"].value = 50.0
+        app.apply_box_fields(view)
+        assert session.label(tid, 8).box.w == pytest.approx(50.0)
+        # Keyframe navigation and first/last.
+        app.keyframe_step(view, -1)
+        assert view.frame == 0
+        app.keyframe_step(view, +1)
+        assert view.frame == 8
+        with pytest.raises(InputError, match="no keyframe after"):
+            app.keyframe_step(view, +1)
+        # Everything was journalled with the reviewer's name.
+        recs = journal_records(session)
+        assert recs and all(r["rev"] == "alice" for r in recs)
+    finally:
+        c.close()
+
+
+def test_client_values_are_validated(app, session, seq_dir):
+    _, seq = seq_dir
+    c, view = connect(app)
+    try:
+        # A box with no track yet is refused with a message, not a crash.
+        with pytest.raises(InputError, match="draw a box"):
+            app.accept(view)
+        view.w.box["x"].value = float("nan")
+        with pytest.raises(InputError, match="box x"):
+            app.apply_box_fields(view)
+        for k, v in zip("xywh", (5000.0, 10.0, 20.0, 20.0)):
+            view.w.box[k].value = v
+        with pytest.raises(InputError, match="outside"):
+            app.apply_box_fields(view)
+        assert session.tracks() == []
+        with pytest.raises(InputError, match="outside"):
+            app.goto(view, 40)
+        # A bad reviewer name is refused and the field reverts.
+        view.w.reviewer.value = "bob<script>"
+        assert view.reviewer == "alice" and view.w.reviewer.value == "alice"
+        view.w.reviewer.value = "bob"
+        assert view.reviewer == "bob"
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
+                 what="track")
+        assert session.label(session.tracks()[0].track_id, 0).reviewer == "bob"
+        # An unknown run or object from a (tampered) client is refused.
+        try:
+            view.w.run.value = "../../etc/passwd"  # viser may refuse it itself; we must too
+        except Exception:
+            pass
+        assert view.run_id is None
+        try:
+            view.w.track.value = "object 99"
+        except Exception:
+            pass
+        assert view.track_id == session.tracks()[0].track_id
+    finally:
+        c.close()
+
+
+def test_two_clients_see_each_others_edits(app, session, seq_dir):
+    _, seq = seq_dir
+    a, va = connect(app)
+    b, vb = connect(app, width=800, height=800)
+    try:
+        assert va is not vb and va.shown_key[2] != vb.shown_key[2]  # own letterbox each
+        drag(a, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
+                 what="track")
+        tid = session.tracks()[0].track_id
+        vb.track_id = tid  # b picks the object in its dropdown
+        vb.w.track.options = app._track_options()
+        vb.w.track.value = f"object {tid}"
+        wait_for(lambda: vb.shown_key[1].box is not None, timeout=1.5, what="b sees a's box")
+        # b moves on alone: a's frame does not change.
+        app.goto(vb, 5)
+        assert va.frame == 0
+        sent = va.shown_count
+        # b corrects frame 0 after going back: a (on frame 0) re-renders within a second.
+        app.goto(vb, 0)
+        vb_box = Box(seq.boxes[0].x + 4, seq.boxes[0].y + 2, 50, 40)
+        drag(b, app, vb_box)
+        wait_for(lambda: session.label(tid, 0).box.w == pytest.approx(50, abs=0.05), what="b's edit")
+        wait_for(lambda: va.shown_count > sent and va.shown_key[1].box.w == pytest.approx(50, abs=0.05),
+                 timeout=1.0, what="a sees b's correction within 1 s")
+    finally:
+        a.close()
+        b.close()
+
+
+def test_aspect_change_relayouts(app):
+    c, view = connect(app)
+    try:
+        assert view.shown_key[2].pad_w == 640 and view.shown_key[2].pad_h == 360
+        c.resize(720, 720)
+        wait_for(lambda: view.shown_key[2].pad_h == 640, what="square letterbox")
+    finally:
+        c.close()
+
+
+def test_rendered_frame_shows_box_where_drawn(app, session, seq_dir):
+    _, seq = seq_dir
+    c, view = connect(app)
+    try:
+        box = Box(100, 80, 120, 90)
+        drag(c, app, box)
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
+                 what="track")
+        jpg = wait_for(lambda: app._jpegs.get_or_make(view.shown_key, lambda: b"")
+                       if view.shown_key[1].box is not None else None, what="render")
+        img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+        assert img.shape == (360, 640, 3)
+        magenta = np.array((255, 0, 255))
+        assert np.abs(img[80, 160].astype(int) - magenta).max() < 60  # top edge
+        assert np.abs(img[125, 100].astype(int) - magenta).max() < 60  # left edge
+        assert np.abs(img[125, 160].astype(int) - magenta).max() > 100  # inside: the frame
+    finally:
+        c.close()
+
+
+def test_token_gate(session):
+    app = ReviewApp(session, port=0, reviewer="alice", token="T" * 20).start()
+    try:
+        assert "?websocket=" in app.url and "token%3D" + "T" * 20 in app.url
+        bad = FakeClient(app.port)  # no token
+        assert bad.closed.wait(5), "server must hang up on a client without the token"
+        wrong = FakeClient(app.port, query="?token=" + "U" * 20)
+        assert wrong.closed.wait(5)
+        assert app.views() == [] and len(app.rejected) == 2
+        good, view = connect(app, query="?token=" + "T" * 20)
+        assert not good.closed.is_set() and view.shown_count > 0
+        good.close()
+    finally:
+        app.stop()
+
+
+def test_beyond_loopback_generates_a_token(session):
+    app = ReviewApp(session, host="0.0.0.0", port=0, reviewer="alice")
+    assert app.token is not None and len(app.token) >= 24
+    assert validate_token(app.token)
+
+
+def test_busy_port_is_an_error_unless_not_strict(session):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    port = s.getsockname()[1]
+    try:
+        with pytest.raises(InputError, match=f"port {port} .* already in use"):
+            ReviewApp(session, port=port, strict_port=True).start()
+        app = ReviewApp(session, port=port, strict_port=False).start()
+        try:
+            assert app.port != port
+        finally:
+            app.stop()
+    finally:
+        s.close()
+
+
+def test_share_link_can_never_be_requested(app):
+    from viser import _messages
+
+    assert app._server.request_share_url() is None
+    c, _view = connect(app)
+    try:
+        c.send(_messages.ShareUrlRequest())
+        import time as _t
+
+        _t.sleep(0.3)
+        assert app._server._share_tunnel is None
+    finally:
+        c.close()

@@ -1,0 +1,114 @@
+"""Helpers for the review-UI tests: a small real session, and a scripted viser client.
+
+The session is written through the same frames writer ``ingest`` uses, from the synthetic
+generator (exact ground truth; ``stamp_index`` draws each frame's index as a binary strip so
+a screenshot says which frame it shows). The fake client speaks viser 1.1.1's websocket
+protocol (msgpack messages, ``viser-v1.1.1`` subprotocol) so callbacks run on the server's
+thread pool exactly as for a browser, without one.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import msgspec
+import viser
+import websockets
+from viser import _messages
+
+from drotrack_annotate.store.frames import write_frames
+from drotrack_annotate.synth import SyntheticSequence, make_sequence
+
+
+def make_ui_session(root: Path, n: int = 40, width: int = 640, height: int = 360,
+                    seed: int = 3) -> SyntheticSequence:
+    """Write ``root/frames.mcap`` from a synthetic sequence; return the sequence (with boxes)."""
+    root.mkdir(parents=True, exist_ok=True)
+    seq = make_sequence(n, width, height, seed, stamp_index=True, occlusion=False)
+    jpgs = (cv2.imencode(".jpg", f, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes() for f in seq)
+    write_frames(root / "frames.mcap", jpgs, fps=seq.fps, width=width, height=height, name="ui-test")
+    return seq
+
+
+def wait_for(pred: Callable[[], Any], timeout: float = 10.0, what: str = "condition") -> Any:
+    """Poll ``pred`` until truthy (returns its value); fail the test with ``what`` on timeout."""
+    end = time.monotonic() + timeout
+    while True:
+        v = pred()
+        if v:
+            return v
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout:g}s waiting for {what}")
+        time.sleep(0.02)
+
+
+class FakeClient:
+    """A scripted viser client on its own thread. ``closed`` is set when the server hangs up."""
+
+    def __init__(self, port: int, width: int = 1280, height: int = 720, query: str = "") -> None:
+        self.url = f"ws://127.0.0.1:{port}/{query}"
+        self.width, self.height = width, height
+        self.closed = threading.Event()
+        self.received = 0
+        self._loop = asyncio.new_event_loop()
+        self._ws: Any = None
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        if not self._ready.wait(10):
+            raise AssertionError("fake client could not connect")
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        self._loop.run_until_complete(self._main())
+
+    async def _main(self) -> None:
+        try:
+            async with websockets.connect(self.url, subprotocols=[f"viser-v{viser.__version__}"],
+                                          max_size=None, close_timeout=1) as ws:
+                self._ws = ws
+                await self._send(self.camera_message())
+                self._ready.set()
+                async for _msg in ws:
+                    self.received += 1
+        except Exception:  # closed by the server (e.g. the token gate)
+            pass
+        finally:
+            self._ready.set()
+            self.closed.set()
+
+    def camera_message(self) -> _messages.ViewerCameraMessage:
+        return _messages.ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, -3.0), fov=1.0, near=0.01, far=100.0,
+            image_height=self.height, image_width=self.width, look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, -1.0, 0.0),
+        )
+
+    async def _send(self, msg: _messages.Message) -> None:
+        await self._ws.send(msgspec.msgpack.encode(msg.as_serializable_dict()))
+
+    def send(self, msg: _messages.Message) -> None:
+        if self._ws is None or self.closed.is_set():
+            raise AssertionError("fake client is not connected")
+        asyncio.run_coroutine_threadsafe(self._send(msg), self._loop).result(5)
+
+    def resize(self, width: int, height: int) -> None:
+        self.width, self.height = width, height
+        self.send(self.camera_message())
+
+    def rect(self, a: tuple[float, float], b: tuple[float, float]) -> None:
+        """A rect-select drag between normalised screen points (as the browser reports them)."""
+        self.send(_messages.ScenePointerMessage(event_type="rect-select", ray_origin=None,
+                                                ray_direction=None, screen_pos=(a, b), modifier=None))
+
+    def close(self) -> None:
+        # Drop the TCP connection (like a closed tab): no close handshake to wait for.
+        if self._ws is not None and not self.closed.is_set():
+            self._loop.call_soon_threadsafe(self._ws.transport.abort)
+        self._thread.join(5)
