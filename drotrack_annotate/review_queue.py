@@ -8,7 +8,9 @@ testable without a session. Each signal adds to a frame's score and names itself
 * a large forward-backward LK error (``diagnostics.flow.fb_error``);
 * forward and backward passes that disagree where they meet (``fb_iou`` of a ``both`` run);
 * an abrupt jump of scale or centre relative to the previous frame;
-* disagreement with linear interpolation between the surrounding keyframes.
+* disagreement with linear interpolation between the surrounding keyframes;
+* an imported (ground-truth) box that a confident tracker proposal disagrees with: imported
+  labels are often wrong in exactly the frames a tracker finds hard to believe.
 
 Keyframes (reviewed frames) never enter the queue; frames with nothing proposed neither.
 """
@@ -75,7 +77,9 @@ def score_frames(
     """Score every proposed, unreviewed frame of one track; unsorted, ``score > 0`` only.
 
     ``labels``: one resolved label per frame (index = frame). ``extras``: per frame optional
-    ``fb_error`` (px) and ``fb_iou`` (forward/backward agreement of a two-way run).
+    ``fb_error`` (px), ``fb_iou`` (forward/backward agreement of a two-way run) and, for
+    imported labels, ``prop_iou`` / ``prop_conf`` (overlap with the tracker's proposal under it
+    and that proposal's confidence).
     """
     extras = extras or {}
     keys = [i for i, lab in enumerate(labels) if lab.is_keyframe]
@@ -107,6 +111,11 @@ def score_frames(
         if fbiou is not None and fbiou < 0.5:
             score += 1.0 - fbiou
             reasons.append(f"forward and backward passes disagree (IoU {fbiou:.2f})")
+        piou = ex.get("prop_iou")
+        if lab.source is BoxSource.IMPORTED and piou is not None and piou < 0.5:
+            pconf = float(ex.get("prop_conf", 0.5))
+            score += (1.0 - piou) * pconf * 1.5
+            reasons.append(f"imported box disagrees with the tracker (IoU {piou:.2f}, tracker confidence {pconf:.2f})")
         prev = labels[f - 1] if f > 0 else None
         if lab.box is not None and prev is not None and prev.box is not None and prev.box.area > 0 and lab.box.area > 0:
             ratio = lab.box.area / prev.box.area

@@ -4,12 +4,13 @@ The model under the review UI, the CLI and export. A session is a folder (see
 docs/ARCHITECTURE.md): ``frames.mcap`` (never rewritten), ``annotations.mcap`` (the folded
 labels), ``journal.jsonl`` (edits since the last fold, fsynced) and ``runs/*.mcap``.
 
-State, per track, in two layers:
+State, per track, in three layers; a frame's label is the first layer that has a cell:
 
 * ``key``: what a reviewer said (CORRECTED box, ACCEPTED proposal, or an explicit state such as
   ABSENT). These are the keyframes; tracker output never overwrites them.
-* ``prop``: proposals (tracker PROPOSAL, INTERPOLATED, IMPORTED ground truth). A retrack
-  replaces proposals only. A frame's label is the key cell if any, else the prop cell.
+* ``imp``: IMPORTED ground truth (``ingest --gt``, ``import``): not keyframes (a reviewer
+  accepts or corrects them) and not replaced by a retrack unless asked (``replace_imported``).
+* ``prop``: tracker PROPOSAL and INTERPOLATED boxes. A retrack replaces these only.
 
 Every edit is a list of cell changes (before -> after). It is appended to the journal and
 fsynced *before* it is applied, so an acknowledged edit survives a crash; undo applies the
@@ -52,13 +53,22 @@ from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, Sequ
 log = logging.getLogger(__name__)
 
 KEY = "key"
+IMP = "imp"
 PROP = "prop"
+LAYERS = (KEY, IMP, PROP)  # resolution order: a reviewer, then imported truth, then the tracker
 TRACK = "track"
 LOCK_FILE = ".lock"
 
-#: Reviewer sources live in the key layer; everything else is a proposal.
-_KEY_SOURCES = (BoxSource.CORRECTED, BoxSource.ACCEPTED)
-_PROP_SOURCES = (BoxSource.PROPOSAL, BoxSource.INTERPOLATED, BoxSource.IMPORTED)
+#: What the prop layer may hold (reviewer sources live in ``key``, IMPORTED in ``imp``).
+_PROP_SOURCES = (BoxSource.PROPOSAL, BoxSource.INTERPOLATED)
+
+
+def _new_layers() -> dict[str, dict[int, FrameLabel]]:
+    return {layer: {} for layer in LAYERS}
+
+
+class NothingToTrack(InputError):
+    """A retrack whose span is empty (the next frame is a keyframe, or the clip ends)."""
 
 
 def default_reviewer() -> str:
@@ -89,7 +99,7 @@ class Change:
 
     track_id: int
     frame: int
-    layer: str  # "key" | "prop" | "track"
+    layer: str  # "key" | "imp" | "prop" | "track"
     before: FrameLabel | Track | None
     after: FrameLabel | Track | None
 
@@ -248,12 +258,12 @@ class Session:
         s._lock_fd = lock_fd
         try:
             s._load()
+            s._import_ingest_gt()
             if not read_only:
                 (root / "runs").mkdir(exist_ok=True)
                 from drotrack_annotate.store.runs import recover_partial
 
                 recover_partial(root)  # runs killed mid-way (kill -9, power cut)
-                s._import_ingest_gt()
                 if not (root / ANNOTATIONS_FILE).exists():
                     s.save()
                 s._start_autosave()
@@ -272,11 +282,11 @@ class Session:
             for t in sess.get("tracks", []):
                 tr = Track(int(t["id"]), str(t["label"]))
                 self._tracks[tr.track_id] = tr
-                self._layers[tr.track_id] = {KEY: {}, PROP: {}}
+                self._layers[tr.track_id] = _new_layers()
             self._next_track_id = int(sess.get("next_track_id", max(self._tracks, default=0) + 1))
             self._flags = dict(sess.get("flags", {}))
             for track_id, layer, lab in folded.cells:
-                self._layers.setdefault(track_id, {KEY: {}, PROP: {}})[layer][lab.frame] = lab
+                self._layers.setdefault(track_id, _new_layers())[layer][lab.frame] = lab
             for rec in folded.edits:
                 self._remember(edit_from_record(rec))
         jr = read_journal(self._journal.path)
@@ -323,6 +333,11 @@ class Session:
             track_id = self._next_track_id
             changes = [self._track_change(track_id, "object")]
             changes += self._import_changes(track_id, labels, "ingest", now)
+            if self.read_only:
+                # Show what the first writable open will import, without writing anything.
+                self._apply(changes)
+                self._flags["gt_imported"] = True
+                return
             self._commit("import_gt", "ingest", changes)
 
     def _start_autosave(self) -> None:
@@ -391,9 +406,8 @@ class Session:
         """One resolved label per frame (keyframe > proposal > nothing)."""
         with self._lock:
             self._check_track(track_id)
-            keys = self._layers[track_id][KEY]
-            props = self._layers[track_id][PROP]
-            return [keys.get(i) or props.get(i) or FrameLabel(i, None) for i in range(len(self))]
+            keys, imps, props = (self._layers[track_id][layer] for layer in LAYERS)
+            return [keys.get(i) or imps.get(i) or props.get(i) or FrameLabel(i, None) for i in range(len(self))]
 
     def label(self, track_id: int, frame: int) -> FrameLabel:
         with self._lock:
@@ -402,7 +416,8 @@ class Session:
             return self._resolved(track_id, frame)
 
     def proposal(self, track_id: int, frame: int) -> FrameLabel | None:
-        """The proposal under a keyframe (what the tracker/import said), or None."""
+        """The tracker's (or interpolation's) proposal, even under a keyframe or an imported
+        label, or None."""
         with self._lock:
             self._check_track(track_id)
             self._check_frame(frame)
@@ -563,17 +578,23 @@ class Session:
             return len(changes)
 
     def set_proposals(
-        self, track_id: int, labels: Iterable[FrameLabel], op: str = "propose", reviewer: str | None = None, run_id: str | None = None
+        self,
+        track_id: int,
+        labels: Iterable[FrameLabel],
+        op: str = "propose",
+        reviewer: str | None = None,
+        run_id: str | None = None,
+        replace_imported: bool = False,
     ) -> int:
         """Replace proposals with ``labels`` (PROPOSAL/INTERPOLATED) in one undoable edit.
 
         Frames that are keyframes are skipped: tracker output never overwrites a reviewer.
-        Returns how many frames changed.
+        Imported labels stay in front of the new proposals unless ``replace_imported``
+        (then they are dropped on those frames, undoably). Returns how many frames changed.
         """
         with self._lock:
             self._check_track(track_id)
-            keys = self._layers[track_id][KEY]
-            props = self._layers[track_id][PROP]
+            keys, imps, props = (self._layers[track_id][layer] for layer in LAYERS)
             changes = []
             for lab in labels:
                 self._check_frame(lab.frame)
@@ -582,8 +603,10 @@ class Session:
                 if lab.source not in _PROP_SOURCES:
                     raise InputError(f"frame {lab.frame}: a proposal cannot have source {lab.source.value}")
                 changes.append(Change(track_id, lab.frame, PROP, props.get(lab.frame), lab))
+                if replace_imported and lab.frame in imps:
+                    changes.append(Change(track_id, lab.frame, IMP, imps[lab.frame], None))
             e = self._commit(op, reviewer, changes, run_id=run_id)
-            return 0 if e is None else len(e.changes)
+            return 0 if e is None else len(e.frames)
 
     def interpolate(self, track_id: int, start: int, stop: int | None = None, reviewer: str | None = None) -> int:
         """Linear (CVAT-style) INTERPOLATED proposals between keyframe ``start`` and the next.
@@ -696,14 +719,14 @@ class Session:
                     "next_track_id": self._next_track_id,
                     "flags": self._flags,
                 },
-                cells=[(tid, layer, lab) for tid, layers in sorted(self._layers.items()) for layer in (KEY, PROP) for lab in layers[layer].values()],
+                cells=[(tid, layer, lab) for tid, layers in sorted(self._layers.items()) for layer in LAYERS for lab in layers[layer].values()],
                 edits=[edit_to_record(e) for e in self._history],
             )
             resolved: dict[int, list[tuple[int, FrameLabel]]] = {}
             for tid in sorted(self._tracks):
-                keys, props = self._layers[tid][KEY], self._layers[tid][PROP]
-                for f in set(keys) | set(props):
-                    resolved.setdefault(f, []).append((tid, keys.get(f) or props[f]))
+                layers = self._layers[tid]
+                for f in set(layers[KEY]) | set(layers[IMP]) | set(layers[PROP]):
+                    resolved.setdefault(f, []).append((tid, self._resolved(tid, f)))
             write_annotations(self.root / ANNOTATIONS_FILE, folded, fps=self.info.fps, frame_count=len(self), resolved=resolved)
             self._journal.truncate()
             self._folded_seq = self._seq
@@ -721,6 +744,7 @@ class Session:
         reviewer: str | None = None,
         params: Any = None,
         tracker_factory: Callable[[], Any] | None = None,
+        replace_imported: bool = False,
     ) -> str:
         """Re-initialise DroTrack on ``from_frame``'s box and re-propose up to the keyframes.
 
@@ -731,7 +755,8 @@ class Session:
         reach a frame they are blended (see :func:`blend_passes`), so with equal confidences
         this is linear interpolation between keyframes, corrected by the tracker.
 
-        Only proposals change (tracker output never overwrites a keyframe); the whole retrack
+        Only proposals change (tracker output never overwrites a keyframe; imported labels
+        stay in front of the proposals unless ``replace_imported``); the whole retrack
         is one undoable edit. ``cancel`` (or Ctrl-C) stops it, keeping what was proposed:
         the run file is finished and the proposals so far are applied (then Ctrl-C is
         re-raised). Frames where the tracker reports LOST become proposals with state ABSENT,
@@ -757,6 +782,8 @@ class Session:
                 raise InputError(f"track {track_id} frame {from_frame}: no box to start tracking from (draw one)")
             keys = sorted(self._layers[track_id][KEY])
             passes = plan_passes(len(self), from_frame, start.box, keys, {k: self._layers[track_id][KEY][k].box for k in keys}, direction)
+        if not passes:
+            raise NothingToTrack(f"track {track_id}: nothing to track {direction} from frame {from_frame} (the neighbouring frames are keyframes or the clip ends)")
         run_id = new_run_id(track_id)
         covered = [f for p in passes for f in p.frames]
         span = (min(covered), max(covered)) if covered else (from_frame, from_frame)
@@ -792,7 +819,7 @@ class Session:
                 on_proposal(frame, lab)
 
         try:
-            tracker = make() if passes else None
+            tracker = make()
             for pi, p in enumerate(passes):
                 if cancel is not None and cancel.is_set():
                     break
@@ -840,7 +867,9 @@ class Session:
             writer.finish(cancelled=interrupted is not None or (cancel is not None and cancel.is_set()))
             self._runs_cache.pop(run_id, None)
             if finals:
-                self.set_proposals(track_id, [finals[f] for f in sorted(finals)], op="retrack", reviewer=rev, run_id=run_id)
+                self.set_proposals(
+                    track_id, [finals[f] for f in sorted(finals)], op="retrack", reviewer=rev, run_id=run_id, replace_imported=replace_imported
+                )
         if interrupted is not None:
             raise interrupted
         return run_id
@@ -902,10 +931,16 @@ class Session:
             for t in ids:
                 self._check_track(t)
             per_track = {t: self.labels(t) for t in ids}
+            props = {t: dict(self._layers[t][PROP]) for t in ids}
         items: list[QueueItem] = []
         for t, labs in per_track.items():
             extras: dict[int, dict[str, float]] = {}
             for lab in labs:
+                under = props[t].get(lab.frame)
+                if lab.source is BoxSource.IMPORTED and under is not None:
+                    if lab.box is not None and under.box is not None and (under.confidence or 0.0) >= 0.5:
+                        extras[lab.frame] = {"prop_iou": box_iou(lab.box, under.box), "prop_conf": float(under.confidence or 0.0)}
+                    continue
                 if lab.run_id is None or lab.is_keyframe:
                     continue
                 try:
@@ -974,7 +1009,7 @@ class Session:
 
     def _resolved(self, track_id: int, frame: int) -> FrameLabel:
         layers = self._layers[track_id]
-        return layers[KEY].get(frame) or layers[PROP].get(frame) or FrameLabel(frame, None)
+        return layers[KEY].get(frame) or layers[IMP].get(frame) or layers[PROP].get(frame) or FrameLabel(frame, None)
 
     def _cell(self, track_id: int, frame: int, layer: str) -> FrameLabel | Track | None:
         if layer == TRACK:
@@ -1001,7 +1036,7 @@ class Session:
         return Change(track_id, -1, TRACK, None, Track(track_id, label))
 
     def _import_changes(self, track_id: int, labels: Sequence[FrameLabel], reviewer: str, now: float) -> list[Change]:
-        props = self._layers.get(track_id, {}).get(PROP, {})
+        imps = self._layers.get(track_id, {}).get(IMP, {})
         out = []
         for lab in labels:
             new = FrameLabel(
@@ -1012,7 +1047,7 @@ class Session:
                 lab.reviewer or reviewer,
                 lab.time if lab.time is not None else now,
             )
-            out.append(Change(track_id, lab.frame, PROP, props.get(lab.frame), new))
+            out.append(Change(track_id, lab.frame, IMP, imps.get(lab.frame), new))
         return out
 
     def _commit(
@@ -1050,10 +1085,10 @@ class Session:
                 else:
                     assert isinstance(c.after, Track)
                     self._tracks[c.track_id] = c.after
-                    self._layers.setdefault(c.track_id, {KEY: {}, PROP: {}})
+                    self._layers.setdefault(c.track_id, _new_layers())
                     self._next_track_id = max(self._next_track_id, c.track_id + 1)
                 continue
-            cells = self._layers.setdefault(c.track_id, {KEY: {}, PROP: {}})[c.layer]
+            cells = self._layers.setdefault(c.track_id, _new_layers())[c.layer]
             if c.after is None:
                 cells.pop(c.frame, None)
             else:
@@ -1079,6 +1114,45 @@ class Session:
             self._undo.append(e.edit_id)
             # A new edit ends the redo chain of its author (others keep theirs).
             self._redo = [r for r in self._redo if self._by_id[r].reviewer != e.reviewer]
+
+
+def labelling_info(session_dir: Path | str) -> dict[str, Any]:
+    """The labelling part of ``info``: tracks with their counts, runs, pending edits.
+
+    Opens the session read-only (works while the review UI has it open).
+    """
+    with Session.open(session_dir, read_only=True, autosave_s=None) as s:
+        summ = s.summary()
+        runs = s.runs()
+    tracks = {
+        str(t["track_id"]): {k: (round(v, 4) if isinstance(v, float) else v) for k, v in t.items() if k != "track_id"}
+        for t in summ["tracks"]
+    }
+    return {
+        "tracks": tracks,
+        "keyframes": sum(t["keyframes"] for t in summ["tracks"]),
+        "proposed": sum(t["proposed"] for t in summ["tracks"]),
+        "corrected": sum(t["corrected"] for t in summ["tracks"]),
+        "reviewed": sum(t["reviewed"] for t in summ["tracks"]),
+        "reviewed_fraction": round(
+            sum(t["reviewed"] for t in summ["tracks"]) / (summ["frames"] * len(summ["tracks"])), 4
+        ) if summ["tracks"] and summ["frames"] else 0.0,
+        "runs": {
+            r.run_id: {
+                "track": r.track_id,
+                "preset": r.preset,
+                "direction": r.direction,
+                "from_frame": r.from_frame,
+                "span": f"{r.span[0]}-{r.span[1]}",
+                "proposals": r.frames,
+                "cancelled": r.cancelled,
+                **({"recovered_messages": r.recovered} if r.recovered is not None else {}),
+            }
+            for r in runs
+        },
+        "edits": summ["edits"],
+        "unsaved_edits": summ["pending_edits"],
+    }
 
 
 def lerp_box(a: Box, b: Box, t: float) -> Box:

@@ -9,6 +9,7 @@ from drotrack_annotate.cli import (  # noqa: E402,F401
     cmd_eval,  # eval, bench
     cmd_export,  # export, import
     cmd_review,  # review, demo
+    cmd_session,  # queue (+ the session side of track)
 )
 
 __all__ = ["main"]

@@ -82,4 +82,7 @@ def info_cmd(session: Path, as_json: bool) -> None:
       drotrack-annotate info clip.session --json
     """
     d = session_info(session)
+    from drotrack_annotate.session import labelling_info  # tracks, keyframes, runs, review counts
+
+    d["labelling"] = labelling_info(session)
     click.echo(json.dumps(d) if as_json else format_info(d))

@@ -6,7 +6,8 @@ Layout (format_version 1)
   how much was lost), saved_at, frame_count, fps.
 - ``/drotrack/session`` JSON, one message: tracks, next track id, flags.
 - ``/drotrack/labels`` JSON, one message per stored cell (track, layer ``key`` = reviewer
-  keyframes, ``prop`` = proposals / imported / interpolated), ``log_time`` = the frame's time.
+  keyframes, ``imp`` = imported ground truth, ``prop`` = tracker proposals / interpolation),
+  ``log_time`` = the frame's time.
 - ``/drotrack/edits`` JSON, one message per edit of the history (who changed what, when; undo
   and redo are rebuilt from it), ``log_time`` = the edit's wall-clock time.
 - ``/drotrack/annotations`` ``foxglove.ImageAnnotations``, one per frame at the frame's time:
@@ -61,7 +62,7 @@ _LABEL_SCHEMA = {
     "type": "object",
     "properties": {
         "track": {"type": "integer"},
-        "layer": {"type": "string", "enum": ["key", "prop"]},
+        "layer": {"type": "string", "enum": ["key", "imp", "prop"]},
         "f": {"type": "integer"},
         "box": {"type": ["array", "null"], "items": {"type": "number"}},
         "state": {"type": "string"},
