@@ -13,6 +13,7 @@ import math
 import os
 import shutil
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -224,13 +225,13 @@ def write_folder(
         stage_parent = out.parent if str(out.parent) else Path(".")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=stage_parent))
     try:
+        written = [tmp / rel for rel in rel_files] + [tmp / rel for rel in frame_names]
         for rel, text in rel_files.items():
-            _write_durable(tmp / rel, text.encode("utf-8"))
+            _write(tmp / rel, text.encode("utf-8"))
         if frames:
             for i, rel in zip(frames.frames, frame_names):
-                _write_durable(tmp / rel, frames.jpeg(i))
-        for d in {p.parent for p in tmp.rglob("*") if p.is_file()}:
-            fsync_dir(d)
+                _write(tmp / rel, frames.jpeg(i))
+        _fsync_all(written)
         if not out.exists():
             os.replace(tmp, out)
             fsync_dir(out.parent if str(out.parent) else Path("."))
@@ -244,12 +245,30 @@ def write_folder(
             shutil.rmtree(tmp)
 
 
-def _write_durable(path: Path, data: bytes) -> None:
+def _write(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as fh:
         fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
+
+
+def _fsync_all(paths: Sequence[Path]) -> None:
+    """fsync every file, then their folders, before anything is renamed into place.
+
+    One fsync per file in turn costs milliseconds each (a YOLO export of 10 000 frames is
+    10 000 files); fsync releases the GIL, so a few threads overlap the waits.
+    """
+
+    def sync(p: Path) -> None:
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        list(pool.map(sync, paths))
+    for d in {p.parent for p in paths}:
+        fsync_dir(d)
 
 
 def _swap_in(new: Path, target: Path, tmp: Path) -> None:
