@@ -210,7 +210,7 @@ def test_no_gt(tmp_path: Path, jpegs: list[bytes]) -> None:
 
 
 def test_gt_length_must_match(tmp_path: Path, jpegs: list[bytes]) -> None:
-    for boxes, match in ((gt_boxes(5), "5 lines but the sequence has more frames"),
+    for boxes, match in ((gt_boxes(5), f"5 lines but the sequence has {N} frames"),
                          (gt_boxes(N + 2), f"{N + 2} lines but the sequence has {N} frames")):
         with pytest.raises(InputError, match=match):
             write_frames(tmp_path / "frames.mcap", jpegs, fps=30, width=W, height=H, gt=boxes, gt_source="g.txt")

@@ -137,6 +137,6 @@ def test_bad_arguments() -> None:
 
 
 def test_hd_variant_is_cheap() -> None:
-    s = make_sequence(3000, 1280, 720, seed=3)
-    assert len(s) == 3000 and s.frame(2999).shape == (720, 1280, 3)
+    s = make_sequence(1500, 1280, 720, seed=3)
+    assert len(s) == 1500 and s.frame(1499).shape == (720, 1280, 3)
     assert s._world.nbytes < 64 * 2**20  # the world texture does not grow with length

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import click
 from tqdm import tqdm
@@ -14,10 +14,14 @@ from drotrack_annotate.cli.app import main
 from drotrack_annotate.ingest import ingest, session_info
 
 
-def progress_bar(total: int, quiet: bool, desc: str) -> tuple[tqdm, Any]:
-    """A tqdm bar on stderr (silent when ``quiet`` or stderr is not a terminal) + a callback."""
-    bar = tqdm(total=total or None, unit="frame", desc=desc, disable=quiet or not sys.stderr.isatty(),
-               dynamic_ncols=True, leave=False)
+def progress_bar(total: int, quiet: bool, desc: str, file: IO[str] | None = None) -> tuple[tqdm, Any]:
+    """A tqdm bar (frames/s, ETA) on stderr + its ``progress(done, total)`` callback.
+
+    Silent with ``quiet`` or when the stream is not a terminal (logs, pipes, CI).
+    """
+    out = file if file is not None else sys.stderr
+    bar = tqdm(total=total or None, unit="frame", desc=desc, disable=quiet or not out.isatty(),
+               dynamic_ncols=True, leave=False, file=out)
 
     def update(done: int, total_now: int) -> None:
         if total_now and bar.total != max(total_now, done):

@@ -150,15 +150,19 @@ def write_frames(
         if gt is not None:
             gt_ann_c = mcapio.protobuf_channel(w, GT_ANNOTATIONS_TOPIC, ImageAnnotations)
             gt_box_c = mcapio.json_channel(w, GT_BOX_TOPIC, "drotrack.GroundTruthBox", GT_BOX_SCHEMA)
-        for i, jpg in enumerate(jpegs):
+        frames = iter(jpegs)
+        for i, jpg in enumerate(frames):
             if cancel is not None and cancel.is_set():
                 raise InputError(f"{path}: cancelled at frame {i}")
+            if gt is not None and i >= len(gt):
+                # Only videos get here (their count is known after decoding): count the rest
+                # so the message says how many lines were needed.
+                n_total = i + 1 + sum(1 for _ in frames)
+                raise InputError(f"{gt_source or 'ground truth'}: {len(gt)} lines but the sequence has {n_total} frames")
             t = frame_time_ns(i, fps)
             msg = CompressedImage(timestamp=mcapio.timestamp(t), frame_id=FRAME_ID, format="jpeg", data=jpg)
             w.add_message(img_c, log_time=t, publish_time=t, sequence=i, data=msg.SerializeToString())
             if gt is not None:
-                if i >= len(gt):
-                    raise InputError(f"{gt_source or 'ground truth'}: {len(gt)} lines but the sequence has more frames")
                 _write_gt(w, gt_ann_c, gt_box_c, i, t, gt[i])
             n = i + 1
             if progress is not None:
