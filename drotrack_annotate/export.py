@@ -149,9 +149,13 @@ class ExportSummary:
     written: tuple[Path, ...]  # the files / folders written
     tracks: tuple[int, ...]
     frames: int
-    boxes: int  # visible boxes written (before --only-reviewed: of the kept frames)
-    unreviewed: int  # frames still holding unreviewed proposals (in the chosen tracks)
+    boxes: int  # visible boxes written (with --only-reviewed: on the kept frames)
+    unreviewed: tuple[tuple[int, int], ...]  # (track id, frames still unreviewed proposals)
     left_out: int  # frames --only-reviewed turned to unknown
+
+    @property
+    def unreviewed_total(self) -> int:
+        return sum(n for _, n in self.unreviewed)
 
 
 def export_tracks(
@@ -175,7 +179,9 @@ def export_tracks(
     if not 0 <= decimals <= 10:
         raise InputError(f"decimals must be 0..10, got {decimals}")
     chosen = select_tracks(tracks, f, track_id)
-    unreviewed = sum(is_unreviewed_proposal(lab) for t in chosen for lab in t.labels)
+    unreviewed = tuple((t.track_id, sum(map(is_unreviewed_proposal, t.labels))) for t in chosen)
+    if not f.folder and out.is_dir():
+        out = out / default_file_name(f, info)
     left_out = 0
     if reviewed_only:
         left_out = sum(not is_trusted(lab) and kind(lab) is not None for t in chosen for lab in t.labels)
@@ -187,6 +193,12 @@ def export_tracks(
     boxes = sum(kind(lab) in (P, O) for t in chosen for lab in t.labels)
     return ExportSummary(f.name, out, tuple(written), tuple(t.track_id for t in chosen), info.frame_count,
                          boxes, unreviewed, left_out)  # fmt: skip
+
+
+def default_file_name(f: FormatSpec, info: SequenceInfo) -> str:
+    """The file a one-file format writes when ``-o`` is a folder, named as its tool names it."""
+    return {"uav123": f"{info.name or 'sequence'}.txt", "cvat": "annotations.xml",
+            "coco": "instances_default.json"}[f.name]  # fmt: skip
 
 
 def session_tracks(session: "Session") -> list[LabelTrack]:

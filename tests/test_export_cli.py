@@ -99,7 +99,7 @@ def test_force_only_reviewed_and_counts(labelled: tuple[Path, list[Box]], tmp_pa
     code, _, stderr = run("export", root, "-f", "uav123", "--track", "1", "-o", out)
     assert code == 0
     # 30 frames: 7 set_box/accept keyframes, 4 set_state keyframes -> 19 proposals left.
-    assert "warning: 19 of 30 frames are unreviewed tracker proposals" in stderr
+    assert "warning: 19 of 30 frames are unreviewed tracker proposals (track 1: 19); --only-reviewed leaves them out" in stderr
     code, _, stderr = run("export", root, "-f", "uav123", "--track", "1", "-o", out)
     assert code != 0 and "g.txt: already exists (use --force to overwrite)" in stderr
     code, _, stderr = run("export", root, "-f", "uav123", "--track", "1", "-o", out, "--only-reviewed", "--force")

@@ -270,7 +270,7 @@ def test_coco_fields(tmp_path: Path) -> None:
 def test_only_reviewed(tmp_path: Path) -> None:
     t = mixed_track(n=6)  # sources: corrected, proposal, accepted, corrected, imported, interpolated
     s = export_tracks([t], info_for(6), "mot", tmp_path / "m", reviewed_only=True)
-    assert s.unreviewed == 2 and s.left_out == 2
+    assert s.unreviewed == ((1, 2),) and s.unreviewed_total == 2 and s.left_out == 2
     rows = (tmp_path / "m" / "gt" / "gt.txt").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in rows] == [1, 3], "proposal (2) and interpolated (6) rows left out"
     s = export_tracks([t], info_for(6), "uav123", tmp_path / "u.txt", reviewed_only=True)
@@ -421,6 +421,8 @@ def test_missing_and_mismatched_inputs(tmp_path: Path) -> None:
         read_tracks("voc", DATA / "cvat" / "annotations.xml")
     with pytest.raises(InputError, match="--with-frames: the cvat format"):
         export_tracks([mixed_track(n=2)], info_for(2), "cvat", tmp_path / "x.xml", frames=lambda i: b"")
+    s = export_tracks([mixed_track(n=2)], info_for(2), "cvat", tmp_path)
+    assert s.path == tmp_path / "annotations.xml" and s.path.exists(), "-o FOLDER: the tool's file name"
     with pytest.raises(InputError, match="parent folder .* does not exist"):
         export_tracks([mixed_track(n=2)], info_for(2), "uav123", tmp_path / "no" / "x.txt")
 

@@ -54,15 +54,17 @@ def export_cmd(session: Path, fmt: str, out: Path, track_id: int | None, only_re
         s.close()
     tracks = ", ".join(str(t) for t in summary.tracks)
     frames_note = f", {summary.frames} frames" + (" with JPEGs" if with_frames else "")
-    click.echo(f"{out}: {summary.format}, track {tracks}, {summary.boxes} boxes{frames_note}")
+    plural = "s" if len(summary.tracks) > 1 else ""
+    click.echo(f"{summary.path}: {summary.format}, track{plural} {tracks}, {summary.boxes} boxes{frames_note}")
     if only_reviewed and summary.left_out:
         how = FORMATS[summary.format].keeps[None]
         what = "written as absent" if how is not None else "left out"
         click.echo(f"note: {summary.left_out} unreviewed frames {what} (--only-reviewed)", err=True)
-    elif summary.unreviewed:
+    elif summary.unreviewed_total:
+        per = ", ".join(f"track {tid}: {n}" for tid, n in summary.unreviewed if n)
         click.echo(
-            f"warning: {summary.unreviewed} of {summary.frames * len(summary.tracks)} frames are "
-            "unreviewed tracker proposals (use --only-reviewed to leave them out)",
+            f"warning: {summary.unreviewed_total} of {summary.frames * len(summary.tracks)} frames are "
+            f"unreviewed tracker proposals ({per}); --only-reviewed leaves them out",
             err=True,
         )
 

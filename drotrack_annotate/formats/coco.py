@@ -180,6 +180,8 @@ def read_coco(path: Path, info: SequenceInfo | None = None) -> ReadResult:
         where = _where(path, a)
         if not isinstance(a, dict):
             raise InputError(f"{where}: annotation is not an object")
+        if a.get("iscrowd") in (1, True):
+            continue  # a crowd region is not one object to track
         if a.get("image_id") not in frame_of:
             raise InputError(f"{where}: image_id {a.get('image_id')!r} is not in 'images'")
         if a.get("category_id") not in cats:
