@@ -125,16 +125,21 @@ class FCMParams:
     p: float = 1.0  # weight of the membership
     q: float = 2.0  # weight of the spatial function
     window: int = 5  # spatial window (odd)
-    tolerance: float = 1e-3  # max |U - U_old| to stop
-    max_iterations: int = 30
+    tolerance: float = 0.02  # max |U - U_old| to stop
+    max_iterations: int = 10
     search_scale: float = 2.0  # search area = search_scale * box size, around the corrected centre
-    max_side: int = 64  # the search area is resized so its longer side is at most this (speed)
+    max_side: int = 48  # the search area is resized so its longer side is at most this (speed)
     morph_kernel: int = 3  # erosion then dilation (opening) kernel, px of the resized area
-    min_area_ratio: float = 0.25  # a segment's box area vs the current box area: kept range
+    min_area_ratio: float = 0.1  # a segment's box area vs the current box area: kept range
     max_area_ratio: float = 3.0
+    max_candidates: int = 8  # largest segments tested (one batched CNN forward)
     run_every: int = 10  # also run at least this often (frames); 0 = only when uncertain
+    min_interval: int = 3  # but never on consecutive frames: at most once per this many
     run_below_confidence: float = 0.7  # run when the flow confidence falls below this
-    blend: float = 0.5  # weight of the chosen segment's box in the fused box
+    min_search: float = 32.0  # px (work resolution): the smallest search-area side
+    blend: float = 0.3  # weight of the chosen segment's box in the fused box
+    min_gain: float = 0.02  # a segment must beat the flow box's CNN similarity by this much
+    min_hist_gain: float = 0.2  # ... its histogram similarity (CNN unavailable), a weaker cue
     min_similarity: float = 0.6  # cosine similarity (CNN) a segment must beat to be used
     min_hist_similarity: float = 0.5  # histogram correlation when the CNN is unavailable
 
@@ -153,9 +158,14 @@ class FCMParams:
         _check(_int_ge(self.morph_kernel, 1), "fcm.morph_kernel", self.morph_kernel, "an integer >= 1")
         _check(_in(self.min_area_ratio, 0.0, 1.0), "fcm.min_area_ratio", self.min_area_ratio, "in [0, 1]")
         _check(_in(self.max_area_ratio, 1.0, 100.0), "fcm.max_area_ratio", self.max_area_ratio, "in [1, 100]")
+        _check(_int_ge(self.max_candidates, 1) and self.max_candidates <= 64, "fcm.max_candidates", self.max_candidates, "an integer in [1, 64]")
+        _check(_int_ge(self.min_interval, 1), "fcm.min_interval", self.min_interval, "an integer >= 1")
+        _check(_in(self.min_hist_gain, -1.0, 1.0), "fcm.min_hist_gain", self.min_hist_gain, "in [-1, 1]")
         _check(_int_ge(self.run_every, 0), "fcm.run_every", self.run_every, "an integer >= 0")
         _check(_in(self.run_below_confidence, 0.0, 1.0), "fcm.run_below_confidence", self.run_below_confidence, "in [0, 1]")
         _check(_in(self.blend, 0.0, 1.0), "fcm.blend", self.blend, "in [0, 1]")
+        _check(_in(self.min_search, 4.0, 4096.0), "fcm.min_search", self.min_search, "in [4, 4096]")
+        _check(_in(self.min_gain, -1.0, 1.0), "fcm.min_gain", self.min_gain, "in [-1, 1]")
         _check(_in(self.min_similarity, -1.0, 1.0), "fcm.min_similarity", self.min_similarity, "in [-1, 1]")
         _check(_in(self.min_hist_similarity, -1.0, 1.0), "fcm.min_hist_similarity", self.min_hist_similarity, "in [-1, 1]")
 
@@ -207,7 +217,7 @@ class ConfidenceParams:
     err_scale: float = 20.0  # LK error scale
     hist_weight: float = 0.5  # weight of the histogram similarity of the box vs template
     uncertain_below: float = 0.5
-    lost_below: float = 0.15
+    lost_below: float = 0.05
     recover_similarity: float = 0.6  # histogram correlation to leave LOST
     appearance_rate: float = 0.1  # update rate of the recent-appearance histogram (confident frames)
 

@@ -84,6 +84,7 @@ class FCMDiagnostics(_Diag):
     segments: int = 0  # candidate segments after morphology and size filtering
     similarities: list[float] = field(default_factory=list)  # one per candidate segment
     similarity_kind: str = ""  # "cnn" (cosine, Eq. 7) or "hist" (fallback: histogram correlation)
+    baseline: float = float("nan")  # the same similarity for the flow box (a segment must beat it)
     chosen: int = -1  # index into similarities, -1 = none
     used: bool = False  # the chosen segment beat the threshold and entered the fused box
     cnn_available: bool = False

@@ -335,6 +335,8 @@ class DroTrack:
         avail = self._extractor is not None
         if not fp.enabled:
             return FCMDiagnostics(ran=False, reason="variant without FCM", cnn_available=avail), None
+        if self._since_fcm < fp.min_interval:
+            return FCMDiagnostics(ran=False, reason=f"ran {self._since_fcm} frames ago", cnn_available=avail), None
         if flow_conf < fp.run_below_confidence:
             why = f"flow confidence {flow_conf:.2f} < {fp.run_below_confidence:g}"
         elif redetected:
@@ -347,7 +349,8 @@ class DroTrack:
         t = time.perf_counter()
         cx, cy = centre
         w, h = size
-        sw, sh = w * fp.search_scale, h * fp.search_scale
+        # Tiny targets still get a search area FCM can find segments in.
+        sw, sh = max(w * fp.search_scale, fp.min_search), max(h * fp.search_scale, fp.min_search)
         ax0, ay0 = max(0, int(round(cx - sw / 2))), max(0, int(round(cy - sh / 2)))
         area = self._work_crop(frame, ax0, ay0, cx + sw / 2, cy + sh / 2)
         if area.shape[0] < 4 or area.shape[1] < 4:
@@ -359,23 +362,32 @@ class DroTrack:
         lab = cv2.cvtColor(small, cv2.COLOR_BGR2Lab)
         res = sifcm(lab, fp)
         box_area = w * h
-        cands: list[tuple[float, float, float, float]] = []
-        for sg in segments(res.labels, fp.clusters, fp.morph_kernel):
+        # Each segment proposes a position: its centre, with a window of the current box size
+        # around it, so that it is compared with the template like for like (the template
+        # holds the object *and* its background). Its own box proposes a size when it is
+        # object-sized.
+        segs: list[tuple[float, float, float, float]] = []
+        for sg in sorted(segments(res.labels, fp.clusters, fp.morph_kernel), key=lambda g: -g.pixels):
             bx, by, bw, bh = sg.box
             b = (ax0 + bx * rx, ay0 + by * ry, bw * rx, bh * ry)
-            a = b[2] * b[3]
-            if fp.min_area_ratio * box_area <= a <= fp.max_area_ratio * box_area:
-                cands.append(b)
+            if fp.min_area_ratio * box_area <= b[2] * b[3] <= fp.max_area_ratio * box_area:
+                segs.append(b)
+            if len(segs) >= fp.max_candidates:
+                break
         tm["fcm"] = (time.perf_counter() - t) * _ms
-        base = dict(ran=True, reason=why, iterations=res.iterations, converged=res.converged, segments=len(cands), cnn_available=avail, ms_fcm=tm["fcm"])
-        if not cands:
+        base = dict(ran=True, reason=why, iterations=res.iterations, converged=res.converged, segments=len(segs), cnn_available=avail, ms_fcm=tm["fcm"])
+        if not segs:
             return FCMDiagnostics(**base), None  # type: ignore[arg-type]
         t = time.perf_counter()
+        windows = [(b[0] + b[2] / 2 - w / 2, b[1] + b[3] / 2 - h / 2, w, h) for b in segs]
+        # The flow box goes through the same test: a segment is used only when it looks
+        # more like the template than the box we already have.
+        windows.append((cx - w / 2, cy - h / 2, w, h))
         if self._extractor is not None and self._template_emb is not None:
             s = self.s
-            crops = [corners_mod.crop(frame, b[0] / s, b[1] / s, (b[0] + b[2]) / s, (b[1] + b[3]) / s) for b in cands]
+            crops = [corners_mod.crop(frame, b[0] / s, b[1] / s, (b[0] + b[2]) / s, (b[1] + b[3]) / s) for b in windows]
             keep = [i for i, c in enumerate(crops) if c.shape[0] >= 2 and c.shape[1] >= 2]
-            sims = np.full(len(cands), -1.0, np.float32)
+            sims = np.full(len(windows), -1.0, np.float32)
             if keep:
                 feats = self._extractor.embed([crops[i] for i in keep], self.params.cnn.crop_size)
                 sims[keep] = cosine_similarities(self._template_emb, feats)
@@ -384,23 +396,32 @@ class DroTrack:
             sims = np.array(
                 [
                     self._appearance(corners_mod.color_hist(self._work_crop(frame, b[0], b[1], b[0] + b[2], b[1] + b[3]), self.params.corners.hist_bins))
-                    for b in cands
+                    for b in windows
                 ],
                 np.float32,
             )
             kind, thr = "hist", fp.min_hist_similarity
         tm["cnn"] = (time.perf_counter() - t) * _ms
+        baseline = float(sims[-1])
+        sims = sims[:-1]
         best = int(np.argmax(sims))
-        used = bool(sims[best] >= thr)
+        gain = fp.min_gain if kind == "cnn" else fp.min_hist_gain
+        used = bool(sims[best] >= thr and sims[best] > baseline + gain)
         diag = FCMDiagnostics(
             **base,  # type: ignore[arg-type]
             similarities=[float(v) for v in sims[:16]],
             similarity_kind=kind,
+            baseline=baseline,
             chosen=best,
             used=used,
             ms_cnn=tm["cnn"],
         )
-        return diag, (cands[best] if used else None)
+        sb = segs[best]
+        # Histograms ignore shape, so only the CNN's choice may also set the size.
+        size_ok = kind == "cnn" and 0.5 * box_area <= sb[2] * sb[3] <= 2.0 * box_area
+        target = (sb[0], sb[1], sb[2], sb[3]) if size_ok else windows[best]
+        # Keep the target's centre at the segment's centre either way.
+        return diag, (target if used else None)
 
     def _declare_lost(
         self,

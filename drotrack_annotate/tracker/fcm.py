@@ -35,14 +35,30 @@ def init_centres(x: np.ndarray, c: int) -> np.ndarray:
     lum = x.mean(axis=1)
     order = np.argsort(lum, kind="stable")
     idx = order[((np.arange(c) + 0.5) / c * len(order)).astype(int).clip(0, len(order) - 1)]
-    return x[idx].astype(np.float64).copy()
+    return x[idx].astype(np.float32).copy()
+
+
+def _pow(a: np.ndarray, e: float) -> np.ndarray:
+    """a**e with the common integer exponents done by multiplication (np.power is slow)."""
+    if e == 1.0:
+        return a
+    if e == 2.0:
+        return a * a
+    if e == 3.0:
+        return a * a * a
+    return a**e
 
 
 def memberships(x: np.ndarray, v: np.ndarray, m: float) -> np.ndarray:
-    """Standard FCM memberships of (N, C) pixels to (c, C) centres -> (c, N) float64, columns sum to 1."""
-    d = np.sqrt(((x[None, :, :] - v[:, None, :]) ** 2).sum(axis=2))  # (c, N)
-    d = np.maximum(d, _D_FLOOR)
-    inv = d ** (-2.0 / (m - 1.0))
+    """Standard FCM memberships of (N, C) pixels to (c, C) centres -> (c, N), columns sum to 1.
+
+    ``(d_ij / d_kj)^(2/(m-1))`` is computed from squared distances, ``d2^(1/(m-1))``, so no
+    square root is needed (and none at all for m = 2).
+    """
+    # |x - v|^2 = |x|^2 - 2 x.v + |v|^2: one matrix product instead of a (c, N, C) array.
+    d2 = (x * x).sum(axis=1)[None, :] - 2.0 * (v @ x.T) + (v * v).sum(axis=1)[:, None]
+    d2 = np.maximum(d2, _D_FLOOR * _D_FLOOR)
+    inv = _pow(1.0 / d2, 1.0 / (m - 1.0))
     return inv / inv.sum(axis=0, keepdims=True)
 
 
@@ -56,9 +72,9 @@ def hesitant(u: np.ndarray, lam: float) -> np.ndarray:
 def spatial(u_star: np.ndarray, shape: tuple[int, int], window: int) -> np.ndarray:
     """h_ij: the sum of u*_i over a window x window neighbourhood of each pixel. (c, N) -> (c, N)."""
     hh, ww = shape
-    out = np.empty_like(u_star)
+    out = np.empty_like(u_star, dtype=np.float32)
     for i in range(u_star.shape[0]):
-        img = u_star[i].reshape(hh, ww).astype(np.float32)
+        img = np.ascontiguousarray(u_star[i].reshape(hh, ww), dtype=np.float32)
         # BORDER_REFLECT: pixels at the area's edge see a full window of plausible neighbours.
         out[i] = cv2.boxFilter(img, -1, (window, window), normalize=False, borderType=cv2.BORDER_REFLECT).reshape(-1)
     return out
@@ -66,7 +82,7 @@ def spatial(u_star: np.ndarray, shape: tuple[int, int], window: int) -> np.ndarr
 
 def combined(u_star: np.ndarray, h: np.ndarray, p: float, q: float) -> np.ndarray:
     """msh = u*^p h^q / sum_k u*_k^p h_k^q -> (c, N)."""
-    num = (u_star**p) * (np.maximum(h, 0.0) ** q)
+    num = _pow(u_star, p) * _pow(np.maximum(h, 0.0), q)
     den = num.sum(axis=0, keepdims=True)
     return np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0 / u_star.shape[0])
 
@@ -74,7 +90,7 @@ def combined(u_star: np.ndarray, h: np.ndarray, p: float, q: float) -> np.ndarra
 @dataclass(frozen=True)
 class FCMResult:
     labels: np.ndarray  # (H, W) int32 cluster index per pixel (argmax msh)
-    centres: np.ndarray  # (c, C) float64
+    centres: np.ndarray  # (c, C) float32
     iterations: int
     converged: bool
 
@@ -82,7 +98,8 @@ class FCMResult:
 def sifcm(image: np.ndarray, params: FCMParams) -> FCMResult:
     """Segment an (H, W, C) image (any numeric dtype) into ``params.clusters`` clusters."""
     hh, ww = image.shape[:2]
-    x = image.reshape(hh * ww, -1).astype(np.float64)
+    # float32 is plenty for 8-bit colours and halves the memory traffic.
+    x = image.reshape(hh * ww, -1).astype(np.float32)
     c = min(params.clusters, max(1, hh * ww))
     v = init_centres(x, c)
     msh = None
@@ -93,7 +110,7 @@ def sifcm(image: np.ndarray, params: FCMParams) -> FCMResult:
         us = hesitant(u, params.lam)
         h = spatial(us, (hh, ww), params.window)
         new = combined(us, h, params.p, params.q)
-        w = new**params.m
+        w = _pow(new, params.m)
         den = w.sum(axis=1, keepdims=True)
         v = np.where(den > 0, (w @ x) / np.where(den > 0, den, 1.0), v)
         if msh is not None and float(np.abs(new - msh).max()) < params.tolerance:
