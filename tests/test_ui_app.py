@@ -298,7 +298,11 @@ def test_token_gate(session):
         assert bad.closed.wait(5), "server must hang up on a client without the token"
         wrong = FakeClient(app.port, query="?token=" + "U" * 20)
         assert wrong.closed.wait(5)
+        import time as _t
+
+        _t.sleep(0.3)  # let any message read before the close reach the app
         assert app.views() == [] and len(app.rejected) == 2
+        assert bad.received == 0 and wrong.received == 0  # not one message (GUI, frame) sent
         good, view = connect(app, query="?token=" + "T" * 20)
         assert not good.closed.is_set() and view.shown_count > 0
         good.close()
@@ -340,5 +344,80 @@ def test_share_link_can_never_be_requested(app):
 
         _t.sleep(0.3)
         assert app._server._share_tunnel is None
+    finally:
+        c.close()
+
+
+def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_dir):
+    from drotrack_annotate.metrics import boxes_to_array, iou
+
+    _, seq = seq_dir
+    c, view = connect(app)
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
+                 what="track")
+        tid = session.tracks()[0].track_id
+        view.w.variant.value = "angular"
+        view.w.half.value = True
+        # Slow the proposals down (20 ms each) so the throttled display has time to show some.
+        real_retrack, shown = session.retrack, []
+
+        def slow_retrack(*a, on_proposal=None, **k):
+            def slow(f, lab):
+                import time as _t
+
+                _t.sleep(0.02)
+                on_proposal(f, lab)
+
+            return real_retrack(*a, on_proposal=slow, **k)
+
+        session.retrack = slow_retrack
+        real_send = app._send_background
+        app._send_background = lambda v, jpg: (shown.append(v.frame), real_send(v, jpg))
+        app.track_forward(view)
+        job = app.job()
+        assert job.preset == "angular-hs"
+        with pytest.raises(InputError, match="already tracking"):
+            app.track_forward(view)
+        wait_for(lambda: job.finished, timeout=60, what="tracking to finish")
+        assert job.error is None, job.error
+        assert sorted(job.live) == list(range(1, 40))
+        wait_for(lambda: view.frame == 39, what="the view to follow to the last proposal")
+        # Shown while proposed (several intermediate frames), not only at the end.
+        assert len([f for f in shown if 0 < f < 39]) >= 3, shown
+        session.retrack = real_retrack
+        labs = session.labels(tid)
+        assert all(lab.source is BoxSource.PROPOSAL and lab.run_id == job.run_id for lab in labs[1:])
+        got = boxes_to_array([lab.box for lab in labs[:10]])
+        assert float(np.nanmean(iou(got, boxes_to_array(seq.boxes[:10])))) > 0.5
+        # Diagnostics of the run for the current frame, and the run in the dropdown.
+        wait_for(lambda: "| flow |" in view.w.diag.content, what="diagnostics table")
+        wait_for(lambda: job.run_id in view.w.run.options, what="run listed")
+        # Correct frame 20 by dragging and re-track from there.
+        app.goto(view, 20)
+        drag(c, app, seq.boxes[20])
+        wait_for(lambda: session.label(tid, 20).source is BoxSource.CORRECTED, what="correction")
+        app.retrack_here(view)
+        job2 = app.job()
+        assert job2 is not job and job2.from_frame == 20
+        wait_for(lambda: job2.finished, timeout=60, what="re-track")
+        assert job2.error is None, job2.error
+        assert sorted(job2.live) == list(range(21, 40))
+        assert session.label(tid, 25).run_id == job2.run_id
+        assert session.label(tid, 10).run_id == job.run_id  # before the keyframe: untouched
+        # The plot marks the corrected keyframes; the queue moves the view.
+        view.plot_sent = 0.0
+        app._refresh_plot(view, 1e9)
+        data = view.w.plot.data
+        assert [i for i, v in enumerate(data[2]) if v == 1.0] == [0, 20]
+        before = view.frame
+        app.next_in_queue(view)
+        assert view.frame != before and not session.label(tid, view.frame).is_keyframe
+        # Cancel: a third run stopped at once leaves a finished, cancelled job.
+        app.goto(view, 0)
+        app.track_forward(view)
+        app.cancel_tracking()
+        wait_for(lambda: app.job().finished, timeout=30, what="cancel")
     finally:
         c.close()

@@ -186,18 +186,24 @@ class _Job:
     done: int = 0
     total: int = 0
     latest: int | None = None
+    # The session applies a run's proposals when it ends; until then the UI shows them from
+    # here, as on_proposal reports them.
+    live: dict[int, FrameLabel] = field(default_factory=dict)
     finished: bool = False
     error: str | None = None
     run_id: str | None = None
     thread: threading.Thread | None = None
 
 
-def _install_token_gate(server: viser.ViserServer, token: str, rejected: list[str]) -> None:
+def _install_token_gate(server: viser.ViserServer, token: str, rejected: list[str],
+                        authorised: set[int]) -> None:
     """Close every websocket whose URL lacks ``?token=<token>``, before viser sends anything.
 
     viser 1.1.1's infra layer runs its connect callbacks after the handshake and before the
     producer tasks start; the raw connection (with the request path) is already registered
-    in ``_live_connections``. Private API, hence ``viser==1.1.1`` is pinned.
+    in ``_live_connections``. Private API, hence ``viser==1.1.1`` is pinned. Messages the
+    client sent before the close may still be read, so the app also builds nothing for a
+    client id missing from ``authorised``.
     """
     ws = server._websock_server
 
@@ -206,10 +212,12 @@ def _install_token_gate(server: viser.ViserServer, token: str, rejected: list[st
         path = getattr(getattr(raw, "request", None), "path", "") or ""
         query = urllib.parse.parse_qs(urllib.parse.urlsplit(path).query)
         given = (query.get("token") or [""])[0]
-        if not secrets.compare_digest(given.encode(), token.encode()):
-            rejected.append(path.split("?")[0])
-            if raw is not None:
-                await raw.close(4401, "drotrack-annotate: missing or wrong access token")
+        if secrets.compare_digest(given.encode(), token.encode()):
+            authorised.add(int(conn.client_id))
+            return
+        rejected.append(path.split("?")[0])
+        if raw is not None:
+            await raw.close(4401, "drotrack-annotate: missing or wrong access token")
 
     ws.on_client_connect(gate)
 
@@ -254,6 +262,7 @@ class ReviewApp:
         self.width, self.height, self.n = int(info.width), int(info.height), len(session)
         self.fps = float(info.fps) if info.fps and info.fps > 0 else 25.0
         self.rejected: list[str] = []  # paths of websocket handshakes refused by the token gate
+        self._authorised: set[int] = set()  # client ids that presented the token
 
         self._views: dict[int, ClientView] = {}
         self._views_lock = threading.Lock()
@@ -292,7 +301,7 @@ class ReviewApp:
         # Docked, the panel takes its own column: it never hides part of the frame.
         server.gui.main_panel.dock_right()
         if self.token is not None:
-            _install_token_gate(server, self.token, self.rejected)
+            _install_token_gate(server, self.token, self.rejected, self._authorised)
         server.scene.set_up_direction("-y")
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -376,6 +385,8 @@ class ReviewApp:
 
     # -- per-client GUI ----------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        if self.token is not None and client.client_id not in self._authorised:
+            return  # closed by the token gate; never build a GUI or send a frame to it
         view = ClientView(client=client, reviewer=self.reviewer)
         view.aspect = float(client.camera.aspect) if client.camera.aspect else None
         tracks = self._tracks()
@@ -741,18 +752,20 @@ class ReviewApp:
             self._job = job
         with view.lock:
             view.follow_tracking = True
+            reviewer = view.reviewer
 
         def progress(done: int, total: int) -> None:
             job.done, job.total = int(done), int(total)
 
-        def on_proposal(frame: int, _label: FrameLabel) -> None:
+        def on_proposal(frame: int, label: FrameLabel) -> None:
+            job.live[int(frame)] = label
             job.latest = int(frame)
 
         def work() -> None:
             try:
                 job.run_id = self.session.retrack(
-                    tid, from_frame, preset=preset, direction="forward",
-                    progress=progress, cancel=job.cancel, on_proposal=on_proposal,
+                    tid, from_frame, preset=preset, direction="forward", progress=progress,
+                    cancel=job.cancel, on_proposal=on_proposal, reviewer=reviewer,
                 )
             except Exception as e:  # reported to the owner's UI; the server keeps running
                 job.error = str(e) or type(e).__name__
@@ -769,7 +782,13 @@ class ReviewApp:
     def _label(self, tid: int | None, frame: int) -> FrameLabel:
         if tid is None:
             return FrameLabel(frame=frame, box=None)
-        return self.session.label(tid, frame)
+        lab = self.session.label(tid, frame)
+        job = self.job()
+        if job is not None and not job.finished and job.track_id == tid and not lab.is_keyframe:
+            live = job.live.get(frame)
+            if live is not None:
+                return live
+        return lab
 
     def _diagnostics(self, tid: int | None, frame: int, run_id: str | None) -> Any:
         get = getattr(self.session, "diagnostics", None)
@@ -993,7 +1012,10 @@ class ReviewApp:
             if v.w.run is not None and tuple(v.w.run.options) != opts:
                 v.w.run.options = opts
             with v.lock:
-                v.follow_tracking = False
+                follow, v.follow_tracking = v.follow_tracking, False
+            if follow and job.latest is not None:
+                # The throttled display may have skipped the last proposals: end on the last.
+                self.goto(v, job.latest)
             is_owner = v.client is not None and v.client.client_id == job.owner
             if v.w.track_info is not None:
                 if job.error:
