@@ -117,7 +117,11 @@ def score_frames(
             score += (1.0 - piou) * pconf * 1.5
             reasons.append(f"imported box disagrees with the tracker (IoU {piou:.2f}, tracker confidence {pconf:.2f})")
         prev = labels[f - 1] if f > 0 else None
-        if lab.box is not None and prev is not None and prev.box is not None and prev.box.area > 0 and lab.box.area > 0:
+        # A jump back to where the frame before last was is the previous frame's outlier, not
+        # this frame's fault: blame only the outlier.
+        before_prev = labels[f - 2].box if f > 1 else None
+        back = before_prev is not None and lab.box is not None and box_iou(before_prev, lab.box) >= 0.5
+        if not back and lab.box is not None and prev is not None and prev.box is not None and prev.box.area > 0 and lab.box.area > 0:
             ratio = lab.box.area / prev.box.area
             if abs(math.log(ratio)) > SCALE_JUMP:
                 score += 0.8 * min(abs(math.log(ratio)) / math.log(2.0), 1.0)
@@ -135,6 +139,8 @@ def score_frames(
                 if iou < 0.5:
                     score += INTERP_WEIGHT * (1.0 - iou) * (1.0 - (b - a) / INTERP_MAX_GAP)
                     reasons.append(f"disagrees with interpolation between keyframes {a} and {b} (IoU {iou:.2f})")
+        if score > 0 and not reasons and lab.confidence is not None:
+            reasons.append(f"confidence {lab.confidence:.2f}")
         if score > 0:
             out.append(QueueItem(f, round(score, 4), tuple(reasons), track_id))
     return out

@@ -16,8 +16,15 @@ from drotrack_annotate.store.frames import write_frames
 from drotrack_annotate.types import Box
 
 
-def moving_square(n: int, width: int = 160, height: int = 120, size: int = 28, step: float = 2.0, seed: int = 0) -> tuple[list[np.ndarray], list[Box]]:
-    """``n`` BGR uint8 frames (H, W, 3) and the exact 0-based box of the square in each."""
+def moving_square(
+    n: int, width: int = 160, height: int = 120, size: int = 28, step: float = 2.0, seed: int = 0,
+    hidden: range = range(0),
+) -> tuple[list[np.ndarray], list[Box]]:
+    """``n`` BGR uint8 frames (H, W, 3) and the exact 0-based box of the square in each.
+
+    On frames in ``hidden`` the square is not drawn (a full occlusion: the truth is still
+    where it would be).
+    """
     rng = np.random.default_rng(seed)
     bg = cv2.GaussianBlur(rng.integers(0, 255, (height, width, 3), dtype=np.uint8), (0, 0), 2.0)
     tex = rng.integers(0, 255, (size, size, 3), dtype=np.uint8)
@@ -27,7 +34,8 @@ def moving_square(n: int, width: int = 160, height: int = 120, size: int = 28, s
         x = int(round(8 + step * i)) % (width - size)
         y = int(round(height / 2 - size / 2 + 10 * np.sin(i / 6)))
         im = bg.copy()
-        im[y : y + size, x : x + size] = tex
+        if i not in hidden:
+            im[y : y + size, x : x + size] = tex
         frames.append(im)
         boxes.append(Box(float(x), float(y), float(size), float(size)))
     return frames, boxes

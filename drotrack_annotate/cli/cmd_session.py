@@ -76,6 +76,8 @@ def track_session(
     quiet: bool = False,
     reviewer: str | None = None,
     replace_imported: bool = False,
+    params: Any = None,
+    weights: Path | None = None,
 ) -> list[str]:
     """Run DroTrack over a session's track and store the run(s); returns the run ids.
 
@@ -96,6 +98,13 @@ def track_session(
     if output is not None:
         check_output_path(output, force)
     run_ids: list[str] = []
+    factory = None
+    if weights is not None:
+        from drotrack_annotate.params import preset as preset_params
+        from drotrack_annotate.tracker import DroTrack
+
+        p = params if params is not None else preset_params(preset)
+        factory = lambda: DroTrack(p, weights)  # noqa: E731
     with Session.open(session, autosave_s=None) as s:
         n = len(s)
         if from_frame is not None and not 0 <= from_frame < n:
@@ -104,11 +113,17 @@ def track_session(
             start = 0 if from_frame is None else from_frame
             if gt is not None:
                 boxes = boxio.read_boxes(gt, expected=n)
+                if from_frame is None:
+                    # Like `track VIDEO --gt`: start on the file's first valid row.
+                    start = next((i for i, b in enumerate(boxes) if b is not None), -1)
+                    if start < 0:
+                        raise InputError(f"{gt}: no valid box in the file (every row is NaN)")
                 init = boxes[start]
                 if init is None:
                     raise InputError(f"{gt}: frame {start} is absent (NaN); pick another --from")
             else:
                 init = boxio.parse_box(box_text)  # type: ignore[arg-type]
+            init.validate_in_frame(s.info.width, s.info.height)  # before creating a track
             if track_id is None:
                 track_id = s.add_track(label, reviewer=reviewer)
             s.set_box(track_id, start, init, reviewer=reviewer)
@@ -128,7 +143,10 @@ def track_session(
         for start, d in starts:
             bar, update = _bar(f"track {track_id} from {start}", quiet)
             try:
-                rid = s.retrack(track_id, start, preset=preset, direction=d, progress=update, reviewer=reviewer, replace_imported=replace_imported)
+                rid = s.retrack(
+                    track_id, start, preset=preset, direction=d, progress=update, reviewer=reviewer,
+                    replace_imported=replace_imported, params=params, tracker_factory=factory,
+                )
             except NothingToTrack as e:
                 if len(starts) == 1:
                     raise

@@ -54,10 +54,16 @@ def initial_box(box_text: str | None, gt_file: Path | None) -> tuple[Box, int]:
 @click.option("--preset", "preset_name", default="full", show_default=True, type=click.Choice(preset_names()), help="DroTrack variant: angular|fcm|full, -norc (no relative correction), -hs (half-size frames).")
 @click.option("--params", "params_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), help="JSON file overriding single parameters of the preset.")
 @click.option("--weights", type=click.Path(path_type=Path), help="VGG16 weights (.pth); default $DROTRACK_WEIGHTS or torch hub's cache. Never downloaded.")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Box file to write: one 1-based x,y,w,h line per frame, NaN where lost.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), help="Box file to write: one 1-based x,y,w,h line per frame, NaN where lost (required unless SOURCE is a session).")
 @click.option("--force", is_flag=True, help="Overwrite the output file.")
 @click.option("--json-stats", is_flag=True, help="Print fps and per-stage timings as JSON at the end (stdout).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
+# Session mode (SOURCE is a session folder): the run is stored in the session.
+@click.option("--track", "track_id", type=int, help="Session: the track to (re)track (default: the only one, or a new one with --box/--gt).")
+@click.option("--from", "from_frame", type=click.IntRange(min=0), help="Session: 0-based frame to start from (default: every keyframe of the track).")
+@click.option("--direction", type=click.Choice(["forward", "backward", "both"]), default="forward", show_default=True, help="Session: track forward, backward, or both ways between keyframes (blended).")
+@click.option("--label", default="object", show_default=True, help="Session: label of a new track.")
+@click.option("--replace-imported", is_flag=True, help="Session: let the proposals replace imported ground truth in the tracked span.")
 def track(
     source: Path,
     box_text: str | None,
@@ -69,6 +75,11 @@ def track(
     force: bool,
     json_stats: bool,
     quiet: bool,
+    track_id: int | None = None,
+    from_frame: int | None = None,
+    direction: str = "forward",
+    label: str = "object",
+    replace_imported: bool = False,
 ) -> None:
     """Track one object through SOURCE (video, frame folder or session) with DroTrack.
 
@@ -76,7 +87,20 @@ def track(
     Example:
       drotrack-annotate track Gull2/img --box 666,12,29,24 --preset angular -o gull2.txt
       drotrack-annotate track clip.mp4 --gt clip_gt.txt --preset full-hs -o boxes.txt --json-stats
+      drotrack-annotate track gull2.session --box 666,12,29,24     (new track, run stored in the session)
+      drotrack-annotate track gull2.session --track 1 --direction both   (from every keyframe)
     """
+    if (source / "frames.mcap").is_file():
+        from drotrack_annotate.cli.cmd_session import track_session
+
+        track_session(
+            source, track_id=track_id, from_frame=from_frame, preset=preset_name, direction=direction,
+            box_text=box_text, gt=gt_file, label=label, output=output, force=force, quiet=quiet,
+            replace_imported=replace_imported, params=load_params(preset_name, params_file), weights=weights,
+        )
+        return
+    if output is None:
+        raise InputError("-o/--output BOXES.txt is required when SOURCE is a video or frame folder")
     params = load_params(preset_name, params_file)
     box, start = initial_box(box_text, gt_file)
     check_output_path(output, force)

@@ -1,0 +1,82 @@
+"""The review queue ranks real and injected failures first; reviewed frames drop out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from drotrack_annotate.review_queue import QueueItem, rank, score_frames
+from drotrack_annotate.session import Session
+from drotrack_annotate.types import Box, BoxSource, FrameLabel, TrackStatus
+from tests.sessionkit import make_session
+
+HIDDEN = range(30, 36)
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory: pytest.TempPathFactory):
+    root, gt = make_session(tmp_path_factory.mktemp("q") / "s", n=60, hidden=HIDDEN)
+    s = Session.create(root, autosave_s=None)
+    t = s.add_track()
+    s.set_box(t, 0, gt[0])
+    s.retrack(t, 0, preset="angular")
+    yield s, t, gt
+    s.close()
+
+
+def test_real_occlusion_heads_the_queue(tracked) -> None:
+    s, t, gt = tracked
+    top = s.queue(t, n=2)
+    # The tracker's own doubt where the square vanishes / reappears puts those frames first.
+    assert top[0].frame in range(HIDDEN.start, HIDDEN.stop + 1), top
+    assert any(r.startswith(("tracker", "low confidence", "forward-backward")) for r in top[0].reasons)
+
+
+def test_injected_failures_ranked_first_and_reviewed_frames_drop_out(tracked) -> None:
+    s, t, gt = tracked
+    labs = s.labels(t)
+    shifted = {8: (25, 0), 17: (0, -22)}
+    injected = []
+    for f, (dx, dy) in shifted.items():
+        b = labs[f].box
+        injected.append(FrameLabel(f, Box(b.x + dx, b.y + dy, b.w, b.h), source=BoxSource.PROPOSAL,
+                                   confidence=labs[f].confidence, status=labs[f].status))
+    b = labs[24].box
+    injected.append(FrameLabel(24, Box(b.x, b.y, b.w * 1.8, b.h * 1.8), source=BoxSource.PROPOSAL,
+                               confidence=labs[24].confidence, status=labs[24].status))
+    s.set_proposals(t, injected, reviewer="qa")
+    try:
+        bad = {8, 17, 24} | set(HIDDEN)
+        top = s.queue(t, n=5)
+        assert {8, 17, 24} <= {it.frame for it in top}, top
+        assert all(it.frame in bad or it.frame == HIDDEN.stop for it in top), top
+        assert any("centre jump" in r for it in top if it.frame == 8 for r in it.reasons)
+        assert any("scale jump" in r for it in top if it.frame == 24 for r in it.reasons)
+        # The frame after an outlier is not blamed for jumping back.
+        assert 9 not in {it.frame for it in s.queue(t, n=None)}
+        # Reviewing a frame takes it out of the queue.
+        s.set_box(t, 8, gt[8], reviewer="qa")
+        assert 8 not in {it.frame for it in s.queue(t, n=None)}
+    finally:
+        s.undo("qa")
+        s.undo("qa")
+
+
+def test_score_frames_signals() -> None:
+    box = Box(10, 10, 20, 20)
+    labs = [FrameLabel(0, box, source=BoxSource.CORRECTED)]
+    labs += [FrameLabel(f, box, source=BoxSource.PROPOSAL, confidence=0.95, status=TrackStatus.TRACKING) for f in range(1, 10)]
+    labs[4] = FrameLabel(4, None, source=BoxSource.PROPOSAL, confidence=0.05, status=TrackStatus.LOST)
+    labs[6] = FrameLabel(6, box, source=BoxSource.PROPOSAL, confidence=0.95, status=TrackStatus.TRACKING)
+    items = score_frames(labs, {6: {"fb_error": 6.0}, 7: {"fb_iou": 0.1}}, track_id=3)
+    by = {it.frame: it for it in items}
+    assert 0 not in by and by[4].reasons[0] == "tracker lost the target"
+    assert "forward-backward error 6.0 px" in by[6].reasons
+    assert any("passes disagree" in r for r in by[7].reasons)
+    ranked = rank(items, n=3)
+    assert [it.frame for it in ranked][:2] == [4, 7] and all(isinstance(it, QueueItem) and it.track_id == 3 for it in ranked)
+    # An imported box a confident tracker disagrees with is queued.
+    imp = [FrameLabel(0, box, source=BoxSource.IMPORTED)]
+    it = score_frames(imp, {0: {"prop_iou": 0.0, "prop_conf": 0.9}})[0]
+    assert it.score > 1.0 and "imported box disagrees" in it.reasons[0]
