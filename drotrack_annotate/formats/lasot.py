@@ -3,7 +3,8 @@
 - ``groundtruth.txt``: 1-based ``x,y,w,h`` rows; ``0,0,0,0`` where there is no box.
 - ``full_occlusion.txt`` and ``out_of_view.txt``: ONE comma-separated line of ``0``/``1``,
   one value per frame (not one value per line, as GOT-10k's label files are).
-- The class is the folder name's prefix (``airplane-1`` -> ``airplane``).
+- The class is the folder name's prefix (``airplane-1`` -> ``airplane``); ``nlp.txt`` (a
+  sentence describing the target in LaSOT) gets the track's label.
 
 Written: absent and unreviewed frames -> full_occlusion 1, out-of-view -> out_of_view 1,
 both with a ``0,0,0,0`` row. Lost: occluded (partial occlusion has no flag: reads back as
@@ -53,6 +54,8 @@ def render_lasot(track: LabelTrack, decimals: int) -> dict[str, str]:
         GT_NAME: "".join(r + "\n" for r in gt),
         "full_occlusion.txt": ",".join(occ) + "\n",
         "out_of_view.txt": ",".join(oov) + "\n",
+        # LaSOT's sentence describing the target; toolkits read the file, so it must exist.
+        "nlp.txt": track.label + "\n",
     }
 
 

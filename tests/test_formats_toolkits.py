@@ -1,0 +1,109 @@
+"""Our exports read by code we did not write: the got10k toolkit's dataset classes (GOT-10k,
+LaSOT, DTB70 loaders) and pycocotools, the reference COCO API."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drotrack_annotate.export import export_tracks
+from drotrack_annotate.formats import LabelTrack
+from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, SequenceInfo
+
+P, O, A, V = FrameState.PRESENT, FrameState.OCCLUDED, FrameState.ABSENT, FrameState.OUT_OF_VIEW
+N = 10
+INFO = SequenceInfo(640, 360, 10.0, N, "test", "seq")
+STATES = [P, P, O, A, A, V, P, O, P, P]
+
+
+def track(label: str = "airplane", x0: float = 100.0, track_id: int = 1) -> LabelTrack:
+    labs = [
+        FrameLabel(i, None if s in (A, V) else Box(x0 + 2.5 * i, 50.0 + i, 40.0, 30.0), s, BoxSource.CORRECTED)
+        for i, s in enumerate(STATES)
+    ]
+    return LabelTrack(track_id, label, labs)
+
+
+def jpeg(i: int) -> bytes:
+    return b"\xff\xd8frame%d\xff\xd9" % i
+
+
+def one_based(t: LabelTrack) -> np.ndarray:
+    return np.array([[b.x + 1, b.y + 1, b.w, b.h] if (b := lab.box) else [np.nan] * 4 for lab in t.labels])
+
+
+def test_got10k_toolkit_reads_our_got10k_folder(tmp_path: Path) -> None:
+    from got10k.datasets import GOT10k
+
+    t = track()
+    (tmp_path / "val").mkdir()
+    export_tracks([t], INFO, "got10k", tmp_path / "val" / "GOT-10k_Val_000001", frames=jpeg)
+    (tmp_path / "val" / "list.txt").write_text("GOT-10k_Val_000001\n")
+    img_files, anno, meta = GOT10k(str(tmp_path), subset="val", return_meta=True)[0]
+    assert len(img_files) == N and Path(img_files[0]).name == "00000001.jpg"
+    visible = [i for i, s in enumerate(STATES) if s in (P, O)]
+    np.testing.assert_allclose(anno[visible], one_based(t)[visible])
+    assert list(meta["absence"]) == [0, 0, 0, 1, 1, 1, 0, 0, 0, 0]
+    assert list(meta["cover"]) == [8, 8, 4, 0, 0, 0, 8, 4, 8, 8]
+    assert meta["object_class"] == "airplane" and meta["resolution"] == "(640, 360)"
+
+
+def test_got10k_toolkit_reads_our_lasot_folder(tmp_path: Path) -> None:
+    from got10k.datasets import LaSOT
+
+    t = track()
+    (tmp_path / "airplane").mkdir()
+    # "airplane-1" is a LaSOT test sequence name: the toolkit only knows the official names.
+    export_tracks([t], INFO, "lasot", tmp_path / "airplane" / "airplane-1", frames=jpeg)
+    # got10k 0.1.3's LaSOT.__init__ crashes (it calls _check_integrity with an extra argument):
+    # set what __init__ sets (seq_dirs = root/<class>/<name>/img), then use its own reader.
+    ds = LaSOT.__new__(LaSOT)
+    ds.root_dir, ds.subset, ds.return_meta = str(tmp_path), "test", True
+    ds.seq_names = ["airplane-1"]
+    ds.seq_dirs = [str(tmp_path / "airplane" / "airplane-1" / "img")]
+    ds.anno_files = [str(tmp_path / "airplane" / "airplane-1" / "groundtruth.txt")]
+    img_files, anno, meta = ds["airplane-1"]
+    assert len(img_files) == N
+    visible = [i for i, s in enumerate(STATES) if s in (P, O)]
+    np.testing.assert_allclose(anno[visible], one_based(t)[visible])
+    assert list(meta["full_occlusion"]) == [0, 0, 0, 1, 1, 0, 0, 0, 0, 0]
+    assert list(meta["out_of_view"]) == [0, 0, 0, 0, 0, 1, 0, 0, 0, 0]
+    assert meta["nlp"] == "airplane"
+
+
+def test_got10k_toolkit_reads_our_otb_folder_as_dtb70(tmp_path: Path) -> None:
+    from got10k.datasets import DTB70
+
+    t = track()
+    export_tracks([t], INFO, "dtb70", tmp_path / "Gull9", frames=jpeg)
+    img_files, anno = DTB70(str(tmp_path))["Gull9"]
+    assert len(img_files) == N
+    np.testing.assert_allclose(anno, one_based(t))  # NaN rows where absent, as UAV123's
+
+
+def test_pycocotools_loads_and_scores_our_coco(tmp_path: Path) -> None:
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    tracks = [track("drone"), track("bird", x0=300.0, track_id=2)]
+    out = tmp_path / "instances.json"
+    export_tracks(tracks, INFO, "coco", out)
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO(str(out))
+    assert len(gt.getImgIds()) == N
+    assert [c["name"] for c in gt.loadCats(gt.getCatIds())] == ["drone", "bird"]
+    (ann,) = gt.loadAnns(gt.getAnnIds(imgIds=[1], catIds=[1]))
+    assert ann["bbox"] == [100.0, 50.0, 40.0, 30.0] and ann["area"] == 1200.0
+    assert gt.getAnnIds(imgIds=[4]) == [], "absent frame: an image without annotations"
+    # The ground truth scored against itself: every box found, AP 1.
+    dets = [dict(a, score=1.0) for a in gt.loadAnns(gt.getAnnIds())]
+    with contextlib.redirect_stdout(io.StringIO()):
+        ev = COCOeval(gt, gt.loadRes(dets), "bbox")
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    assert ev.stats[0] == pytest.approx(1.0)
