@@ -364,7 +364,9 @@ class Session:
         if self._autosave_thread is not None:
             self._autosave_thread.join(timeout=10)
         try:
-            if not self.read_only:
+            # Nothing new since the last fold: leave annotations.mcap and the journal as they
+            # are (a command that failed, or only read, must not rewrite the user's files).
+            if not self.read_only and (self.pending_edits or not (self.root / ANNOTATIONS_FILE).exists()):
                 self.save()
         finally:
             self._release()
