@@ -200,6 +200,7 @@ class ScalingParams:
     max_step: float = 0.05  # the size changes at most this fraction per frame
     min_size: float = 4.0  # px (full resolution), a box never shrinks below this
     min_motion: float = 0.5  # px of centre motion below which "no motion" (case 1)
+    point_weight: float = 1.0  # weight of the tracked corners' spread ratio vs the angular factor (0 = the paper's angular only); the angular factor alone when < 2 corners survive
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "scaling.enabled", self.enabled, "true or false")
@@ -207,6 +208,7 @@ class ScalingParams:
         _check(_in(self.max_step, 0.0, 1.0), "scaling.max_step", self.max_step, "in [0, 1]")
         _check(_in(self.min_size, 1.0, 1e4), "scaling.min_size", self.min_size, "in [1, 10000]")
         _check(_in(self.min_motion, 0.0, 100.0), "scaling.min_motion", self.min_motion, "in [0, 100]")
+        _check(_in(self.point_weight, 0.0, 1.0), "scaling.point_weight", self.point_weight, "in [0, 1]")
 
 
 @dataclass(frozen=True)

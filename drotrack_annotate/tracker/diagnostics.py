@@ -101,7 +101,9 @@ class ScalingDiagnostics(_Diag):
     angle: float = float("nan")  # motion angle, radians, atan2(dy, dx) (image y points down)
     weight: float = float("nan")  # the angular weight in [0, 1]
     ratio: float = float("nan")  # planar-scene size ratio y_cur / y_prev
-    factor: float = 1.0  # applied size factor (new / previous)
+    angular: float = 1.0  # the angular (Eq. 9) size factor
+    points: float = float("nan")  # the tracked corners' spread ratio (not in the paper)
+    factor: float = 1.0  # applied size factor (new / previous), after mixing and clamping
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,7 @@ from drotrack_annotate.tracker.diagnostics import (
 from drotrack_annotate.tracker.fcm import segments, sifcm
 from drotrack_annotate.tracker.features import FeatureExtractor, cosine_similarities, load_extractor
 from drotrack_annotate.tracker.flow import roi_around, track_points
-from drotrack_annotate.tracker.scaling import angular_scale
+from drotrack_annotate.tracker.scaling import angular_scale, point_scale
 from drotrack_annotate.types import Box, TrackStatus
 
 _ms = 1000.0
@@ -182,7 +182,8 @@ class DroTrack:
 
         # -- stage 6: relative angular scaling (size from the motion of the centre)
         t = time.perf_counter()
-        (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size)
+        pf = point_scale(self._points[good], pts) if p.scaling.point_weight > 0 else float("nan")
+        (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
         tm["scaling"] = (time.perf_counter() - t) * _ms
 
         # -- flow confidence (before FCM: it decides whether FCM runs)

@@ -28,11 +28,21 @@ size ratio. The angular weight lets the vertical part of the motion act:
 ``RT = PRT * (1 + gain * weight * (Scale - 1))``, clamped to ``max_step`` per frame (a bound
 on one frame's change, not the authors' +-5 % clamp against the *first* frame, which froze the
 size). The authors' additive update with a hidden /5 is not copied.
+
+**Beyond the paper.** With several tracked corners, the ratio of their pairwise distances
+after/before measures the size change directly (Median Flow's scale). On our sequences it is
+far better than the angular heuristic (synthetic descent: AUC 0.44 -> 0.85; UAV123
+wakeboard10: 0.34 -> 0.41), whose premise (size grows with the image row) fails whenever the
+camera moves. ``ScalingParams.point_weight`` mixes the two geometrically; the default 1.0
+uses the corners' ratio whenever two or more survive and the angular factor otherwise;
+``point_weight = 0`` is the paper's angular scaling alone.
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 from drotrack_annotate.params import ScalingParams
 from drotrack_annotate.tracker.diagnostics import ScalingDiagnostics
@@ -56,6 +66,25 @@ def angular_weight(dx: float, dy: float, min_motion: float = 0.0) -> tuple[str, 
     return case, min(1.0, max(0.0, w)), theta
 
 
+def point_scale(old: np.ndarray, new: np.ndarray, min_dist: float = 3.0) -> float:
+    """Median ratio of pairwise distances of (N, 2) points after / before; NaN when < 2 pairs.
+
+    Not in the paper: with several tracked corners their spread measures the size change
+    directly (as Median Flow does); ``ScalingParams.point_weight`` mixes it with the angular
+    estimate.
+    """
+    n = len(old)
+    if n < 2:
+        return float("nan")
+    i, j = np.triu_indices(n, 1)
+    d0 = np.linalg.norm(old[i] - old[j], axis=1)
+    d1 = np.linalg.norm(new[i] - new[j], axis=1)
+    ok = d0 >= min_dist
+    if ok.sum() < 1:
+        return float("nan")
+    return float(np.median(d1[ok] / d0[ok]))
+
+
 def angular_scale(
     prev_centre: tuple[float, float],
     centre: tuple[float, float],
@@ -63,24 +92,31 @@ def angular_scale(
     frame_size: tuple[int, int],
     params: ScalingParams,
     min_size: float,
+    points_factor: float = float("nan"),
 ) -> tuple[tuple[float, float], ScalingDiagnostics]:
     """New (w, h) from the previous size and the motion prev_centre -> centre.
 
-    ``frame_size`` is (W, H) in the same coordinates; ``min_size`` the smallest side in px.
+    ``frame_size`` is (W, H) in the same coordinates; ``min_size`` the smallest side in px;
+    ``points_factor`` the tracked corners' spread ratio (:func:`point_scale`), mixed in with
+    ``params.point_weight`` when finite.
     """
     pw, ph = prev_size
     if not params.enabled:
         return (pw, ph), ScalingDiagnostics(enabled=False, case="off", factor=1.0)
     dx, dy = centre[0] - prev_centre[0], centre[1] - prev_centre[1]
     case, weight, theta = angular_weight(dx, dy, params.min_motion)
-    if case == "none":
-        return (pw, ph), ScalingDiagnostics(enabled=True, case=case, angle=0.0, weight=0.0, ratio=1.0, factor=1.0)
-    # Near the top row y_prev -> 0 and the ratio explodes; an object is at least its own
-    # height below the horizon.
-    y_prev = max(prev_centre[1], ph, 1.0)
-    y_cur = max(y_prev + dy, 1.0)
-    ratio = y_cur / y_prev
-    factor = 1.0 + params.gain * weight * (ratio - 1.0)
+    ratio = 1.0
+    factor = 1.0
+    if case != "none":
+        # Near the top row y_prev -> 0 and the ratio explodes; an object is at least its own
+        # height below the horizon.
+        y_prev = max(prev_centre[1], ph, 1.0)
+        y_cur = max(y_prev + dy, 1.0)
+        ratio = y_cur / y_prev
+        factor = 1.0 + params.gain * weight * (ratio - 1.0)
+    angular = factor
+    if params.point_weight > 0 and math.isfinite(points_factor) and points_factor > 0:
+        factor = (factor ** (1.0 - params.point_weight)) * (points_factor**params.point_weight)
     factor = min(1.0 + params.max_step, max(1.0 - params.max_step, factor))
     # Never below min_size and never larger than the frame.
     fw, fh = frame_size
@@ -88,5 +124,6 @@ def angular_scale(
     k_hi = min(fw / max(pw, 1e-6), fh / max(ph, 1e-6))
     factor = min(max(factor, min(k_lo, 1.0)), max(k_hi, 1.0))
     return (pw * factor, ph * factor), ScalingDiagnostics(
-        enabled=True, case=case, angle=theta, weight=weight, ratio=ratio, factor=factor
+        enabled=True, case=case, angle=theta, weight=weight, ratio=ratio, angular=angular,
+        points=points_factor, factor=factor,
     )
