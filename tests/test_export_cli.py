@@ -158,21 +158,27 @@ def test_import_into_existing_track_and_from_track(labelled: tuple[Path, list[Bo
         assert any(e.reviewer == "carol" for e in s.history(1))
 
 
-def test_real_gull2_import_and_export_byte_identical(shared_data: Path, tmp_path: Path) -> None:
-    """DTB70 Gull2 (237 real frames): ingest, import its ground truth, export OTB with frames:
-    the ground truth and every JPEG come out as the dataset has them."""
+def test_real_gull2_ingest_gt_import_and_export_byte_identical(shared_data: Path, tmp_path: Path) -> None:
+    """DTB70 Gull2 (237 real frames): `ingest --gt`, then export OTB with frames straight
+    away (read-only), and `import` the same file as a second track: the ground truth and
+    every JPEG come out as the dataset has them."""
     from drotrack_annotate.ingest import ingest
 
     seq = shared_data / "Gull2"
     sess = tmp_path / "gull2.session"
-    ingest(seq / "img", sess)
-    code, _, stderr = run("import", sess, seq / "Gull2.txt", "-f", "uav123", "--label", "gull")
-    assert code == 0, stderr
+    ingest(seq / "img", sess, gt=seq / "Gull2.txt")
+    gt = [ln.replace("\t", ",") for ln in (seq / "Gull2.txt").read_text().splitlines() if ln.strip()]
     out = tmp_path / "Gull2"
     code, stdout, stderr = run("export", sess, "-f", "otb", "-o", out, "--with-frames")
     assert code == 0, stderr
     assert "unreviewed" not in stderr, "imported ground truth is not a tracker proposal"
-    gt = [ln.replace("\t", ",") for ln in (seq / "Gull2.txt").read_text().splitlines() if ln.strip()]
     assert (out / "groundtruth_rect.txt").read_text().splitlines() == gt
-    for name in ("00001.jpg", "00118.jpg", "00237.jpg"):
-        assert (out / "img" / name).read_bytes() == (seq / "img" / name).read_bytes()
+    imgs = sorted((seq / "img").iterdir())
+    assert len(list((out / "img").iterdir())) == len(imgs) == 237
+    for src in imgs[::59]:
+        assert (out / "img" / src.name).read_bytes() == src.read_bytes()
+    code, stdout, stderr = run("import", sess, seq / "Gull2.txt", "-f", "uav123", "--label", "gull")
+    assert code == 0 and "track 2 (gull): 237 frames imported" in stdout, stderr
+    code, _, stderr = run("export", sess, "-f", "uav123", "--track", "2", "-o", tmp_path / "Gull2.txt")
+    assert code == 0, stderr
+    assert (tmp_path / "Gull2.txt").read_text().splitlines() == gt

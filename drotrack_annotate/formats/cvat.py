@@ -3,11 +3,13 @@
 Coordinates are 0-based continuous pixels as corners (``xtl ytl xbr ybr``), frames 0-based.
 CVAT's track semantics, which both the writer and the reader follow:
 
-- a box with ``keyframe="1"`` is fixed; between keyframes CVAT interpolates, and importing a
-  file keeps the keyframes. Reviewed, corrected and imported frames are written as
-  keyframes, so CVAT never re-interpolates them; tracker proposals are written on every
-  frame with ``keyframe="0"``. The first box of a track and the first after a gap are
-  keyframes too (CVAT needs one to start a segment).
+- a box with ``keyframe="1"`` is fixed; between keyframes CVAT interpolates. CVAT's importer
+  keeps ONLY keyframes (``formats/cvat.py: if shape["keyframe"]``) and re-interpolates the
+  rest. Reviewed, corrected and imported frames are written as keyframes, so CVAT never
+  re-interpolates them; tracker proposals are written on every frame with ``keyframe="0"``
+  (what CVAT replaces by its interpolation). The first box of a track and the first after
+  a gap are keyframes too (CVAT needs one to start a segment). ``outside``, ``occluded``
+  and ``keyframe`` are always written: CVAT's importer requires all three.
 - ``outside="1"`` (a keyframe, at the last box's place) ends a visible stretch; the track
   stays outside until its next box. Frames before a track's first box are not in the track.
 - ``occluded="1"`` marks a partly hidden object.
