@@ -33,6 +33,7 @@ from drotrack_annotate.store.frames import (
     FrameStore,
     frame_at_time,
     frame_time_ns,
+    frame_times_ns,
     read_imported_gt,
     write_frames,
 )
@@ -80,6 +81,11 @@ def test_frame_time_monotonic_and_invertible(i: int, fps: float) -> None:
     t = frame_time_ns(i, fps)
     assert frame_time_ns(i + 1, fps) > t
     assert frame_at_time(t, fps) == i
+
+
+@pytest.mark.parametrize("fps", [30.0, 29.97, 30000 / 1001, 7.3])
+def test_frame_times_vector_matches_scalar(fps: float) -> None:
+    assert frame_times_ns(500, fps).tolist() == [frame_time_ns(i, fps) for i in range(500)]
 
 
 # -- reading back ------------------------------------------------------------------------------

@@ -106,6 +106,14 @@ def frame_time_ns(i: int, fps: float) -> int:
     return (2 * int(i) * 1_000_000_000 * den + num) // (2 * num)
 
 
+def frame_times_ns(n: int, fps: float) -> np.ndarray:
+    """``frame_time_ns(i, fps)`` for ``i in range(n)``: int64 ``(n,)`` (fps parsed once)."""
+    f = _fps_fraction(fps)
+    num, den = f.numerator, f.denominator
+    # Python ints: 2 * i * 1e9 * den overflows int64 for long NTSC-like sequences.
+    return np.array([(2 * i * 1_000_000_000 * den + num) // (2 * num) for i in range(n)], np.int64)
+
+
 def frame_at_time(t_ns: int, fps: float) -> int:
     """The frame whose time is nearest ``t_ns`` (the inverse of :func:`frame_time_ns`)."""
     f = _fps_fraction(fps)
@@ -520,7 +528,7 @@ def _check_frame_index(path: Path, info: SequenceInfo, indexes: dict[str, tuple[
     if IMAGE_TOPIC not in indexes:
         raise StoreError(f"{path}: no {IMAGE_TOPIC} messages")
     _cid, idx = indexes[IMAGE_TOPIC]
-    expected = np.array([frame_time_ns(i, info.fps) for i in range(info.frame_count)], np.int64)
+    expected = frame_times_ns(info.frame_count, info.fps)
     if len(idx.times) != info.frame_count or not np.array_equal(idx.times, expected):
         raise StoreError(
             f"{path}: holds {len(idx.times)} frames whose times do not match the "
