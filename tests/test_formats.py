@@ -457,3 +457,12 @@ def test_interrupted_folder_export_leaves_nothing_half_written(tmp_path: Path) -
         export_tracks([mixed_track(n=4, x0=5.0)], info_for(4), "otb", out, force=True, frames=failing_jpeg)
     assert (out / "groundtruth_rect.txt").read_text() == before, "the previous export is intact"
     assert sorted(p.name for p in out.iterdir()) == ["groundtruth_rect.txt"]
+
+
+def test_folder_export_never_replaces_a_folder_by_a_file(tmp_path: Path) -> None:
+    out = tmp_path / "Seq"
+    (out / "groundtruth_rect.txt").mkdir(parents=True)
+    (out / "groundtruth_rect.txt" / "precious").write_text("x")
+    with pytest.raises(InputError, match=r"groundtruth_rect.txt: is a folder"):
+        export_tracks([mixed_track(n=2)], info_for(2), "otb", out, force=True)
+    assert (out / "groundtruth_rect.txt" / "precious").exists()

@@ -212,10 +212,17 @@ def write_folder(
     """
     rel_files = dict(files)
     frame_names = [frames.name(i) for i in frames.frames] if frames else []
-    entries = sorted({p.split("/")[0] for p in [*rel_files, *frame_names]})
+    paths = [*rel_files, *frame_names]
+    entries = sorted({p.split("/")[0] for p in paths})
+    folders = {p.split("/")[0] for p in paths if "/" in p}
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: is a file, the output of this format is a folder")
     if out.exists():
+        for e in entries:
+            # Never replace a user's folder by a file of ours (or a file by a folder).
+            if (out / e).exists() and (out / e).is_dir() != (e in folders):
+                what = "a folder" if (out / e).is_dir() else "a file"
+                raise InputError(f"{out / e}: is {what}; this export writes it as the other, remove it first")
         existing = [e for e in entries if (out / e).exists()]
         if existing and not force:
             raise InputError(f"{out / existing[0]}: already exists (use --force to overwrite)")
@@ -276,8 +283,10 @@ def _swap_in(new: Path, target: Path, tmp: Path) -> None:
     if new.is_dir() and target.exists():
         old = tmp / f".old-{target.name}"
         os.replace(target, old)  # a folder cannot be renamed over a non-empty folder
-        os.replace(new, target)
+        try:
+            os.replace(new, target)
+        except BaseException:
+            os.replace(old, target)  # put the previous folder back
+            raise
         return
-    if target.is_dir():
-        shutil.rmtree(target)
     os.replace(new, target)
