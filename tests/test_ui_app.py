@@ -383,7 +383,7 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         wait_for(lambda: job.finished, timeout=60, what="tracking to finish")
         assert job.error is None, job.error
         assert sorted(job.live) == list(range(1, 40))
-        wait_for(lambda: view.frame == 39, what="the view to follow to the last proposal")
+        wait_for(lambda: view.frame == 0, what="the view back on the start frame")
         # Shown while proposed (several intermediate frames), not only at the end.
         assert len([f for f in shown if 0 < f < 39]) >= 3, shown
         session.retrack = real_retrack
@@ -392,7 +392,9 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         got = boxes_to_array([lab.box for lab in labs[:10]])
         assert float(np.nanmean(iou(got, boxes_to_array(seq.boxes[:10])))) > 0.5
         # Diagnostics of the run for the current frame, and the run in the dropdown.
+        app.goto(view, 5)
         wait_for(lambda: "| flow |" in view.w.diag.content, what="diagnostics table")
+        assert f"`{job.run_id}`" in view.w.diag.content
         wait_for(lambda: job.run_id in view.w.run.options, what="run listed")
         # Correct frame 20 by dragging and re-track from there.
         app.goto(view, 20)

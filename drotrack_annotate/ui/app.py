@@ -1013,9 +1013,9 @@ class ReviewApp:
                 v.w.run.options = opts
             with v.lock:
                 follow, v.follow_tracking = v.follow_tracking, False
-            if follow and job.latest is not None:
-                # The throttled display may have skipped the last proposals: end on the last.
-                self.goto(v, job.latest)
+            if follow:
+                # Back where the reviewer started, ready to step through the new proposals.
+                self.goto(v, job.from_frame)
             is_owner = v.client is not None and v.client.client_id == job.owner
             if v.w.track_info is not None:
                 if job.error:
@@ -1047,7 +1047,7 @@ class ReviewApp:
             canvas = (int(cam.image_width), int(cam.image_height)) if cam is not None else None
             box = rect_to_box(lb, tuple(ev.screen_min), tuple(ev.screen_max), canvas_px=canvas)
             if box is None:
-                raise InputError("that drag is too small or outside the frame to be a box")
+                return  # a click, or a drag in the letterbox bars: not a box, and no nagging
             self.draw_box(view, box)
 
         self._guard(view, act)

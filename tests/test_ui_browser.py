@@ -1,0 +1,222 @@
+"""End to end in a real headless Chromium: draw, track, step, correct, re-track, mark absent,
+undo — checking the session on disk after each step and the pixels on screen."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from drotrack_annotate.session import Session
+from drotrack_annotate.types import Box, BoxSource, FrameState
+from drotrack_annotate.ui.app import ReviewApp
+from drotrack_annotate.ui.layout import image_to_screen, letterbox
+from uikit import make_ui_session, wait_for
+
+CHROMIUM = Path("/usr/bin/chromium")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium"),
+]
+MAGENTA = np.array((255, 0, 255))  # corrected box, RGB
+
+
+@pytest.fixture(scope="module")
+def browser():
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                              args=["--headless", "--no-sandbox", "--disable-gpu",
+                                    "--disable-background-networking"])
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    root = tmp_path_factory.mktemp("uib") / "b.session"
+    seq = make_ui_session(root, n=40)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    yield app, s, seq, root
+    app.stop()
+    s.close()
+
+
+def on_disk(root: Path) -> Session:
+    """The session as a second process would see it now: annotations + journal replayed."""
+    return Session.open(root, read_only=True)
+
+
+def open_page(browser, app: ReviewApp, outside: list[str]):
+    page = browser.new_page(viewport={"width": 1280, "height": 720})
+    base = f"127.0.0.1:{app.port}"
+    page.on("request", lambda r: outside.append(r.url) if base not in r.url
+            and not r.url.startswith(("data:", "blob:")) else None)
+    before = {v.client.client_id for v in app.views()}
+    page.goto(app.url)
+    page.wait_for_selector("canvas")
+    view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
+                    what="the browser to connect")
+    box = page.locator("canvas").first.bounding_box()
+    # The docked panel resizes the canvas after the first camera message: wait until the
+    # letterbox in use matches the canvas the page shows.
+    wait_for(lambda: view.shown_key is not None
+             and abs(view.aspect - box["width"] / box["height"]) < 0.01, what="layout to settle")
+    return page, view, box
+
+
+def to_page(app: ReviewApp, canvas: dict, x: float, y: float) -> tuple[float, float]:
+    lb = letterbox(app.width, app.height, canvas["width"] / canvas["height"])
+    u, v = image_to_screen(lb, x, y)
+    return canvas["x"] + u * canvas["width"], canvas["y"] + v * canvas["height"]
+
+
+def drag_box(page, app: ReviewApp, canvas: dict, box: Box) -> None:
+    x0, y0 = to_page(app, canvas, box.x, box.y)
+    x1, y1 = to_page(app, canvas, box.x2, box.y2)
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    page.mouse.move(x1, y1, steps=6)
+    page.mouse.up()
+
+
+def screen_rgb(page) -> np.ndarray:
+    png = page.screenshot()
+    return cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def box_drawn_at(page, app, canvas, box: Box, colour=MAGENTA) -> bool:
+    """The box's colour on its top and bottom edges, at their midpoints (screen pixels)."""
+    img = screen_rgb(page)
+    ok = 0
+    for x, y in ((box.cx, box.y), (box.cx, box.y2), (box.x, box.cy), (box.x2, box.cy)):
+        px, py = to_page(app, canvas, x, y)
+        patch = img[int(py) - 2: int(py) + 3, int(px) - 2: int(px) + 3].reshape(-1, 3).astype(int)
+        ok += int(np.abs(patch - colour).max(axis=1).min() < 70)
+    return ok == 4
+
+
+def test_review_end_to_end(browser, served):
+    app, s, seq, root = served
+    outside: list[str] = []
+    page, view, canvas = open_page(browser, app, outside)
+
+    # The frame itself, undistorted and where the letterbox puts it: compare the screen with
+    # the frame (away from the top-left toast), resized by the same letterbox.
+    lb = letterbox(app.width, app.height, canvas["width"] / canvas["height"])
+    frame0 = cv2.cvtColor(seq.frame(0), cv2.COLOR_BGR2RGB)
+
+    def frame_matches() -> bool:
+        shot = screen_rgb(page)
+        x0, y0 = to_page(app, canvas, 0, 0)
+        x1, y1 = to_page(app, canvas, app.width, app.height)
+        region = shot[int(y0):int(y1), int(x0):int(x1)]
+        ref = cv2.resize(frame0, (region.shape[1], region.shape[0]), interpolation=cv2.INTER_AREA)
+        h, w = region.shape[:2]
+        part = (slice(h // 3, h), slice(w // 3, w))  # clear of the toast in the top-left
+        return float(np.abs(region[part].astype(int) - ref[part].astype(int)).mean()) < 14
+
+    wait_for(frame_matches, what="frame 0 on screen")
+    assert lb.pad_w / lb.pad_h == pytest.approx(canvas["width"] / canvas["height"], abs=0.01)
+
+    # 1. Drag the object's box on the first frame: a track with a corrected keyframe on disk.
+    gt0 = seq.boxes[0]
+    drag_box(page, app, canvas, gt0)
+    wait_for(lambda: s.tracks() and s.keyframes(s.tracks()[0].track_id), what="the first box")
+    tid = s.tracks()[0].track_id
+    d = on_disk(root)
+    lab = d.label(tid, 0)
+    assert lab.source is BoxSource.CORRECTED and lab.reviewer == "carol"
+    assert lab.box.as_tuple() == pytest.approx(gt0.as_tuple(), abs=1.0)
+    d.close()
+    wait_for(lambda: box_drawn_at(page, app, canvas, lab.box), what="the box drawn on screen")
+
+    # 2. Track forward (button): proposals for every later frame, on disk.
+    page.get_by_role("button", name="Track forward").click()
+    wait_for(lambda: app.job() is not None and app.job().finished, timeout=60, what="tracking")
+    assert app.job().error is None
+    d = on_disk(root)
+    assert all(d.label(tid, f).source is BoxSource.PROPOSAL for f in range(1, 40))
+    d.close()
+
+    # 3. Step to frame 10 with the keyboard (ArrowRight hotkey) from the first frame.
+    page.keyboard.press("Home")
+    wait_for(lambda: view.frame == 0, what="Home")
+    for _ in range(10):
+        page.keyboard.press("ArrowRight")
+    wait_for(lambda: view.frame == 10 and view.shown_key[0] == 10, what="frame 10 via ArrowRight")
+
+    # 4. Correct frame 10 by dragging: a keyframe on disk.
+    gt10 = seq.boxes[10]
+    drag_box(page, app, canvas, gt10)
+    wait_for(lambda: s.label(tid, 10).source is BoxSource.CORRECTED, what="the correction")
+    d = on_disk(root)
+    assert d.label(tid, 10).box.as_tuple() == pytest.approx(gt10.as_tuple(), abs=1.0)
+    assert d.keyframes(tid) == [0, 10]
+    d.close()
+    wait_for(lambda: box_drawn_at(page, app, canvas, s.label(tid, 10).box), what="corrected box")
+
+    # 5. Re-track from here (button): frames after 10 re-proposed by a new run, on disk.
+    first_run = s.label(tid, 20).run_id
+    page.get_by_role("button", name="Re-track from here").click()
+    wait_for(lambda: app.job().from_frame == 10 and app.job().finished, timeout=60, what="re-track")
+    d = on_disk(root)
+    assert d.label(tid, 20).run_id not in (None, first_run)
+    assert d.label(tid, 5).run_id == first_run
+    d.close()
+
+    # 6. Jump to frame 12, mark it absent with its hotkey (X), then undo with Ctrl+Z.
+    wait_for(lambda: view.frame == 10, what="back on the re-track's start frame")
+    jump = page.get_by_label("Jump to frame")
+    jump.fill("12")
+    page.get_by_role("button", name="Go to frame").click()
+    wait_for(lambda: view.frame == 12, what="frame 12")
+    page.mouse.move(canvas["x"] + 20, canvas["y"] + canvas["height"] - 20)
+    page.mouse.click(canvas["x"] + 20, canvas["y"] + canvas["height"] - 20)  # focus the canvas
+    page.keyboard.press("X")
+    wait_for(lambda: s.label(tid, 12).state is FrameState.ABSENT, what="absent")
+    d = on_disk(root)
+    assert d.label(tid, 12).state is FrameState.ABSENT and d.label(tid, 12).box is None
+    d.close()
+    page.keyboard.press("Control+Z")
+    wait_for(lambda: s.label(tid, 12).state is FrameState.PRESENT, what="undo")
+    d = on_disk(root)
+    assert d.label(tid, 12).source is BoxSource.PROPOSAL and d.label(tid, 12).box is not None
+    d.close()
+
+    # Nothing ever left the machine.
+    assert outside == []
+    page.close()
+
+
+def test_two_browsers_see_each_others_corrections(browser, served):
+    app, s, seq, root = served
+    outside: list[str] = []
+    pa, va, ca = open_page(browser, app, outside)
+    pb, vb, cb = open_page(browser, app, outside)
+    try:
+        if not s.tracks():
+            s.add_track(reviewer="carol")
+        tid = s.tracks()[0].track_id
+        for v in (va, vb):
+            v.track_id = tid
+        pa.keyboard.press("End")
+        wait_for(lambda: va.frame == 39, what="a on the last frame")
+        assert vb.frame != 39  # each browser has its own current frame
+        pb.keyboard.press("End")
+        wait_for(lambda: vb.frame == 39, what="b on the last frame")
+        new = Box(200, 100, 90, 70)
+        drag_box(pa, app, ca, new)
+        wait_for(lambda: s.label(tid, 39).source is BoxSource.CORRECTED, what="a's correction")
+        got = s.label(tid, 39).box
+        assert got.as_tuple() == pytest.approx(new.as_tuple(), abs=1.0)
+        # b sees it on its screen within a second or two (polled pixels, no sleeps).
+        wait_for(lambda: box_drawn_at(pb, app, cb, got), timeout=2.0, what="b sees a's box")
+    finally:
+        pa.close()
+        pb.close()
+    assert outside == []
