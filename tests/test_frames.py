@@ -353,3 +353,24 @@ def test_half_decode_matches_resize(store_path: Path) -> None:
         full, half = fs.frame(7), fs.frame(7, half=True)
     ref = cv2.resize(full, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
     assert np.abs(ref.astype(int) - half.astype(int)).mean() < 4
+
+
+def test_one_frame_costs_two_small_reads(store_path: Path, jpegs: list[bytes], monkeypatch: pytest.MonkeyPatch) -> None:
+    """O(1) file access per frame after open: no chunk scan, no reading of other frames."""
+    import os
+
+    from drotrack_annotate.store import frames as frames_mod
+
+    with FrameStore.open(store_path) as fs:
+        reads: list[int] = []
+        real = os.pread
+
+        def counting(fd: int, n: int, off: int) -> bytes:
+            reads.append(n)
+            return real(fd, n, off)
+
+        monkeypatch.setattr(frames_mod.os, "pread", counting)
+        for i in (N - 1, 0, N // 2):
+            reads.clear()
+            data = fs.jpeg(i)
+            assert len(reads) == 2 and sum(reads) < len(data) + 200

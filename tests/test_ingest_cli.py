@@ -182,6 +182,13 @@ def test_existing_output_and_force(tmp_path: Path, frames: list[np.ndarray]) -> 
     (tmp_path / "file").write_text("x")
     assert_one_line_error(run("ingest", tmp_path / "a", "-o", tmp_path / "file", "--force"), "not a folder")
     assert_one_line_error(run("ingest", tmp_path / "a", "-o", tmp_path / "no" / "such" / "s"), "parent folder")
+    assert_one_line_error(run("ingest", tmp_path / "s", "-o", tmp_path / "s", "--force"), "is inside the output")
+    with FrameStore.open(tmp_path / "s") as fs:
+        assert len(fs) == 10
+    # A session is a source too: re-ingesting copies its JPEGs unchanged.
+    assert run("ingest", tmp_path / "s", "-o", tmp_path / "copy").exit_code == 0
+    with FrameStore.open(tmp_path / "s") as a, FrameStore.open(tmp_path / "copy") as b:
+        assert [a.jpeg(i) for i in range(10)] == [b.jpeg(i) for i in range(10)]
     no_leftovers(tmp_path)
 
 
