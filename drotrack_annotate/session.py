@@ -27,6 +27,7 @@ import getpass
 import logging
 import math
 import os
+import shutil
 import threading
 import time
 import uuid
@@ -204,6 +205,7 @@ class Session:
         self.frames = frames
         self.read_only = read_only
         self._lock = threading.RLock()
+        self._save_lock = threading.Lock()
         self._tracks: dict[int, Track] = {}
         self._layers: dict[int, dict[str, dict[int, FrameLabel]]] = {}
         self._history: list[Edit] = []
@@ -277,6 +279,13 @@ class Session:
         if ann.exists():
             folded = read_annotations(ann)
             self.warnings.extend(folded.warnings)
+            if not folded.complete and not self.read_only:
+                # Damaged (an interrupted copy, a bad disk): keep the original bytes before the
+                # next fold replaces it with what could be recovered.
+                keep = self.root / f"annotations.damaged-{time.strftime('%Y%m%dT%H%M%S')}.mcap"
+                shutil.copy2(ann, keep)
+                self.warnings.append(f"{ann}: damaged; recovered what it held, original kept as {keep.name}")
+                log.warning("%s", self.warnings[-1])
             self._folded_seq = self._seq = folded.last_seq
             sess = folded.session
             for t in sess.get("tracks", []):
@@ -706,32 +715,47 @@ class Session:
 
     # -- saving -------------------------------------------------------------------------------
     def save(self) -> None:
-        """Fold everything into ``annotations.mcap`` (atomic), then empty the journal.
+        """Fold everything into ``annotations.mcap`` (atomic), then drop the folded journal lines.
 
-        Crash-safe at every point: the new file records the last folded seq, so a journal that
-        survives a crash after the rename is skipped up to that seq on the next open.
+        The file is written outside the state lock, so editing goes on during a fold; edits
+        made meanwhile stay in the journal. Crash-safe at every point: the new file records
+        the last folded seq, so journal lines that survive a crash are skipped up to that seq
+        on the next open. Does nothing when nothing changed since the last fold.
         """
         if self.read_only:
             raise StoreError(f"{self.root}: session is open read-only")
-        with self._lock:
-            folded = Folded(
-                last_seq=self._seq,
-                session={
+        with self._save_lock:  # one fold at a time (autosave thread vs explicit save/close)
+            with self._lock:
+                seq = self._seq
+                if seq == self._folded_seq and (self.root / ANNOTATIONS_FILE).exists():
+                    return
+                session = {
                     "tracks": [{"id": t.track_id, "label": t.label} for t in self.tracks()],
                     "next_track_id": self._next_track_id,
-                    "flags": self._flags,
-                },
-                cells=[(tid, layer, lab) for tid, layers in sorted(self._layers.items()) for layer in LAYERS for lab in layers[layer].values()],
-                edits=[edit_to_record(e) for e in self._history],
+                    "flags": dict(self._flags),
+                }
+                layers = {tid: {layer: dict(cells) for layer, cells in ls.items()} for tid, ls in self._layers.items()}
+                track_ids = sorted(self._tracks)
+                history = list(self._history)
+            # Everything below works on the snapshot; labels and edits are immutable.
+            folded = Folded(
+                last_seq=seq,
+                session=session,
+                cells=[(tid, layer, lab) for tid, ls in sorted(layers.items()) for layer in LAYERS for lab in ls[layer].values()],
+                edits=[edit_to_record(e) for e in history],
             )
             resolved: dict[int, list[tuple[int, FrameLabel]]] = {}
-            for tid in sorted(self._tracks):
-                layers = self._layers[tid]
-                for f in set(layers[KEY]) | set(layers[IMP]) | set(layers[PROP]):
-                    resolved.setdefault(f, []).append((tid, self._resolved(tid, f)))
+            for tid in track_ids:
+                ls = layers[tid]
+                for f in sorted(set(ls[KEY]) | set(ls[IMP]) | set(ls[PROP])):
+                    resolved.setdefault(f, []).append((tid, ls[KEY].get(f) or ls[IMP].get(f) or ls[PROP][f]))
             write_annotations(self.root / ANNOTATIONS_FILE, folded, fps=self.info.fps, frame_count=len(self), resolved=resolved)
-            self._journal.truncate()
-            self._folded_seq = self._seq
+            with self._lock:
+                if self._seq == seq:
+                    self._journal.truncate()
+                else:
+                    self._journal.rewrite([edit_to_record(e) for e in self._history if e.seq > seq])
+                self._folded_seq = seq
 
     # -- tracking -----------------------------------------------------------------------------
     def retrack(

@@ -260,3 +260,94 @@ def test_subscribe_and_threads(sess: Session) -> None:
     unsub()
     sess.set_box(t, 0, Box(1, 1, 4, 4))
     assert len(seen) == 30
+
+
+def test_edits_during_a_fold_stay_in_the_journal(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import drotrack_annotate.session as session_mod
+
+    root, _ = make_session(tmp_path / "s", n=10)
+    s = Session.create(root, autosave_s=None)
+    t = s.add_track()
+    s.set_box(t, 1, Box(1, 1, 5, 5))
+    real = session_mod.write_annotations
+
+    def slow_write(*a, **kw):  # another reviewer edits while the fold is being written
+        th = threading.Thread(target=lambda: s.set_box(t, 2, Box(2, 2, 5, 5), reviewer="bob"))
+        th.start()
+        th.join(timeout=10)
+        assert not th.is_alive(), "an edit blocked behind the fold"
+        return real(*a, **kw)
+
+    monkeypatch.setattr(session_mod, "write_annotations", slow_write)
+    s.save()
+    monkeypatch.setattr(session_mod, "write_annotations", real)
+    lines = (root / "journal.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and '"seq":3' in lines[0]  # only the unfolded edit is left
+    s._release()
+    with Session.open(root, autosave_s=None) as s2:
+        assert s2.keyframes(t) == [1, 2] and s2.replayed == 1
+
+
+def test_session_folder_copied_elsewhere_opens(tmp_path: Path) -> None:
+    import shutil
+
+    root, _ = make_session(tmp_path / "a" / "s", n=10)
+    with Session.create(root, autosave_s=None) as s:
+        t = s.add_track("kite")
+        s.set_box(t, 3, Box(1, 2, 8, 8))
+    s = Session.open(root, autosave_s=None)
+    s.set_box(t, 4, Box(2, 2, 8, 8))  # unsaved: only in the journal
+    s._release()
+    dest = tmp_path / "elsewhere" / "copy"
+    shutil.copytree(root, dest)
+    shutil.rmtree(tmp_path / "a")
+    with Session.open(dest, autosave_s=None) as s2:
+        assert s2.tracks()[0].label == "kite" and s2.keyframes(t) == [3, 4]
+
+
+def test_truncated_annotations_recovered_and_original_kept(tmp_path: Path) -> None:
+    from drotrack_annotate.store.annotations import read_annotations
+
+    root, _ = make_session(tmp_path / "s", n=400)
+    with Session.create(root, autosave_s=None) as s:
+        t = s.add_track()
+        s.set_proposals(t, [_prop(f, Box(f % 100, 1, 8, 8)) for f in range(400)])
+        for f in range(0, 400, 2):
+            s.set_box(t, f, Box(f % 100, 1, 8, 8))
+    ann = root / "annotations.mcap"
+    data = ann.read_bytes()
+    # Cut the file (an interrupted copy) at growing lengths: what is recovered only grows and
+    # is always counted against what the file should hold.
+    cut = tmp_path / "cut.mcap"
+    got = []
+    for k in range(1, 10):
+        cut.write_bytes(data[: len(data) * k // 10])
+        f = read_annotations(cut)
+        assert not f.complete and f"recovered {len(f.cells)} of 600 labels" in f.warnings[0]
+        assert f.session["tracks"] == [{"id": t, "label": "object"}]  # kept in the metadata
+        got.append((len(data) * k // 10, len(f.cells)))
+    assert [n for _, n in got] == sorted(n for _, n in got)
+    size, n = next((size, n) for size, n in got if 0 < n < 600)
+    ann.write_bytes(data[:size])
+    with Session.open(root, autosave_s=None) as s:
+        assert any(f"recovered {n} of 600 labels" in w for w in s.warnings)
+        assert sum(1 for lab in s.labels(t) if lab.source is not BoxSource.NONE) > 0
+        kept = list(root.glob("annotations.damaged-*.mcap"))
+        assert len(kept) == 1 and kept[0].read_bytes() == data[:size]
+
+
+def test_annotations_overlay_at_frame_times(tmp_path: Path) -> None:
+    root, _ = make_session(tmp_path / "s", n=12, fps=25.0)
+    with Session.create(root, autosave_s=None) as s:
+        t = s.add_track()
+        s.set_box(t, 5, Box(1, 2, 8, 8))
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+
+    with open(root / "frames.mcap", "rb") as fh:
+        times = [m.log_time for _s, _c, m in SeekingReader(fh).iter_messages(topics=["/camera/image/compressed"])]
+    with open(root / "annotations.mcap", "rb") as fh:
+        anns = [(m.log_time, ImageAnnotations.FromString(m.data)) for _s, _c, m in SeekingReader(fh).iter_messages(topics=["/drotrack/annotations"])]
+    assert [t for t, _ in anns] == times
+    assert [len(a.points) for _, a in anns] == [1 if i == 5 else 0 for i in range(12)]
+    ts = anns[5][1].points[0].timestamp
+    assert ts.seconds * 10**9 + ts.nanos == times[5]

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from mcap.writer import CompressionType, Writer
 
 from drotrack_annotate.errors import StoreError
 from drotrack_annotate.fileio import atomic_write
@@ -41,6 +42,7 @@ log = logging.getLogger(__name__)
 ANNOTATIONS_FILE = "annotations.mcap"
 ANNOTATIONS_KIND = "drotrack.annotations"
 FORMAT_VERSION = 1
+CHUNK_SIZE = 32 << 10
 
 SESSION_TOPIC = "/drotrack/session"
 LABELS_TOPIC = "/drotrack/labels"
@@ -150,10 +152,10 @@ def write_annotations(
     ``resolved``: frame -> [(track_id, label)] of resolved boxes to show in Foxglove.
     """
     with atomic_write(path, "wb") as fh:
-        # zstd: this file is all JSON, which compresses ~10x.
-        from mcap.writer import CompressionType
-
-        w = mcapio.open_writer(fh, compression=CompressionType.ZSTD)
+        # zstd: this file is all JSON, which compresses ~10x. Small chunks: a torn copy loses
+        # at most one 32 KiB run of labels, not the whole file.
+        w = Writer(fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, enable_crcs=True)
+        w.start(profile="", library=mcapio.LIBRARY)
         sess_c = mcapio.json_channel(w, SESSION_TOPIC, "drotrack.Session", _ANY_SCHEMA)
         lab_c = mcapio.json_channel(w, LABELS_TOPIC, "drotrack.Label", _LABEL_SCHEMA)
         edit_c = mcapio.json_channel(w, EDITS_TOPIC, "drotrack.Edit", _ANY_SCHEMA)
@@ -168,13 +170,16 @@ def write_annotations(
                 "cells": len(folded.cells),
                 "edits": len(folded.edits),
                 "saved_at": time.time(),
+                # The tracks also here: metadata precedes the chunks, so a torn file keeps them.
+                "session": json.dumps(folded.session),
                 "fps": float(fps),
                 "frame_count": int(frame_count),
             },
         )
         w.add_message(sess_c, 0, json.dumps(folded.session).encode(), 0, 0)
+        times = [frame_time_ns(i, fps) for i in range(frame_count)]
         for track_id, layer, lab in sorted(folded.cells, key=lambda c: (c[2].frame, c[0], c[1])):
-            t = frame_time_ns(lab.frame, fps)
+            t = times[lab.frame]
             rec = {"track": track_id, "layer": layer, **label_to_dict(lab)}
             w.add_message(lab_c, t, json.dumps(rec).encode(), t, lab.frame)
         for e in folded.edits:
@@ -182,7 +187,7 @@ def write_annotations(
             w.add_message(edit_c, t, json.dumps(e, separators=(",", ":")).encode(), t, int(e["seq"]))
         if resolved is not None:
             for frame in range(frame_count):
-                t = frame_time_ns(frame, fps)
+                t = times[frame]
                 boxes = [
                     (lab.box, COLORS.get(lab.source, COLORS[BoxSource.NONE]))
                     for _tid, lab in resolved.get(frame, [])
@@ -205,7 +210,13 @@ def read_annotations(path: Path) -> Folded:
     mcapio.check_format_version(path, meta, FORMAT_VERSION)
     out = Folded(last_seq=int(meta.get("last_seq", "0")), complete=res.complete)
     sessions = res.json_on(SESSION_TOPIC)
-    out.session = sessions[-1] if sessions else {}
+    if sessions:
+        out.session = sessions[-1]
+    else:
+        try:
+            out.session = json.loads(meta.get("session", "{}"))
+        except ValueError:
+            out.session = {}
     for rec in res.json_on(LABELS_TOPIC):
         try:
             out.cells.append((int(rec["track"]), str(rec["layer"]), label_from_dict(rec)))

@@ -148,6 +148,26 @@ class Journal:
             os.ftruncate(fd, 0)
             os.fsync(fd)
 
+    def rewrite(self, records: list[dict]) -> None:
+        """Replace the journal by ``records`` atomically (temp + fsync + rename).
+
+        Used after a fold that ran while edits kept coming: only the unfolded tail is kept.
+        """
+        if self.read_only:
+            return
+        data = b"".join(json.dumps(r, separators=(",", ":"), allow_nan=False).encode() + b"\n" for r in records)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with self._lock:
+            with open(tmp, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
+            os.replace(tmp, self.path)
+            fsync_dir(self.path.parent)
+
     def close(self) -> None:
         with self._lock:
             if self._fd is not None:
