@@ -466,3 +466,26 @@ def test_folder_export_never_replaces_a_folder_by_a_file(tmp_path: Path) -> None
     with pytest.raises(InputError, match=r"groundtruth_rect.txt: is a folder"):
         export_tracks([mixed_track(n=2)], info_for(2), "otb", out, force=True)
     assert (out / "groundtruth_rect.txt" / "precious").exists()
+
+
+_LABEL = st.text(st.characters(blacklist_categories=("Cc", "Cs", "Zl", "Zp")), min_size=1, max_size=12).map(str.strip).filter(bool)
+
+
+@pytest.mark.parametrize("fmt", ["mot", "cvat", "coco", "yolo", "got10k"])
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(names=st.lists(_LABEL, min_size=1, max_size=3, unique=True))
+def test_property_label_names_survive(fmt: str, names: list[str], tmp_path_factory: pytest.TempPathFactory) -> None:
+    if fmt == "got10k":
+        names = names[:1]
+    tracks = [LabelTrack(i + 1, name, [FrameLabel(0, Box(10.0 * i, 5, 8, 8))]) for i, name in enumerate(names)]
+    info = SequenceInfo(640, 360, 30.0, 1, "p", "p")
+    out = out_path(tmp_path_factory.mktemp(fmt), fmt)
+    export_tracks(tracks, info, fmt, out)
+    assert [t.label for t in read_tracks(fmt, out, info).tracks] == names
+
+
+def test_yolo_names_as_pyyaml_would_need_them(tmp_path: Path) -> None:
+    t = [LabelTrack(1, "yes", [FrameLabel(0, Box(1, 1, 5, 5))]), LabelTrack(2, 'say "hi" #1', [FrameLabel(0, Box(9, 1, 5, 5))])]
+    export_tracks(t, info_for(1), "yolo", tmp_path / "y")
+    text = (tmp_path / "y" / "data.yaml").read_text()
+    assert '  0: "yes"\n' in text and '  1: "say \\"hi\\" #1"\n' in text

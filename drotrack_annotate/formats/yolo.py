@@ -82,7 +82,28 @@ def render_yolo(tracks: Sequence[LabelTrack], info: SequenceInfo) -> dict[str, s
 
 
 def _yaml_str(s: str) -> str:
-    return s if re.fullmatch(r"[A-Za-z_][\w\- ]*", s) and s.strip() == s else '"' + s.replace('"', '\\"') + '"'
+    """A class name as a YAML scalar: bare when plain, else double-quoted with escapes."""
+    # YAML 1.1 (PyYAML, which Ultralytics uses) reads these bare words as booleans / null.
+    reserved = {"y", "n", "yes", "no", "true", "false", "on", "off", "null"}
+    if re.fullmatch(r"[A-Za-z_][\w\-]*( [\w\-]+)*", s) and s.lower() not in reserved:
+        return s
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _yaml_scalar(text: str, where: str) -> str:
+    """Parse a plain, 'single' or "double" quoted YAML scalar, dropping a trailing comment."""
+    text = text.strip()
+    if text.startswith('"'):
+        m = re.match(r'"((?:[^"\\]|\\.)*)"\s*(#.*)?$', text)
+        if not m:
+            raise InputError(f"{where}: unterminated quoted name {text!r}")
+        return re.sub(r"\\(.)", r"\1", m.group(1))
+    if text.startswith("'"):
+        m = re.match(r"'((?:[^']|'')*)'\s*(#.*)?$", text)
+        if not m:
+            raise InputError(f"{where}: unterminated quoted name {text!r}")
+        return m.group(1).replace("''", "'")
+    return re.split(r"\s+#", text, maxsplit=1)[0].strip()
 
 
 def write_yolo(
@@ -121,10 +142,14 @@ def _yaml_names(path: Path) -> dict[int, str]:
         m = re.match(r"names:\s*(.*)$", ln)
         if not m:
             continue
-        rest = m.group(1).split(" #")[0].strip()
+        rest = m.group(1).strip()
         if rest.startswith("["):
-            items = [s.strip().strip("'\"") for s in rest.strip("[]").split(",") if s.strip()]
-            return dict(enumerate(items))
+            # Flow list: split on commas outside quotes.
+            body = re.match(r"\[(.*)\]\s*(#.*)?$", rest)
+            if not body:
+                raise InputError(f"{path}:{k + 1}: cannot read the names list {rest!r}")
+            items = re.findall(r'\s*("(?:[^"\\]|\\.)*"|\'(?:[^\']|\'\')*\'|[^,]+)\s*(?:,|$)', body.group(1))
+            return {i: _yaml_scalar(it, f"{path}:{k + 1}") for i, it in enumerate(items) if it.strip()}
         for j, sub in enumerate(lines[k + 1 :], start=k + 2):
             if not sub.strip() or sub.lstrip().startswith("#"):
                 continue
@@ -132,9 +157,9 @@ def _yaml_names(path: Path) -> dict[int, str]:
                 break
             item = sub.strip()
             if item.startswith("- "):
-                out[len(out)] = item[2:].strip().strip("'\"")
+                out[len(out)] = _yaml_scalar(item[2:], f"{path}:{j}")
             elif mm := re.match(r"(\d+)\s*:\s*(.+)$", item):
-                out[int(mm.group(1))] = mm.group(2).split(" #")[0].strip().strip("'\"")
+                out[int(mm.group(1))] = _yaml_scalar(mm.group(2), f"{path}:{j}")
             else:
                 raise InputError(f"{path}:{j}: cannot read class name {item!r}")
         return out
