@@ -263,7 +263,17 @@ def test_progress_callback_and_cancel(tmp_path: Path, frames: list[np.ndarray]) 
     with pytest.raises(InputError, match="cancelled at frame 5"):
         ingest(tmp_path / "a", tmp_path / "s2", progress=stop_at_5, cancel=cancel)
     assert not (tmp_path / "s2").exists()
+
+    def ctrl_c(done: int, total: int) -> None:
+        if done == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        ingest(tmp_path / "a", tmp_path / "s", progress=ctrl_c, force=True)
+    assert len(list((tmp_path / "s").iterdir())) == 1  # the earlier session is intact
     no_leftovers(tmp_path)
+    # The read-ahead thread stopped with the ingest, not at garbage collection.
+    assert all(t.name != "frame-read-ahead" for t in threading.enumerate())
 
 
 def test_progress_bar_only_on_a_terminal() -> None:

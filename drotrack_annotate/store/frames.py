@@ -150,6 +150,20 @@ def write_frames(
     _fps_fraction(fps)
     if width <= 0 or height <= 0:
         raise InputError(f"{path}: bad frame size {width}x{height}")
+    frames = iter(jpegs)
+    try:
+        return _write_frames(path, frames, fps=fps, width=width, height=height, source=source, name=name, gt=gt,
+                             gt_source=gt_source, total=total, progress=progress, cancel=cancel)
+    finally:
+        # Stop a read-ahead producer now, not when the garbage collector gets to it.
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
+
+
+def _write_frames(path: Path, frames: Iterator[bytes], *, fps: float, width: int, height: int, source: str,
+                  name: str, gt: list[Box | None] | None, gt_source: str, total: int | None,
+                  progress: Callable[[int, int], None] | None, cancel: threading.Event | None) -> SequenceInfo:
     n = 0
     with atomic_write(path, "wb") as fh:
         w = mcapio.open_writer(fh)
@@ -158,7 +172,6 @@ def write_frames(
         if gt is not None:
             gt_ann_c = mcapio.protobuf_channel(w, GT_ANNOTATIONS_TOPIC, ImageAnnotations)
             gt_box_c = mcapio.json_channel(w, GT_BOX_TOPIC, "drotrack.GroundTruthBox", GT_BOX_SCHEMA)
-        frames = iter(jpegs)
         for i, jpg in enumerate(frames):
             if cancel is not None and cancel.is_set():
                 raise InputError(f"{path}: cancelled at frame {i}")
