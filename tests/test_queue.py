@@ -14,13 +14,25 @@ from tests.sessionkit import make_session
 HIDDEN = range(30, 36)
 
 
-@pytest.fixture(scope="module")
-def tracked(tmp_path_factory: pytest.TempPathFactory):
-    root, gt = make_session(tmp_path_factory.mktemp("q") / "s", n=60, hidden=HIDDEN)
+def _tracked(root: Path, **kw):  # type: ignore[no-untyped-def]
+    root, gt = make_session(root, **kw)
     s = Session.create(root, autosave_s=None)
     t = s.add_track()
     s.set_box(t, 0, gt[0])
     s.retrack(t, 0, preset="angular")
+    return s, t, gt
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory: pytest.TempPathFactory):
+    s, t, gt = _tracked(tmp_path_factory.mktemp("q") / "s", n=60, hidden=HIDDEN)
+    yield s, t, gt
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory: pytest.TempPathFactory):
+    s, t, gt = _tracked(tmp_path_factory.mktemp("q") / "c", n=32)
     yield s, t, gt
     s.close()
 
@@ -33,9 +45,12 @@ def test_real_occlusion_heads_the_queue(tracked) -> None:
     assert any(r.startswith(("tracker", "low confidence", "forward-backward")) for r in top[0].reasons)
 
 
-def test_injected_failures_ranked_first_and_reviewed_frames_drop_out(tracked) -> None:
-    s, t, gt = tracked
+def test_injected_failures_ranked_first_and_reviewed_frames_drop_out(clean) -> None:
+    s, t, gt = clean
     labs = s.labels(t)
+    from drotrack_annotate.review_queue import box_iou
+
+    assert min(box_iou(lab.box, g) for lab, g in zip(labs[1:], gt[1:])) > 0.5  # a good run
     shifted = {8: (25, 0), 17: (0, -22)}
     injected = []
     for f, (dx, dy) in shifted.items():
@@ -47,10 +62,8 @@ def test_injected_failures_ranked_first_and_reviewed_frames_drop_out(tracked) ->
                                confidence=labs[24].confidence, status=labs[24].status))
     s.set_proposals(t, injected, reviewer="qa")
     try:
-        bad = {8, 17, 24} | set(HIDDEN)
-        top = s.queue(t, n=5)
-        assert {8, 17, 24} <= {it.frame for it in top}, top
-        assert all(it.frame in bad or it.frame == HIDDEN.stop for it in top), top
+        top = s.queue(t, n=3)
+        assert {it.frame for it in top} == {8, 17, 24}, s.queue(t, n=6)
         assert any("centre jump" in r for it in top if it.frame == 8 for r in it.reasons)
         assert any("scale jump" in r for it in top if it.frame == 24 for r in it.reasons)
         # The frame after an outlier is not blamed for jumping back.
