@@ -127,19 +127,25 @@ def only_reviewed(track: LabelTrack) -> LabelTrack:
     )
 
 
-def select_tracks(tracks: Sequence[LabelTrack], fmt: FormatSpec, track_id: int | None) -> list[LabelTrack]:
-    """The tracks to export: ``track_id`` alone, or all (one-object formats need a choice)."""
+def select_tracks(
+    tracks: Sequence[LabelTrack], fmt: FormatSpec, track_id: int | Sequence[int] | None
+) -> list[LabelTrack]:
+    """The tracks to export: the ``track_id`` one(s), or all (one-object formats need one)."""
     ids = ", ".join(f"{t.track_id} ({t.label})" for t in tracks) or "none"
     if not tracks:
         raise InputError("the session has no tracks to export")
-    if track_id is not None:
-        chosen = [t for t in tracks if t.track_id == track_id]
-        if not chosen:
-            raise InputError(f"no track {track_id} (tracks: {ids})")
-        return chosen
-    if not fmt.multi_track and len(tracks) > 1:
+    wanted = [track_id] if isinstance(track_id, int) else list(track_id or [])
+    if wanted:
+        by_id = {t.track_id: t for t in tracks}
+        missing = [str(i) for i in wanted if i not in by_id]
+        if missing:
+            raise InputError(f"no track {', '.join(missing)} (tracks: {ids})")
+        chosen = [by_id[i] for i in dict.fromkeys(wanted)]
+    else:
+        chosen = list(tracks)
+    if not fmt.multi_track and len(chosen) > 1:
         raise InputError(f"the {fmt.name} format holds one object: choose one with --track ID (tracks: {ids})")
-    return list(tracks)
+    return chosen
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,7 +170,7 @@ def export_tracks(
     fmt: str,
     out: Path | str,
     *,
-    track_id: int | None = None,
+    track_id: int | Sequence[int] | None = None,
     reviewed_only: bool = False,
     force: bool = False,
     frames: Callable[[int], bytes] | None = None,
@@ -211,7 +217,7 @@ def export_session(
     fmt: str,
     out: Path | str,
     *,
-    track_id: int | None = None,
+    track_id: int | Sequence[int] | None = None,
     reviewed_only: bool = False,
     force: bool = False,
     with_frames: bool = False,

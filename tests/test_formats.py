@@ -489,3 +489,12 @@ def test_yolo_names_as_pyyaml_would_need_them(tmp_path: Path) -> None:
     export_tracks(t, info_for(1), "yolo", tmp_path / "y")
     text = (tmp_path / "y" / "data.yaml").read_text()
     assert '  0: "yes"\n' in text and '  1: "say \\"hi\\" #1"\n' in text
+
+
+def test_several_tracks_chosen_for_multi_object_formats() -> None:
+    tracks = [mixed_track(1, "a"), mixed_track(2, "b"), mixed_track(3, "c")]
+    assert [t.track_id for t in select_tracks(tracks, spec("mot"), [3, 1])] == [3, 1]
+    with pytest.raises(InputError, match="no track 5, 6"):
+        select_tracks(tracks, spec("mot"), [1, 5, 6])
+    with pytest.raises(InputError, match="holds one object"):
+        select_tracks(tracks, spec("otb"), [1, 2])

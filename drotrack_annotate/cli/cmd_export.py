@@ -21,8 +21,9 @@ def _formats_help() -> str:
 @click.option("-f", "--format", "fmt", required=True, type=_FORMAT, help=f"Output format ({_formats_help()}).")
 @click.option("-o", "--output", "out", required=True, type=click.Path(path_type=Path),
               help="Output file (uav123 .txt, cvat .xml, coco .json) or sequence folder (the others).")
-@click.option("--track", "track_id", type=int, help="Export only this track (needed by one-object formats "
-              "uav123/otb/got10k/lasot when the session has several).")
+@click.option("--track", "track_ids", type=int, multiple=True,
+              help="Export only this track (repeat for several in mot/cvat/coco/yolo); one-object formats "
+                   "(uav123/otb/got10k/lasot) need it when the session has several tracks.")
 @click.option("--only-reviewed", is_flag=True,
               help="Keep only frames a reviewer corrected or accepted (and imported ground truth); "
                    "the others are written as absent or left out, as the format allows.")
@@ -31,7 +32,7 @@ def _formats_help() -> str:
 @click.option("--decimals", type=click.IntRange(0, 10), default=4, show_default=True,
               help="Decimals of pixel coordinates in text formats.")
 @click.option("--force", is_flag=True, help="Overwrite existing output files.")
-def export_cmd(session: Path, fmt: str, out: Path, track_id: int | None, only_reviewed: bool,
+def export_cmd(session: Path, fmt: str, out: Path, track_ids: tuple[int, ...], only_reviewed: bool,
                with_frames: bool, decimals: int, force: bool) -> None:
     """Write the ground truth of SESSION in a dataset toolkit's format.
 
@@ -43,12 +44,13 @@ def export_cmd(session: Path, fmt: str, out: Path, track_id: int | None, only_re
       drotrack-annotate export gull2.session --format otb -o out/Gull2 --with-frames
       drotrack-annotate export gull2.session --format cvat -o gull2.xml --only-reviewed
       drotrack-annotate export gull2.session --format uav123 --track 2 -o gull2.txt
+      drotrack-annotate export clip.session --format mot --track 1 --track 3 -o out/CLIP-01
     """
     from drotrack_annotate.session import Session
 
     s = Session.open(session, read_only=True, autosave_s=None)
     try:
-        summary = export_session(s, fmt, out, track_id=track_id, reviewed_only=only_reviewed,
+        summary = export_session(s, fmt, out, track_id=track_ids, reviewed_only=only_reviewed,
                                  force=force, with_frames=with_frames, decimals=decimals)
     finally:
         s.close()
