@@ -74,8 +74,8 @@ def render_got10k(track: LabelTrack, info: SequenceInfo, decimals: int) -> dict[
     meta = [
         "[METAINFO]",
         f"url: {info.source}",
-        "begin_time: 0",
-        f"end_time: {fmt_num(info.frame_count / info.fps if info.fps else 0.0, 3)}",
+        "begin_time: 00:00:00",
+        f"end_time: {_hms(info.frame_count / info.fps if info.fps else 0.0)}",
         f"anno_fps: {fmt_num(info.fps, 3)}Hz",
         f"object_class: {track.label}",
         "motion_class: unknown",
@@ -95,6 +95,12 @@ def render_got10k(track: LabelTrack, info: SequenceInfo, decimals: int) -> dict[
         "cut_by_image.label": lines(cut),
         "meta_info.ini": lines(meta),
     }
+
+
+def _hms(seconds: float) -> str:
+    """GOT-10k's clip times are ``HH:MM:SS``."""
+    s = int(round(seconds))
+    return f"{s // 3600:02d}:{s // 60 % 60:02d}:{s % 60:02d}"
 
 
 def write_got10k(
