@@ -31,10 +31,21 @@ _D_FLOOR = 1e-6
 
 
 def init_centres(x: np.ndarray, c: int) -> np.ndarray:
-    """Deterministic initial centres: pixels at evenly spaced brightness quantiles. (N, C) -> (c, C)."""
+    """Deterministic farthest-first initial centres. (N, C) pixels -> (c, C).
+
+    The first centre is the pixel of median brightness; each next one the pixel farthest
+    from the centres so far. Quantile seeds would put every centre in the background when
+    the object covers less than 1/c of the area; farthest-first always seeds the object's
+    colour.
+    """
     lum = x.mean(axis=1)
-    order = np.argsort(lum, kind="stable")
-    idx = order[((np.arange(c) + 0.5) / c * len(order)).astype(int).clip(0, len(order) - 1)]
+    first = int(np.argsort(lum, kind="stable")[len(lum) // 2])
+    idx = [first]
+    dmin = ((x - x[first]) ** 2).sum(axis=1)
+    for _ in range(1, c):
+        j = int(np.argmax(dmin))
+        idx.append(j)
+        dmin = np.minimum(dmin, ((x - x[j]) ** 2).sum(axis=1))
     return x[idx].astype(np.float32).copy()
 
 

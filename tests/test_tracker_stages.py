@@ -1,0 +1,236 @@
+"""Each DroTrack stage on synthetic images where the answer is known exactly."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from drotrack_annotate.params import CornerParams, FCMParams, FlowParams, ScalingParams
+from drotrack_annotate.tracker.correction import anchor_offsets, corrected_centre, hull_centre
+from drotrack_annotate.tracker.corners import color_hist, crop, hist_similarity, select_corners
+from drotrack_annotate.tracker.fcm import hesitant, memberships, segments, sifcm
+from drotrack_annotate.tracker.flow import roi_around, track_points
+from drotrack_annotate.tracker.scaling import angular_scale, angular_weight, point_scale
+
+
+def texture(h: int, w: int, seed: int = 0) -> np.ndarray:
+    """Smooth random texture, uint8 (h, w): LK-friendly gradients at every scale."""
+    rng = np.random.default_rng(seed)
+    img = rng.random((h, w)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), 2.0)
+    img = (img - img.min()) / (img.max() - img.min())
+    return (img * 255).astype(np.uint8)
+
+
+def shift(img: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    m = np.array([[1, 0, dx], [0, 1, dy]], np.float32)
+    return cv2.warpAffine(img, m, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+# -- stage 1: adaptive corners ----------------------------------------------------------------
+def square_scene() -> np.ndarray:
+    """Grey background, a red square whose four corners are Shi-Tomasi corners (BGR uint8)."""
+    img = np.full((120, 160, 3), 90, np.uint8)
+    cv2.rectangle(img, (60, 40), (99, 79), (30, 30, 220), -1)  # corners at (60,40)...(99,79)
+    return img
+
+
+def test_corners_closest_to_the_centre_are_kept() -> None:
+    img = square_scene()
+    # A box whose centre (64, 44) is nearest the square's top-left corner (60, 40).
+    box = (44.0, 24.0, 40.0, 40.0)
+    sel, d = select_corners(img, box, CornerParams(n_points=1))
+    assert d.accepted and d.kept == 1 and d.found >= 1
+    assert np.linalg.norm(sel.points[0] - np.array([60, 40])) <= 1.5
+    assert d.beta <= 0.5 * (40 + 40) and d.alpha >= 0.5
+
+
+def test_several_corners_give_their_hull_centre() -> None:
+    img = square_scene()
+    box = (50.0, 30.0, 60.0, 60.0)  # holds all four square corners; centre (80, 60)
+    sel, d = select_corners(img, box, CornerParams(n_points=4))
+    assert d.accepted and d.kept == 4
+    cx, cy = hull_centre(sel.points)
+    assert abs(cx - 79.5) < 1.5 and abs(cy - 59.5) < 1.5
+
+
+def test_alpha_rejects_a_corner_whose_surroundings_do_not_look_like_the_template() -> None:
+    img = square_scene()
+    box = (44.0, 24.0, 40.0, 40.0)
+    green = color_hist(np.full((20, 20, 3), (20, 200, 20), np.uint8), 8)
+    sel, d = select_corners(img, box, CornerParams(n_points=1, max_iterations=3), [green])
+    # Nothing looks green: the best candidate is taken and the diagnostics say so.
+    assert not d.accepted and d.fallback == "best-candidate" and d.iterations == 3
+    assert d.alpha < 0.5
+
+
+def test_beta_rejects_corners_far_from_the_centre() -> None:
+    img = square_scene()
+    box = (44.0, 24.0, 40.0, 40.0)
+    sel, d = select_corners(img, box, CornerParams(n_points=1, beta=0.01, max_iterations=2))
+    assert not d.accepted and d.fallback == "best-candidate"
+
+
+def test_flat_box_falls_back_to_its_centre() -> None:
+    img = np.full((60, 60, 3), 128, np.uint8)
+    sel, d = select_corners(img, (10.0, 10.0, 20.0, 20.0), CornerParams(max_iterations=2))
+    assert d.fallback == "box-centre" and not d.accepted
+    assert np.allclose(sel.points, [[20.0, 20.0]])
+
+
+def test_histogram_similarity_is_opencv_correlation() -> None:
+    a = np.zeros((10, 10, 3), np.uint8)
+    a[:, :5] = (200, 10, 10)
+    b = a.copy()
+    assert hist_similarity(color_hist(a, 8), color_hist(b, 8)) == pytest.approx(1.0)
+    c = np.full((10, 10, 3), (10, 10, 200), np.uint8)
+    assert hist_similarity(color_hist(a, 8), color_hist(c, 8)) < 0.5
+    assert crop(a, -5, -5, 3, 3).shape == (3, 3, 3)
+    assert crop(a, 20, 20, 30, 30).size == 0
+
+
+# -- stage 2: LK + forward-backward ------------------------------------------------------------
+@pytest.mark.parametrize("dx, dy", [(3.0, -2.0), (2.5, 1.25), (-6.0, 4.5)])
+def test_lk_recovers_a_known_shift(dx: float, dy: float) -> None:
+    img = texture(120, 120)
+    moved = shift(img, dx, dy)
+    pts = np.array([[60, 60], [50, 70], [70, 50]], np.float32)
+    new, good, d = track_points(img, moved, pts, FlowParams())
+    assert good.all() and d.survived == 3 and d.status_ok == 3
+    assert np.allclose(new - pts, [dx, dy], atol=0.1)
+    assert d.fb_error < 0.1 and d.dx == pytest.approx(dx, abs=0.1) and d.dy == pytest.approx(dy, abs=0.1)
+
+
+def test_lk_loses_points_on_a_blank_frame() -> None:
+    img = texture(100, 100)
+    blank = np.zeros_like(img)
+    pts = np.array([[50, 50], [40, 60]], np.float32)
+    _, good, d = track_points(img, blank, pts, FlowParams())
+    assert not good.any() and d.survived == 0
+
+
+def test_roi_is_clipped_and_empty_outside() -> None:
+    p = FlowParams(roi_margin=1.0, roi_margin_min=10)
+    assert roi_around((5, 5, 10, 10), 100, 80, p) == (0, 0, 25, 25)
+    assert roi_around((500, 500, 10, 10), 100, 80, p) == (0, 0, 0, 0)
+
+
+# -- stage 3: relative correction ---------------------------------------------------------------
+def test_relative_correction_rescales_the_offset_by_the_height_ratio() -> None:
+    # First frame: corner at (40, 30), box centre (50, 50), h0 = 20 -> Delta = (10, 20).
+    pts0 = np.array([[40.0, 30.0]], np.float32)
+    off = anchor_offsets(pts0, (50.0, 50.0), 20.0)
+    # Later: corner at (100, 100), box now 30 high -> CP = F + Delta * 30/20 (Eq. 5-6).
+    (cx, cy), d = corrected_centre(np.array([[100.0, 100.0]], np.float32), off, 30.0, 20.0, True)
+    assert (cx, cy) == pytest.approx((115.0, 130.0))
+    assert d.ratio == pytest.approx(1.5) and d.offset_x == pytest.approx(15.0) and d.offset_y == pytest.approx(30.0)
+    # Without relative correction the box is centred on the corner itself.
+    (cx, cy), d = corrected_centre(np.array([[100.0, 100.0]], np.float32), off, 30.0, 20.0, False)
+    assert (cx, cy) == pytest.approx((100.0, 100.0)) and not d.enabled
+
+
+def test_correction_median_ignores_one_slipped_point() -> None:
+    pts0 = np.array([[0, 0], [10, 0], [0, 10]], np.float32)
+    off = anchor_offsets(pts0, (5.0, 5.0), 10.0)
+    moved = pts0 + 7.0
+    moved[2] += 40.0  # one point slid away
+    (cx, cy), _ = corrected_centre(moved, off, 10.0, 10.0, True)
+    assert (cx, cy) == pytest.approx((12.0, 12.0))
+
+
+# -- stage 4: FCM --------------------------------------------------------------------------------
+def test_fcm_segments_a_two_colour_image_exactly() -> None:
+    img = np.zeros((24, 32, 3), np.uint8)
+    img[:, :] = (200, 40, 40)
+    img[6:18, 10:22] = (30, 200, 60)  # a 12x12 square
+    res = sifcm(img, FCMParams(clusters=2))
+    square = np.zeros((24, 32), bool)
+    square[6:18, 10:22] = True
+    a = res.labels[6, 10]
+    assert (res.labels[square] == a).all() and (res.labels[~square] == 1 - a).all()
+    assert res.converged
+    segs = segments(res.labels, 2, kernel=3)
+    boxes = sorted(s.box for s in segs)
+    assert (10, 6, 12, 12) in boxes
+
+
+def test_fcm_memberships_and_hesitation_formulas() -> None:
+    x = np.array([[0.0], [1.0], [3.0]], np.float32)
+    v = np.array([[0.0], [2.0]], np.float32)
+    u = memberships(x, v, 2.0)
+    assert np.allclose(u.sum(axis=0), 1.0)
+    # pixel on a centre: d = 0 is guarded, membership -> 1, no NaN.
+    assert u[0, 0] == pytest.approx(1.0) and np.isfinite(u).all()
+    # x=1 is equidistant: 1/2 each; x=3: d = (3, 1) -> u = 1/(1+9) for centre 0.
+    assert u[:, 1] == pytest.approx([0.5, 0.5]) and u[0, 2] == pytest.approx(0.1)
+    us = hesitant(u, 0.5)
+    assert np.allclose(us, 1.5 * u / (1 + 0.5 * u))
+    assert (us >= u - 1e-9).all()
+
+
+def test_fcm_spatial_term_cleans_salt_noise() -> None:
+    rng = np.random.default_rng(1)
+    img = np.zeros((30, 30, 3), np.uint8)
+    img[:, 15:] = 200
+    noisy = img.copy()
+    flips = rng.random((30, 30)) < 0.04
+    noisy[flips] = 255 - noisy[flips]
+    with_spatial = sifcm(noisy, FCMParams(clusters=2, q=2.0))
+    without = sifcm(noisy, FCMParams(clusters=2, q=0.0))
+    truth = (img[:, :, 0] > 100).astype(int)
+
+    def errors(lab: np.ndarray) -> int:
+        return int(min((lab != truth).sum(), (lab != 1 - truth).sum()))
+
+    # Plain FCM (q = 0) labels every flipped pixel by its colour; the spatial function
+    # relabels at least 80 % of them by their neighbours (the rest touch the boundary).
+    assert errors(without.labels) == int(flips.sum())
+    assert errors(with_spatial.labels) <= int(flips.sum()) // 5
+
+
+# -- stage 6: angular scaling ---------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "dx, dy, case, weight",
+    [
+        (0.0, 0.0, "none", 0.0),
+        (0.0, 5.0, "down", 1.0),
+        (0.0, -5.0, "up", 1.0),
+        (5.0, 5.0, "right-down", 0.5),
+        (5.0, -5.0, "right-up", 0.5),
+        (-5.0, -5.0, "left-up", 0.5),
+        (-5.0, 5.0, "left-down", 0.5),
+        (5.0, 5.0 * math.tan(math.radians(30)), "right-down", 30 / 90),
+        (-5.0, 5.0 * math.tan(math.radians(30)), "left-down", 30 / 90),
+        (5.0, 0.0, "horizontal", 0.0),
+    ],
+)
+def test_the_seven_angular_cases(dx: float, dy: float, case: str, weight: float) -> None:
+    c, w, theta = angular_weight(dx, dy)
+    assert c == case and w == pytest.approx(weight)
+    if case != "none":
+        assert theta == pytest.approx(math.atan2(dy, dx))
+
+
+def test_moving_down_enlarges_and_up_shrinks() -> None:
+    p = ScalingParams(point_weight=0.0, max_step=0.5)
+    (w, h), d = angular_scale((100, 100), (100, 110), (20, 10), (640, 480), p, 4.0)
+    assert w == pytest.approx(22.0) and h == pytest.approx(11.0) and d.case == "down" and d.ratio == pytest.approx(1.1)
+    (w, h), d = angular_scale((100, 100), (100, 90), (20, 10), (640, 480), p, 4.0)
+    assert w == pytest.approx(18.0) and d.case == "up"
+    (w, h), d = angular_scale((100, 100), (110, 100), (20, 10), (640, 480), p, 4.0)
+    assert (w, h) == (20, 10) and d.factor == 1.0  # horizontal: no change
+    # the per-frame clamp (not a clamp against the first frame)
+    (w, _), d = angular_scale((100, 100), (100, 150), (20, 10), (640, 480), ScalingParams(point_weight=0.0, max_step=0.05), 4.0)
+    assert w == pytest.approx(21.0)
+
+
+def test_point_scale_measures_a_known_zoom() -> None:
+    pts = np.array([[0, 0], [10, 0], [0, 10], [10, 10]], np.float32)
+    assert point_scale(pts, pts * 1.2 + 5) == pytest.approx(1.2)
+    assert math.isnan(point_scale(pts[:1], pts[:1]))
+    p = ScalingParams(point_weight=1.0, max_step=0.5)
+    (w, h), d = angular_scale((5, 5), (20, 5), (20, 10), (640, 480), p, 4.0, points_factor=1.2)
+    assert (w, h) == pytest.approx((24.0, 12.0)) and d.points == pytest.approx(1.2)
