@@ -1,0 +1,148 @@
+"""``review`` and ``demo`` as a user runs them: real processes, real ports, Ctrl-C / SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from drotrack_annotate.session import Session
+from drotrack_annotate.types import BoxSource
+from uikit import make_ui_session
+
+EXE = [sys.executable, "-m", "drotrack_annotate"]
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli") / "base.session"
+    make_ui_session(root, n=20)
+    return root
+
+
+@pytest.fixture()
+def sess(base, tmp_path):
+    root = tmp_path / "c.session"
+    shutil.copytree(base, root)
+    return root
+
+
+def run(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([*EXE, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def one_line_error(p: subprocess.CompletedProcess, *needles: str) -> None:
+    assert p.returncode != 0
+    err = p.stderr.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    for n in needles:
+        assert n in err, err
+
+
+def start(*args: str) -> tuple[subprocess.Popen, str, list[str]]:
+    """Start a serving command; return it, the URL it printed and its stdout lines so far."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen([*EXE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    lines: list[str] = []
+    end = time.monotonic() + 90
+    while time.monotonic() < end:
+        line = p.stdout.readline()
+        if not line:
+            break
+        lines.append(line.rstrip())
+        if line.startswith("Open "):
+            return p, line.split(" ", 1)[1].strip(), lines
+    p.kill()
+    raise AssertionError(f"no URL printed: {lines} {p.stderr.read()}")
+
+
+def cli(*args: str):
+    """In-process (fast) for commands that fail before serving."""
+    from click.testing import CliRunner
+
+    from drotrack_annotate.cli import main
+
+    return CliRunner().invoke(main, list(args))
+
+
+def test_review_errors_are_one_line(sess, tmp_path):
+    for args, needles in (
+        (("review", str(tmp_path / "missing")), ("no such session folder",)),
+        (("review", str(sess), "--token", "short"), ("token",)),
+        (("review", str(sess), "--reviewer", "a\tb"), ("reviewer name",)),
+    ):
+        r = cli(*args)
+        assert r.exit_code == 1 and isinstance(r.exception, SystemExit), r.output
+        err = r.stderr.strip()
+        assert "Traceback" not in err and len(err.splitlines()) == 1, err
+        assert all(n in err for n in needles), err
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    try:
+        port = s.getsockname()[1]
+        # A real process: the message is what a user sees on the terminal.
+        one_line_error(run("review", str(sess), "--port", str(port)), f"port {port}", "in use")
+    finally:
+        s.close()
+    # The failed starts left the session closed and unlocked.
+    Session.open(sess).close()
+
+
+def test_review_serves_and_ctrl_c_saves(sess):
+    p, url, lines = start("review", str(sess), "--port", "0", "--reviewer", "dora")
+    try:
+        assert url.startswith("http://127.0.0.1:") and "token" not in url
+        assert any("as dora" in ln for ln in lines)
+        html = urllib.request.urlopen(url, timeout=10).read()
+        assert b"<html" in html.lower()
+    finally:
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    assert p.returncode == 0, err
+    assert "Saved" in out and "Traceback" not in err
+    assert (sess / "annotations.mcap").is_file()
+    # The lock is released: the session opens for writing again.
+    Session.open(sess).close()
+
+
+def test_review_beyond_loopback_warns_and_needs_token(sess):
+    p, url, _ = start("review", str(sess), "--host", "0.0.0.0", "--port", "0")
+    try:
+        assert "?websocket=" in url and "token%3D" in url
+    finally:
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=30)
+    assert p.returncode == 0 and "Saved" in out
+    assert "warning: listening on 0.0.0.0" in err
+
+
+def test_demo_ingests_tracks_and_serves(tmp_path):
+    where = tmp_path / "demo.session"
+    p, url, lines = start("demo", "--session", str(where), "--port", "0", "-q")
+    try:
+        assert any(str(where) in ln for ln in lines)  # says where the session is
+        assert urllib.request.urlopen(url, timeout=10).status == 200
+    finally:
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    with Session.open(where, read_only=True) as s:
+        tid = s.tracks()[0].track_id
+        labs = s.labels(tid)
+        assert labs[0].source is BoxSource.CORRECTED
+        assert sum(lab.source is BoxSource.PROPOSAL for lab in labs) == len(s) - 1
+    # A second run reuses the session (no re-ingest, no second track).
+    p2 = run("demo", "--session", str(where), "--no-serve", "-q")
+    assert p2.returncode == 0, p2.stderr
+    assert "Ingesting" not in p2.stdout
+    with Session.open(where, read_only=True) as s:
+        assert len(s.tracks()) == 1
