@@ -137,7 +137,7 @@ def main() -> int:
     rows.append(("synthetic mp4 (decode + JPEG q90)", n, dt))
     sessions["synthetic"] = work / "synth300.session"
     print("## Ingest, 1280x720\n")
-    print(f"| source | frames | seconds | frames/s | MB/frame on disk |")
+    print("| source | frames | seconds | frames/s | MB/frame on disk |")
     print("|---|---|---|---|---|")
     for (name, n, dt), s in zip(rows, sessions.values()):
         size = (s / "frames.mcap").stat().st_size / n / 1e6

@@ -44,6 +44,8 @@ _FIELDS = np.array(
 _FIX = 16  # cv2 drawing with shift=4: sub-pixel vertices, so boxes match what is drawn
 _SHIFT = 4
 
+_Tree = tuple[float, float, float, tuple[int, int, int]]  # world x, y, radius, BGR colour
+
 
 @dataclass(frozen=True, slots=True)
 class _Pose:
@@ -105,7 +107,7 @@ class SyntheticSequence(Sequence[np.ndarray]):
     _world: np.ndarray = field(repr=False)
     _poses: list[_Pose] = field(repr=False)
     _cars: list[tuple[np.ndarray, np.ndarray]] = field(repr=False)  # world corners: target, distractor
-    _trees: list[tuple[float, float, float, tuple[int, int, int]]] = field(repr=False)
+    _trees: list[_Tree] = field(repr=False)
 
     def __len__(self) -> int:
         return len(self.boxes)
@@ -184,14 +186,14 @@ def _draw_car(img: np.ndarray, corners: np.ndarray) -> None:
     cv2.fillPoly(img, [_poly(rw)], _GLASS, cv2.LINE_AA, _SHIFT)
 
 
-def _draw_trees(img: np.ndarray, m: np.ndarray, trees: list[tuple[float, float, float, tuple[int, int, int]]]) -> None:
+def _draw_trees(img: np.ndarray, m: np.ndarray, trees: list[_Tree]) -> None:
     scale = math.hypot(m[0, 0], m[1, 0])
     for x, y, r, colour in trees:
         (u, v), = _apply(m, np.array([[x, y]]))
         cv2.circle(img, (_fix(u), _fix(v)), int(round(r * scale * _FIX)), colour, -1, cv2.LINE_AA, _SHIFT)
 
 
-def _tree_mask(shape: tuple[int, int], m: np.ndarray, trees: list[tuple[float, float, float, tuple[int, int, int]]]) -> np.ndarray:
+def _tree_mask(shape: tuple[int, int], m: np.ndarray, trees: list[_Tree]) -> np.ndarray:
     mask = np.zeros(shape, np.uint8)
     scale = math.hypot(m[0, 0], m[1, 0])
     for x, y, r, _c in trees:
@@ -342,7 +344,7 @@ def make_sequence(
                              world, poses, cars, trees)
 
 
-def _visible_fraction(corners: np.ndarray, m: np.ndarray, trees: list, width: int, height: int) -> float:
+def _visible_fraction(corners: np.ndarray, m: np.ndarray, trees: list[_Tree], width: int, height: int) -> float:
     """Fraction of the target's rasterised pixels not under a tree (computed in its bbox)."""
     if not trees:
         return 1.0

@@ -247,7 +247,7 @@ def test_non_seeking_readers_read_every_frame(store_path: Path, jpegs: list[byte
     reader = make_reader(_Unseekable(data))
     assert isinstance(reader, NonSeekingReader)
     seen = []
-    for _schema, channel, message in reader.iter_messages(topics=[IMAGE_TOPIC]):
+    for _schema, _channel, message in reader.iter_messages(topics=[IMAGE_TOPIC]):
         img = CompressedImage.FromString(message.data)
         assert img.data == jpegs[message.sequence] and img.frame_id == "camera"
         seen.append(message.sequence)

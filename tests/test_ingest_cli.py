@@ -88,7 +88,7 @@ def test_video_round_trip_with_gt(tmp_path: Path, frames: list[np.ndarray]) -> N
     assert info["topics"] == {"/camera/image/compressed": N, "/groundtruth/annotations": N, "/groundtruth/box": N}
     assert info["source"] == str(video.resolve()) and info["ground_truth"] == str(gt)
     text = run("info", tmp_path / "s").output
-    assert f"frames:" in text and f"{N}" in text and "/groundtruth/box:" in text and "320" in text
+    assert "frames:" in text and f"{N}" in text and "/groundtruth/box:" in text and "320" in text
 
 
 def test_sample_clip(tmp_path: Path) -> None:

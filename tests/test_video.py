@@ -92,7 +92,7 @@ def test_video_fps_override(videos: dict[str, Path]) -> None:
     [
         (lambda d: d / "missing.mp4", "no such file or folder"),
         (lambda d: _write(d / "zero.mp4", b""), "empty file"),
-        (lambda d: _write(d / "noise.mp4", bytes(random.Random(0).getrandbits(8) for _ in range(20000))), "cannot open as a video"),
+        (lambda d: _write(d / "noise.mp4", random.Random(0).randbytes(20000)), "cannot open as a video"),
         (lambda d: _write(d / "text.avi", b"this is not a video\n" * 100), "cannot open as a video|no decodable"),
         (lambda d: _png(d / "one.png"), "single image"),
     ],

@@ -215,7 +215,9 @@ def _write_frames(path: Path, frames: Iterator[bytes], *, fps: float, width: int
 def _write_gt(w: Any, ann_c: int, box_c: int, i: int, t: int, box: Box | None) -> None:
     ann = mcapio.box_annotations([] if box is None else [(box, GT_COLOR)], t)
     w.add_message(ann_c, log_time=t, publish_time=t, sequence=i, data=ann.SerializeToString())
-    rec: dict[str, Any] = {"frame": i, "absent": True} if box is None else {"frame": i, "x": box.x, "y": box.y, "w": box.w, "h": box.h}
+    rec: dict[str, Any] = {"frame": i, "absent": True}
+    if box is not None:
+        rec = {"frame": i, "x": box.x, "y": box.y, "w": box.w, "h": box.h}
     w.add_message(box_c, log_time=t, publish_time=t, sequence=i, data=json.dumps(rec).encode())
 
 

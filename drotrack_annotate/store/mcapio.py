@@ -26,7 +26,6 @@ from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.decoder import DecoderFactory
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -143,7 +142,7 @@ def open_reader(path: Path) -> Iterator[tuple[SeekingReader, Summary]]:
         try:
             reader = SeekingReader(fh)
             summary = reader.get_summary()
-        except (McapError, Exception) as e:  # noqa: BLE001 - see docstring
+        except Exception as e:  # noqa: BLE001 - see docstring
             raise StoreError(f"{path}: not a complete MCAP file (truncated or corrupt: {_why(e)})") from None
         if summary is None:
             raise StoreError(f"{path}: MCAP file has no summary section (unfinished write?)")
