@@ -498,3 +498,18 @@ def test_several_tracks_chosen_for_multi_object_formats() -> None:
         select_tracks(tracks, spec("mot"), [1, 5, 6])
     with pytest.raises(InputError, match="holds one object"):
         select_tracks(tracks, spec("otb"), [1, 2])
+
+
+SAMPLES = [("uav123", "uav123/drone2.txt"), ("otb", "otb/Car4"), ("otb", "otb/Jogging"),
+           ("got10k", "got10k/GOT-10k_Val_000001"), ("lasot", "lasot/drone-2"), ("mot", "mot/DRONE-01"),
+           ("cvat", "cvat/annotations.xml"), ("coco", "coco/instances_default.json"),
+           ("yolo", "yolo_ultralytics"), ("yolo", "yolo_cvat")]  # fmt: skip
+
+
+@pytest.mark.parametrize("fmt,rel", SAMPLES)
+def test_samples_saved_on_windows_read_the_same(tmp_path: Path, fmt: str, rel: str) -> None:
+    """CRLF line ends and a UTF-8 byte-order mark (what Windows editors write)."""
+    root = _copy(tmp_path, rel)
+    for p in [root] if root.is_file() else [p for p in root.rglob("*") if p.is_file()]:
+        p.write_bytes(b"\xef\xbb\xbf" + p.read_text().replace("\n", "\r\n").encode())
+    assert read_tracks(fmt, root, INFO8).tracks == read_tracks(fmt, DATA / rel, INFO8).tracks
