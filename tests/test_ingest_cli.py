@@ -80,6 +80,7 @@ def test_video_round_trip_with_gt(tmp_path: Path, frames: list[np.ndarray]) -> N
     with FrameStore.open(tmp_path / "s") as fs:
         assert (len(fs), fs.info.fps, fs.info.width, fs.info.height) == (N, 25.0, W, H)
         assert [read_frame_index(fs.frame(i)) for i in (23, 0, 11)] == [23, 0, 11]
+        assert [read_frame_index(f) for _, f in fs.iter_frames()] == list(range(N))  # every frame, in order
     assert read_imported_gt(tmp_path / "s") == boxio.read_boxes(gt)
     assert read_imported_gt(tmp_path / "s")[5] is None
 
