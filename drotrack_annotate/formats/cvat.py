@@ -65,20 +65,21 @@ def _box_xml(frame: int, box: Box, outside: bool, occluded: bool, keyframe: bool
 
 
 def render_track(t: LabelTrack, decimals: int) -> str:
+    """One ``<track>``: a box per visible frame, one ``outside`` box where it disappears."""
     out = [f"  <track id={quoteattr(str(t.track_id))} label={quoteattr(t.label)} source=\"manual\">\n"]
-    last: Box | None = None  # the last box written, while the object is visible
-    prev_written = -2  # frame of the last box written
-    outside_at: Box | None = None  # set once the stretch is closed by an outside box
+    last: Box | None = None  # the last box written while the object is visible, else None
+    prev_frame = -2  # frame of the last box written
     for lab in t.labels:
         k = kind(lab)
         box = visible_box(lab)
         if box is not None:
-            starts = last is None or prev_written != lab.frame - 1
-            out.append(_box_xml(lab.frame, box, False, k is FrameState.OCCLUDED, starts or _keyframe(lab), decimals))
-            last, prev_written, outside_at = box, lab.frame, None
-        elif k in (FrameState.ABSENT, FrameState.OUT_OF_VIEW) and last is not None and outside_at is None:
+            starts = last is None or prev_frame != lab.frame - 1  # after outside or a gap
+            keyframe = starts or _keyframe(lab)
+            out.append(_box_xml(lab.frame, box, False, k is FrameState.OCCLUDED, keyframe, decimals))
+            last, prev_frame = box, lab.frame
+        elif k in (FrameState.ABSENT, FrameState.OUT_OF_VIEW) and last is not None:
             out.append(_box_xml(lab.frame, last, True, False, True, decimals))
-            outside_at, last, prev_written = last, None, lab.frame
+            last, prev_frame = None, lab.frame
         # unknown frames are left out: CVAT interpolates across them
     out.append("  </track>\n")
     return "".join(out)
