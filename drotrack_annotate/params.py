@@ -82,7 +82,9 @@ class CornerParams:
 class FlowParams:
     """Pyramidal Lucas-Kanade on the selected corner(s), with a forward-backward check."""
 
-    win_size: int = 21
+    win_size: int = 21  # LK window side at most (px, work resolution) ...
+    win_min: int = 7  # ... and at least
+    win_fraction: float = 1.0  # ... else this fraction of the box's smaller side
     max_level: int = 3
     iterations: int = 30
     epsilon: float = 0.01
@@ -94,6 +96,8 @@ class FlowParams:
 
     def __post_init__(self) -> None:
         _check(_int_ge(self.win_size, 5) and self.win_size <= 101, "flow.win_size", self.win_size, "an integer in [5, 101]")
+        _check(_int_ge(self.win_min, 3) and self.win_min <= self.win_size, "flow.win_min", self.win_min, "an integer in [3, win_size]")
+        _check(_in(self.win_fraction, 0.1, 10.0), "flow.win_fraction", self.win_fraction, "in [0.1, 10]")
         _check(_int_ge(self.max_level, 0) and self.max_level <= 8, "flow.max_level", self.max_level, "an integer in [0, 8]")
         _check(_int_ge(self.iterations, 1), "flow.iterations", self.iterations, "an integer >= 1")
         _check(_num(self.epsilon) and self.epsilon > 0, "flow.epsilon", self.epsilon, "> 0")

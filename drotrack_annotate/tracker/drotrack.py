@@ -47,7 +47,7 @@ from drotrack_annotate.tracker.diagnostics import (
 )
 from drotrack_annotate.tracker.fcm import segments, sifcm
 from drotrack_annotate.tracker.features import FeatureExtractor, cosine_similarities, load_extractor
-from drotrack_annotate.tracker.flow import roi_around, track_points
+from drotrack_annotate.tracker.flow import roi_around, track_points, window_for
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale
 from drotrack_annotate.types import Box, TrackStatus
 
@@ -156,7 +156,8 @@ class DroTrack:
         # -- stage 2: LK + FB on the selected corner(s)
         t = time.perf_counter()
         org = np.array([x0, y0], np.float32)
-        new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow)
+        win = window_for(self._w, self._h, p.flow)
+        new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win)
         cdiag = CornerDiagnostics()
         tm["corners"] = 0.0
         if not good.any():
@@ -165,7 +166,7 @@ class DroTrack:
             tc = time.perf_counter()
             cdiag = self._detect_prev("redetect: all points lost")
             tm["corners"] = (time.perf_counter() - tc) * _ms
-            new, good, fdiag2 = track_points(self._prev_gray, cur_gray, self._points - org, p.flow)
+            new, good, fdiag2 = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win)
             fdiag = replace(fdiag2, redetected=True)
         tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
         if not good.any():

@@ -39,10 +39,24 @@ def roi_around(
     return (x0, y0, x1, y1)
 
 
+def window_for(box_w: float, box_h: float, params: FlowParams) -> int:
+    """LK window side: ``win_size`` at most, but no larger than the target's smaller side
+    (odd, >= ``win_min``) -- a window wider than the target tracks its background."""
+    side = int(round(params.win_fraction * min(box_w, box_h)))
+    side = max(params.win_min, min(params.win_size, side))
+    return side | 1
+
+
 def track_points(
-    prev_gray: np.ndarray, cur_gray: np.ndarray, points: np.ndarray, params: FlowParams
+    prev_gray: np.ndarray,
+    cur_gray: np.ndarray,
+    points: np.ndarray,
+    params: FlowParams,
+    win: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, FlowDiagnostics]:
     """Track (N, 2) float32 points from ``prev_gray`` to ``cur_gray`` ((H, W) uint8, same size).
+
+    ``win`` is the LK window side (default ``params.win_size``; see :func:`window_for`).
 
     Returns ``(new_points (N, 2) float32, good (N,) bool, diagnostics)``; ``new_points`` of
     bad points are meaningless.
@@ -52,7 +66,7 @@ def track_points(
         return np.zeros((n, 2), np.float32), np.zeros(n, bool), FlowDiagnostics(tracked=n)
     p0 = points.reshape(-1, 1, 2).astype(np.float32)
     lk = dict(
-        winSize=(params.win_size, params.win_size),
+        winSize=(win or params.win_size, win or params.win_size),
         maxLevel=params.max_level,
         criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, params.iterations, params.epsilon),
         minEigThreshold=params.min_eig_threshold,
