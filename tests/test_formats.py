@@ -377,6 +377,8 @@ BAD = [
     ("lasot", "lasot/drone-2", "out_of_view.txt", "0,0,0,0,0,0,1,1", "0,0,0,0,0,2,1,1", r"out_of_view.txt:1: value 6 is '2'"),
     ("mot", "mot/DRONE-01", "gt/gt.txt", "3,1,105", "30,1,105", r"gt.txt:3: frame 30 outside 1..8"),
     ("mot", "mot/DRONE-01", "gt/gt.txt", "2,1,103,52,40,30,1,1,0.8", "1,1,103,52,40,30,1,1,0.8", r"gt.txt:2: track 1 has a second box on frame 1"),
+    ("mot", "mot/DRONE-01", "gt/gt.txt", "5,1,109", "5,1,nan", r"gt.txt:4: x is nan, expected a finite number"),
+    ("coco", "coco/instances_default.json", "", '"bbox": [104.0, 52.0, 40.0, 30.0]', '"bbox": [104.0, NaN, 40.0, 30.0]', r"instances_default.json:1: bbox must be"),
     ("mot", "mot/DRONE-01", "seqinfo.ini", "imWidth=640", "imWidth=1280", r"seqinfo.ini: made for 1280x360 frames"),
     ("cvat", "cvat/annotations.xml", "", 'frame="6" keyframe="1"', 'frame="8" keyframe="1"', r"annotations.xml:64: frame 8 outside 0..7"),
     ("cvat", "cvat/annotations.xml", "", 'xbr="140.00"', 'xbr="140.00" xbr="1"', r"annotations.xml:54: not well-formed XML"),

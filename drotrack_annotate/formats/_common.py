@@ -144,8 +144,8 @@ def number(text: str, where: str, what: str) -> float:
         v = float(text)
     except ValueError:
         raise InputError(f"{where}: {what} is not a number: {text.strip()!r}") from None
-    if math.isinf(v):
-        raise InputError(f"{where}: {what} is infinite")
+    if not math.isfinite(v):
+        raise InputError(f"{where}: {what} is {text.strip()}, expected a finite number")
     return v
 
 
@@ -154,11 +154,6 @@ def integer(text: str, where: str, what: str) -> int:
     if math.isnan(v) or v != int(v):
         raise InputError(f"{where}: {what} must be an integer, got {text.strip()!r}")
     return int(v)
-
-
-def resolve_file(path: Path, default_name: str) -> Path:
-    """``path`` itself when it is a file, else ``path/default_name`` (folder formats)."""
-    return path / default_name if path.is_dir() else path
 
 
 def check_frame_count(where: Path, n: int, info: SequenceInfo | None, what: str = "lines") -> int:

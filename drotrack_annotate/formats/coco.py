@@ -20,6 +20,7 @@ from __future__ import annotations
 import bisect
 import datetime as _dt
 import json
+import math
 import json.decoder
 import json.scanner
 import re
@@ -187,7 +188,8 @@ def read_coco(path: Path, info: SequenceInfo | None = None) -> ReadResult:
         if a.get("category_id") not in cats:
             raise InputError(f"{where}: category_id {a.get('category_id')!r} is not in 'categories'")
         bbox = a.get("bbox")
-        if not (isinstance(bbox, list) and len(bbox) == 4 and all(isinstance(v, (int, float)) for v in bbox)):
+        if not (isinstance(bbox, list) and len(bbox) == 4
+                and all(isinstance(v, (int, float)) and math.isfinite(v) for v in bbox)):
             raise InputError(f"{where}: bbox must be [x, y, w, h] numbers, got {bbox!r}")
         if bbox[2] <= 0 or bbox[3] <= 0:
             raise InputError(f"{where}: bbox has zero or negative size {bbox[2]}x{bbox[3]}")
