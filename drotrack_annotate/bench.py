@@ -132,31 +132,39 @@ def bench(
             if progress:
                 progress(done, total, name)
             continue
-        try:
-            for seq in sequences:
+        failures: list[str] = []
+        for seq in sequences:
+            failure = None
+            try:
                 res.runs[(name, seq.name)] = run_ope(tracker, seq, valid_only=valid_only)
-                done += 1
                 if progress:
-                    progress(done, total, f"{name} {seq.name}")
+                    progress(done + 1, total, f"{name} {seq.name}")
                 if effort:
                     res.effort_per_seq[(name, seq.name)] = run_effort(tracker, seq)
-                    done += 1
-                    if progress:
-                        progress(done, total, f"{name} {seq.name} effort")
-            res.status[name] = "ok"
-        except DroTrackError:
-            raise  # bad input (missing frame, corrupt image): the user's to fix, one line
-        except Exception as e:  # noqa: BLE001 - a crashing tracker is a result, reported as such
-            res.status[name] = f"failed: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
-            for seq in sequences:
+            except TrackerUnavailable as e:
+                failure = f"{seq.name}: {e}"
+            except DroTrackError:
+                raise  # bad input (missing frame, corrupt image): the user's to fix, one line
+            except Exception as e:  # noqa: BLE001 - a crashing tracker is a result, reported as such
+                failure = f"{seq.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+            if failure is not None:
+                failures.append(failure)
+                # no half result for this sequence; a fresh tracker for the next one
                 res.runs.pop((name, seq.name), None)
                 res.effort_per_seq.pop((name, seq.name), None)
-        finally:
-            tracker.close()
-        if res.status[name] == "ok":
-            res.mean[name] = mean_over_sequences([res.runs[(name, s.name)].ope for s in sequences])
-            if effort:
-                res.effort[name] = sum_efforts([res.effort_per_seq[(name, s.name)] for s in sequences])
+                tracker.close()
+                tracker = build(name)
+            done += 2 if effort else 1
+            if progress:
+                progress(done, total, f"{name} {seq.name}")
+        tracker.close()
+        if failures:
+            res.status[name] = "failed: " + "; ".join(failures)
+            continue
+        res.status[name] = "ok"
+        res.mean[name] = mean_over_sequences([res.runs[(name, s.name)].ope for s in sequences])
+        if effort:
+            res.effort[name] = sum_efforts([res.effort_per_seq[(name, s.name)] for s in sequences])
     if effort and sequences:
         interp = [simulate_interpolation(list(s.gt)) for s in sequences]
         for s, r in zip(sequences, interp):
@@ -206,10 +214,16 @@ def format_per_sequence(res: BenchResult) -> str:
     """AUC / P@20 / fps of each tracker on each sequence."""
     header = ["tracker", *res.sequences]
     rows = []
-    for t in res.ok():
+    for t in res.trackers:
+        if not any((t, s) in res.runs for s in res.sequences):
+            continue
         cells = [t]
         for s in res.sequences:
-            o = res.runs[(t, s)].ope
+            r = res.runs.get((t, s))
+            if r is None:
+                cells.append("failed")
+                continue
+            o = r.ope
             cells.append(f"{o.auc:.3f}/{o.precision_20:.3f}/{_f(o.fps, '.0f')}")
         rows.append(cells)
     return "AUC/P@20/fps per sequence\n" + _table(header, rows)
@@ -253,7 +267,7 @@ def format_stage_timing(res: BenchResult) -> str:
 
 def format_report(res: BenchResult) -> str:
     parts = [f"OPE, mean over {len(res.sequences)} sequence(s): {', '.join(res.sequences)}", format_ope_table(res)]
-    if len(res.sequences) > 1 and res.ok():
+    if len(res.sequences) > 1 and res.runs:
         parts += ["", format_per_sequence(res)]
     if res.effort:
         parts += ["", "Labelling effort (reviewer corrects at IoU < 0.5; fail@low10%conf: share of failure frames "
@@ -278,8 +292,11 @@ def _plot(res: BenchResult, which: str, path: Path) -> None:
             items.append((m.auc, t, SUCCESS_THRESHOLDS, m.success_curve))
         else:
             items.append((m.precision_20, t, PRECISION_THRESHOLDS, m.precision_curve))
-    for score, t, x, y in sorted(items, key=lambda it: -it[0]):
-        ax.plot(x, y, label=f"{t} [{score:.3f}]", linewidth=1.6)
+    # up to 20 distinct colours; DroTrack variants solid, peers dashed, so 20 curves stay readable
+    colours = plt.get_cmap("tab20").colors
+    for k, (score, t, x, y) in enumerate(sorted(items, key=lambda it: -it[0])):
+        ax.plot(x, y, label=f"{t} [{score:.3f}]", linewidth=1.5, color=colours[k % len(colours)],
+                linestyle="-" if t.startswith("drotrack") else "--")
     if which == "success":
         ax.set(xlabel="Overlap threshold", ylabel="Success rate", title="Success plots of OPE", xlim=(0, 1), ylim=(0, 1.02))
     else:
@@ -323,9 +340,10 @@ def write_outputs(res: BenchResult, outdir: Path) -> list[Path]:
     for t in res.trackers:
         if res.status.get(t) != "ok":
             w.writerow({"tracker": t, "sequence": "*", "status": res.status.get(t, "not run")})
-            continue
         for s in [*res.sequences, "mean"]:
-            o = res.mean[t] if s == "mean" else res.runs[(t, s)].ope
+            o = res.mean.get(t) if s == "mean" else getattr(res.runs.get((t, s)), "ope", None)
+            if o is None:
+                continue
             d = o.to_dict(curves=False)
             w.writerow({"tracker": t, "sequence": s, "status": "ok", **{k: d[k] for k in CSV_FIELDS[3:]}})
     atomic_write_text(outdir / "results.csv", buf.getvalue())

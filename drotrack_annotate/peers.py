@@ -52,6 +52,10 @@ class TrackerUnavailable(DroTrackError):
     """A tracker that is not installed / has no model files on this machine."""
 
 
+class TrackerCrashed(RuntimeError):
+    """A tracker died mid-sequence (a worker segfault): a result of the bench, not a user error."""
+
+
 class Tracker(Protocol):
     """What the benchmark harness and the effort simulation drive."""
 
@@ -215,7 +219,12 @@ class SubprocessTracker:
             line = b""
         if not line:
             err = self._proc.stderr.read().decode(errors="replace").strip().splitlines() if self._proc.stderr else []
-            raise TrackerUnavailable(f"{self.name}: worker exited ({err[-1] if err else 'no message'})")
+            rc = self._proc.wait()
+            why = err[-1] if err else (f"killed by signal {-rc}" if rc < 0 else f"exit status {rc}")
+            if req.get("op") == "create":
+                raise TrackerUnavailable(f"{self.name}: worker exited ({why})")
+            # OpenCV's Boosting segfaults on some frames: the reason this runs out of process.
+            raise TrackerCrashed(f"{self.name}: worker crashed ({why})")
         return json.loads(line)
 
     def init(self, frame: np.ndarray, box: Box) -> None:

@@ -86,3 +86,48 @@ def test_bench_bad_input(tmp_path: Path) -> None:
     assert r.exit_code != 0 and "no such folder" in r.output and "Traceback" not in r.output
     r = CliRunner().invoke(main, ["bench", str(tmp_path), "-t", "foo"])
     assert r.exit_code != 0 and "unknown foo" in r.output
+
+
+def test_bench_reports_a_crashing_tracker_and_keeps_the_others(tmp_path: Path) -> None:
+    import cv2
+    import numpy as np
+
+    from drotrack_annotate.bench import bench, format_report
+    from drotrack_annotate.datasets import load_dataset
+    from drotrack_annotate.types import Box
+
+    for name, value in (("a", 0), ("b", 255)):
+        for i in range(6):
+            p = tmp_path / name / "img" / f"{i + 1:04d}.png"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(p), np.full((30, 40, 3), value, np.uint8))
+        (tmp_path / name / f"{name}.txt").write_text("".join(f"{5 + i},5,10,10\n" for i in range(6)))
+    seqs = load_dataset(tmp_path)
+
+    class Fake:
+        """Moves 1 px/frame like the target; ``crashy`` dies on bright frames (sequence b)."""
+
+        def __init__(self, name: str) -> None:
+            self.name = name
+            self.last_time, self.last_confidence = 0.01, None
+            self.box, self.k = Box(0, 0, 1, 1), 0
+
+        def init(self, frame: np.ndarray, box: Box) -> None:
+            self.box, self.k = box, 0
+
+        def update(self, frame: np.ndarray) -> Box | None:
+            self.k += 1
+            if self.name == "crashy" and frame.mean() > 100:
+                raise RuntimeError("worker crashed (killed by signal 11)")
+            return Box(self.box.x + self.k, self.box.y, 10, 10)
+
+        def close(self) -> None:
+            pass
+
+    res = bench(seqs, ["good", "crashy"], make=Fake)
+    assert res.status["good"] == "ok" and res.mean["good"].frames == 12
+    assert res.mean["good"].auc == pytest.approx(20 / 21) and res.mean["good"].fps == pytest.approx(100)
+    assert res.status["crashy"].startswith("failed: b: RuntimeError")
+    assert ("crashy", "a") in res.runs and ("crashy", "b") not in res.runs and "crashy" not in res.mean
+    text = format_report(res)
+    assert "crashy: failed: b: RuntimeError: worker crashed" in text

@@ -98,3 +98,24 @@ def test_contrib_worker_tracks_synthetic_patch(name: str) -> None:
         assert t.update(frames[6]) is not None
     finally:
         t.close()
+
+
+def test_worker_crash_mid_sequence_is_tracker_crashed(tmp_path: Path) -> None:
+    """A worker that dies after init (as OpenCV's Boosting segfaults) raises TrackerCrashed."""
+    from drotrack_annotate.peers import TrackerCrashed
+
+    fake = tmp_path / "python"
+    # answers "create" and "init", then dies on the first update
+    fake.write_text(
+        "#!/bin/sh\n"
+        "read line; echo '{\"ok\": true, \"cv2\": \"x\"}'\n"
+        "read line; head -c 230400 >/dev/null; echo '{\"ok\": true, \"time\": 0.001}'\n"
+        "kill -SEGV $$\n"
+    )
+    fake.chmod(0o755)
+    frames, gt = synthetic(3)
+    t = make_tracker("boosting", contrib_python=fake)
+    t.init(frames[0], gt[0])
+    with pytest.raises(TrackerCrashed, match="worker crashed"):
+        t.update(frames[1])
+    t.close()
