@@ -207,13 +207,13 @@ def default_file_name(f: FormatSpec, info: SequenceInfo) -> str:
             "coco": "instances_default.json"}[f.name]  # fmt: skip
 
 
-def session_tracks(session: "Session") -> list[LabelTrack]:
+def session_tracks(session: Session) -> list[LabelTrack]:
     """Every track of a session as neutral values (one label per frame)."""
     return [LabelTrack(t.track_id, t.label, tuple(session.labels(t.track_id))) for t in session.tracks()]
 
 
 def export_session(
-    session: "Session",
+    session: Session,
     fmt: str,
     out: Path | str,
     *,
@@ -278,7 +278,7 @@ class ImportSummary:
 
 
 def import_into_session(
-    session: "Session",
+    session: Session,
     fmt: str | None,
     path: Path | str,
     *,

@@ -96,7 +96,7 @@ def render_cvat(tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int)
         "        </label>\n"
         for i, name in enumerate(labels)
     )
-    now = _dt.datetime.now(_dt.timezone.utc).isoformat()
+    now = _dt.datetime.now(_dt.UTC).isoformat()
     head = (
         '<?xml version="1.0" encoding="utf-8"?>\n<annotations>\n  <version>1.1</version>\n'
         "  <meta>\n    <task>\n"
@@ -134,10 +134,10 @@ class _El:
     tag: str
     attrs: dict[str, str]
     line: int
-    children: list["_El"] = field(default_factory=list)
+    children: list[_El] = field(default_factory=list)
     text: str = ""
 
-    def find(self, *path: str) -> "_El | None":
+    def find(self, *path: str) -> _El | None:
         el: _El | None = self
         for tag in path:
             el = next((c for c in el.children if c.tag == tag), None) if el else None
