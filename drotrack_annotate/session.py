@@ -191,6 +191,38 @@ def edit_from_record(rec: dict[str, Any]) -> Edit:
 # --------------------------------------------------------------------------------------------
 # The session
 # --------------------------------------------------------------------------------------------
+class _StateLock:
+    """A reentrant lock that runs callbacks queued while it is held once the outermost holder
+    (per thread) has released it: change notifications never run under the lock."""
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._local = threading.local()
+
+    def __enter__(self) -> "_StateLock":
+        self._lock.acquire()
+        self._local.depth = getattr(self._local, "depth", 0) + 1
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._local.depth -= 1
+        pending: list[Callable[[], None]] = []
+        if self._local.depth == 0:
+            pending, self._local.pending = getattr(self._local, "pending", []), []
+        self._lock.release()
+        for fn in pending:
+            fn()
+
+    def defer(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` when this thread no longer holds the lock (now if it does not)."""
+        if getattr(self._local, "depth", 0) == 0:
+            fn()
+            return
+        if not hasattr(self._local, "pending"):
+            self._local.pending = []
+        self._local.pending.append(fn)
+
+
 Subscriber = Callable[[int, tuple[int, ...]], None]
 
 
@@ -204,7 +236,7 @@ class Session:
         self.root = root
         self.frames = frames
         self.read_only = read_only
-        self._lock = threading.RLock()
+        self._lock = _StateLock()
         self._save_lock = threading.Lock()
         self._tracks: dict[int, Track] = {}
         self._layers: dict[int, dict[str, dict[int, FrameLabel]]] = {}
@@ -687,7 +719,8 @@ class Session:
     def subscribe(self, callback: Subscriber) -> Callable[[], None]:
         """``callback(track_id, frames)`` after every change (frames empty: the track itself).
 
-        Called from the editing thread, after the lock is released. Returns an unsubscribe.
+        Called from the editing thread once it has released the session lock (so a listener
+        may hand work to other threads that read the session). Returns an unsubscribe.
         """
         with self._lock:
             self._subscribers.append(callback)
@@ -1100,7 +1133,9 @@ class Session:
             self._seq = e.seq
             self._apply(e.changes)
             self._remember(e)
-        self._notify(e)
+        # After the outermost lock holder lets go: a listener may wait on another thread that
+        # reads the session (the UI does) without deadlocking.
+        self._lock.defer(lambda: self._notify(e))
         return e
 
     def _apply(self, changes: Iterable[Change]) -> None:

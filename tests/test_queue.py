@@ -50,7 +50,7 @@ def test_injected_failures_ranked_first_and_reviewed_frames_drop_out(clean) -> N
     labs = s.labels(t)
     from drotrack_annotate.review_queue import box_iou
 
-    assert min(box_iou(lab.box, g) for lab, g in zip(labs[1:], gt[1:])) > 0.5  # a good run
+    assert min(box_iou(lab.box, g) for lab, g in zip(labs[1:], gt[1:], strict=True)) > 0.5  # a good run
     shifted = {8: (25, 0), 17: (0, -22)}
     injected = []
     for f, (dx, dy) in shifted.items():

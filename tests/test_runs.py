@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
@@ -67,8 +65,8 @@ def test_truncated_run_recovers_complete_messages(tracked, tmp_path: Path) -> No
     data = run_path(root, run_id).read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) * 2 // 3])
-    with pytest.raises(Exception):
-        SeekingReader(open(cut, "rb")).get_summary()
+    with open(cut, "rb") as fh, pytest.raises(Exception):  # noqa: B017 - mcap raises assorted types
+        SeekingReader(fh).get_summary()
     rd = read_run(cut)
     assert not rd.info.complete and rd.info.recovered and 0 < rd.info.recovered < scan(run_path(root, run_id)).recovered
     assert rd.warnings and "recovered" in rd.warnings[0]
@@ -113,6 +111,9 @@ def test_killed_run_is_salvaged_on_open(tmp_path: Path) -> None:
         assert info.cancelled and info.recovered is not None and info.recovered > 0
         # Chunks are flushed every few frames: most of the 60 proposals survive.
         assert 30 <= info.frames <= 60
+        # The salvaged file is a finished MCAP again: mcap's seeking reader opens it.
+        with open(root / info.path, "rb") as fh:
+            assert SeekingReader(fh).get_summary().statistics.message_count == info.recovered
         # The run was never acknowledged as an edit: its proposals are not in the labels.
         assert all(lab.run_id is None for lab in s.labels(1))
     assert recover_partial(root) == []

@@ -351,3 +351,20 @@ def test_annotations_overlay_at_frame_times(tmp_path: Path) -> None:
     assert [len(a.points) for _, a in anns] == [1 if i == 5 else 0 for i in range(12)]
     ts = anns[5][1].points[0].timestamp
     assert ts.seconds * 10**9 + ts.nanos == times[5]
+
+
+def test_listener_may_wait_on_another_thread_reading_the_session(sess: Session) -> None:
+    t = sess.add_track()
+    got: list[int] = []
+
+    def cb(track_id: int, frames: tuple[int, ...]) -> None:
+        # What a UI does: hand the redraw to another thread and wait for it.
+        th = threading.Thread(target=lambda: got.append(len(sess.labels(track_id))))
+        th.start()
+        th.join(timeout=5)
+        assert not th.is_alive(), "listener ran under the session lock"
+
+    sess.subscribe(cb)
+    sess.set_box(t, 1, Box(1, 1, 5, 5))
+    sess.undo()
+    assert got == [30, 30]

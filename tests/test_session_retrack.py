@@ -171,3 +171,38 @@ def test_result_label_out_of_view() -> None:
     assert lab.state is FrameState.OUT_OF_VIEW and lab.box is None and lab.confidence <= 0.1
     res = FrameResult(Box(150, 10, 20, 20), TrackStatus.TRACKING, 0.8, FrameDiagnostics(frame=1))
     assert result_label(3, res, 160, 120, "r", 0.0, "run").box == Box(150, 10, 10, 20)
+
+
+def test_runs_keep_params_and_diagnostics_per_preset(clip) -> None:
+    s, t, gt = clip
+    s.set_box(t, 0, gt[0])
+    r_ang = s.retrack(t, 0, preset="angular")
+    r_fcm = s.retrack(t, 0, preset="fcm-norc")
+    infos = {r.run_id: r for r in s.runs(t)}
+    assert infos[r_ang].preset == "angular" and infos[r_fcm].preset == "fcm-norc"
+    assert infos[r_ang].params["scaling"]["enabled"] and not infos[r_fcm].params["scaling"]["enabled"]
+    assert not infos[r_fcm].params["correction"]["enabled"]
+    # The current labels come from the newest run; older runs stay comparable frame by frame.
+    assert s.diagnostics(t, 7)["run_id"] == r_fcm
+    d_ang, d_fcm = s.diagnostics(t, 7, r_ang), s.diagnostics(t, 7, r_fcm)
+    assert d_ang["run_id"] == r_ang and d_ang["scaling"]["enabled"] and not d_fcm["scaling"]["enabled"]
+    assert d_fcm["timing"]["total"] > 0 and isinstance(d_fcm["flow"]["fb_error"], (float, type(None)))
+    assert s.diagnostics(t, 0) is None  # the keyframe itself was never tracked into
+    with pytest.raises(InputError, match="no run"):
+        s.diagnostics(t, 7, "nope")
+
+
+def test_autosave_folds_in_the_background(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import time
+
+    root, gt = make_session(tmp_path / "a", n=10)
+    with Session.create(root, autosave_s=0.05) as s:
+        t = s.add_track()
+        s.set_box(t, 2, gt[2])
+        deadline = time.time() + 10
+        while s.pending_edits and time.time() < deadline:
+            time.sleep(0.02)
+        assert s.pending_edits == 0 and (root / "journal.jsonl").stat().st_size == 0
+        s._release()  # crash after the autosave: nothing to replay, nothing lost
+    with Session.open(root, autosave_s=None) as s2:
+        assert s2.replayed == 0 and s2.keyframes(t) == [2]
