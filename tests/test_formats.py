@@ -515,3 +515,12 @@ def test_samples_saved_on_windows_read_the_same(tmp_path: Path, fmt: str, rel: s
     for p in [root] if root.is_file() else [p for p in root.rglob("*") if p.is_file()]:
         p.write_bytes(b"\xef\xbb\xbf" + p.read_text().replace("\n", "\r\n").encode())
     assert read_tracks(fmt, root, INFO8).tracks == read_tracks(fmt, DATA / rel, INFO8).tracks
+
+
+@pytest.mark.parametrize("fmt", sorted(FORMATS))
+def test_documented_losses_match_what_reads_back(fmt: str) -> None:
+    """``export --help`` lists each format's losses from FormatSpec.lost: keep it honest."""
+    f = FORMATS[fmt]
+    assert ("occluded" in f.lost) == (f.keeps[O] is not O)
+    assert ("out-of-view" in f.lost) == (f.keeps[V] is not V)
+    assert f.keeps[P] is P and f.keeps[A] is A

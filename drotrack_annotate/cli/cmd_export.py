@@ -16,7 +16,12 @@ def _formats_help() -> str:
     return "; ".join(f"{s.name}: {s.title}" for s in FORMATS.values())
 
 
-@main.command("export")
+def _losses_epilog() -> str:
+    lines = [f"  {s.name:<7} {s.lost}" for s in FORMATS.values() if s.name != "dtb70"]
+    return "\b\nWhat each format cannot say (lost on export):\n" + "\n".join(lines)
+
+
+@main.command("export", epilog=_losses_epilog())
 @click.argument("session", type=click.Path(path_type=Path))
 @click.option("-f", "--format", "fmt", required=True, type=_FORMAT, help=f"Output format ({_formats_help()}).")
 @click.option("-o", "--output", "out", required=True, type=click.Path(path_type=Path),
