@@ -872,7 +872,8 @@ class ReviewApp:
         w.status.content = self._status_md(view, lab)
         if lab.box is not None:
             for k, v in zip(("x", "y", "w", "h"), lab.box.as_tuple()):
-                w.box[k].value = round(float(v), 2)
+                if k in w.box:  # absent while _build_gui is still adding a new client's widgets
+                    w.box[k].value = round(float(v), 2)
         if w.diag is not None:
             w.diag.content = diagnostics_markdown(diag, run_id or lab.run_id)
         if w.jump is not None and w.jump.value != view.frame:
