@@ -521,6 +521,16 @@ class Session:
             before = self._tracks[track_id]
             self._commit("rename_track", reviewer, [Change(track_id, -1, TRACK, before, Track(track_id, label.strip()))])
 
+    def remove_track(self, track_id: int, reviewer: str | None = None) -> None:
+        """Delete a track and all its labels in one undoable edit (its runs stay on disk)."""
+        with self._lock:
+            self._check_track(track_id)
+            changes = [
+                Change(track_id, f, layer, lab, None) for layer in LAYERS for f, lab in sorted(self._layers[track_id][layer].items())
+            ]
+            changes.append(Change(track_id, -1, TRACK, self._tracks[track_id], None))
+            self._commit("remove_track", reviewer, changes)
+
     def set_box(self, track_id: int, frame: int, box: Box, reviewer: str | None = None) -> FrameLabel:
         """A reviewer's box (drawn or corrected): the frame becomes a CORRECTED keyframe.
 

@@ -206,3 +206,30 @@ def test_autosave_folds_in_the_background(tmp_path) -> None:  # type: ignore[no-
         s._release()  # crash after the autosave: nothing to replay, nothing lost
     with Session.open(root, autosave_s=None) as s2:
         assert s2.replayed == 0 and s2.keyframes(t) == [2]
+
+
+def test_ctrl_c_finishes_the_run_keeps_proposals_and_reraises(clip) -> None:
+    s, t, gt = clip
+    s.set_box(t, 0, gt[0])
+
+    def on_prop(frame: int, lab: FrameLabel) -> None:
+        if frame == 9:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        s.retrack(t, 0, preset=PRESET, on_proposal=on_prop)
+    (info,) = s.runs(t)
+    assert info.cancelled and info.complete and info.frames == 9
+    assert not list((s.root / "runs").glob(".*.part"))
+    assert [f for f, lab in enumerate(s.labels(t)) if lab.source is BoxSource.PROPOSAL] == list(range(1, 10))
+
+
+def test_remove_track_is_undoable(clip) -> None:
+    s, t, gt = clip
+    s.set_box(t, 0, gt[0])
+    s.retrack(t, 0, preset=PRESET)
+    before = s.labels(t)
+    s.remove_track(t)
+    assert s.tracks() == []
+    assert s.undo()
+    assert s.labels(t) == before
