@@ -224,7 +224,8 @@ class ConfidenceParams:
     hist_weight: float = 0.5  # weight of the histogram similarity of the box vs template
     uncertain_below: float = 0.5
     lost_below: float = 0.05
-    recover_similarity: float = 0.6  # histogram correlation to leave LOST
+    recover_similarity: float = 0.6  # histogram correlation to leave LOST ...
+    recover_margin: float = 0.15  # ... and by this much more than the template's surroundings had
     appearance_rate: float = 0.1  # update rate of the recent-appearance histogram (confident frames)
 
     def __post_init__(self) -> None:
@@ -235,6 +236,7 @@ class ConfidenceParams:
         _check(_in(self.lost_below, 0.0, 1.0), "confidence.lost_below", self.lost_below, "in [0, 1]")
         _check(self.lost_below <= self.uncertain_below, "confidence.lost_below", self.lost_below, "<= confidence.uncertain_below")
         _check(_in(self.recover_similarity, -1.0, 1.0), "confidence.recover_similarity", self.recover_similarity, "in [-1, 1]")
+        _check(_in(self.recover_margin, 0.0, 2.0), "confidence.recover_margin", self.recover_margin, "in [0, 2]")
         _check(_in(self.appearance_rate, 0.0, 1.0), "confidence.appearance_rate", self.appearance_rate, "in [0, 1]")
 
 

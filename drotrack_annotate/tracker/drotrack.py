@@ -113,6 +113,9 @@ class DroTrack:
         self._template = self._work_crop(frame, bx, by, bx + bw, by + bh)
         self._template_hist = corners_mod.color_hist(self._template, self.params.corners.hist_bins)
         self._recent_hist = self._template_hist.copy()
+        # How much the template's own surroundings look like it: recovery from LOST must
+        # beat that, or on a uniform background it would "recover" anywhere.
+        self._bg_sim = self._surround_similarity(frame, bx, by, bw, bh)
         self._template_emb: np.ndarray | None = None
         if self._extractor is not None:
             full = corners_mod.crop(frame, box.x, box.y, box.x2, box.y2)
@@ -285,6 +288,15 @@ class DroTrack:
             corners_mod.hist_similarity(self._recent_hist, hist),
         )
 
+    def _surround_similarity(self, frame: np.ndarray, x: float, y: float, w: float, h: float) -> float:
+        """Best histogram correlation of the template with the four box-sized windows beside it."""
+        best = -1.0
+        for dx, dy in ((-w, 0.0), (w, 0.0), (0.0, -h), (0.0, h)):
+            c = self._work_crop(frame, x + dx, y + dy, x + dx + w, y + dy + h)
+            if c.shape[0] * c.shape[1] >= 0.5 * w * h:  # mostly inside the frame
+                best = max(best, corners_mod.hist_similarity(self._template_hist, corners_mod.color_hist(c, self.params.corners.hist_bins)))
+        return best
+
     def _box_tuple(self) -> tuple[float, float, float, float]:
         return (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h)
 
@@ -446,10 +458,14 @@ class DroTrack:
         p = self.params
         t = time.perf_counter()
         x, y, w, h = self._box_tuple()
-        hist = self._appearance(corners_mod.color_hist(self._work_crop(frame, x, y, x + w, y + h), p.corners.hist_bins))
+        # The first-frame RT only: a recent appearance may have learnt the background.
+        hist = corners_mod.hist_similarity(
+            self._template_hist, corners_mod.color_hist(self._work_crop(frame, x, y, x + w, y + h), p.corners.hist_bins)
+        )
         tm = {"confidence": (time.perf_counter() - t) * _ms}
         kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="lost")
-        if hist < p.confidence.recover_similarity:
+        need = max(p.confidence.recover_similarity, self._bg_sim + p.confidence.recover_margin)
+        if hist < need:
             return self._result(None, TrackStatus.LOST, 0.0, CornerDiagnostics(), FlowDiagnostics(), None, None, None, kdiag, tm, t_start)
         tc = time.perf_counter()
         cdiag = self._detect(frame, "recover: template matched at the last box")
