@@ -286,6 +286,15 @@ ROWS = [
     Row("track-bad-preset", ["track", "{w}/img", "--box", "9,58,28,28", "--preset", "nope", "-o", "{w}/t.txt"], "--preset", exit_code=2),
     Row("track-newer-session", ["track", "{w}/newer.session", "--box", "9,58,28,28", "-o", "{w}/t.txt"], "newer drotrack-annotate", newer_frames),
     Row("track-truncated-session", ["track", "{w}/s.session", "--box", "9,58,28,28", "-o", "{w}/t.txt"], "frames.mcap", truncated_frames),
+    # track SESSION (session mode: a bad input must not leave a half-made track behind)
+    Row("track-session-box-outside", ["track", "{w}/s.session", "--box", "500,500,10,10"], "outside"),
+    Row("track-session-box-zero", ["track", "{w}/s.session", "--box", "5,5,0,10"], "must be positive"),
+    Row("track-session-from-range", ["track", "{w}/s.session", "--from", "99"], "out of range"),
+    Row("track-session-no-track", ["track", "{w}/s.session", "--track", "99"], "no track 99"),
+    Row("track-session-gt-short", ["track", "{w}/s.session", "--gt", "{w}/gt_short.txt"], "5 lines", gt_short),
+    Row("track-session-gt-all-nan", ["track", "{w}/s.session", "--gt", "{w}/gt_nan.txt"], "no valid box", gt_all_nan),
+    Row("track-session-output-exists", ["track", "{w}/s.session", "-o", "{w}/out.txt"], "already exists"),
+    Row("track-session-box-and-gt", ["track", "{w}/s.session", "--box", "1,2,3,4", "--gt", "{w}/gt.txt"], "not both"),
     # info ------------------------------------------------------------------------------------
     Row("info-missing", ["info", "{w}/nope.session"], "nope.session: no such session"),
     Row("info-not-a-session", ["info", "{w}/plain"], "not a session", not_a_session),
