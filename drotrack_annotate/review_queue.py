@@ -77,7 +77,8 @@ def score_frames(
     """Score every proposed, unreviewed frame of one track; unsorted, ``score > 0`` only.
 
     ``labels``: one resolved label per frame (index = frame). ``extras``: per frame optional
-    ``fb_error`` (px), ``fb_iou`` (forward/backward agreement of a two-way run) and, for
+    ``fb_error`` (px), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
+    (0 next to an anchor keyframe, 1 half-way) and, for
     imported labels, ``prop_iou`` / ``prop_conf`` (overlap with the tracker's proposal under it
     and that proposal's confidence).
     """
@@ -109,8 +110,12 @@ def score_frames(
             reasons.append(f"forward-backward error {fb:.1f} px")
         fbiou = ex.get("fb_iou")
         if fbiou is not None and fbiou < 0.5:
-            score += 1.0 - fbiou
-            reasons.append(f"forward and backward passes disagree (IoU {fbiou:.2f})")
+            # Weighed by how far the frame is from both anchors: next to a keyframe its own
+            # pass is right whatever the far pass says.
+            s_fb = (1.0 - fbiou) * float(ex.get("fb_amb", 1.0))
+            score += s_fb
+            if s_fb > 0.15:
+                reasons.append(f"forward and backward passes disagree (IoU {fbiou:.2f})")
         piou = ex.get("prop_iou")
         if lab.source is BoxSource.IMPORTED and piou is not None and piou < 0.5:
             pconf = float(ex.get("prop_conf", 0.5))

@@ -879,9 +879,9 @@ class Session:
         fbious: dict[int, float] = {}
         interrupted: BaseException | None = None
 
-        def finalise(frame: int, lab: FrameLabel, direction_: str, fb_iou: float | None = None) -> None:
+        def finalise(frame: int, lab: FrameLabel, direction_: str, fb_iou: float | None = None, fb_amb: float | None = None) -> None:
             finals[frame] = lab
-            writer.add_proposal(lab, direction_, fb_iou)
+            writer.add_proposal(lab, direction_, fb_iou, fb_amb)
             if fb_iou is not None:
                 fbious[frame] = fb_iou
             if on_proposal is not None:
@@ -919,7 +919,7 @@ class Session:
                             else:
                                 a_pass, b_pass = passes[p.partner], p
                                 blended, iou = blend_passes(other, a_pass.init_frame, lab, b_pass.init_frame, f)
-                                finalise(f, blended, "both", iou)
+                                finalise(f, blended, "both", iou, pass_ambiguity(a_pass.init_frame, b_pass.init_frame, f))
                         done += 1
                         if progress is not None:
                             progress(done, total)
@@ -1020,6 +1020,7 @@ class Session:
                 p = data.proposals.get(lab.frame, {})
                 if isinstance(p.get("fb_iou"), (int, float)):
                     ex["fb_iou"] = float(p["fb_iou"])
+                    ex["fb_amb"] = float(p.get("fb_ambiguity", 1.0))
                 fbs = [v for v in (find_fb_error(d) for d in data.diagnostics.get(lab.frame, [])) if v is not None]
                 if fbs:
                     ex["fb_error"] = max(fbs)
@@ -1309,7 +1310,8 @@ def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, fra
     Each pass is weighted by its closeness to its own anchor times its confidence. Boxes that
     agree (IoU >= 0.5) are averaged with those weights -- with equal confidences this is
     exactly linear interpolation between the anchors; boxes that disagree keep the
-    better-weighted one, marked UNCERTAIN with its confidence scaled down by the overlap.
+    better-weighted one, its confidence lowered (and UNCERTAIN) in proportion to how far from
+    both anchors the frame is and how little the passes overlap.
     Returns the label and the two passes' IoU (None when either had no box).
     """
     da, db = abs(frame - a_anchor), abs(frame - b_anchor)
@@ -1332,8 +1334,18 @@ def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, fra
         base = a if sa >= sb else b
         return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, base.reviewer, base.time, conf, worst, base.run_id), iou
     best = a if sa >= sb else b
-    conf = (best.confidence if best.confidence is not None else 0.5) * (0.5 + iou)
-    return FrameLabel(frame, best.box, best.state, BoxSource.PROPOSAL, best.reviewer, best.time, conf, TrackStatus.UNCERTAIN, best.run_id), iou
+    # Near an anchor its own pass is trustworthy whatever the far pass says; the disagreement
+    # counts most half-way, where neither pass has the better claim.
+    penalty = pass_ambiguity(a_anchor, b_anchor, frame) * (AGREE_IOU - iou)
+    conf = (best.confidence if best.confidence is not None else 0.5) * (1.0 - penalty)
+    status = TrackStatus.UNCERTAIN if penalty > 0.1 else best.status
+    return FrameLabel(frame, best.box, best.state, BoxSource.PROPOSAL, best.reviewer, best.time, conf, status, best.run_id), iou
+
+
+def pass_ambiguity(a_anchor: int, b_anchor: int, frame: int) -> float:
+    """0 on either anchor, 1 half-way between: how little either pass's claim outweighs the other's."""
+    da, db = abs(frame - a_anchor), abs(frame - b_anchor)
+    return 2.0 * min(da, db) / (da + db) if da + db > 0 else 0.0
 
 
 def _drotrack(params: Any) -> Any:

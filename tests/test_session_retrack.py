@@ -162,7 +162,10 @@ def test_plan_and_blend_are_interpolation_with_equal_confidence() -> None:
     # Disagreement keeps the better-weighted pass, marked uncertain with a lower confidence.
     lb = FrameLabel(2, Box(60, 60, 10, 10), confidence=1.0)
     out, iou = blend_passes(la, 0, lb, 10, 2)
-    assert out.box == la.box and iou == 0.0 and out.status is TrackStatus.UNCERTAIN and out.confidence == 0.5
+    # Frame 2 of 0..10: ambiguity 0.4, so the confidence drops by 0.4 * (0.5 - IoU 0) = 20 %.
+    assert out.box == la.box and iou == 0.0 and out.status is TrackStatus.UNCERTAIN and out.confidence == pytest.approx(0.8)
+    out, _ = blend_passes(FrameLabel(1, la.box, confidence=1.0), 0, FrameLabel(1, lb.box, confidence=1.0), 10, 1)
+    assert out.confidence == pytest.approx(0.9)
 
 
 def test_result_label_out_of_view() -> None:

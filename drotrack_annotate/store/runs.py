@@ -10,7 +10,8 @@ Layout (format_version 1)
   frame's time (``frame_time_ns``) and ``sequence = frame``: Foxglove's Image panel with "sync
   annotations" draws them over ``frames.mcap``'s ``/camera/image/compressed``.
 - ``/drotrack/proposals`` JSON: the final proposal per frame (box, x/y/w/h, state, status,
-  confidence, direction, and ``fb_iou`` where forward and backward passes met).
+  confidence, direction, and ``fb_iou`` / ``fb_ambiguity`` where forward and backward
+  passes met).
 - ``/drotrack/diagnostics`` JSON: per frame and per pass the tracker's
   ``FrameResult.diagnostics.to_dict()`` (corners, flow, correction, fcm, scaling, confidence,
   timing) plus frame, direction, status, confidence: plottable in Foxglove, e.g.
@@ -72,7 +73,8 @@ _PROPOSAL_SCHEMA = {
         "status": {"type": "string"},
         "confidence": {"type": "number"},
         "direction": {"type": "string"},
-        "fb_iou": {"type": "number"},
+        "fb_iou": {"type": "number", "description": "IoU of the forward and backward passes"},
+        "fb_ambiguity": {"type": "number", "description": "0 at an anchor keyframe, 1 half-way between"},
     },
 }
 _DIAG_SCHEMA = {
@@ -203,7 +205,7 @@ class RunWriter:
         self._w.add_message(self._diag_c, t, json.dumps(record, allow_nan=False, default=_json_default).encode(), t, frame)
         self._tick()
 
-    def add_proposal(self, label: FrameLabel, direction: str, fb_iou: float | None = None) -> None:
+    def add_proposal(self, label: FrameLabel, direction: str, fb_iou: float | None = None, fb_ambiguity: float | None = None) -> None:
         """The final proposal of a frame: JSON record and the Foxglove overlay at frame time."""
         t = frame_time_ns(label.frame, self.fps)
         rec: dict[str, Any] = {
@@ -218,6 +220,8 @@ class RunWriter:
             rec.update(x=label.box.x, y=label.box.y, w=label.box.w, h=label.box.h)
         if fb_iou is not None:
             rec["fb_iou"] = fb_iou
+        if fb_ambiguity is not None:
+            rec["fb_ambiguity"] = fb_ambiguity
         self._w.add_message(self._prop_c, t, json.dumps(rec, allow_nan=False, default=_json_default).encode(), t, label.frame)
         boxes: list[tuple[Box, tuple[float, float, float, float]]] = []
         if label.box is not None:
