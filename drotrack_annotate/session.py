@@ -254,6 +254,8 @@ class Session:
         self._closed = False
         #: Problems met on open (torn journal line, damaged files); also logged.
         self.warnings: list[str] = []
+        #: Journal edits replayed on open (made after the last fold).
+        self.replayed = 0
         self._autosave_s = autosave_s
         self._autosave_stop = threading.Event()
         self._autosave_thread: threading.Thread | None = None
@@ -307,6 +309,9 @@ class Session:
         return s
 
     def _load(self) -> None:
+        # Journal first, fold second: a read-only open racing a writer's fold then still sees
+        # a complete prefix of the edits (the fold has everything the journal lost).
+        jr = read_journal(self._journal.path)
         ann = self.root / ANNOTATIONS_FILE
         if ann.exists():
             folded = read_annotations(ann)
@@ -330,7 +335,6 @@ class Session:
                 self._layers.setdefault(track_id, _new_layers())[layer][lab.frame] = lab
             for rec in folded.edits:
                 self._remember(edit_from_record(rec))
-        jr = read_journal(self._journal.path)
         for w in jr.warnings:
             log.warning("%s", w)
         self.warnings.extend(jr.warnings)
