@@ -30,7 +30,8 @@ from drotrack_annotate.types import TrackStatus
 def queue_cmd(session: Path, track_id: int | None, count: int, as_json: bool) -> None:
     """Print the N frames of SESSION most likely to be wrong, worst first, with the reasons.
 
-    Frames are 0-based, as in the review UI. Reviewed frames (keyframes) never appear.
+    Frame numbers are 0-based, like the review UI's frame slider and ``track --from`` (row
+    N+1 of a 1-based box file). Reviewed frames (keyframes) never appear.
 
     \b
     Examples:
