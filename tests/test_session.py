@@ -368,3 +368,22 @@ def test_listener_may_wait_on_another_thread_reading_the_session(sess: Session) 
     sess.set_box(t, 1, Box(1, 1, 5, 5))
     sess.undo()
     assert got == [30, 30]
+
+
+def test_interpolate_and_accept_range(sess: Session) -> None:
+    t = sess.add_track()
+    sess.set_box(t, 2, Box(0, 0, 10, 10))
+    sess.set_box(t, 6, Box(40, 20, 30, 10))
+    sess.set_state(t, 4, FrameState.ABSENT)
+    with pytest.raises(InputError, match="need a box"):
+        sess.interpolate(t, 2, 4)
+    sess.clear(t, 4)
+    assert sess.interpolate(t, 2) == 3
+    labs = sess.labels(t)
+    assert labs[4].box == Box(20, 10, 20, 10) and labs[4].source is BoxSource.INTERPOLATED
+    assert labs[3].box == Box(10, 5, 15, 10) and labs[2].source is BoxSource.CORRECTED
+    with pytest.raises(InputError, match="no keyframe after"):
+        sess.interpolate(t, 6)
+    assert sess.accept_range(t, 0, 30) == 3  # 3, 4, 5; keyframes and empty frames skipped
+    assert sess.keyframes(t) == [2, 3, 4, 5, 6] and sess.label(t, 4).source is BoxSource.ACCEPTED
+    assert sess.undo() and sess.keyframes(t) == [2, 6]  # one edit
