@@ -41,8 +41,8 @@ from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
 VARIANTS = ("full", "angular", "fcm")
 MAX_FPS = 120.0
 TICK_S = 1 / 60  # ticker period: playback up to 60 fps, tracking display throttled below
-TRACK_DISPLAY_HZ = 10.0  # how often a tracking client's view follows the newest proposal
-PLOT_HZ = 2.0  # how often the whole-video plot is re-sent while things change
+TRACK_DISPLAY_HZ = 5.0  # how often a tracking client's view follows the newest proposal (the browser repaints cost CPU the tracker needs)
+PLOT_HZ = 1.0  # how often the whole-video plot is re-sent while things change
 _NAME_RE = re.compile(r"^[\w.@+\- ]{1,64}$")
 
 #: (label, hotkey, modifier, help) of every command; the help panel is built from this.
@@ -166,6 +166,7 @@ class ClientView:
     follow_tracking: bool = False
     shown_key: tuple | None = None
     shown_count: int = 0  # backgrounds sent (tests and benchmarks read it)
+    seen_change: int = -1  # the app's change count at this view's last refresh
     plot_key: tuple | None = None
     plot_sent: float = 0.0
     panel_key: tuple | None = None
@@ -274,6 +275,8 @@ class ReviewApp:
         self._jpegs: LruCache[tuple, bytes] = LruCache(96)
         self._diag_cache: LruCache[tuple, Any] = LruCache(256)
         self._job: _Job | None = None
+        self._prefetching = threading.Event()
+        self._plot_cache: tuple[tuple, tuple[np.ndarray, ...]] | None = None
         self._job_lock = threading.Lock()
         self._stop = threading.Event()
         self._server: viser.ViserServer | None = None
@@ -794,6 +797,9 @@ class ReviewApp:
         get = getattr(self.session, "diagnostics", None)
         if tid is None or get is None:
             return None
+        job = self.job()
+        if job is not None and not job.finished and job.track_id == tid and frame in job.live:
+            return None  # the run's file is still being written: its figures come at the end
         key = (tid, frame, run_id, self._version(frame))
         return self._diag_cache.get_or_make(key, lambda: get(tid, frame, run_id=run_id))
 
@@ -818,22 +824,38 @@ class ReviewApp:
             caption="  ".join(parts),
         )
 
+    def _compose(self, view: ClientView, frame: int) -> tuple[tuple, Overlay, Letterbox, FrameLabel, Any]:
+        """What ``view`` should see on ``frame``: the render key and its parts."""
+        with view.lock:
+            tid, run_id, aspect = view.track_id, view.run_id, view.aspect
+        lab = self._label(tid, frame)
+        diag = self._diagnostics(tid, frame, run_id)
+        ov = self._overlay(view, lab, diag)
+        # Never send more pixels than the canvas shows: the browser would only scale them
+        # down, after we paid to encode and send them.
+        cam = getattr(view.client, "camera", None)
+        canvas_w = int(getattr(cam, "image_width", 0) or 0)
+        caps = [c for c in (self.max_width, canvas_w) if c]
+        cap = min(caps) if caps else None
+        lb = letterbox(self.width, self.height, aspect, cap)
+        return (frame, ov, lb), ov, lb, lab, diag
+
+    def _jpeg(self, key: tuple, ov: Overlay, lb: Letterbox) -> bytes:
+        frame = key[0]
+        return self._jpegs.get_or_make(
+            key, lambda: render_jpeg(self._frame_bgr(frame), ov, lb, self.jpeg_quality)
+        )
+
     def refresh(self, view: ClientView, force_panels: bool = False) -> bool:
         """Send the client its current frame if what it should see changed. True if sent."""
         with view.render_lock:
             with view.lock:
-                frame, tid, run_id, aspect = view.frame, view.track_id, view.run_id, view.aspect
-            lab = self._label(tid, frame)
-            diag = self._diagnostics(tid, frame, run_id)
-            ov = self._overlay(view, lab, diag)
-            lb = letterbox(self.width, self.height, aspect, self.max_width)
-            key = (frame, ov, lb)
+                frame, tid, run_id = view.frame, view.track_id, view.run_id
+                view.seen_change = self._change_count()
+            key, ov, lb, lab, diag = self._compose(view, frame)
             sent = False
             if key != view.shown_key:
-                jpg = self._jpegs.get_or_make(
-                    key, lambda: render_jpeg(self._frame_bgr(frame), ov, lb, self.jpeg_quality)
-                )
-                self._send_background(view, jpg)
+                self._send_background(view, self._jpeg(key, ov, lb))
                 view.shown_key = key
                 view.shown_count += 1
                 sent = True
@@ -841,7 +863,26 @@ class ReviewApp:
             if sent or force_panels or panel_key != view.panel_key:
                 view.panel_key = panel_key
                 self._update_panels(view, lab, diag, run_id)
-            return sent
+        if sent and not view.playing:
+            self._prefetch(view, frame + 1)
+        return sent
+
+    def _prefetch(self, view: ClientView, frame: int) -> None:
+        """Render the next frame in the background: the next step is then a cache hit."""
+        if not 0 <= frame < self.n or self._prefetching.is_set():
+            return
+        self._prefetching.set()
+
+        def work() -> None:
+            try:
+                key, ov, lb, _lab, _diag = self._compose(view, frame)
+                self._jpeg(key, ov, lb)
+            except Exception:  # a prefetch is only a guess; the real step reports errors
+                pass
+            finally:
+                self._prefetching.clear()
+
+        threading.Thread(target=work, name="review-prefetch", daemon=True).start()
 
     def _send_background(self, view: ClientView, jpg: bytes) -> None:
         if view.client is None:
@@ -883,6 +924,30 @@ class ReviewApp:
     def _plot_args(self, view: ClientView) -> tuple[tuple[np.ndarray, ...], tuple[dict, ...]]:
         """uPlot data over the whole video: confidence, corrected/accepted keyframes, queue,
         and the client's current frame. Missing values are NaN (uPlot leaves gaps)."""
+        with view.lock:
+            tid, frame = view.track_id, view.frame
+        x, conf, corrected, accepted, absent, queued = self._plot_base(tid)
+        current = np.full(self.n, np.nan)
+        current[frame] = 1.1
+        pts = lambda c, s=6: {"show": True, "size": s, "fill": c, "stroke": c}  # noqa: E731
+        series = (
+            {"label": "frame"},
+            {"label": "confidence", "stroke": "#ffaa00", "width": 1.5, "spanGaps": False},
+            {"label": "corrected", "stroke": "#ff00ff", "width": 0, "points": pts("#ff00ff")},
+            {"label": "accepted", "stroke": "#00dd00", "width": 0, "points": pts("#00dd00")},
+            {"label": "absent", "stroke": "#888888", "width": 0, "points": pts("#888888", 4)},
+            {"label": "queue", "stroke": "#ff3333", "width": 0, "points": pts("#ff3333")},
+            {"label": "current", "stroke": "#ffffff", "width": 0, "points": pts("#ffffff", 9)},
+        )
+        return (x, conf, corrected, accepted, absent, queued, current), series
+
+    def _plot_base(self, tid: int | None) -> tuple[np.ndarray, ...]:
+        """The per-frame series of a track, cached until the session changes (the queue
+        reads the runs' diagnostics: too slow to redo on every step)."""
+        key = (tid, self._change_count())
+        cached = self._plot_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
         n = self.n
         x = np.arange(n, dtype=np.float64)
         conf = np.full(n, np.nan)
@@ -890,9 +955,6 @@ class ReviewApp:
         accepted = np.full(n, np.nan)
         absent = np.full(n, np.nan)
         queued = np.full(n, np.nan)
-        current = np.full(n, np.nan)
-        with view.lock:
-            tid, frame = view.track_id, view.frame
         if tid is not None:
             for lab in self.session.labels(tid):
                 f = int(lab.frame)
@@ -907,18 +969,9 @@ class ReviewApp:
             with contextlib.suppress(Exception):
                 for q in self.session.queue(tid, n=50):
                     queued[int(q.frame)] = 0.05
-        current[frame] = 1.1
-        pts = lambda c, s=6: {"show": True, "size": s, "fill": c, "stroke": c}  # noqa: E731
-        series = (
-            {"label": "frame"},
-            {"label": "confidence", "stroke": "#ffaa00", "width": 1.5, "spanGaps": False},
-            {"label": "corrected", "stroke": "#ff00ff", "width": 0, "points": pts("#ff00ff")},
-            {"label": "accepted", "stroke": "#00dd00", "width": 0, "points": pts("#00dd00")},
-            {"label": "absent", "stroke": "#888888", "width": 0, "points": pts("#888888", 4)},
-            {"label": "queue", "stroke": "#ff3333", "width": 0, "points": pts("#ff3333")},
-            {"label": "current", "stroke": "#ffffff", "width": 0, "points": pts("#ffffff", 9)},
-        )
-        return (x, conf, corrected, accepted, absent, queued, current), series
+        base = (x, conf, corrected, accepted, absent, queued)
+        self._plot_cache = (key, base)
+        return base
 
     def _refresh_plot(self, view: ClientView, now: float) -> None:
         if view.w.plot is None:
@@ -1002,7 +1055,9 @@ class ReviewApp:
                     view.frame = job.latest
                 if w.slider is not None:
                     w.slider.value = job.latest
-        self.refresh(view)
+                self.refresh(view)
+        if view.seen_change != self._change_count():
+            self.refresh(view)  # someone (another reviewer, a run ending) changed the session
         self._refresh_plot(view, now)
 
     def _finish_job(self, job: _Job) -> None:

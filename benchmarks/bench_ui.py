@@ -1,0 +1,215 @@
+"""Review-UI speed in a real headless Chromium on a real 1280x720 drone sequence (DTB70 Gull2).
+
+Measured from the browser's side of the websocket:
+- step: press ArrowRight, time until the background-image message for the new frame reaches
+  the page (the only websocket frames over 20 KB are frames; GUI updates are a few hundred
+  bytes). Cold = first visit of each frame (decode + draw + JPEG); warm = a revisit (cache).
+- jump: type a random frame into "Jump to frame" and click Go (includes Playwright's click).
+- playback: frames received per second with Play on, against the video's fps.
+- tracking: ``Track forward`` in the UI (live display) against ``Session.retrack`` alone.
+Also the server-side cost of one render (decode, draw, letterbox, JPEG q80).
+
+Usage (from the repository root):
+    .venv/bin/python benchmarks/bench_ui.py [--steps 60] [--sequence /path/to/seq] [--preset full-hs]
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from drotrack_annotate import boxio  # noqa: E402
+from drotrack_annotate.ingest import ingest  # noqa: E402
+from drotrack_annotate.session import Session  # noqa: E402
+from drotrack_annotate.ui.app import ReviewApp  # noqa: E402
+from drotrack_annotate.ui.layout import letterbox  # noqa: E402
+from drotrack_annotate.ui.render import Overlay, render_jpeg  # noqa: E402
+
+BIG = 20_000  # bytes: a websocket frame this large carries a background image
+
+
+def pct(xs: list[float], p: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, max(0, round(p / 100 * (len(xs) - 1))))]
+
+
+def row(name: str, xs: list[float], unit: str = "ms") -> str:
+    return (f"| {name} | {len(xs)} | {statistics.median(xs):.1f} | {pct(xs, 95):.1f} | "
+            f"{max(xs):.1f} | {unit} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sequence", type=Path, default=REPO.parent / "shared" / "data" / "Gull2")
+    ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--preset", default="full")
+    args = ap.parse_args()
+    seq = args.sequence
+    gt_file = next(seq.glob("*.txt"))
+    from playwright.sync_api import sync_playwright
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ui_"))
+    try:
+        ingest(seq / "img", tmp / "s.session")
+        s = Session.open(tmp / "s.session", autosave_s=None)
+        info = s.info
+        gt = boxio.read_boxes(gt_file)
+        app = ReviewApp(s, port=0, reviewer="bench").start()
+        print(f"{seq.name}: {len(s)} frames {info.width}x{info.height} @ {info.fps:g} fps")
+
+        # Server-side cost of one render, for reference.
+        lb = letterbox(info.width, info.height, 956 / 720)
+        ov = Overlay(box=gt[0])
+        render_ms = []
+        for i in range(20):
+            img = s.frames.frame(i)
+            t0 = time.perf_counter()
+            render_jpeg(img, ov, lb)
+            render_ms.append(1000 * (time.perf_counter() - t0))
+        decode_ms = []
+        for i in range(20, 40):
+            t0 = time.perf_counter()
+            s.frames.frame(i)
+            decode_ms.append(1000 * (time.perf_counter() - t0))
+
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                  args=["--headless", "--no-sandbox", "--disable-gpu",
+                                        "--disable-background-networking"])
+            page = b.new_page(viewport={"width": 1280, "height": 720})
+            arrivals: list[tuple[float, int]] = []
+
+            def on_ws(ws):
+                ws.on("framereceived", lambda payload: arrivals.append(
+                    (time.perf_counter(), len(payload))) if len(payload) > BIG else None)
+
+            page.on("websocket", on_ws)
+            page.goto(app.url)
+            page.wait_for_selector("canvas")
+            while not app.views() or app.views()[0].shown_key is None:
+                time.sleep(0.05)
+            view = app.views()[0]
+            time.sleep(1.5)  # the docked panel settles the canvas size
+            tid = s.add_track(reviewer="bench")
+            s.set_box(tid, 0, gt[0], "bench")
+            view.track_id = tid
+            app.goto(view, 0)
+            time.sleep(0.5)
+
+            def wait_big(after: float, timeout: float = 5.0) -> float:
+                end = time.perf_counter() + timeout
+                while time.perf_counter() < end:
+                    for t, _n in arrivals:
+                        if t > after:
+                            return 1000 * (t - after)
+                    page.wait_for_timeout(1)
+                raise RuntimeError("no frame arrived")
+
+            sends: list[float] = []
+            real_send = app._send_background
+            app._send_background = lambda v, jpg: (sends.append(time.perf_counter()), real_send(v, jpg))
+            server_ms: list[float] = []
+
+            def step_series(n: int) -> list[float]:
+                out = []
+                for _ in range(n):
+                    arrivals.clear()
+                    sends.clear()
+                    t0 = time.perf_counter()
+                    page.keyboard.press("ArrowRight")
+                    out.append(wait_big(t0))
+                    if sends:
+                        server_ms.append(1000 * (sends[0] - t0))
+                    page.wait_for_timeout(30)
+                return out
+
+            cold = step_series(args.steps)
+            page.keyboard.press("Home")
+            page.wait_for_timeout(400)
+            warm = step_series(min(args.steps, 40))  # frames 1..40: still in the caches
+
+            jump = page.get_by_label("Jump to frame")
+            go = page.get_by_role("button", name="Go to frame")
+            rng = random.Random(0)
+            jumps, jump_server = [], []
+            real_goto = app.goto
+            goto_calls: list[float] = []
+            app.goto = lambda v, f: (goto_calls.append(time.perf_counter()), real_goto(v, f))[1]
+            for _ in range(20):
+                f = rng.randrange(len(s))
+                while f == view.frame:
+                    f = rng.randrange(len(s))
+                jump.fill(str(f))
+                arrivals.clear()
+                sends.clear()
+                goto_calls.clear()
+                t0 = time.perf_counter()
+                go.click()
+                jumps.append(wait_big(t0))
+                if goto_calls and sends:
+                    jump_server.append(1000 * (sends[0] - goto_calls[0]))
+                page.wait_for_timeout(30)
+            app.goto = real_goto
+
+            # Playback for 4 s from frame 0.
+            app.goto(view, 0)
+            page.wait_for_timeout(300)
+            arrivals.clear()
+            view.w.play.value = True
+            t0 = time.perf_counter()
+            page.wait_for_timeout(4000)
+            view.w.play.value = False
+            t1 = time.perf_counter()
+            play_fps = len([t for t, _ in arrivals if t0 < t <= t1]) / (t1 - t0)
+
+            # Tracking forward in the UI (owner follows, throttled display) vs the library.
+            # The first run in a process is cold (imports, caches): warm up first.
+            s.retrack(tid, 0, preset=app._preset(view), direction="forward")
+            app.goto(view, 0)
+            page.wait_for_timeout(300)
+            arrivals.clear()
+            t0 = time.perf_counter()
+            app.track_forward(view)
+            job = app.job()
+            while not job.finished:
+                page.wait_for_timeout(20)  # Playwright delivers websocket events only here
+            ui_s = time.perf_counter() - t0
+            shown_during = len([t for t, _ in arrivals if t0 < t])
+            t0 = time.perf_counter()
+            s.retrack(tid, 0, preset=app._preset(view), direction="forward")
+            lib_s = time.perf_counter() - t0
+            b.close()
+        app.stop()
+        s.close()
+
+        print()
+        print("| measure | n | median | p95 | max | unit |")
+        print("|---|---|---|---|---|---|")
+        print(row("server: render one frame (draw + letterbox + JPEG q80)", render_ms))
+        print(row("server: decode one stored JPEG", decode_ms))
+        print(row("browser: ArrowRight -> frame received, first visit", cold))
+        print(row("browser: ArrowRight -> frame received, revisit (cached)", warm))
+        print(row("browser: Jump to frame (random) -> frame received", jumps))
+        print(row("  of which key press -> server sends the frame (all steps)", server_ms))
+        print(row("  of which jump received by the server -> frame sent (random frame)", jump_server))
+        print()
+        n = len(s)
+        print(f"playback: {play_fps:.1f} frames/s received (video {info.fps:g} fps)")
+        print(f"track forward ({app._preset(view)}, {n - 1} frames): UI {ui_s:.2f} s "
+              f"({(n - 1) / ui_s:.1f} fps, {shown_during} frames shown live) vs library "
+              f"{lib_s:.2f} s ({(n - 1) / lib_s:.1f} fps)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
