@@ -260,6 +260,7 @@ class Session:
         self._autosave_stop = threading.Event()
         self._autosave_thread: threading.Thread | None = None
         self._runs_cache: dict[str, Any] = {}
+        self._run_infos: dict[str, Any] = {}
 
     # -- opening ------------------------------------------------------------------------------
     @classmethod
@@ -951,7 +952,7 @@ class Session:
         """Every tracking run of the session (oldest first), optionally of one track."""
         from drotrack_annotate.store.runs import list_runs
 
-        out = list_runs(self.root)
+        out = list_runs(self.root, self._run_infos)
         return [r for r in out if track_id is None or r.track_id == track_id]
 
     def run_data(self, run_id: str) -> "RunData":

@@ -355,13 +355,27 @@ def run_info(path: Path) -> RunInfo:
     return _info_from(path, meta, end, True, rec, int((end or {}).get("frames", "0")))
 
 
-def list_runs(session_dir: Path) -> list[RunInfo]:
-    """Every run of a session, oldest first. Unreadable files are skipped with a warning."""
+def list_runs(session_dir: Path, cache: dict[str, tuple[tuple[int, int], RunInfo]] | None = None) -> list[RunInfo]:
+    """Every run of a session, oldest first. Unreadable files are skipped with a warning.
+
+    ``cache`` (file name -> ((mtime_ns, size), info)) spares re-reading unchanged files.
+    """
     d = session_dir / RUNS_DIR
     out = []
     for p in sorted(d.glob("*.mcap")) if d.is_dir() else []:
         try:
-            out.append(run_info(p))
+            st = p.stat()
+            key = (st.st_mtime_ns, st.st_size)
+            hit = cache.get(p.name) if cache is not None else None
+            if hit is not None and hit[0] == key:
+                out.append(hit[1])
+                continue
+            info = run_info(p)
+            if cache is not None:
+                cache[p.name] = (key, info)
+            out.append(info)
+        except FileNotFoundError:
+            continue
         except StoreError as e:
             if "newer" in str(e):
                 raise
