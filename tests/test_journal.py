@@ -80,3 +80,31 @@ def test_session_ignores_torn_edit_and_keeps_acknowledged_ones(tmp_path: Path) -
         assert s2.history()[-1].seq == 3  # the torn edit's seq was never acknowledged
     with Session.open(root, autosave_s=None) as s3:
         assert s3.keyframes(t) == [1, 3] and s3.warnings == []
+
+
+def test_disk_full_mid_edit_is_refused_and_leaves_no_partial_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+    import os
+
+    from drotrack_annotate.store import journal as journal_mod
+
+    root, _ = make_session(tmp_path / "s", n=10)
+    s = Session.create(root, autosave_s=None)
+    t = s.add_track()
+    real_write = os.write
+
+    def full(fd: int, data) -> int:  # type: ignore[no-untyped-def]
+        real_write(fd, bytes(data[: len(data) // 2]))  # half the line reaches the disk...
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(journal_mod.os, "write", full)
+    with pytest.raises(OSError, match="No space"):
+        s.set_box(t, 1, Box(1, 1, 5, 5))
+    monkeypatch.setattr(journal_mod.os, "write", real_write)
+    assert s.keyframes(t) == []  # not applied: it was never durable
+    s.set_box(t, 2, Box(2, 2, 5, 5))
+    r = read_journal(root / "journal.jsonl")
+    assert r.warnings == [] and [x["op"] for x in r.records] == ["add_track", "set_box"]
+    s._release()
+    with Session.open(root, autosave_s=None) as s2:
+        assert s2.keyframes(t) == [2]

@@ -18,6 +18,7 @@ Crash rules (what makes replay exactly-once):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -69,6 +70,10 @@ def read_journal(path: Path) -> JournalRead:
             rec = json.loads(raw)
             if not isinstance(rec, dict) or "seq" not in rec:
                 raise ValueError("not an edit record")
+            # seq and v are compared as integers below and on replay: anything else (null, a
+            # string, a list) is a corrupt line, not a TypeError for the user.
+            if not all(isinstance(rec.get(k, 1), int) and not isinstance(rec.get(k, 1), bool) for k in ("seq", "v")):
+                raise ValueError("seq and v must be integers")
         except ValueError as e:
             if i == len(lines) - 2 and not lines[-1].strip():
                 # A complete but unparsable last line: also a torn write (e.g. zero-filled
@@ -131,13 +136,21 @@ class Journal:
         line = json.dumps(record, separators=(",", ":"), allow_nan=False).encode() + b"\n"
         with self._lock:
             fd = self._open()
-            # One write call on O_APPEND: the line lands whole at the end or (crash) torn at
-            # the very end, never in the middle of another line.
-            view = memoryview(line)
-            while view:
-                n = os.write(fd, view)
-                view = view[n:]
-            os.fsync(fd)
+            end = os.lseek(fd, 0, os.SEEK_END)
+            try:
+                # O_APPEND: the line lands whole at the end or (crash) torn at the very end,
+                # never in the middle of another line.
+                view = memoryview(line)
+                while view:
+                    n = os.write(fd, view)
+                    view = view[n:]
+                os.fsync(fd)
+            except BaseException:
+                # Disk full mid-line: cut the partial line off so the next edit starts clean;
+                # the caller sees the error and the edit is not applied.
+                with contextlib.suppress(OSError):
+                    os.ftruncate(fd, end)
+                raise
 
     def truncate(self) -> None:
         """Empty the journal after a successful fold (the fold recorded the last seq)."""
