@@ -136,7 +136,7 @@ class FCMParams:
     morph_kernel: int = 3  # erosion then dilation (opening) kernel, px of the resized area
     min_area_ratio: float = 0.1  # a segment's box area vs the current box area: kept range
     max_area_ratio: float = 3.0
-    max_candidates: int = 8  # largest segments tested (one batched CNN forward)
+    max_candidates: int = 5  # largest segments tested (one batched CNN forward with the flow box)
     run_every: int = 10  # also run at least this often (frames); 0 = only when uncertain
     min_interval: int = 3  # but never on consecutive frames: at most once per this many
     run_below_confidence: float = 0.7  # run when the flow confidence falls below this
@@ -183,7 +183,7 @@ class CNNParams:
 
     backbone: str = "vgg16"
     layer: str = "pool3"  # VGG16 is truncated here (speed); global average pooled
-    crop_size: int = 48  # every crop is resized to crop_size x crop_size
+    crop_size: int = 32  # every crop is resized to crop_size x crop_size (cost ~ crop_size^2)
     device: str = "auto"  # "auto" (cuda when available), "cpu", "cuda"
     threads: int = 0  # torch CPU threads; 0 = leave torch's default
 

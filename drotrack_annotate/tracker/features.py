@@ -8,7 +8,7 @@ a warning is logged once per process, and the tracker falls back to colour-histo
 similarity (recorded in the diagnostics). Random weights are never used silently.
 
 Speed: the network is truncated (``layer``, default pool3: 256 channels, enough for
-template-vs-segment matching at 48x48), all crops go through one batched forward pass under
+template-vs-segment matching at 32x32), all crops go through one batched forward pass under
 ``torch.inference_mode()``, the template embedding is computed once at init, and CUDA is used
 when available.
 """
