@@ -62,6 +62,7 @@ class CornerParams:
     block_size_start: int = 3
     max_iterations: int = 8
     hist_bins: int = 8  # per BGR channel
+    replenish_interval: int = 1  # frames between re-detections when fewer than half the points survive
 
     def __post_init__(self) -> None:
         _check(_in(self.alpha, -1.0, 1.0), "corners.alpha", self.alpha, "in [-1, 1]")
@@ -75,6 +76,7 @@ class CornerParams:
         _check(_int_ge(self.min_distance_start, 1), "corners.min_distance_start", self.min_distance_start, "an integer >= 1")
         _check(_int_ge(self.block_size_start, 2), "corners.block_size_start", self.block_size_start, "an integer >= 2")
         _check(_int_ge(self.max_iterations, 1) and self.max_iterations <= 50, "corners.max_iterations", self.max_iterations, "an integer in [1, 50]")
+        _check(_int_ge(self.replenish_interval, 1), "corners.replenish_interval", self.replenish_interval, "an integer >= 1")
         _check(_int_ge(self.hist_bins, 2) and self.hist_bins <= 64, "corners.hist_bins", self.hist_bins, "an integer in [2, 64]")
 
 

@@ -252,7 +252,8 @@ class DroTrack:
         else:
             self._offsets = offsets
         # Too few points left: replenish around the new box now, while it is good.
-        if fdiag.survived < max(1, (p.corners.n_points + 1) // 2):
+        self._since_detect += 1
+        if fdiag.survived < max(1, (p.corners.n_points + 1) // 2) and self._since_detect >= p.corners.replenish_interval:
             tc = time.perf_counter()
             cdiag = self._detect(frame, "replenish: points dropped")
             tm["corners"] += (time.perf_counter() - tc) * _ms
@@ -316,6 +317,7 @@ class DroTrack:
 
     def _select(self, region: np.ndarray, ox: float, oy: float) -> CornerDiagnostics:
         """Run stage 1 on ``region`` (work-res BGR whose origin is (ox, oy)) for the current box."""
+        self._since_detect = 0
         x, y, w, h = self._box_tuple()
         sel, diag = corners_mod.select_corners(region, (x - ox, y - oy, w, h), self.params.corners, [self._template_hist, self._recent_hist])
         self._points = (sel.points + np.array([ox, oy], np.float32)).astype(np.float32)
