@@ -240,10 +240,17 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
         wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
                  what="track")
         tid = session.tracks()[0].track_id
-        vb.track_id = tid  # b picks the object in its dropdown
-        vb.w.track.options = app._track_options()
-        vb.w.track.value = f"object {tid}"
+        # b had no object yet: it is given the one a started, and sees its box.
+        wait_for(lambda: vb.track_id == tid and vb.w.track.value == f"object {tid}",
+                 timeout=1.5, what="b on a's new object")
         wait_for(lambda: vb.shown_key[1].box is not None, timeout=1.5, what="b sees a's box")
+        # "New object" on b: the next box b draws starts a second track.
+        app.new_track(vb)
+        drag(b, app, Box(300, 50, 40, 40))
+        wait_for(lambda: len(session.tracks()) == 2, what="second object")
+        assert vb.track_id == session.tracks()[1].track_id and va.track_id == tid
+        vb.w.track.value = f"object {tid}"
+        wait_for(lambda: vb.track_id == tid, what="b back on the first object")
         # b moves on alone: a's frame does not change.
         app.goto(vb, 5)
         assert va.frame == 0
@@ -331,6 +338,16 @@ def test_busy_port_is_an_error_unless_not_strict(session):
             app.stop()
     finally:
         s.close()
+
+
+def test_http_server_opens_no_client_path(app):
+    import urllib.error
+    import urllib.request
+
+    for path in ("/../../etc/passwd", "/..%2f..%2fetc%2fpasswd", "/%2e%2e/%2e%2e/etc/hostname"):
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(f"http://127.0.0.1:{app.port}{path}", timeout=5)
+        assert e.value.code == 404
 
 
 def test_share_link_can_never_be_requested(app):

@@ -32,7 +32,7 @@ import numpy as np
 import viser
 from viser import _messages
 
-from drotrack_annotate.errors import InputError
+from drotrack_annotate.errors import DroTrackError, InputError
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
 from drotrack_annotate.ui.layout import Letterbox, letterbox, rect_to_box
@@ -43,6 +43,7 @@ MAX_FPS = 120.0
 TICK_S = 1 / 60  # ticker period: playback up to 60 fps, tracking display throttled below
 TRACK_DISPLAY_HZ = 5.0  # how often a tracking client's view follows the newest proposal (the browser repaints cost CPU the tracker needs)
 PLOT_HZ = 1.0  # how often the whole-video plot is re-sent while things change
+OFF = -1.0  # plot value for "no point": below the plot's fixed y range [0, 1.2]
 _NAME_RE = re.compile(r"^[\w.@+\- ]{1,64}$")
 
 #: (label, hotkey, modifier, help) of every command; the help panel is built from this.
@@ -164,6 +165,7 @@ class ClientView:
     playing: bool = False
     last_play_step: float = 0.0
     follow_tracking: bool = False
+    new_object: bool = False  # "New object" pressed: the next box starts a track
     shown_key: tuple | None = None
     shown_count: int = 0  # backgrounds sent (tests and benchmarks read it)
     seen_change: int = -1  # the app's change count at this view's last refresh
@@ -465,7 +467,10 @@ class ReviewApp:
             w.show_search = gui.add_checkbox("Show search area", False)
             w.show_segment = gui.add_checkbox("Show FCM segment", False)
             w.reviewer = gui.add_text("Reviewer", view.reviewer)
-        w.plot = gui.add_uplot(*self._plot_args(view), aspect=2.2)
+        w.plot = gui.add_uplot(
+            *self._plot_args(view), title="confidence · keyframes · queue", aspect=2.2,
+            scales={"x": {"time": False, "auto": True}, "y": {"auto": False, "range": (0.0, 1.2)}},
+        )
         with gui.add_folder("Diagnostics", expand_by_default=False):
             w.diag = gui.add_markdown("")
         with gui.add_folder("Keyboard shortcuts", expand_by_default=False):
@@ -582,7 +587,9 @@ class ReviewApp:
         """Run a UI action; a user-facing error becomes a toast on that client, not a crash."""
         try:
             fn()
-        except InputError as e:
+        except (DroTrackError, OSError) as e:
+            # Bad input, a locked/read-only session, a full disk: say so on that client; the
+            # session is unchanged (edits are journalled before they apply).
             self._notify(view, "Not done", str(e), error=True)
         except Exception as e:  # a bug must not kill the pool thread silently
             self._notify(view, "Error", f"{type(e).__name__}: {e}", error=True)
@@ -632,6 +639,7 @@ class ReviewApp:
             tid = int(self.session.add_track(label="object", reviewer=who))
             with view.lock:
                 view.track_id = tid
+                view.new_object = False
             self._refresh_track_options()
         self.session.set_box(tid, frame, box, who)
         self.refresh(view, force_panels=True)
@@ -639,6 +647,7 @@ class ReviewApp:
     def new_track(self, view: ClientView) -> None:
         with view.lock:
             view.track_id = None
+            view.new_object = True  # the next box starts another object
         self._notify(view, "New object", "Drag its box on the frame.")
         self.refresh(view, force_panels=True)
 
@@ -923,11 +932,12 @@ class ReviewApp:
     # -- plot --------------------------------------------------------------------------------
     def _plot_args(self, view: ClientView) -> tuple[tuple[np.ndarray, ...], tuple[dict, ...]]:
         """uPlot data over the whole video: confidence, corrected/accepted keyframes, queue,
-        and the client's current frame. Missing values are NaN (uPlot leaves gaps)."""
+        and the client's current frame. "No point" is OFF, below the fixed y range: viser
+        sends typed arrays (no nulls) and uPlot cannot scale or draw NaN."""
         with view.lock:
             tid, frame = view.track_id, view.frame
         x, conf, corrected, accepted, absent, queued = self._plot_base(tid)
-        current = np.full(self.n, np.nan)
+        current = np.full(self.n, OFF)
         current[frame] = 1.1
         pts = lambda c, s=6: {"show": True, "size": s, "fill": c, "stroke": c}  # noqa: E731
         series = (
@@ -950,16 +960,18 @@ class ReviewApp:
             return cached[1]
         n = self.n
         x = np.arange(n, dtype=np.float64)
-        conf = np.full(n, np.nan)
-        corrected = np.full(n, np.nan)
-        accepted = np.full(n, np.nan)
-        absent = np.full(n, np.nan)
-        queued = np.full(n, np.nan)
+        conf = np.full(n, OFF)
+        corrected = np.full(n, OFF)
+        accepted = np.full(n, OFF)
+        absent = np.full(n, OFF)
+        queued = np.full(n, OFF)
         if tid is not None:
             for lab in self.session.labels(tid):
                 f = int(lab.frame)
                 if lab.confidence is not None and lab.source is BoxSource.PROPOSAL:
                     conf[f] = float(lab.confidence)
+                elif lab.source.is_reviewed and lab.box is not None:
+                    conf[f] = 1.0  # a reviewer vouches for it
                 if lab.source is BoxSource.CORRECTED:
                     corrected[f] = 1.0
                 elif lab.source is BoxSource.ACCEPTED:
@@ -996,7 +1008,12 @@ class ReviewApp:
 
     def _refresh_track_options(self) -> None:
         opts = self._track_options()
+        tracks = self._tracks()
         for v in self.views():
+            with v.lock:
+                if v.track_id is None and not v.new_object and tracks:
+                    # Another reviewer started the first object: show it here too.
+                    v.track_id = tracks[0]
             if v.w.track is not None and tuple(v.w.track.options) != opts:
                 v.w.track.options = opts
                 v.w.track.value = self._track_value(v)
