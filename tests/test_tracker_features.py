@@ -95,13 +95,13 @@ def test_bad_weight_files_name_the_file(tmp_path: Path) -> None:
     with pytest.raises(WeightsUnavailable, match="junk.pth: not a readable"):
         F.FeatureExtractor(junk, "pool3")
     short = save_vgg(tmp_path / "short.pth", F.LAYER_END["pool2"])
-    with pytest.raises(WeightsUnavailable, match="short.pth: no VGG16 tensors for layer 10.weight"):
+    with pytest.raises(WeightsUnavailable, match="short.pth: no VGG16 tensors for features.10 "):
         F.FeatureExtractor(short, "pool3")
 
 
 def test_full_tracker_uses_the_cnn_when_weights_exist(tmp_path: Path) -> None:
     w = save_vgg(tmp_path / "vgg.pth", F.LAYER_END["pool3"])
-    seq = make_small(12)
+    seq = make_small(64)  # its first 12 frames (fewer frames = faster motion)
     t = DroTrack(every_frame("full"), weights=w)
     assert t.cnn_available and "pool3" in t.cnn_status
     t.init(seq.frame(0), seq.boxes[0])
@@ -115,7 +115,7 @@ def test_full_tracker_uses_the_cnn_when_weights_exist(tmp_path: Path) -> None:
 
 
 def test_full_tracker_without_weights_falls_back_and_warns_once(no_hub: Path, caplog: pytest.LogCaptureFixture) -> None:
-    seq = make_small(12)
+    seq = make_small(64)  # its first 12 frames (fewer frames = faster motion)
     with caplog.at_level(logging.WARNING, logger="drotrack_annotate.tracker.features"):
         t1 = DroTrack(every_frame("full"))
         t2 = DroTrack(every_frame("full-hs"))

@@ -111,9 +111,9 @@ class FeatureExtractor:
         net = vgg16_features(end)
         state = _state_for(path, end)
         want = set(net.state_dict().keys())
-        missing = sorted(want - set(state), key=lambda s: int(s.split(".")[0]))
+        missing = sorted({int(k.split(".")[0]) for k in want - set(state)})
         if missing:
-            raise WeightsUnavailable(f"{path}: no VGG16 tensors for layer {missing[0]} (needed up to {layer})")
+            raise WeightsUnavailable(f"{path}: no VGG16 tensors for features.{missing[0]} (needed up to {layer})")
         try:
             net.load_state_dict({k: state[k] for k in want}, strict=True)
         except RuntimeError as e:
