@@ -189,6 +189,25 @@ def test_slider_step_correct_mark_undo_redo(app, session, seq_dir):
         c.close()
 
 
+def test_undoing_the_first_box_removes_the_object_cleanly(app, session, seq_dir):
+    _, seq = seq_dir
+    c, view = connect(app)
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
+                 what="track")
+        while session.tracks():
+            app.undo(view)
+        app.refresh(view)
+        assert view.track_id is None and view.shown_key[1].box is None
+        with pytest.raises(InputError, match="nothing to undo"):
+            app.undo(view)
+        drag(c, app, seq.boxes[0])  # and drawing again starts a new object
+        wait_for(lambda: session.tracks(), what="new track")
+    finally:
+        c.close()
+
+
 def test_client_values_are_validated(app, session, seq_dir):
     _, seq = seq_dir
     c, view = connect(app)

@@ -18,6 +18,7 @@ import contextlib
 import getpass
 import io
 import ipaddress
+import logging
 import math
 import re
 import secrets
@@ -37,6 +38,8 @@ from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
 from drotrack_annotate.ui.layout import Letterbox, letterbox, rect_to_box
 from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
+
+log = logging.getLogger(__name__)
 
 VARIANTS = ("full", "angular", "fcm")
 MAX_FPS = 120.0
@@ -837,6 +840,11 @@ class ReviewApp:
         """What ``view`` should see on ``frame``: the render key and its parts."""
         with view.lock:
             tid, run_id, aspect = view.track_id, view.run_id, view.aspect
+        if tid is not None and tid not in self._tracks():
+            # Its object was removed (an undo of the first box): fall back to another one.
+            tracks = self._tracks()
+            with view.lock:
+                view.track_id = tid = tracks[0] if tracks else None
         lab = self._label(tid, frame)
         diag = self._diagnostics(tid, frame, run_id)
         ov = self._overlay(view, lab, diag)
@@ -1022,6 +1030,7 @@ class ReviewApp:
     def _tick_loop(self) -> None:
         last_track_show = 0.0
         seen_tracks = -1
+        last_error: list[Any] = ["", 0.0]
         while not self._stop.wait(TICK_S):
             now = time.monotonic()
             try:
@@ -1039,9 +1048,11 @@ class ReviewApp:
                     job._reported = True  # type: ignore[attr-defined]
                     self._finish_job(job)
             except Exception as e:  # never let the ticker die: the UI would freeze
-                import traceback
-
-                traceback.print_exception(e)
+                # ...and never flood the terminal either: one report per distinct error a minute.
+                sig = f"{type(e).__name__}: {e}"
+                if sig != last_error[0] or now - last_error[1] > 60:
+                    last_error[:] = [sig, now]
+                    log.exception("review UI ticker: %s", sig)
 
     def _tick_view(self, view: ClientView, job: _Job | None, show_job: bool, now: float) -> None:
         w = view.w
