@@ -70,9 +70,10 @@ def sample_dataset() -> Path | None:
 
 def vgg_status() -> str:
     try:
+        from drotrack_annotate.params import preset
         from drotrack_annotate.tracker import DroTrack
 
-        return DroTrack("full").cnn_status()
+        return DroTrack(preset("full")).cnn_status()
     except Exception as e:  # noqa: BLE001 - informational only
         return f"unknown ({type(e).__name__})"
 
@@ -143,7 +144,11 @@ IoU < 0.5 and the tracker restarts there; `boxes drawn` includes the first box;
 frames (chance = 0.10; n/a = the tracker has no confidence score). Classic OpenCV trackers
 (CSRT, KCF, MOSSE, MedianFlow, Boosting, TLD) ran from opencv-contrib-python-headless 5.1.0.95
 in `.venv-contrib` through a worker subprocess (timing measured inside the worker); MIL and
-NanoTrack ran in-process on opencv-python-headless.
+NanoTrack ran in-process on opencv-python-headless. OpenCV's MOSSE and KCF return failure (no
+box) once their correlation peak drops below their threshold and rarely recover; those frames
+count as `lost` (IoU 0), as a user of those trackers would see them. DroTrack, too, reports
+`lost` frames (it says when it has lost the target); its fps includes those frames, where it
+only runs re-detection, so read its fps with the stage-timing table.
 
 Plots: `plots/real_success.png`, `plots/real_precision.png`.
 
