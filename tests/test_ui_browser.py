@@ -3,7 +3,6 @@ undo — checking the session on disk after each step and the pixels on screen."
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import cv2

@@ -53,8 +53,15 @@ def _serve(session: Any, *, host: str, port: int, strict_port: bool, reviewer: s
     app = ReviewApp(session, host=host, port=port, reviewer=reviewer, token=token,
                     strict_port=strict_port)
     stop = threading.Event()
-    # SIGTERM (e.g. a service manager) gets the same clean save as Ctrl-C.
-    old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        # First Ctrl-C (or SIGTERM from a service manager): stop serving, then save. A second
+        # Ctrl-C interrupts for real, should saving ever hang.
+        stop.set()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    old_int = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
     try:
         app.start()
         if app.requested_port and app.port != app.requested_port:
@@ -62,15 +69,15 @@ def _serve(session: Any, *, host: str, port: int, strict_port: bool, reviewer: s
         click.echo(f"Reviewing {where} ({len(session)} frames) as {app.reviewer}")
         click.echo(f"Open {app.url}")
         click.echo("Ctrl-C saves and exits.")
-        try:
-            while not stop.wait(0.5):
-                pass
-        except KeyboardInterrupt:
+        while not stop.wait(0.5):
             pass
     finally:
-        signal.signal(signal.SIGTERM, old)
-        app.stop()
-        session.close()  # saves: journal folded into annotations.mcap
+        try:
+            app.stop()
+            session.close()  # saves: journal folded into annotations.mcap
+        finally:
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
     click.echo(f"Saved {where}")
 
 

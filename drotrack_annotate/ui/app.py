@@ -622,10 +622,6 @@ class ReviewApp:
             target = min(max(view.frame + delta, 0), self.n - 1)
         self.goto(view, target)
 
-    def _owner_is(self, view: ClientView) -> bool:
-        job = self.job()
-        return job is not None and not job.finished and view.client is not None and job.owner == view.client.client_id
-
     def _require_track(self, view: ClientView) -> int:
         with view.lock:
             tid = view.track_id
