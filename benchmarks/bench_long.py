@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_long.py [--frames 1000,10000] [--size 320x240]
                                              [--preset full] [--work DIR] [--no-session]
 
-A synthetic drone-like video (``synth.make_sequence``, exact ground truth) of each length is
-written once (MJPG AVI). Each measurement runs the installed console script as the only child
+A synthetic drone-like video (``synth.make_sequence``, a 400-frame clip played forwards and
+backwards so the motion stays continuous) of each length is written once (MJPG AVI). Each measurement runs the installed console script as the only child
 of a fresh helper process, which reports ``getrusage(RUSAGE_CHILDREN).ru_maxrss``: the peak RSS
 of that one command, imports included. Two modes:
 
@@ -13,7 +13,7 @@ of that one command, imports included. Two modes:
   file are written as it goes; the proposals are applied to the session at the end).
 
 Prints one row per (mode, frames): peak RSS, wall time, tracker fps (from ``--json-stats`` in
-file mode), then the 10k/1k RSS ratio per mode. Flat memory means a ratio close to 1.
+file mode), frames reported lost (file mode), then the 10k/1k RSS ratio per mode. Flat memory means a ratio close to 1.
 """
 
 from __future__ import annotations
@@ -56,12 +56,33 @@ def measure(argv: list[str]) -> dict:
     return res
 
 
+#: Frames of the synthetic clip; longer videos play it forwards and backwards (ping-pong), so
+#: the motion stays continuous and the tracker keeps tracking instead of idling lost.
+CLIP = 400
+
+
+def pingpong(i: int, n: int) -> int:
+    """Frame of an ``n``-frame clip shown at step ``i`` of a forwards-backwards loop."""
+    k = i % (2 * n - 2)
+    return k if k < n else 2 * n - 2 - k
+
+
 def make_video(path: Path, n: int, width: int, height: int) -> str:
     """Write the synthetic video; return the 1-based init box of frame 0 as X,Y,W,H."""
-    seq = make_sequence(n, width, height, 7)
-    got = write_video(iter(seq), path, fps=seq.fps, fourcc="MJPG")
+    seq = make_sequence(min(n, CLIP), width, height, 7, occlusion=False)
+    cache: dict[int, object] = {}
+
+    def frames():
+        for i in range(n):
+            j = pingpong(i, len(seq))
+            if j not in cache:
+                cache[j] = seq[j]
+            yield cache[j]
+
+    got = write_video(frames(), path, fps=seq.fps, fourcc="MJPG")
     assert got == n
-    b = next(b for b in seq.boxes if b is not None)
+    b = seq.boxes[0]
+    assert b is not None
     return boxio.format_box(b)
 
 
@@ -81,29 +102,27 @@ def main() -> None:
     rows = []
     for n in counts:
         video = work / f"synth{n}.avi"
-        t = time.perf_counter()
         box = make_video(video, n, width, height)
-        gen_s = time.perf_counter() - t
         out = work / f"boxes{n}.txt"
         r = measure([CONSOLE, "track", str(video), "--box", box, "--preset", args.preset, "-o", str(out),
                      "--force", "--quiet", "--json-stats"])
         stats = json.loads(r["stdout"].strip().splitlines()[-1])
-        lines = len(boxio.read_boxes(out))
-        assert lines == n, f"{out}: {lines} lines for {n} frames"
-        rows.append(("file", n, r["rss_kib"], r["wall_s"], stats.get("tracker_fps"), gen_s))
+        got = boxio.read_boxes(out)
+        assert len(got) == n, f"{out}: {len(got)} lines for {n} frames"
+        rows.append(("file", n, r["rss_kib"], r["wall_s"], stats.get("tracker_fps"), sum(b is None for b in got)))
         if not args.no_session:
             sess = work / f"synth{n}.session"
             subprocess.run([CONSOLE, "ingest", str(video), "-o", str(sess), "--force", "--quiet"], check=True,
                            stdout=subprocess.DEVNULL)
             r = measure([CONSOLE, "track", str(sess), "--box", box, "--preset", args.preset, "--quiet"])
-            rows.append(("session", n, r["rss_kib"], r["wall_s"], n / r["wall_s"], gen_s))
+            rows.append(("session", n, r["rss_kib"], r["wall_s"], n / r["wall_s"], None))
 
     print(f"# track memory over long videos ({width}x{height}, preset {args.preset}; "
           f"{platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')})")
-    print(f"{'mode':<8} {'frames':>7} {'peak RSS MiB':>13} {'wall s':>8} {'fps':>8}")
-    for mode, n, rss, wall, fps, _gen in rows:
+    print(f"{'mode':<8} {'frames':>7} {'peak RSS MiB':>13} {'wall s':>8} {'fps':>8} {'lost':>6}")
+    for mode, n, rss, wall, fps, lost in rows:
         fps_s = f"{fps:8.1f}" if isinstance(fps, (int, float)) else f"{'-':>8}"
-        print(f"{mode:<8} {n:>7} {rss / 1024:>13.1f} {wall:>8.1f} {fps_s}")
+        print(f"{mode:<8} {n:>7} {rss / 1024:>13.1f} {wall:>8.1f} {fps_s} {'-' if lost is None else lost:>6}")
     print("(fps: tracker fps from --json-stats in file mode; whole command, imports included, in session mode)")
     for mode in sorted({r[0] for r in rows}):
         mine = sorted((r for r in rows if r[0] == mode), key=lambda r: r[1])
