@@ -102,6 +102,7 @@ def main() -> int:
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--out", type=Path, default=REPO / "bench-out")
     ap.add_argument("--write-results", action="store_true", help="write benchmarks/RESULTS.md and plots")
+    ap.add_argument("--no-stage-timing", action="store_true", help="skip benchmarks/bench_tracker.py")
     args = ap.parse_args()
     trackers = [t for t in args.trackers.split(",") if t]
 
@@ -118,6 +119,19 @@ def main() -> int:
                                 args.max_frames, args.out / "sample"))
     else:
         sections.append("### Synthetic sample\n\n`sample_data/` has no sequence with ground truth yet: not run.\n")
+
+    stage_section = ""
+    if not args.no_stage_timing and (REPO / "benchmarks" / "bench_tracker.py").exists():
+        # The tracker engineer's per-stage benchmark, run as is: it times the CNN path with
+        # random VGG16 weights when the ImageNet ones are not on this machine.
+        cmd = [sys.executable, str(REPO / "benchmarks" / "bench_tracker.py"), "--random-weights"]
+        print("[stage timing] " + " ".join(cmd[1:]), file=sys.stderr)
+        p = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=REPO)
+        body = p.stdout.strip() if p.returncode == 0 else f"failed (exit {p.returncode}): {p.stderr.strip()[-500:]}"
+        stage_section = ("### DroTrack per-stage timing with the CNN path (`benchmarks/bench_tracker.py --random-weights`)\n\n"
+                         "fps there counts tracked frames only (lost frames excluded); cAUROC = how well the confidence "
+                         f"separates failed frames (IoU < 0.5) from good ones.\n\n```\n{body}\n```\n")
+        sections.append(stage_section)
 
     try:
         commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,

@@ -284,27 +284,24 @@ class DroTrackAdapter:
 
         self.name = f"drotrack-{preset_name}"
         self._params = preset(preset_name)
-        self._t: object | None = None
         self.last_time = 0.0
         self.last_confidence: float | None = None
         self.last_result: object | None = None
         try:
-            from drotrack_annotate.tracker import DroTrack  # noqa: F401
+            from drotrack_annotate.tracker import DroTrack
         except ImportError as e:
             raise TrackerUnavailable(f"{self.name}: the DroTrack tracker is not importable ({e})") from None
+        # One instance for the whole bench: DroTrack.init re-initialises it (a reviewer's
+        # correction), and the CNN weights are loaded once.
+        self._t = DroTrack(self._params)
 
     def init(self, frame: np.ndarray, box: Box) -> None:
-        from drotrack_annotate.tracker import DroTrack
-
-        self._t = DroTrack(self._params)
         t0 = time.perf_counter()
         self._t.init(frame, box)  # type: ignore[attr-defined]
         self.last_time = time.perf_counter() - t0
         self.last_confidence = None
 
     def update(self, frame: np.ndarray) -> Box | None:
-        if self._t is None:
-            raise InputError(f"{self.name}: update() before init()")
         t0 = time.perf_counter()
         res = self._t.update(frame)  # type: ignore[attr-defined]
         self.last_time = time.perf_counter() - t0
@@ -313,7 +310,7 @@ class DroTrackAdapter:
         return res.box
 
     def close(self) -> None:
-        self._t = None
+        pass
 
 
 def make_tracker(name: str, *, nano_dir: Path | str | None = None,

@@ -119,3 +119,15 @@ def test_worker_crash_mid_sequence_is_tracker_crashed(tmp_path: Path) -> None:
     with pytest.raises(TrackerCrashed, match="worker crashed"):
         t.update(frames[1])
     t.close()
+
+
+def test_drotrack_adapter_reinit_and_confidence() -> None:
+    frames, gt = synthetic(10)
+    t = make_tracker("drotrack-angular")
+    r = run(t, frames, gt)
+    assert r.frames == 10 and r.mean_iou > 0.5
+    assert t.last_confidence is not None and 0.0 <= t.last_confidence <= 1.0
+    assert t.last_result is not None and t.last_result.diagnostics is not None
+    t.init(frames[5], gt[5])  # a reviewer's correction: same instance, re-initialised
+    b = t.update(frames[6])
+    assert b is not None and abs(b.x - gt[6].x) < 10
