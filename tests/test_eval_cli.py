@@ -131,3 +131,19 @@ def test_bench_reports_a_crashing_tracker_and_keeps_the_others(tmp_path: Path) -
     assert ("crashy", "a") in res.runs and ("crashy", "b") not in res.runs and "crashy" not in res.mean
     text = format_report(res)
     assert "crashy: failed: b: RuntimeError: worker crashed" in text
+
+
+def test_bench_on_a_session_with_imported_gt(tmp_path: Path, shared_data: Path) -> None:
+    """A session ingested with --gt is a dataset too: frames from frames.mcap, gt imported."""
+    frames_mod = pytest.importorskip("drotrack_annotate.store.frames")
+    from drotrack_annotate.boxio import read_boxes
+
+    seq_dir = shared_data / "wakeboard10"
+    jpegs = [p.read_bytes() for p in sorted((seq_dir / "img").iterdir())[:12]]
+    gt = read_boxes(seq_dir / "wakeboard10.txt")[:12]
+    sess = tmp_path / "wb.session"
+    sess.mkdir()
+    frames_mod.write_frames(sess / "frames.mcap", jpegs, fps=10, width=1280, height=720, name="wakeboard10", gt=gt)
+    r = CliRunner().invoke(main, ["bench", str(sess), "-t", "drotrack-angular", "--no-effort", "-q"])
+    assert r.exit_code == 0, r.output
+    assert "wakeboard10" in r.output and "drotrack-angular" in r.output and "Labelling effort" not in r.output
