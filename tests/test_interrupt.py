@@ -60,6 +60,16 @@ def long_video(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return p
 
 
+@pytest.fixture(scope="module")
+def long_session(long_video: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The long video ingested once (tests work on copies)."""
+    from drotrack_annotate.ingest import ingest
+
+    root = tmp_path_factory.mktemp("long-session") / "long.session"
+    ingest(long_video, root)
+    return root
+
+
 class Proc:
     """A console-script run whose stderr is a pty (so tqdm draws), read as it goes."""
 
@@ -160,11 +170,9 @@ def test_sigkill_track_keeps_the_previous_output(long_video: Path, tmp_path: Pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["boxes.txt"], "no temporary file left"
 
 
-def test_sigint_track_session_keeps_the_proposals(long_video: Path, tmp_path: Path) -> None:
-    from drotrack_annotate.ingest import ingest
-
+def test_sigint_track_session_keeps_the_proposals(long_session: Path, tmp_path: Path) -> None:
     root = tmp_path / "long.session"
-    ingest(long_video, root)
+    shutil.copytree(long_session, root)
     pr = Proc(["track", str(root), "--box", BOX, "--preset", "angular"], tmp_path)
     seen = pr.wait_progress(200)
     rc, _out, err = pr.signal_and_wait(signal.SIGINT)
@@ -217,14 +225,12 @@ def test_interrupted_ingest_force_keeps_the_previous_session(long_video: Path, t
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill"])
-def test_interrupted_export_force_keeps_the_previous_export(long_video: Path, tmp_path: Path, sig: int) -> None:
+def test_interrupted_export_force_keeps_the_previous_export(long_session: Path, tmp_path: Path, sig: int) -> None:
     from click.testing import CliRunner
 
     from drotrack_annotate.cli import main
-    from drotrack_annotate.ingest import ingest
-
     root = tmp_path / "long.session"
-    ingest(long_video, root)
+    shutil.copytree(long_session, root)
     with Session.open(root, autosave_s=None) as s:
         t = s.add_track("boat", reviewer="ann")
         s.set_box(t, 0, boxio.parse_box(BOX), reviewer="ann")
