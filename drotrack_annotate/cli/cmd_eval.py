@@ -31,7 +31,9 @@ def eval_cmd(results: Path, gt: Path, as_json: bool, valid_only: bool) -> None:
     Both files hold one 1-based x,y,w,h line per frame (UAV123/OTB/DTB70 format); NaN rows
     mark absent targets (in GT) or lost frames (in RESULTS).
 
-    Example: drotrack-annotate eval out/results/nano/Gull2.txt data/Gull2/Gull2.txt --json
+    \b
+    Example:
+      drotrack-annotate eval bench-out/results/nano/Gull2.txt ../shared/data/Gull2/Gull2.txt --json
     """
     from drotrack_annotate.boxio import read_boxes
     from drotrack_annotate.metrics import evaluate
@@ -84,7 +86,9 @@ def bench_cmd(dataset_dir: Path, trackers: str, outdir: Path | None, sequences: 
     video with <name>_gt.txt, or a session ingested with --gt. Trackers that are not
     installed are listed as unavailable, never scored zero.
 
-    Example: drotrack-annotate bench ../shared/data -t drotrack-angular,nano,csrt -o bench-out
+    \b
+    Example:
+      drotrack-annotate bench ../shared/data -t drotrack-angular,nano,csrt -o bench-out
     """
     from drotrack_annotate.bench import bench, format_report, write_outputs
     from drotrack_annotate.datasets import load_dataset
