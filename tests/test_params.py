@@ -8,6 +8,7 @@ import pytest
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.params import (
+    CNNParams,
     CornerParams,
     DroTrackParams,
     FCMParams,
@@ -56,6 +57,8 @@ def test_paper_defaults() -> None:
         (lambda: ScalingParams(max_step=2.0), "scaling.max_step=2.0"),
         (lambda: ScalingParams(enabled="yes"), "scaling.enabled='yes'"),  # type: ignore[arg-type]
         (lambda: CornerParams(n_points=True), "corners.n_points=True"),  # bool is not an int here
+        (lambda: CNNParams(backbone="vgg16", layer="stage5"), "cnn.layer='stage5': must be a layer of vgg16"),
+        (lambda: CNNParams(backbone="resnet"), "cnn.backbone='resnet'"),
     ],
 )
 def test_validation_names_the_bad_value(make, needle: str) -> None:

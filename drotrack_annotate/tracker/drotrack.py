@@ -119,7 +119,7 @@ class DroTrack:
         self._template_emb: np.ndarray | None = None
         if self._extractor is not None:
             full = corners_mod.crop(frame, box.x, box.y, box.x2, box.y2)
-            self._template_emb = self._extractor.embed([full], self.params.cnn.crop_size)[0]
+            self._template_emb = self._extractor.embed([full])[0]
         self._cx, self._cy, self._w, self._h = bx + bw / 2, by + bh / 2, bw, bh
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
@@ -405,7 +405,7 @@ class DroTrack:
             keep = [i for i, c in enumerate(crops) if c.shape[0] >= 2 and c.shape[1] >= 2]
             sims = np.full(len(windows), -1.0, np.float32)
             if keep:
-                feats = self._extractor.embed([crops[i] for i in keep], self.params.cnn.crop_size)
+                feats = self._extractor.embed([crops[i] for i in keep])
                 sims[keep] = cosine_similarities(self._template_emb, feats)
             kind, thr = "cnn", fp.min_similarity
         else:
