@@ -288,7 +288,9 @@ def load_uav123(root: Path, version: str | None = None) -> list[Sequence]:
                 first = (first - 1) // step + 1
             else:
                 folder, first = name, 1
-            seq_dir = root / "data_seq" / ver / folder
+            # UAV20L's frames are UAV123's folders (data_seq/UAV123/<folder>), as in the release
+            data_ver = ver if (root / "data_seq" / ver).is_dir() else "UAV123"
+            seq_dir = root / "data_seq" / data_ver / folder
             if not seq_dir.is_dir():
                 raise SourceError(f"{seq_dir}: frame folder for {gt_path} not found")
             frames = [seq_dir / f"{k:06d}.jpg" for k in range(first, first + len(gt))]

@@ -68,6 +68,15 @@ def test_uav123_splits_and_10fps(tmp_path: Path) -> None:
     assert seqs[("UAV123_10fps", "bird1_2")].frame_paths[0].name == "000259.jpg"
 
 
+def test_uav20l_reads_uav123_folders(tmp_path: Path) -> None:
+    for k in range(1, 8):
+        _img(tmp_path / "data_seq" / "UAV123" / "bird1" / f"{k:06d}.jpg", 1)
+    (tmp_path / "anno" / "UAV20L").mkdir(parents=True)
+    (tmp_path / "anno" / "UAV20L" / "bird1.txt").write_text(_gt_lines(7))
+    (seq,) = load_dataset(tmp_path)
+    assert seq.meta["version"] == "UAV20L" and len(seq) == 7 and seq.frame_paths[0].parent.name == "bird1"
+
+
 def test_uav123_missing_frames_is_one_line_error(tmp_path: Path) -> None:
     (tmp_path / "data_seq" / "UAV123" / "boat1").mkdir(parents=True)
     (tmp_path / "anno" / "UAV123").mkdir(parents=True)
