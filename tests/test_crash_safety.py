@@ -346,3 +346,37 @@ def test_two_reviewers_at_once_lose_nothing(tmp_path: Path) -> None:
     with Session.open(root, read_only=True, autosave_s=None) as r:
         assert [r.label(t, i) for i in range(10)] == state
         assert len(r.history()) == n_hist
+
+
+def test_truncated_frames_file_says_what_is_intact_and_the_way_back(tmp_path: Path) -> None:
+    from drotrack_annotate.store.frames import IMAGE_TOPIC
+    from drotrack_annotate.synth import make_sequence, write_folder
+
+    seq = make_sequence(40, 640, 360, 5)
+    write_folder(iter(seq), tmp_path / "src", ".jpg", quality=97)  # ~5 MCAP chunks of frames
+    root = tmp_path / "s.session"
+    r = CliRunner().invoke(main, ["ingest", str(tmp_path / "src"), "-o", str(root)])
+    assert r.exit_code == 0, r.output
+    with Session.open(root, autosave_s=None) as s:
+        t = s.add_track("car", reviewer="ann")
+        s.set_box(t, 3, Box(100, 100, 40, 20), reviewer="ann")
+        s.set_state(t, 30, "absent", reviewer="ann")
+    frames = root / "frames.mcap"
+    frames.write_bytes(frames.read_bytes()[: int(frames.stat().st_size * 0.6)])  # an interrupted copy
+    intact = len(scan(frames).on(IMAGE_TOPIC))
+    assert 0 < intact < 40
+    r = CliRunner().invoke(main, ["info", str(root)])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    (line,) = [x for x in r.output.splitlines() if x.startswith("Error:")]
+    assert str(frames) in line and f"{intact} frames before the damage are intact" in line
+    # The way back the message gives: re-ingest the source, copy the labelling files over.
+    new = tmp_path / "new.session"
+    assert CliRunner().invoke(main, ["ingest", str(tmp_path / "src"), "-o", str(new)]).exit_code == 0
+    for name in ("annotations.mcap", "journal.jsonl", "runs"):
+        src = root / name
+        if src.is_dir():
+            shutil.copytree(src, new / name)
+        elif src.exists():
+            shutil.copy2(src, new / name)
+    with Session.open(new, read_only=True, autosave_s=None) as s:
+        assert s.keyframes(1) == [3, 30] and s.label(1, 3).box == Box(100, 100, 40, 20)

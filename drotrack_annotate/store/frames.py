@@ -250,6 +250,38 @@ class _ChannelIndex:
     offsets: np.ndarray  # (n,) int64 offset inside the chunk's uncompressed records
 
 
+def _is_torn_mcap(path: Path) -> bool:
+    """An MCAP file (right magic) whose summary is unreadable: truncated or damaged, not foreign."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(5) == b"\x89MCAP"
+    except OSError:
+        return False
+
+
+def count_intact_frames(path: Path) -> int:
+    """How many frames a torn frames file holds whole before the damage (for the error message).
+
+    Streams the records (CRCs checked) without keeping the JPEGs, so memory stays flat for
+    any file size; stops at the first damaged record.
+    """
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    n = 0
+    image_channels: set[int] = set()
+    try:
+        with open(path, "rb") as fh:
+            for rec in StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30).records:
+                if isinstance(rec, Channel) and rec.topic == IMAGE_TOPIC:
+                    image_channels.add(rec.id)
+                elif isinstance(rec, Message) and rec.channel_id in image_channels:
+                    n += 1
+    except Exception:  # noqa: BLE001 - the stream reader raises assorted errors at the damage
+        pass
+    return n
+
+
 def session_frames_path(path: Path | str) -> Path:
     """``SESSION/frames.mcap`` for a session folder; a path to an .mcap file is kept as is."""
     p = Path(path)
@@ -291,7 +323,17 @@ class FrameStore:
         mp = session_frames_path(p)
         if not mp.is_file():
             raise SourceError(f"{p}: not a session (no {FRAMES_FILE})")
-        summary, metadata = mcapio.read_summary_and_metadata(mp, FRAMES_KIND, FORMAT_VERSION)
+        try:
+            summary, metadata = mcapio.read_summary_and_metadata(mp, FRAMES_KIND, FORMAT_VERSION)
+        except StoreError as e:
+            if not _is_torn_mcap(mp):
+                raise
+            # Say how bad it is and how to get back to work: the labels live in other files.
+            raise StoreError(
+                f"{e}; {count_intact_frames(mp)} frames before the damage are intact. The labels are "
+                "separate files: re-ingest the source into a new folder and copy annotations.mcap, "
+                "journal.jsonl and runs/ into it"
+            ) from None
         try:
             info = SequenceInfo(
                 width=int(metadata["width"]),
