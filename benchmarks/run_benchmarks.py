@@ -161,8 +161,9 @@ in `.venv-contrib` through a worker subprocess (timing measured inside the worke
 NanoTrack ran in-process on opencv-python-headless. OpenCV's MOSSE and KCF return failure (no
 box) once their correlation peak drops below their threshold and rarely recover; those frames
 count as `lost` (IoU 0), as a user of those trackers would see them. DroTrack, too, reports
-`lost` frames (it says when it has lost the target); its fps includes those frames, where it
-only runs re-detection, so read its fps with the stage-timing table.
+`lost` frames (it says when it has lost the target); plain fps includes those frames, where it
+only runs re-detection, so `fps(trk)` gives the speed over the frames where a tracker gave a
+box. `fps/MOSSE` etc. are plain-fps ratios within the same table.
 
 Plots: `plots/real_success.png`, `plots/real_precision.png`.
 

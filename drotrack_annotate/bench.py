@@ -189,9 +189,10 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 def format_ope_table(res: BenchResult) -> str:
     """The paper's table (P@100, P@20, Dist., IoU) + AUC, normalised precision, fps and speed
-    ratios to MOSSE / KCF / CSRT when those ran; mean over sequences."""
+    ratios to MOSSE / KCF / CSRT when those ran; mean over sequences. ``fps(trk)`` counts only
+    frames where the tracker gave a box (DroTrack does little work once it says it is lost)."""
     refs = [r for r in SPEED_REFERENCES if r in res.mean and res.mean[r].fps]
-    header = ["tracker", "P@100", "P@20", "Dist.", "IoU", "AUC", "NormP", "lost", "fps", *(f"fps/{r.upper()}" for r in refs)]
+    header = ["tracker", "P@100", "P@20", "Dist.", "IoU", "AUC", "NormP", "lost", "fps", "fps(trk)", *(f"fps/{r.upper()}" for r in refs)]
     rows = []
     notes = []
     for t in res.trackers:
@@ -205,7 +206,7 @@ def format_ope_table(res: BenchResult) -> str:
         rows.append([
             t, _f(m.precision_100, ".3f"), _f(m.precision_20, ".3f"), _f(m.mean_center_error, ".1f"),
             _f(m.mean_iou, ".3f"), _f(m.auc, ".3f"), _f(m.norm_precision, ".3f"), str(m.lost_frames),
-            _f(m.fps, ".1f"), *ratios,
+            _f(m.fps, ".1f"), _f(m.fps_tracked, ".1f"), *ratios,
         ])
     return "\n".join([_table(header, rows), *notes])
 
@@ -323,7 +324,7 @@ def _no_nan(obj: object) -> object:
 
 
 CSV_FIELDS = ["tracker", "sequence", "status", "frames", "valid_frames", "lost_frames", "auc", "precision_20",
-              "precision_100", "norm_precision", "mean_iou", "mean_center_error", "fps"]
+              "precision_100", "norm_precision", "mean_iou", "mean_center_error", "fps", "fps_tracked"]
 
 
 def write_outputs(res: BenchResult, outdir: Path) -> list[Path]:

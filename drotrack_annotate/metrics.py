@@ -147,6 +147,11 @@ class OPEResult:
     time_s: float = 0.0  # total tracking time of the timed frames
     timed_frames: int = 0
     sequences: int = 1
+    # fps over the timed frames where the tracker gave a box: a tracker that declares itself
+    # lost may skip most of its work on those frames, which would flatter plain fps.
+    fps_tracked: float | None = None
+    time_tracked_s: float = 0.0
+    tracked_frames: int = 0
 
     def to_dict(self, curves: bool = True) -> dict:
         """JSON-ready dict (curves as lists unless ``curves=False``)."""
@@ -191,6 +196,10 @@ def evaluate(
     if len(g) == 0:
         raise InputError("no frames to evaluate")
     fps, time_s, timed = _fps(times, len(g))
+    fps_trk, time_trk, n_trk = (None, 0.0, 0)
+    if times is not None:
+        t_arr = np.asarray(times, dtype=np.float64)
+        fps_trk, time_trk, n_trk = _fps(np.where(absent_mask(p), np.nan, t_arr), len(g))
     gt_absent = absent_mask(g)
     if valid_only:
         keep = ~gt_absent
@@ -234,6 +243,9 @@ def evaluate(
         fps=fps,
         time_s=time_s,
         timed_frames=timed,
+        fps_tracked=fps_trk,
+        time_tracked_s=time_trk,
+        tracked_frames=n_trk,
     )
 
 
@@ -256,6 +268,8 @@ def mean_over_sequences(results: Sequence[OPEResult]) -> OPEResult:
     dists = [r.mean_center_error for r in results if np.isfinite(r.mean_center_error)]
     time_s = float(sum(r.time_s for r in results))
     timed = int(sum(r.timed_frames for r in results))
+    time_trk = float(sum(r.time_tracked_s for r in results))
+    n_trk = int(sum(r.tracked_frames for r in results))
     return OPEResult(
         auc=mean("auc"),
         precision_20=mean("precision_20"),
@@ -273,4 +287,7 @@ def mean_over_sequences(results: Sequence[OPEResult]) -> OPEResult:
         time_s=time_s,
         timed_frames=timed,
         sequences=int(sum(r.sequences for r in results)),
+        fps_tracked=(n_trk / time_trk) if n_trk and time_trk > 0 else None,
+        time_tracked_s=time_trk,
+        tracked_frames=n_trk,
     )

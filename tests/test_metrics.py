@@ -146,3 +146,12 @@ def test_cross_check_against_got10k() -> None:
     ious = got.rect_iou(a.copy(), b.copy())
     ref = np.array([(ious > t).mean() for t in SUCCESS_THRESHOLDS])
     np.testing.assert_allclose(evaluate(b, a).success_curve, ref)
+
+
+def test_fps_tracked_leaves_out_lost_frames() -> None:
+    gt = _gt()
+    pred = gt.copy()
+    pred[2:] = NAN  # lost on the last two frames, which took almost no time
+    r = evaluate(pred, gt, times=[np.nan, 0.1, 0.001, 0.001])
+    assert r.fps == pytest.approx(3 / 0.102) and r.fps_tracked == pytest.approx(1 / 0.1)
+    assert mean_over_sequences([r, r]).fps_tracked == pytest.approx(2 / 0.2)
