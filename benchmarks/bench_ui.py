@@ -64,7 +64,10 @@ def main() -> None:
         info = s.info
         gt = boxio.read_boxes(gt_file)
         app = ReviewApp(s, port=0, reviewer="bench").start()
-        print(f"{seq.name}: {len(s)} frames {info.width}x{info.height} @ {info.fps:g} fps")
+        import os
+
+        print(f"{seq.name}: {len(s)} frames {info.width}x{info.height} @ {info.fps:g} fps; "
+              f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")
 
         # Server-side cost of one render, for reference.
         lb = letterbox(info.width, info.height, 956 / 720)
@@ -172,21 +175,31 @@ def main() -> None:
             play_fps = len([t for t, _ in arrivals if t0 < t <= t1]) / (t1 - t0)
 
             # Tracking forward in the UI (owner follows, throttled display) vs the library.
-            # The first run in a process is cold (imports, caches): warm up first.
+            # The first run in a process is cold (imports, caches): warm up first, then
+            # alternate UI and library runs (the machine is shared: medians of 3 each).
             s.retrack(tid, 0, preset=app._preset(view), direction="forward")
-            app.goto(view, 0)
-            page.wait_for_timeout(300)
-            arrivals.clear()
-            t0 = time.perf_counter()
-            app.track_forward(view)
-            job = app.job()
-            while not job.finished:
-                page.wait_for_timeout(20)  # Playwright delivers websocket events only here
-            ui_s = time.perf_counter() - t0
-            shown_during = len([t for t, _ in arrivals if t0 < t])
-            t0 = time.perf_counter()
-            s.retrack(tid, 0, preset=app._preset(view), direction="forward")
-            lib_s = time.perf_counter() - t0
+            ui_runs, lib_runs, shown_live = [], [], []
+            for _ in range(3):
+                app.goto(view, 0)
+                page.wait_for_timeout(300)
+                arrivals.clear()
+                t0 = time.perf_counter()
+                app.track_forward(view)
+                job = app.job()
+                while not job.finished:
+                    page.wait_for_timeout(20)  # Playwright delivers websocket events only here
+                ui_runs.append(time.perf_counter() - t0)
+                if job.error:
+                    raise RuntimeError(f"tracking in the UI failed: {job.error}")
+                page.wait_for_timeout(100)
+                shown_live.append(len([t for t, _ in arrivals if t0 < t <= t0 + ui_runs[-1]]))
+                t0 = time.perf_counter()
+                s.retrack(tid, 0, preset=app._preset(view), direction="forward")
+                lib_runs.append(time.perf_counter() - t0)
+            ui_s, lib_s = statistics.median(ui_runs), statistics.median(lib_runs)
+            print("track forward runs, UI:", " ".join(f"{x:.2f}" for x in ui_runs),
+                  "library:", " ".join(f"{x:.2f}" for x in lib_runs))
+            shown_during = int(statistics.median(shown_live))
             b.close()
         app.stop()
         s.close()

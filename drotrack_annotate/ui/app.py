@@ -876,7 +876,9 @@ class ReviewApp:
             if sent or force_panels or panel_key != view.panel_key:
                 view.panel_key = panel_key
                 self._update_panels(view, lab, diag, run_id)
-        if sent and not view.playing:
+        if sent and not view.follow_tracking:
+            # Stepping and playback go forward: have the next frame ready. (Not while following
+            # the tracker: the next display is frames away, and the CPU is the tracker's.)
             self._prefetch(view, frame + 1)
         return sent
 
