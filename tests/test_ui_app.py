@@ -444,6 +444,15 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         assert sorted(job2.live) == list(range(21, 40))
         assert session.label(tid, 25).run_id == job2.run_id
         assert session.label(tid, 10).run_id == job.run_id  # before the keyframe: untouched
+        # "Show run": the first run's box for frame 25 is drawn (dashed) over the new label.
+        app.goto(view, 25)
+        view.w.run.value = job.run_id
+        assert view.run_id == job.run_id
+        wait_for(lambda: view.shown_key[1].ghost is not None, what="the chosen run's box")
+        first_run_box = app._run_box(job.run_id, 25)
+        assert view.shown_key[1].ghost == first_run_box != session.label(tid, 25).box
+        view.w.run.value = "latest"
+        assert view.run_id is None
         # The plot marks the corrected keyframes; the queue moves the view.
         view.plot_sent = 0.0
         app._refresh_plot(view, 1e9)

@@ -181,3 +181,11 @@ def test_rect_to_box_removes_viser_half_pixel():
     assert box.as_tuple() == pytest.approx((8, 150, 60, 60), abs=1e-9)
     biased = rect_to_box(lb, screen(8, 150), screen(68, 210))
     assert biased.x == pytest.approx(8 + 0.5 * lb.pad_w / cw)
+
+
+def test_ghost_box_of_another_run_is_drawn_dashed_white():
+    img = draw_overlay(_grey(), Overlay(box=Box(40, 30, 100, 60), source=BoxSource.PROPOSAL,
+                                        ghost=Box(150, 100, 80, 50)))
+    top = img[100, 150:230]
+    white = (top.min(axis=1) > 200).sum()
+    assert 20 < white < 75  # dashes: some of the edge white, not all of it

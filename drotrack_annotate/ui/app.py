@@ -824,13 +824,35 @@ class ReviewApp:
             parts.append(f"conf {conf:.2f}")
         if who:
             parts.append(f"by {who}")
+        ghost = None
+        if view.run_id is not None:
+            ghost = self._run_box(view.run_id, lab.frame)
+            parts.append("run box dashed white" if ghost is not None else "not in run")
         return Overlay(
             box=lab.box, source=lab.source, state=lab.state, confidence=conf, status=lab.status,
             corners=corners if on(w.show_corners, True) else (),
             search_area=search if on(w.show_search, False) else None,
             segment=segment if on(w.show_segment, False) else (),
+            ghost=ghost,
             caption="  ".join(parts),
         )
+
+    def _run_box(self, run_id: str, frame: int) -> Box | None:
+        """The box a given run proposed for ``frame`` (to compare runs), None if it has none."""
+        get = getattr(self.session, "run_data", None)
+        if get is None:
+            return None
+        try:
+            rec = get(run_id).proposals.get(frame) or {}
+        except DroTrackError:
+            return None
+        b = rec.get("box")
+        if isinstance(b, (list, tuple)) and len(b) == 4:
+            try:
+                return Box(*(float(v) for v in b))
+            except (InputError, TypeError, ValueError):
+                return None
+        return None
 
     def _compose(self, view: ClientView, frame: int) -> tuple[tuple, Overlay, Letterbox, FrameLabel, Any]:
         """What ``view`` should see on ``frame``: the render key and its parts."""

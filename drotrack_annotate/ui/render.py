@@ -32,6 +32,7 @@ SOURCE_COLOURS: dict[BoxSource, tuple[int, int, int]] = {
 CORNER_COLOUR = (0, 255, 255)  # yellow dots: the corners the tracker follows
 SEARCH_COLOUR = (255, 128, 0)  # blue: the search area
 SEGMENT_COLOUR = (0, 128, 255)  # orange: the FCM segment
+GHOST_COLOUR = (255, 255, 255)  # white dashes: the box of the run chosen in "Show run"
 BAR_COLOUR = (24, 24, 24)  # letterbox bars: dark, not black, so they read as "outside"
 
 
@@ -51,6 +52,7 @@ class Overlay:
     corners: tuple[tuple[float, float], ...] = ()
     search_area: Box | None = None
     segment: tuple[tuple[float, float], ...] = ()
+    ghost: Box | None = None  # another run's box for the same frame, to compare (dashed)
     caption: str = ""
 
 
@@ -89,6 +91,8 @@ def draw_overlay(frame_bgr: np.ndarray, ov: Overlay) -> np.ndarray:
     r = max(2, t)
     for x, y in ov.corners:
         cv2.circle(img, _pt(x, y), r, CORNER_COLOUR, -1, cv2.LINE_AA)
+    if ov.ghost is not None and not ov.ghost.is_empty():
+        _dashed_rect(img, ov.ghost, GHOST_COLOUR, max(1, t - 1))
     colour = SOURCE_COLOURS.get(ov.source, SOURCE_COLOURS[BoxSource.NONE])
     if ov.box is not None and not ov.box.is_empty() and ov.state in (
         FrameState.PRESENT, FrameState.OCCLUDED
