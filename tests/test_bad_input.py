@@ -214,6 +214,16 @@ def busy_port(w: Path) -> socket.socket:
     return s
 
 
+def session_in_use(w: Path) -> Session:
+    """The world session held open for writing (as by a running review server)."""
+    return Session.open(w / "s.session", autosave_s=None)
+
+
+def zero_byte_frame(w: Path) -> None:
+    shutil.copytree(w / "img", w / "zeroframe")
+    (w / "zeroframe" / "0007.jpg").write_bytes(b"")
+
+
 def mot_bad_row(w: Path) -> None:
     (w / "mot").mkdir()
     (w / "mot" / "gt").mkdir()
@@ -246,6 +256,7 @@ ROWS = [
     Row("ingest-truncated-video", ["ingest", "{w}/cut.avi", "-o", "{w}/new"], "cut.avi", truncated_video),
     Row("ingest-mixed-sizes", ["ingest", "{w}/mixed", "-o", "{w}/new"], "0005.jpg: frame is 80x60", mixed_sizes),
     Row("ingest-corrupt-frame", ["ingest", "{w}/badframe", "-o", "{w}/new"], "0003.jpg", corrupt_frame),
+    Row("ingest-zero-byte-frame", ["ingest", "{w}/zeroframe", "-o", "{w}/new"], "0007.jpg", zero_byte_frame),
     Row("ingest-no-images", ["ingest", "{w}/noimg", "-o", "{w}/new"], "noimg: no image frames", no_images),
     Row("ingest-single-image", ["ingest", "{w}/img/0001.jpg", "-o", "{w}/new"], "is a single image"),
     Row("ingest-gt-short", ["ingest", "{w}/img", "-o", "{w}/new", "--gt", "{w}/gt_short.txt"], "gt_short.txt: 5 lines but the sequence has 12", gt_short),
@@ -346,6 +357,9 @@ ROWS = [
     Row("review-not-a-session", ["review", "{w}/plain", "--port", "0"], "not a session", not_a_session),
     Row("review-newer-session", ["review", "{w}/newer.session", "--port", "0"], "newer drotrack-annotate", newer_frames),
     Row("review-busy-port", ["review", "{w}/s.session", "--port", "{port}"], "already in use", busy_port),
+    Row("review-session-in-use", ["review", "{w}/s.session", "--port", "0"], "open in another process", session_in_use),
+    Row("track-session-in-use", ["track", "{w}/s.session", "--box", "9,58,28,28"], "open in another process", session_in_use),
+    Row("import-session-in-use", ["import", "{w}/s.session", "{w}/gt.txt", "-f", "uav123"], "open in another process", session_in_use),
     Row("review-bad-token", ["review", "{w}/s.session", "--port", "0", "--token", "short"], "token"),
     Row("review-bad-reviewer", ["review", "{w}/s.session", "--port", "0", "--reviewer", "<script>"], "reviewer name"),
     Row("demo-bad-preset", ["demo", "--session", "{w}/demo.session", "--preset", "nope", "--no-serve"], "nope"),
@@ -375,8 +389,8 @@ def test_bad_input_is_one_line_and_changes_nothing(row: Row, world: Path) -> Non
         before = snapshot(world)
         res = CliRunner().invoke(main, _args(row, world))
     finally:
-        if isinstance(keep, socket.socket):
-            keep.close()
+        if keep is not None:
+            keep.close()  # a listening socket, a session held open
     # An exception other than SystemExit escaped the command: that is a traceback for a user.
     assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
     check_one_line_error(res.output, res.exit_code, row.match, row.exit_code)
@@ -396,7 +410,7 @@ def test_console_script_bad_input(row_id: str, world: Path) -> None:
         p = subprocess.run([str(CONSOLE), *_args(row, world)], capture_output=True, text=True, timeout=120,
                            cwd=world, env={**os.environ, "PYTHONWARNINGS": "ignore"})
     finally:
-        if isinstance(keep, socket.socket):
+        if keep is not None:
             keep.close()
     assert p.stdout.strip() == "" or "Error" not in p.stdout
     check_one_line_error(p.stderr, p.returncode, row.match, row.exit_code)
