@@ -9,17 +9,14 @@ traceback for a user.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from mcap.writer import CompressionType
 
 from drotrack_annotate import boxio
 from drotrack_annotate.errors import DroTrackError
@@ -29,11 +26,10 @@ from drotrack_annotate.metrics import boxes_to_array, iou
 from drotrack_annotate.params import DroTrackParams, preset
 from drotrack_annotate.review_queue import box_iou
 from drotrack_annotate.session import Session, edit_from_record
-from drotrack_annotate.store import mcapio
 from drotrack_annotate.store.annotations import label_from_dict, read_annotations
 from drotrack_annotate.store.frames import FrameStore
 from drotrack_annotate.store.journal import read_journal
-from drotrack_annotate.store.runs import FORMAT_VERSION, RUN_KIND, _info_from, read_run
+from drotrack_annotate.store.runs import _info_from, read_run
 from drotrack_annotate.store.salvage import scan
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, SequenceInfo
 from tests.sessionkit import make_session

@@ -35,7 +35,6 @@ import pytest
 from drotrack_annotate import boxio
 from drotrack_annotate.params import preset
 from drotrack_annotate.session import Session
-from drotrack_annotate.store.frames import FrameStore
 from drotrack_annotate.store.runs import read_run
 from drotrack_annotate.tracker.run import track_sequence
 from drotrack_annotate.types import BoxSource, TrackStatus
