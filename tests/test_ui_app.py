@@ -431,6 +431,12 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         app.goto(view, 5)
         wait_for(lambda: "| flow |" in view.w.diag.content, what="diagnostics table")
         assert f"`{job.run_id}`" in view.w.diag.content
+        # The corners the tracker follows are drawn, on the object (full-resolution pixels).
+        wait_for(lambda: view.shown_key[0] == 5 and view.shown_key[1].corners, what="corners")
+        b = session.label(tid, 5).box
+        near = [b.x - b.w <= x <= b.x2 + b.w and b.y - b.h <= y <= b.y2 + b.h
+                for x, y in view.shown_key[1].corners]
+        assert sum(near) >= len(near) / 2, (view.shown_key[1].corners, b)
         wait_for(lambda: job.run_id in view.w.run.options, what="run listed")
         # Correct frame 20 by dragging and re-track from there.
         app.goto(view, 20)

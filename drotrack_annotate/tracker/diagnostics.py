@@ -59,6 +59,7 @@ class FlowDiagnostics(_Diag):
     dx: float = float("nan")  # median displacement of surviving points, px
     dy: float = float("nan")
     redetected: bool = False
+    points: list[list[float]] = field(default_factory=list)  # surviving points [x, y], full-res px (review overlay)
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,8 @@ class FCMDiagnostics(_Diag):
     cnn_available: bool = False
     ms_fcm: float = 0.0
     ms_cnn: float = 0.0
+    search_area: list[float] = field(default_factory=list)  # [x, y, w, h] full-res px (review overlay)
+    segment_box: list[float] = field(default_factory=list)  # chosen segment's window, full-res px
 
 
 @dataclass(frozen=True)

@@ -177,6 +177,7 @@ class DroTrack:
         good = _consistent(new, self._points - org, good, p.flow.fb_threshold * 3)
         fdiag = replace(fdiag, survived=int(good.sum()))
         pts = new[good] + org
+        fdiag = replace(fdiag, points=[[float(x) / self.s, float(y) / self.s] for x, y in pts[:32]])
         offsets = self._offsets[good]
 
         # -- stage 3: relative correction
@@ -391,7 +392,8 @@ class DroTrack:
             if len(segs) >= fp.max_candidates:
                 break
         tm["fcm"] = (time.perf_counter() - t) * _ms
-        base = dict(ran=True, reason=why, iterations=res.iterations, converged=res.converged, segments=len(segs), cnn_available=avail, ms_fcm=tm["fcm"])
+        base = dict(ran=True, reason=why, iterations=res.iterations, converged=res.converged, segments=len(segs), cnn_available=avail, ms_fcm=tm["fcm"],
+                    search_area=[ax0 / self.s, ay0 / self.s, sw / self.s, sh / self.s])
         if not segs:
             return FCMDiagnostics(**base), None  # type: ignore[arg-type]
         t = time.perf_counter()
@@ -436,6 +438,7 @@ class DroTrack:
         # Histograms ignore shape, so only the CNN's choice may also set the size.
         size_ok = kind == "cnn" and 0.5 * box_area <= sb[2] * sb[3] <= 2.0 * box_area
         target = (sb[0], sb[1], sb[2], sb[3]) if size_ok else windows[best]
+        diag = replace(diag, segment_box=[float(v) / self.s for v in target])
         # Keep the target's centre at the segment's centre either way.
         return diag, (target if used else None)
 
