@@ -95,6 +95,7 @@ class FlowParams:
     min_eig_threshold: float = 1e-4
     roi_margin: float = 1.5  # ROI around the box: margin * max(w, h) on each side (LK range)
     roi_margin_min: int = 48  # px at least, so small targets still get a pyramid
+    roi_margin_max: int = 128  # px at most
 
     def __post_init__(self) -> None:
         _check(_int_ge(self.win_size, 5) and self.win_size <= 101, "flow.win_size", self.win_size, "an integer in [5, 101]")
@@ -108,6 +109,7 @@ class FlowParams:
         _check(_num(self.min_eig_threshold) and self.min_eig_threshold > 0, "flow.min_eig_threshold", self.min_eig_threshold, "> 0")
         _check(_in(self.roi_margin, 0.1, 20.0), "flow.roi_margin", self.roi_margin, "in [0.1, 20]")
         _check(_int_ge(self.roi_margin_min, 8), "flow.roi_margin_min", self.roi_margin_min, "an integer >= 8")
+        _check(_int_ge(self.roi_margin_max, self.roi_margin_min), "flow.roi_margin_max", self.roi_margin_max, "an integer >= flow.roi_margin_min")
 
 
 @dataclass(frozen=True)

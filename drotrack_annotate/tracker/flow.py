@@ -29,7 +29,9 @@ def roi_around(
     pyramid reaches about ``win_size * 2**max_level / 2`` px anyway).
     """
     x, y, w, h = box
-    m = max(float(params.roi_margin_min), params.roi_margin * max(w, h))
+    # LK's pyramid cannot follow a jump much beyond win_size * 2**max_level / 2 px anyway, so
+    # a large target's ROI need not grow with it.
+    m = min(max(float(params.roi_margin_min), params.roi_margin * max(w, h)), float(params.roi_margin_max))
     x0 = max(0, int(math.floor(x - m)))
     y0 = max(0, int(math.floor(y - m)))
     x1 = min(frame_w, int(math.ceil(x + w + m)))
