@@ -140,6 +140,18 @@ def main() -> None:
             page.wait_for_timeout(400)
             warm = step_series(min(args.steps, 40))  # frames 1..40: still in the caches
 
+            # Far jumps by hotkey (Home / End alternately) with every cache dropped first: a
+            # random-access visit without Playwright's click machinery in the way.
+            far = []
+            for k in range(20):
+                app._jpegs.discard_where(lambda _k: True)
+                app._frames.discard_where(lambda _k: True)
+                arrivals.clear()
+                t0 = time.perf_counter()
+                page.keyboard.press("End" if k % 2 == 0 else "Home")
+                far.append(wait_big(t0))
+                page.wait_for_timeout(30)
+
             jump = page.get_by_label("Jump to frame")
             go = page.get_by_role("button", name="Go to frame")
             rng = random.Random(0)
@@ -211,7 +223,8 @@ def main() -> None:
         print(row("server: decode one stored JPEG", decode_ms))
         print(row("browser: ArrowRight -> frame received, first visit", cold))
         print(row("browser: ArrowRight -> frame received, revisit (cached)", warm))
-        print(row("browser: Jump to frame (random) -> frame received", jumps))
+        print(row("browser: Home/End far jump, caches dropped -> frame received", far))
+        print(row("browser: Jump to frame (random; Playwright fill+click) -> received", jumps))
         print(row("  of which key press -> server sends the frame (all steps)", server_ms))
         print(row("  of which jump received by the server -> frame sent (random frame)", jump_server))
         print()
