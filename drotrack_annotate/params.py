@@ -195,7 +195,10 @@ class CNNParams:
     layer: str = "auto"  # the network is truncated here (speed); global average pooled
     crop_size: int = 0  # every crop is resized to crop_size x crop_size (cost ~ crop_size^2)
     device: str = "auto"  # "auto" (cuda when available), "cpu", "cuda"
-    threads: int = 0  # torch CPU threads; 0 = leave torch's default
+    # torch CPU threads (process-wide); 0 = leave torch's default. 1 by default: the batches
+    # are a handful of tiny crops, and on a busy 2-core machine two spinning OpenMP threads
+    # made one forward 140x slower (6 crops: 1400 ms vs 10 ms with one thread).
+    threads: int = 1
 
     def __post_init__(self) -> None:
         _check(self.backbone in ("auto", "vgg16", "efficientnet_lite0"), "cnn.backbone", self.backbone, "'auto', 'vgg16' or 'efficientnet_lite0'")
