@@ -187,7 +187,14 @@ class DroTrack:
 
         # -- stage 6: relative angular scaling (size from the motion of the centre)
         t = time.perf_counter()
-        pf = point_scale(self._points[good], pts) if p.scaling.point_weight > 0 else float("nan")
+        # Corner spread against the anchor frame (where the points were selected), not the
+        # previous frame: frame-to-frame ratios of small distances are biased upwards by LK
+        # noise (|d + n| > |d| on average) and that bias compounds; one ratio does not.
+        anchors = self._anchor_pts[good]
+        pf = float("nan")
+        if p.scaling.point_weight > 0:
+            s_abs = point_scale(anchors, pts)
+            pf = s_abs * self._anchor_h / self._h if math.isfinite(s_abs) else float("nan")
         (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
         tm["scaling"] = (time.perf_counter() - t) * _ms
 
@@ -247,6 +254,10 @@ class DroTrack:
         # -- commit the state
         self._cx, self._cy, self._w, self._h = cx, cy, w, h
         self._points = pts.astype(np.float32)
+        self._anchor_pts = anchors
+        if seg is not None:
+            # The segment changed the size: measure later spreads against this frame.
+            self._anchor_pts, self._anchor_h = self._points.copy(), h
         if seg is not None or not p.correction.enabled:
             self._offsets = anchor_offsets(self._points, (cx, cy), h)
             self._h_ref = h
@@ -324,6 +335,7 @@ class DroTrack:
         self._points = (sel.points + np.array([ox, oy], np.float32)).astype(np.float32)
         self._offsets = anchor_offsets(self._points, (self._cx, self._cy), self._h)
         self._h_ref = self._h
+        self._anchor_pts, self._anchor_h = self._points.copy(), self._h
         return diag
 
     def _detect(self, frame: np.ndarray, reason: str) -> CornerDiagnostics:

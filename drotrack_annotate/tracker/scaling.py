@@ -67,7 +67,8 @@ def angular_weight(dx: float, dy: float, min_motion: float = 0.0) -> tuple[str, 
 
 
 def point_scale(old: np.ndarray, new: np.ndarray, min_dist: float = 3.0) -> float:
-    """Median ratio of pairwise distances of (N, 2) points after / before; NaN when < 2 pairs.
+    """Median ratio of pairwise distances of (N, 2) points after / before; NaN when no pair
+    is at least ``min_dist`` apart.
 
     Not in the paper: with several tracked corners their spread measures the size change
     directly (as Median Flow does); ``ScalingParams.point_weight`` mixes it with the angular
