@@ -28,6 +28,7 @@ import math
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -46,10 +47,12 @@ from drotrack_annotate.tracker.diagnostics import (
     TimingDiagnostics,
 )
 from drotrack_annotate.tracker.fcm import segments, sifcm
-from drotrack_annotate.tracker.features import FeatureExtractor, cosine_similarities, load_extractor
 from drotrack_annotate.tracker.flow import roi_around, track_points, window_for
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale
 from drotrack_annotate.types import Box, TrackStatus
+
+if TYPE_CHECKING:
+    from drotrack_annotate.tracker.features import FeatureExtractor
 
 _ms = 1000.0
 
@@ -79,6 +82,10 @@ class DroTrack:
         if params.fcm.enabled:
             # Loaded once here (not per init) so a re-initialisation costs no model load;
             # an explicit --weights that is bad raises now, before any frame is read.
+            # torch is imported only when a preset uses the CNN stage: every other command
+            # (ingest, info, export, angular tracking) starts in a fraction of a second.
+            from drotrack_annotate.tracker.features import load_extractor
+
             self._extractor, self._cnn_reason = load_extractor(params.cnn, weights)
         self._initialised = False
 
@@ -419,6 +426,8 @@ class DroTrack:
             keep = [i for i, c in enumerate(crops) if c.shape[0] >= 2 and c.shape[1] >= 2]
             sims = np.full(len(windows), -1.0, np.float32)
             if keep:
+                from drotrack_annotate.tracker.features import cosine_similarities
+
                 feats = self._extractor.embed([crops[i] for i in keep])
                 sims[keep] = cosine_similarities(self._template_emb, feats)
             kind, thr = "cnn", fp.min_similarity
