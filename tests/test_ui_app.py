@@ -266,8 +266,10 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
         # "New object" on b: the next box b draws starts a second track.
         app.new_track(vb)
         drag(b, app, Box(300, 50, 40, 40))
-        wait_for(lambda: len(session.tracks()) == 2, what="second object")
-        assert vb.track_id == session.tracks()[1].track_id and va.track_id == tid
+        wait_for(lambda: len(session.tracks()) == 2 and vb.track_id == session.tracks()[1].track_id,
+                 what="second object, shown on b")
+        assert va.track_id == tid
+        wait_for(lambda: len(vb.w.track.options) == 3, what="b's object list updated")
         vb.w.track.value = f"object {tid}"
         wait_for(lambda: vb.track_id == tid, what="b back on the first object")
         # b moves on alone: a's frame does not change.
@@ -284,6 +286,23 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
     finally:
         a.close()
         b.close()
+
+
+def test_playback_keeps_fps_and_stops_at_the_end(app):
+    import time as _t
+
+    c, view = connect(app)
+    try:
+        app.goto(view, 20)
+        view.w.fps.value = 20
+        t0 = _t.monotonic()
+        view.w.play.value = True
+        wait_for(lambda: view.frame == 39 and not view.w.play.value, what="playback to the end")
+        took = _t.monotonic() - t0
+        assert 0.8 <= took <= 2.5, took  # 19 frames at 20 fps: about 0.95 s
+        wait_for(lambda: view.w.jump.value == 39, what="panels updated when playback stopped")
+    finally:
+        c.close()
 
 
 def test_aspect_change_relayouts(app):

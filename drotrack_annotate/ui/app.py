@@ -399,9 +399,11 @@ class ReviewApp:
         view.aspect = float(client.camera.aspect) if client.camera.aspect else None
         tracks = self._tracks()
         view.track_id = tracks[0] if tracks else None
+        # Build the whole GUI before the view is visible to the ticker and the other threads:
+        # a half-built view has handles missing.
+        self._build_gui(view)
         with self._views_lock:
             self._views[client.client_id] = view
-        self._build_gui(view)
 
         @client.camera.on_update
         def _(cam: Any) -> None:
@@ -518,6 +520,8 @@ class ReviewApp:
             with view.lock:
                 view.playing = bool(w.play.value)
                 view.last_play_step = time.monotonic()
+            if not view.playing:
+                self.refresh(view, force_panels=True)
 
         @w.reviewer.on_update
         def _(_ev: Any) -> None:
@@ -948,6 +952,11 @@ class ReviewApp:
         if w.status is None:
             return
         w.status.content = self._status_md(view, lab)
+        if view.playing:
+            # Playback: only the status line per frame; the fields and the diagnostics table
+            # are a dozen messages the browser would redraw 30 times a second for nothing.
+            view.panel_key = None  # so they are brought up to date when playback stops
+            return
         if lab.box is not None:
             for k, v in zip(("x", "y", "w", "h"), lab.box.as_tuple()):
                 if k in w.box:  # absent while _build_gui is still adding a new client's widgets
@@ -1044,7 +1053,9 @@ class ReviewApp:
                     v.track_id = tracks[0]
             if v.w.track is not None and tuple(v.w.track.options) != opts:
                 v.w.track.options = opts
-                v.w.track.value = self._track_value(v)
+                want = self._track_value(v)
+                if v.w.track.value != want:
+                    v.w.track.value = want
 
     # -- the ticker: playback, tracking display, edits from others (the session autosaves) -----
     def _tick_loop(self) -> None:
@@ -1088,10 +1099,11 @@ class ReviewApp:
                 nxt = view.frame + n_steps
                 if nxt >= self.n:
                     nxt = self.n - 1
-                    view.playing = False
-                    if w.play is not None:
-                        w.play.value = False
+                    with view.lock:
+                        view.playing = False
                 self.goto(view, nxt)
+                if not view.playing and w.play is not None and w.play.value:
+                    w.play.value = False  # its on_update brings the panels up to date
         if show_job and job is not None:
             if w.progress is not None and not job.finished:
                 w.progress.visible = True
