@@ -189,3 +189,28 @@ def test_ghost_box_of_another_run_is_drawn_dashed_white():
     top = img[100, 150:230]
     white = (top.min(axis=1) > 200).sum()
     assert 20 < white < 75  # dashes: some of the edge white, not all of it
+
+
+def test_lru_cache_makes_a_value_once_for_concurrent_callers():
+    import threading
+    import time
+
+    c: LruCache[int, int] = LruCache(4)
+    calls = []
+
+    def slow():
+        calls.append(1)
+        time.sleep(0.1)
+        return 7
+
+    out = []
+    ts = [threading.Thread(target=lambda: out.append(c.get_or_make(1, slow))) for _ in range(4)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    assert out == [7, 7, 7, 7] and len(calls) == 1
+    # A failing maker does not poison the key: the next caller makes it.
+    with pytest.raises(ZeroDivisionError):
+        c.get_or_make(2, lambda: 1 / 0)
+    assert c.get_or_make(2, lambda: 5) == 5

@@ -43,7 +43,8 @@ log = logging.getLogger(__name__)
 
 VARIANTS = ("full", "angular", "fcm")
 MAX_FPS = 120.0
-TICK_S = 1 / 60  # ticker period: playback up to 60 fps, tracking display throttled below
+TICK_S = 1 / 60  # ticker period when idle: edits from others, tracking display
+PLAY_TICK_S = 1 / 120  # ticker period while a client plays (frame times within 8 ms)
 TRACK_DISPLAY_HZ = 5.0  # how often a tracking client's view follows the newest proposal (the browser repaints cost CPU the tracker needs)
 PLOT_HZ = 1.0  # how often the whole-video plot is re-sent while things change
 OFF = -1.0  # plot value for "no point": below the plot's fixed y range [0, 1.2]
@@ -1062,8 +1063,12 @@ class ReviewApp:
         last_track_show = 0.0
         seen_tracks = -1
         last_error: list[Any] = ["", 0.0]
-        while not self._stop.wait(TICK_S):
+        period = TICK_S
+        while not self._stop.wait(period):
             now = time.monotonic()
+            # While playing, tick finely: a frame due at 33.3 ms must not wait for the 50 ms
+            # tick (that would drop frames to keep the speed).
+            period = PLAY_TICK_S if any(v.playing for v in self.views()) else TICK_S
             try:
                 job = self.job()
                 ntracks = len(self.session.tracks())

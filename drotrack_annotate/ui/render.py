@@ -126,7 +126,11 @@ def pad_to_letterbox(img_bgr: np.ndarray, lb: Letterbox) -> np.ndarray:
         out = cv2.copyMakeBorder(img_bgr, lb.off_y, bottom, lb.off_x, right,
                                  cv2.BORDER_CONSTANT, value=BAR_COLOUR)
     if lb.scale < 1.0:
-        out = cv2.resize(out, lb.out_size, interpolation=cv2.INTER_AREA)
+        # The whole padded picture is scaled (not the frame, then padded) so that the frame's
+        # place stays exactly where layout.py says, with no rounding of the bars. Linear is
+        # 7x faster than area at 1280->956 and indistinguishable above half size.
+        interp = cv2.INTER_LINEAR if lb.scale >= 0.5 else cv2.INTER_AREA
+        out = cv2.resize(out, lb.out_size, interpolation=interp)
     return out
 
 
@@ -155,20 +159,34 @@ class LruCache(Generic[K, V]):
             raise InputError(f"cache capacity must be >= 1, got {capacity}")
         self._cap = capacity
         self._d: OrderedDict[K, V] = OrderedDict()
+        self._pending: dict[K, threading.Event] = {}
         self._lock = threading.Lock()
 
     def get_or_make(self, key: K, make: Callable[[], V]) -> V:
-        with self._lock:
-            if key in self._d:
+        """The cached value, or ``make()``'s (made once even if several threads ask at once:
+        a prefetch and the step it anticipated must not both decode the frame)."""
+        while True:
+            with self._lock:
+                if key in self._d:
+                    self._d.move_to_end(key)
+                    return self._d[key]
+                pending = self._pending.get(key)
+                if pending is None:
+                    pending = self._pending[key] = threading.Event()
+                    break
+            pending.wait(10.0)  # then look again (made, or the maker failed: make it here)
+        try:
+            value = make()  # outside the lock: decoding/encoding must not serialise all clients
+            with self._lock:
+                self._d[key] = value
                 self._d.move_to_end(key)
-                return self._d[key]
-        value = make()  # outside the lock: decoding/encoding must not serialise all clients
-        with self._lock:
-            self._d[key] = value
-            self._d.move_to_end(key)
-            while len(self._d) > self._cap:
-                self._d.popitem(last=False)
-        return value
+                while len(self._d) > self._cap:
+                    self._d.popitem(last=False)
+            return value
+        finally:
+            with self._lock:
+                self._pending.pop(key, None)
+            pending.set()
 
     def discard_where(self, pred: Callable[[K], bool]) -> None:
         with self._lock:
