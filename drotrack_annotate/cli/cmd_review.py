@@ -94,8 +94,9 @@ def _open_session(path: Path) -> Any:
 @click.option("--host", default="127.0.0.1", show_default=True,
               help="Address to listen on. Anything but loopback requires the access token.")
 @click.option("--reviewer", help="Your name, recorded with every edit (default: the OS user name).")
-@click.option("--token", help="Access token clients must present (default beyond loopback: a "
-              "random one, printed in the URL).")
+@click.option("--token", envvar="DROTRACK_ANNOTATE_TOKEN",
+              help="Access token clients must present (default beyond loopback: a random one, "
+              "printed in the URL). Also read from $DROTRACK_ANNOTATE_TOKEN (not shown by ps).")
 def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token: str | None) -> None:
     """Serve SESSION in the browser review UI; prints the URL to open.
 
