@@ -457,6 +457,12 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
                 for x, y in view.shown_key[1].corners]
         assert sum(near) >= len(near) / 2, (view.shown_key[1].corners, b)
         wait_for(lambda: job.run_id in view.w.run.options, what="run listed")
+        # Accept a proposal as it is: a keyframe with the same box, by this reviewer.
+        app.goto(view, 3)
+        prop = session.label(tid, 3)
+        app.accept(view)
+        acc = session.label(tid, 3)
+        assert acc.source is BoxSource.ACCEPTED and acc.box == prop.box and acc.reviewer == "alice"
         # Correct frame 20 by dragging and re-track from there.
         app.goto(view, 20)
         drag(c, app, seq.boxes[20])
@@ -482,7 +488,8 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         view.plot_sent = 0.0
         app._refresh_plot(view, 1e9)
         data = view.w.plot.data
-        assert [i for i, v in enumerate(data[2]) if v == 1.0] == [0, 20]
+        assert [i for i, v in enumerate(data[2]) if v == 1.0] == [0, 20]  # corrected
+        assert [i for i, v in enumerate(data[3]) if v == 1.0] == [3]  # accepted
         before = view.frame
         app.next_in_queue(view)
         assert view.frame != before and not session.label(tid, view.frame).is_keyframe
