@@ -606,6 +606,9 @@ class ReviewApp:
     def _notify(self, view: ClientView, title: str, body: str, error: bool = False) -> None:
         if view.client is None:
             return
+        with self._views_lock:
+            if self._views.get(view.client.client_id) is not view:
+                return  # the tab was closed meanwhile
         with contextlib.suppress(Exception):
             view.client.add_notification(title, body, auto_close_seconds=4 if not error else 8,
                                          color="red" if error else None)
