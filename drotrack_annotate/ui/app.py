@@ -825,7 +825,7 @@ class ReviewApp:
         on = lambda h, d: bool(h.value) if h is not None else d  # noqa: E731
         conf = lab.confidence
         who = lab.reviewer if lab.source.is_reviewed else None
-        parts = [f"{lab.frame + 1}/{self.n}", lab.source.value]
+        parts = [f"{lab.frame}/{self.n - 1}", lab.source.value]  # 0-based, like the slider, queue and track --from
         if lab.state is not FrameState.PRESENT:
             parts.append(lab.state.value.upper())
         if conf is not None and lab.source is BoxSource.PROPOSAL:
@@ -943,7 +943,7 @@ class ReviewApp:
         with view.lock:
             frame, tid, who = view.frame, view.track_id, view.reviewer
         obj = "no object yet — drag a box on the frame" if tid is None else f"object {tid}"
-        line = f"**Frame {frame + 1} / {self.n}** · {obj} · reviewer `{who}`"
+        line = f"**Frame {frame}** (0–{self.n - 1}) · {obj} · reviewer `{who}`"
         if lab is not None and tid is not None:
             src = lab.source.value
             conf = f" · confidence {lab.confidence:.2f}" if lab.confidence is not None else ""
