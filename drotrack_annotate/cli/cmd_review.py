@@ -153,7 +153,7 @@ def demo_cmd(session_dir: Path | None, port: int, preset: str, reviewer: str | N
         click.echo(f"Ingesting {clip} into {where}")
         bar, update = progress_bar(0, quiet, "ingest")
         try:
-            ingest(clip, where, force=True)
+            ingest(clip, where, force=True, progress=update)
         finally:
             bar.close()
     s = _open_session(where)
