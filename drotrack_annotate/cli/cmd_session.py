@@ -187,9 +187,12 @@ def _keyframe_starts(s: Session, track_id: int, direction: str) -> list[tuple[in
 
 def _run_line(s: Session, track_id: int, run_id: str) -> str:
     info = next(r for r in s.runs(track_id) if r.run_id == run_id)
-    data = s.run_data(run_id)
-    confs = [p["confidence"] for p in data.proposals.values() if isinstance(p.get("confidence"), (int, float))]
-    lost = sum(1 for p in data.proposals.values() if p.get("status") == TrackStatus.LOST.value)
+    # From the proposals the run just stored in the session, not by decoding the run file: a
+    # 10k-frame run's diagnostics are ~100 MiB of Python objects (track's memory must stay flat).
+    span = range(info.span[0], info.span[1] + 1)
+    props = [p for p in (s.proposal(track_id, f) for f in span) if p is not None and p.run_id == run_id]
+    confs = [p.confidence for p in props if p.confidence is not None]
+    lost = sum(1 for p in props if p.status is TrackStatus.LOST)
     mean = sum(confs) / len(confs) if confs else float("nan")
     note = " (cancelled)" if info.cancelled else ""
     return (
