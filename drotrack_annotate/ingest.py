@@ -29,11 +29,26 @@ from drotrack_annotate.types import Box, SequenceInfo
 from drotrack_annotate.video import open_source
 
 
-def check_session_output(session_dir: Path, force: bool) -> None:
+#: The files of a session that hold a reviewer's work (everything but the frames).
+LABEL_FILES = ("annotations.mcap", "journal.jsonl", "runs")
+
+
+def labelling_files(session_dir: Path) -> list[str]:
+    """The names of ``session_dir``'s files that hold labels, tracking runs or edits."""
+    found = []
+    for name in LABEL_FILES:
+        p = session_dir / name
+        if (p.is_dir() and any(p.iterdir())) or (p.is_file() and p.stat().st_size > 0):
+            found.append(name)
+    return found
+
+
+def check_session_output(session_dir: Path, force: bool, discard_labels: bool = False) -> None:
     """Refuse an existing output unless ``force``; even then, only replace a session.
 
     ``--force`` on a folder that is not a session (say ``-o ~``) would delete someone's files,
-    so only an empty folder or one holding ``frames.mcap`` may be replaced.
+    so only an empty folder or one holding ``frames.mcap`` may be replaced. Labelling hours are
+    worth more than frames: a session holding labels is replaced only with ``discard_labels``.
     """
     if session_dir.exists() or session_dir.is_symlink():
         if not force:
@@ -42,6 +57,12 @@ def check_session_output(session_dir: Path, force: bool) -> None:
             raise InputError(f"{session_dir}: exists and is not a folder; refusing to replace it")
         if any(session_dir.iterdir()) and not (session_dir / FRAMES_FILE).is_file():
             raise InputError(f"{session_dir}: exists and is not a session (no {FRAMES_FILE}); refusing to replace it")
+        labels = labelling_files(session_dir)
+        if labels and not discard_labels:
+            raise InputError(
+                f"{session_dir}: holds labels ({', '.join(labels)}); ingest into a new folder, "
+                "or add --discard-labels to delete them"
+            )
     parent = session_dir.parent
     if not parent.is_dir():
         raise InputError(f"{session_dir}: parent folder {parent} does not exist")
@@ -55,6 +76,7 @@ def ingest(
     quality: int = 90,
     fps: float | None = None,
     force: bool = False,
+    discard_labels: bool = False,
     progress: Callable[[int, int], None] | None = None,
     cancel: threading.Event | None = None,
 ) -> SequenceInfo:
@@ -68,7 +90,7 @@ def ingest(
     session_dir = Path(session_dir)
     if not 1 <= int(quality) <= 100:
         raise InputError(f"--quality must be 1..100, got {quality}")
-    check_session_output(session_dir, force)
+    check_session_output(session_dir, force, discard_labels)
     with contextlib.suppress(OSError):
         if session_dir.exists() and source.resolve().is_relative_to(session_dir.resolve()):
             raise InputError(f"{source}: is inside the output {session_dir}; ingest into another folder")

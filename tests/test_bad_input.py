@@ -270,7 +270,8 @@ ROWS = [
     Row("ingest-force-not-a-session", ["ingest", "{w}/img", "-o", "{w}/plain", "--force"], "is not a session", not_a_session),
     Row("ingest-output-is-file", ["ingest", "{w}/img", "-o", "{w}/gt.txt", "--force"], "gt.txt: exists and is not a folder"),
     Row("ingest-parent-missing", ["ingest", "{w}/img", "-o", "{w}/a/b/new"], "parent folder"),
-    Row("ingest-into-itself", ["ingest", "{w}/s.session", "-o", "{w}/s.session", "--force"], "is inside the output"),
+    Row("ingest-into-itself", ["ingest", "{w}/s.session", "-o", "{w}/s.session", "--force", "--discard-labels"], "is inside the output"),
+    Row("ingest-force-labelled-session", ["ingest", "{w}/img", "-o", "{w}/s.session", "--force"], "holds labels"),
     Row("ingest-bad-quality", ["ingest", "{w}/img", "-o", "{w}/new", "--quality", "0"], "--quality", exit_code=2),
     Row("ingest-bad-fps", ["ingest", "{w}/img", "-o", "{w}/new", "--fps", "-1"], "--fps", exit_code=2),
     # track -----------------------------------------------------------------------------------

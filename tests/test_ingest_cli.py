@@ -170,8 +170,12 @@ def test_existing_output_and_force(tmp_path: Path, frames: list[np.ndarray]) -> 
     assert_one_line_error(run("ingest", tmp_path / "b", "-o", tmp_path / "s"), "already exists", "--force")
     with FrameStore.open(tmp_path / "s") as fs:
         assert len(fs) == N  # untouched
-    (tmp_path / "s" / "annotations.mcap").write_bytes(b"old")  # a session's other files go too
-    assert run("ingest", tmp_path / "b", "-o", tmp_path / "s", "--force").exit_code == 0
+    (tmp_path / "s" / "annotations.mcap").write_bytes(b"old")
+    # A session holding labels is never replaced by --force alone: labelling hours are dearer.
+    assert_one_line_error(run("ingest", tmp_path / "b", "-o", tmp_path / "s", "--force"), "holds labels", "--discard-labels")
+    assert (tmp_path / "s" / "annotations.mcap").read_bytes() == b"old"
+    # With --discard-labels, a session's other files go too.
+    assert run("ingest", tmp_path / "b", "-o", tmp_path / "s", "--force", "--discard-labels").exit_code == 0
     with FrameStore.open(tmp_path / "s") as fs:
         assert len(fs) == 10
     assert sorted(p.name for p in (tmp_path / "s").iterdir()) == ["frames.mcap"]

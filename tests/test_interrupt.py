@@ -208,7 +208,7 @@ def test_interrupted_ingest_force_keeps_the_previous_session(long_video: Path, t
         t = s.add_track("boat", reviewer="ann")
         s.set_box(t, 2, boxio.parse_box("3,4,20,20"), reviewer="ann")
     before = tree(root)
-    pr = Proc(["ingest", str(long_video), "-o", str(root), "--force"], tmp_path)
+    pr = Proc(["ingest", str(long_video), "-o", str(root), "--force", "--discard-labels"], tmp_path)
     pr.wait_progress(300)  # mid-write: the new session is being built in a hidden sibling folder
     rc, _out, err = pr.signal_and_wait(sig)
     assert rc == (130 if sig == signal.SIGINT else -signal.SIGKILL), err

@@ -42,9 +42,11 @@ def progress_bar(total: int, quiet: bool, desc: str, file: IO[str] | None = None
 @click.option("--quality", type=click.IntRange(1, 100), default=90, show_default=True,
               help="JPEG quality for frames that are not JPEG already (JPEG input is stored as is).")
 @click.option("--force", is_flag=True, help="Replace an existing session (only once the new one is complete).")
+@click.option("--discard-labels", is_flag=True,
+              help="With --force: also replace a session that holds labels, runs or edits (they are deleted).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def ingest_cmd(source: Path, session: Path, gt: Path | None, fps: float | None, quality: int,
-               force: bool, quiet: bool) -> None:
+               force: bool, discard_labels: bool, quiet: bool) -> None:
     """Create session folder SESSION from SOURCE: a video file or a folder of frames.
 
     \b
@@ -54,7 +56,7 @@ def ingest_cmd(source: Path, session: Path, gt: Path | None, fps: float | None, 
     """
     bar, update = progress_bar(0, quiet, "ingest")
     try:
-        info = ingest(source, session, gt=gt, quality=quality, fps=fps, force=force, progress=update)
+        info = ingest(source, session, gt=gt, quality=quality, fps=fps, force=force, discard_labels=discard_labels, progress=update)
     finally:
         bar.close()
     gt_note = f", ground truth from {gt}" if gt is not None else ""

@@ -153,7 +153,7 @@ def demo_cmd(session_dir: Path | None, port: int, preset: str, reviewer: str | N
         click.echo(f"Ingesting {clip} into {where}")
         bar, update = progress_bar(0, quiet, "ingest")
         try:
-            ingest(clip, where, force=True, progress=update)
+            ingest(clip, where, force=True, discard_labels=True, progress=update)  # --fresh asks for it
         finally:
             bar.close()
     s = _open_session(where)
