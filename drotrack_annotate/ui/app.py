@@ -351,7 +351,12 @@ class ReviewApp:
             if job.thread is not None:
                 job.thread.join(timeout=30)
         if self._ticker is not None:
-            self._ticker.join(timeout=2)
+            self._ticker.join(timeout=10)  # under load a tick (render + encode) can take a while
+        # A prefetch may be inside OpenCV's decode/encode: exiting the interpreter under it
+        # aborts the process ("terminate called without an active exception") before the save.
+        pre = getattr(self, "_prefetch_thread", None)
+        if pre is not None:
+            pre.join(timeout=5)
         if self._unsubscribe is not None:
             self._unsubscribe()
             self._unsubscribe = None
@@ -927,7 +932,9 @@ class ReviewApp:
             finally:
                 self._prefetching.clear()
 
-        threading.Thread(target=work, name="review-prefetch", daemon=True).start()
+        t = threading.Thread(target=work, name="review-prefetch", daemon=True)
+        self._prefetch_thread = t
+        t.start()
 
     def _send_background(self, view: ClientView, jpg: bytes) -> None:
         if view.client is None:
