@@ -257,6 +257,48 @@ class ConfidenceParams:
 
 
 @dataclass(frozen=True)
+class RecoveryParams:
+    """Re-detection of a lost target: NCC template matching in a window that widens with the
+    frames since the loss, verified by the appearance tests before the track resumes.
+
+    The window's half-side is ``start + growth * frames_lost`` box sides (the larger of w, h),
+    at most ``max_extent``; the window is downscaled before matching so its longer side is at
+    most ``max_side`` px and the templates' smaller side at most ``template_side`` px (never
+    under ``min_template``), so one search costs at most ~``max_side**2 * template_side**2 *
+    templates * scales`` multiply-adds, whatever the frame or the box size.
+    """
+
+    enabled: bool = True
+    start: float = 1.5  # window half-side at the loss, in box sides
+    growth: float = 0.5  # box sides added per frame since the loss ...
+    max_extent: float = 6.0  # ... up to this many (bounds how far a lost target is looked for)
+    max_side: int = 96  # the window's longer side after downscaling (px): bounds the cost ...
+    template_side: int = 12  # ... and the templates' smaller side (px): NCC needs no more detail
+    min_template: int = 6  # px: but the downscaling never makes a template smaller than this
+    scale_step: float = 1.25  # templates at last size * step**k, k in [-(n_scales//2), n_scales//2]
+    n_scales: int = 3
+    candidates: int = 3  # best NCC peaks verified per search
+    min_ncc: float = 0.7  # TM_CCOEFF_NORMED a peak must reach to be verified
+    every_uncertain: int = 5  # also search every this many uncertain frames (0 = only when lost)
+    uncertain_gain: float = 0.2  # an uncertain track jumps only to a candidate this much more template-like (hist)
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "recovery.enabled", self.enabled, "true or false")
+        _check(_in(self.start, 0.5, 50.0), "recovery.start", self.start, "in [0.5, 50]")
+        _check(_in(self.growth, 0.0, 50.0), "recovery.growth", self.growth, "in [0, 50]")
+        _check(_in(self.max_extent, 0.5, 100.0) and self.max_extent >= self.start, "recovery.max_extent", self.max_extent, "in [recovery.start, 100]")
+        _check(_int_ge(self.max_side, 32) and self.max_side <= 2048, "recovery.max_side", self.max_side, "an integer in [32, 2048]")
+        _check(_int_ge(self.template_side, 3) and self.template_side <= 256, "recovery.template_side", self.template_side, "an integer in [3, 256]")
+        _check(_int_ge(self.min_template, 3) and self.min_template <= 64, "recovery.min_template", self.min_template, "an integer in [3, 64]")
+        _check(_in(self.scale_step, 1.0, 4.0), "recovery.scale_step", self.scale_step, "in [1, 4]")
+        _check(_int_ge(self.n_scales, 1) and self.n_scales <= 9, "recovery.n_scales", self.n_scales, "an integer in [1, 9]")
+        _check(_int_ge(self.candidates, 1) and self.candidates <= 16, "recovery.candidates", self.candidates, "an integer in [1, 16]")
+        _check(_in(self.min_ncc, -1.0, 1.0), "recovery.min_ncc", self.min_ncc, "in [-1, 1]")
+        _check(_int_ge(self.every_uncertain, 0), "recovery.every_uncertain", self.every_uncertain, "an integer >= 0")
+        _check(_in(self.uncertain_gain, 0.0, 2.0), "recovery.uncertain_gain", self.uncertain_gain, "in [0, 2]")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -269,6 +311,7 @@ class DroTrackParams:
     cnn: CNNParams = field(default_factory=CNNParams)
     scaling: ScalingParams = field(default_factory=ScalingParams)
     confidence: ConfidenceParams = field(default_factory=ConfidenceParams)
+    recovery: RecoveryParams = field(default_factory=RecoveryParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -315,6 +358,7 @@ _GROUPS: dict[str, type] = {
     "cnn": CNNParams,
     "scaling": ScalingParams,
     "confidence": ConfidenceParams,
+    "recovery": RecoveryParams,
 }
 
 T = TypeVar("T")

@@ -14,6 +14,7 @@ from drotrack_annotate.tracker.diagnostics import (
     FlowDiagnostics,
     FrameDiagnostics,
     FrameResult,
+    RecoveryDiagnostics,
     ScalingDiagnostics,
     TimingDiagnostics,
 )
@@ -29,5 +30,6 @@ __all__ = [
     "FCMDiagnostics",
     "ScalingDiagnostics",
     "ConfidenceDiagnostics",
+    "RecoveryDiagnostics",
     "TimingDiagnostics",
 ]

@@ -122,6 +122,24 @@ class ConfidenceDiagnostics(_Diag):
 
 
 @dataclass(frozen=True)
+class RecoveryDiagnostics(_Diag):
+    """Re-detection of a lost (or uncertain) target by template matching in a widening window."""
+
+    ran: bool = False
+    reason: str = ""  # why it ran ("lost", "periodic while uncertain")
+    frames_lost: int = 0  # frames since the loss (0 while uncertain)
+    window: list[float] = field(default_factory=list)  # searched [x, y, w, h], full-res px
+    candidates: list[list[float]] = field(default_factory=list)  # verified peaks [x, y, w, h], full-res px
+    ncc: list[float] = field(default_factory=list)  # TM_CCOEFF_NORMED of each candidate
+    hist: list[float] = field(default_factory=list)  # histogram correlation to the template, each
+    cnn: list[float] = field(default_factory=list)  # CNN cosine similarity to the template, each (CNN on)
+    need_hist: float = float("nan")  # the histogram correlation a candidate had to reach
+    chosen: int = -1  # index into candidates, -1 = none
+    accepted: bool = False  # the track was re-initialised at the chosen candidate
+    ms: float = 0.0
+
+
+@dataclass(frozen=True)
 class TimingDiagnostics(_Diag):
     """Milliseconds per stage of this frame."""
 
@@ -133,6 +151,7 @@ class TimingDiagnostics(_Diag):
     cnn: float = 0.0
     scaling: float = 0.0
     confidence: float = 0.0
+    recovery: float = 0.0
     total: float = 0.0
 
 
@@ -147,6 +166,7 @@ class FrameDiagnostics:
     fcm: FCMDiagnostics = field(default_factory=FCMDiagnostics)
     scaling: ScalingDiagnostics = field(default_factory=ScalingDiagnostics)
     confidence: ConfidenceDiagnostics = field(default_factory=ConfidenceDiagnostics)
+    recovery: RecoveryDiagnostics = field(default_factory=RecoveryDiagnostics)
     timing: TimingDiagnostics = field(default_factory=TimingDiagnostics)
 
     def to_dict(self) -> dict[str, Any]:

@@ -17,8 +17,11 @@ them (INTER_AREA of an even-aligned crop equals the same region of a halved fram
 back in full-resolution coordinates.
 
 Lost target: ``status = LOST`` and ``box = None`` (no guess). While lost, each new frame is
-checked at the last good box; the track resumes there when its colour histogram matches the
-template again and corners are found.
+searched (``recovery``: NCC template matching of the first-frame and a recent confident
+appearance in a window around the last box that widens with the frames since the loss,
+bounded) and the track resumes at a candidate only when its colour histogram (and the CNN
+similarity, when on) passes the recovery thresholds and corners are found; the same search
+runs every ``recovery.every_uncertain`` frames while ``uncertain``.
 """
 
 from __future__ import annotations
@@ -44,10 +47,12 @@ from drotrack_annotate.tracker.diagnostics import (
     FlowDiagnostics,
     FrameDiagnostics,
     FrameResult,
+    RecoveryDiagnostics,
     TimingDiagnostics,
 )
 from drotrack_annotate.tracker.fcm import segments, sifcm
 from drotrack_annotate.tracker.flow import roi_around, track_points, window_for
+from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale
 from drotrack_annotate.types import Box, TrackStatus
 
@@ -120,6 +125,7 @@ class DroTrack:
         self._template = self._work_crop(frame, bx, by, bx + bw, by + bh)
         self._template_hist = corners_mod.color_hist(self._template, self.params.corners.hist_bins)
         self._recent_hist = self._template_hist.copy()
+        self._recent_patch = self._template.copy()
         # How much the template's own surroundings look like it: recovery from LOST must
         # beat that, or on a uniform background it would "recover" anywhere.
         self._bg_sim = self._surround_similarity(frame, bx, by, bw, bh)
@@ -131,6 +137,8 @@ class DroTrack:
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
         self._lost = False
+        self._lost_frames = 0
+        self._since_search = 0
         self._count = 0
         self._since_fcm = 0
         self._last_conf = 1.0
@@ -280,12 +288,35 @@ class DroTrack:
             # Only confident frames teach the appearance model, so drift cannot.
             r = p.confidence.appearance_rate
             self._recent_hist = ((1 - r) * self._recent_hist + r * box_hist).astype(np.float32)
+            if self._count % 5 == 0:
+                # The recent appearance recovery also matches; a copy every few frames is enough.
+                self._recent_patch = self._work_crop(frame, cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2).copy()
         self._last_conf = conf
         t = time.perf_counter()
         self._store_prev(frame)
         tm["prepare"] += (time.perf_counter() - t) * _ms
         status = TrackStatus.TRACKING if conf >= p.confidence.uncertain_below else TrackStatus.UNCERTAIN
-        return self._result(self._box_out(), status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start)
+        vdiag = None
+        self._since_search = self._since_search + 1 if status is TrackStatus.UNCERTAIN else 0
+        rp = p.recovery
+        if rp.enabled and rp.every_uncertain and self._since_search >= rp.every_uncertain:
+            # Drifting onto the background keeps the flow going but not the appearance: look
+            # around for a place that matches the template clearly better than the box does.
+            self._since_search = 0
+            tr = time.perf_counter()
+            vdiag, found = self._search(frame, 0, "periodic while uncertain", hist + rp.uncertain_gain)
+            tm["recovery"] = (time.perf_counter() - tr) * _ms
+            if found is not None:
+                cand_hist, (bx, by, bw, bh) = found
+                jumped = self._reinit_at(frame, bx, by, bw, bh, "recover: better match while uncertain")
+                if jumped is not None:
+                    cdiag = jumped
+                    conf = float(min(p.confidence.uncertain_below, max(0.0, cand_hist)))
+                    kdiag = replace(kdiag, reason="re-detected while uncertain")
+                else:
+                    vdiag = replace(vdiag, accepted=False)
+            vdiag = replace(vdiag, ms=tm["recovery"])
+        return self._result(self._box_out(), status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag)
 
     # ------------------------------------------------------------------ helpers
     def _work_crop(self, frame: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
@@ -476,35 +507,128 @@ class DroTrack:
     ) -> FrameResult:
         # The last good box stays the place where recovery looks; the result carries no box.
         self._lost = True
+        self._lost_frames = 0
         k = replace(kdiag, reason=reason) if kdiag is not None else ConfidenceDiagnostics(reason=reason)
         return self._result(None, TrackStatus.LOST, confidence, cdiag, fdiag, None, None, None, k, tm, t_start)
 
-    def _try_recover(self, frame: np.ndarray, t_start: float) -> FrameResult:
-        """While lost: resume at the last good box when it looks like the template again."""
+    def _search(
+        self, frame: np.ndarray, frames_lost: int, reason: str, need_extra: float = -1.0
+    ) -> tuple[RecoveryDiagnostics, tuple[float, tuple[float, float, float, float]] | None]:
+        """Template matching in the widening window, then the appearance tests on the peaks.
+
+        A candidate passes when its histogram correlation with the first-frame RT reaches
+        ``max(recover_similarity, surroundings + recover_margin, need_extra)`` (a look-alike of
+        another colour fails here) and, with the CNN on, its cosine similarity reaches
+        ``fcm.min_similarity``. Returns the diagnostics and (hist, work-res box) of the best
+        passing candidate by NCC, or None.
+        """
         p = self.params
+        rp = p.recovery
+        t = time.perf_counter()
+        win = search_window((self._cx, self._cy), (self._w, self._h), frames_lost, self._wsize, rp)
+        x0, y0, x1, y1 = win
+        s = self.s
+        wdiag = [x0 / s, y0 / s, (x1 - x0) / s, (y1 - y0) / s]
+        need = max(p.confidence.recover_similarity, self._bg_sim + p.confidence.recover_margin, need_extra)
+        if need > 1.0:
+            # Correlations stop at 1: nothing could pass, so matching would only cost time
+            # (a template that is mostly its own background, e.g. a thin bird on the sky).
+            diag = RecoveryDiagnostics(ran=False, reason=f"{reason}: no candidate can pass (need hist {need:.2f} > 1)", frames_lost=frames_lost,
+                                       window=wdiag, need_hist=need, ms=(time.perf_counter() - t) * _ms)
+            return diag, None
+        region = self._work_crop(frame, x0, y0, x1, y1)
+        cands = [c for c in match_candidates(region, [self._template, self._recent_patch], (self._w, self._h), rp) if c.ncc >= rp.min_ncc]
+        boxes = [(c.box[0] + x0, c.box[1] + y0, c.box[2], c.box[3]) for c in cands]
+        hists = [
+            corners_mod.hist_similarity(self._template_hist, corners_mod.color_hist(self._work_crop(frame, b[0], b[1], b[0] + b[2], b[1] + b[3]), p.corners.hist_bins))
+            for b in boxes
+        ]
+        ok = [hv >= need for hv in hists]
+        cnns: list[float] = []
+        if any(ok) and self._extractor is not None and self._template_emb is not None:
+            from drotrack_annotate.tracker.features import cosine_similarities
+
+            crops = [corners_mod.crop(frame, b[0] / s, b[1] / s, (b[0] + b[2]) / s, (b[1] + b[3]) / s) for b in boxes]
+            keep = [i for i, c in enumerate(crops) if c.shape[0] >= 2 and c.shape[1] >= 2]
+            sims = np.full(len(boxes), -1.0, np.float32)
+            if keep:
+                sims[keep] = cosine_similarities(self._template_emb, self._extractor.embed([crops[i] for i in keep]))
+            cnns = [float(v) for v in sims]
+            ok = [o and c >= p.fcm.min_similarity for o, c in zip(ok, cnns)]
+        chosen = next((i for i, o in enumerate(ok) if o), -1)
+        diag = RecoveryDiagnostics(
+            ran=True,
+            reason=reason,
+            frames_lost=frames_lost,
+            window=wdiag,
+            candidates=[[v / s for v in b] for b in boxes],
+            ncc=[c.ncc for c in cands],
+            hist=hists,
+            cnn=cnns,
+            need_hist=need,
+            chosen=chosen,
+            accepted=chosen >= 0,
+            ms=(time.perf_counter() - t) * _ms,
+        )
+        return diag, ((hists[chosen], boxes[chosen]) if chosen >= 0 else None)
+
+    def _reinit_at(self, frame: np.ndarray, x: float, y: float, w: float, h: float, reason: str) -> CornerDiagnostics | None:
+        """Move the track to the work-res box (x, y, w, h) when corners are accepted there."""
+        old = (self._cx, self._cy, self._w, self._h)
+        self._cx, self._cy, self._w, self._h = x + w / 2, y + h / 2, w, h
+        cdiag = self._detect(frame, reason)
+        if not cdiag.accepted:
+            self._cx, self._cy, self._w, self._h = old
+            return None
+        self._anchor_h = self._h
+        self._store_prev(frame)
+        return cdiag
+
+    def _try_recover(self, frame: np.ndarray, t_start: float) -> FrameResult:
+        """While lost: search the widening window; failing that, check the last good box."""
+        p = self.params
+        self._lost_frames += 1
+        tm: dict[str, float] = {}
+        vdiag = None
+        if p.recovery.enabled:
+            t = time.perf_counter()
+            vdiag, found = self._search(frame, self._lost_frames, "lost")
+            if found is not None:
+                hist, (bx, by, bw, bh) = found
+                cdiag = self._reinit_at(frame, bx, by, bw, bh, "recover: template matched in the search window")
+                tm["recovery"] = (time.perf_counter() - t) * _ms
+                vdiag = replace(vdiag, ms=tm["recovery"])
+                if cdiag is not None:
+                    self._lost = False
+                    conf = float(min(p.confidence.uncertain_below, max(0.0, hist)))
+                    kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="recovered")
+                    return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
+                vdiag = replace(vdiag, accepted=False)
+            tm["recovery"] = (time.perf_counter() - t) * _ms
+            vdiag = replace(vdiag, ms=tm["recovery"])
         t = time.perf_counter()
         x, y, w, h = self._box_tuple()
         # The first-frame RT only: a recent appearance may have learnt the background.
         hist = corners_mod.hist_similarity(
             self._template_hist, corners_mod.color_hist(self._work_crop(frame, x, y, x + w, y + h), p.corners.hist_bins)
         )
-        tm = {"confidence": (time.perf_counter() - t) * _ms}
+        tm["confidence"] = (time.perf_counter() - t) * _ms
         kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="lost")
         need = max(p.confidence.recover_similarity, self._bg_sim + p.confidence.recover_margin)
         if hist < need:
-            return self._result(None, TrackStatus.LOST, 0.0, CornerDiagnostics(), FlowDiagnostics(), None, None, None, kdiag, tm, t_start)
+            return self._result(None, TrackStatus.LOST, 0.0, CornerDiagnostics(), FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
         tc = time.perf_counter()
         cdiag = self._detect(frame, "recover: template matched at the last box")
         tm["corners"] = (time.perf_counter() - tc) * _ms
         if not cdiag.accepted:
-            return self._result(None, TrackStatus.LOST, 0.0, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start)
+            return self._result(None, TrackStatus.LOST, 0.0, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
         self._lost = False
         self._store_prev(frame)
         conf = float(min(p.confidence.uncertain_below, max(0.0, hist)))
         kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="recovered")
-        return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start)
+        return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
 
-    def _result(self, box, status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start) -> FrameResult:  # type: ignore[no-untyped-def]
+    def _result(self, box, status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag=None) -> FrameResult:  # type: ignore[no-untyped-def]
         tot = (time.perf_counter() - t_start) * _ms
         timing = TimingDiagnostics(**{k: v for k, v in tm.items() if k in _TIMING_FIELDS}, total=tot)
         d = FrameDiagnostics(frame=self._count, corners=cdiag, flow=fdiag, timing=timing, confidence=kdiag)
@@ -515,6 +639,8 @@ class DroTrack:
             extra["fcm"] = mdiag
         if sdiag is not None:
             extra["scaling"] = sdiag
+        if vdiag is not None:
+            extra["recovery"] = vdiag
         if extra:
             d = replace(d, **extra)
         return FrameResult(box=box, status=status, confidence=float(conf), diagnostics=d)

@@ -1,0 +1,129 @@
+"""Re-detection after a loss: the target vanishes for K frames and reappears elsewhere within
+the widening search window (recovered, IoU > 0.5 within a few frames); a differently coloured
+look-alike shown while the target is away is not taken; the search's cost is bounded."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from drotrack_annotate.metrics import boxes_to_array, iou
+from drotrack_annotate.params import RecoveryParams
+from drotrack_annotate.tracker import DroTrack
+from drotrack_annotate.tracker.recovery import match_candidates, search_window
+from drotrack_annotate.types import Box, TrackStatus
+
+W, H, S = 320, 240, 30
+
+
+def scene(seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth textured background (H, W, 3) and a smooth, colourful (S, S, 3) object."""
+    rng = np.random.default_rng(seed)
+    bg = cv2.GaussianBlur((rng.random((H, W, 3)) * 255).astype(np.uint8), (0, 0), 3)
+    obj = cv2.GaussianBlur((rng.random((S, S, 3)) * 255).astype(np.uint8), (0, 0), 2.0)
+    obj = cv2.normalize(obj, None, 0, 255, cv2.NORM_MINMAX)
+    obj[..., 2] = np.clip(obj[..., 2].astype(int) + 90, 0, 255).astype(np.uint8)  # reddish: colour tells it apart
+    return bg, obj
+
+
+def paste(img: np.ndarray, obj: np.ndarray, x: int, y: int) -> np.ndarray:
+    out = img.copy()
+    out[y : y + obj.shape[0], x : x + obj.shape[1]] = obj
+    return out
+
+
+def frames_with_gap(distractor: bool) -> tuple[list[np.ndarray], list[Box | None]]:
+    """0-7: the object moves right 2 px/frame from (100, 100); 8-17: gone (a grey occluder
+    covers where it was); 18-29: back at (150, 120) moving on. With ``distractor``, a copy of
+    the object in other colours sits at (60, 150) from frame 8 on: half its contrast plus a
+    per-channel offset, which NCC (mean-subtracted, normalised) cannot tell from the object."""
+    bg, obj = scene()
+    look_alike = (obj // 2 + np.array([127, 60, 0], np.uint8)).astype(np.uint8)
+    frames, boxes = [], []
+    for i in range(30):
+        img = bg.copy()
+        if distractor and i >= 8:
+            img = paste(img, look_alike, 60, 150)
+        if i < 8:
+            x, y = 100 + 2 * i, 100
+            frames.append(paste(img, obj, x, y))
+            boxes.append(Box(float(x), float(y), S, S))
+        elif i < 18:
+            img[90:140, 100:150] = 128  # the occluder: no texture for LK, no template match
+            frames.append(img)
+            boxes.append(None)
+        else:
+            x, y = 150 + (i - 18), 120
+            frames.append(paste(img, obj, x, y))
+            boxes.append(Box(float(x), float(y), S, S))
+    return frames, boxes
+
+
+@pytest.mark.parametrize("preset", ["angular", "angular-hs"])
+def test_recovers_where_the_target_reappears(preset: str) -> None:
+    frames, gt = frames_with_gap(distractor=False)
+    t = DroTrack(preset)
+    res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
+    st = [r.status for r in res]
+    assert all(s is not TrackStatus.LOST for s in st[:8])
+    assert all(s is TrackStatus.LOST and r.box is None for s, r in zip(st[10:18], res[10:18])), st
+    back = [i for i in range(18, 30) if st[i] is not TrackStatus.LOST]
+    assert back and back[0] <= 20, st  # found again within 3 frames of reappearing ...
+    for i in range(back[0], 30):  # ... and followed from then on
+        assert iou(boxes_to_array([res[i].box]), boxes_to_array([gt[i]]))[0] > 0.5, (i, res[i].box, gt[i])
+    d = res[back[0]].diagnostics
+    assert d.recovery.ran and d.recovery.accepted and d.recovery.chosen >= 0
+    assert d.recovery.ncc[d.recovery.chosen] >= t.params.recovery.min_ncc
+    assert d.recovery.hist[d.recovery.chosen] >= d.recovery.need_hist
+    # The window grows with the frames since the loss, and the diagnostics are JSON-ready.
+    lost = [r.diagnostics.recovery for r in res[10:18]]
+    assert all(v.ran and not v.accepted for v in lost)
+    areas = [v.window[2] * v.window[3] for v in lost]
+    assert areas[-1] > areas[0] and areas == sorted(areas)
+    json.dumps(d.to_dict(), allow_nan=False)
+
+
+def test_differently_coloured_look_alike_is_not_taken() -> None:
+    frames, gt = frames_with_gap(distractor=True)
+    t = DroTrack("angular")
+    res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
+    st = [r.status for r in res]
+    # While only the look-alike is visible the track stays lost, though its texture matches.
+    assert all(s is TrackStatus.LOST for s in st[10:18]), st
+    seen = [r.diagnostics.recovery for r in res[10:18] if r.diagnostics.recovery.candidates]
+    assert seen, "the look-alike should have been a candidate (and been rejected)"
+    assert any(max(v.ncc) >= t.params.recovery.min_ncc for v in seen)
+    assert all(max(v.hist) < v.need_hist for v in seen)
+    # The real target is still recovered when it comes back.
+    back = [i for i in range(18, 30) if st[i] is not TrackStatus.LOST]
+    assert back and back[0] <= 20
+    assert iou(boxes_to_array([res[-1].box]), boxes_to_array([gt[-1]]))[0] > 0.5
+
+
+def test_search_window_grows_and_is_bounded() -> None:
+    p = RecoveryParams()
+    sizes = [search_window((640.0, 360.0), (20.0, 10.0), k, (1280, 720), p) for k in range(40)]
+    sides = [x1 - x0 for x0, _, x1, _ in sizes]
+    assert sides == sorted(sides) and sides[0] < sides[-1]
+    assert sides[-1] <= 2 * p.max_extent * 20 + 20 + 2  # capped at max_extent box sides
+    assert search_window((5.0, 5.0), (20.0, 10.0), 3, (1280, 720), p)[:2] == (0, 0)  # clipped
+
+
+def test_match_candidates_finds_the_template_at_another_scale_and_costs_little() -> None:
+    bg, obj = scene(5)
+    big = cv2.resize(obj, (37, 37))  # 1.25x the template size
+    img = cv2.resize(bg, (1280, 720))
+    img = paste(img, big, 900, 400)
+    p = RecoveryParams()
+    c = match_candidates(img, [obj], (S, S), p)
+    assert c and abs(c[0].box[0] + c[0].box[2] / 2 - 918) < 12 and abs(c[0].box[1] + c[0].box[3] / 2 - 418) < 12
+    assert c[0].ncc > 0.7 and abs(c[0].box[2] - 37.5) < 1
+    import time
+
+    t = time.perf_counter()
+    for _ in range(5):
+        match_candidates(img, [obj, obj], (S, S), p)  # a whole 1280x720 window: downscaled first
+    assert (time.perf_counter() - t) / 5 < 0.02
