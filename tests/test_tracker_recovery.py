@@ -127,3 +127,26 @@ def test_match_candidates_finds_the_template_at_another_scale_and_costs_little()
     for _ in range(5):
         match_candidates(img, [obj, obj], (S, S), p)  # a whole 1280x720 window: downscaled first
     assert (time.perf_counter() - t) / 5 < 0.02
+
+
+def test_gull2_slide_onto_the_background_has_low_confidence(shared_data) -> None:
+    """Gull2 (DTB70): a second gull crosses at ~48 and the last points slide off the target.
+    A point re-detected without passing alpha/beta is suspect for as long as the track runs on
+    it, so every frame whose box has left the gull (IoU 0) ranks below the on-target frames."""
+    from drotrack_annotate.boxio import read_boxes
+
+    d = shared_data / "Gull2"
+    files = sorted((d / "img").glob("*.jpg"))[:70]
+    gt = read_boxes(d / "Gull2.txt", expected=len(sorted((d / "img").glob("*.jpg"))))[:70]
+    frames = [cv2.imread(str(f)) for f in files]
+    t = DroTrack("angular")
+    res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
+    shown = [i for i, r in enumerate(res) if r.box is not None]
+    ious = {i: float(iou(boxes_to_array([res[i].box]), boxes_to_array([gt[i]]))[0]) for i in shown}
+    off = [res[i].confidence for i in shown if ious[i] == 0.0]
+    on = [res[i].confidence for i in shown if ious[i] >= 0.5 and i > 0]
+    assert len(off) >= 5 and len(on) >= 20  # the slide happens (this sequence's known failure)
+    assert max(off) < 0.15, max(off)  # was 0.16-0.18: above frames still on the gull
+    assert sum(c <= max(off) for c in on) <= 2, (max(off), sorted(on)[:5])
+    assert all(res[i].status is not TrackStatus.TRACKING for i in shown if ious[i] == 0.0)
+    assert any("survivors kept" in r.diagnostics.corners.reason for r in res)

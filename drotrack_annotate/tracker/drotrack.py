@@ -136,6 +136,8 @@ class DroTrack:
         self._cx, self._cy, self._w, self._h = bx + bw / 2, by + bh / 2, bw, bh
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
+        # The reviewer's box is the truth: corners on it are the target's, passed or not.
+        self._unverified = False
         self._lost = False
         self._lost_frames = 0
         self._since_search = 0
@@ -252,8 +254,10 @@ class DroTrack:
         if mdiag.used and mdiag.similarity_kind == "cnn" and mdiag.chosen >= 0:
             cnn_c = max(0.0, min(1.0, mdiag.similarities[mdiag.chosen]))
             conf = 0.5 * (conf + cnn_c)
-        if cdiag.ran and not cdiag.accepted:
-            # Re-detected corners that failed the alpha/beta test may sit on the background.
+        if (cdiag.ran and not cdiag.accepted) or self._unverified:
+            # Re-detected corners that failed the alpha/beta test may sit on the background,
+            # and stay suspect for as long as the track runs on them: on Gull2 a lone such
+            # point slid 170 px onto the background at full confidence before this.
             conf *= 0.5
         conf = float(min(1.0, max(0.0, conf)))
         reason = ""
@@ -282,7 +286,13 @@ class DroTrack:
         self._since_detect += 1
         if fdiag.survived < max(1, (p.corners.n_points + 1) // 2) and self._since_detect >= p.corners.replenish_interval:
             tc = time.perf_counter()
+            kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified)
             cdiag = self._detect(frame, "replenish: points dropped")
+            if not cdiag.accepted:
+                # Nothing passed alpha/beta: the survivors (which did pass, once) are worth more
+                # than the best-of-the-rest corner, which may well be background.
+                self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified = kept
+                cdiag = replace(cdiag, reason="replenish: nothing passed, survivors kept")
             tm["corners"] += (time.perf_counter() - tc) * _ms
         if conf >= p.confidence.uncertain_below:
             # Only confident frames teach the appearance model, so drift cannot.
@@ -374,6 +384,7 @@ class DroTrack:
         self._offsets = anchor_offsets(self._points, (self._cx, self._cy), self._h)
         self._h_ref = self._h
         self._anchor_pts, self._anchor_h = self._points.copy(), self._h
+        self._unverified = not diag.accepted
         return diag
 
     def _detect(self, frame: np.ndarray, reason: str) -> CornerDiagnostics:
