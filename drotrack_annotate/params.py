@@ -279,6 +279,14 @@ class RecoveryParams:
     n_scales: int = 3
     candidates: int = 3  # best NCC peaks verified per search
     min_ncc: float = 0.7  # TM_CCOEFF_NORMED a peak must reach to be verified
+    # When the colour histogram cannot tell the target from its own surroundings (a small
+    # target's box is mostly background: surroundings + margin > 1), the shape must: NCC this
+    # high, and this much above the next-best place in the window (a look-alike there = stay lost).
+    # Calibrated on Gull2/wakeboard10 (a template 3-10 frames old, 96 searches): of the 30 that
+    # pass 0.8 / 0.15 the top peak was the target (IoU > 0.5) in 27, off it (IoU < 0.3) in 1;
+    # peaks within 0.15 of the runner-up were the other gull or a wave as often as not.
+    strict_ncc: float = 0.8
+    peak_margin: float = 0.15
     every_uncertain: int = 5  # also search every this many uncertain frames (0 = only when lost)
     uncertain_gain: float = 0.2  # an uncertain track jumps only to a candidate this much more template-like (hist)
 
@@ -294,6 +302,8 @@ class RecoveryParams:
         _check(_int_ge(self.n_scales, 1) and self.n_scales <= 9, "recovery.n_scales", self.n_scales, "an integer in [1, 9]")
         _check(_int_ge(self.candidates, 1) and self.candidates <= 16, "recovery.candidates", self.candidates, "an integer in [1, 16]")
         _check(_in(self.min_ncc, -1.0, 1.0), "recovery.min_ncc", self.min_ncc, "in [-1, 1]")
+        _check(_in(self.strict_ncc, -1.0, 1.0), "recovery.strict_ncc", self.strict_ncc, "in [-1, 1]")
+        _check(_in(self.peak_margin, 0.0, 2.0), "recovery.peak_margin", self.peak_margin, "in [0, 2]")
         _check(_int_ge(self.every_uncertain, 0), "recovery.every_uncertain", self.every_uncertain, "an integer >= 0")
         _check(_in(self.uncertain_gain, 0.0, 2.0), "recovery.uncertain_gain", self.uncertain_gain, "in [0, 2]")
 

@@ -150,3 +150,65 @@ def test_gull2_slide_onto_the_background_has_low_confidence(shared_data) -> None
     assert sum(c <= max(off) for c in on) <= 2, (max(off), sorted(on)[:5])
     assert all(res[i].status is not TrackStatus.TRACKING for i in shown if ious[i] == 0.0)
     assert any("survivors kept" in r.diagnostics.corners.reason for r in res)
+
+
+def small_target_frames(twins: bool) -> tuple[list[np.ndarray], list[Box | None]]:
+    """A 12x12 textured object in a 30x30 box on a near-flat grey field (the box is mostly
+    background, as for most drone targets, so colour cannot tell it from its surroundings).
+    0-5 visible at (120, 100); 6-11 gone; 12-13 back at (170, 110) and, with ``twins``, an
+    identical copy at (90, 150); 14-19 only the target, at (170, 110)."""
+    rng = np.random.default_rng(7)
+    field = (128 + rng.normal(0, 2, (H, W, 3))).clip(0, 255).astype(np.uint8)
+    obj = cv2.GaussianBlur((rng.random((12, 12, 3)) * 255).astype(np.uint8), (0, 0), 1.0)
+    obj = cv2.normalize(obj, None, 0, 255, cv2.NORM_MINMAX)
+    frames, boxes = [], []
+    for i in range(20):
+        if i < 6:
+            frames.append(paste(field, obj, 129, 109))
+            boxes.append(Box(120.0, 100.0, 30.0, 30.0))
+        elif i < 12:
+            frames.append(field.copy())
+            boxes.append(None)
+        else:
+            img = paste(field, obj, 179, 119)
+            if twins and i < 14:
+                img = paste(img, obj, 99, 159)
+            frames.append(img)
+            boxes.append(Box(170.0, 110.0, 30.0, 30.0))
+    return frames, boxes
+
+
+def test_by_shape_recovery_refuses_an_ambiguous_twin_and_takes_the_unique_match() -> None:
+    frames, gt = small_target_frames(twins=True)
+    t = DroTrack("angular")
+    res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
+    st = [r.status for r in res]
+    assert all(s is TrackStatus.LOST for s in st[7:12]), st
+    twin = res[12].diagnostics.recovery
+    assert "by shape" in twin.reason and twin.ran
+    assert st[12] is TrackStatus.LOST and st[13] is TrackStatus.LOST, st  # two equal peaks: stay lost
+    assert twin.ncc[0] >= t.params.recovery.strict_ncc and twin.ncc[0] - twin.runner_up < t.params.recovery.peak_margin
+    assert st[14] is not TrackStatus.LOST, st  # the twin gone: the unique peak is taken at once
+    for i in range(14, 20):
+        assert iou(boxes_to_array([res[i].box]), boxes_to_array([gt[i]]))[0] > 0.5, (i, res[i].box)
+
+
+def test_real_wakeboard10_recovers_after_a_blank_gap(shared_data) -> None:
+    """UAV123 wakeboard10 (an 8x9 px rider on waves): frames 20-22 blanked (a dropped signal);
+    the rider is re-found by shape on the first frame back and followed afterwards."""
+    from drotrack_annotate.boxio import read_boxes
+
+    d = shared_data / "wakeboard10"
+    files = sorted((d / "img").glob("*.jpg"))
+    gt = read_boxes(d / "wakeboard10.txt", expected=len(files))[:32]
+    frames = [cv2.imread(str(f)) for f in files[:32]]
+    for i in (20, 21, 22):
+        frames[i] = np.zeros_like(frames[i])
+    t = DroTrack("angular")
+    res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
+    assert all(r.status is TrackStatus.LOST for r in res[20:23])
+    back = next(i for i in range(23, 32) if res[i].status is not TrackStatus.LOST)
+    assert back <= 24
+    assert "by shape" in res[back].diagnostics.recovery.reason and res[back].diagnostics.recovery.accepted
+    ious = iou(boxes_to_array([r.box for r in res[back:]]), boxes_to_array(gt[back:32]))
+    assert np.nanmean(ious) > 0.5 and np.nanmin(ious) > 0.3, ious

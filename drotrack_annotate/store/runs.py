@@ -92,6 +92,7 @@ _DIAG_SCHEMA = {
         "fcm": {"type": "object"},
         "scaling": {"type": "object"},
         "confidence": {"type": "object", "description": "the signals the confidence is made of"},
+        "recovery": {"type": "object", "description": "re-detection search while lost/uncertain"},
         "timing": {"type": "object"},
     },
 }

@@ -134,6 +134,7 @@ class RecoveryDiagnostics(_Diag):
     hist: list[float] = field(default_factory=list)  # histogram correlation to the template, each
     cnn: list[float] = field(default_factory=list)  # CNN cosine similarity to the template, each (CNN on)
     need_hist: float = float("nan")  # the histogram correlation a candidate had to reach
+    runner_up: float = float("nan")  # NCC of the second-best place (by shape, the best must beat it)
     chosen: int = -1  # index into candidates, -1 = none
     accepted: bool = False  # the track was re-initialised at the chosen candidate
     ms: float = 0.0

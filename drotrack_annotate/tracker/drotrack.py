@@ -527,10 +527,13 @@ class DroTrack:
     ) -> tuple[RecoveryDiagnostics, tuple[float, tuple[float, float, float, float]] | None]:
         """Template matching in the widening window, then the appearance tests on the peaks.
 
-        A candidate passes when its histogram correlation with the first-frame RT reaches
-        ``max(recover_similarity, surroundings + recover_margin, need_extra)`` (a look-alike of
-        another colour fails here) and, with the CNN on, its cosine similarity reaches
-        ``fcm.min_similarity``. Returns the diagnostics and (hist, work-res box) of the best
+        A candidate passes when its NCC reaches ``min_ncc``, its histogram correlation with the
+        first-frame RT reaches ``max(recover_similarity, surroundings + recover_margin,
+        need_extra)`` (a look-alike of another colour fails here) and, with the CNN on, its
+        cosine similarity reaches ``fcm.min_similarity``. When colour cannot pass (the
+        surroundings term > 1), only the best peak may, with NCC >= ``strict_ncc`` and
+        ``peak_margin`` above the runner-up (the CNN test still applies; the histogram one
+        only as ``need_extra``). Returns the diagnostics and (hist, work-res box) of the best
         passing candidate by NCC, or None.
         """
         p = self.params
@@ -541,20 +544,29 @@ class DroTrack:
         s = self.s
         wdiag = [x0 / s, y0 / s, (x1 - x0) / s, (y1 - y0) / s]
         need = max(p.confidence.recover_similarity, self._bg_sim + p.confidence.recover_margin, need_extra)
-        if need > 1.0:
-            # Correlations stop at 1: nothing could pass, so matching would only cost time
-            # (a template that is mostly its own background, e.g. a thin bird on the sky).
-            diag = RecoveryDiagnostics(ran=False, reason=f"{reason}: no candidate can pass (need hist {need:.2f} > 1)", frames_lost=frames_lost,
-                                       window=wdiag, need_hist=need, ms=(time.perf_counter() - t) * _ms)
-            return diag, None
+        # Colour that cannot pass (its surroundings look like the template, as for most small
+        # targets) hands the decision to the shape: a strict, unambiguous NCC peak.
+        by_shape = need > 1.0
+        if by_shape:
+            # The histogram of a mostly-background box says little either way; an uncertain
+            # track still only jumps to a place whose colour beats its own box's.
+            need = need_extra
         region = self._work_crop(frame, x0, y0, x1, y1)
-        cands = [c for c in match_candidates(region, [self._template, self._recent_patch], (self._w, self._h), rp) if c.ncc >= rp.min_ncc]
+        peaks = match_candidates(region, [self._template, self._recent_patch], (self._w, self._h), rp)
+        runner_up = peaks[1].ncc if len(peaks) > 1 else -1.0
+        if by_shape:
+            shape_ok = [i == 0 and c.ncc >= rp.strict_ncc and c.ncc >= runner_up + rp.peak_margin for i, c in enumerate(peaks)]
+        else:
+            shape_ok = [c.ncc >= rp.min_ncc for c in peaks]
+        # Every peak is reported (the reviewer sees what was rejected); only NCC-passing ones
+        # are verified further.
+        cands = peaks
         boxes = [(c.box[0] + x0, c.box[1] + y0, c.box[2], c.box[3]) for c in cands]
         hists = [
             corners_mod.hist_similarity(self._template_hist, corners_mod.color_hist(self._work_crop(frame, b[0], b[1], b[0] + b[2], b[1] + b[3]), p.corners.hist_bins))
             for b in boxes
         ]
-        ok = [hv >= need for hv in hists]
+        ok = [so and hv >= need for so, hv in zip(shape_ok, hists)]
         cnns: list[float] = []
         if any(ok) and self._extractor is not None and self._template_emb is not None:
             from drotrack_annotate.tracker.features import cosine_similarities
@@ -569,7 +581,7 @@ class DroTrack:
         chosen = next((i for i, o in enumerate(ok) if o), -1)
         diag = RecoveryDiagnostics(
             ran=True,
-            reason=reason,
+            reason=reason + (" (by shape: colour cannot tell the target from its surroundings)" if by_shape else ""),
             frames_lost=frames_lost,
             window=wdiag,
             candidates=[[v / s for v in b] for b in boxes],
@@ -577,6 +589,7 @@ class DroTrack:
             hist=hists,
             cnn=cnns,
             need_hist=need,
+            runner_up=runner_up,
             chosen=chosen,
             accepted=chosen >= 0,
             ms=(time.perf_counter() - t) * _ms,

@@ -58,7 +58,7 @@ def _peaks(score: np.ndarray, k: int, rx: int, ry: int) -> list[tuple[int, int, 
 def match_candidates(
     region_bgr: np.ndarray, templates: list[np.ndarray], size: tuple[float, float], p: RecoveryParams
 ) -> list[Candidate]:
-    """Best NCC peaks of ``templates`` ((h, w, 3) uint8 each) in ``region_bgr`` ((H, W, 3) uint8).
+    """Best NCC peaks (on grey) of ``templates`` ((h, w, 3) uint8 each) in ``region_bgr`` ((H, W, 3) uint8).
 
     Every template is resized to ``size`` (w, h) times ``scale_step**k`` for the ``n_scales``
     scales, and everything is downscaled by one factor so the region's longer side is at most
@@ -74,6 +74,8 @@ def match_candidates(
     r = min(1.0, p.max_side / max(H, W), p.template_side / max(min(w, h), 1e-6))
     r = max(r, min(1.0, p.min_template / max(smallest, 1e-6)))
     region = cv2.resize(region_bgr, (max(1, round(W * r)), max(1, round(H * r))), interpolation=cv2.INTER_AREA) if r < 1 else region_bgr
+    # Grey: a third of the cost of colour NCC, and colour is what the histogram test checks.
+    region = cv2.cvtColor(region, cv2.COLOR_BGR2GRAY)
     found: list[Candidate] = []
     for k in range(-(p.n_scales // 2), p.n_scales // 2 + 1):
         sw, sh = w * p.scale_step**k, h * p.scale_step**k
@@ -83,7 +85,7 @@ def match_candidates(
         for t in templates:
             if t.shape[0] < 2 or t.shape[1] < 2:
                 continue
-            tt = cv2.resize(t, (tw, th), interpolation=cv2.INTER_AREA)
+            tt = cv2.cvtColor(cv2.resize(t, (tw, th), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2GRAY)
             score = cv2.matchTemplate(region, tt, cv2.TM_CCOEFF_NORMED)
             # A flat template or window gives NaN/inf scores: never a match.
             score = np.nan_to_num(score, nan=-1.0, posinf=-1.0, neginf=-1.0)

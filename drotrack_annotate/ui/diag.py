@@ -15,7 +15,7 @@ from drotrack_annotate.types import Box
 
 #: Where the tracker may put geometry, stage -> field names, tried in order.
 _POINT_KEYS = (("flow", "points"), ("corners", "points"), ("flow", "corners"), ("corners", "corners"))
-_SEARCH_KEYS = (("fcm", "search_area"), ("flow", "search_area"), ("search_area",))
+_SEARCH_KEYS = (("fcm", "search_area"), ("flow", "search_area"), ("search_area",), ("recovery", "window"))
 _SEGMENT_KEYS = (("fcm", "segment"), ("fcm", "segment_box"), ("fcm", "box"))
 
 
