@@ -73,7 +73,8 @@ def vgg_status() -> str:
         from drotrack_annotate.params import preset
         from drotrack_annotate.tracker import DroTrack
 
-        return DroTrack(preset("full")).cnn_status()
+        status = DroTrack(preset("full")).cnn_status
+        return status() if callable(status) else str(status)
     except Exception as e:  # noqa: BLE001 - informational only
         return f"unknown ({type(e).__name__})"
 
