@@ -305,7 +305,7 @@ def _plot(res: BenchResult, which: str, path: Path) -> None:
         ax.set(xlabel="Location error threshold (px)", ylabel="Precision", title="Precision plots of OPE", xlim=(0, 50), ylim=(0, 1.02))
     ax.grid(alpha=0.3)
     if items:
-        ax.legend(fontsize=7, loc="lower right" if which == "precision" else "lower left")
+        ax.legend(fontsize=7, loc="lower right" if which == "precision" else "upper right")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)
