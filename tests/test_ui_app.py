@@ -500,3 +500,52 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         wait_for(lambda: app.job().finished, timeout=30, what="cancel")
     finally:
         c.close()
+
+
+def test_accept_or_retrack_while_tracking_never_commits_a_box_not_shown(app, session, seq_dir):
+    """While a run is in progress the view shows its live proposal; accepting (or re-tracking
+    from) that frame must not silently commit the *previous* run's box instead, nor leave a
+    keyframe behind when the re-track is then refused as 'already tracking'."""
+    import threading
+
+    _, seq = seq_dir
+    c, view = connect(app)
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id),
+                 what="track")
+        tid = session.tracks()[0].track_id
+        app.track_forward(view)
+        wait_for(lambda: app.job().finished, timeout=60, what="first run")
+        assert app.job().error is None
+        # A second run from frame 0, held after its 12th proposal so it is surely in progress.
+        real_retrack, gate = session.retrack, threading.Event()
+
+        def held_retrack(*a, on_proposal=None, **k):
+            def held(f, lab):
+                on_proposal(f, lab)
+                if f >= 12:
+                    gate.wait(30)
+
+            return real_retrack(*a, on_proposal=held, **k)
+
+        session.retrack = held_retrack
+        job1 = app.job()
+        app.track_forward(view)
+        job2 = app.job()
+        assert job2 is not job1
+        wait_for(lambda: 10 in job2.live, timeout=30, what="live proposal for frame 10")
+        app.goto(view, 10)
+        with pytest.raises(InputError):
+            app.accept(view)
+        with pytest.raises(InputError, match="already tracking"):
+            app.retrack_here(view)
+        assert 10 not in session.keyframes(tid)  # nothing committed by the refused actions
+        gate.set()
+        wait_for(lambda: job2.finished, timeout=60, what="second run")
+        session.retrack = real_retrack
+        assert job2.error is None, job2.error
+        assert session.label(tid, 10).run_id == job2.run_id
+    finally:
+        gate.set()
+        c.close()

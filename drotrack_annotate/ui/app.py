@@ -642,6 +642,17 @@ class ReviewApp:
             raise InputError("draw a box on the frame first: it starts the object")
         return tid
 
+    def _refuse_while_live(self, tid: int, frame: int, what: str) -> None:
+        """InputError when ``frame`` shows a run's live proposal: the session still holds the
+        previous proposal there, so acting on it would commit a box the reviewer never saw."""
+        job = self.job()
+        if job is None or job.finished or job.track_id != tid or frame not in job.live:
+            return
+        if self.session.label(tid, frame).is_keyframe:
+            return
+        raise InputError(f"frame {frame} is being re-tracked: {what} it once tracking ends "
+                         "(or cancel tracking), or draw the box to correct it now")
+
     def draw_box(self, view: ClientView, box: Box) -> None:
         """A box the reviewer drew on the current frame: starts a track, or corrects it."""
         box = box.validate_in_frame(self.width, self.height)
@@ -667,6 +678,7 @@ class ReviewApp:
         tid = self._require_track(view)
         with view.lock:
             frame, who = view.frame, view.reviewer
+        self._refuse_while_live(tid, frame, "accept")
         lab = self.session.label(tid, frame)
         if lab.box is None and lab.state in (FrameState.PRESENT, FrameState.OCCLUDED):
             raise InputError(f"frame {frame} has no box to accept: draw one")
@@ -677,6 +689,8 @@ class ReviewApp:
         tid = self._require_track(view)
         with view.lock:
             frame, who = view.frame, view.reviewer
+        if state in (FrameState.PRESENT, FrameState.OCCLUDED):
+            self._refuse_while_live(tid, frame, f"mark {state.value}")  # keeps the frame's box
         self.session.set_state(tid, frame, state, who)
         self.refresh(view, force_panels=True)
 
@@ -753,6 +767,10 @@ class ReviewApp:
         tid = self._require_track(view)
         with view.lock:
             cur, who = view.frame, view.reviewer
+        job = self.job()
+        if job is not None and not job.finished:
+            # Before the accept below: a refused re-track must not leave a keyframe behind.
+            raise InputError(f"already tracking (frame {job.latest}); cancel it first")
         lab = self.session.label(tid, cur)
         if not lab.is_keyframe:
             if lab.box is None:
