@@ -212,3 +212,23 @@ def test_real_wakeboard10_recovers_after_a_blank_gap(shared_data) -> None:
     assert "by shape" in res[back].diagnostics.recovery.reason and res[back].diagnostics.recovery.accepted
     ious = iou(boxes_to_array([r.box for r in res[back:]]), boxes_to_array(gt[back:32]))
     assert np.nanmean(ious) > 0.5 and np.nanmin(ious) > 0.3, ious
+
+
+def test_a_rejected_jump_leaves_the_track_where_it_was(shared_data) -> None:
+    """A search candidate whose corners fail alpha/beta is rejected (the jump is undone): the
+    next frame must track the target, not the rejected place. Gull2 frame 0, a candidate one
+    box-width left of the gull (sky: no corner passes), then frame 1."""
+    from drotrack_annotate import boxio
+    from drotrack_annotate.params import preset
+
+    d = shared_data / "Gull2"
+    gt = boxio.read_boxes(d / "Gull2.txt")
+    f0, f1 = (cv2.imread(str(d / "img" / f"{i:05d}.jpg")) for i in (1, 2))
+    t = DroTrack(preset("angular"))
+    t.init(f0, gt[0])
+    b = gt[0]
+    assert t._reinit_at(f0, b.x - 40, b.y, b.w, b.h, "test: candidate left of the gull") is None
+    r = t.update(f1)
+    assert r.box is not None
+    assert iou(boxes_to_array([r.box]), boxes_to_array([gt[1]]))[0] > 0.5
+    assert r.status is TrackStatus.TRACKING  # the rejected corners do not halve the confidence

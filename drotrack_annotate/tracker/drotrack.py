@@ -599,10 +599,14 @@ class DroTrack:
     def _reinit_at(self, frame: np.ndarray, x: float, y: float, w: float, h: float, reason: str) -> CornerDiagnostics | None:
         """Move the track to the work-res box (x, y, w, h) when corners are accepted there."""
         old = (self._cx, self._cy, self._w, self._h)
+        # _detect replaces the points and their anchors even when nothing passes; a rejected
+        # jump must restore them too, or the next frame tracks the rejected place's corner.
+        kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified, self._since_detect)
         self._cx, self._cy, self._w, self._h = x + w / 2, y + h / 2, w, h
         cdiag = self._detect(frame, reason)
         if not cdiag.accepted:
             self._cx, self._cy, self._w, self._h = old
+            self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified, self._since_detect = kept
             return None
         self._anchor_h = self._h
         self._store_prev(frame)
