@@ -940,10 +940,15 @@ class Session:
                         finalise(f, lab, p.direction)
             writer.finish(cancelled=interrupted is not None or (cancel is not None and cancel.is_set()))
             self._runs_cache.pop(run_id, None)
-            if finals:
-                self.set_proposals(
-                    track_id, [finals[f] for f in sorted(finals)], op="retrack", reviewer=rev, run_id=run_id, replace_imported=replace_imported
-                )
+            with self._lock:  # held through set_proposals: no keyframe slips in between
+                if finals and track_id in self._layers:
+                    # A keyframe a reviewer made while the run went on: frames the tracker
+                    # reached only through it were tracked from the run's own box there.
+                    finals = drop_beyond_new_keys(passes, raw, finals, set(self._layers[track_id][KEY]))
+                if finals:
+                    self.set_proposals(
+                        track_id, [finals[f] for f in sorted(finals)], op="retrack", reviewer=rev, run_id=run_id, replace_imported=replace_imported
+                    )
         if interrupted is not None:
             raise interrupted
         return run_id
@@ -1293,6 +1298,34 @@ def plan_passes(n: int, from_frame: int, box: Box, keys: Sequence[int], key_boxe
         if direction == "both" and prv is not None and key_boxes.get(prv) is not None:
             out[-1] = Pass("backward", from_frame, box, before, partner=len(out))
             out.append(Pass("forward", prv, key_boxes[prv], tuple(reversed(before)), partner=len(out) - 1))  # type: ignore[arg-type]
+    return out
+
+
+def drop_beyond_new_keys(
+    passes: Sequence[Pass], raw: Sequence[dict[int, FrameLabel]], finals: dict[int, FrameLabel], keys: set[int]
+) -> dict[int, FrameLabel]:
+    """``finals`` without the frames every pass reached only through a keyframe made during
+    the run (``keys``: the keyframes now; a pass's frames held none when it was planned).
+    A blended frame whose partner pass went through such a keyframe keeps its own pass's label."""
+    valid: list[set[int]] = []
+    for p in passes:
+        ok: set[int] = set()
+        for f in p.frames:
+            if f in keys:
+                break
+            ok.add(f)
+        valid.append(ok)
+    out: dict[int, FrameLabel] = {}
+    for f, lab in finals.items():
+        ok_passes = [pi for pi, v in enumerate(valid) if f in v]
+        if not ok_passes:
+            continue
+        if len(ok_passes) == 1 and passes[ok_passes[0]].partner is not None:
+            own = raw[ok_passes[0]].get(f)
+            if own is None:  # that pass never got here (cancelled): only the void one did
+                continue
+            lab = own
+        out[f] = lab
     return out
 
 

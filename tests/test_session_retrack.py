@@ -236,3 +236,36 @@ def test_remove_track_is_undoable(clip) -> None:
     assert s.tracks() == []
     assert s.undo()
     assert s.labels(t) == before
+
+
+def test_keyframe_made_during_a_run_stops_its_proposals_there(clip) -> None:
+    """A reviewer corrects frame 20 while a run from 0 is still tracking: frames after 20 were
+    tracked from the run's own (uncorrected) box at 20, so they must not become proposals, as
+    if the keyframe had been there when the run started (the retrack stops at keyframes)."""
+    s, t, gt = clip
+    s.set_box(t, 0, gt[0], reviewer="ann")
+    fix = Box(gt[20].x + 4, gt[20].y + 2, gt[20].w, gt[20].h)
+
+    def on_proposal(f: int, lab: FrameLabel) -> None:
+        if f == 5:
+            s.set_box(t, 20, fix, reviewer="bob")  # the other reviewer, mid-run
+
+    run_id = s.retrack(t, 0, preset=PRESET, on_proposal=on_proposal)
+    labs = s.labels(t)
+    assert labs[20].box == fix and labs[20].source is BoxSource.CORRECTED
+    assert all(labs[f].run_id == run_id for f in range(1, 20))
+    assert all(labs[f].source is BoxSource.NONE for f in range(21, 40)), [labs[f].source for f in range(21, 40)]
+
+
+def test_drop_beyond_new_keys_two_passes_keep_their_own_side() -> None:
+    from drotrack_annotate.session import drop_beyond_new_keys
+
+    b0, b9 = Box(0, 0, 10, 10), Box(90, 0, 10, 10)
+    passes = plan_passes(10, 0, b0, [9], {9: b9}, "both")  # frames 1..8, forward from 0, backward from 9
+    fwd = {f: FrameLabel(f, Box(f, 0, 10, 10), source=BoxSource.PROPOSAL) for f in range(1, 9)}
+    bwd = {f: FrameLabel(f, Box(f + 50, 0, 10, 10), source=BoxSource.PROPOSAL) for f in range(1, 9)}
+    blended = {f: FrameLabel(f, Box(f + 25, 0, 10, 10), source=BoxSource.PROPOSAL) for f in range(1, 9)}
+    assert drop_beyond_new_keys(passes, [fwd, bwd], blended, {0, 9}) == blended  # no new keyframe
+    got = drop_beyond_new_keys(passes, [fwd, bwd], blended, {0, 9, 5})
+    # Frames 1..4 only the forward pass reached validly, 6..8 only the backward one; 5 is the key.
+    assert got == {**{f: fwd[f] for f in range(1, 5)}, **{f: bwd[f] for f in range(6, 9)}}
