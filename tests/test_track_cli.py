@@ -168,3 +168,17 @@ def test_track_a_session(clip, tmp_path: Path) -> None:
     boxes = boxio.read_boxes(out, expected=N)
     assert evaluate(boxes, gt).precision_20 >= 0.9
     assert not any(b is not None and math.isnan(b.x) for b in boxes)
+
+
+def test_one_frame_clip_summary_has_no_none_fps(clip, tmp_path: Path) -> None:
+    """A one-frame clip has no timed frame: the summary says so instead of 'at None fps'."""
+    img, gt, _ = clip
+    one = tmp_path / "one"
+    one.mkdir()
+    first = sorted(img.iterdir())[0]
+    (one / first.name).write_bytes(first.read_bytes())
+    out = tmp_path / "boxes.txt"
+    res = run("track", one, "--box", boxio.format_box(gt[0], decimals=4), "--preset", "angular", "-o", out)
+    assert res.exit_code == 0, res.output
+    assert len(boxio.read_boxes(out)) == 1
+    assert "None" not in res.output and "tracked 1 frames" in res.output, res.output

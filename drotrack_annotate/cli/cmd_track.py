@@ -140,7 +140,9 @@ def track(
     if interrupted:
         click.echo(f"interrupted: wrote the {len(boxes)} frames done of {n} to {output}", err=True)
     elif not quiet:
-        click.echo(f"tracked {len(boxes) - start} frames ({lost} lost) at {s['tracker_fps']} fps -> {output}", err=True)
+        # A one-frame clip has only the (untimed) init frame: no speed to report.
+        speed = f"{s['tracker_fps']} fps" if s["tracker_fps"] is not None else "n/a fps (no frame after the first)"
+        click.echo(f"tracked {len(boxes) - start} frames ({lost} lost) at {speed} -> {output}", err=True)
     if json_stats:
         s.update(preset=params.name, cnn=tracker.cnn_status if params.fcm.enabled else "off", interrupted=interrupted, output=str(output))
         click.echo(json.dumps(s, sort_keys=True))
