@@ -549,3 +549,34 @@ def test_accept_or_retrack_while_tracking_never_commits_a_box_not_shown(app, ses
     finally:
         gate.set()
         c.close()
+
+
+def test_undo_of_an_edit_on_another_frame_shows_it(app, session, seq_dir):
+    """Undo takes back the reviewer's newest edit wherever it is: the view moves to that frame
+    and a toast says what was undone, so a correction 12 frames back is never lost unseen."""
+    _, seq = seq_dir
+    c, view = connect(app)
+    toasts: list[tuple[str, str]] = []
+    real_add = view.client.add_notification
+    view.client.add_notification = lambda title, body, **k: (toasts.append((title, body)), real_add(title, body, **k))[1]
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id), what="track")
+        tid = session.tracks()[0].track_id
+        app.goto(view, 8)
+        drag(c, app, seq.boxes[8])
+        wait_for(lambda: session.label(tid, 8).source is BoxSource.CORRECTED, what="correction")
+        app.goto(view, 20)
+        app.undo(view)
+        assert session.label(tid, 8).source is BoxSource.NONE
+        assert view.frame == 8 and view.w.slider.value == 8
+        assert any(t == "Undone" and "frame 8" in b for t, b in toasts), toasts
+        app.goto(view, 30)
+        app.redo(view)
+        assert session.label(tid, 8).source is BoxSource.CORRECTED and view.frame == 8
+        assert any(t == "Redone" and "frame 8" in b for t, b in toasts), toasts
+        # Undo on the frame in view stays there.
+        app.undo(view)
+        assert view.frame == 8
+    finally:
+        c.close()

@@ -697,12 +697,36 @@ class ReviewApp:
     def undo(self, view: ClientView) -> None:
         if not self.session.undo(reviewer=view.reviewer):
             raise InputError("nothing to undo")
+        self._show_undone(view, "undo")
         self.refresh(view, force_panels=True)
 
     def redo(self, view: ClientView) -> None:
         if not self.session.redo(reviewer=view.reviewer):
             raise InputError("nothing to redo")
+        self._show_undone(view, "redo")
         self.refresh(view, force_panels=True)
+
+    def _show_undone(self, view: ClientView, op: str) -> None:
+        """Undo takes back the reviewer's newest edit wherever it is: go to its frame (when the
+        view is not on one of them) and say what it was, so no edit is undone unseen."""
+        with view.lock:
+            who, cur = view.reviewer, view.frame
+        hist = self.session.history()
+        by_id = {e.edit_id: e for e in hist}
+        mine = next((e for e in reversed(hist) if e.op == op and e.reviewer == who), None)
+        target = by_id.get(mine.target) if mine is not None and mine.target else None
+        if target is not None and target.op == "undo" and target.target in by_id:
+            target = by_id[target.target]  # a redo: name the edit it brought back
+        if mine is None or target is None:
+            return
+        frames = mine.frames or target.frames
+        where = ("" if not frames else f" on frame {frames[0]}" if len(frames) == 1
+                 else f" on frames {frames[0]}–{frames[-1]}")
+        objs = ", ".join(str(t) for t in target.track_ids)
+        self._notify(view, "Undone" if op == "undo" else "Redone",
+                     f"{target.op.replace('_', ' ')}{where} (object {objs})")
+        if frames and cur not in frames:
+            self.goto(view, frames[0])
 
     def save(self, view: ClientView | None = None) -> None:
         self.session.save()
