@@ -93,6 +93,21 @@ def read_boxes(path: Path | str, one_based: bool = True, expected: int | None = 
     return boxes
 
 
+def check_in_frame(boxes: Sequence[Box | None], width: int, height: int, where: str) -> None:
+    """Refuse ground truth with a box entirely outside the ``width`` x ``height`` frame.
+
+    Such a box cannot be meant: the usual cause is a file made for another resolution (the
+    original of a downscaled video) or for another sequence. Boxes partly outside are kept
+    (datasets do hold them). ``boxes[i]`` is frame ``i``, row ``i + 1`` of the file.
+    """
+    for i, b in enumerate(boxes):
+        if b is not None and b.clipped(width, height).is_empty():
+            raise InputError(
+                f"{where}: row {i + 1} (frame {i}): box {format_box(b)} (1-based) lies outside the "
+                f"{width}x{height} frame; is the file for another resolution or sequence?"
+            )
+
+
 def format_box(box: Box | None, one_based: bool = True, decimals: int = 2) -> str:
     """One ``x,y,w,h`` line; ``NaN,NaN,NaN,NaN`` for an absent box."""
     if box is None:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from drotrack_annotate import boxio
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.formats import (
     LabelTrack,
@@ -42,6 +43,7 @@ from drotrack_annotate.formats import (
     otb,
     uav123,
     unknown,
+    visible_box,
     yolo,
 )
 from drotrack_annotate.types import BoxSource, FrameLabel, FrameState, SequenceInfo
@@ -308,6 +310,11 @@ def import_into_session(
         if len(tracks) != 1:
             have = ", ".join(f"{t.track_id} ({t.label})" for t in tracks)
             raise InputError(f"{path}: holds {len(tracks)} tracks ({have}); pick one with --from-track ID")
+    for t in tracks:
+        # Before any track is added: a wrong file must not leave half an import behind.
+        visible = [visible_box(lab) for lab in t.labels]
+        where = f"{path}" + (f" (track {t.track_id})" if len(result.tracks) > 1 else "")
+        boxio.check_in_frame(visible, session.info.width, session.info.height, where)
     done = []
     for t in tracks:
         labels = [lab for lab in t.labels if kind(lab) is not None]

@@ -100,6 +100,7 @@ def ingest(
         if gt is not None:
             # Videos: their exact count is known only after decoding, checked then by write_frames.
             boxes = boxio.read_boxes(gt, expected=len(src) if src.exact_length_known else None)
+            boxio.check_in_frame(boxes, src.width, src.height, str(gt))
         tmp = Path(tempfile.mkdtemp(prefix=f".{session_dir.name}.ingest-", dir=session_dir.parent))
         try:
             info = write_frames(

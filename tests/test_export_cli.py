@@ -139,6 +139,24 @@ def test_import_errors_are_one_line(labelled: tuple[Path, list[Box]], tmp_path: 
     assert code != 0 and "short.txt: 5 lines but the sequence has 30 frames" in stderr
 
 
+def test_import_refuses_boxes_outside_the_frame_and_changes_nothing(tmp_path: Path) -> None:
+    """A box entirely outside the frame (a file for another resolution) is an error naming
+    the row; the session gets no track. A box partly outside is imported."""
+    fresh, _ = make_session(tmp_path / "fresh", n=N)
+    with Session.open(fresh, autosave_s=None) as s:
+        w, h = s.info.width, s.info.height
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1,1,10,10\n" * 7 + f"{w + 5},{h + 5},10,10\n" + "1,1,10,10\n" * (N - 8))
+    code, _, stderr = run("import", fresh, bad, "--format", "uav123")
+    assert code != 0 and f"row 8 (frame 7): box {w + 5},{h + 5},10,10 (1-based) lies outside the {w}x{h} frame" in stderr, stderr
+    with Session.open(fresh, autosave_s=None) as s:
+        assert s.tracks() == []
+    partly = tmp_path / "partly.txt"
+    partly.write_text("1,1,10,10\n" * 7 + f"{w - 4},{h - 4},10,10\n" + "1,1,10,10\n" * (N - 8))
+    code, _, stderr = run("import", fresh, partly, "--format", "uav123")
+    assert code == 0, stderr
+
+
 def test_import_into_existing_track_and_from_track(labelled: tuple[Path, list[Box]], tmp_path: Path) -> None:
     root, _ = labelled
     xml = tmp_path / "all.xml"

@@ -147,6 +147,8 @@ def test_mixed_frame_sizes(tmp_path: Path, frames: list[np.ndarray]) -> None:
         ("1,1,5\n" * N, ["gt.txt:1", "expected 4 values"]),
         ("1,1,5,5,7\n" * N, ["expected 4 values"]),
         ("a,b,c,d\n" * N, ["not a number"]),
+        # Ground truth for another resolution (here: of a 4x larger original).
+        ("1,1,5,5\n" * (N - 1) + "400,300,20,20\n", [f"row {N} (frame {N - 1})", "400,300,20,20", f"outside the {W}x{H} frame"]),
     ],
 )
 @pytest.mark.parametrize("kind", ["folder", "video"])
