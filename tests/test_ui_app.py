@@ -580,3 +580,28 @@ def test_undo_of_an_edit_on_another_frame_shows_it(app, session, seq_dir):
         assert view.frame == 8
     finally:
         c.close()
+
+
+def test_a_box_drawn_while_the_video_moves_is_not_stored_on_another_frame(app, session, seq_dir):
+    """The rect event arrives when the drag ends; during playback the frame under the pointer
+    has changed meanwhile, so storing the box on the frame of that moment would put it on a
+    frame the reviewer did not draw on. The drag stops playback instead and asks for another."""
+    _, seq = seq_dir
+    c, view = connect(app)
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id), what="track")
+        tid = session.tracks()[0].track_id
+        view.w.fps.value = 10
+        view.w.play.value = True
+        wait_for(lambda: view.frame >= 3, what="playback")
+        drag(c, app, seq.boxes[5])
+        wait_for(lambda: not view.playing, what="the drag to stop playback")
+        assert session.keyframes(tid) == [0]  # nothing stored on whatever frame was passing
+        stopped = view.frame
+        assert not view.w.play.value
+        drag(c, app, seq.boxes[stopped])  # now the frame holds still: the box is stored
+        wait_for(lambda: stopped in session.keyframes(tid), what="the box on the stopped frame")
+        assert view.frame == stopped
+    finally:
+        c.close()

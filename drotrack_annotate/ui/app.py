@@ -1221,6 +1221,20 @@ class ReviewApp:
             box = rect_to_box(lb, tuple(ev.screen_min), tuple(ev.screen_max), canvas_px=canvas)
             if box is None:
                 return  # a click, or a drag in the letterbox bars: not a box, and no nagging
+            job = self.job()
+            with view.lock:
+                moving = view.playing or (view.follow_tracking and job is not None and not job.finished)
+                if moving:
+                    # The event comes when the drag ends: the frames went by under it, so the
+                    # box belongs to none of them. Hold the frame still for the next drag.
+                    view.playing = False
+                    view.follow_tracking = False
+                frame = view.frame
+            if moving:
+                if view.w.play is not None and view.w.play.value:
+                    view.w.play.value = False
+                self.refresh(view, force_panels=True)
+                raise InputError(f"the video moved while you drew: stopped on frame {frame}; drag the box again")
             self.draw_box(view, box)
 
         self._guard(view, act)
