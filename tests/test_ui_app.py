@@ -605,3 +605,19 @@ def test_a_box_drawn_while_the_video_moves_is_not_stored_on_another_frame(app, s
         assert view.frame == stopped
     finally:
         c.close()
+
+
+def test_save_button_folds_and_names_the_session(app, session, seq_dir):
+    _, seq = seq_dir
+    c, view = connect(app)
+    toasts: list[tuple[str, str]] = []
+    real_add = view.client.add_notification
+    view.client.add_notification = lambda title, body, **k: (toasts.append((title, body)), real_add(title, body, **k))[1]
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.pending_edits, what="an edit")
+        app.save(view)
+        assert session.pending_edits == 0 and (Path(session.root) / "journal.jsonl").stat().st_size == 0
+        assert ("Saved", str(session.root)) in toasts, toasts
+    finally:
+        c.close()

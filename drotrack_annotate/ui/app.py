@@ -731,7 +731,7 @@ class ReviewApp:
     def save(self, view: ClientView | None = None) -> None:
         self.session.save()
         if view is not None:
-            self._notify(view, "Saved", str(getattr(self.session, "path", "session")))
+            self._notify(view, "Saved", str(getattr(self.session, "root", "session")))  # Session.root: its folder
 
     def apply_box_fields(self, view: ClientView) -> None:
         vals = []
