@@ -615,7 +615,7 @@ def test_save_button_folds_and_names_the_session(app, session, seq_dir):
     view.client.add_notification = lambda title, body, **k: (toasts.append((title, body)), real_add(title, body, **k))[1]
     try:
         drag(c, app, seq.boxes[0])
-        wait_for(lambda: session.tracks() and session.pending_edits, what="an edit")
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id), what="the box")
         app.save(view)
         assert session.pending_edits == 0 and (Path(session.root) / "journal.jsonl").stat().st_size == 0
         assert ("Saved", str(session.root)) in toasts, toasts
