@@ -524,3 +524,38 @@ def test_documented_losses_match_what_reads_back(fmt: str) -> None:
     assert ("occluded" in f.lost) == (f.keeps[O] is not O)
     assert ("out-of-view" in f.lost) == (f.keeps[V] is not V)
     assert f.keeps[P] is P and f.keeps[A] is A
+
+
+def _coco_doc(names: list[str]) -> dict:
+    """A COCO file with one image per name (ids in list order) and a box at x = the number in
+    the name on each (so the frame each box landed on can be read back)."""
+    import re
+
+    images = [{"id": k + 1, "file_name": nm, "width": 640, "height": 360} for k, nm in enumerate(names)]
+    anns = [
+        {"id": k + 1, "image_id": k + 1, "category_id": 1, "bbox": [float(re.search(r"\d+", nm).group()), 5.0, 10.0, 10.0], "iscrowd": 0}
+        for k, nm in enumerate(names)
+    ]
+    return {"images": images, "annotations": anns, "categories": [{"id": 1, "name": "drone"}]}
+
+
+def test_coco_without_frame_numbers_orders_images_naturally(tmp_path: Path) -> None:
+    """Images named img0.jpg .. img11.jpg (no frame_index, not frame_NNNNNN): img2 is frame 2,
+    not img10 as a string sort has it."""
+    import random
+
+    names = [f"img{i}.jpg" for i in range(12)]
+    random.Random(1).shuffle(names)
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps(_coco_doc(names)))
+    (t,) = read_tracks("coco", p, info_for(12)).tracks
+    assert [lab.box.x for lab in t.labels] == [float(i) for i in range(12)]
+
+
+def test_coco_with_fewer_unnumbered_images_than_frames_is_an_error(tmp_path: Path) -> None:
+    """Two images named a5.jpg, a9.jpg for a 12-frame sequence: nothing says which frames they
+    are; taking them as frames 0 and 1 would shift every box. Refused, saying why."""
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps(_coco_doc(["a5.jpg", "a9.jpg"])))
+    with pytest.raises(InputError, match="2 images for 12 frames"):
+        read_tracks("coco", p, info_for(12))

@@ -140,8 +140,12 @@ def _list(doc: dict, key: str, path: Path) -> list:
     return v
 
 
-def _frame_of_images(images: list, path: Path) -> dict[int, int]:
-    """image id -> frame index."""
+def _natural(name: str) -> list:
+    return [(0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.split(r"(\d+)", name)]
+
+
+def _frame_of_images(images: list, path: Path, n: int | None) -> dict[int, int]:
+    """image id -> frame index (``n``: the sequence's frame count, when known)."""
     for im in images:
         if not isinstance(im, dict) or not isinstance(im.get("id"), int):
             raise InputError(f"{_where(path, im)}: image without an integer id")
@@ -150,7 +154,15 @@ def _frame_of_images(images: list, path: Path) -> dict[int, int]:
     nums = [re.search(r"frame_(\d+)", str(im.get("file_name", ""))) for im in images]
     if all(nums):
         return {im["id"]: int(m.group(1)) for im, m in zip(images, nums)}  # type: ignore[union-attr]
-    order = sorted(images, key=lambda im: (str(im.get("file_name", "")), im["id"]))
+    # Nothing names the frame: the images are the frames in file-name order, natural
+    # (img2 before img10), and only when there is one image per frame -- else which
+    # frames they are is a guess that would shift every box.
+    if n is not None and len(images) != n:
+        raise InputError(
+            f"{path}: {len(images)} images for {n} frames, and neither frame_index nor file names "
+            "like frame_000000.jpg say which frame each is"
+        )
+    order = sorted(images, key=lambda im: (_natural(str(im.get("file_name", ""))), im["id"]))
     return {im["id"]: i for i, im in enumerate(order)}
 
 
@@ -166,7 +178,7 @@ def read_coco(path: Path, info: SequenceInfo | None = None) -> ReadResult:
         if not isinstance(c, dict) or "id" not in c or "name" not in c:
             raise InputError(f"{_where(path, c)}: category needs an id and a name")
         cats[c["id"]] = str(c["name"])
-    frame_of = _frame_of_images(images, path)
+    frame_of = _frame_of_images(images, path, info.frame_count if info is not None else None)
     n = info.frame_count if info is not None else (max(frame_of.values()) + 1 if frame_of else 0)
     for im in images:
         f = frame_of[im["id"]]
