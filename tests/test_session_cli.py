@@ -84,6 +84,12 @@ def test_track_session_errors(session, tmp_path: Path) -> None:
     with Session.open(root, read_only=True) as s:
         assert s.tracks() == []  # a refused box leaves no empty track behind
     one_line_error(run("track", root, "--box", "1,1,10,10", "--from", "99"), "--from 99", "out of range")
+    # Nothing to track from the last frame forward: refused before a track is created, so
+    # retrying never piles up empty tracks.
+    for _ in range(2):
+        one_line_error(run("track", root, "--box", "1,1,10,10", "--from", "29"), "nothing to track forward")
+    with Session.open(root, read_only=True) as s:
+        assert s.tracks() == []
     with Session.open(root, autosave_s=None) as s:
         s.add_track()
         s.add_track()

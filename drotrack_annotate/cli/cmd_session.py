@@ -125,6 +125,10 @@ def track_session(
             else:
                 init = boxio.parse_box(box_text)  # type: ignore[arg-type]
             init.validate_in_frame(s.info.width, s.info.height)  # before creating a track
+            # Also before creating it: a retry must not leave one empty track per attempt.
+            room = {"forward": start < n - 1, "backward": start > 0, "both": n > 1}[direction]
+            if not room:
+                raise NothingToTrack(f"{session}: nothing to track {direction} from frame {start} of {n}")
             if track_id is None:
                 track_id = s.add_track(label, reviewer=reviewer)
             s.set_box(track_id, start, init, reviewer=reviewer)
