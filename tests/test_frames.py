@@ -356,7 +356,7 @@ def test_half_decode_matches_resize(store_path: Path) -> None:
 
 
 def test_one_frame_costs_two_small_reads(store_path: Path, jpegs: list[bytes], monkeypatch: pytest.MonkeyPatch) -> None:
-    """O(1) file access per frame after open: no chunk scan, no reading of other frames."""
+    """O(1) file access per frame after open and each chunk's one-time CRC check."""
     import os
 
     from drotrack_annotate.store import frames as frames_mod
@@ -369,8 +369,26 @@ def test_one_frame_costs_two_small_reads(store_path: Path, jpegs: list[bytes], m
             reads.append(n)
             return real(fd, n, off)
 
+        for i in range(N):  # the first read of each chunk checks its CRC (reads it once)
+            fs.jpeg(i)
         monkeypatch.setattr(frames_mod.os, "pread", counting)
         for i in (N - 1, 0, N // 2):
             reads.clear()
             data = fs.jpeg(i)
             assert len(reads) == 2 and sum(reads) < len(data) + 200
+
+
+def test_bit_rot_inside_a_frame_fails_the_chunk_crc(tmp_path: Path, store_path: Path, jpegs: list[bytes]) -> None:
+    """A damaged copy must not be decoded and tracked silently (libjpeg only warns)."""
+    data = bytearray((store_path / "frames.mcap").read_bytes())
+    at = bytes(data).find(jpegs[5][200:232])  # somewhere inside frame 5's JPEG bytes
+    assert at > 0
+    data[at] ^= 0xFF
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "frames.mcap").write_bytes(bytes(data))
+    with FrameStore.open(bad) as fs:
+        with pytest.raises(StoreError, match="fails its CRC check"):
+            fs.jpeg(5)
+        with pytest.raises(StoreError, match="fails its CRC check"):
+            list(fs.iter_frames())

@@ -26,6 +26,7 @@ import os
 import queue
 import struct
 import threading
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -309,6 +310,7 @@ class FrameStore:
         self._frame_times = frame_times
         self._lock = threading.Lock()
         self._chunk_cache: collections.OrderedDict[int, bytes] = collections.OrderedDict()
+        self._verified: set[int] = set()  # chunks whose CRC has been checked
         self._closed = False
 
     # -- opening ------------------------------------------------------------------------------
@@ -453,9 +455,12 @@ class FrameStore:
         """``(sequence, log_time, data)`` of the ``j``-th message (by time) of a channel."""
         if self._closed:
             raise StoreError(f"{self.path}: frame store is closed")
-        chunk = self._chunks[int(idx.chunks[j])]
+        k = int(idx.chunks[j])
+        chunk = self._chunks[k]
         off = int(idx.offsets[j])
         try:
+            if k not in self._verified:
+                self._verify_chunk(k)
             if chunk.compression == "":
                 pos = chunk.records_at + off
                 head = os.pread(self._fd, _MSG_HEADER.size, pos)
@@ -476,6 +481,25 @@ class FrameStore:
             raise StoreError(f"{self.path}: cannot read ({e.strerror})") from None
         except struct.error:
             raise StoreError(f"{self.path}: truncated message record") from None
+
+    def _verify_chunk(self, k: int) -> None:
+        """Check chunk ``k`` against the CRC it was written with, once per open.
+
+        A frame read by two preads never sees the rest of its chunk, so bit rot or a bad copy
+        would otherwise be decoded (libjpeg only warns) and tracked on silently. Costs one read
+        of the chunk (<= 512 KiB) the first time any of its frames is read.
+        """
+        chunk = self._chunks[k]
+        (crc,) = struct.unpack("<I", os.pread(self._fd, 4, chunk.start + 1 + 8 + 8 + 8 + 8))
+        if crc:  # 0 = the writer computed none
+            records = self._decompressed(k) if chunk.compression else _read_chunk_records(self.path, self._fd, chunk)
+            if zlib.crc32(records) != crc:
+                raise StoreError(
+                    f"{self.path}: damaged (chunk at offset {chunk.start} fails its CRC check); "
+                    "re-ingest the source into a new folder and copy annotations.mcap, journal.jsonl and runs/ into it"
+                )
+        with self._lock:
+            self._verified.add(k)
 
     def _decompressed(self, k: int) -> bytes:
         # A few chunks cached: sequential reads hit the same chunk many times in a row.
