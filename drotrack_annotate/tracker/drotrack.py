@@ -243,7 +243,8 @@ class DroTrack:
 
         # -- confidence from the box's appearance
         t = time.perf_counter()
-        box_hist = corners_mod.color_hist(self._work_crop(frame, cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), p.corners.hist_bins)
+        box_crop = self._work_crop(frame, cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2)
+        box_hist = corners_mod.color_hist(box_crop, p.corners.hist_bins)
         # Confidence compares with the first-frame RT only: the reviewer's box is the truth,
         # and a recent appearance learnt while drifting would vouch for the drift.
         hist = corners_mod.hist_similarity(self._template_hist, box_hist)
@@ -300,7 +301,7 @@ class DroTrack:
             self._recent_hist = ((1 - r) * self._recent_hist + r * box_hist).astype(np.float32)
             if self._count % 5 == 0:
                 # The recent appearance recovery also matches; a copy every few frames is enough.
-                self._recent_patch = self._work_crop(frame, cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2).copy()
+                self._recent_patch = box_crop.copy()
         self._last_conf = conf
         t = time.perf_counter()
         self._store_prev(frame)
