@@ -263,7 +263,7 @@ def test_subscribe_and_threads(sess: Session) -> None:
 
 
 def test_edits_during_a_fold_stay_in_the_journal(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import drotrack_annotate.session as session_mod
+    import drotrack_annotate.session_store as session_mod
 
     root, _ = make_session(tmp_path / "s", n=10)
     s = Session.create(root, autosave_s=None)

@@ -1,0 +1,138 @@
+"""Re-track planning and blending: pure functions behind :meth:`Session.retrack`."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from drotrack_annotate.review_queue import box_iou
+from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, TrackStatus
+from drotrack_annotate.session_model import lerp_box
+
+# --------------------------------------------------------------------------------------------
+# Retrack planning and blending (pure)
+# --------------------------------------------------------------------------------------------
+#: Confidence given to frames the tracker reports LOST (so they head the review queue).
+LOST_CONFIDENCE = 0.1
+#: Two passes agree when their boxes overlap at least this much; then they are averaged.
+AGREE_IOU = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class Pass:
+    """One tracker pass: init on ``init_frame``'s ``init_box``, then ``frames`` in order."""
+
+    direction: str  # "forward" | "backward"
+    init_frame: int
+    init_box: Box
+    frames: tuple[int, ...]
+    partner: int | None = None  # index of the other pass over the same span, if any
+
+
+def plan_passes(n: int, from_frame: int, box: Box, keys: Sequence[int], key_boxes: dict[int, Box | None], direction: str) -> list[Pass]:
+    """The passes of a retrack (see :meth:`Session.retrack`); ``keys`` sorted keyframes."""
+    nxt = next((k for k in keys if k > from_frame), None)
+    prv = next((k for k in reversed(keys) if k < from_frame), None)
+    after = tuple(range(from_frame + 1, nxt if nxt is not None else n))
+    before = tuple(range(from_frame - 1, prv if prv is not None else -1, -1))
+    out: list[Pass] = []
+    if direction in ("forward", "both") and after:
+        out.append(Pass("forward", from_frame, box, after))
+        if direction == "both" and nxt is not None and key_boxes.get(nxt) is not None:
+            out[-1] = Pass("forward", from_frame, box, after, partner=len(out))
+            out.append(Pass("backward", nxt, key_boxes[nxt], tuple(reversed(after)), partner=len(out) - 1))  # type: ignore[arg-type]
+    if direction in ("backward", "both") and before:
+        out.append(Pass("backward", from_frame, box, before))
+        if direction == "both" and prv is not None and key_boxes.get(prv) is not None:
+            out[-1] = Pass("backward", from_frame, box, before, partner=len(out))
+            out.append(Pass("forward", prv, key_boxes[prv], tuple(reversed(before)), partner=len(out) - 1))  # type: ignore[arg-type]
+    return out
+
+
+def drop_beyond_new_keys(
+    passes: Sequence[Pass], raw: Sequence[dict[int, FrameLabel]], finals: dict[int, FrameLabel], keys: set[int]
+) -> dict[int, FrameLabel]:
+    """``finals`` without the frames every pass reached only through a keyframe made during
+    the run (``keys``: the keyframes now; a pass's frames held none when it was planned).
+    A blended frame whose partner pass went through such a keyframe keeps its own pass's label."""
+    valid: list[set[int]] = []
+    for p in passes:
+        ok: set[int] = set()
+        for f in p.frames:
+            if f in keys:
+                break
+            ok.add(f)
+        valid.append(ok)
+    out: dict[int, FrameLabel] = {}
+    for f, lab in finals.items():
+        ok_passes = [pi for pi, v in enumerate(valid) if f in v]
+        if not ok_passes:
+            continue
+        if len(ok_passes) == 1 and passes[ok_passes[0]].partner is not None:
+            own = raw[ok_passes[0]].get(f)
+            if own is None:  # that pass never got here (cancelled): only the void one did
+                continue
+            lab = own
+        out[f] = lab
+    return out
+
+
+def result_label(frame: int, res: Any, width: int, height: int, reviewer: str, now: float, run_id: str) -> FrameLabel:
+    """A tracker FrameResult as a proposal. LOST (or no box) -> ABSENT, LOST, no box, low conf;
+    a box that left the image -> OUT_OF_VIEW."""
+    conf = float(res.confidence) if res.confidence is not None and math.isfinite(res.confidence) else 0.0
+    status = TrackStatus(res.status)
+    if status is TrackStatus.LOST or res.box is None:
+        return FrameLabel(frame, None, FrameState.ABSENT, BoxSource.PROPOSAL, reviewer, now, min(conf, LOST_CONFIDENCE), TrackStatus.LOST, run_id)
+    box = res.box.clipped(width, height)
+    if box.is_empty():
+        return FrameLabel(frame, None, FrameState.OUT_OF_VIEW, BoxSource.PROPOSAL, reviewer, now, min(conf, LOST_CONFIDENCE), status, run_id)
+    return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, reviewer, now, conf, status, run_id)
+
+
+def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, frame: int) -> tuple[FrameLabel, float | None]:
+    """Combine two passes' proposals for ``frame`` (started at ``a_anchor`` / ``b_anchor``).
+
+    Each pass is weighted by its closeness to its own anchor times its confidence. Boxes that
+    agree (IoU >= 0.5) are averaged with those weights -- with equal confidences this is
+    exactly linear interpolation between the anchors; boxes that disagree keep the
+    better-weighted one, its confidence lowered (and UNCERTAIN) in proportion to how far from
+    both anchors the frame is and how little the passes overlap.
+    Returns the label and the two passes' IoU (None when either had no box).
+    """
+    da, db = abs(frame - a_anchor), abs(frame - b_anchor)
+    wa, wb = (db / (da + db), da / (da + db)) if da + db > 0 else (0.5, 0.5)
+    ca = a.confidence if a.confidence is not None else 0.5
+    cb = b.confidence if b.confidence is not None else 0.5
+    if a.box is None and b.box is None:
+        return (a if wa * ca >= wb * cb else b), None
+    if a.box is None or b.box is None:
+        return (b if a.box is None else a), None
+    iou = box_iou(a.box, b.box)
+    sa, sb = wa * ca, wb * cb
+    if iou >= AGREE_IOU:
+        if sa + sb <= 0:
+            sa, sb = wa, wb
+        k = sb / (sa + sb)
+        box = lerp_box(a.box, b.box, k)
+        conf = (sa * ca + sb * cb) / (sa + sb) if sa + sb > 0 else min(ca, cb)
+        worst = TrackStatus.TRACKING if a.status is b.status is TrackStatus.TRACKING else TrackStatus.UNCERTAIN
+        base = a if sa >= sb else b
+        return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, base.reviewer, base.time, conf, worst, base.run_id), iou
+    best = a if sa >= sb else b
+    # Near an anchor its own pass is trustworthy whatever the far pass says; the disagreement
+    # counts most half-way, where neither pass has the better claim.
+    penalty = pass_ambiguity(a_anchor, b_anchor, frame) * (AGREE_IOU - iou)
+    conf = (best.confidence if best.confidence is not None else 0.5) * (1.0 - penalty)
+    status = TrackStatus.UNCERTAIN if penalty > 0.1 else best.status
+    return FrameLabel(frame, best.box, best.state, BoxSource.PROPOSAL, best.reviewer, best.time, conf, status, best.run_id), iou
+
+
+def pass_ambiguity(a_anchor: int, b_anchor: int, frame: int) -> float:
+    """0 on either anchor, 1 half-way between: how little either pass's claim outweighs the other's."""
+    da, db = abs(frame - a_anchor), abs(frame - b_anchor)
+    return 2.0 * min(da, db) / (da + db) if da + db > 0 else 0.0
+
+
