@@ -6,7 +6,6 @@ import contextlib
 import fcntl
 import logging
 import os
-import shutil
 import threading
 import time
 import uuid
@@ -16,7 +15,9 @@ from typing import Any
 
 from drotrack_annotate.errors import SourceError, StoreError
 from drotrack_annotate.store.annotations import ANNOTATIONS_FILE, Folded, read_annotations, write_annotations
+from drotrack_annotate.fileio import atomic_write_under, mkdir_under, open_under, read_under, refuse_links, unlink_under
 from drotrack_annotate.store.frames import FRAMES_FILE, FrameStore
+from drotrack_annotate.store.runs import RUNS_DIR
 from drotrack_annotate.store.journal import JOURNAL_NAME, read_journal
 from drotrack_annotate.types import BoxSource, FrameLabel, FrameState
 from drotrack_annotate.session_model import (
@@ -63,8 +64,12 @@ class StoreMixin:
             raise SourceError(f"{root}: no such session folder")
         if not (root / FRAMES_FILE).is_file():
             raise SourceError(f"{root}: not a session (no {FRAMES_FILE}; run `drotrack-annotate ingest` first)")
+        # Before anything is read or written: a received session may hold links to anywhere.
+        refuse_links(root, SESSION_OWN_FILES)
         lock_fd = None if read_only else _lock_session(root)
         try:
+            if not read_only:
+                remove_leftovers(root)
             frames = FrameStore.open(root)
         except BaseException:
             if lock_fd is not None:
@@ -76,7 +81,7 @@ class StoreMixin:
             s._load()
             s._import_ingest_gt()
             if not read_only:
-                (root / "runs").mkdir(exist_ok=True)
+                mkdir_under(root, RUNS_DIR)
                 from drotrack_annotate.store.runs import recover_partial
 
                 recover_partial(root)  # runs killed mid-way (kill -9, power cut)
@@ -100,7 +105,8 @@ class StoreMixin:
                 # Damaged (an interrupted copy, a bad disk): keep the original bytes before the
                 # next fold replaces it with what could be recovered.
                 keep = self.root / f"annotations.damaged-{time.strftime('%Y%m%dT%H%M%S')}.mcap"
-                shutil.copy2(ann, keep)
+                with atomic_write_under(self.root, keep.name) as fh:
+                    fh.write(read_under(self.root, ANNOTATIONS_FILE))
                 self.warnings.append(f"{ann}: damaged; recovered what it held, original kept as {keep.name}")
                 log.warning("%s", self.warnings[-1])
             self._folded_seq = self._seq = folded.last_seq
@@ -371,22 +377,59 @@ def labelling_info(session_dir: Path | str) -> dict[str, Any]:
 
 
 
+#: Every file a writable session writes, besides frames.mcap (which it only reads): none may be
+#: a symbolic link (checked on open, and every write opens them without following links).
+SESSION_OWN_FILES = (LOCK_FILE, JOURNAL_NAME, f"{JOURNAL_NAME}.torn", f"{JOURNAL_NAME}.tmp", ANNOTATIONS_FILE, RUNS_DIR)
+
+
+def remove_leftovers(root: Path) -> list[str]:
+    """Delete the temporary files a killed save left (``.annotations.mcap.*.tmp``, the journal's
+    ``.tmp``, a run recovery's ``.recover``): only our own names, links removed as links.
+    Called under the writer lock, so no save of ours is writing them. Returns what went."""
+    gone = []
+    for rel in [p.name for p in root.glob(f".{ANNOTATIONS_FILE}.*.tmp")] + [f"{JOURNAL_NAME}.tmp"] + [
+        f"{RUNS_DIR}/{p.name}" for p in (root / RUNS_DIR).glob(".*.mcap.recover")
+    ]:
+        if os.path.lexists(root / rel):
+            unlink_under(root, rel)
+            gone.append(rel)
+    if gone:
+        log.info("%s: removed %d temporary files left by an interrupted save", root, len(gone))
+    return gone
+
+
 def _lock_session(root: Path) -> int:
-    """An exclusive advisory lock on ``SESSION/.lock`` (released by the OS if we die)."""
-    path = root / LOCK_FILE
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    """An exclusive lock on the session folder itself (released by the OS if we die).
+
+    The lock is the kernel's ``flock`` on a descriptor of the folder, not on ``.lock``: a user
+    who deletes ``.lock`` (as one would a stale lock file) cannot let a second writer in.
+    ``.lock`` only tells the pid of the holder.
+    """
+    dfd = os.open(root, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(dfd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
+        os.close(dfd)
         try:
-            other = os.read(fd, 64).decode(errors="replace").strip() or "?"
+            other = read_under(root, LOCK_FILE).decode(errors="replace").strip()[:32] or "?"
         except OSError:
             other = "?"
-        os.close(fd)
-        raise StoreError(f"{root}: session is open in another process (pid {other}); close it first or open read-only") from None
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-    return fd
-
-
-
+        raise StoreError(
+            f"{root}: session is open in another process (pid {other}); close that process first (a review "
+            "server: Ctrl-C), or open the session read-only (info, queue, export). The lock ends with that "
+            "process, so deleting .lock does not release it"
+        ) from None
+    except BaseException:
+        os.close(dfd)
+        raise
+    try:
+        fd = open_under(root, LOCK_FILE, os.O_RDWR | os.O_CREAT)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        finally:
+            os.close(fd)
+    except BaseException:
+        os.close(dfd)
+        raise
+    return dfd

@@ -79,9 +79,11 @@ def snapshot(root: Path) -> dict[str, tuple[Any, ...]]:
     out: dict[str, tuple[Any, ...]] = {}
     for p in sorted(root.rglob("*")):
         rel = str(p.relative_to(root))
-        if p.name == ".lock":
+        if p.name == ".lock" and not p.is_symlink():
             continue
-        if p.is_dir():
+        if p.is_symlink():
+            out[rel] = ("link", os.readlink(p))
+        elif p.is_dir():
             out[rel] = ("dir",)
         else:
             st = p.stat()
@@ -238,6 +240,38 @@ def cvat_bad(w: Path) -> None:
     (w / "bad.xml").write_text("<annotations><track id='0' label='x'><box frame='zero' xtl='1'/></track>")
 
 
+def _link(w: Path, name: str, target: str) -> None:
+    """Plant ``s.session/name`` as a link to ``w/target`` (a received session may hold any)."""
+    (w / "victim.txt").write_text("a file outside the session\n")
+    (w / "outdir").mkdir(exist_ok=True)
+    p = w / "s.session" / name
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p)
+    elif os.path.lexists(p):
+        p.unlink()
+    p.symlink_to(w / target)
+
+
+def lock_link(w: Path) -> None:
+    _link(w, ".lock", "victim.txt")
+
+
+def journal_link(w: Path) -> None:
+    _link(w, "journal.jsonl", "victim.txt")
+
+
+def journal_dangling(w: Path) -> None:
+    _link(w, "journal.jsonl", "created-outside.txt")
+
+
+def runs_link(w: Path) -> None:
+    _link(w, "runs", "outdir")
+
+
+def annotations_link(w: Path) -> None:
+    _link(w, "annotations.mcap", "victim.txt")
+
+
 @dataclass(frozen=True)
 class Row:
     id: str
@@ -363,6 +397,13 @@ ROWS = [
     Row("import-session-in-use", ["import", "{w}/s.session", "{w}/gt.txt", "-f", "uav123"], "open in another process", session_in_use),
     Row("review-bad-token", ["review", "{w}/s.session", "--port", "0", "--token", "short"], "token"),
     Row("review-bad-reviewer", ["review", "{w}/s.session", "--port", "0", "--reviewer", "<script>"], "reviewer name"),
+    # a received session holding links: refused, nothing outside it written -----------------
+    Row("track-session-lock-link", ["track", "{w}/s.session", "--box", "9,58,28,28"], ".lock: is a symbolic link", lock_link),
+    Row("review-journal-link", ["review", "{w}/s.session", "--port", "0"], "journal.jsonl: is a symbolic link", journal_link),
+    Row("track-journal-dangling-link", ["track", "{w}/s.session", "--box", "9,58,28,28"], "journal.jsonl: is a symbolic link", journal_dangling),
+    Row("import-runs-link", ["import", "{w}/s.session", "{w}/gt.txt", "-f", "uav123"], "runs: is a symbolic link", runs_link),
+    Row("track-annotations-link", ["track", "{w}/s.session", "--box", "9,58,28,28"], "annotations.mcap: is a symbolic link", annotations_link),
+    Row("info-journal-link", ["info", "{w}/s.session"], "journal.jsonl: is a symbolic link", journal_link),
     Row("demo-bad-preset", ["demo", "--session", "{w}/demo.session", "--preset", "nope", "--no-serve"], "nope"),
 ]
 

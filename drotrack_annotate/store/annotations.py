@@ -31,7 +31,7 @@ from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from mcap.writer import CompressionType, Writer
 
 from drotrack_annotate.errors import StoreError
-from drotrack_annotate.fileio import atomic_write
+from drotrack_annotate.fileio import atomic_write_under
 from drotrack_annotate.store import mcapio
 from drotrack_annotate.store.frames import frame_time_ns
 from drotrack_annotate.store.salvage import scan
@@ -151,7 +151,7 @@ def write_annotations(
 
     ``resolved``: frame -> [(track_id, label)] of resolved boxes to show in Foxglove.
     """
-    with atomic_write(path, "wb") as fh:
+    with atomic_write_under(path.parent, path.name, "wb") as fh:
         # zstd: this file is all JSON, which compresses ~10x. Small chunks: a torn copy loses
         # at most one 32 KiB run of labels, not the whole file.
         w = Writer(fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, enable_crcs=True)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from drotrack_annotate.errors import StoreError
-from drotrack_annotate.fileio import fsync_dir
+from drotrack_annotate.fileio import fsync_dir_under, open_under, read_under, replace_under, unlink_under
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +50,7 @@ def read_journal(path: Path) -> JournalRead:
     """Parse ``path``; a missing file is an empty journal. See the module doc for crash rules."""
     out = JournalRead()
     try:
-        data = path.read_bytes()
+        data = read_under(path.parent, path.name)  # a link planted as the journal is refused
     except FileNotFoundError:
         return out
     pos = 0
@@ -109,24 +109,27 @@ class Journal:
         """Cut a torn tail off (keeping a copy) so that new lines start on a fresh line."""
         if self.read_only or read.torn_bytes == 0:
             return
-        data = self.path.read_bytes()
-        torn = self.path.with_name(self.path.name + ".torn")
-        with open(torn, "ab") as fh:
+        root, name = self.path.parent, self.path.name
+        data = read_under(root, name)
+        torn = self.path.with_name(name + ".torn")
+        with os.fdopen(open_under(root, torn.name, os.O_WRONLY | os.O_APPEND | os.O_CREAT), "ab") as fh:
             fh.write(data[read.valid_bytes :] + b"\n")
             fh.flush()
             os.fsync(fh.fileno())
-        with open(self.path, "r+b") as fh:
-            fh.truncate(read.valid_bytes)
-            fh.flush()
-            os.fsync(fh.fileno())
+        fd = open_under(root, name, os.O_WRONLY)
+        try:
+            os.ftruncate(fd, read.valid_bytes)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         log.warning("%s: cut a torn last line off (copy in %s)", self.path, torn)
 
     def _open(self) -> int:
         if self._fd is None:
-            existed = self.path.exists()
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            existed = os.path.lexists(self.path)
+            self._fd = open_under(self.path.parent, self.path.name, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
             if not existed:
-                fsync_dir(self.path.parent)
+                fsync_dir_under(self.path.parent)
         return self._fd
 
     def append(self, record: dict) -> None:
@@ -169,17 +172,19 @@ class Journal:
         if self.read_only:
             return
         data = b"".join(json.dumps(r, separators=(",", ":"), allow_nan=False).encode() + b"\n" for r in records)
-        tmp = self.path.with_name(self.path.name + ".tmp")
+        root, name = self.path.parent, self.path.name
+        tmp = name + ".tmp"
         with self._lock:
-            with open(tmp, "wb") as fh:
+            unlink_under(root, tmp)  # a leftover (or a planted link) is removed, never followed
+            with os.fdopen(open_under(root, tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL), "wb") as fh:
                 fh.write(data)
                 fh.flush()
                 os.fsync(fh.fileno())
             if self._fd is not None:
                 os.close(self._fd)
                 self._fd = None
-            os.replace(tmp, self.path)
-            fsync_dir(self.path.parent)
+            replace_under(root, tmp, name)
+            fsync_dir_under(root)
 
     def close(self) -> None:
         with self._lock:

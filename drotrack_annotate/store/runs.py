@@ -37,7 +37,7 @@ from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from mcap.writer import CompressionType, Writer
 
 from drotrack_annotate.errors import StoreError
-from drotrack_annotate.fileio import fsync_dir
+from drotrack_annotate.fileio import fsync_dir_under, mkdir_under, open_under, refuse_links, replace_under, unlink_under
 from drotrack_annotate.store import mcapio
 from drotrack_annotate.store.frames import frame_time_ns
 from drotrack_annotate.store.salvage import scan
@@ -164,10 +164,12 @@ class RunWriter:
         self.session_dir = session_dir
         self.run_id = run_id
         self.fps = fps
-        (session_dir / RUNS_DIR).mkdir(exist_ok=True)
+        mkdir_under(session_dir, RUNS_DIR)  # never through a link: runs stay inside the session
         self.final_path = run_path(session_dir, run_id)
         self.part_path = _partial_path(session_dir, run_id)
-        self._fh: IO[bytes] = open(self.part_path, "wb")
+        self._fh: IO[bytes] = os.fdopen(
+            open_under(session_dir, f"{RUNS_DIR}/{self.part_path.name}", os.O_WRONLY | os.O_CREAT | os.O_EXCL), "wb"
+        )
         self._t0 = time.time()
         # zstd: JSON diagnostics compress ~10x; chunks stay small for seeking readers.
         self._w: Writer = mcapio.open_writer(self._fh, compression=CompressionType.ZSTD)
@@ -258,8 +260,8 @@ class RunWriter:
             os.fsync(self._fh.fileno())
         finally:
             self._fh.close()
-        os.replace(self.part_path, self.final_path)
-        fsync_dir(self.final_path.parent)
+        replace_under(self.session_dir, f"{RUNS_DIR}/{self.part_path.name}", f"{RUNS_DIR}/{self.final_path.name}")
+        fsync_dir_under(self.session_dir, RUNS_DIR)
         return self.final_path
 
 
@@ -392,6 +394,7 @@ def recover_partial(session_dir: Path) -> list[Path]:
     """
     d = session_dir / RUNS_DIR
     out = []
+    refuse_links(session_dir, [RUNS_DIR])  # a planted link would be read and copied in
     for part in sorted(d.glob(".*.mcap.part")) if d.is_dir() else []:
         run_id = part.name[1 : -len(".mcap.part")]
         try:
@@ -402,11 +405,12 @@ def recover_partial(session_dir: Path) -> list[Path]:
         meta = res.metadata.get(RUN_KIND)
         if meta is None:
             log.warning("%s: no run metadata survived; removed", part)
-            part.unlink()
+            unlink_under(session_dir, f"{RUNS_DIR}/{part.name}")
             continue
         final = run_path(session_dir, run_id)
-        tmp = final.with_name(f".{final.name}.recover")
-        with open(tmp, "wb") as fh:
+        tmp = f"{RUNS_DIR}/.{final.name}.recover"
+        unlink_under(session_dir, tmp)  # a leftover of a recovery killed in turn
+        with os.fdopen(open_under(session_dir, tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL), "wb") as fh:
             w = mcapio.open_writer(fh, compression=CompressionType.ZSTD)
             chans = {
                 ANNOTATIONS_TOPIC: mcapio.protobuf_channel(w, ANNOTATIONS_TOPIC, ImageAnnotations),
@@ -425,9 +429,9 @@ def recover_partial(session_dir: Path) -> list[Path]:
             w.finish()
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, final)
-        part.unlink()
-        fsync_dir(d)
+        replace_under(session_dir, tmp, f"{RUNS_DIR}/{final.name}")
+        unlink_under(session_dir, f"{RUNS_DIR}/{part.name}")
+        fsync_dir_under(session_dir, RUNS_DIR)
         log.warning("%s: run killed mid-way; recovered %d messages into %s", part, res.recovered, final.name)
         out.append(final)
     return out
