@@ -19,6 +19,7 @@ from typing import Any
 from drotrack_annotate import boxio
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import _UMASK, fsync_dir
+from drotrack_annotate.limits import check_fps
 from drotrack_annotate.store.frames import (
     FRAMES_FILE,
     GT_BOX_TOPIC,
@@ -79,12 +80,15 @@ def ingest(
     discard_labels: bool = False,
     progress: Callable[[int, int], None] | None = None,
     cancel: threading.Event | None = None,
+    max_pixels: int | None = None,
 ) -> SequenceInfo:
     """Create ``session_dir/frames.mcap`` from ``source``; returns the sequence's info.
 
     ``gt`` is a 1-based x,y,w,h file with one line per frame (NaN rows = absent), stored in
     the frames file. JPEG frames are stored as they are; others are encoded at ``quality``.
     ``progress(done, total)`` is called per frame (``total`` may be an estimate for videos).
+    ``fps`` must be within 0.1..1000; frames above ``max_pixels`` (default
+    :func:`~drotrack_annotate.limits.max_pixels`) are refused from their headers, before decoding.
     """
     source = Path(source)
     session_dir = Path(session_dir)
@@ -95,11 +99,15 @@ def ingest(
         if session_dir.exists() and source.resolve().is_relative_to(session_dir.resolve()):
             raise InputError(f"{source}: is inside the output {session_dir}; ingest into another folder")
 
-    with open_source(source, fps) as src:
+    if fps is not None:
+        check_fps(fps, "--fps")
+    with open_source(source, fps, max_pixels) as src:
+        check_fps(src.fps, str(source))
         boxes: list[Box | None] | None = None
         if gt is not None:
             # Videos: their exact count is known only after decoding, checked then by write_frames.
             boxes = boxio.read_boxes(gt, expected=len(src) if src.exact_length_known else None)
+            check_gt_sizes(boxes, src.width, src.height, str(gt))
             boxio.check_in_frame(boxes, src.width, src.height, str(gt))
         tmp = Path(tempfile.mkdtemp(prefix=f".{session_dir.name}.ingest-", dir=session_dir.parent))
         try:
@@ -123,6 +131,24 @@ def ingest(
             shutil.rmtree(tmp, ignore_errors=True)
             raise
     return info
+
+
+#: A ground-truth box wider or taller than this many frames cannot be meant (datasets hold boxes
+#: partly outside the frame, never several frames wide); exports would carry absurd areas.
+ABSURD_BOX_FRAMES = 4.0
+
+
+def check_gt_sizes(boxes: list[Box | None], width: int, height: int, where: str) -> None:
+    """Refuse a ground-truth row whose box is absurdly larger than the frame, naming the row."""
+    for i, b in enumerate(boxes):
+        if b is None:
+            continue
+        if b.w > ABSURD_BOX_FRAMES * width or b.h > ABSURD_BOX_FRAMES * height or max(abs(b.x), abs(b.y)) > 1e6:
+            raise InputError(
+                f"{where}: row {i + 1} (frame {i}): box {boxio.format_box(b)} (1-based) is far larger than the "
+                f"{width}x{height} frame (more than {ABSURD_BOX_FRAMES:g} frames wide or tall); is the file for "
+                "another sequence?"
+            )
 
 
 def _place(tmp: Path, session_dir: Path) -> None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import re
-import struct
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -27,6 +26,7 @@ import cv2
 import numpy as np
 
 from drotrack_annotate.errors import InputError, SourceError
+from drotrack_annotate.limits import FPS_MAX, FPS_MIN, check_fps, check_frame_size, header_size, jpeg_header, max_pixels
 from drotrack_annotate.store.frames import (
     DECODE_FULL,
     FRAMES_FILE,
@@ -86,39 +86,8 @@ def _as_bgr8(img: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Image headers: sizes without decoding (checks thousands of frames in a fraction of a second)
 # --------------------------------------------------------------------------------------------
-_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
-
-
-def jpeg_header(data: bytes) -> tuple[int, int, int] | None:
-    """``(width, height, components)`` from a JPEG's SOF segment; None if not found."""
-    if data[:2] != b"\xff\xd8":
-        return None
-    i = 2
-    n = len(data)
-    while i + 4 <= n:
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # stand-alone markers
-            i += 2
-            continue
-        (seg_len,) = struct.unpack_from(">H", data, i + 2)
-        if marker in _SOF_MARKERS:
-            if i + 10 > n:
-                return None
-            h, w, comps = struct.unpack_from(">HHB", data, i + 5)
-            return (w, h, comps)
-        if marker == 0xDA:  # start of scan before any SOF: broken
-            return None
-        i += 2 + seg_len
-    return None
-
-
 def image_size(path: Path) -> tuple[int, int]:
-    """``(width, height)`` of an image file, from its header when it is JPEG/PNG."""
+    """``(width, height)`` of an image file from its header alone (never by decoding it)."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(256 * 1024)
@@ -126,14 +95,23 @@ def image_size(path: Path) -> tuple[int, int]:
         raise SourceError(f"{path}: cannot read ({e.strerror})") from None
     if not head:
         raise SourceError(f"{path}: empty file")
-    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24 and head[12:16] == b"IHDR":
-        w, h = struct.unpack_from(">II", head, 16)
-        return (int(w), int(h))
-    jh = jpeg_header(head)
-    if jh is not None:
-        return (jh[0], jh[1])
-    img = decode_image(path.read_bytes(), str(path))
-    return (img.shape[1], img.shape[0])
+    size = header_size(head)
+    if size is not None:
+        return size
+    # BMP/TIFF/WebP: Pillow reads the size from the header alone (never decode to learn a size:
+    # a tiny file can declare a gigapixel image).
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            return (int(im.size[0]), int(im.size[1]))
+    except Image.DecompressionBombError:
+        raise InputError(
+            f"{path}: declares an image of hundreds of millions of pixels, above the limit of {max_pixels():,} "
+            "pixels (a decompression bomb?)"
+        ) from None
+    except (UnidentifiedImageError, OSError, ValueError):
+        raise SourceError(f"{path}: cannot decode image (corrupt or unsupported)") from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -229,7 +207,7 @@ def list_frame_files(folder: Path) -> list[Path]:
 class FolderSource(FrameSource):
     """A folder of numbered images. Sizes are checked for every file at open (headers only)."""
 
-    def __init__(self, folder: Path, fps: float | None = None) -> None:
+    def __init__(self, folder: Path, fps: float | None = None, max_pixels: int | None = None) -> None:
         self.path = folder
         self.files = list_frame_files(folder)
         if not self.files:
@@ -239,6 +217,7 @@ class FolderSource(FrameSource):
         self.name = parent.parent.name if parent.name == "img" else parent.name
         self.fps = float(fps) if fps is not None else DEFAULT_FOLDER_FPS
         self.width, self.height = image_size(self.files[0])
+        check_frame_size(self.width, self.height, str(self.files[0]), max_pixels)  # before any decode
         for p in self.files[1:]:
             w, h = image_size(p)
             if (w, h) != (self.width, self.height):
@@ -312,23 +291,27 @@ class VideoSource(FrameSource):
     into a session for fast random access.
     """
 
-    def __init__(self, path: Path, fps: float | None = None) -> None:
+    def __init__(self, path: Path, fps: float | None = None, max_pixels: int | None = None) -> None:
         self.path = path
         self.name = path.stem
         cap = _open_capture(path)
         try:
+            # The container's declared size, before the first frame is decoded.
+            check_frame_size(int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 1), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 1),
+                             str(path), max_pixels)
             ok, first = cap.read()
             if not ok or first is None:
                 raise SourceError(f"{path}: no decodable video frames (corrupt or unsupported codec)")
             first = _as_bgr8(first)
             self.height, self.width = first.shape[:2]
+            check_frame_size(self.width, self.height, str(path), max_pixels)
             container_fps = cap.get(cv2.CAP_PROP_FPS)
             self._hint = int(max(0.0, cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0))
         finally:
             cap.release()
         if fps is not None:
             self.fps = float(fps)
-        elif container_fps and math.isfinite(container_fps) and 0 < container_fps < 1000:
+        elif container_fps and math.isfinite(container_fps) and FPS_MIN <= container_fps <= FPS_MAX:
             self.fps = float(container_fps)
         else:
             self.fps = DEFAULT_VIDEO_FPS
@@ -437,20 +420,23 @@ class SessionSource(FrameSource):
         self.store.close()
 
 
-def open_source(path: Path | str, fps: float | None = None) -> FrameSource:
+def open_source(path: Path | str, fps: float | None = None, max_pixels: int | None = None) -> FrameSource:
     """Open a video file, an image folder or a session as a :class:`FrameSource`.
 
-    ``fps`` overrides the frame rate (image folders have none; default 30).
+    ``fps`` overrides the frame rate (image folders have none; default 30); it must be within
+    :data:`~drotrack_annotate.limits.FPS_MIN` .. ``FPS_MAX``. Frames larger than ``max_pixels``
+    (default: :func:`~drotrack_annotate.limits.max_pixels`) are refused from their header,
+    before anything is decoded.
     """
     p = Path(path)
-    if fps is not None and (not math.isfinite(fps) or fps <= 0):
-        raise InputError(f"fps must be positive, got {fps:g}")
+    if fps is not None:
+        check_fps(fps, "--fps")
     if not p.exists():
         raise SourceError(f"{p}: no such file or folder")
     if p.is_dir():
         if (p / FRAMES_FILE).is_file():
             return SessionSource(p)
-        return FolderSource(p, fps)
+        return FolderSource(p, fps, max_pixels)
     if p.suffix.lower() == ".mcap":
         return SessionSource(p)
     if p.suffix.lower() in IMAGE_EXTENSIONS:
@@ -466,4 +452,4 @@ def open_source(path: Path | str, fps: float | None = None) -> FrameSource:
             pass
     except OSError as e:
         raise SourceError(f"{p}: cannot read ({e.strerror})") from None
-    return VideoSource(p, fps)
+    return VideoSource(p, fps, max_pixels)

@@ -272,6 +272,26 @@ def annotations_link(w: Path) -> None:
     _link(w, "annotations.mcap", "victim.txt")
 
 
+def jpeg_bomb(w: Path) -> None:
+    from tests.test_limits import _bomb_jpeg
+
+    (w / "bomb").mkdir()
+    for i in range(3):
+        (w / "bomb" / f"{i + 1:04d}.jpg").write_bytes(_bomb_jpeg())
+
+
+def crafted_frame_count(w: Path) -> None:
+    from tests.test_limits import _frames_mcap
+
+    _frames_mcap(w / "crafted.session" / "frames.mcap", 5, {"frame_count": 200_000_000})
+
+
+def gt_absurd(w: Path) -> None:
+    rows = (w / "gt.txt").read_text().splitlines(True)
+    rows[3] = "1,1,1e200,1e200\n"
+    (w / "gt_absurd.txt").write_text("".join(rows))
+
+
 @dataclass(frozen=True)
 class Row:
     id: str
@@ -308,6 +328,13 @@ ROWS = [
     Row("ingest-force-labelled-session", ["ingest", "{w}/img", "-o", "{w}/s.session", "--force"], "holds labels"),
     Row("ingest-bad-quality", ["ingest", "{w}/img", "-o", "{w}/new", "--quality", "0"], "--quality", exit_code=2),
     Row("ingest-bad-fps", ["ingest", "{w}/img", "-o", "{w}/new", "--fps", "-1"], "--fps", exit_code=2),
+    Row("ingest-fps-tiny", ["ingest", "{w}/img", "-o", "{w}/new", "--fps", "1e-7"], "--fps", exit_code=2),
+    Row("ingest-fps-huge", ["ingest", "{w}/img", "-o", "{w}/new", "--fps", "2e9"], "--fps", exit_code=2),
+    Row("ingest-jpeg-bomb", ["ingest", "{w}/bomb", "-o", "{w}/new"], "0001.jpg: frames are 30000x30000", jpeg_bomb),
+    Row("ingest-bad-max-pixels", ["ingest", "{w}/img", "-o", "{w}/new", "--max-pixels", "0"], "--max-pixels", exit_code=2),
+    Row("ingest-gt-absurd-box", ["ingest", "{w}/img", "-o", "{w}/new", "--gt", "{w}/gt_absurd.txt"], "gt_absurd.txt: row 4 (frame 3)", gt_absurd),
+    Row("info-crafted-frame-count", ["info", "{w}/crafted.session"], "declares 200000000 frames", crafted_frame_count),
+    Row("track-crafted-frame-count", ["track", "{w}/crafted.session", "--box", "9,58,28,28"], "declares 200000000 frames", crafted_frame_count),
     # track -----------------------------------------------------------------------------------
     Row("track-box-outside", ["track", "{w}/img", "--box", "500,500,10,10", "-o", "{w}/t.txt"], "outside"),
     Row("track-box-zero", ["track", "{w}/img", "--box", "10,10,0,10", "-o", "{w}/t.txt"], "must be positive"),
@@ -440,7 +467,8 @@ def test_bad_input_is_one_line_and_changes_nothing(row: Row, world: Path) -> Non
 
 
 # A few rows through the real console script: the installed entry point has no traceback either.
-SUBPROCESS_ROWS = ["ingest-corrupt-video", "track-box-outside", "info-truncated-frames", "review-busy-port"]
+SUBPROCESS_ROWS = ["ingest-corrupt-video", "track-box-outside", "info-truncated-frames", "review-busy-port",
+                   "ingest-jpeg-bomb", "track-session-lock-link", "info-crafted-frame-count", "ingest-gt-absurd-box"]
 
 
 @pytest.mark.parametrize("row_id", SUBPROCESS_ROWS)

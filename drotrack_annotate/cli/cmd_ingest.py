@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.ingest import ingest, session_info
+from drotrack_annotate.limits import DEFAULT_MAX_PIXELS, FPS_MAX, FPS_MIN, MAX_PIXELS_ENV
 
 
 def progress_bar(total: int, quiet: bool, desc: str, file: IO[str] | None = None) -> tuple[tqdm, Any]:
@@ -37,15 +38,19 @@ def progress_bar(total: int, quiet: bool, desc: str, file: IO[str] | None = None
               help="Session folder to create (holds frames.mcap).")
 @click.option("--gt", type=click.Path(path_type=Path),
               help="Ground truth to import: 1-based x,y,w,h per frame (UAV123/OTB/DTB70), NaN = absent.")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True),
-              help="Frame rate (image folders: default 30; videos: overrides the container's).")
+@click.option("--fps", type=click.FloatRange(min=FPS_MIN, max=FPS_MAX),
+              help=f"Frame rate, {FPS_MIN:g}..{FPS_MAX:g} (image folders: default 30; videos: overrides the container's).")
+@click.option("--max-pixels", type=click.IntRange(min=1), default=None,
+              help=f"Refuse frames larger than this many pixels (width x height), checked from each "
+                   f"image's header before decoding [default: {DEFAULT_MAX_PIXELS:,}, 8K fits; or "
+                   f"${MAX_PIXELS_ENV}, which every command honours when it opens the session].")
 @click.option("--quality", type=click.IntRange(1, 100), default=90, show_default=True,
               help="JPEG quality for frames that are not JPEG already (JPEG input is stored as is).")
 @click.option("--force", is_flag=True, help="Replace an existing session (only once the new one is complete).")
 @click.option("--discard-labels", is_flag=True,
               help="With --force: also replace a session that holds labels, runs or edits (they are deleted).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def ingest_cmd(source: Path, session: Path, gt: Path | None, fps: float | None, quality: int,
+def ingest_cmd(source: Path, session: Path, gt: Path | None, fps: float | None, max_pixels: int | None, quality: int,
                force: bool, discard_labels: bool, quiet: bool) -> None:
     """Create session folder SESSION from SOURCE: a video file or a folder of frames.
 
@@ -56,7 +61,8 @@ def ingest_cmd(source: Path, session: Path, gt: Path | None, fps: float | None, 
     """
     bar, update = progress_bar(0, quiet, "ingest")
     try:
-        info = ingest(source, session, gt=gt, quality=quality, fps=fps, force=force, discard_labels=discard_labels, progress=update)
+        info = ingest(source, session, gt=gt, quality=quality, fps=fps, force=force, discard_labels=discard_labels,
+                      progress=update, max_pixels=max_pixels)
     finally:
         bar.close()
     gt_note = f", ground truth from {gt}" if gt is not None else ""

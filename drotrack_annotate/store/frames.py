@@ -41,6 +41,7 @@ from mcap.summary import Summary
 
 from drotrack_annotate.errors import InputError, StoreError
 from drotrack_annotate.fileio import atomic_write
+from drotrack_annotate.limits import check_fps, check_frame_size, jpeg_header
 from drotrack_annotate.store import mcapio
 from drotrack_annotate.types import Box, SequenceInfo
 
@@ -148,7 +149,7 @@ def write_frames(
     no temporary file remains.
     """
     path = Path(path)
-    _fps_fraction(fps)
+    check_fps(fps, str(source or path))
     if width <= 0 or height <= 0:
         raise InputError(f"{path}: bad frame size {width}x{height}")
     frames = iter(jpegs)
@@ -240,6 +241,7 @@ class _Chunk:
     compression: str
     records_at: int  # file offset of the (possibly compressed) records data
     records_len: int
+    uncompressed_len: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,7 +275,8 @@ def count_intact_frames(path: Path) -> int:
     image_channels: set[int] = set()
     try:
         with open(path, "rb") as fh:
-            for rec in StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30).records:
+            limit = max(1, min(1 << 30, os.fstat(fh.fileno()).st_size))  # no record is larger than its file
+            for rec in StreamReader(fh, validate_crcs=True, record_size_limit=limit).records:
                 if isinstance(rec, Channel) and rec.topic == IMAGE_TOPIC:
                     image_channels.add(rec.id)
                 elif isinstance(rec, Message) and rec.channel_id in image_channels:
@@ -349,6 +352,7 @@ class FrameStore:
             raise StoreError(f"{mp}: bad {FRAMES_KIND} metadata ({e})") from None
         fd = os.open(mp, os.O_RDONLY)
         try:
+            _check_declared(mp, info, os.fstat(fd).st_size)  # before anything sized by them is allocated
             chunks, indexes = _build_index(mp, fd, summary)
             frame_times = _check_frame_index(mp, info, indexes)
         except BaseException:
@@ -419,6 +423,14 @@ class FrameStore:
         return self._decode(i, self.jpeg(i), half)
 
     def _decode(self, i: int, jpg: bytes, half: bool) -> np.ndarray:
+        # The header, not the metadata, says what libjpeg will allocate: a frame declaring more
+        # pixels than the session is refused before decoding (a JPEG bomb inside frames.mcap).
+        head = jpeg_header(jpg[: 64 * 1024])
+        if head is not None and (head[0], head[1]) != (self._info.width, self._info.height):
+            raise StoreError(
+                f"{self.path}: frame {i} is {head[0]}x{head[1]} but the session is "
+                f"{self._info.width}x{self._info.height} (corrupt or crafted frames file)"
+            )
         img = cv2.imdecode(np.frombuffer(jpg, np.uint8), DECODE_HALF if half else DECODE_FULL)
         if img is None:
             raise StoreError(f"{self.path}: frame {i} does not decode as JPEG")
@@ -522,14 +534,31 @@ def _read_chunk_records(path: Path, fd: int, chunk: _Chunk) -> bytes:
     if chunk.compression == "":
         return raw
     try:
+        # Never more than the chunk index declared (itself bounded in _build_index): a crafted
+        # frame header cannot make the decompressor allocate gigabytes.
         if chunk.compression == "lz4":
             import lz4.frame
 
-            return lz4.frame.decompress(raw)
-        if chunk.compression == "zstd":
+            out = lz4.frame.LZ4FrameDecompressor().decompress(raw, max_length=chunk.uncompressed_len)
+        elif chunk.compression == "zstd":
             import zstandard
 
-            return zstandard.ZstdDecompressor().decompress(raw, max_output_size=1 << 32)
+            parts: list[bytes] = []
+            want = chunk.uncompressed_len + 1  # one byte more than declared tells a lie
+            with zstandard.ZstdDecompressor().stream_reader(raw) as r:
+                while want > 0 and (piece := r.read(min(want, 1 << 20))):
+                    parts.append(piece)
+                    want -= len(piece)
+            out = b"".join(parts)
+        else:
+            out = None
+        if out is not None:
+            if len(out) != chunk.uncompressed_len:
+                raise StoreError(
+                    f"{path}: chunk at offset {chunk.start} decompresses to {len(out)} bytes, not the "
+                    f"{chunk.uncompressed_len} its index declares"
+                )
+            return out
     except Exception as e:  # noqa: BLE001 - decompressor errors have many types
         raise StoreError(f"{path}: chunk at offset {chunk.start} does not decompress ({e})") from None
     raise StoreError(f"{path}: unsupported chunk compression {chunk.compression!r}")
@@ -546,16 +575,19 @@ def _build_index(path: Path, fd: int, summary: Summary) -> tuple[list[_Chunk], d
     chunks: list[_Chunk] = []
     per_channel: dict[int, list[tuple[np.ndarray, np.ndarray, int]]] = collections.defaultdict(list)
     size = os.fstat(fd).st_size
+    if len(summary.chunk_indexes) > size // _CHUNK_FIXED:
+        raise StoreError(f"{path}: declares {len(summary.chunk_indexes)} chunks in a {size}-byte file (corrupt or crafted)")
     for k, ci in enumerate(sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)):
         records_at = ci.chunk_start_offset + _CHUNK_FIXED + len(ci.compression.encode())
         records_len = ci.compressed_size
-        if ci.chunk_start_offset + ci.chunk_length > size:
-            raise StoreError(f"{path}: chunk at offset {ci.chunk_start_offset} runs past the end of the file")
-        chunk = _Chunk(ci.chunk_start_offset, ci.chunk_length, ci.compression, records_at, records_len)
+        _check_chunk_index(path, ci, records_at, size)
+        chunk = _Chunk(ci.chunk_start_offset, ci.chunk_length, ci.compression, records_at, records_len, ci.uncompressed_size)
         chunks.append(chunk)
         if ci.message_index_offsets:
             block_at = min(ci.message_index_offsets.values())
             block = os.pread(fd, ci.message_index_length, block_at)
+            if len(block) != ci.message_index_length:
+                raise StoreError(f"{path}: message index of chunk at offset {ci.chunk_start_offset} runs past the end of the file")
             for cid, at in ci.message_index_offsets.items():
                 times, offs = _parse_message_index(path, block, at - block_at, cid)
                 per_channel[cid].append((times, offs, k))
@@ -573,6 +605,45 @@ def _build_index(path: Path, fd: int, summary: Summary) -> tuple[list[_Chunk], d
         order = np.argsort(times, kind="stable")
         indexes[ch.topic] = (cid, _ChannelIndex(times[order], ks[order], offs[order]))
     return chunks, indexes
+
+
+#: The largest decompressed chunk accepted (our writer makes 256 KiB chunks; other tools a few
+#: MiB; one chunk holding a single 8K PNG-compressed frame stays well below this).
+MAX_CHUNK_BYTES = 256 << 20
+#: The smallest a Message record can be (opcode, length, channel, sequence, two times).
+_MIN_MESSAGE_BYTES = _MSG_HEADER.size
+
+
+def _check_declared(path: Path, info: SequenceInfo, size: int) -> None:
+    """The metadata's counts and sizes against the file's own size and the limits, before any
+    array or frame is allocated from them (a 118 KB file once declared 200,000,000 frames)."""
+    try:
+        check_fps(info.fps, str(path))
+        check_frame_size(info.width, info.height, str(path))
+    except InputError as e:
+        raise StoreError(str(e)) from None
+    if info.frame_count < 1 or info.frame_count * _MIN_MESSAGE_BYTES > size:
+        raise StoreError(
+            f"{path}: declares {info.frame_count} frames, which a {size}-byte file cannot hold (corrupt or crafted)"
+        )
+
+
+def _check_chunk_index(path: Path, ci: Any, records_at: int, size: int) -> None:
+    """One chunk index's offsets and lengths lie inside the file and within the limits."""
+    where = f"{path}: chunk index at offset {ci.chunk_start_offset}"
+    if not 0 <= ci.chunk_start_offset <= ci.chunk_start_offset + ci.chunk_length <= size:
+        raise StoreError(f"{path}: chunk at offset {ci.chunk_start_offset} runs past the end of the file")
+    if not 0 <= ci.compressed_size <= ci.chunk_length or records_at + ci.compressed_size > ci.chunk_start_offset + ci.chunk_length:
+        raise StoreError(f"{where} declares {ci.compressed_size} compressed bytes in a {ci.chunk_length}-byte chunk")
+    if not 0 <= ci.uncompressed_size <= MAX_CHUNK_BYTES or (ci.compression == "" and ci.uncompressed_size != ci.compressed_size):
+        raise StoreError(f"{where} declares {ci.uncompressed_size} uncompressed bytes (limit {MAX_CHUNK_BYTES})")
+    offsets = list(ci.message_index_offsets.values())
+    if offsets and not (
+        0 <= ci.message_index_length <= size
+        and all(0 <= o < size for o in offsets)
+        and min(offsets) + ci.message_index_length <= size
+    ):
+        raise StoreError(f"{where} declares a {ci.message_index_length}-byte message index past the end of the file")
 
 
 def _parse_message_index(path: Path, block: bytes, at: int, cid: int) -> tuple[np.ndarray, np.ndarray]:
@@ -609,8 +680,10 @@ def _check_frame_index(path: Path, info: SequenceInfo, indexes: dict[str, tuple[
     if IMAGE_TOPIC not in indexes:
         raise StoreError(f"{path}: no {IMAGE_TOPIC} messages")
     _cid, idx = indexes[IMAGE_TOPIC]
+    if len(idx.times) != info.frame_count:  # compared before frame_times_ns allocates that many
+        raise StoreError(f"{path}: holds {len(idx.times)} frames but its metadata says {info.frame_count}")
     expected = frame_times_ns(info.frame_count, info.fps)
-    if len(idx.times) != info.frame_count or not np.array_equal(idx.times, expected):
+    if not np.array_equal(idx.times, expected):
         raise StoreError(
             f"{path}: holds {len(idx.times)} frames whose times do not match the "
             f"{info.frame_count} frames at {info.fps:g} fps in its metadata"

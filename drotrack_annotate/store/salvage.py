@@ -13,6 +13,7 @@ open is cheaper and simpler than seeking; the frames file, which is large, has i
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -81,7 +82,9 @@ def scan(path: Path | str) -> ScanResult:
             raise StoreError(f"{path}: not an MCAP file")
         fh.seek(0)
         # CRC validation turns a chunk torn by a crash into an error rather than garbage.
-        reader = StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30)
+        # No record is larger than its file: a crafted length is an error, never an allocation.
+        limit = max(1, min(1 << 30, os.fstat(fh.fileno()).st_size))
+        reader = StreamReader(fh, validate_crcs=True, record_size_limit=limit)
         try:
             for rec in reader.records:
                 if isinstance(rec, Channel):
