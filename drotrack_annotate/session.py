@@ -35,7 +35,7 @@ from drotrack_annotate.review_queue import QueueItem, box_iou
 from drotrack_annotate.store.runs import RunData, RunInfo
 from drotrack_annotate.types import BoxSource, FrameLabel, FrameState
 # The parts Session is made of (one job each); their names stay importable from here.
-from drotrack_annotate.session_history import HistoryMixin
+from drotrack_annotate.session_history import HISTORY_CELLS, HistoryMixin, UndoBlocked  # noqa: F401
 from drotrack_annotate.session_labels import LabelsMixin
 from drotrack_annotate.session_model import (  # noqa: F401 - the public API lives here
     IMP,
@@ -88,6 +88,8 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         self._by_id: dict[str, Edit] = {}
         self._undo: list[str] = []
         self._redo: list[str] = []
+        self._kept_cells = 0  # cells the history holds with values (bounded: session_history)
+        self._compact_at = 0  # history before this index is compacted
         self._seq = 0
         self._folded_seq = 0
         self._next_track_id = 1

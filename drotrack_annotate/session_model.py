@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import getpass
 import logging
+import math
 import os
 import threading
 import time
@@ -85,6 +86,9 @@ class Edit:
     changes: tuple[Change, ...]
     target: str | None = None  # undo: the edit undone; redo: the undo redone
     run_id: str | None = None
+    #: Cells this edit changed that the history no longer holds (compacted: see
+    #: :data:`~drotrack_annotate.session_history.HISTORY_CELLS`); such an edit cannot be undone.
+    forgotten: int = 0
 
     @property
     def track_ids(self) -> tuple[int, ...]:
@@ -133,6 +137,8 @@ def edit_to_record(e: Edit) -> dict[str, Any]:
         rec["target"] = e.target
     if e.run_id is not None:
         rec["run"] = e.run_id
+    if e.forgotten:
+        rec["forgotten"] = e.forgotten
     return rec
 
 
@@ -149,11 +155,41 @@ def edit_from_record(rec: dict[str, Any]) -> Edit:
             reviewer=str(rec.get("rev", "unknown")),
             time=float(rec.get("time", 0.0)),
             changes=changes,
-            target=rec.get("target"),
-            run_id=rec.get("run"),
+            target=None if rec.get("target") is None else str(rec["target"]),
+            run_id=None if rec.get("run") is None else str(rec["run"]),
+            forgotten=int(rec.get("forgotten", 0)),
         )
-    except (KeyError, TypeError, ValueError) as e:
-        raise StoreError(f"bad edit record seq={rec.get('seq')!r} ({e})") from None
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise StoreError(f"bad edit record seq={rec.get('seq')!r} ({type(e).__name__}: {e})") from None
+
+
+def check_edit(e: Edit, frame_count: int) -> None:
+    """StoreError naming the problem when ``e`` could not have been written by this tool: an
+    unknown layer, a frame outside ``0 .. frame_count - 1``, a non-finite time or confidence,
+    a label filed under another frame. Replaying such a record would break every later save
+    (or raise deep inside the session), so it is refused where it is read."""
+    if not math.isfinite(e.time):
+        raise StoreError(f"time {e.time!r} is not a finite number")
+    if e.forgotten < 0:
+        raise StoreError(f"bad forgotten count {e.forgotten}")
+    for c in e.changes:
+        if c.layer not in (*LAYERS, TRACK):
+            raise StoreError(f"unknown layer {c.layer!r} (known: {', '.join((*LAYERS, TRACK))})")
+        if c.track_id < 1:
+            raise StoreError(f"bad track id {c.track_id}")
+        values = [v for v in (c.before, c.after) if v is not None]
+        if c.layer == TRACK:
+            if c.frame != -1 or any(not isinstance(v, Track) or v.track_id != c.track_id or not v.label.strip() for v in values):
+                raise StoreError(f"bad track change for track {c.track_id}")
+            continue
+        if not 0 <= c.frame < frame_count:
+            raise StoreError(f"frame {c.frame} out of range 0..{frame_count - 1}")
+        for v in values:
+            assert isinstance(v, FrameLabel)
+            if v.frame != c.frame:
+                raise StoreError(f"a label of frame {v.frame} filed under frame {c.frame}")
+            if any(x is not None and not math.isfinite(x) for x in (v.time, v.confidence)):
+                raise StoreError(f"frame {c.frame}: time or confidence is not a finite number")
 
 
 # --------------------------------------------------------------------------------------------

@@ -32,6 +32,7 @@ from drotrack_annotate.session_model import (
     Change,
     Edit,
     edit_to_record,
+    check_edit,
     edit_from_record,
     Subscriber,
 )
@@ -110,26 +111,29 @@ class StoreMixin:
                 self.warnings.append(f"{ann}: damaged; recovered what it held, original kept as {keep.name}")
                 log.warning("%s", self.warnings[-1])
             self._folded_seq = self._seq = folded.last_seq
-            sess = folded.session
-            for t in sess.get("tracks", []):
-                tr = Track(int(t["id"]), str(t["label"]))
-                self._tracks[tr.track_id] = tr
-                self._layers[tr.track_id] = _new_layers()
-            self._next_track_id = int(sess.get("next_track_id", max(self._tracks, default=0) + 1))
-            self._flags = dict(sess.get("flags", {}))
-            for track_id, layer, lab in folded.cells:
-                self._layers.setdefault(track_id, _new_layers())[layer][lab.frame] = lab
-            for rec in folded.edits:
-                self._remember(edit_from_record(rec))
+            self._load_fold(ann, folded)
         for w in jr.warnings:
             log.warning("%s", w)
         self.warnings.extend(jr.warnings)
         replayed = 0
-        for rec in jr.records:
-            seq = int(rec["seq"])
-            if seq <= self._seq:
-                continue  # already folded (crash between the fold's rename and truncation)
-            e = edit_from_record(rec)
+        last = None
+        for line, rec in zip(jr.lines, jr.records):
+            where = f"{self._journal.path}: line {line}"
+            try:
+                seq = int(rec["seq"])
+                if last is not None and seq <= last:
+                    raise StoreError(f"seq {seq} after seq {last} (repeated or backwards: a second writer, or an edited file)")
+                last = seq
+                if seq <= self._seq:
+                    continue  # already folded (crash between the fold's rename and truncation)
+                e = edit_from_record(rec)
+                check_edit(e, len(self))
+            except StoreError as err:
+                # Never dropped silently, never replayed half-valid: the user decides.
+                raise StoreError(
+                    f"{where}: {err}; the session is refused rather than lose or misapply an edit. Keep a copy of "
+                    "the journal, then fix or delete that line (later lines may depend on it) and open again"
+                ) from None
             self._apply(e.changes)
             self._remember(e)
             self._seq = seq
@@ -138,6 +142,41 @@ class StoreMixin:
             log.info("%s: replayed %d journalled edits", self.root, replayed)
         self.replayed = replayed
         self._journal.repair(jr)
+
+    def _load_fold(self, ann: Path, folded: Folded) -> None:
+        """The state and history of ``annotations.mcap``. A record no writer of ours makes (an
+        unknown layer, a frame out of range) is skipped with a warning naming how many."""
+        try:
+            sess = folded.session
+            for t in sess.get("tracks", []):
+                tr = Track(int(t["id"]), str(t["label"]))
+                self._tracks[tr.track_id] = tr
+                self._layers[tr.track_id] = _new_layers()
+            self._next_track_id = int(sess.get("next_track_id", max(self._tracks, default=0) + 1))
+            self._flags = dict(sess.get("flags", {}))
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise StoreError(f"{ann}: bad session record ({type(e).__name__}: {e})") from None
+        n = len(self)
+        bad_cells = 0
+        for track_id, layer, lab in folded.cells:
+            if layer not in LAYERS or not 0 <= lab.frame < n:
+                bad_cells += 1
+                continue
+            self._layers.setdefault(track_id, _new_layers())[layer][lab.frame] = lab
+        bad_edits = 0
+        for rec in folded.edits:
+            try:
+                e = edit_from_record(rec)
+                check_edit(e, n)
+            except StoreError:
+                bad_edits += 1
+                continue
+            self._remember(e)
+        if bad_cells or bad_edits:
+            self.warnings.append(
+                f"{ann}: skipped {bad_cells} label and {bad_edits} history records that are out of range or unknown"
+            )
+            log.warning("%s", self.warnings[-1])
 
     def _import_ingest_gt(self) -> None:
         """Ground truth given to ``ingest --gt`` becomes track 1 (IMPORTED), once per session."""

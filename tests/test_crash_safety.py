@@ -31,7 +31,7 @@ import pytest
 from click.testing import CliRunner
 
 from drotrack_annotate.cli import main
-from drotrack_annotate.session import Session
+from drotrack_annotate.session import Session, UndoBlocked
 from drotrack_annotate.store.annotations import ANNOTATIONS_FILE, EDITS_TOPIC, LABELS_TOPIC
 from drotrack_annotate.store.runs import RUNS_DIR
 from drotrack_annotate.store.salvage import scan
@@ -332,12 +332,14 @@ def test_two_reviewers_at_once_lose_nothing(tmp_path: Path) -> None:
     ann_last = [e for e in edits if e.reviewer == "ann"][-1]
     f = ann_last.frames[0]
     label_before = s.label(t, f)
-    assert s.undo(reviewer="ann")
-    undo = s.history()[-1]
-    assert undo.op == "undo" and undo.reviewer == "ann" and undo.target == ann_last.edit_id
-    if label_before.reviewer == "bob":  # bob wrote the frame after ann: his box stays
+    if label_before.reviewer == "bob":  # bob wrote the frame after ann: her undo is refused, his box stays
+        with pytest.raises(UndoBlocked, match="bob changed it since"):
+            s.undo(reviewer="ann")
         assert s.label(t, f) == label_before
     else:
+        assert s.undo(reviewer="ann")
+        undo = s.history()[-1]
+        assert undo.op == "undo" and undo.reviewer == "ann" and undo.target == ann_last.edit_id
         assert s.label(t, f) == ann_last.changes[0].before
     state = [s.label(t, i) for i in range(10)]
     n_hist = len(s.history())

@@ -9,7 +9,7 @@ import pytest
 from mcap.reader import NonSeekingReader, SeekingReader
 
 from drotrack_annotate.errors import InputError, SourceError, StoreError
-from drotrack_annotate.session import Session
+from drotrack_annotate.session import UndoBlocked, Session
 from drotrack_annotate.store.annotations import ANNOTATIONS_KIND
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, TrackStatus
 from tests.sessionkit import make_session
@@ -143,14 +143,17 @@ def test_undo_per_reviewer_and_last_writer_wins(sess: Session) -> None:
     sess.set_box(t, 1, Box(1, 1, 10, 10), reviewer="ann")
     sess.set_box(t, 2, Box(2, 2, 10, 10), reviewer="bob")
     sess.set_box(t, 1, Box(5, 5, 10, 10), reviewer="bob")  # bob overwrites ann's frame 1
-    # Ann undoes her own newest edit: frame 1 was rewritten by bob since, so bob's box stays.
-    assert sess.undo(reviewer="ann")
+    # Ann's newest edit is under bob's: her undo is refused, naming him, and changes nothing.
+    with pytest.raises(UndoBlocked, match="bob changed it since"):
+        sess.undo(reviewer="ann")
     assert sess.label(t, 1).box == Box(5, 5, 10, 10)
     assert sess.label(t, 2).box == Box(2, 2, 10, 10)
     hist = sess.history(t, 1)
     assert [(e.op, e.reviewer) for e in hist] == [("set_box", "ann"), ("set_box", "bob")]
-    assert sess.undo(reviewer="bob")  # bob's frame-1 box goes, back to ann's
+    assert sess.undo(reviewer="bob")  # bob's frame-1 box goes, back to ann's (which she never withdrew)
     assert sess.label(t, 1).box == Box(1, 1, 10, 10)
+    assert sess.undo(reviewer="ann")  # now hers is on top again
+    assert sess.label(t, 1).box is None
 
 
 def test_persistence_fold_and_journal_replay(tmp_path: Path) -> None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -111,13 +112,20 @@ def label_from_dict(d: Mapping[str, Any]) -> FrameLabel:
             state=FrameState(d.get("state", FrameState.PRESENT.value)),
             source=BoxSource(d.get("src", BoxSource.NONE.value)),
             reviewer=d.get("rev"),
-            time=None if d.get("time") is None else float(d["time"]),
-            confidence=None if d.get("conf") is None else float(d["conf"]),
+            time=None if d.get("time") is None else _finite(d["time"], "time"),
+            confidence=None if d.get("conf") is None else _finite(d["conf"], "conf"),
             status=None if d.get("status") is None else TrackStatus(d["status"]),
             run_id=d.get("run"),
         )
-    except (KeyError, TypeError, ValueError) as e:
-        raise StoreError(f"bad label record {dict(d)!r} ({e})") from None
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise StoreError(f"bad label record {repr(d)[:200]} ({e})") from None
+
+
+def _finite(v: Any, name: str) -> float:
+    f = float(v)
+    if not math.isfinite(f):
+        raise ValueError(f"{name} {v!r} is not a finite number")
+    return f
 
 
 # --------------------------------------------------------------------------------------------

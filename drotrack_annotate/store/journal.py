@@ -40,6 +40,8 @@ class JournalRead:
     """The records of a journal file, in order, and what was wrong with its tail."""
 
     records: list[dict] = field(default_factory=list)
+    #: The 1-based line number of each record (for messages naming the line).
+    lines: list[int] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     #: Byte length of the valid prefix (everything after it is a torn last line).
     valid_bytes: int = 0
@@ -91,6 +93,7 @@ def read_journal(path: Path) -> JournalRead:
                 f"tool supports ({JOURNAL_VERSION}); upgrade drotrack-annotate"
             )
         out.records.append(rec)
+        out.lines.append(i + 1)
         pos += len(raw) + 1
     out.valid_bytes = pos
     return out
