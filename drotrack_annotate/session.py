@@ -90,6 +90,9 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         self._redo: list[str] = []
         self._kept_cells = 0  # cells the history holds with values (bounded: session_history)
         self._compact_at = 0  # history before this index is compacted
+        self._edit_json: dict[str, bytes] = {}  # edit id -> its record, encoded once
+        self._fold_cache: dict[Any, Any] = {}  # cells and overlays encoded by earlier saves
+        self._lazy_history: list | None = None  # a read-only open's fold history, not decoded yet
         self._seq = 0
         self._folded_seq = 0
         self._next_track_id = 1

@@ -29,6 +29,7 @@ class HistoryMixin:
     # -- history ------------------------------------------------------------------------------
     def history(self, track_id: int | None = None, frame: int | None = None) -> list[Edit]:
         """Every edit (oldest first) touching ``track_id`` / ``frame`` (None: any)."""
+        self._ensure_history()
         with self._lock:
             out = []
             for e in self._history:
@@ -42,10 +43,12 @@ class HistoryMixin:
             return out
 
     def can_undo(self, reviewer: str | None = None) -> bool:
+        self._ensure_history()
         with self._lock:
             return self._find(self._undo, reviewer) is not None
 
     def can_redo(self, reviewer: str | None = None) -> bool:
+        self._ensure_history()
         with self._lock:
             return self._find(self._redo, reviewer) is not None
 
@@ -145,6 +148,7 @@ class HistoryMixin:
                 continue
             new = replace(old, changes=(), forgotten=old.forgotten + len(old.changes))
             self._history[i] = self._by_id[old.edit_id] = new
+            self._edit_json.pop(old.edit_id, None)  # its record changed
             self._kept_cells -= len(old.changes)
             for stack in (self._undo, self._redo):
                 with contextlib.suppress(ValueError):

@@ -290,7 +290,7 @@ class LabelsMixin:
                 "frames": n,
                 "tracks": tracks,
                 "runs": len(self.runs()),
-                "edits": len(self._history),
+                "edits": len(self._history) + len(self._lazy_history or ()),
                 "pending_edits": self.pending_edits,
                 "last_seq": self._seq,
             }

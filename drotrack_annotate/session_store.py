@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import logging
 import os
 import threading
@@ -163,20 +164,57 @@ class StoreMixin:
                 bad_cells += 1
                 continue
             self._layers.setdefault(track_id, _new_layers())[layer][lab.frame] = lab
-        bad_edits = 0
-        for rec in folded.edits:
+        if bad_cells:
+            self.warnings.append(f"{ann}: skipped {bad_cells} label records that are out of range or of an unknown layer")
+            log.warning("%s", self.warnings[-1])
+        if self.read_only:
+            # info, queue and export never need the history's values: decoded on first use only.
+            self._lazy_history = list(folded.edits)
+        else:
+            self._load_history(folded.edits)
+
+    def _load_history(self, blobs: list) -> None:
+        """Remember the fold's history (JSON lines); a bad record is skipped with a warning."""
+        bad = 0
+        for blob in blobs:
             try:
+                rec = json.loads(blob) if isinstance(blob, (bytes, str)) else blob
+                if not isinstance(rec, dict) or "seq" not in rec:
+                    raise StoreError("not an edit record")
                 e = edit_from_record(rec)
-                check_edit(e, n)
-            except StoreError:
-                bad_edits += 1
+                check_edit(e, len(self))
+            except (StoreError, ValueError, UnicodeDecodeError):
+                bad += 1
                 continue
             self._remember(e)
-        if bad_cells or bad_edits:
-            self.warnings.append(
-                f"{ann}: skipped {bad_cells} label and {bad_edits} history records that are out of range or unknown"
-            )
+            if isinstance(blob, bytes) and self._by_id.get(e.edit_id) is e:
+                self._edit_json[e.edit_id] = blob  # the next save writes the same bytes
+        if bad:
+            self.warnings.append(f"{self.root / ANNOTATIONS_FILE}: skipped {bad} history records that are damaged or out of range")
             log.warning("%s", self.warnings[-1])
+
+    def _ensure_history(self) -> None:
+        """Decode a read-only open's fold history now (it goes before the replayed journal)."""
+        if self._lazy_history is None:
+            return
+        with self._lock:
+            if self._lazy_history is None:
+                return
+            blobs, self._lazy_history = self._lazy_history, None
+            replayed = self._history
+            self._history, self._by_id, self._undo, self._redo = [], {}, [], []
+            self._kept_cells = self._compact_at = 0
+            self._load_history(blobs)
+            for e in replayed:
+                self._remember(e)
+
+    def _edit_bytes(self, e: Edit) -> bytes:
+        """``e``'s compact JSON record, encoded once per edit (saves re-use it)."""
+        data = self._edit_json.get(e.edit_id)
+        if data is None:
+            data = json.dumps(edit_to_record(e), separators=(",", ":"), allow_nan=False).encode()
+            self._edit_json[e.edit_id] = data
+        return data
 
     def _import_ingest_gt(self) -> None:
         """Ground truth given to ``ingest --gt`` becomes track 1 (IMPORTED), once per session."""
@@ -328,14 +366,15 @@ class StoreMixin:
                 last_seq=seq,
                 session=session,
                 cells=[(tid, layer, lab) for tid, ls in sorted(layers.items()) for layer in LAYERS for lab in ls[layer].values()],
-                edits=[edit_to_record(e) for e in history],
+                edits=[self._edit_bytes(e) for e in history],
             )
             resolved: dict[int, list[tuple[int, FrameLabel]]] = {}
             for tid in track_ids:
                 ls = layers[tid]
                 for f in sorted(set(ls[KEY]) | set(ls[IMP]) | set(ls[PROP])):
                     resolved.setdefault(f, []).append((tid, ls[KEY].get(f) or ls[IMP].get(f) or ls[PROP][f]))
-            write_annotations(self.root / ANNOTATIONS_FILE, folded, fps=self.info.fps, frame_count=len(self), resolved=resolved)
+            write_annotations(self.root / ANNOTATIONS_FILE, folded, fps=self.info.fps, frame_count=len(self), resolved=resolved,
+                              cache=self._fold_cache)
             with self._lock:
                 if self._seq == seq:
                     self._journal.truncate()

@@ -34,7 +34,7 @@ from mcap.writer import CompressionType, Writer
 from drotrack_annotate.errors import StoreError
 from drotrack_annotate.fileio import atomic_write_under
 from drotrack_annotate.store import mcapio
-from drotrack_annotate.store.frames import frame_time_ns
+from drotrack_annotate.store.frames import frame_times_ns
 from drotrack_annotate.store.salvage import scan
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, TrackStatus
 
@@ -140,8 +140,10 @@ class Folded:
     session: dict[str, Any] = field(default_factory=dict)
     #: (track_id, layer, label) for every stored cell.
     cells: list[tuple[int, str, FrameLabel]] = field(default_factory=list)
-    #: The edit history, oldest first, as journal records.
-    edits: list[dict[str, Any]] = field(default_factory=list)
+    #: The edit history, oldest first, as journal records: dicts, or their compact JSON bytes
+    #: (what :func:`read_annotations` gives, left undecoded: a reader that does not need the
+    #: history, such as ``info``, never pays for it; a writer passes cached bytes back).
+    edits: list[dict[str, Any] | bytes] = field(default_factory=list)
     #: Read back: False when the file was truncated/damaged and only part was recovered.
     complete: bool = True
     warnings: list[str] = field(default_factory=list)
@@ -154,11 +156,16 @@ def write_annotations(
     fps: float,
     frame_count: int,
     resolved: Mapping[int, list[tuple[int, FrameLabel]]] | None = None,
+    cache: dict[Any, tuple[Any, bytes]] | None = None,
 ) -> None:
     """Write ``folded`` to ``path`` atomically (temp file, fsync, rename, fsync dir).
 
     ``resolved``: frame -> [(track_id, label)] of resolved boxes to show in Foxglove.
+    ``cache``: kept by the caller across saves; each cell's JSON and each frame's overlay are
+    encoded again only when their labels changed (labels are immutable: compared by identity),
+    so a save after one edit encodes one cell, not every frame.
     """
+    cache = {} if cache is None else cache
     with atomic_write_under(path.parent, path.name, "wb") as fh:
         # zstd: this file is all JSON, which compresses ~10x. Small chunks: a torn copy loses
         # at most one 32 KiB run of labels, not the whole file.
@@ -185,24 +192,29 @@ def write_annotations(
             },
         )
         w.add_message(sess_c, 0, json.dumps(folded.session).encode(), 0, 0)
-        times = [frame_time_ns(i, fps) for i in range(frame_count)]
+        times = frame_times_ns(frame_count, fps).tolist()
         for track_id, layer, lab in sorted(folded.cells, key=lambda c: (c[2].frame, c[0], c[1])):
             t = times[lab.frame]
-            rec = {"track": track_id, "layer": layer, **label_to_dict(lab)}
-            w.add_message(lab_c, t, json.dumps(rec).encode(), t, lab.frame)
-        for e in folded.edits:
-            t = int(float(e.get("time", 0.0)) * 1e9)
-            w.add_message(edit_c, t, json.dumps(e, separators=(",", ":")).encode(), t, int(e["seq"]))
+            key = ("cell", track_id, layer, lab.frame)
+            hit = cache.get(key)
+            if hit is None or hit[0] is not lab:
+                hit = cache[key] = (lab, json.dumps({"track": track_id, "layer": layer, **label_to_dict(lab)}).encode())
+            w.add_message(lab_c, t, hit[1], t, lab.frame)
+        for k, e in enumerate(folded.edits):
+            # log_time 0: the edit's wall-clock time is inside the record; reading its bytes
+            # back is all a writer of cached records needs (no decode per save).
+            data = e if isinstance(e, bytes) else json.dumps(e, separators=(",", ":"), allow_nan=False).encode()
+            w.add_message(edit_c, 0, data, 0, k)
         if resolved is not None:
             for frame in range(frame_count):
                 t = times[frame]
-                boxes = [
-                    (lab.box, COLORS.get(lab.source, COLORS[BoxSource.NONE]))
-                    for _tid, lab in resolved.get(frame, [])
-                    if lab.box is not None
-                ]
-                msg = mcapio.box_annotations(boxes, t)
-                w.add_message(ann_c, t, msg.SerializeToString(), t, frame)
+                labs = tuple(lab for _tid, lab in resolved.get(frame, []))
+                key = ("overlay", frame)
+                hit = cache.get(key)
+                if hit is None or len(hit[0]) != len(labs) or any(a is not b for a, b in zip(hit[0], labs)):
+                    boxes = [(lab.box, COLORS.get(lab.source, COLORS[BoxSource.NONE])) for lab in labs if lab.box is not None]
+                    hit = cache[key] = (labs, mcapio.box_annotations(boxes, t).SerializeToString())
+                w.add_message(ann_c, t, hit[1], t, frame)
         w.finish()
 
 
@@ -230,7 +242,7 @@ def read_annotations(path: Path) -> Folded:
             out.cells.append((int(rec["track"]), str(rec["layer"]), label_from_dict(rec)))
         except (KeyError, ValueError, StoreError):
             out.warnings.append(f"{path}: skipped a bad label record")
-    out.edits = [e for e in res.json_on(EDITS_TOPIC) if "seq" in e]
+    out.edits = [m.data for m in res.on(EDITS_TOPIC)]
     if not res.complete:
         want_cells = int(meta.get("cells", "0"))
         want_edits = int(meta.get("edits", "0"))

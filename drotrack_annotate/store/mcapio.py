@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import struct
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
@@ -189,3 +191,88 @@ def check_format_version(path: Path, metadata: Mapping[str, str], supported_vers
             f"(this is {__version__}, reads up to {supported_version}); upgrade to open it"
         )
     return dict(metadata)
+
+
+# --------------------------------------------------------------------------------------------
+# Metadata only, from the summary's MetadataIndex (no chunk index parsed)
+# --------------------------------------------------------------------------------------------
+_FOOTER = struct.Struct("<BQQQI")  # opcode 0x02, length 20, summary_start, summary_offset_start, crc
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+def read_metadata_only(path: Path) -> dict[str, dict[str, str]] | None:
+    """Every metadata record of a finished MCAP file, found through its summary offsets.
+
+    Reads the footer, the summary-offset section and the metadata records themselves: a few
+    small preads, whatever the number of chunks (mcap's ``get_summary`` parses every chunk
+    index first: 35 ms for a 5,000-frame run file). Every offset and length is checked against
+    the file's size. None when the file has no usable summary offsets (the caller falls back).
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        size = os.fstat(fd).st_size
+        if size < 8 + _FOOTER.size + 8:
+            return None
+        tail = os.pread(fd, _FOOTER.size + 8, size - _FOOTER.size - 8)
+        if tail[-8:] != _MAGIC:
+            return None
+        op, length, _summary_start, offsets_at, _crc = _FOOTER.unpack_from(tail)
+        footer_at = size - _FOOTER.size - 8
+        if op != 0x02 or length != 20 or not 0 < offsets_at < footer_at:
+            return None
+        section = os.pread(fd, footer_at - offsets_at, offsets_at)
+        groups = [(gs, gl) for gop, gs, gl in _records(section, 0x0E, "<BQQ") if gop == 0x0D]
+        out: dict[str, dict[str, str]] = {}
+        for gs, gl in groups:
+            if not 0 < gs <= gs + gl <= size:
+                return None
+            for body in _bodies(os.pread(fd, gl, gs), 0x0D):
+                at, rec_len = struct.unpack_from("<QQ", body)
+                if not 0 < at <= at + rec_len <= size or rec_len < 9:
+                    return None
+                rec = os.pread(fd, rec_len, at)
+                if rec[0] != 0x0C:
+                    return None
+                name, pos = _string(rec, 9)
+                (map_len,) = struct.unpack_from("<I", rec, pos)
+                pos += 4
+                end = pos + map_len
+                if end > len(rec):
+                    return None
+                meta: dict[str, str] = {}
+                while pos < end:
+                    k, pos = _string(rec, pos)
+                    v, pos = _string(rec, pos)
+                    meta[k] = v
+                out[name] = meta
+        return out if groups else None
+    except (struct.error, UnicodeDecodeError, ValueError, OSError):
+        return None
+    finally:
+        os.close(fd)
+
+
+def _bodies(data: bytes, opcode: int) -> Iterator[bytes]:
+    pos = 0
+    while pos + 9 <= len(data):
+        op, n = struct.unpack_from("<BQ", data, pos)
+        if pos + 9 + n > len(data):
+            raise ValueError("record runs past its section")
+        if op == opcode:
+            yield data[pos + 9 : pos + 9 + n]
+        pos += 9 + n
+
+
+def _records(data: bytes, opcode: int, fmt: str) -> Iterator[tuple]:
+    for body in _bodies(data, opcode):
+        yield struct.unpack_from(fmt, body)
+
+
+def _string(data: bytes, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", data, pos)
+    if pos + 4 + n > len(data):
+        raise ValueError("string runs past its record")
+    return data[pos + 4 : pos + 4 + n].decode(), pos + 4 + n

@@ -345,11 +345,13 @@ def read_run(path: Path) -> RunData:
 
 def run_info(path: Path) -> RunInfo:
     """A run's info, cheaply for a finished file (metadata index), by scanning otherwise."""
-    try:
-        with mcapio.open_reader(path) as (reader, _summary):
-            metas = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    except StoreError:
-        return read_run(path).info
+    metas = mcapio.read_metadata_only(path)
+    if metas is None:
+        try:
+            with mcapio.open_reader(path) as (reader, _summary):
+                metas = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        except StoreError:
+            return read_run(path).info
     meta = metas.get(RUN_KIND)
     if meta is None:
         raise StoreError(f"{path}: not a drotrack-annotate run file (no {RUN_KIND!r} metadata)")
