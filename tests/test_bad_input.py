@@ -292,6 +292,43 @@ def gt_absurd(w: Path) -> None:
     (w / "gt_absurd.txt").write_text("".join(rows))
 
 
+def _journal_lines(w: Path, *recs: dict) -> None:
+    with open(w / "s.session" / "journal.jsonl", "a") as fh:
+        for r in recs:
+            fh.write(json.dumps(r) + "\n")
+
+
+def _edit(seq: int, frame: int = 2, layer: str = "key", time: object = 0.0) -> dict:
+    lab = {"f": frame, "box": [10.0, 10.0, 20.0, 20.0], "src": "corrected", "rev": "x", "time": 0.0}
+    return {"v": 1, "seq": seq, "id": f"e{seq}", "op": "set_box", "rev": "x", "time": time,
+            "changes": [{"t": 1, "f": frame, "l": layer, "b": None, "a": lab}]}
+
+
+def journal_repeated_seq(w: Path) -> None:
+    _journal_lines(w, _edit(1000), _edit(1000, frame=3))
+
+
+def journal_backwards_seq(w: Path) -> None:
+    _journal_lines(w, _edit(1001), _edit(1000, frame=3))
+
+
+def journal_frame_range(w: Path) -> None:
+    _journal_lines(w, _edit(1000, frame=99999), _edit(1001))
+
+
+def journal_negative_frame(w: Path) -> None:
+    _journal_lines(w, _edit(1000, frame=-5), _edit(1001))
+
+
+def journal_unknown_layer(w: Path) -> None:
+    _journal_lines(w, _edit(1000, layer="k y"), _edit(1001))
+
+
+def journal_infinite_time(w: Path) -> None:
+    with open(w / "s.session" / "journal.jsonl", "a") as fh:
+        fh.write(json.dumps(_edit(1000)).replace('"time": 0.0', '"time": 1e309', 1) + "\n" + json.dumps(_edit(1001)) + "\n")
+
+
 @dataclass(frozen=True)
 class Row:
     id: str
@@ -376,6 +413,12 @@ ROWS = [
     Row("info-newer-annotations", ["info", "{w}/s.session"], "annotations.mcap: written with format_version 99", newer_annotations),
     Row("info-newer-journal", ["info", "{w}/s.session"], "journal version 99", newer_journal),
     Row("info-corrupt-journal", ["info", "{w}/s.session"], "journal.jsonl: line", corrupt_journal),
+    Row("info-journal-repeated-seq", ["info", "{w}/s.session"], "journal.jsonl: line 2: seq 1000 after seq 1000", journal_repeated_seq),
+    Row("track-journal-backwards-seq", ["track", "{w}/s.session", "--box", "9,58,28,28"], "journal.jsonl: line 2: seq 1000 after seq 1001", journal_backwards_seq),
+    Row("info-journal-frame-range", ["info", "{w}/s.session"], "journal.jsonl: line 1: frame 99999 out of range", journal_frame_range),
+    Row("review-journal-negative-frame", ["review", "{w}/s.session", "--port", "0"], "line 1: frame -5 out of range", journal_negative_frame),
+    Row("export-journal-unknown-layer", ["export", "{w}/s.session", "-f", "otb", "-o", "{w}/e"], "line 1: unknown layer 'k y'", journal_unknown_layer),
+    Row("import-journal-infinite-time", ["import", "{w}/s.session", "{w}/gt.txt", "-f", "uav123"], "line 1: time inf is not a finite number", journal_infinite_time),
     Row("info-truncated-frames", ["info", "{w}/s.session"], "frames.mcap", truncated_frames),
     Row("info-zero-byte-frames", ["info", "{w}/s.session"], "frames.mcap", zero_byte_frames),
     # queue -----------------------------------------------------------------------------------
@@ -468,7 +511,8 @@ def test_bad_input_is_one_line_and_changes_nothing(row: Row, world: Path) -> Non
 
 # A few rows through the real console script: the installed entry point has no traceback either.
 SUBPROCESS_ROWS = ["ingest-corrupt-video", "track-box-outside", "info-truncated-frames", "review-busy-port",
-                   "ingest-jpeg-bomb", "track-session-lock-link", "info-crafted-frame-count", "ingest-gt-absurd-box"]
+                   "ingest-jpeg-bomb", "track-session-lock-link", "info-crafted-frame-count", "ingest-gt-absurd-box",
+                   "export-journal-unknown-layer"]
 
 
 @pytest.mark.parametrize("row_id", SUBPROCESS_ROWS)

@@ -15,7 +15,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from drotrack_annotate import boxio
@@ -256,24 +256,55 @@ def base_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+@pytest.fixture(scope="module")
+def base_truth(base_session: Path) -> tuple[list, set[int], list[bytes]]:
+    """What the base session holds: every label, every acknowledged seq, the journal's lines."""
+    with Session.open(base_session, read_only=True, autosave_s=None) as s:
+        labels = [s.labels(t.track_id) for t in s.tracks()]
+        seqs = {e.seq for e in s.history()}
+    return labels, seqs, (base_session / "journal.jsonl").read_bytes().splitlines(keepends=True)
+
+
+# A journal line naming a layer 'k y' once raised KeyError in Session._apply (issue 13, items
+# 9 and 13): replaced line 0 with a valid-looking record of an unknown layer and a high seq.
+_K_Y = (b'{"v":1,"seq":1000,"id":"x","op":"set_box","rev":"ann","time":0,"changes":[{"t":1,"f":2,"l":"k y",'
+        b'"b":null,"a":{"f":2,"box":[1,1,5,5],"src":"corrected"}}]}')
+
+
 @FEW
+@example(how="line", at=0.0, junk=_K_Y, which="journal.jsonl")
+@example(how="line", at=0.0, junk=_K_Y.replace(b'"k y"', b'"key"').replace(b'"f":2', b'"f":99999'), which="journal.jsonl")
+@example(how="line", at=0.0, junk=_K_Y.replace(b'"k y"', b'"key"').replace(b'"time":0', b'"time":1e309'), which="journal.jsonl")
 @given(how=_HOW, at=st.floats(0, 1), junk=_JUNK, which=st.sampled_from(["journal.jsonl", "annotations.mcap"]))
-def test_session_open_on_mutated_journal_or_fold(base_session: Path, tmp_path_factory, how: str, at: float,
+def test_session_open_on_mutated_journal_or_fold(base_session: Path, base_truth, tmp_path_factory, how: str, at: float,
                                                  junk: bytes, which: str) -> None:
+    """A damaged journal or fold either refuses the session with the tool's own error, or
+    opens with every acknowledged edit, or says (a warning) what it could not recover: no
+    edit is ever dropped silently, and whatever opens can be saved again."""
+    labels, seqs, lines = base_truth
     root = tmp_path_factory.mktemp("sess") / "s.session"
     shutil.copytree(base_session, root)
     p = root / which
     p.write_bytes(_mutate(p.read_bytes(), how, at, junk))
+    intact = [ln for ln in lines if ln in p.read_bytes().splitlines(keepends=True)] if which == "journal.jsonl" else lines
     for ro in (True, False):
         try:
             with Session.open(root, read_only=ro, autosave_s=None) as s:
-                for t in s.tracks():
-                    s.labels(t.track_id)
+                got = [s.labels(t.track_id) for t in s.tracks()]
+                have = {e.seq for e in s.history()}
                 s.summary()
+                warned = bool(s.warnings)
+                if not ro:
+                    s.set_box(1, 9, Box(1, 1, 5, 5), reviewer="fuzz")  # every later save still works
+                    s.save()
         except DroTrackError:
-            pass
-
-
+            continue
+        # Every journal line that survived intact was replayed (or already folded): a record is
+        # never skipped for its seq or dropped because a neighbour is damaged. (Whole lines cut
+        # off the end leave no trace: that is a shorter journal, not a damaged one.)
+        assert {json.loads(ln)["seq"] for ln in intact} <= have, (intact, have)
+        if which == "annotations.mcap" and not warned:  # CRC-checked: damage is always reported
+            assert seqs <= have and got == labels, (seqs, have)
 @FUZZ
 @given(st.dictionaries(st.sampled_from(["run_id", "track_id", "preset", "params", "direction", "from_frame",
                                         "span_start", "span_stop", "created", "reviewer", "format_version"]),
