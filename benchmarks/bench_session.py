@@ -38,7 +38,9 @@ t1 = time.perf_counter()
 r = CliRunner().invoke(main, ["info", sys.argv[1], "--json"])
 t2 = time.perf_counter()
 assert r.exit_code == 0, r.output
-print(json.dumps({"import_s": t1 - t0, "info_s": t2 - t1, "rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+import drotrack_annotate
+print(json.dumps({"import_s": t1 - t0, "info_s": t2 - t1, "rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "module": drotrack_annotate.__file__}))
 """
 
 
@@ -88,14 +90,16 @@ def measure(root: Path, repeats: int = 5) -> dict[str, float]:
             t0 = time.perf_counter()
             s.save()
             times.append(time.perf_counter() - t0)
+    # cwd outside any checkout: `python -c` puts the cwd first on sys.path, before PYTHONPATH.
     child = subprocess.run([sys.executable, "-c", INFO_CHILD, str(root)], capture_output=True, text=True, check=True,
-                           env={**os.environ})
+                           env={**os.environ}, cwd=root.parent)
     info = json.loads(child.stdout.strip().splitlines()[-1])
     return {
         "save_s": statistics.median(times),
         "fold_mib": (root / "annotations.mcap").stat().st_size / 2**20,
         "info_s": info["info_s"],
         "info_rss_mib": info["rss_mib"],
+        "info_module": info["module"],
     }
 
 
@@ -124,7 +128,7 @@ def main() -> None:
             if p.returncode != 0:
                 sys.exit(p.stderr)
             rows.append((n, json.loads(p.stdout.strip().splitlines()[-1])))
-    print(f"code: {code}  frames: {args.frames}")
+    print(f"code: {code}  frames: {args.frames}  (info run by: {rows[0][1]['info_module']})")
     print(f"{'re-tracks':>9} | {'save after 1 edit (s)':>21} | {'annotations.mcap (MiB)':>22} | {'info (s)':>8} | {'info peak RSS (MiB)':>19}")
     print("-" * 92)
     for n, r in rows:
