@@ -497,6 +497,9 @@ def _lock_session(root: Path) -> int:
             "server: Ctrl-C), or open the session read-only (info, queue, export). The lock ends with that "
             "process, so deleting .lock does not release it"
         ) from None
+    except OSError as e:
+        os.close(dfd)
+        raise StoreError(f"{root}: cannot lock the session folder for writing ({e.strerror})") from None
     except BaseException:
         os.close(dfd)
         raise
