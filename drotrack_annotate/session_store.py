@@ -143,6 +143,7 @@ class StoreMixin:
             log.info("%s: replayed %d journalled edits", self.root, replayed)
         self.replayed = replayed
         self._journal.repair(jr)
+        self._journal.expect_size(jr.valid_bytes)
 
     def _load_fold(self, ann: Path, folded: Folded) -> None:
         """The state and history of ``annotations.mcap``. A record no writer of ours makes (an

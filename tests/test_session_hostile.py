@@ -227,3 +227,33 @@ def test_an_edit_whose_fsync_fails_is_not_applied(labelled: Path, monkeypatch: p
         assert b'"f":9' not in (labelled / JOURNAL_NAME).read_bytes()  # the unacknowledged line was cut off
     finally:
         s._release()
+
+
+def test_the_journal_catches_a_second_writer_that_got_past_the_lock(labelled: Path) -> None:
+    """A writer the lock cannot stop (another machine on a network share, an old version)
+    appends to the journal: the next edit of this session is refused, not interleaved."""
+    s = Session.open(labelled, autosave_s=None)
+    try:
+        s.set_box(1, 2, Box(5, 5, 20, 20), reviewer="ann")
+        with open(labelled / JOURNAL_NAME, "ab") as fh:  # the other writer's line
+            fh.write(b'{"v":1,"seq":99,"id":"other","op":"clear","rev":"x","time":0,"changes":[]}\n')
+        before = s.label(1, 3)
+        with pytest.raises(StoreError, match="another process wrote to the journal"):
+            s.set_box(1, 3, Box(6, 6, 20, 20), reviewer="ann")
+        assert s.label(1, 3) == before
+    finally:
+        s._release()
+
+
+def test_a_journal_deleted_while_open_refuses_edits_and_save_keeps_everything(labelled: Path) -> None:
+    s = Session.open(labelled, autosave_s=None)
+    s.set_box(1, 2, Box(5, 5, 20, 20), reviewer="ann")
+    (labelled / JOURNAL_NAME).unlink()
+    with pytest.raises(StoreError, match="deleted or replaced"):
+        s.set_box(1, 3, Box(6, 6, 20, 20), reviewer="ann")
+    s.save()  # the fold writes what the session holds, and a fresh journal starts
+    s.set_box(1, 4, Box(7, 7, 20, 20), reviewer="ann")
+    s._release()  # as if killed: the new edit must be in the new journal
+    with Session.open(labelled, autosave_s=None) as again:
+        assert again.label(1, 2).box == Box(5, 5, 20, 20) and again.label(1, 4).box == Box(7, 7, 20, 20)
+        assert again.label(1, 3).box != Box(6, 6, 20, 20)

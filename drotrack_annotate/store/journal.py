@@ -107,6 +107,34 @@ class Journal:
         self.read_only = read_only
         self._lock = threading.Lock()
         self._fd: int | None = None
+        #: The size the journal must have before our next append (None: not known yet). Any
+        #: other size means another process wrote to it: a second writer that got past the
+        #: lock (another copy of the tool on a network share, an old version), caught here.
+        self._expect: int | None = None
+
+    def expect_size(self, size: int) -> None:
+        """The journal's size as read (and repaired) on open: what the first append must find."""
+        self._expect = size
+
+    def _check_alone(self, fd: int) -> None:
+        st = os.fstat(fd)
+        try:
+            cur = os.stat(self.path, follow_symlinks=False)
+            same = (cur.st_ino, cur.st_dev) == (st.st_ino, st.st_dev)
+        except FileNotFoundError:
+            same = False
+        if not same:
+            os.close(fd)
+            self._fd = None
+            raise StoreError(
+                f"{self.path}: was deleted or replaced while the session was open, so this edit was not saved; "
+                "save the session (Save, or close it) to write what it holds, then reopen it"
+            )
+        if self._expect is not None and st.st_size != self._expect:
+            raise StoreError(
+                f"{self.path}: another process wrote to the journal while this session was open (a second writer), "
+                "so this edit was not saved; close every other program using this session, then reopen it"
+            )
 
     def repair(self, read: JournalRead) -> None:
         """Cut a torn tail off (keeping a copy) so that new lines start on a fresh line."""
@@ -142,6 +170,7 @@ class Journal:
         line = json.dumps(record, separators=(",", ":"), allow_nan=False).encode() + b"\n"
         with self._lock:
             fd = self._open()
+            self._check_alone(fd)
             end = os.lseek(fd, 0, os.SEEK_END)
             try:
                 # O_APPEND: the line lands whole at the end or (crash) torn at the very end,
@@ -157,6 +186,7 @@ class Journal:
                 with contextlib.suppress(OSError):
                     os.ftruncate(fd, end)
                 raise
+            self._expect = end + len(line)
 
     def truncate(self) -> None:
         """Empty the journal after a successful fold (the fold recorded the last seq)."""
@@ -164,8 +194,13 @@ class Journal:
             return
         with self._lock:
             fd = self._open()
+            with contextlib.suppress(StoreError):
+                self._check_alone(fd)  # replaced: the fold holds everything, start a fresh journal
+            if self._fd is None:
+                fd = self._open()
             os.ftruncate(fd, 0)
             os.fsync(fd)
+            self._expect = 0
 
     def rewrite(self, records: list[dict]) -> None:
         """Replace the journal by ``records`` atomically (temp + fsync + rename).
@@ -188,6 +223,7 @@ class Journal:
                 self._fd = None
             replace_under(root, tmp, name)
             fsync_dir_under(root)
+            self._expect = len(data)
 
     def close(self) -> None:
         with self._lock:
