@@ -32,7 +32,7 @@ from drotrack_annotate.session import Session
 from drotrack_annotate.store import mcapio
 from drotrack_annotate.store.annotations import ANNOTATIONS_KIND
 from drotrack_annotate.store.frames import FRAMES_KIND, IMAGE_TOPIC, frame_time_ns
-from tests.sessionkit import moving_square
+from tests.sessionkit import bomb_jpeg, lying_frames_mcap, moving_square
 
 REPO = Path(__file__).resolve().parent.parent
 CONSOLE = Path(sys.executable).with_name("drotrack-annotate")
@@ -273,17 +273,13 @@ def annotations_link(w: Path) -> None:
 
 
 def jpeg_bomb(w: Path) -> None:
-    from tests.test_limits import _bomb_jpeg
-
     (w / "bomb").mkdir()
     for i in range(3):
-        (w / "bomb" / f"{i + 1:04d}.jpg").write_bytes(_bomb_jpeg())
+        (w / "bomb" / f"{i + 1:04d}.jpg").write_bytes(bomb_jpeg())
 
 
 def crafted_frame_count(w: Path) -> None:
-    from tests.test_limits import _frames_mcap
-
-    _frames_mcap(w / "crafted.session" / "frames.mcap", 5, {"frame_count": 200_000_000})
+    lying_frames_mcap(w / "crafted.session" / "frames.mcap", 5, {"frame_count": 200_000_000})
 
 
 def gt_absurd(w: Path) -> None:

@@ -29,39 +29,9 @@ from drotrack_annotate.session import Session
 from drotrack_annotate.store import mcapio
 from drotrack_annotate.store.frames import FRAMES_KIND, IMAGE_TOPIC, FrameStore, frame_time_ns
 from drotrack_annotate.video import image_size
-from tests.sessionkit import make_session, moving_square
+from tests.sessionkit import bomb_jpeg, lying_frames_mcap, make_session, small_jpeg
 
 W, H = 160, 120
-
-
-def _jpeg(i: int = 0) -> bytes:
-    frames, _ = moving_square(i + 1)
-    return cv2.imencode(".jpg", frames[i], [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
-
-
-def _bomb_jpeg(w: int = 30000, h: int = 30000) -> bytes:
-    """A real small JPEG whose SOF segment now declares ``w`` x ``h`` (libjpeg would allocate it)."""
-    data = bytearray(cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 10])[1].tobytes())
-    i = 2
-    while data[i + 1] not in (0xC0, 0xC1, 0xC2):
-        i += 2 + struct.unpack_from(">H", data, i + 2)[0]
-    struct.pack_into(">HH", data, i + 5, h, w)
-    return bytes(data)
-
-
-def _frames_mcap(path: Path, n_frames: int, meta: dict, jpg: bytes | None = None) -> Path:
-    """A frames.mcap of ``n_frames`` real frames whose metadata says ``meta`` (any lie)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:
-        w = mcapio.open_writer(fh)
-        c = mcapio.protobuf_channel(w, IMAGE_TOPIC, CompressedImage)
-        fps = float(meta.get("fps", 30.0))
-        for i in range(n_frames):
-            t = frame_time_ns(i, fps if 0.1 <= fps <= 1000 else 30.0)  # the lie is in the metadata only
-            w.add_message(c, t, CompressedImage(format="jpeg", data=jpg or _jpeg()).SerializeToString(), t, i)
-        mcapio.add_kind_metadata(w, FRAMES_KIND, 1, {"fps": 30.0, "width": W, "height": H, "frame_count": n_frames, **meta})
-        w.finish()
-    return path
 
 
 def _patch_chunk_index(path: Path, field: str, value: int) -> None:
@@ -118,7 +88,7 @@ def _one_error(out: str, match: str) -> str:
 # --------------------------------------------------------------------------------------------
 def test_a_small_file_declaring_200_million_frames_is_refused_in_bounded_memory(tmp_path: Path) -> None:
     root = tmp_path / "big.session"
-    _frames_mcap(root / "frames.mcap", 20, {"frame_count": 200_000_000})
+    lying_frames_mcap(root / "frames.mcap", 20, {"frame_count": 200_000_000})
     assert (root / "frames.mcap").stat().st_size < 200_000
     code, out, rss = _cli_in_subprocess(["info", str(root)])
     assert code == 1
@@ -154,7 +124,7 @@ def test_a_compressed_chunk_cannot_decompress_beyond_what_its_index_declares(tmp
         c = mcapio.protobuf_channel(w, IMAGE_TOPIC, CompressedImage)
         for i in range(4):
             t = frame_time_ns(i, 30.0)
-            w.add_message(c, t, CompressedImage(format="jpeg", data=_jpeg() + b"\0" * 50_000).SerializeToString(), t, i)
+            w.add_message(c, t, CompressedImage(format="jpeg", data=small_jpeg() + b"\0" * 50_000).SerializeToString(), t, i)
         mcapio.add_kind_metadata(w, FRAMES_KIND, 1, {"fps": 30.0, "width": W, "height": H, "frame_count": 4})
         w.finish()
     with FrameStore.open(root) as fs:
@@ -175,7 +145,7 @@ def test_a_compressed_chunk_cannot_decompress_beyond_what_its_index_declares(tmp
 ])
 def test_absurd_frames_metadata_is_refused_on_open(tmp_path: Path, meta: dict, match: str) -> None:
     root = tmp_path / "s.session"
-    _frames_mcap(root / "frames.mcap", 3, meta)
+    lying_frames_mcap(root / "frames.mcap", 3, meta)
     with pytest.raises(StoreError, match=match):
         FrameStore.open(root)
     code, out, _rss = _cli_in_subprocess(["info", str(root)])
@@ -187,7 +157,7 @@ def test_absurd_frames_metadata_is_refused_on_open(tmp_path: Path, meta: dict, m
 # JPEG bombs
 # --------------------------------------------------------------------------------------------
 def test_the_bomb_is_what_the_issue_describes() -> None:
-    data = _bomb_jpeg()
+    data = bomb_jpeg()
     assert len(data) < 1000 and header_size(data) == (30000, 30000)
 
 
@@ -195,7 +165,7 @@ def test_ingest_refuses_a_jpeg_bomb_from_its_header(tmp_path: Path) -> None:
     d = tmp_path / "img"
     d.mkdir()
     for i in range(3):
-        (d / f"{i + 1:04d}.jpg").write_bytes(_bomb_jpeg())
+        (d / f"{i + 1:04d}.jpg").write_bytes(bomb_jpeg())
     code, out, rss = _cli_in_subprocess(["ingest", str(d), "-o", str(tmp_path / "s.session")])
     assert code == 1 and 0 < rss < 1024
     err = _one_error(out, "0001.jpg: frames are 30000x30000")
@@ -243,7 +213,7 @@ def test_a_session_above_the_limit_is_refused_by_track_and_review_unless_raised(
 
 def test_a_frame_inside_frames_mcap_declaring_more_pixels_than_the_session_is_not_decoded(tmp_path: Path) -> None:
     root = tmp_path / "s.session"
-    _frames_mcap(root / "frames.mcap", 4, {}, jpg=_bomb_jpeg())  # metadata says 160x120
+    lying_frames_mcap(root / "frames.mcap", 4, {}, jpg=bomb_jpeg())  # metadata says 160x120
     with FrameStore.open(root) as fs:
         with pytest.raises(StoreError, match="frame 2 is 30000x30000 but the session is 160x120"):
             fs.frame(2)
