@@ -24,7 +24,8 @@ yolo      present  present   absent  absent       no label file on that frame
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import inspect
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -33,6 +34,7 @@ from drotrack_annotate import boxio
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.formats import (
     LabelTrack,
+    ReadOptions,
     ReadResult,
     coco,
     cvat,
@@ -46,6 +48,7 @@ from drotrack_annotate.formats import (
     visible_box,
     yolo,
 )
+from drotrack_annotate.formats._common import check_sane, parse_label_map, read_text
 from drotrack_annotate.types import BoxSource, FrameLabel, FrameState, SequenceInfo
 
 if TYPE_CHECKING:
@@ -80,7 +83,7 @@ FORMATS: dict[str, FormatSpec] = {
         FormatSpec("otb", "OTB / DTB70 <seq>/groundtruth_rect.txt", False, True, "", True, otb.write_otb,
                    otb.read_otb, {P: P, O: P, A: A, V: A, None: A},
                    "occluded (reads back present), out-of-view vs absent"),
-        FormatSpec("dtb70", "DTB70 (same as otb)", False, True, "", True, otb.write_otb, otb.read_otb,
+        FormatSpec("dtb70", "DTB70 (otb's layout, img/00001.jpg)", False, True, "", True, otb.write_dtb70, otb.read_otb,
                    {P: P, O: P, A: A, V: A, None: A}, "occluded, out-of-view vs absent"),
         FormatSpec("got10k", "GOT-10k sequence folder", False, True, "", True, got10k.write_got10k,
                    got10k.read_got10k, {P: P, O: O, A: A, V: A, None: A},
@@ -91,10 +94,13 @@ FORMATS: dict[str, FormatSpec] = {
         FormatSpec("mot", "MOTChallenge gt/gt.txt + seqinfo.ini", True, True, "", True, mot.write_mot,
                    mot.read_mot, {P: P, O: O, A: A, V: A, None: A},
                    "out-of-view vs absent, the visible ratio (partly hidden is written as 0.5)"),
-        FormatSpec("cvat", "CVAT for video 1.1 XML", True, False, ".xml", False, cvat.write_cvat,
+        FormatSpec("cvat", "CVAT for video 1.1 XML", True, False, ".xml", True, cvat.write_cvat,
                    cvat.read_cvat, {P: P, O: O, A: A, V: A, None: None},
                    "out-of-view vs absent (both outside=1)"),
-        FormatSpec("coco", "COCO JSON", True, False, ".json", False, coco.write_coco, coco.read_coco,
+        FormatSpec("cvat_images", "CVAT for images 1.1 XML", True, False, ".xml", True, cvat.write_cvat_images,
+                   cvat.read_cvat, {P: P, O: O, A: A, V: A, None: None},
+                   "out-of-view vs absent, track ids (linked by IoU on import)"),
+        FormatSpec("coco", "COCO JSON", True, False, ".json", True, coco.write_coco, coco.read_coco,
                    {P: P, O: O, A: A, V: A, None: None}, "out-of-view vs absent"),
         FormatSpec("yolo", "YOLO labels/ + data.yaml", True, True, "", True, yolo.write_yolo,
                    yolo.read_yolo, {P: P, O: P, A: A, V: A, None: None},
@@ -150,6 +156,9 @@ def select_tracks(
     return chosen
 
 
+_STATE_WORDS = {P: "plain boxes (present)", O: "occluded boxes", A: "absent", V: "out of view"}
+
+
 @dataclass(frozen=True, slots=True)
 class ExportSummary:
     format: str
@@ -160,10 +169,51 @@ class ExportSummary:
     boxes: int  # visible boxes written (with --only-reviewed: on the kept frames)
     unreviewed: tuple[tuple[int, int], ...]  # (track id, frames still unreviewed proposals)
     left_out: int  # frames --only-reviewed turned to unknown
+    #: (state written, state it reads back as, frames): what the format could not say
+    dropped: tuple[tuple[FrameState, FrameState | None, int], ...] = ()
+    notes: tuple[str, ...] = ()  # other warnings (class ids merged, ...)
 
     @property
     def unreviewed_total(self) -> int:
         return sum(n for _, n in self.unreviewed)
+
+    def dropped_warning(self) -> str | None:
+        """One line naming each state the format dropped, or None."""
+        if not self.dropped:
+            return None
+        parts = [
+            f"{n} {st.value.replace('_', '-')} frame{'s' if n > 1 else ''} written as "
+            f"{_STATE_WORDS[to] if to else 'nothing'}"
+            for st, to, n in self.dropped
+        ]
+        return f"warning: {self.format} cannot say every state: " + "; ".join(parts)
+
+
+def dropped_states(tracks: Sequence[LabelTrack], f: FormatSpec) -> tuple[tuple[FrameState, FrameState | None, int], ...]:
+    """What the format turns each written state into, where it differs, with counts."""
+    counts: dict[tuple[FrameState, FrameState | None], int] = {}
+    for t in tracks:
+        for lab in t.labels:
+            k = kind(lab)
+            if k is not None and f.keeps[k] is not k:
+                counts[(k, f.keeps[k])] = counts.get((k, f.keeps[k]), 0) + 1
+    return tuple((a, b, n) for (a, b), n in counts.items())
+
+
+def label_map_arg(value: str | Path | Mapping[str, int] | None) -> dict[str, int] | None:
+    """``--label-map``: ``NAME=ID,...``, or a file of ``NAME=ID`` lines."""
+    if value is None or isinstance(value, Mapping):
+        return dict(value) if value is not None else None
+    p = Path(value)
+    if "=" not in str(value) and p.is_file():
+        return parse_label_map(read_text(p), str(p))
+    if "=" not in str(value):
+        raise InputError(f"--label-map {value}: no such file, and not NAME=ID,...")
+    return parse_label_map(str(value))
+
+
+def _accepts(write: Callable[..., object], name: str) -> bool:
+    return name in inspect.signature(write).parameters
 
 
 def export_tracks(
@@ -177,6 +227,8 @@ def export_tracks(
     force: bool = False,
     frames: Callable[[int], bytes] | None = None,
     decimals: int = 4,
+    label_map: str | Path | Mapping[str, int] | None = None,
+    val_fraction: float | None = None,
 ) -> ExportSummary:
     """Write ``tracks`` in format ``fmt`` to ``out`` (a file or a folder, per format)."""
     f = spec(fmt)
@@ -186,10 +238,20 @@ def export_tracks(
         raise InputError(f"--with-frames: the {f.name} format has no frames folder (formats with one: {with_frames})")
     if not 0 <= decimals <= 10:
         raise InputError(f"decimals must be 0..10, got {decimals}")
+    lmap = label_map_arg(label_map)
+    if lmap is not None and not _accepts(f.write, "label_map"):
+        users = ", ".join(s.name for s in FORMATS.values() if _accepts(s.write, "label_map"))
+        raise InputError(f"--label-map: the {f.name} format has no class ids (formats with them: {users})")
+    if val_fraction is not None and not _accepts(f.write, "val_fraction"):
+        raise InputError(f"--val-fraction: only the yolo format has a train/val split, not {f.name}")
     chosen = select_tracks(tracks, f, track_id)
+    check_sane(chosen, info.width, info.height, "cannot export")
     unreviewed = tuple((t.track_id, sum(map(is_unreviewed_proposal, t.labels))) for t in chosen)
-    if not f.folder and out.is_dir():
+    if not f.folder and out.is_dir() and frames is None:
         out = out / default_file_name(f, info)
+    elif not f.folder and frames is not None and out.suffix.lower() == f.suffix:
+        raise InputError(f"--with-frames: the {f.name} export is then a folder (annotations and images/); "
+                         f"give -o a folder, not {out.name}")  # fmt: skip
     left_out = 0
     if reviewed_only:
         left_out = sum(not is_trusted(lab) and kind(lab) is not None for t in chosen for lab in t.labels)
@@ -197,15 +259,24 @@ def export_tracks(
     kw: dict[str, Any] = {"force": force, "decimals": decimals}
     if f.frames:
         kw["frames"] = frames
+    if _accepts(f.write, "label_map"):
+        kw["label_map"] = lmap
+    if val_fraction is not None:
+        kw["val_fraction"] = val_fraction
     written = f.write(chosen, info, out, **kw)
     boxes = sum(kind(lab) in (P, O) for t in chosen for lab in t.labels)
+    notes = []
+    if f.name == "mot" and lmap is None and len({t.label for t in chosen}) > 1:
+        names = ", ".join(sorted({t.label for t in chosen}))
+        notes.append(f"warning: mot: labels {names} are all written as class 1 (the class TrackEval scores); "
+                     "give each its own id with --label-map NAME=ID,...")  # fmt: skip
     return ExportSummary(f.name, out, tuple(written), tuple(t.track_id for t in chosen), info.frame_count,
-                         boxes, unreviewed, left_out)  # fmt: skip
+                         boxes, unreviewed, left_out, dropped_states(chosen, f), tuple(notes))  # fmt: skip
 
 
 def default_file_name(f: FormatSpec, info: SequenceInfo) -> str:
     """The file a one-file format writes when ``-o`` is a folder, named as its tool names it."""
-    return {"uav123": f"{info.name or 'sequence'}.txt", "cvat": "annotations.xml",
+    return {"uav123": f"{info.name or 'sequence'}.txt", "cvat": "annotations.xml", "cvat_images": "annotations.xml",
             "coco": "instances_default.json"}[f.name]  # fmt: skip
 
 
@@ -224,11 +295,14 @@ def export_session(
     force: bool = False,
     with_frames: bool = False,
     decimals: int = 4,
+    label_map: str | Path | Mapping[str, int] | None = None,
+    val_fraction: float | None = None,
 ) -> ExportSummary:
     """Export a session's tracks; ``with_frames`` copies its stored JPEGs byte for byte."""
     frames = session.frames.jpeg if with_frames else None
     return export_tracks(session_tracks(session), session.info, fmt, out, track_id=track_id,
-                         reviewed_only=reviewed_only, force=force, frames=frames, decimals=decimals)  # fmt: skip
+                         reviewed_only=reviewed_only, force=force, frames=frames, decimals=decimals,
+                         label_map=label_map, val_fraction=val_fraction)  # fmt: skip
 
 
 # -- reading / import ----------------------------------------------------------------------
@@ -243,14 +317,15 @@ def detect_format(path: Path | str) -> str:
             ("otb", (p / "groundtruth_rect.txt").exists() or any(p.glob("groundtruth_rect.*.txt"))),
             ("yolo", (p / "labels").is_dir() or (p / "obj_train_data").is_dir()),
             ("cvat", (p / "annotations.xml").exists()),
+            ("coco", (p / "annotations").is_dir() and len(list((p / "annotations").glob("*.json"))) == 1),
         ]
         for name, ok in checks:
             if ok:
-                return name
+                return _cvat_variant(p / "annotations.xml") if name == "cvat" else name
         raise InputError(f"{p}: cannot tell the ground-truth format of this folder (use --format)")
     suffix = p.suffix.lower()
     if suffix == ".xml":
-        return "cvat"
+        return _cvat_variant(p)
     if suffix == ".json":
         return "coco"
     if p.name == "gt.txt":
@@ -264,19 +339,46 @@ def detect_format(path: Path | str) -> str:
     raise InputError(f"{p}: cannot tell the ground-truth format of this file (use --format)")
 
 
-def read_tracks(fmt: str | None, path: Path | str, info: SequenceInfo | None = None) -> ReadResult:
+def _cvat_variant(p: Path) -> str:
+    """``cvat_images`` when the XML holds ``<image>`` elements before any ``<track>``."""
+    try:
+        with open(p, encoding="utf-8", errors="replace") as fh:
+            head = fh.read(1 << 20)
+    except OSError:
+        return "cvat"
+    img, trk = head.find("<image "), head.find("<track ")
+    return "cvat_images" if img >= 0 and (trk < 0 or img < trk) else "cvat"
+
+
+def read_tracks(
+    fmt: str | None, path: Path | str, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()
+) -> ReadResult:
     """Read a ground-truth file/folder; ``fmt`` None detects it. ``info`` checks sizes/counts."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
-    return spec(fmt or detect_format(path)).read(path, info)
+    return spec(fmt or detect_format(path)).read(path, info, opts)
+
+
+@dataclass(frozen=True, slots=True)
+class ImportedTrack:
+    track_id: int  # the session's track
+    label: str
+    boxes: int  # boxes stored (as imported ground truth, or as proposals with --as proposals)
+    absent: int  # frames stored as absent / out of view
+    proposals: int  # boxes stored as proposals (interpolated ones, or all with --as proposals)
 
 
 @dataclass(frozen=True, slots=True)
 class ImportSummary:
     format: str
     path: Path
-    tracks: tuple[tuple[int, str, int], ...]  # (session track id, label, frames imported)
+    tracks: tuple[ImportedTrack, ...]
+    as_proposals: bool = False
+
+
+def _as_proposal(lab: FrameLabel) -> FrameLabel:
+    return FrameLabel(lab.frame, lab.box, lab.state, BoxSource.PROPOSAL)
 
 
 def import_into_session(
@@ -288,17 +390,25 @@ def import_into_session(
     from_track: int | None = None,
     label: str | None = None,
     reviewer: str | None = None,
+    as_proposals: bool = False,
+    interpolated: str = "proposals",
+    opts: ReadOptions = ReadOptions(),
 ) -> ImportSummary:
-    """Import a ground-truth file into ``session`` as IMPORTED labels.
+    """Import a ground-truth file into ``session``.
 
-    Without ``track_id`` every track of the file becomes a new session track (named
-    ``label``, else the file's label). With ``track_id`` the labels go into that existing
-    track, and the file must hold one track, or ``from_track`` must pick one. Frames the
-    file says nothing about are left as they are.
+    Boxes the file states become IMPORTED labels; boxes the file only derives (CVAT's
+    interpolated, non-keyframe boxes) become proposals to review (``interpolated="skip"``
+    leaves them out). ``as_proposals`` stores everything as proposals instead (tracker
+    output to review). Without ``track_id`` every track of the file becomes a new session
+    track (named ``label``, else the file's label). With ``track_id`` the labels go into
+    that existing track, and the file must hold one track, or ``from_track`` must pick one.
+    Frames the file says nothing about are left as they are.
     """
+    if interpolated not in ("proposals", "skip"):
+        raise InputError(f"--interpolated must be proposals or skip, got {interpolated!r}")
     path = Path(path)
     name = fmt or detect_format(path)
-    result = read_tracks(name, path, session.info)
+    result = read_tracks(name, path, session.info, opts)
     tracks = list(result.tracks)
     if from_track is not None:
         tracks = [t for t in tracks if t.track_id == from_track]
@@ -314,11 +424,26 @@ def import_into_session(
         # Before any track is added: a wrong file must not leave half an import behind.
         visible = [visible_box(lab) for lab in t.labels]
         where = f"{path}" + (f" (track {t.track_id})" if len(result.tracks) > 1 else "")
+        check_sane([t], session.info.width, session.info.height, f"{where}: cannot import")
         boxio.check_in_frame(visible, session.info.width, session.info.height, where)
     done = []
     for t in tracks:
-        labels = [lab for lab in t.labels if kind(lab) is not None]
+        known = [lab for lab in t.labels if kind(lab) is not None]
+        if as_proposals:
+            truth, props = [], [_as_proposal(lab) for lab in known]
+        else:
+            truth = [lab for lab in known if lab.source is not BoxSource.INTERPOLATED]
+            props = [lab for lab in known if lab.source is BoxSource.INTERPOLATED]
+            if interpolated == "skip":
+                props = []
         tid = track_id if track_id is not None else session.add_track(label or t.label, reviewer=reviewer)
-        session.import_labels(tid, labels, reviewer=reviewer)
-        done.append((tid, label or t.label, len(labels)))
-    return ImportSummary(name, path, tuple(done))
+        if truth:
+            session.import_labels(tid, truth, reviewer=reviewer)
+        if props:
+            session.set_proposals(tid, props, op="import", reviewer=reviewer)
+        stored = truth + props
+        done.append(ImportedTrack(
+            tid, label or t.label, sum(visible_box(lab) is not None for lab in stored),
+            sum(visible_box(lab) is None for lab in stored), sum(visible_box(lab) is not None for lab in props),
+        ))  # fmt: skip
+    return ImportSummary(name, path, tuple(done), as_proposals)

@@ -67,6 +67,8 @@ def test_export_then_import_into_a_fresh_session(fmt: str, labelled: tuple[Path,
         sent = {t.track_id: s.labels(t.track_id) for t in s.tracks()}
         got = f.tracks()
         expect_tracks = [1, 2] if FORMATS[fmt].multi_track else [1]
+        if fmt in ("yolo", "cvat_images"):  # no track ids: one track per class, in class order (bird, drone)
+            expect_tracks = [2, 1]
         assert len(got) == len(expect_tracks)
         for src_id, g in zip(expect_tracks, got):
             assert g.label == ("object" if fmt in ("uav123", "otb", "dtb70") else s.track(src_id).label) or fmt == "mot"
@@ -75,11 +77,15 @@ def test_export_then_import_into_a_fresh_session(fmt: str, labelled: tuple[Path,
                 if want is None:  # unknown frames are not imported: the fresh track has nothing
                     if fmt == "cvat":
                         continue  # CVAT shows the held/interpolated box there (tested in test_formats)
-                    # COCO / YOLO: a frame with another track's box has an image / label
-                    # file, so there this track reads as absent.
-                    assert b.source is BoxSource.NONE or (fmt in ("coco", "yolo") and kind(b) is A)
+                    # COCO / YOLO / CVAT for images: a frame with another track's box has an
+                    # image / label file, so there this track reads as absent.
+                    assert b.source is BoxSource.NONE or (fmt in ("coco", "yolo", "cvat_images") and kind(b) is A)
                     continue
                 assert kind(b) == want, (fmt, a.frame, a, b)
+                if fmt == "cvat" and a.source is BoxSource.PROPOSAL:
+                    # Written keyframe="0": CVAT's own proposals come back as proposals to review.
+                    assert b.source in (BoxSource.PROPOSAL, BoxSource.INTERPOLATED), (a, b)
+                    continue
                 assert b.source is BoxSource.IMPORTED
                 if want in (P, O):
                     assert a.box is not None and b.box is not None
@@ -119,10 +125,10 @@ def test_with_frames_writes_the_stored_jpegs_unchanged(labelled: tuple[Path, lis
     assert code == 0, stderr
     with Session.open(root, read_only=True) as s:
         for i in (0, 17, N - 1):
-            assert (out / "img" / f"{i + 1:05d}.jpg").read_bytes() == s.frames.jpeg(i)
+            assert (out / "img" / f"{i + 1:04d}.jpg").read_bytes() == s.frames.jpeg(i)
     assert len(list((out / "img").iterdir())) == N
-    code, _, stderr = run("export", root, "-f", "coco", "-o", tmp_path / "c.json", "--with-frames")
-    assert code != 0 and "--with-frames: the coco format has no frames folder" in stderr
+    code, _, stderr = run("export", root, "-f", "uav123", "--track", "1", "-o", tmp_path / "c.txt", "--with-frames")
+    assert code != 0 and "--with-frames: the uav123 format has no frames folder" in stderr
 
 
 def test_import_errors_are_one_line(labelled: tuple[Path, list[Box]], tmp_path: Path) -> None:
@@ -187,7 +193,7 @@ def test_real_gull2_ingest_gt_import_and_export_byte_identical(shared_data: Path
     ingest(seq / "img", sess, gt=seq / "Gull2.txt")
     gt = [ln.replace("\t", ",") for ln in (seq / "Gull2.txt").read_text().splitlines() if ln.strip()]
     out = tmp_path / "Gull2"
-    code, stdout, stderr = run("export", sess, "-f", "otb", "-o", out, "--with-frames")
+    code, stdout, stderr = run("export", sess, "-f", "dtb70", "-o", out, "--with-frames")
     assert code == 0, stderr
     assert "unreviewed" not in stderr, "imported ground truth is not a tracker proposal"
     assert (out / "groundtruth_rect.txt").read_text().splitlines() == gt
@@ -196,7 +202,7 @@ def test_real_gull2_ingest_gt_import_and_export_byte_identical(shared_data: Path
     for src in imgs[::59]:
         assert (out / "img" / src.name).read_bytes() == src.read_bytes()
     code, stdout, stderr = run("import", sess, seq / "Gull2.txt", "-f", "uav123", "--label", "gull")
-    assert code == 0 and "track 2 (gull): 237 frames imported" in stdout, stderr
+    assert code == 0 and "track 2 (gull): 237 boxes imported" in stdout, stderr
     code, _, stderr = run("export", sess, "-f", "uav123", "--track", "2", "-o", tmp_path / "Gull2.txt")
     assert code == 0, stderr
     assert (tmp_path / "Gull2.txt").read_text().splitlines() == gt

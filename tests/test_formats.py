@@ -78,15 +78,22 @@ def test_round_trip_every_state(fmt: str, tmp_path: Path) -> None:
     assert detect_format(out) in (fmt, "otb" if fmt == "dtb70" else fmt)
 
 
+def with_classes(fmt: str, names: list[str]) -> dict:
+    """The label map that keeps ``names`` apart, in this order, where the format has class ids."""
+    return {"label_map": {n: k + 1 for k, n in enumerate(names)}} if fmt in ("mot", "coco", "yolo") else {}
+
+
 @pytest.mark.parametrize("fmt", [f for f, s in FORMATS.items() if s.multi_track])
 def test_round_trip_several_tracks(fmt: str, tmp_path: Path) -> None:
     tracks = [mixed_track(1, "drone"), mixed_track(4, "bird", x0=300.5)]
     info = info_for(12)
     out = out_path(tmp_path, fmt)
-    export_tracks(tracks, info, fmt, out)
+    export_tracks(tracks, info, fmt, out, **with_classes(fmt, ["drone", "bird"]))
     got = list(read_tracks(fmt, out, info).tracks)
-    assert [t.label for t in got] == ["drone", "bird"]
-    if fmt != "yolo":  # YOLO has no track ids: classes become tracks 1, 2
+    if fmt == "cvat_images":  # no class ids, no track ids: one track per label, in name order
+        tracks = tracks[::-1]
+    assert [t.label for t in got] == [t.label for t in tracks]
+    if fmt not in ("yolo", "cvat_images"):  # no track ids: classes become tracks 1, 2
         assert [t.track_id for t in got] == [1, 4]
     assert_round_trip(fmt, tracks, got)
 
@@ -136,15 +143,16 @@ def test_property_export_import_identity(fmt: str, data: st.DataObject, tmp_path
     n = len(tracks[0].labels)
     # A frame no track knows anything of has no COCO image / YOLO file: the reader then cannot
     # tell absent from unknown for another track on a frame that others left unknown.
-    if fmt in ("coco", "yolo") and len(tracks) > 1:
+    if fmt in ("coco", "yolo", "cvat_images") and len(tracks) > 1:
         tracks = [LabelTrack(t.track_id, t.label, [lab if kind(lab) is not None else FrameLabel(lab.frame, None, A, BoxSource.CORRECTED) for lab in t.labels]) for t in tracks]
-    if not any(kind(lab) in (P, O) for t in tracks for lab in t.labels) and fmt in ("mot", "cvat", "coco", "yolo"):
+    events = ("mot", "cvat", "cvat_images", "coco", "yolo")
+    if not any(kind(lab) in (P, O) for t in tracks for lab in t.labels) and fmt in events:
         return  # an empty file is refused on import ("no boxes"), tested elsewhere
     info = SequenceInfo(640, 360, 30.0, n, "prop", "prop")
     out = out_path(tmp_path_factory.mktemp(fmt), fmt)
-    export_tracks(tracks, info, fmt, out)
+    export_tracks(tracks, info, fmt, out, **with_classes(fmt, [t.label for t in tracks]))
     got = list(read_tracks(fmt, out, info).tracks)
-    if fmt in ("mot", "cvat", "coco", "yolo"):
+    if fmt in events:
         # Tracks without a single box leave no trace in event formats.
         tracks = [t for t in tracks if any(kind(lab) in (P, O) for lab in t.labels)]
     assert_round_trip(fmt, tracks, got)
@@ -164,14 +172,15 @@ def test_otb_folder_with_frames_copies_jpegs_and_keeps_other_files(tmp_path: Pat
     out = tmp_path / "Seq"
     export_tracks([t], info_for(3), "otb", out, frames=jpegs.__getitem__)
     assert (out / "groundtruth_rect.txt").read_text().splitlines()[0] == "1,1,40,30"
-    assert sorted(p.name for p in (out / "img").iterdir()) == ["00001.jpg", "00002.jpg", "00003.jpg"]
-    assert (out / "img" / "00002.jpg").read_bytes() == jpegs[1]
+    # OTB-100's names (vot-toolkit's OTB loader asks for img/%04d.jpg); DTB70's have 5 digits.
+    assert sorted(p.name for p in (out / "img").iterdir()) == ["0001.jpg", "0002.jpg", "0003.jpg"]
+    assert (out / "img" / "0002.jpg").read_bytes() == jpegs[1]
     (out / "notes.txt").write_text("mine")
     with pytest.raises(InputError, match=r"groundtruth_rect.txt: already exists \(use --force"):
         export_tracks([t], info_for(3), "otb", out)
     export_tracks([t], info_for(3), "otb", out, force=True)  # no frames this time
     assert (out / "notes.txt").read_text() == "mine", "files the format does not write stay"
-    assert (out / "img" / "00003.jpg").exists(), "img/ is left alone when frames are not written"
+    assert (out / "img" / "0003.jpg").exists(), "img/ is left alone when frames are not written"
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")], "no temporary left behind"
 
 
@@ -317,7 +326,9 @@ def test_sample_mot() -> None:
     r = read_tracks(None, DATA / "mot" / "DRONE-01", INFO8)
     a, b, c = r.tracks
     assert (a.label, c.label) == ("pedestrian", "car"), "MOT17 class names without labels.txt"
-    assert _states(a) == [P, O, O, A, P, A, A, A], "visibility 0.8/0.45 occluded, 0 absent, no row absent"
+    # MOT17 annotates fully hidden people with visibility 0: a box, occluded (not absent).
+    assert _states(a) == [P, O, O, A, P, O, A, A], "visibility 0.8/0.45/0 occluded, no row absent"
+    assert a.labels[5].box == Box(110, 55, 40, 30)
     assert a.labels[4].box == Box(108, 54, 40, 30)
     assert _xs(b)[:2] == [300, 301] and c.labels[0].box == Box(500, 10, 60, 40)
     assert r.info is not None and r.info.frame_count == 8
@@ -386,7 +397,6 @@ BAD = [
     ("coco", "coco/instances_default.json", "", '"bbox": [102.0, 51.0, 40.0, 30.0]', '"bbox": [102.0, 51.0, 40.0]', r"instances_default.json:1: bbox must be"),
     ("coco", "coco/instances_default.json", "", '"images": [', '"images": [}', r"instances_default.json:1: not valid JSON"),
     ("yolo", "yolo_ultralytics", "labels/00002.txt", "0.190625 0.183333", "1.190625 0.183333", r"00002.txt:1: coordinates must be normalised"),
-    ("yolo", "yolo_ultralytics", "labels/00001.txt", "1 0.484375", "0 0.484375", r"00001.txt:2: a second class-0 box"),
 ]  # fmt: skip
 
 
@@ -421,7 +431,9 @@ def test_missing_and_mismatched_inputs(tmp_path: Path) -> None:
         read_tracks("yolo", DATA / "yolo_ultralytics")
     with pytest.raises(InputError, match="unknown format 'voc'"):
         read_tracks("voc", DATA / "cvat" / "annotations.xml")
-    with pytest.raises(InputError, match="--with-frames: the cvat format"):
+    with pytest.raises(InputError, match="--with-frames: the uav123 format has no frames folder"):
+        export_tracks([mixed_track(n=2)], info_for(2), "uav123", tmp_path / "x.txt", frames=lambda i: b"")
+    with pytest.raises(InputError, match="--with-frames: the cvat export is then a folder"):
         export_tracks([mixed_track(n=2)], info_for(2), "cvat", tmp_path / "x.xml", frames=lambda i: b"")
     s = export_tracks([mixed_track(n=2)], info_for(2), "cvat", tmp_path)
     assert s.path == tmp_path / "annotations.xml" and s.path.exists(), "-o FOLDER: the tool's file name"
@@ -473,7 +485,7 @@ def test_folder_export_never_replaces_a_folder_by_a_file(tmp_path: Path) -> None
 _LABEL = st.text(st.characters(blacklist_categories=("Cc", "Cs", "Zl", "Zp")), min_size=1, max_size=12).map(str.strip).filter(bool)
 
 
-@pytest.mark.parametrize("fmt", ["mot", "cvat", "coco", "yolo", "got10k"])
+@pytest.mark.parametrize("fmt", ["mot", "cvat", "cvat_images", "coco", "yolo", "got10k"])
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(names=st.lists(_LABEL, min_size=1, max_size=3, unique=True))
 def test_property_label_names_survive(fmt: str, names: list[str], tmp_path_factory: pytest.TempPathFactory) -> None:
@@ -482,15 +494,16 @@ def test_property_label_names_survive(fmt: str, names: list[str], tmp_path_facto
     tracks = [LabelTrack(i + 1, name, [FrameLabel(0, Box(10.0 * i, 5, 8, 8))]) for i, name in enumerate(names)]
     info = SequenceInfo(640, 360, 30.0, 1, "p", "p")
     out = out_path(tmp_path_factory.mktemp(fmt), fmt)
-    export_tracks(tracks, info, fmt, out)
-    assert [t.label for t in read_tracks(fmt, out, info).tracks] == names
+    export_tracks(tracks, info, fmt, out, **with_classes(fmt, names))
+    want = sorted(names) if fmt == "cvat_images" else names
+    assert [t.label for t in read_tracks(fmt, out, info).tracks] == want
 
 
 def test_yolo_names_as_pyyaml_would_need_them(tmp_path: Path) -> None:
     t = [LabelTrack(1, "yes", [FrameLabel(0, Box(1, 1, 5, 5))]), LabelTrack(2, 'say "hi" #1', [FrameLabel(0, Box(9, 1, 5, 5))])]
     export_tracks(t, info_for(1), "yolo", tmp_path / "y")
     text = (tmp_path / "y" / "data.yaml").read_text()
-    assert '  0: "yes"\n' in text and '  1: "say \\"hi\\" #1"\n' in text
+    assert '  1: "yes"\n' in text and '  0: "say \\"hi\\" #1"\n' in text, "sorted: 'say...' < 'yes'"
 
 
 def test_several_tracks_chosen_for_multi_object_formats() -> None:

@@ -95,8 +95,9 @@ def test_pycocotools_loads_and_scores_our_coco(tmp_path: Path) -> None:
     with contextlib.redirect_stdout(io.StringIO()):
         gt = COCO(str(out))
     assert len(gt.getImgIds()) == N
-    assert [c["name"] for c in gt.loadCats(gt.getCatIds())] == ["drone", "bird"]
-    (ann,) = gt.loadAnns(gt.getAnnIds(imgIds=[1], catIds=[1]))
+    # Category ids in sorted label order (not track order): clips exported apart agree.
+    assert [(c["id"], c["name"]) for c in gt.loadCats(gt.getCatIds())] == [(1, "bird"), (2, "drone")]
+    (ann,) = gt.loadAnns(gt.getAnnIds(imgIds=[1], catIds=[2]))
     assert ann["bbox"] == [100.0, 50.0, 40.0, 30.0] and ann["area"] == 1200.0
     assert gt.getAnnIds(imgIds=[4]) == [], "absent frame: an image without annotations"
     # The ground truth scored against itself: every box found, AP 1.

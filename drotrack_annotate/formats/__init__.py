@@ -8,6 +8,7 @@ point (registry, sessions, CLI).
 from drotrack_annotate.formats._common import (
     FrameBytes,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     imported,
     kind,
@@ -17,6 +18,6 @@ from drotrack_annotate.formats._common import (
 from drotrack_annotate.formats import coco, cvat, got10k, lasot, mot, otb, uav123, yolo  # noqa: E402
 
 __all__ = [
-    "FrameBytes", "LabelTrack", "ReadResult", "imported", "kind", "unknown", "visible_box",
+    "FrameBytes", "LabelTrack", "ReadOptions", "ReadResult", "imported", "kind", "unknown", "visible_box",
     "coco", "cvat", "got10k", "lasot", "mot", "otb", "uav123", "yolo",
 ]  # fmt: skip

@@ -109,12 +109,148 @@ def fmt_num(v: float, decimals: int) -> str:
     return "0" if s in ("-0", "") else s
 
 
-def class_ids(tracks: Iterable[LabelTrack], first: int) -> dict[str, int]:
-    """Label name -> class id, numbered from ``first`` in order of first appearance."""
-    out: dict[str, int] = {}
+@dataclass(frozen=True, slots=True)
+class ReadOptions:
+    """How to read what a file leaves ambiguous (the CLI's ``import`` options).
+
+    ``zero_based``: MOT pixel coordinates are 0-based (datumaro's and CVAT's MOT writers)
+    rather than MOTChallenge's 1-based; None lets the reader decide from the layout.
+    ``link_iou``: boxes without track ids (YOLO, COCO without ``track_id``, MOT id -1,
+    CVAT for images) are linked into tracks frame to frame when their IoU is at least this.
+    """
+
+    zero_based: bool | None = None
+    link_iou: float = 0.5
+
+
+#: Frames a track may miss and still be linked to a box after the gap (untracked data).
+LINK_MAX_GAP = 5
+
+#: A box coordinate more than this many frame sizes away is no box anyone drew: a unit
+#: mistake or a broken tool (``1e200`` would be written as ``Infinity`` by COCO's ``area``).
+ABSURD_FACTOR = 16.0
+
+
+def absurd(box: Box, width: int, height: int) -> bool:
+    """Whether ``box`` is no box a user meant on a ``width`` x ``height`` frame."""
+    size = float(max(width, height, 1))
+    lim = ABSURD_FACTOR * size
+    vals = (box.x, box.y, box.x2, box.y2, box.w, box.h, box.area)
+    return not all(math.isfinite(v) for v in vals) or max(abs(v) for v in vals[:6]) > lim
+
+
+def check_sane(tracks: Sequence[LabelTrack], width: int, height: int, what: str) -> None:
+    """Refuse a non-finite or absurd box, naming its track and frame."""
     for t in tracks:
-        out.setdefault(t.label, first + len(out))
+        for lab in t.labels:
+            b = lab.box
+            if b is not None and absurd(b, width, height):
+                raise InputError(
+                    f"{what}: track {t.track_id} ({t.label}), frame {lab.frame}: box "
+                    f"{b.x:g},{b.y:g},{b.w:g},{b.h:g} is not a box on a {width}x{height} frame "
+                    f"(more than {ABSURD_FACTOR:g} frame sizes)"
+                )
+
+
+def parse_label_map(text: str, where: str = "--label-map") -> dict[str, int]:
+    """``NAME=ID,NAME=ID`` (or one ``NAME=ID`` per line, ``#`` comments) -> name -> id."""
+    out: dict[str, int] = {}
+    by_id: dict[int, str] = {}
+    items = [(k, it) for k, line in enumerate(text.splitlines(), 1)
+             for it in line.split("#", 1)[0].split(",")]  # fmt: skip
+    for lineno, item in items:
+        if not item.strip():
+            continue
+        here = f"{where}:{lineno}" if "\n" in text.strip() else where
+        name, sep, num = item.rpartition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise InputError(f"{here}: expected NAME=ID, got {item.strip()!r}")
+        cid = integer(num, here, f"the id of {name!r}")
+        if name in out and out[name] != cid:
+            raise InputError(f"{here}: {name!r} is given two ids ({out[name]} and {cid})")
+        if cid in by_id and by_id[cid] != name:
+            raise InputError(f"{here}: id {cid} is given to {by_id[cid]!r} and {name!r}")
+        out[name], by_id[cid] = cid, name
+    if not out:
+        raise InputError(f"{where}: empty label map")
     return out
+
+
+def class_ids(
+    tracks: Iterable[LabelTrack], first: int, label_map: Mapping[str, int] | None = None
+) -> dict[str, int]:
+    """Label name -> class id: the ``label_map``'s ids, else numbered from ``first`` in
+    sorted name order (so clips with the same labels agree, whatever order their tracks
+    were made in). Ordered by id."""
+    names = sorted({t.label for t in tracks})
+    if label_map is None:
+        return {name: first + k for k, name in enumerate(names)}
+    missing = [n for n in names if n not in label_map]
+    if missing:
+        have = ", ".join(f"{k}={v}" for k, v in label_map.items())
+        raise InputError(f"--label-map has no id for {', '.join(map(repr, missing))} (map: {have})")
+    low = [f"{n}={label_map[n]}" for n in names if label_map[n] < first]
+    if low:
+        raise InputError(f"--label-map: ids in this format start at {first}, got {', '.join(low)}")
+    return dict(sorted(((n, label_map[n]) for n in names), key=lambda kv: kv[1]))
+
+
+def iou(a: Box, b: Box) -> float:
+    ix = min(a.x2, b.x2) - max(a.x, b.x)
+    iy = min(a.y2, b.y2) - max(a.y, b.y)
+    if ix <= 0 or iy <= 0:
+        return 0.0
+    inter = ix * iy
+    return inter / (a.area + b.area - inter)
+
+
+def split_by_iou(
+    dets: Mapping[int, Sequence[tuple[Box, FrameState]]], link_iou: float
+) -> list[dict[int, tuple[Box, FrameState]]]:
+    """One class's untracked boxes as tracks: one track when no frame holds two boxes
+    (nothing to tell apart, however far the object jumps), else :func:`link_boxes`."""
+    if all(len(v) <= 1 for v in dets.values()):
+        return [{f: v[0] for f, v in dets.items() if v}]
+    return link_boxes(dets, link_iou)
+
+
+def link_boxes(
+    dets: Mapping[int, Sequence[tuple[Box, FrameState]]], link_iou: float
+) -> list[dict[int, tuple[Box, FrameState]]]:
+    """Untracked boxes of one class -> tracks (frame -> (box, state)), in order of first frame.
+
+    Frame by frame, each track's last box is matched to this frame's boxes greedily by
+    IoU, highest first, when the IoU is at least ``link_iou`` and the track was last seen
+    at most :data:`LINK_MAX_GAP` frames ago; a box left over starts a new track.
+    """
+    if not 0.0 < link_iou <= 1.0:
+        raise InputError(f"--link-iou must be in (0, 1], got {link_iou:g}")
+    tracks: list[dict[int, tuple[Box, FrameState]]] = []
+    last: list[tuple[int, Box]] = []  # per track: (frame, box) of its last box
+    for f in sorted(dets):
+        boxes = list(dets[f])
+        pairs = sorted(
+            ((iou(lb, b), k, j) for k, (lf, lb) in enumerate(last) if f - lf <= LINK_MAX_GAP + 1
+             for j, (b, _) in enumerate(boxes)),
+            key=lambda p: (-p[0], p[1], p[2]),
+        )  # fmt: skip
+        used_t: set[int] = set()
+        used_b: set[int] = set()
+        for v, k, j in pairs:
+            if v < link_iou:
+                break
+            if k in used_t or j in used_b:
+                continue
+            used_t.add(k)
+            used_b.add(j)
+            tracks[k][f] = boxes[j]
+            last[k] = (f, boxes[j][0])
+        for j, bs in enumerate(boxes):
+            if j not in used_b:
+                tracks.append({f: bs})
+                last.append((f, bs[0]))
+    return tracks
 
 
 def single_object(tracks: Sequence[LabelTrack], fmt: str) -> LabelTrack:

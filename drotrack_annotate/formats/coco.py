@@ -2,7 +2,8 @@
 
 ``bbox`` is ``[x, y, w, h]`` in 0-based continuous pixels (COCO's own convention, the same
 as the library's), with ``area = w * h``, ``iscrowd = 0`` and an empty ``segmentation``.
-``categories`` are numbered from 1 in order of first appearance. Video fields that COCO
+``categories`` take the label map's ids, else 1.. in sorted label order (stable across
+clips). Video fields that COCO
 tools ignore and video-COCO tools (TAO, CVAT) read: ``images[].frame_index`` (0-based),
 ``annotations[].track_id``, and CVAT's ``attributes`` ``{"occluded", "track_id",
 "keyframe"}``. ``file_name`` is CVAT's ``frame_000000.jpg``.
@@ -12,7 +13,11 @@ have no annotation on their image; a frame no track has anything known on
 (``--only-reviewed``) has no image at all. Lost: out-of-view vs absent.
 Read: ``frame_index`` (else the ``frame_NNNNNN`` number, else file-name order) gives the
 frame; ``track_id`` (top level or in ``attributes``) links boxes; a file without track ids
-is read one track per category when no image holds two boxes of one category.
+is read one track per category when no image holds two boxes of one category, else its
+boxes are linked into tracks by IoU (``--link-iou``). ``info.url`` is the sequence's name,
+never a local path (the file is shared; the path is private and means nothing elsewhere).
+With frames the output is a folder: ``annotations/instances_default.json`` and
+``images/frame_000000.jpg`` (the layout datumaro and CVAT read).
 """
 
 from __future__ import annotations
@@ -24,13 +29,16 @@ import math
 import json.decoder
 import json.scanner
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.formats._common import (
+    FrameBytes,
+    FramesOut,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     check_size,
     class_ids,
@@ -38,9 +46,11 @@ from drotrack_annotate.formats._common import (
     imported,
     kind,
     read_text,
+    split_by_iou,
     unknown,
     visible_box,
     write_file,
+    write_folder,
 )
 from drotrack_annotate.formats.cvat import _keyframe
 from drotrack_annotate.types import Box, FrameLabel, FrameState, SequenceInfo
@@ -50,8 +60,12 @@ def image_name(i: int) -> str:
     return f"frame_{i:06d}.jpg"
 
 
-def render_coco(tracks: Sequence[LabelTrack], info: SequenceInfo) -> dict[str, Any]:
-    cats = class_ids(tracks, first=1)
+#: Where ``--with-frames`` puts the JSON inside the output folder (datumaro's COCO layout).
+ANNOTATIONS = "annotations/instances_default.json"
+
+
+def render_coco(tracks: Sequence[LabelTrack], info: SequenceInfo, label_map: Mapping[str, int] | None = None) -> dict[str, Any]:
+    cats = class_ids(tracks, 1, label_map)
     images, anns = [], []
     for i in range(info.frame_count):
         labs = [(t, t.labels[i]) for t in tracks]
@@ -73,7 +87,7 @@ def render_coco(tracks: Sequence[LabelTrack], info: SequenceInfo) -> dict[str, A
                  "attributes": {"occluded": occluded, "track_id": t.track_id, "keyframe": _keyframe(lab)}}
             )  # fmt: skip
     return {
-        "info": {"description": info.name, "url": info.source, "version": "1.0",
+        "info": {"description": info.name, "url": "", "version": "1.0",
                  "year": _dt.date.today().year, "contributor": "drotrack-annotate",
                  "date_created": _dt.date.today().isoformat()},
         "licenses": [{"id": 0, "name": "", "url": ""}],
@@ -83,22 +97,40 @@ def render_coco(tracks: Sequence[LabelTrack], info: SequenceInfo) -> dict[str, A
     }  # fmt: skip
 
 
-def write_coco(
-    tracks: Sequence[LabelTrack], info: SequenceInfo, out: Path, *, force: bool = False, decimals: int = 4
-) -> list[Path]:
-    """Write ``out`` (a ``.json``). Floats are written exactly (``decimals`` is unused)."""
-    frame_count_of(tracks, info)
-    # One annotation / image per line: diff-able, and a reader's errors point at a line.
-    doc = render_coco(tracks, info)
+def coco_text(doc: dict[str, Any]) -> str:
+    """One annotation / image per line: diff-able, and a reader's errors point at a line."""
     parts = []
     for key, val in doc.items():
         if isinstance(val, list) and val:
-            body = ",\n".join("    " + json.dumps(v) for v in val)
+            body = ",\n".join("    " + json.dumps(v, allow_nan=False) for v in val)
             parts.append(f'  "{key}": [\n{body}\n  ]')
         else:
-            parts.append(f'  "{key}": {json.dumps(val)}')
-    write_file(out, "{\n" + ",\n".join(parts) + "\n}\n", force)
-    return [out]
+            parts.append(f'  "{key}": {json.dumps(val, allow_nan=False)}')
+    return "{\n" + ",\n".join(parts) + "\n}\n"
+
+
+def write_coco(
+    tracks: Sequence[LabelTrack],
+    info: SequenceInfo,
+    out: Path,
+    *,
+    force: bool = False,
+    decimals: int = 4,
+    frames: FrameBytes | None = None,
+    label_map: Mapping[str, int] | None = None,
+) -> list[Path]:
+    """Write ``out`` (a ``.json``; with ``frames`` a folder with ``images/`` beside it).
+    Floats are written exactly (``decimals`` is unused)."""
+    frame_count_of(tracks, info)
+    doc = render_coco(tracks, info, label_map)
+    text = coco_text(doc)
+    if frames is None:
+        write_file(out, text, force)
+        return [out]
+    named = [im["frame_index"] for im in doc["images"]]
+    fo = FramesOut(lambda i: "images/" + image_name(i), named, frames)
+    entries = write_folder(out, {ANNOTATIONS: text}, force, fo)
+    return [out / e for e in entries]
 
 
 # -- reading with line numbers -------------------------------------------------------------
@@ -166,8 +198,22 @@ def _frame_of_images(images: list, path: Path, n: int | None) -> dict[int, int]:
     return {im["id"]: i for i, im in enumerate(order)}
 
 
-def read_coco(path: Path, info: SequenceInfo | None = None) -> ReadResult:
-    """Read a COCO JSON of one video's frames."""
+def _track_order(tid: Any) -> tuple[int, int, int, str]:
+    """Numeric ids in numeric order, other ids by name, linked tracks by (category, k)."""
+    if isinstance(tid, tuple):
+        return (2, tid[1], tid[2], "")
+    if isinstance(tid, int):
+        return (0, tid, 0, "")
+    return (1, 0, 0, str(tid))
+
+
+def read_coco(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()) -> ReadResult:
+    """Read a COCO JSON of one video's frames (or a folder with ``annotations/*.json``)."""
+    if path.is_dir():
+        found = sorted((path / "annotations").glob("*.json")) if (path / "annotations").is_dir() else []
+        if len(found) != 1:
+            raise InputError(f"{path}: expected one annotations/*.json, found {len(found)}")
+        path = found[0]
     doc = _load_json(path)
     if not isinstance(doc, dict):
         raise InputError(f"{path}:1: expected a JSON object")
@@ -187,6 +233,7 @@ def read_coco(path: Path, info: SequenceInfo | None = None) -> ReadResult:
         if isinstance(im.get("width"), int) and isinstance(im.get("height"), int):
             check_size(Path(_where(path, im)), im["width"], im["height"], info)
     boxes: dict[Any, dict[int, tuple[Box, FrameState]]] = {}
+    untracked: dict[int, dict[int, list[tuple[Box, FrameState]]]] = {}  # category -> frame -> boxes
     track_cat: dict[Any, int] = {}
     has_ids = any("track_id" in a or "track_id" in (a.get("attributes") or {}) for a in anns if isinstance(a, dict))
     for a in anns:
@@ -206,23 +253,30 @@ def read_coco(path: Path, info: SequenceInfo | None = None) -> ReadResult:
         if bbox[2] <= 0 or bbox[3] <= 0:
             raise InputError(f"{where}: bbox has zero or negative size {bbox[2]}x{bbox[3]}")
         attrs = a.get("attributes") or {}
-        tid = a.get("track_id", attrs.get("track_id")) if has_ids else ("cat", a["category_id"])
+        frame = frame_of[a["image_id"]]
+        state = FrameState.OCCLUDED if attrs.get("occluded") in (True, 1, "true") else FrameState.PRESENT
+        entry = (Box(*(float(v) for v in bbox)), state)
+        if not has_ids:
+            untracked.setdefault(a["category_id"], {}).setdefault(frame, []).append(entry)
+            continue
+        tid = a.get("track_id", attrs.get("track_id"))
         if tid is None:
             raise InputError(f"{where}: annotation without track_id (the others have one)")
-        frame = frame_of[a["image_id"]]
         per = boxes.setdefault(tid, {})
         if frame in per:
-            what = f"track {tid}" if has_ids else f"category {cats[a['category_id']]!r} without track ids"
-            raise InputError(f"{where}: {what} has a second box on frame {frame}")
+            raise InputError(f"{where}: track {tid} has a second box on frame {frame}")
         if track_cat.setdefault(tid, a["category_id"]) != a["category_id"]:
             raise InputError(f"{where}: track {tid} changes category")
-        state = FrameState.OCCLUDED if attrs.get("occluded") in (True, 1, "true") else FrameState.PRESENT
-        per[frame] = (Box(*(float(v) for v in bbox)), state)
+        per[frame] = entry
+    for cat in sorted(untracked):
+        for k, linked in enumerate(split_by_iou(untracked[cat], opts.link_iou)):
+            boxes[("cat", cat, k)] = linked
+            track_cat[("cat", cat, k)] = cat
     if not boxes:
         raise InputError(f"{path}: no annotations in file")
     with_image = set(frame_of.values())
     tracks = []
-    for k, tid in enumerate(sorted(boxes, key=str), start=1):
+    for k, tid in enumerate(sorted(boxes, key=_track_order), start=1):
         per = boxes[tid]
         labels: list[FrameLabel] = []
         for i in range(n):

@@ -1,4 +1,6 @@
-"""CVAT for video 1.1 XML: ``<annotations>`` with one ``<track>`` of ``<box>`` per object.
+"""CVAT XML: "CVAT for video 1.1" (one ``<track>`` of ``<box>`` per object) and "CVAT for
+images 1.1" (one ``<image>`` per frame with its ``<box>`` shapes, what image tasks and
+datumaro write).
 
 Coordinates are 0-based continuous pixels as corners (``xtl ytl xbr ybr``), frames 0-based.
 CVAT's track semantics, which both the writer and the reader follow:
@@ -16,9 +18,17 @@ CVAT's track semantics, which both the writer and the reader follow:
 
 Written: present / occluded boxes on every frame; absent and out-of-view as one
 ``outside="1"`` box at the start of the stretch; unreviewed frames (``--only-reviewed``) are
-left out, and CVAT interpolates across them. Read: gaps between boxes are interpolated and
-the last box holds to the end of the task, as CVAT shows them (source ``interpolated``).
+left out, and CVAT interpolates across them. Read: only ``keyframe="1"`` boxes (and
+``outside`` keyframes, as absent) are what an annotator fixed; ``keyframe="0"`` boxes, the
+gaps between keyframes and the last box held to the end of the task are what CVAT derived
+(source ``interpolated``: ``import`` stores them as proposals, or skips them).
 Lost: out-of-view vs absent (both ``outside``).
+
+CVAT for images: ``<image id="FRAME" name="frame_000000.jpg" width= height=>`` for every
+frame something is known on (an image without boxes is a negative), boxes with ``label``
+and ``occluded``. It has no track ids: on import boxes of one label are linked by IoU.
+With frames either variant is a folder: ``annotations.xml`` and ``images/frame_000000.jpg``
+(datumaro's CVAT layout; it pairs each ``<image name>`` with its file and takes the size).
 """
 
 from __future__ import annotations
@@ -32,7 +42,10 @@ from xml.sax.saxutils import quoteattr
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.formats._common import (
+    FrameBytes,
+    FramesOut,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     check_size,
     fmt_num,
@@ -42,8 +55,11 @@ from drotrack_annotate.formats._common import (
     kind,
     number,
     read_text,
+    split_by_iou,
+    unknown,
     visible_box,
     write_file,
+    write_folder,
 )
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, SequenceInfo
 
@@ -85,7 +101,37 @@ def render_track(t: LabelTrack, decimals: int) -> str:
     return "".join(out)
 
 
+def image_name(i: int) -> str:
+    """CVAT's own frame names (``frame_000000``), as JPEG files."""
+    return f"frame_{i:06d}.jpg"
+
+
+def _known_frames(tracks: Sequence[LabelTrack], n: int) -> list[int]:
+    return [i for i in range(n) if any(kind(t.labels[i]) is not None for t in tracks)]
+
+
+def render_images(tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int) -> str:
+    """CVAT for images 1.1: an ``<image>`` per frame something is known on."""
+    out = [_head(tracks, info, "annotation")]
+    for i in _known_frames(tracks, info.frame_count):
+        out.append(f'  <image id="{i}" name="{image_name(i)}" width="{info.width}" height="{info.height}">\n')
+        for t in tracks:
+            box = visible_box(t.labels[i])
+            if box is None:
+                continue
+            c = [fmt_num(v, decimals) for v in box.as_xyxy()]
+            occ = int(kind(t.labels[i]) is FrameState.OCCLUDED)
+            out.append(f'    <box label={quoteattr(t.label)} source="manual" occluded="{occ}" xtl="{c[0]}" '
+                       f'ytl="{c[1]}" xbr="{c[2]}" ybr="{c[3]}" z_order="0">\n    </box>\n')  # fmt: skip
+        out.append("  </image>\n")
+    return "".join(out) + "</annotations>\n"
+
+
 def render_cvat(tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int) -> str:
+    return _head(tracks, info, "interpolation") + "".join(render_track(t, decimals) for t in tracks) + "</annotations>\n"
+
+
+def _head(tracks: Sequence[LabelTrack], info: SequenceInfo, mode: str) -> str:
     labels = list(dict.fromkeys(t.label for t in tracks))
     label_xml = "".join(
         "        <label>\n"
@@ -102,7 +148,7 @@ def render_cvat(tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int)
         "  <meta>\n    <task>\n"
         f"      <name>{_esc(info.name or 'sequence')}</name>\n"
         f"      <size>{info.frame_count}</size>\n"
-        "      <mode>interpolation</mode>\n      <overlap>0</overlap>\n"
+        f"      <mode>{mode}</mode>\n      <overlap>0</overlap>\n"
         "      <start_frame>0</start_frame>\n"
         f"      <stop_frame>{info.frame_count - 1}</stop_frame>\n"
         "      <frame_filter></frame_filter>\n"
@@ -112,20 +158,49 @@ def render_cvat(tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int)
         "    </task>\n"
         f"    <dumped>{now}</dumped>\n  </meta>\n"
     )
-    return head + "".join(render_track(t, decimals) for t in tracks) + "</annotations>\n"
+    return head
 
 
 def _esc(s: str) -> str:
     return s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
 
 
+def _write(text: str, tracks: Sequence[LabelTrack], info: SequenceInfo, out: Path, force: bool,
+           frames: FrameBytes | None) -> list[Path]:
+    if frames is None:
+        write_file(out, text, force)
+        return [out]
+    fo = FramesOut(lambda i: "images/" + image_name(i), _known_frames(tracks, info.frame_count), frames)
+    entries = write_folder(out, {"annotations.xml": text}, force, fo)
+    return [out / e for e in entries]
+
+
 def write_cvat(
-    tracks: Sequence[LabelTrack], info: SequenceInfo, out: Path, *, force: bool = False, decimals: int = 4
+    tracks: Sequence[LabelTrack],
+    info: SequenceInfo,
+    out: Path,
+    *,
+    force: bool = False,
+    decimals: int = 4,
+    frames: FrameBytes | None = None,
 ) -> list[Path]:
-    """Write ``out`` (an ``annotations.xml``) with every track."""
+    """Write ``out`` (an ``annotations.xml``; with ``frames`` a folder) with every track."""
     frame_count_of(tracks, info)
-    write_file(out, render_cvat(tracks, info, decimals), force)
-    return [out]
+    return _write(render_cvat(tracks, info, decimals), tracks, info, out, force, frames)
+
+
+def write_cvat_images(
+    tracks: Sequence[LabelTrack],
+    info: SequenceInfo,
+    out: Path,
+    *,
+    force: bool = False,
+    decimals: int = 4,
+    frames: FrameBytes | None = None,
+) -> list[Path]:
+    """Write CVAT for images 1.1 (``annotations.xml``; with ``frames`` a folder)."""
+    frame_count_of(tracks, info)
+    return _write(render_images(tracks, info, decimals), tracks, info, out, force, frames)
 
 
 # -- reading -------------------------------------------------------------------------------
@@ -240,8 +315,8 @@ def _track_labels(shapes: list[_Shape], n: int) -> list[FrameLabel]:
     return out
 
 
-def read_cvat(path: Path, info: SequenceInfo | None = None) -> ReadResult:
-    """Read a CVAT for video 1.1 ``annotations.xml`` (every box track)."""
+def read_cvat(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()) -> ReadResult:
+    """Read a CVAT for video or for images 1.1 ``annotations.xml`` (every box)."""
     if path.is_dir():
         path = path / "annotations.xml"
     root = _parse_xml(path)
@@ -265,11 +340,9 @@ def read_cvat(path: Path, info: SequenceInfo | None = None) -> ReadResult:
             check_size(Path(f"{path}:{osz.line}"), w, h, info)
             seq = SequenceInfo(w, h, 0.0, n or 0, str(path), (task.find("name") or _El("", {}, 0)).text.strip())
     if any(c.tag == "image" for c in root.children):
-        img = next(c for c in root.children if c.tag == "image")
-        raise InputError(
-            f"{path}:{img.line}: this is 'CVAT for images 1.1' (<image> elements); "
-            "export the task as 'CVAT for video 1.1' to keep the tracks"
-        )
+        if any(c.tag == "track" for c in root.children):
+            raise InputError(f"{path}: holds both <image> and <track> elements")
+        return ReadResult(_read_images(root, path, info, n, opts), seq)
     tracks_el = [c for c in root.children if c.tag == "track"]
     raw: list[tuple[int, str, list[_Shape]]] = []
     for tr in tracks_el:
@@ -296,3 +369,54 @@ def read_cvat(path: Path, info: SequenceInfo | None = None) -> ReadResult:
         n = max(s.frame for _, _, shapes in raw for s in shapes) + 1
     tracks = tuple(LabelTrack(tid, label, tuple(_track_labels(shapes, n))) for tid, label, shapes in raw)
     return ReadResult(tracks, seq)
+
+
+def _read_images(root: _El, path: Path, info: SequenceInfo | None, n: int | None, opts: ReadOptions) -> tuple[LabelTrack, ...]:
+    """CVAT for images: boxes per ``<image id=FRAME>``, linked into tracks per label."""
+    per_label: dict[str, dict[int, list[tuple[Box, FrameState]]]] = {}
+    by_id: dict[str, dict[int, tuple[Box, FrameState]]] = {}  # a "track_id" attribute, when given
+    id_label: dict[str, str] = {}
+    seen: set[int] = set()
+    for im in (c for c in root.children if c.tag == "image"):
+        where = f"{path}:{im.line}"
+        if "id" not in im.attrs:
+            raise InputError(f"{where}: <image> has no id attribute")
+        frame = integer(im.attrs["id"], where, "image id")
+        if frame < 0 or (n is not None and frame >= n):
+            raise InputError(f"{where}: image id {frame} outside 0..{n - 1 if n else '?'} (the frame number)")
+        if frame in seen:
+            raise InputError(f"{where}: a second <image> for frame {frame}")
+        seen.add(frame)
+        if "width" in im.attrs and "height" in im.attrs:
+            w = integer(im.attrs["width"], where, "width")
+            h = integer(im.attrs["height"], where, "height")
+            check_size(Path(where), w, h, info)
+        for b in (c for c in im.children if c.tag == "box"):
+            bw = f"{path}:{b.line}"
+            label = b.attrs.get("label", "")
+            if not label:
+                raise InputError(f"{bw}: <box> has no label attribute")
+            s = _shape(_El("box", {**b.attrs, "frame": str(frame)}, b.line), bw, n)
+            entry = (s.box, FrameState.OCCLUDED if s.occluded else FrameState.PRESENT)
+            tid = next((a.text.strip() for a in b.children if a.tag == "attribute" and a.attrs.get("name") == "track_id"), None)
+            if tid:
+                if id_label.setdefault(tid, label) != label:
+                    raise InputError(f"{bw}: track_id {tid} changes label")
+                if frame in by_id.setdefault(tid, {}):
+                    raise InputError(f"{bw}: track_id {tid} has a second box on frame {frame}")
+                by_id[tid][frame] = entry
+            else:
+                per_label.setdefault(label, {}).setdefault(frame, []).append(entry)
+    if not per_label and not by_id:
+        raise InputError(f"{path}: no boxes in file")
+    if n is None:
+        n = max(seen) + 1
+    found: list[tuple[str, dict[int, tuple[Box, FrameState]]]] = [(id_label[k], v) for k, v in by_id.items()]
+    for label in sorted(per_label):
+        found += [(label, t) for t in split_by_iou(per_label[label], opts.link_iou)]
+    tracks = []
+    for k, (label, per) in enumerate(found, start=1):
+        labels = [imported(i, *per[i]) if i in per else (imported(i, None, FrameState.ABSENT) if i in seen else unknown(i))
+                  for i in range(n)]  # fmt: skip
+        tracks.append(LabelTrack(k, label, tuple(labels)))
+    return tuple(tracks)

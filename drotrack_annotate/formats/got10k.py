@@ -28,6 +28,7 @@ from drotrack_annotate.formats._common import (
     FrameBytes,
     FramesOut,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     check_size,
     frame_count_of,
@@ -73,7 +74,7 @@ def render_got10k(track: LabelTrack, info: SequenceInfo, decimals: int) -> dict[
         cut.append("0" if inside else "1")
     meta = [
         "[METAINFO]",
-        f"url: {info.source}",
+        "url: unknown",  # the video's web address in GOT-10k; a local path is private
         "begin_time: 00:00:00",
         f"end_time: {_hms(info.frame_count / info.fps if info.fps else 0.0)}",
         f"anno_fps: {fmt_num(info.fps, 3)}Hz",
@@ -150,7 +151,7 @@ def _meta(path: Path) -> dict[str, str]:
     return out
 
 
-def read_got10k(path: Path, info: SequenceInfo | None = None) -> ReadResult:
+def read_got10k(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()) -> ReadResult:
     """Read a GOT-10k sequence folder (or its ``groundtruth.txt``)."""
     folder = path if path.is_dir() else path.parent
     gt_path = path / GT_NAME if path.is_dir() else path

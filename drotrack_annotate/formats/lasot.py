@@ -23,6 +23,7 @@ from drotrack_annotate.formats._common import (
     FrameBytes,
     FramesOut,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     frame_count_of,
     imported,
@@ -92,7 +93,7 @@ def _flags(path: Path, n: int) -> list[bool] | None:
     return vals
 
 
-def read_lasot(path: Path, info: SequenceInfo | None = None) -> ReadResult:
+def read_lasot(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()) -> ReadResult:
     """Read a LaSOT sequence folder (or its ``groundtruth.txt``)."""
     folder = path if path.is_dir() else path.parent
     gt_path = path / GT_NAME if path.is_dir() else path

@@ -3,20 +3,29 @@
 ``gt.txt`` rows are ``frame,id,x,y,w,h,conf,class,visibility``: 1-based frame numbers and
 1-based pixels (MOT's MATLAB devkit convention, converted through :mod:`boxio`), ``conf`` 1
 ("consider this box"), ``class`` an id and ``visibility`` the visible ratio in ``[0, 1]``.
-A frame where an object is not seen simply has no row. Class names go to ``gt/labels.txt``
-(one name per line, class id = line number), the file CVAT and Datumaro read for
-non-MOT labels; without it the MOT17 class names are assumed.
+A frame where an object is not seen simply has no row. ``seqinfo.ini`` holds integers only
+(``frameRate`` too: MOTChallenge's files do, and datumaro parses them with ``int()``).
+
+Class ids: TrackEval scores MOT17 class 1 (pedestrian) and treats 2, 7, 8 and 12 as
+distractors, so without ``--label-map`` every track is written as class 1 and all of them
+are scored; a label map gives each label its own id. Class names go to ``gt/labels.txt``
+(one name per line, class id = line number), the file CVAT and Datumaro read for non-MOT
+labels; without it the MOT17 class names are assumed.
 
 Written: present -> visibility 1, occluded -> visibility 0.5; absent, out-of-view and
-unreviewed frames have no row. Read: visibility 1 -> present, (0, 1) -> occluded, 0 ->
-absent; no row -> absent. Lost: out-of-view vs absent, the exact visible ratio. MOT15-style
-10-column rows (world coordinates ``-1,-1,-1``) are read as class 1, fully visible.
+unreviewed frames have no row. Read: visibility 1 -> present, below 1 -> occluded (MOT17
+annotates fully hidden people with visibility 0 and datumaro writes occluded boxes as 0.0:
+both are boxes, not absences); no row -> absent. Pixels are 1-based unless ``--zero-based``,
+or the folder is what datumaro and CVAT write (``gt/labels.txt`` and no ``seqinfo.ini``):
+their MOT writer stores its 0-based boxes unchanged. Rows with id -1 (untracked detections)
+are linked into tracks by IoU. Lost: out-of-view vs absent, the exact visible ratio.
+MOT15-style 10-column rows (world coordinates ``-1,-1,-1``) are read as class 1, fully visible.
 """
 
 from __future__ import annotations
 
 import configparser
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from drotrack_annotate import boxio
@@ -25,6 +34,7 @@ from drotrack_annotate.formats._common import (
     FrameBytes,
     FramesOut,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     check_size,
     class_ids,
@@ -33,6 +43,7 @@ from drotrack_annotate.formats._common import (
     imported,
     integer,
     kind,
+    link_boxes,
     number,
     read_text,
     visible_box,
@@ -53,8 +64,31 @@ def frame_name(i: int) -> str:
     return f"img1/{i + 1:06d}.jpg"
 
 
-def render_mot(tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int) -> dict[str, str]:
-    classes = class_ids(tracks, first=1)
+def mot_classes(tracks: Sequence[LabelTrack], label_map: Mapping[str, int] | None) -> dict[str, int]:
+    """Label -> MOT class id: the label map's, else 1 (what TrackEval scores) for all."""
+    if label_map is not None:
+        return class_ids(tracks, 1, label_map)
+    return {t.label: 1 for t in tracks}
+
+
+def labels_file(classes: Mapping[str, int]) -> str:
+    """``gt/labels.txt``: line k names class k (a class no track uses: MOT17's name)."""
+    by_id: dict[int, list[str]] = {}
+    for name, cid in classes.items():
+        by_id.setdefault(cid, []).append(name)
+    top = max(by_id, default=0)
+    names = []
+    for cid in range(1, top + 1):
+        got = by_id.get(cid)
+        # Several labels merged into class 1 (no label map): one neutral name.
+        names.append(got[0] if got and len(got) == 1 else ("object" if got else MOT_CLASSES.get(cid, f"class{cid}")))
+    return "".join(n + "\n" for n in names)
+
+
+def render_mot(
+    tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int, label_map: Mapping[str, int] | None = None
+) -> dict[str, str]:
+    classes = mot_classes(tracks, label_map)
     rows: list[tuple[int, int, str]] = []
     for t in tracks:
         for lab in t.labels:
@@ -70,14 +104,13 @@ def render_mot(tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int) 
         "[Sequence]\n"
         f"name={info.name or 'sequence'}\n"
         "imDir=img1\n"
-        f"frameRate={fmt_num(info.fps, 3)}\n"
+        f"frameRate={max(1, round(info.fps))}\n"
         f"seqLength={info.frame_count}\n"
         f"imWidth={info.width}\n"
         f"imHeight={info.height}\n"
         "imExt=.jpg\n"
     )
-    labels = "".join(name + "\n" for name in classes)
-    return {"gt/gt.txt": gt, "gt/labels.txt": labels, "seqinfo.ini": seqinfo}
+    return {"gt/gt.txt": gt, "gt/labels.txt": labels_file(classes), "seqinfo.ini": seqinfo}
 
 
 def write_mot(
@@ -88,11 +121,12 @@ def write_mot(
     force: bool = False,
     decimals: int = 4,
     frames: FrameBytes | None = None,
+    label_map: Mapping[str, int] | None = None,
 ) -> list[Path]:
     """Write the sequence folder ``out`` (every track; ids are the session's track ids)."""
     n = frame_count_of(tracks, info)
     fo = FramesOut(frame_name, range(n), frames) if frames else None
-    entries = write_folder(out, render_mot(tracks, info, decimals), force, fo)
+    entries = write_folder(out, render_mot(tracks, info, decimals, label_map), force, fo)
     return [out / e for e in entries]
 
 
@@ -129,14 +163,19 @@ def _class_names(path: Path) -> dict[int, str]:
     return {i: name for i, name in enumerate(names, start=1)}
 
 
-def read_mot(path: Path, info: SequenceInfo | None = None) -> ReadResult:
+def read_mot(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()) -> ReadResult:
     """Read a MOT sequence folder (or its ``gt/gt.txt``)."""
     gt_path = path / "gt" / "gt.txt" if path.is_dir() else path
     folder = gt_path.parent.parent if gt_path.parent.name == "gt" else gt_path.parent
     seq = _seqinfo(folder / "seqinfo.ini", info)
     names = _class_names(gt_path.parent / "labels.txt")
+    zero_based = opts.zero_based
+    if zero_based is None:  # datumaro / CVAT: labels.txt and no seqinfo.ini, 0-based boxes
+        zero_based = (gt_path.parent / "labels.txt").exists() and seq is None
+    off = 0.0 if zero_based else boxio.ONE_BASED_OFFSET
     n = info.frame_count if info is not None else (seq.frame_count if seq else None)
     boxes: dict[int, dict[int, tuple[Box | None, FrameState]]] = {}
+    untracked: dict[int, dict[int, list[tuple[Box, FrameState]]]] = {}  # class -> frame -> boxes
     track_class: dict[int, tuple[int, int]] = {}  # id -> (class, first line)
     for lineno, line in enumerate(read_text(gt_path).splitlines(), start=1):
         if not line.strip():
@@ -156,18 +195,27 @@ def read_mot(path: Path, info: SequenceInfo | None = None) -> ReadResult:
             raise InputError(f"{where}: visibility {vis:g} outside [0, 1]")
         if cls not in names:
             raise InputError(f"{where}: class {cls} is not in {gt_path.parent / 'labels.txt'}")
+        if w <= 0 or h <= 0:
+            entry: tuple[Box | None, FrameState] = (None, FrameState.ABSENT)
+        else:
+            entry = (Box(x - off, y - off, w, h), FrameState.PRESENT if vis >= 1.0 else FrameState.OCCLUDED)
+        if tid < 0:  # an untracked detection: linked into tracks below
+            if entry[0] is not None:
+                untracked.setdefault(cls, {}).setdefault(frame - 1, []).append(entry)  # type: ignore[arg-type]
+            continue
         first = track_class.setdefault(tid, (cls, lineno))
         if first[0] != cls:
             raise InputError(f"{where}: track {tid} is class {cls} here but class {first[0]} on line {first[1]}")
         per = boxes.setdefault(tid, {})
         if frame - 1 in per:
             raise InputError(f"{where}: track {tid} has a second box on frame {frame}")
-        if w <= 0 or h <= 0 or vis <= 0.0:
-            per[frame - 1] = (None, FrameState.ABSENT)
-        else:
-            off = boxio.ONE_BASED_OFFSET
-            state = FrameState.PRESENT if vis >= 1.0 else FrameState.OCCLUDED
-            per[frame - 1] = (Box(x - off, y - off, w, h), state)
+        per[frame - 1] = entry
+    next_id = max(boxes, default=0) + 1
+    for cls in sorted(untracked):
+        for linked in link_boxes(untracked[cls], opts.link_iou):
+            boxes[next_id] = dict(linked)
+            track_class[next_id] = (cls, 0)
+            next_id += 1
     if not boxes:
         raise InputError(f"{gt_path}: no boxes in file")
     if n is None:

@@ -14,6 +14,7 @@ from pathlib import Path
 from drotrack_annotate import boxio
 from drotrack_annotate.formats._common import (
     LabelTrack,
+    ReadOptions,
     ReadResult,
     check_frame_count,
     frame_count_of,
@@ -51,6 +52,6 @@ def write_uav123(
     return [out]
 
 
-def read_uav123(path: Path, info: SequenceInfo | None = None) -> ReadResult:
+def read_uav123(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()) -> ReadResult:
     """Read a UAV123 ``<seq>.txt`` (also any 1-based ``x,y,w,h`` file, e.g. DTB70's)."""
     return ReadResult((parse_box_file(path, info),), None)

@@ -5,19 +5,30 @@ box is clipped to the frame first: Ultralytics drops labels outside ``[0, 1]``);
 0-based ids named in ``data.yaml`` (Ultralytics) -- ``obj.names`` / ``classes.txt`` (darknet,
 CVAT's YOLO 1.1) are read too. Label files are named like CVAT's frames,
 ``frame_000000.txt`` (0-based), and ``--with-frames`` writes ``images/frame_000000.jpg``
-beside them, the layout Ultralytics expects.
+beside them, the layout Ultralytics expects (it finds a label by replacing ``/images/``
+with ``/labels/`` in the image's path).
+
+``data.yaml`` has no ``path:`` (Ultralytics then resolves everything against the yaml's
+own folder; ``path: .`` would be resolved against its datasets folder) and names the
+split as image lists: ``train.txt`` and ``val.txt``. Frames of one clip are near
+duplicates, so the held-out frames are one contiguous block, the last ``val_fraction``
+of the labelled frames; ``val_fraction`` 0 writes one split, used for both, and says so.
+Class ids are the label map's, else 0.. in sorted label order; ``names`` is complete
+from 0 to the largest id (Ultralytics counts classes by it).
 
 Written: one file per frame, an EMPTY file where no track is visible (a negative image);
 a frame where nothing is known (``--only-reviewed``) gets no file (and no image, so it is
 not trained as a negative). Lost: occluded (reads back as present), out-of-view vs absent,
 track identity: a YOLO file has no track ids, so on import each class is one track, and
-two boxes of one class on one frame is an error.
+boxes of one class are linked into tracks by IoU (:func:`link_boxes`) when a frame holds
+two of them.
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from drotrack_annotate.errors import InputError
@@ -25,6 +36,7 @@ from drotrack_annotate.formats._common import (
     FrameBytes,
     FramesOut,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     class_ids,
     fmt_num,
@@ -32,6 +44,7 @@ from drotrack_annotate.formats._common import (
     imported,
     integer,
     kind,
+    split_by_iou,
     number,
     read_text,
     unknown,
@@ -63,20 +76,47 @@ def _known_frames(tracks: Sequence[LabelTrack], n: int) -> list[int]:
     return [i for i in range(n) if any(kind(t.labels[i]) is not None for t in tracks)]
 
 
-def render_yolo(tracks: Sequence[LabelTrack], info: SequenceInfo) -> dict[str, str]:
-    classes = class_ids(tracks, first=0)
+def split(known: Sequence[int], val_fraction: float) -> tuple[list[int], list[int]]:
+    """(train, val) frames: the last ``val_fraction`` of ``known`` as one block held out."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise InputError(f"--val-fraction must be in [0, 1), got {val_fraction:g}")
+    k = math.ceil(len(known) * val_fraction) if val_fraction else 0
+    if k == 0 or k >= len(known):
+        return list(known), []
+    return list(known[:-k]), list(known[-k:])
+
+
+def render_yolo(
+    tracks: Sequence[LabelTrack],
+    info: SequenceInfo,
+    label_map: Mapping[str, int] | None = None,
+    val_fraction: float = 0.2,
+) -> dict[str, str]:
+    classes = class_ids(tracks, 0, label_map)
     files: dict[str, str] = {}
-    for i in _known_frames(tracks, info.frame_count):
+    known = _known_frames(tracks, info.frame_count)
+    for i in known:
         lines = []
         for t in tracks:
             box = visible_box(t.labels[i])
             if box is not None and not box.clipped(info.width, info.height).is_empty():
                 lines.append(_line(classes[t.label], box, info) + "\n")
         files[label_name(i)] = "".join(lines)
-    names = "".join(f"  {cid}: {_yaml_str(name)}\n" for name, cid in classes.items())
+    by_id = {cid: name for name, cid in classes.items()}
+    top = max(by_id, default=-1)
+    names = "".join(f"  {cid}: {_yaml_str(by_id.get(cid, f'class{cid}'))}\n" for cid in range(top + 1))
+    train, val = split(known, val_fraction)
+    files["train.txt"] = "".join(f"./{image_name(i)}\n" for i in train)
+    if val:
+        files["val.txt"] = "".join(f"./{image_name(i)}\n" for i in val)
+        how = (f"# val: the last {len(val)} of {len(known)} labelled frames, one block (frames "
+               f"{val[0]}-{val[-1]}): neighbouring frames are near duplicates\nval: val.txt\n")
+    else:
+        how = "# one split: no frames held out, val is the training set\nval: train.txt\n"
     files["data.yaml"] = (
         f"# {info.name or 'sequence'}: {info.width}x{info.height}, {info.frame_count} frames\n"
-        f"path: .\ntrain: images\nval: images\nnames:\n{names}"
+        "# no path: key, so Ultralytics resolves these against this file's folder\n"
+        f"train: train.txt\n{how}nc: {top + 1}\nnames:\n{names}"
     )
     return files
 
@@ -114,11 +154,13 @@ def write_yolo(
     force: bool = False,
     decimals: int = 4,
     frames: FrameBytes | None = None,
+    label_map: Mapping[str, int] | None = None,
+    val_fraction: float = 0.2,
 ) -> list[Path]:
     """Write the dataset folder ``out`` (``labels/``, ``data.yaml``, ``images/`` with frames)."""
     n = frame_count_of(tracks, info)
     fo = FramesOut(image_name, _known_frames(tracks, n), frames) if frames else None
-    entries = write_folder(out, render_yolo(tracks, info), force, fo)
+    entries = write_folder(out, render_yolo(tracks, info, label_map, val_fraction), force, fo)
     return [out / e for e in entries]
 
 
@@ -166,7 +208,7 @@ def _yaml_names(path: Path) -> dict[int, str]:
     return out
 
 
-def read_yolo(path: Path, info: SequenceInfo | None = None) -> ReadResult:
+def read_yolo(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()) -> ReadResult:
     """Read a YOLO dataset folder (or its ``labels/`` folder). Needs the frame size."""
     if not path.is_dir():
         raise InputError(f"{path}: expected a YOLO folder (with labels/ and data.yaml)")
@@ -192,7 +234,7 @@ def read_yolo(path: Path, info: SequenceInfo | None = None) -> ReadResult:
             "frame_000000.txt: cannot tell which frame each file is for"
         )
     names = _names(folder)
-    per_class: dict[int, dict[int, Box]] = {}
+    per_class: dict[int, dict[int, list[tuple[Box, FrameState]]]] = {}
     for p, frame in frame_of.items():
         if not 0 <= frame < n:
             raise InputError(f"{p}: frame {frame} outside 0..{n - 1}")
@@ -211,21 +253,19 @@ def read_yolo(path: Path, info: SequenceInfo | None = None) -> ReadResult:
                 raise InputError(f"{where}: zero-size box")
             if names and cls not in names:
                 raise InputError(f"{where}: class {cls} is not named in {folder / 'data.yaml'}")
-            boxes = per_class.setdefault(cls, {})
-            if frame in boxes:
-                raise InputError(f"{where}: a second class-{cls} box on this frame: YOLO has no track ids to tell them apart")
-            boxes[frame] = Box.from_center(cx * info.width, cy * info.height, w * info.width, h * info.height)
+            box = Box.from_center(cx * info.width, cy * info.height, w * info.width, h * info.height)
+            per_class.setdefault(cls, {}).setdefault(frame, []).append((box, FrameState.PRESENT))
     if not per_class:
         raise InputError(f"{labels_dir}: no boxes in the label files")
     known = set(frame_of.values())
     tracks = []
     for cls in sorted(per_class):
-        boxes = per_class[cls]
-        labels: list[FrameLabel] = [
-            imported(i, boxes[i]) if i in boxes else (imported(i, None, FrameState.ABSENT) if i in known else unknown(i))
-            for i in range(n)
-        ]
-        tracks.append(LabelTrack(cls + 1, names.get(cls, f"class{cls}"), tuple(labels)))
+        for per in split_by_iou(per_class[cls], opts.link_iou):
+            labels: list[FrameLabel] = [
+                imported(i, *per[i]) if i in per else (imported(i, None, FrameState.ABSENT) if i in known else unknown(i))
+                for i in range(n)
+            ]
+            tracks.append(LabelTrack(len(tracks) + 1, names.get(cls, f"class{cls}"), tuple(labels)))
     return ReadResult(tuple(tracks), None)
 
 
