@@ -38,6 +38,7 @@ from drotrack_annotate.formats import (
     ReadResult,
     coco,
     cvat,
+    datumaro,
     got10k,
     kind,
     lasot,
@@ -46,6 +47,7 @@ from drotrack_annotate.formats import (
     uav123,
     unknown,
     visible_box,
+    voc,
     yolo,
 )
 from drotrack_annotate.formats._common import check_sane, parse_label_map, read_text
@@ -104,7 +106,12 @@ FORMATS: dict[str, FormatSpec] = {
                    {P: P, O: O, A: A, V: A, None: None}, "out-of-view vs absent"),
         FormatSpec("yolo", "YOLO labels/ + data.yaml", True, True, "", True, yolo.write_yolo,
                    yolo.read_yolo, {P: P, O: P, A: A, V: A, None: None},
-                   "occluded, out-of-view vs absent, track ids (one track per class on import)"),
+                   "occluded, out-of-view vs absent, track ids (linked by IoU on import)"),
+        FormatSpec("datumaro", "Datumaro annotations/default.json", True, True, "", True, datumaro.write_datumaro,
+                   datumaro.read_datumaro, {P: P, O: O, A: A, V: A, None: None}, "out-of-view vs absent"),
+        FormatSpec("voc", "Pascal VOC Annotations/ + ImageSets/Main/", True, True, "", True, voc.write_voc,
+                   voc.read_voc, {P: P, O: O, A: A, V: A, None: None},
+                   "out-of-view vs absent, track ids (linked by IoU on import)"),
     )
 }  # fmt: skip
 
@@ -317,7 +324,9 @@ def detect_format(path: Path | str) -> str:
             ("otb", (p / "groundtruth_rect.txt").exists() or any(p.glob("groundtruth_rect.*.txt"))),
             ("yolo", (p / "labels").is_dir() or (p / "obj_train_data").is_dir()),
             ("cvat", (p / "annotations.xml").exists()),
+            ("datumaro", (p / "annotations").is_dir() and datumaro.is_datumaro(p)),
             ("coco", (p / "annotations").is_dir() and len(list((p / "annotations").glob("*.json"))) == 1),
+            ("voc", (p / "Annotations").is_dir()),
         ]
         for name, ok in checks:
             if ok:
@@ -327,7 +336,7 @@ def detect_format(path: Path | str) -> str:
     if suffix == ".xml":
         return _cvat_variant(p)
     if suffix == ".json":
-        return "coco"
+        return "datumaro" if datumaro.is_datumaro(p) else "coco"
     if p.name == "gt.txt":
         return "mot"
     if p.name == "groundtruth.txt":

@@ -67,7 +67,7 @@ def test_export_then_import_into_a_fresh_session(fmt: str, labelled: tuple[Path,
         sent = {t.track_id: s.labels(t.track_id) for t in s.tracks()}
         got = f.tracks()
         expect_tracks = [1, 2] if FORMATS[fmt].multi_track else [1]
-        if fmt in ("yolo", "cvat_images"):  # no track ids: one track per class, in class order (bird, drone)
+        if fmt in ("yolo", "cvat_images", "voc"):  # no track ids: one track per class, in class order (bird, drone)
             expect_tracks = [2, 1]
         assert len(got) == len(expect_tracks)
         for src_id, g in zip(expect_tracks, got):
@@ -79,10 +79,10 @@ def test_export_then_import_into_a_fresh_session(fmt: str, labelled: tuple[Path,
                         continue  # CVAT shows the held/interpolated box there (tested in test_formats)
                     # COCO / YOLO / CVAT for images: a frame with another track's box has an
                     # image / label file, so there this track reads as absent.
-                    assert b.source is BoxSource.NONE or (fmt in ("coco", "yolo", "cvat_images") and kind(b) is A)
+                    assert b.source is BoxSource.NONE or (fmt in ("coco", "yolo", "cvat_images", "datumaro", "voc") and kind(b) is A)
                     continue
                 assert kind(b) == want, (fmt, a.frame, a, b)
-                if fmt == "cvat" and a.source is BoxSource.PROPOSAL:
+                if fmt in ("cvat", "datumaro") and a.source is BoxSource.PROPOSAL:
                     # Written keyframe="0": CVAT's own proposals come back as proposals to review.
                     assert b.source in (BoxSource.PROPOSAL, BoxSource.INTERPOLATED), (a, b)
                     continue

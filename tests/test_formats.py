@@ -90,10 +90,10 @@ def test_round_trip_several_tracks(fmt: str, tmp_path: Path) -> None:
     out = out_path(tmp_path, fmt)
     export_tracks(tracks, info, fmt, out, **with_classes(fmt, ["drone", "bird"]))
     got = list(read_tracks(fmt, out, info).tracks)
-    if fmt == "cvat_images":  # no class ids, no track ids: one track per label, in name order
+    if fmt in ("cvat_images", "voc"):  # no class ids, no track ids: one track per label, in name order
         tracks = tracks[::-1]
     assert [t.label for t in got] == [t.label for t in tracks]
-    if fmt not in ("yolo", "cvat_images"):  # no track ids: classes become tracks 1, 2
+    if fmt not in ("yolo", "cvat_images", "voc"):  # no track ids: classes become tracks 1, 2
         assert [t.track_id for t in got] == [1, 4]
     assert_round_trip(fmt, tracks, got)
 
@@ -143,9 +143,9 @@ def test_property_export_import_identity(fmt: str, data: st.DataObject, tmp_path
     n = len(tracks[0].labels)
     # A frame no track knows anything of has no COCO image / YOLO file: the reader then cannot
     # tell absent from unknown for another track on a frame that others left unknown.
-    if fmt in ("coco", "yolo", "cvat_images") and len(tracks) > 1:
+    if fmt in ("coco", "yolo", "cvat_images", "datumaro", "voc") and len(tracks) > 1:
         tracks = [LabelTrack(t.track_id, t.label, [lab if kind(lab) is not None else FrameLabel(lab.frame, None, A, BoxSource.CORRECTED) for lab in t.labels]) for t in tracks]
-    events = ("mot", "cvat", "cvat_images", "coco", "yolo")
+    events = ("mot", "cvat", "cvat_images", "coco", "yolo", "datumaro", "voc")
     if not any(kind(lab) in (P, O) for t in tracks for lab in t.labels) and fmt in events:
         return  # an empty file is refused on import ("no boxes"), tested elsewhere
     info = SequenceInfo(640, 360, 30.0, n, "prop", "prop")
@@ -429,8 +429,8 @@ def test_missing_and_mismatched_inputs(tmp_path: Path) -> None:
         read_tracks("cvat", DATA / "cvat" / "annotations.xml", SequenceInfo(1280, 720, 30, 8))
     with pytest.raises(InputError, match="frame size is needed"):
         read_tracks("yolo", DATA / "yolo_ultralytics")
-    with pytest.raises(InputError, match="unknown format 'voc'"):
-        read_tracks("voc", DATA / "cvat" / "annotations.xml")
+    with pytest.raises(InputError, match="unknown format 'pascal'"):
+        read_tracks("pascal", DATA / "cvat" / "annotations.xml")
     with pytest.raises(InputError, match="--with-frames: the uav123 format has no frames folder"):
         export_tracks([mixed_track(n=2)], info_for(2), "uav123", tmp_path / "x.txt", frames=lambda i: b"")
     with pytest.raises(InputError, match="--with-frames: the cvat export is then a folder"):
@@ -485,7 +485,7 @@ def test_folder_export_never_replaces_a_folder_by_a_file(tmp_path: Path) -> None
 _LABEL = st.text(st.characters(blacklist_categories=("Cc", "Cs", "Zl", "Zp")), min_size=1, max_size=12).map(str.strip).filter(bool)
 
 
-@pytest.mark.parametrize("fmt", ["mot", "cvat", "cvat_images", "coco", "yolo", "got10k"])
+@pytest.mark.parametrize("fmt", ["mot", "cvat", "cvat_images", "coco", "yolo", "got10k", "datumaro", "voc"])
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(names=st.lists(_LABEL, min_size=1, max_size=3, unique=True))
 def test_property_label_names_survive(fmt: str, names: list[str], tmp_path_factory: pytest.TempPathFactory) -> None:
@@ -495,7 +495,7 @@ def test_property_label_names_survive(fmt: str, names: list[str], tmp_path_facto
     info = SequenceInfo(640, 360, 30.0, 1, "p", "p")
     out = out_path(tmp_path_factory.mktemp(fmt), fmt)
     export_tracks(tracks, info, fmt, out, **with_classes(fmt, names))
-    want = sorted(names) if fmt == "cvat_images" else names
+    want = sorted(names) if fmt in ("cvat_images", "voc") else names
     assert [t.label for t in read_tracks(fmt, out, info).tracks] == want
 
 

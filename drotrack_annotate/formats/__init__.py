@@ -15,9 +15,9 @@ from drotrack_annotate.formats._common import (
     unknown,
     visible_box,
 )
-from drotrack_annotate.formats import coco, cvat, got10k, lasot, mot, otb, uav123, yolo  # noqa: E402
+from drotrack_annotate.formats import coco, cvat, datumaro, got10k, lasot, mot, otb, uav123, voc, yolo  # noqa: E402
 
 __all__ = [
     "FrameBytes", "LabelTrack", "ReadOptions", "ReadResult", "imported", "kind", "unknown", "visible_box",
-    "coco", "cvat", "got10k", "lasot", "mot", "otb", "uav123", "yolo",
+    "coco", "cvat", "datumaro", "got10k", "lasot", "mot", "otb", "uav123", "voc", "yolo",
 ]  # fmt: skip

@@ -14,6 +14,11 @@ session does not record how much is hidden); absent / out-of-view / unreviewed -
 cover 0. Read: absence 1 or cover 0 -> absent, cover 1-7 -> occluded. Lost: out-of-view vs
 absent, and the exact occlusion level. A test-split file with only the first frame's box is
 read as that box and nothing known on the other frames.
+
+The split folder's ``list.txt`` (the sequence names the toolkit's ``GOT10k(root, subset)``
+loads) gets the exported sequence's name: created beside the sequence folder, or the name
+added to the one there (the others kept, in order). ``meta_info.ini``'s ``url`` is
+``unknown``: it is the video's web address in GOT-10k, and a local path is private.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from pathlib import Path
 
 from drotrack_annotate import boxio
 from drotrack_annotate.errors import InputError
+from drotrack_annotate.fileio import atomic_write_text
 from drotrack_annotate.formats._common import (
     FrameBytes,
     FramesOut,
@@ -118,7 +124,16 @@ def write_got10k(
     n = frame_count_of(tracks, info)
     fo = FramesOut(frame_name, range(n), frames) if frames else None
     entries = write_folder(out, render_got10k(track, info, decimals), force, fo)
-    return [out / e for e in entries]
+    return [out / e for e in entries] + [add_to_list(out)]
+
+
+def add_to_list(seq: Path) -> Path:
+    """Add the sequence folder's name to ``list.txt`` beside it (atomically; kept if there)."""
+    lst = seq.parent / "list.txt"
+    names = [ln.strip() for ln in read_text(lst).splitlines() if ln.strip()] if lst.exists() else []
+    if seq.name not in names:
+        atomic_write_text(lst, "".join(n + "\n" for n in [*names, seq.name]))
+    return lst
 
 
 def _label_column(path: Path, n: int, lo: int, hi: int) -> list[int] | None:
