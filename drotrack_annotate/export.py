@@ -373,8 +373,8 @@ def read_tracks(
 class ImportedTrack:
     track_id: int  # the session's track
     label: str
-    boxes: int  # boxes stored (as imported ground truth, or as proposals with --as proposals)
-    absent: int  # frames stored as absent / out of view
+    boxes: int  # boxes stored as imported ground truth (with --as proposals: as proposals)
+    absent: int  # frames stored as absent / out of view (likewise)
     proposals: int  # boxes stored as proposals (interpolated ones, or all with --as proposals)
 
 
@@ -446,13 +446,14 @@ def import_into_session(
             if interpolated == "skip":
                 props = []
         tid = track_id if track_id is not None else session.add_track(label or t.label, reviewer=reviewer)
+        name_ = session.track(tid).label
         if truth:
             session.import_labels(tid, truth, reviewer=reviewer)
         if props:
             session.set_proposals(tid, props, op="import", reviewer=reviewer)
-        stored = truth + props
+        main = props if as_proposals else truth
         done.append(ImportedTrack(
-            tid, label or t.label, sum(visible_box(lab) is not None for lab in stored),
-            sum(visible_box(lab) is None for lab in stored), sum(visible_box(lab) is not None for lab in props),
+            tid, name_, sum(visible_box(lab) is not None for lab in main),
+            sum(visible_box(lab) is None for lab in main), sum(visible_box(lab) is not None for lab in props),
         ))  # fmt: skip
     return ImportSummary(name, path, tuple(done), as_proposals)

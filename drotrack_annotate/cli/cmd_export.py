@@ -135,7 +135,7 @@ def import_cmd(session: Path, path: Path, fmt: str | None, track_id: int | None,
                                       reviewer=reviewer, as_proposals=as_ == "proposals",
                                       interpolated=interpolated, opts=opts)
     for t in summary.tracks:
-        what = "proposals" if summary.as_proposals else "imported"
+        what = "imported as proposals" if summary.as_proposals else "imported"
         absent = f", {t.absent} frames absent" if t.absent else ""
         props = f" ({t.proposals} interpolated boxes as proposals)" if t.proposals and not summary.as_proposals else ""
         click.echo(f"{session}: track {t.track_id} ({t.label}): {t.boxes} boxes {what}{props}{absent} "
