@@ -56,7 +56,10 @@ def test_export_then_import_into_a_fresh_session(fmt: str, labelled: tuple[Path,
     root, _ = labelled
     out = out_for(tmp_path, fmt)
     track = [] if FORMATS[fmt].multi_track else ["--track", "1"]
-    code, stdout, stderr = run("export", root, "--format", fmt, "-o", out, *track)
+    # MOT: without a label map every track is class 1 (what TrackEval scores) and the
+    # names merge; with one, each label keeps its class and its name.
+    classes = ["--label-map", "drone=1,bird=3"] if fmt == "mot" else []
+    code, stdout, stderr = run("export", root, "--format", fmt, "-o", out, *track, *classes)
     assert code == 0, stderr
     assert "boxes" in stdout
     assert "unreviewed tracker proposals" in stderr  # proposals on the frames nobody reviewed
@@ -71,7 +74,7 @@ def test_export_then_import_into_a_fresh_session(fmt: str, labelled: tuple[Path,
             expect_tracks = [2, 1]
         assert len(got) == len(expect_tracks)
         for src_id, g in zip(expect_tracks, got):
-            assert g.label == ("object" if fmt in ("uav123", "otb", "dtb70") else s.track(src_id).label) or fmt == "mot"
+            assert g.label == ("object" if fmt in ("uav123", "otb", "dtb70") else s.track(src_id).label)
             for a, b in zip(sent[src_id], f.labels(g.track_id)):
                 want = FORMATS[fmt].keeps[kind(a)]
                 if want is None:  # unknown frames are not imported: the fresh track has nothing

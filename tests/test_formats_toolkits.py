@@ -32,6 +32,31 @@ def jpeg(i: int) -> bytes:
     return b"\xff\xd8frame%d\xff\xd9" % i
 
 
+def assert_frames_pair_up(img_files: list[str], name: str) -> None:
+    """The loader's i-th image is our frame i, under the dataset's own 1-based file name
+    (a loader sorts a glob, so names shifted by one would still load: check both)."""
+    assert len(img_files) == N
+    assert [Path(p).name for p in img_files] == [name.format(i + 1) for i in range(N)]
+    assert [Path(p).read_bytes() for p in img_files] == [jpeg(i) for i in range(N)]
+
+
+def test_got10k_toolkit_reads_our_otb_folder(tmp_path: Path) -> None:
+    """got10k's OTB loader (it knows only OTB-100's names and globs img/*.jpg) on our OTB
+    export named as an OTB-100 sequence; the names are OTB-100's img/0001.jpg."""
+    from got10k.datasets import OTB
+
+    t = track()
+    export_tracks([t], INFO, "otb", tmp_path / "Car4", frames=jpeg)
+    ds = OTB.__new__(OTB)  # its __init__ checks the whole OTB-100 is there
+    ds.root_dir, ds.version = str(tmp_path), 2015
+    ds.anno_files = [str(tmp_path / "Car4" / "groundtruth_rect.txt")]
+    ds.seq_dirs = [str(tmp_path / "Car4")]
+    ds.seq_names = ["Car4"]
+    img_files, anno = ds[0]
+    assert_frames_pair_up(img_files, "{:04d}.jpg")
+    np.testing.assert_allclose(anno, one_based(t))
+
+
 def one_based(t: LabelTrack) -> np.ndarray:
     return np.array([[b.x + 1, b.y + 1, b.w, b.h] if (b := lab.box) else [np.nan] * 4 for lab in t.labels])
 
@@ -42,9 +67,9 @@ def test_got10k_toolkit_reads_our_got10k_folder(tmp_path: Path) -> None:
     t = track()
     (tmp_path / "val").mkdir()
     export_tracks([t], INFO, "got10k", tmp_path / "val" / "GOT-10k_Val_000001", frames=jpeg)
-    (tmp_path / "val" / "list.txt").write_text("GOT-10k_Val_000001\n")
+    assert (tmp_path / "val" / "list.txt").read_text() == "GOT-10k_Val_000001\n", "written by the export"
     img_files, anno, meta = GOT10k(str(tmp_path), subset="val", return_meta=True)[0]
-    assert len(img_files) == N and Path(img_files[0]).name == "00000001.jpg"
+    assert_frames_pair_up(img_files, "{:08d}.jpg")
     visible = [i for i, s in enumerate(STATES) if s in (P, O)]
     np.testing.assert_allclose(anno[visible], one_based(t)[visible])
     assert list(meta["absence"]) == [0, 0, 0, 1, 1, 1, 0, 0, 0, 0]
@@ -67,7 +92,7 @@ def test_got10k_toolkit_reads_our_lasot_folder(tmp_path: Path) -> None:
     ds.seq_dirs = [str(tmp_path / "airplane" / "airplane-1" / "img")]
     ds.anno_files = [str(tmp_path / "airplane" / "airplane-1" / "groundtruth.txt")]
     img_files, anno, meta = ds["airplane-1"]
-    assert len(img_files) == N
+    assert_frames_pair_up(img_files, "{:08d}.jpg")  # LaSOT's own names: img/00000001.jpg
     visible = [i for i, s in enumerate(STATES) if s in (P, O)]
     np.testing.assert_allclose(anno[visible], one_based(t)[visible])
     assert list(meta["full_occlusion"]) == [0, 0, 0, 1, 1, 0, 0, 0, 0, 0]
@@ -81,7 +106,7 @@ def test_got10k_toolkit_reads_our_otb_folder_as_dtb70(tmp_path: Path) -> None:
     t = track()
     export_tracks([t], INFO, "dtb70", tmp_path / "Gull9", frames=jpeg)
     img_files, anno = DTB70(str(tmp_path))["Gull9"]
-    assert len(img_files) == N
+    assert_frames_pair_up(img_files, "{:05d}.jpg")  # DTB70's own names: img/00001.jpg
     np.testing.assert_allclose(anno, one_based(t))  # NaN rows where absent, as UAV123's
 
 

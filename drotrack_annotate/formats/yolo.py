@@ -220,7 +220,9 @@ def read_yolo(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = 
     folder = labels_dir.parent if labels_dir != path else path
     if info is None or not info.width:
         raise InputError(f"{path}: YOLO coordinates are relative; the frame size is needed (import into a session)")
-    files = sorted(p for p in labels_dir.glob("*.txt") if p.name not in ("classes.txt", "train.txt", "valid.txt"))
+    # labels/<split>/ (Ultralytics' layout, what datumaro writes) or labels/ itself.
+    found = [*labels_dir.glob("*.txt"), *labels_dir.glob("*/*.txt")] if labels_dir != path else [*path.glob("*.txt")]
+    files = sorted(p for p in found if p.name not in ("classes.txt", "train.txt", "valid.txt", "val.txt", "test.txt"))
     if not files:
         raise InputError(f"{labels_dir}: no label files (*.txt)")
     n = info.frame_count
