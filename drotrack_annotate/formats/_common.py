@@ -143,7 +143,7 @@ def check_sane(tracks: Sequence[LabelTrack], width: int, height: int, what: str)
     """Refuse a non-finite or absurd box, naming its track and frame."""
     for t in tracks:
         for lab in t.labels:
-            b = lab.box
+            b = visible_box(lab)  # a stale box on an absent frame is never written
             if b is not None and absurd(b, width, height):
                 raise InputError(
                     f"{what}: track {t.track_id} ({t.label}), frame {lab.frame}: box "
