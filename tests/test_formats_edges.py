@@ -296,6 +296,10 @@ def test_coco_and_cvat_with_frames_write_a_folder_with_images(tmp_path: Path) ->
         assert (tmp_path / "c" / "images" / im["file_name"]).read_bytes() == jpeg(im["frame_index"])
     assert detect_format(tmp_path / "c") == "coco"
     assert len(read_tracks(None, tmp_path / "c", INFO).tracks) == 1
+    export_tracks([t], INFO, "cvat", tmp_path / "cv", frames=jpeg)
+    assert sorted(p.name for p in (tmp_path / "cv" / "images").iterdir()) == [f"frame_{i:06d}.jpg" for i in range(6)]
+    assert all((tmp_path / "cv" / "images" / f"frame_{i:06d}.jpg").read_bytes() == jpeg(i) for i in range(6))
+    assert detect_format(tmp_path / "cv") == "cvat"
     export_tracks([t], INFO, "cvat_images", tmp_path / "v", frames=jpeg)
     assert (tmp_path / "v" / "images" / "frame_000003.jpg").read_bytes() == jpeg(3)
     assert 'name="frame_000003.jpg" width="640" height="360"' in (tmp_path / "v" / "annotations.xml").read_text()
@@ -315,6 +319,10 @@ def test_got10k_list_txt_names_the_sequence_and_keeps_the_others(tmp_path: Path)
     export_tracks([track(1, "drone", 10.0)], INFO, "got10k", tmp_path / "GOT-10k_Val_000001")
     export_tracks([track(1, "drone", 10.0)], INFO, "got10k", tmp_path / "GOT-10k_Val_000001", force=True)
     assert (tmp_path / "list.txt").read_text() == "GOT-10k_Val_000009\nGOT-10k_Val_000001\n"
+    # Outside a split folder (and with no list.txt there) nothing beside the sequence is written.
+    (tmp_path / "elsewhere").mkdir()
+    export_tracks([track(1, "drone", 10.0)], INFO, "got10k", tmp_path / "elsewhere" / "seq")
+    assert sorted(p.name for p in (tmp_path / "elsewhere").iterdir()) == ["seq"]
 
 
 def test_import_message_counts_boxes_not_frames(tmp_path: Path) -> None:
@@ -375,3 +383,28 @@ def test_import_as_proposals_is_tracker_output_to_review(fmt: str, tmp_path: Pat
         assert all(lab.source is BoxSource.PROPOSAL for lab in labs[1:])
         assert max(abs(p - q) for p, q in zip(labs[3].box.as_tuple(), (boxes[3].x + 1, boxes[3].y, boxes[3].w, boxes[3].h))) < 1e-3
         assert s.keyframes(1) == [0], "proposals are not ground truth"
+
+
+def test_cli_label_map_file_val_fraction_and_link_iou(tmp_path: Path) -> None:
+    root, boxes = make_session(tmp_path / "s", n=6)
+    with Session.create(root, autosave_s=None) as s:
+        for label, dx in (("car", 0.0), ("car", 60.0)):
+            t = s.add_track(label, reviewer="ann")
+            for i in range(6):
+                b = boxes[i]
+                s.set_box(t, i, Box(min(b.x + dx, 100.0), b.y, 20.0, 20.0), reviewer="ann")
+    lm = tmp_path / "classes.txt"
+    lm.write_text("car=4\n")
+    code, _, err = run("export", root, "-f", "yolo", "-o", tmp_path / "y", "--label-map", lm, "--val-fraction", "0.5")
+    assert code == 0, err
+    assert (tmp_path / "y" / "labels" / "frame_000000.txt").read_text().startswith("4 ")
+    assert len((tmp_path / "y" / "val.txt").read_text().splitlines()) == 3
+    code, _, err = run("export", root, "-f", "mot", "-o", tmp_path / "m", "--val-fraction", "0.5")
+    assert code != 0 and "Error: --val-fraction: only the yolo format has a train/val split" in err
+    code, _, err = run("export", root, "-f", "coco", "-o", tmp_path / "c.json", "--label-map", tmp_path / "nope")
+    assert code != 0 and "no such file, and not NAME=ID" in err
+    fresh, _ = make_session(tmp_path / "f", n=6)
+    code, out, err = run("import", fresh, tmp_path / "y", "-f", "yolo")
+    assert code == 0 and out.count("boxes imported") == 2, (out, err)
+    code, _, err = run("import", fresh, tmp_path / "y", "-f", "yolo", "--link-iou", "0")
+    assert code != 0 and "--link-iou" in err

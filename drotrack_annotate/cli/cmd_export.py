@@ -75,6 +75,9 @@ def export_cmd(session: Path, fmt: str, out: Path, track_ids: tuple[int, ...], o
     frames_note = f", {summary.frames} frames" + (" with JPEGs" if with_frames else "")
     plural = "s" if len(summary.tracks) > 1 else ""
     click.echo(f"{summary.path}: {summary.format}, track{plural} {tracks}, {summary.boxes} boxes{frames_note}")
+    for p in summary.written:
+        if summary.path not in (p, *p.parents):
+            click.echo(f"{p}: updated (the dataset's list of sequences)")
     if (dropped := summary.dropped_warning()) is not None:
         click.echo(dropped, err=True)
     for note in summary.notes:

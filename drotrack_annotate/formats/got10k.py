@@ -16,8 +16,9 @@ absent, and the exact occlusion level. A test-split file with only the first fra
 read as that box and nothing known on the other frames.
 
 The split folder's ``list.txt`` (the sequence names the toolkit's ``GOT10k(root, subset)``
-loads) gets the exported sequence's name: created beside the sequence folder, or the name
-added to the one there (the others kept, in order). ``meta_info.ini``'s ``url`` is
+loads) gets the exported sequence's name when the sequence goes into a split folder
+(``train``/``val``/``test``) or beside a ``list.txt``: created, or the name added to the
+one there (the others kept, in order). Anywhere else no file outside ``out`` is written. ``meta_info.ini``'s ``url`` is
 ``unknown``: it is the video's web address in GOT-10k, and a local path is private.
 """
 
@@ -51,6 +52,8 @@ from drotrack_annotate.formats._common import (
 from drotrack_annotate.types import FrameState, SequenceInfo
 
 GT_NAME = "groundtruth.txt"
+#: GOT-10k's split folders, each with a list.txt of its sequences.
+SPLITS = ("train", "val", "test")
 FULL_COVER = 8
 #: The cover level written for an occluded frame: level 4 is "45-60 % visible", the middle.
 OCCLUDED_COVER = 4
@@ -124,7 +127,9 @@ def write_got10k(
     n = frame_count_of(tracks, info)
     fo = FramesOut(frame_name, range(n), frames) if frames else None
     entries = write_folder(out, render_got10k(track, info, decimals), force, fo)
-    return [out / e for e in entries] + [add_to_list(out)]
+    split = out.parent
+    in_split = split.name in SPLITS or (split / "list.txt").exists()
+    return [out / e for e in entries] + ([add_to_list(out)] if in_split else [])
 
 
 def add_to_list(seq: Path) -> Path:
