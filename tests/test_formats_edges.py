@@ -233,6 +233,21 @@ def test_linking_threshold_and_gap() -> None:
     assert len(link_boxes(gap, 0.5)) == 4, "more than 5 frames apart: not the same object"
 
 
+# -- 9. datumaro's own format ------------------------------------------------------------------
+def test_datumaro_is_not_mistaken_for_coco(tmp_path: Path) -> None:
+    tracks = [track(1, "drone", 10.0, [P, O, A, P, P, P])]
+    export_tracks(tracks, INFO, "datumaro", tmp_path / "dm")
+    assert detect_format(tmp_path / "dm") == "datumaro"
+    assert detect_format(tmp_path / "dm" / "annotations" / "default.json") == "datumaro"
+    export_tracks(tracks, INFO, "coco", tmp_path / "c.json")
+    assert detect_format(tmp_path / "c.json") == "coco"
+    doc = json.loads((tmp_path / "dm" / "annotations" / "default.json").read_text())
+    assert doc["dm_format_version"] == "1.0" and doc["items"][1]["attr"] == {"frame": 1}
+    assert doc["items"][1]["annotations"][0]["attributes"]["occluded"] is True
+    (t,) = read_tracks(None, tmp_path / "dm", INFO).tracks
+    assert [kind(lab) for lab in t.labels] == [P, O, A, P, P, P]
+
+
 # -- 10. YOLO data.yaml as Ultralytics resolves it ---------------------------------------------
 def ultralytics_images(yaml_path: Path, key: str) -> list[Path]:
     """Ultralytics' check_det_dataset: no ``path`` -> the yaml's folder; a ``.txt`` split

@@ -133,3 +133,24 @@ def test_pycocotools_loads_and_scores_our_coco(tmp_path: Path) -> None:
         ev.accumulate()
         ev.summarize()
     assert ev.stats[0] == pytest.approx(1.0)
+
+
+def test_got10k_toolkit_reads_our_uav123_file(tmp_path: Path) -> None:
+    """got10k's UAV123 loader: anno/UAV123/<seq>.txt read with loadtxt(delimiter=','), frame
+    i paired with data_seq/UAV123/<seq>/%06d.jpg from the dataset's start frame (1)."""
+    from got10k.datasets import UAV123
+
+    n = 433  # bike3's frames in the toolkit's uav123.json: the loader knows only real names
+    info = SequenceInfo(640, 360, 30.0, n, "test", "bike3")
+    labs = [FrameLabel(i, None if i % 50 == 7 else Box(10.5 + i * 0.25, 20.0, 30.0, 40.0), A if i % 50 == 7 else P,
+                       BoxSource.CORRECTED) for i in range(n)]  # fmt: skip
+    t = LabelTrack(1, "bike", labs)
+    (tmp_path / "anno" / "UAV123").mkdir(parents=True)
+    for d in ("data_seq", "x", "y"):  # the loader wants more than 3 entries in the root
+        (tmp_path / d).mkdir(exist_ok=True)
+    export_tracks([t], info, "uav123", tmp_path / "anno" / "UAV123" / "bike3.txt")
+    with contextlib.redirect_stdout(io.StringIO()):  # it warns of each missing sequence
+        ds = UAV123(str(tmp_path))
+    img_files, anno = ds["bike3"]
+    assert [Path(p).name for p in img_files[:2]] == ["000001.jpg", "000002.jpg"] and len(img_files) == n
+    np.testing.assert_allclose(anno, one_based(t))
