@@ -17,14 +17,21 @@ got10k    present  occluded  absent  absent       absent (absence 1)
 lasot     present  present   absent  out_of_view  absent (full_occlusion 1)
 mot       present  occluded  absent  absent       absent (no row)
 cvat      present  occluded  absent  absent       left out: CVAT interpolates
+cvat_im.  present  occluded  absent  absent       no <image> on that frame
 coco      present  occluded  absent  absent       no image on that frame
 yolo      present  present   absent  absent       no label file on that frame
+datumaro  present  occluded  absent  absent       no item on that frame
+voc       present  occluded  absent  absent       no annotation file on that frame
 ========  =======  ========  ======  ===========  ==========
+
+(``dtb70`` is ``otb`` with DTB70's frame names.) Export also refuses absurd boxes, applies a
+label map to the formats with class ids, and says which states a format dropped; import
+takes a file's interpolated boxes (CVAT's) as proposals, or everything with ``--as
+proposals``.
 """
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,6 +81,8 @@ class FormatSpec:
     #: written state -> the state read back (None: unknown / unreviewed frames)
     keeps: dict[FrameState | None, FrameState | None]
     lost: str  # what the format cannot say, for help and docs
+    class_ids: bool = False  # numbers its classes (``--label-map`` applies)
+    split: bool = False  # has a train/val split (``--val-fraction`` applies)
 
 
 FORMATS: dict[str, FormatSpec] = {
@@ -95,7 +104,7 @@ FORMATS: dict[str, FormatSpec] = {
                    "occluded (no partial-occlusion flag: reads back present)"),
         FormatSpec("mot", "MOTChallenge gt/gt.txt + seqinfo.ini", True, True, "", True, mot.write_mot,
                    mot.read_mot, {P: P, O: O, A: A, V: A, None: A},
-                   "out-of-view vs absent, the visible ratio (partly hidden is written as 0.5)"),
+                   "out-of-view vs absent, the visible ratio (partly hidden is written as 0.5)", class_ids=True),
         FormatSpec("cvat", "CVAT for video 1.1 XML", True, False, ".xml", True, cvat.write_cvat,
                    cvat.read_cvat, {P: P, O: O, A: A, V: A, None: None},
                    "out-of-view vs absent (both outside=1)"),
@@ -103,10 +112,11 @@ FORMATS: dict[str, FormatSpec] = {
                    cvat.read_cvat, {P: P, O: O, A: A, V: A, None: None},
                    "out-of-view vs absent, track ids (linked by IoU on import)"),
         FormatSpec("coco", "COCO JSON", True, False, ".json", True, coco.write_coco, coco.read_coco,
-                   {P: P, O: O, A: A, V: A, None: None}, "out-of-view vs absent"),
+                   {P: P, O: O, A: A, V: A, None: None}, "out-of-view vs absent", class_ids=True),
         FormatSpec("yolo", "YOLO labels/ + data.yaml", True, True, "", True, yolo.write_yolo,
                    yolo.read_yolo, {P: P, O: P, A: A, V: A, None: None},
-                   "occluded, out-of-view vs absent, track ids (linked by IoU on import)"),
+                   "occluded, out-of-view vs absent, track ids (linked by IoU on import)", class_ids=True,
+                   split=True),
         FormatSpec("datumaro", "Datumaro annotations/default.json", True, True, "", True, datumaro.write_datumaro,
                    datumaro.read_datumaro, {P: P, O: O, A: A, V: A, None: None}, "out-of-view vs absent"),
         FormatSpec("voc", "Pascal VOC Annotations/ + ImageSets/Main/", True, True, "", True, voc.write_voc,
@@ -219,10 +229,6 @@ def label_map_arg(value: str | Path | Mapping[str, int] | None) -> dict[str, int
     return parse_label_map(str(value))
 
 
-def _accepts(write: Callable[..., object], name: str) -> bool:
-    return name in inspect.signature(write).parameters
-
-
 def export_tracks(
     tracks: Sequence[LabelTrack],
     info: SequenceInfo,
@@ -246,10 +252,10 @@ def export_tracks(
     if not 0 <= decimals <= 10:
         raise InputError(f"decimals must be 0..10, got {decimals}")
     lmap = label_map_arg(label_map)
-    if lmap is not None and not _accepts(f.write, "label_map"):
-        users = ", ".join(s.name for s in FORMATS.values() if _accepts(s.write, "label_map"))
+    if lmap is not None and not f.class_ids:
+        users = ", ".join(s.name for s in FORMATS.values() if s.class_ids)
         raise InputError(f"--label-map: the {f.name} format has no class ids (formats with them: {users})")
-    if val_fraction is not None and not _accepts(f.write, "val_fraction"):
+    if val_fraction is not None and not f.split:
         raise InputError(f"--val-fraction: only the yolo format has a train/val split, not {f.name}")
     chosen = select_tracks(tracks, f, track_id)
     check_sane(chosen, info.width, info.height, "cannot export")
@@ -266,7 +272,7 @@ def export_tracks(
     kw: dict[str, Any] = {"force": force, "decimals": decimals}
     if f.frames:
         kw["frames"] = frames
-    if _accepts(f.write, "label_map"):
+    if f.class_ids:
         kw["label_map"] = lmap
     if val_fraction is not None:
         kw["val_fraction"] = val_fraction
