@@ -423,6 +423,8 @@ def import_into_session(
         raise InputError(f"--interpolated must be proposals or skip, got {interpolated!r}")
     path = Path(path)
     name = fmt or detect_format(path)
+    if opts.zero_based is not None and name != "mot":
+        raise InputError(f"--zero-based / --one-based: only MOT files leave the pixel base open, not {name}")
     result = read_tracks(name, path, session.info, opts)
     tracks = list(result.tracks)
     if from_track is not None:

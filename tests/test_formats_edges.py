@@ -135,6 +135,8 @@ def test_mot_pixel_base_from_the_option_and_from_datumaros_layout(tmp_path: Path
     assert code == 0, err
     with Session.open(fresh, read_only=True) as s:
         assert s.label(s.tracks()[0].track_id, 0).box == Box(10, 20, 30, 20)
+    code, _, err = run("import", fresh, bare / "gt" / "gt.txt", "--format", "uav123", "--zero-based")
+    assert code != 0 and "only MOT files leave the pixel base open, not uav123" in err
 
 
 # -- 6. CVAT keyframes -----------------------------------------------------------------------
