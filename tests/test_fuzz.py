@@ -151,7 +151,7 @@ def exports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         if name == "dtb70":
             continue  # an alias of otb
         p = base / (f"{name}.{ {'uav123': 'txt', 'cvat': 'xml', 'coco': 'json'}.get(name, 'd') }")
-        export_tracks([_track()], INFO, name, p, frames=(lambda i: b"\xff\xd8jpeg\xff\xd9") if spec.frames else None)
+        export_tracks([_track()], INFO, name, p, frames=(lambda i: b"\xff\xd8jpeg\xff\xd9") if spec.frames and spec.folder else None)
         out[name] = p
     return out
 

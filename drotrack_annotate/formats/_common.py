@@ -92,6 +92,12 @@ def unknown(frame: int) -> FrameLabel:
     return FrameLabel(frame, None, FrameState.PRESENT, BoxSource.NONE)
 
 
+def known_frames(tracks: Sequence[LabelTrack], n: int) -> list[int]:
+    """The frames any track knows something of: those a per-frame format (COCO images,
+    YOLO label files, CVAT ``<image>``, VOC annotations, datumaro items) writes an entry for."""
+    return [i for i in range(n) if any(kind(t.labels[i]) is not None for t in tracks)]
+
+
 def frame_count_of(tracks: Sequence[LabelTrack], info: SequenceInfo) -> int:
     """The frame count every track must match (the sequence's)."""
     for t in tracks:

@@ -51,6 +51,7 @@ from drotrack_annotate.formats._common import (
     fmt_num,
     frame_count_of,
     imported,
+    known_frames,
     integer,
     kind,
     number,
@@ -106,14 +107,10 @@ def image_name(i: int) -> str:
     return f"frame_{i:06d}.jpg"
 
 
-def _known_frames(tracks: Sequence[LabelTrack], n: int) -> list[int]:
-    return [i for i in range(n) if any(kind(t.labels[i]) is not None for t in tracks)]
-
-
 def render_images(tracks: Sequence[LabelTrack], info: SequenceInfo, decimals: int) -> str:
     """CVAT for images 1.1: an ``<image>`` per frame something is known on."""
     out = [_head(tracks, info, "annotation")]
-    for i in _known_frames(tracks, info.frame_count):
+    for i in known_frames(tracks, info.frame_count):
         out.append(f'  <image id="{i}" name="{image_name(i)}" width="{info.width}" height="{info.height}">\n')
         for t in tracks:
             box = visible_box(t.labels[i])
@@ -170,7 +167,7 @@ def _write(text: str, tracks: Sequence[LabelTrack], info: SequenceInfo, out: Pat
     if frames is None:
         write_file(out, text, force)
         return [out]
-    fo = FramesOut(lambda i: "images/" + image_name(i), _known_frames(tracks, info.frame_count), frames)
+    fo = FramesOut(lambda i: "images/" + image_name(i), known_frames(tracks, info.frame_count), frames)
     entries = write_folder(out, {"annotations.xml": text}, force, fo)
     return [out / e for e in entries]
 

@@ -30,6 +30,7 @@ from drotrack_annotate.formats._common import (
     fmt_num,
     frame_count_of,
     imported,
+    known_frames,
     integer,
     kind,
     number,
@@ -47,10 +48,6 @@ _NAME = re.compile(r"frame_(\d+)$")
 
 def _stem(i: int) -> str:
     return image_name(i).rsplit(".", 1)[0]
-
-
-def _known_frames(tracks: Sequence[LabelTrack], n: int) -> list[int]:
-    return [i for i in range(n) if any(kind(t.labels[i]) is not None for t in tracks)]
 
 
 def render_frame(tracks: Sequence[LabelTrack], info: SequenceInfo, i: int, decimals: int) -> str:
@@ -88,7 +85,7 @@ def write_voc(
 ) -> list[Path]:
     """Write the VOC folder ``out`` (``Annotations/``, ``ImageSets/Main/``, ``JPEGImages/``)."""
     n = frame_count_of(tracks, info)
-    known = _known_frames(tracks, n)
+    known = known_frames(tracks, n)
     files = {f"Annotations/{_stem(i)}.xml": render_frame(tracks, info, i, decimals) for i in known}
     files[SUBSET] = "".join(_stem(i) + "\n" for i in known)
     labels = sorted({t.label for t in tracks})

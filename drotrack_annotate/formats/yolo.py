@@ -42,6 +42,7 @@ from drotrack_annotate.formats._common import (
     fmt_num,
     frame_count_of,
     imported,
+    known_frames,
     integer,
     kind,
     split_by_iou,
@@ -72,10 +73,6 @@ def _line(cls: int, box: Box, info: SequenceInfo) -> str:
     return f"{cls} " + " ".join(fmt_num(v, DECIMALS) for v in vals)
 
 
-def _known_frames(tracks: Sequence[LabelTrack], n: int) -> list[int]:
-    return [i for i in range(n) if any(kind(t.labels[i]) is not None for t in tracks)]
-
-
 def split(known: Sequence[int], val_fraction: float) -> tuple[list[int], list[int]]:
     """(train, val) frames: the last ``val_fraction`` of ``known`` as one block held out."""
     if not 0.0 <= val_fraction < 1.0:
@@ -94,7 +91,7 @@ def render_yolo(
 ) -> dict[str, str]:
     classes = class_ids(tracks, 0, label_map)
     files: dict[str, str] = {}
-    known = _known_frames(tracks, info.frame_count)
+    known = known_frames(tracks, info.frame_count)
     for i in known:
         lines = []
         for t in tracks:
@@ -159,7 +156,7 @@ def write_yolo(
 ) -> list[Path]:
     """Write the dataset folder ``out`` (``labels/``, ``data.yaml``, ``images/`` with frames)."""
     n = frame_count_of(tracks, info)
-    fo = FramesOut(image_name, _known_frames(tracks, n), frames) if frames else None
+    fo = FramesOut(image_name, known_frames(tracks, n), frames) if frames else None
     entries = write_folder(out, render_yolo(tracks, info, label_map, val_fraction), force, fo)
     return [out / e for e in entries]
 
