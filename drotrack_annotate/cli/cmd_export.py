@@ -26,9 +26,10 @@ def _losses_epilog() -> str:
 @click.argument("session", type=click.Path(path_type=Path))
 @click.option("-f", "--format", "fmt", required=True, type=_FORMAT, help=f"Output format ({_formats_help()}).")
 @click.option("-o", "--output", "out", required=True, type=click.Path(path_type=Path),
-              help="Output file (uav123 .txt, cvat .xml, coco .json) or sequence folder (the others).")
+              help="Output file (uav123 .txt, cvat / cvat_images .xml, coco .json; with --with-frames those "
+                   "write a folder) or dataset / sequence folder (the others).")
 @click.option("--track", "track_ids", type=int, multiple=True,
-              help="Export only this track (repeat for several in mot/cvat/coco/yolo); one-object formats "
+              help="Export only this track (repeat for several in the multi-object formats); one-object formats "
                    "(uav123/otb/got10k/lasot) need it when the session has several tracks.")
 @click.option("--only-reviewed", is_flag=True,
               help="Keep only frames a reviewer corrected or accepted (and imported ground truth); "
@@ -38,7 +39,7 @@ def _losses_epilog() -> str:
                    + ", ".join(s.name for s in FORMATS.values() if s.frames)
                    + "); coco and cvat then write a folder: the annotations and images/.")
 @click.option("--label-map", metavar="NAME=ID,...|FILE",
-              help="Class ids for mot, coco, yolo (and the others with class ids): NAME=ID pairs, or a file "
+              help="Class ids for mot, coco and yolo: NAME=ID pairs, or a file "
                    "of NAME=ID lines. Default: mot writes every track as class 1 (what TrackEval scores), "
                    "coco numbers labels from 1 and yolo from 0 in sorted name order.")
 @click.option("--val-fraction", type=float, default=None,
@@ -57,10 +58,11 @@ def export_cmd(session: Path, fmt: str, out: Path, track_ids: tuple[int, ...], o
 
     \b
     Examples:
-      drotrack-annotate export gull2.session --format otb -o out/Gull2 --with-frames
+      drotrack-annotate export gull2.session --format dtb70 -o out/Gull2 --with-frames
       drotrack-annotate export gull2.session --format cvat -o gull2.xml --only-reviewed
       drotrack-annotate export gull2.session --format uav123 --track 2 -o gull2.txt
       drotrack-annotate export clip.session --format mot --track 1 --track 3 -o out/CLIP-01
+      drotrack-annotate export clip.session --format coco -o out/clip --with-frames --label-map car=1,person=2
     """
     from drotrack_annotate.session import Session
 
@@ -100,7 +102,7 @@ def export_cmd(session: Path, fmt: str, out: Path, track_ids: tuple[int, ...], o
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("-f", "--format", "fmt", type=_FORMAT, help="Input format (default: guessed from the layout).")
 @click.option("--track", "track_id", type=int, help="Import into this existing track (default: new tracks).")
-@click.option("--from-track", type=int, help="Take only this track id of a multi-object file (mot/cvat/coco/yolo).")
+@click.option("--from-track", type=int, help="Take only this track id of a multi-object file.")
 @click.option("--label", help="Label of the new track(s) (default: the file's class name).")
 @click.option("--reviewer", help="Name recorded with the import (default: your user name).")
 @click.option("--as", "as_", type=click.Choice(["ground-truth", "proposals"]), default="ground-truth",
