@@ -8,15 +8,16 @@ point (registry, sessions, CLI).
 from drotrack_annotate.formats._common import (
     FrameBytes,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     imported,
     kind,
     unknown,
     visible_box,
 )
-from drotrack_annotate.formats import coco, cvat, got10k, lasot, mot, otb, uav123, yolo  # noqa: E402
+from drotrack_annotate.formats import coco, cvat, datumaro, got10k, lasot, mot, otb, uav123, voc, yolo  # noqa: E402
 
 __all__ = [
-    "FrameBytes", "LabelTrack", "ReadResult", "imported", "kind", "unknown", "visible_box",
-    "coco", "cvat", "got10k", "lasot", "mot", "otb", "uav123", "yolo",
+    "FrameBytes", "LabelTrack", "ReadOptions", "ReadResult", "imported", "kind", "unknown", "visible_box",
+    "coco", "cvat", "datumaro", "got10k", "lasot", "mot", "otb", "uav123", "voc", "yolo",
 ]  # fmt: skip

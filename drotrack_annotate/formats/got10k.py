@@ -14,6 +14,12 @@ session does not record how much is hidden); absent / out-of-view / unreviewed -
 cover 0. Read: absence 1 or cover 0 -> absent, cover 1-7 -> occluded. Lost: out-of-view vs
 absent, and the exact occlusion level. A test-split file with only the first frame's box is
 read as that box and nothing known on the other frames.
+
+The split folder's ``list.txt`` (the sequence names the toolkit's ``GOT10k(root, subset)``
+loads) gets the exported sequence's name when the sequence goes into a split folder
+(``train``/``val``/``test``) or beside a ``list.txt``: created, or the name added to the
+one there (the others kept, in order). Anywhere else no file outside ``out`` is written. ``meta_info.ini``'s ``url`` is
+``unknown``: it is the video's web address in GOT-10k, and a local path is private.
 """
 
 from __future__ import annotations
@@ -24,10 +30,12 @@ from pathlib import Path
 
 from drotrack_annotate import boxio
 from drotrack_annotate.errors import InputError
+from drotrack_annotate.fileio import atomic_write_text
 from drotrack_annotate.formats._common import (
     FrameBytes,
     FramesOut,
     LabelTrack,
+    ReadOptions,
     ReadResult,
     check_size,
     frame_count_of,
@@ -44,6 +52,8 @@ from drotrack_annotate.formats._common import (
 from drotrack_annotate.types import FrameState, SequenceInfo
 
 GT_NAME = "groundtruth.txt"
+#: GOT-10k's split folders, each with a list.txt of its sequences.
+SPLITS = ("train", "val", "test")
 FULL_COVER = 8
 #: The cover level written for an occluded frame: level 4 is "45-60 % visible", the middle.
 OCCLUDED_COVER = 4
@@ -73,7 +83,7 @@ def render_got10k(track: LabelTrack, info: SequenceInfo, decimals: int) -> dict[
         cut.append("0" if inside else "1")
     meta = [
         "[METAINFO]",
-        f"url: {info.source}",
+        "url: unknown",  # the video's web address in GOT-10k; a local path is private
         "begin_time: 00:00:00",
         f"end_time: {_hms(info.frame_count / info.fps if info.fps else 0.0)}",
         f"anno_fps: {fmt_num(info.fps, 3)}Hz",
@@ -117,7 +127,18 @@ def write_got10k(
     n = frame_count_of(tracks, info)
     fo = FramesOut(frame_name, range(n), frames) if frames else None
     entries = write_folder(out, render_got10k(track, info, decimals), force, fo)
-    return [out / e for e in entries]
+    split = out.parent
+    in_split = split.name in SPLITS or (split / "list.txt").exists()
+    return [out / e for e in entries] + ([add_to_list(out)] if in_split else [])
+
+
+def add_to_list(seq: Path) -> Path:
+    """Add the sequence folder's name to ``list.txt`` beside it (atomically; kept if there)."""
+    lst = seq.parent / "list.txt"
+    names = [ln.strip() for ln in read_text(lst).splitlines() if ln.strip()] if lst.exists() else []
+    if seq.name not in names:
+        atomic_write_text(lst, "".join(n + "\n" for n in [*names, seq.name]))
+    return lst
 
 
 def _label_column(path: Path, n: int, lo: int, hi: int) -> list[int] | None:
@@ -150,7 +171,7 @@ def _meta(path: Path) -> dict[str, str]:
     return out
 
 
-def read_got10k(path: Path, info: SequenceInfo | None = None) -> ReadResult:
+def read_got10k(path: Path, info: SequenceInfo | None = None, opts: ReadOptions = ReadOptions()) -> ReadResult:
     """Read a GOT-10k sequence folder (or its ``groundtruth.txt``)."""
     folder = path if path.is_dir() else path.parent
     gt_path = path / GT_NAME if path.is_dir() else path
