@@ -26,3 +26,38 @@ def nanotrack_dir() -> Path:
     if not d.is_dir():
         pytest.skip(f"NanoTrack models not found at {d}")
     return d
+
+
+# --------------------------------------------------------------------------------------------
+# CI says what it did not test. `.ci/run` installs or provides everything the suite needs
+# (Chromium, npm's @mcap/core, .venv-contrib, ../shared) and sets DROTRACK_CI_NO_SKIP=1: there
+# a skip means a test that CI is meant to run did not run, so it is reported as a failure with
+# the skip's reason. Elsewhere (a laptop without Chromium) skips stay skips; `-rs` lists them.
+NO_SKIP_ENV = "DROTRACK_CI_NO_SKIP"
+
+
+def _no_skip() -> bool:
+    import os
+
+    return os.environ.get(NO_SKIP_ENV) == "1"
+
+
+def _fail_skip(report: pytest.TestReport | pytest.CollectReport) -> None:
+    if not (_no_skip() and report.skipped and not hasattr(report, "wasxfail")):
+        return
+    reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+    report.outcome = "failed"
+    report.longrepr = (f"{NO_SKIP_ENV}=1: this test skipped, but CI provides everything it needs, so it must run.\n"
+                       f"Skip reason: {reason}")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):  # type: ignore[no-untyped-def]
+    outcome = yield
+    _fail_skip(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector: pytest.Collector):  # type: ignore[no-untyped-def]
+    outcome = yield
+    _fail_skip(outcome.get_result())

@@ -1,9 +1,12 @@
 """Interrupting long work: Ctrl-C (SIGINT) keeps what was done, SIGKILL keeps what was there.
 
-Real ``drotrack-annotate`` processes on a 3000-frame synthetic video. The progress bar is the
-clock: each command's stderr is a pseudo-terminal, so tqdm draws its bar as for a user, and
-the test interrupts once the bar shows enough frames done (robust to a loaded machine, unlike
-sleeping). Over an existing output with ``--force``:
+Real ``drotrack-annotate`` processes on a 3000-frame synthetic video, their stderr a
+pseudo-terminal so tqdm draws its bar as for a user. The signal lands mid-work whatever the
+machine's speed: each command runs with ``DROTRACK_TEST_PAUSE_AFTER_FRAME`` (the package's one
+test hook, :mod:`drotrack_annotate.testhooks`), so it stops after that many frames, says so on
+stderr and waits; the test sends the signal once it reads that line (watching the bar instead
+raced a loaded machine: the run could end before the signal). Over an existing output with
+``--force``:
 
 * ``track`` (file mode) on SIGINT writes the frames tracked so far (exactly the boxes an
   uninterrupted run gives for them) and exits 130; on SIGKILL the previous file is intact.
@@ -35,6 +38,8 @@ import pytest
 from drotrack_annotate import boxio
 from drotrack_annotate.params import preset
 from drotrack_annotate.session import Session
+from drotrack_annotate.testhooks import ENV as PAUSE_ENV
+from drotrack_annotate.testhooks import MARKER as PAUSE_MARKER
 from drotrack_annotate.store.runs import read_run
 from drotrack_annotate.tracker.run import track_sequence
 from drotrack_annotate.types import BoxSource, TrackStatus
@@ -69,15 +74,40 @@ def long_session(long_video: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     return root
 
 
-class Proc:
-    """A console-script run whose stderr is a pty (so tqdm draws), read as it goes."""
+_running: list[subprocess.Popen] = []
 
-    def __init__(self, args: list[str], cwd: Path) -> None:
+
+@pytest.fixture(autouse=True)
+def _no_paused_leftover():
+    """A failed test must not leave a paused child waiting forever for its signal."""
+    yield
+    while _running:
+        p = _running.pop()
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=60)
+
+
+class Proc:
+    """A console-script run whose stderr is a pty (so tqdm draws), read as it goes.
+
+    ``pause_after``: the run stops after that many frames until it gets a signal.
+    """
+
+    def __init__(self, args: list[str], cwd: Path, pause_after: int | None = None) -> None:
         master, slave = pty.openpty()
         # A 0x0 terminal makes tqdm draw an empty bar: give it 200 columns like a real one.
         fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 200, 0, 0))
+        env = {k: v for k, v in os.environ.items() if k != PAUSE_ENV}
+        if pause_after is not None:
+            env[PAUSE_ENV] = str(pause_after)
+        # Ctrl-C as a user's terminal delivers it: a suite started in the background (`cmd &`
+        # in a script, nohup, some CI runners) passes SIGINT on as *ignored*, and a child that
+        # ignores it would just finish its work.
         self.p = subprocess.Popen([str(CONSOLE), *args], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                  stderr=slave, cwd=cwd)
+                                  stderr=slave, cwd=cwd, env=env,
+                                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        _running.append(self.p)
         os.close(slave)
         self.master = master
         self.err = b""
@@ -94,20 +124,14 @@ class Proc:
         m = _BAR.findall(self.err)
         return int(m[-1][0]) if m else 0
 
-    def wait_progress(self, frames: int, timeout: float = 120.0) -> int:
+    def wait_paused(self, frames: int, timeout: float = 300.0) -> None:
+        """Until the run says it paused after ``frames`` frames (the timeout only ends a hang)."""
+        marker = f"{PAUSE_MARKER} {frames}\n".encode()
         end = time.monotonic() + timeout
-        while self.done_frames() < frames:
-            assert self.p.poll() is None, f"exited early ({self.p.returncode}): {self.err[-2000:]!r}"
-            assert time.monotonic() < end, f"no progress to {frames} frames: {self.err[-2000:]!r}"
+        while marker not in self.err.replace(b"\r\n", b"\n"):
+            assert self.p.poll() is None, f"exited before pausing ({self.p.returncode}): {self.err[-2000:]!r}"
+            assert time.monotonic() < end, f"never paused after {frames} frames: {self.err[-2000:]!r}"
             self._pump(0.05)
-        return self.done_frames()
-
-    def wait_for(self, pred, timeout: float = 120.0) -> None:
-        end = time.monotonic() + timeout
-        while not pred():
-            assert self.p.poll() is None, f"exited early ({self.p.returncode}): {self.err[-2000:]!r}"
-            assert time.monotonic() < end, "timed out"
-            self._pump(0.01)
 
     def signal_and_wait(self, sig: int) -> tuple[int, str, str]:
         self.p.send_signal(sig)
@@ -139,15 +163,16 @@ def tree(root: Path) -> dict[str, str]:
 def test_sigint_track_writes_the_frames_done(long_video: Path, tmp_path: Path) -> None:
     out = tmp_path / "boxes.txt"
     out.write_text("previous\n")
-    pr = Proc(["track", str(long_video), "--box", BOX, "--preset", "angular", "-o", str(out), "--force"], tmp_path)
-    seen = pr.wait_progress(200)
+    pr = Proc(["track", str(long_video), "--box", BOX, "--preset", "angular", "-o", str(out), "--force"], tmp_path,
+              pause_after=200)
+    pr.wait_paused(200)
+    assert out.read_text() == "previous\n", "nothing written before the end"
     rc, _out, err = pr.signal_and_wait(signal.SIGINT)
     assert rc == 130, err
     assert "Traceback" not in err
-    m = re.search(r"interrupted: wrote the (\d+) frames done of 3000", err)
-    assert m, err
+    assert "interrupted: wrote the 200 frames done of 3000" in err, err
     boxes = boxio.read_boxes(out)
-    assert seen <= len(boxes) == int(m.group(1)) < N
+    assert len(boxes) == 200
     # Exactly what an uninterrupted run gives for those frames (the tracker is deterministic).
     ref = []
     with open_source(long_video) as src:
@@ -161,8 +186,9 @@ def test_sigint_track_writes_the_frames_done(long_video: Path, tmp_path: Path) -
 def test_sigkill_track_keeps_the_previous_output(long_video: Path, tmp_path: Path) -> None:
     out = tmp_path / "boxes.txt"
     out.write_text("1,2,3,4\n")
-    pr = Proc(["track", str(long_video), "--box", BOX, "--preset", "angular", "-o", str(out), "--force"], tmp_path)
-    pr.wait_progress(200)
+    pr = Proc(["track", str(long_video), "--box", BOX, "--preset", "angular", "-o", str(out), "--force"], tmp_path,
+              pause_after=200)
+    pr.wait_paused(200)
     rc, _, _ = pr.signal_and_wait(signal.SIGKILL)
     assert rc == -signal.SIGKILL
     assert out.read_text() == "1,2,3,4\n"
@@ -172,8 +198,8 @@ def test_sigkill_track_keeps_the_previous_output(long_video: Path, tmp_path: Pat
 def test_sigint_track_session_keeps_the_proposals(long_session: Path, tmp_path: Path) -> None:
     root = tmp_path / "long.session"
     shutil.copytree(long_session, root)
-    pr = Proc(["track", str(root), "--box", BOX, "--preset", "angular"], tmp_path)
-    seen = pr.wait_progress(200)
+    pr = Proc(["track", str(root), "--box", BOX, "--preset", "angular"], tmp_path, pause_after=200)
+    pr.wait_paused(200)
     rc, _out, err = pr.signal_and_wait(signal.SIGINT)
     assert rc == 130, err
     assert "Traceback" not in err
@@ -181,7 +207,7 @@ def test_sigint_track_session_keeps_the_proposals(long_session: Path, tmp_path: 
     assert len(runs) == 1 and not list((root / "runs").glob(".*.part")), "the run file is finished"
     run = read_run(runs[0])
     assert run.info.cancelled and run.info.complete
-    assert seen <= len(run.proposals) < N - 1
+    assert len(run.proposals) == 200, "the frames tracked before Ctrl-C, not one more or less"
     # The proposals are in the session (saved: the session opens read-only with them).
     with Session.open(root, read_only=True, autosave_s=None) as s:
         assert s.pending_edits == 0, "Ctrl-C folded the journal into annotations.mcap"
@@ -208,8 +234,9 @@ def test_interrupted_ingest_force_keeps_the_previous_session(long_video: Path, t
         t = s.add_track("boat", reviewer="ann")
         s.set_box(t, 2, boxio.parse_box("3,4,20,20"), reviewer="ann")
     before = tree(root)
-    pr = Proc(["ingest", str(long_video), "-o", str(root), "--force", "--discard-labels"], tmp_path)
-    pr.wait_progress(300)  # mid-write: the new session is being built in a hidden sibling folder
+    pr = Proc(["ingest", str(long_video), "-o", str(root), "--force", "--discard-labels"], tmp_path, pause_after=300)
+    pr.wait_paused(300)  # mid-write: the new session is being built in a hidden sibling folder
+    assert [p for p in tmp_path.iterdir() if p.name.startswith(".s.session")], "the hidden build folder exists"
     rc, _out, err = pr.signal_and_wait(sig)
     assert rc == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
     assert "Traceback" not in err
@@ -239,17 +266,31 @@ def test_interrupted_export_force_keeps_the_previous_export(long_session: Path, 
     before = tree(out)
     with Session.open(root, autosave_s=None) as s:  # the next export would differ
         s.set_box(1, 0, boxio.parse_box("20,40,30,30"), reviewer="ann")
-    pr = Proc(["export", str(root), "-f", "otb", "-o", str(out), "--with-frames", "--force"], tmp_path)
-    pr.wait_for(lambda: any(p.name.startswith(".Seq.") and sum(1 for _ in p.rglob("*.jpg")) > 300
-                            for p in out.iterdir()))
+    pr = Proc(["export", str(root), "-f", "otb", "-o", str(out), "--with-frames", "--force"], tmp_path, pause_after=300)
+    pr.wait_paused(300)
+    (staging,) = [p for p in out.iterdir() if p.name.startswith(".Seq.")]
+    assert sum(1 for _ in staging.rglob("*.jpg")) == 300, "mid-write: 300 frames staged"
     rc, _out, err = pr.signal_and_wait(sig)
-    assert rc == (130 if sig == signal.SIGINT else -signal.SIGKILL) or rc == 0, err
+    assert rc == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
     assert "Traceback" not in err
-    if rc == 0:
-        pytest.skip("export finished before the signal landed (machine too fast)")
     visible = {k: v for k, v in tree(out).items() if not k.startswith(".")}
     assert visible == before, "the previous export is intact"
     assert len(boxio.read_boxes(out / "groundtruth_rect.txt")) == N
     hidden = [p.name for p in out.iterdir() if p.name.startswith(".")]
     if sig == signal.SIGINT:
         assert hidden == [], "Ctrl-C cleans its staging folder up"
+
+
+def test_the_pause_hook_arms_only_on_a_positive_integer(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Outside the tests nothing pauses: unset, empty, garbage or 0 never block."""
+    from drotrack_annotate import testhooks
+
+    for value in (None, "", "0", "-3", "1e3", "yes", " 5"):
+        if value is None:
+            monkeypatch.delenv(PAUSE_ENV, raising=False)
+        else:
+            monkeypatch.setenv(PAUSE_ENV, value)
+        for done in (0, 1, 3, 5, 1000):
+            testhooks.pause_point(done)  # would block forever if armed
+    monkeypatch.setenv(PAUSE_ENV, "5")
+    assert testhooks._armed_frame() == 5

@@ -21,8 +21,11 @@ def test_readme_documents_every_command() -> None:
 def test_readme_test_command_is_what_ci_runs() -> None:
     ci = (REPO / ".ci" / "run").read_text()
     text = _readme()
-    for cmd in re.findall(r"^(\S*pytest\S*.*)$", ci, flags=re.M):
-        assert cmd.strip() in text, f"CI runs {cmd!r} but the README does not say so"
+    # The lines that run pytest (not comments, not echo'd text): `... python -m pytest ...`.
+    cmds = re.findall(r"^\s*(\S*python\S* -m pytest\b.*?)\s*$", ci, flags=re.M)
+    assert cmds, ".ci/run has no `python -m pytest` line: this test would check nothing"
+    for cmd in cmds:
+        assert cmd in text, f"CI runs {cmd!r} but the README does not say so"
 
 
 def test_every_command_has_help_with_an_example() -> None:

@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.ingest import ingest, session_info
+from drotrack_annotate.testhooks import pause_point
 
 
 def progress_bar(total: int, quiet: bool, desc: str, file: IO[str] | None = None) -> tuple[tqdm, Any]:
@@ -27,6 +28,7 @@ def progress_bar(total: int, quiet: bool, desc: str, file: IO[str] | None = None
         if total_now and bar.total != max(total_now, done):
             bar.total = max(total_now, done)  # a video's estimated count can be short
         bar.update(done - bar.n)
+        pause_point(done)
 
     return bar, update
 

@@ -19,6 +19,7 @@ from drotrack_annotate.cli.app import main
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import check_output_path
 from drotrack_annotate.session import NothingToTrack, Session
+from drotrack_annotate.testhooks import pause_point
 from drotrack_annotate.types import TrackStatus
 
 
@@ -58,6 +59,7 @@ def _bar(desc: str, quiet: bool) -> tuple[tqdm, Any]:
         if bar.total != total:
             bar.total = total
         bar.update(done - bar.n)
+        pause_point(done)
 
     return bar, update
 

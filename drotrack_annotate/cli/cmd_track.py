@@ -15,6 +15,7 @@ from drotrack_annotate.cli.app import main
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import check_output_path
 from drotrack_annotate.params import DroTrackParams, preset, preset_names
+from drotrack_annotate.testhooks import pause_point
 from drotrack_annotate.tracker.drotrack import DroTrack
 from drotrack_annotate.tracker.run import RunStats, track_sequence
 from drotrack_annotate.types import Box, TrackStatus
@@ -126,8 +127,13 @@ def track(
 
         bar = tqdm(total=n - start, unit="frame", disable=quiet or not sys.stderr.isatty(), file=sys.stderr)
         cancel = threading.Event()
+
+        def progress(done: int, _total: int) -> None:
+            bar.update(1)
+            pause_point(done)
+
         try:
-            for _i, res in track_sequence(src, box, params, start, progress=lambda d, t: bar.update(1), cancel=cancel, tracker=tracker):
+            for _i, res in track_sequence(src, box, params, start, progress=progress, cancel=cancel, tracker=tracker):
                 boxes.append(res.box if res.status is not TrackStatus.LOST else None)
                 stats.add(res)
         except KeyboardInterrupt:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import atomic_write_text, check_output_path, fsync_dir
+from drotrack_annotate.testhooks import pause_point
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, SequenceInfo
 
 #: Returns the stored JPEG bytes of frame ``i`` (``Session.frames.jpeg``), written unchanged.
@@ -231,8 +232,9 @@ def write_folder(
         for rel, text in rel_files.items():
             _write(tmp / rel, text.encode("utf-8"))
         if frames:
-            for i, rel in zip(frames.frames, frame_names):
+            for k, (i, rel) in enumerate(zip(frames.frames, frame_names), start=1):
                 _write(tmp / rel, frames.jpeg(i))
+                pause_point(k)
         _fsync_all(written)
         if not out.exists():
             os.replace(tmp, out)
