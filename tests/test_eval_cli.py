@@ -6,6 +6,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -29,8 +30,12 @@ def test_eval_json_hand_computed(tmp_path: Path) -> None:
     # P@20: frames 0, 1 hit, frame 2 counts as hit (pysot), frame 3 lost
     assert d["precision_20"] == pytest.approx(3 / 4) and d["precision_100"] == pytest.approx(3 / 4)
     assert d["mean_center_error"] == pytest.approx(2.5)
-    for k in ("auc", "norm_precision"):
-        assert k in d
+    # AUC: frame 0 passes "IoU > tau" for the 20 thresholds below 1, frame 1 (IoU 1/3) for
+    # tau = 0 .. 0.30 (7), frames 2 and 3 for none: (20 + 7) / (21 * 4).
+    assert d["auc"] == pytest.approx(27 / 84)
+    # Normalised precision at 0.2: frame 0 (0) and frame 2 (no gt) hit; frame 1 is 5 px off a
+    # 10 px wide box (0.5) and frame 3 lost: 2 / 4.
+    assert d["norm_precision"] == pytest.approx(0.5)
     v = json.loads(CliRunner().invoke(main, ["eval", str(res), str(gt), "--json", "--valid-only"]).output)
     assert v["frames"] == 3 and v["mean_iou"] == pytest.approx((1 + 1 / 3) / 3)
     table = CliRunner().invoke(main, ["eval", str(res), str(gt)])
@@ -68,14 +73,26 @@ def test_bench_two_real_sequences(tmp_path: Path, shared_data: Path, nanotrack_d
     assert int(by[("nano", "Gull2")]["frames"]) == 20
     doc = json.loads((out / "results.json").read_text())
     assert set(doc["mean"]) == {"drotrack-angular", "nano"} and "interpolation" in doc["effort"]
-    assert 0.0 <= doc["mean"]["nano"]["auc"] <= 1.0 and doc["mean"]["nano"]["fps"] > 0
-    # the written results file evaluates to the same figures through `eval`
+    assert doc["mean"]["nano"]["fps"] > 0
+    # The figures against an independent derivation (got10k's IoU, the OTB success rule
+    # "IoU > tau" over tau = 0, 0.05, ..., 1), from the results files bench wrote.
+    got = pytest.importorskip("got10k.utils.metrics")
+    aucs = []
+    seqs = sorted(k.split("/", 1)[1] for k in doc["per_sequence"] if k.startswith("nano/"))
+    assert {"Gull2", "wakeboard10"} <= set(seqs)
+    for seq in seqs:
+        res = np.loadtxt(out / "results" / "nano" / f"{seq}.txt", delimiter=",", ndmin=2)
+        ref = np.loadtxt(shared_data / seq / f"{seq}.txt", delimiter=",", ndmin=2)[:20]
+        ious = np.nan_to_num(got.rect_iou(res.copy(), ref.copy()), nan=0.0)
+        auc = float(np.mean([(ious > tau).mean() for tau in np.linspace(0, 1, 21)]))
+        assert doc["per_sequence"][f"nano/{seq}"]["auc"] == pytest.approx(auc, abs=1e-9)
+        aucs.append(auc)
+    assert doc["mean"]["nano"]["auc"] == pytest.approx(np.mean(aucs), abs=1e-9), "unweighted over sequences"
+    assert 0.3 < doc["mean"]["nano"]["auc"] < 0.95, "NanoTrack on 20 real frames is neither lost nor perfect"
+    # `eval` refuses a ground truth of another length rather than cutting it
     e = CliRunner().invoke(main, ["eval", str(out / "results" / "nano" / "Gull2.txt"),
                                   str(shared_data / "Gull2" / "Gull2.txt"), "--json"])
     assert e.exit_code != 0 and "20 lines but" in e.output  # full gt has 237 lines: refused, not cut
-    gt20 = _write(tmp_path / "gt20.txt", (shared_data / "Gull2" / "Gull2.txt").read_text().splitlines()[:20])
-    e = CliRunner().invoke(main, ["eval", str(out / "results" / "nano" / "Gull2.txt"), str(gt20), "--json"])
-    assert json.loads(e.output)["auc"] == pytest.approx(doc["per_sequence"]["nano/Gull2"]["auc"], abs=2e-3)
     # refusing to write into a non-empty folder without --force
     r2 = CliRunner().invoke(main, args)
     assert r2.exit_code != 0 and "--force" in r2.output

@@ -41,6 +41,7 @@ def test_real_occlusion_heads_the_queue(tracked) -> None:
     s, t, gt = tracked
     top = s.queue(t, n=2)
     # The tracker's own doubt where the square vanishes / reappears puts those frames first.
+    assert len(top) == 2, top
     assert top[0].frame in range(HIDDEN.start, HIDDEN.stop + 1), top
     assert any(r.startswith(("tracker", "low confidence", "forward-backward")) for r in top[0].reasons)
 
@@ -66,11 +67,14 @@ def test_injected_failures_ranked_first_and_reviewed_frames_drop_out(clean) -> N
         assert {it.frame for it in top} == {8, 17, 24}, s.queue(t, n=6)
         assert any("centre jump" in r for it in top if it.frame == 8 for r in it.reasons)
         assert any("scale jump" in r for it in top if it.frame == 24 for r in it.reasons)
-        # The frame after an outlier is not blamed for jumping back.
-        assert 9 not in {it.frame for it in s.queue(t, n=None)}
-        # Reviewing a frame takes it out of the queue.
+        # The frame after an outlier is not blamed for jumping back (in a queue that does
+        # hold the outliers: an empty queue must not pass).
+        everything = {it.frame for it in s.queue(t, n=None)}
+        assert {8, 17, 24} <= everything and 9 not in everything
+        # Reviewing a frame takes it, and only it, out of the queue.
         s.set_box(t, 8, gt[8], reviewer="qa")
-        assert 8 not in {it.frame for it in s.queue(t, n=None)}
+        after = {it.frame for it in s.queue(t, n=None)}
+        assert after == everything - {8}
     finally:
         s.undo("qa")
         s.undo("qa")
@@ -88,7 +92,11 @@ def test_score_frames_signals() -> None:
     assert "forward-backward error 6.0 px" in by[6].reasons
     assert any("passes disagree" in r for r in by[7].reasons)
     ranked = rank(items, n=3)
-    assert [it.frame for it in ranked][:2] == [4, 7] and all(isinstance(it, QueueItem) and it.track_id == 3 for it in ranked)
+    assert len(ranked) == 3 and [it.frame for it in ranked][:2] == [4, 7]
+    assert all(isinstance(it, QueueItem) and it.track_id == 3 for it in ranked)
+    assert [it.score for it in ranked] == sorted((it.score for it in ranked), reverse=True), "worst first"
+    # Every frame with a signal ranks above every confident, consistent one.
+    assert max(by[f].score for f in (1, 2, 3, 5, 8, 9)) < min(by[f].score for f in (4, 6, 7)), by
     # An imported box a confident tracker disagrees with is queued.
     imp = [FrameLabel(0, box, source=BoxSource.IMPORTED)]
     it = score_frames(imp, {0: {"prop_iou": 0.0, "prop_conf": 0.9}})[0]
