@@ -155,3 +155,108 @@ def test_fps_tracked_leaves_out_lost_frames() -> None:
     r = evaluate(pred, gt, times=[np.nan, 0.1, 0.001, 0.001])
     assert r.fps == pytest.approx(3 / 0.102) and r.fps_tracked == pytest.approx(1 / 0.1)
     assert mean_over_sequences([r, r]).fps_tracked == pytest.approx(2 / 0.2)
+
+
+# --------------------------------------------------------------------------------------------
+# Hand-computed cases at the edges a slip in the definitions would move (issue 16: P@20 at a
+# 19 px threshold, normalised precision by the predicted box's size, both went unnoticed).
+def _one(gt_box: tuple[float, float, float, float], pred_box: tuple[float, float, float, float]):  # type: ignore[no-untyped-def]
+    return evaluate(np.array([pred_box], float), np.array([gt_box], float))
+
+
+@pytest.mark.parametrize(("dx", "dy", "hit"), [(20, 0, True), (12, 16, True), (19, 0, True), (20.01, 0, False), (21, 0, False)])
+def test_precision_at_20_px_is_inclusive(dx: float, dy: float, hit: bool) -> None:
+    """Centre error exactly 20 px (20,0 and the 12-16-20 triangle) is a hit; just over is not."""
+    r = _one((100, 100, 30, 30), (100 + dx, 100 + dy, 30, 30))
+    assert r.mean_center_error == pytest.approx(math.hypot(dx, dy))
+    assert r.precision_20 == (1.0 if hit else 0.0)
+
+
+def test_precision_curve_steps_at_the_error() -> None:
+    r = _one((0, 0, 10, 10), (12.5, 0, 10, 10))  # 12.5 px: misses 0..12, hits 13..50
+    assert r.precision_curve == (0.0,) * 13 + (1.0,) * 38
+    assert r.precision_100 == 1.0 and r.auc == 0.0
+
+
+def test_normalised_precision_divides_by_the_ground_truths_size() -> None:
+    """Same centre offset (12.5 px, 5 px) from a 100x40 ground truth: 0.125 each way; the
+    prediction is half as big, so dividing by its size would give 0.25 and miss 0.2."""
+    gt = (0.0, 0.0, 100.0, 40.0)  # centre (50, 20)
+    pred = (37.5, 15.0, 50.0, 20.0)  # centre (62.5, 25)
+    r = _one(gt, pred)
+    norm = math.hypot(12.5 / 100, 5 / 40)  # 0.1768: a hit at 0.2 ...
+    assert r.norm_precision == 1.0
+    # ... and the curve steps exactly where that distance lies (thresholds 0, 0.01, ... 0.5).
+    first_hit = math.ceil(norm * 100)
+    assert r.norm_precision_curve == (0.0,) * first_hit + (1.0,) * (51 - first_hit)
+    # The same offset from a ground truth half the size is 0.354: a miss.
+    assert _one((0.0, 0.0, 50.0, 20.0), (12.5, 5.0, 50.0, 20.0)).norm_precision == 0.0
+
+
+def test_success_is_strictly_greater_and_auc_is_the_21_point_mean() -> None:
+    # IoU exactly 0.5 (a 10x10 box against its top half): passes tau = 0 .. 0.45 (10
+    # thresholds), fails tau = 0.5 because success counts IoU > tau, not >=.
+    r = _one((0, 0, 10, 10), (0, 0, 10, 5))
+    assert r.mean_iou == 0.5
+    assert r.success_curve == (1.0,) * 10 + (0.0,) * 11
+    assert r.auc == pytest.approx(10 / 21)
+    # IoU 0.25 -> tau 0 .. 0.20 (5); IoU 0.81 (a 9x9 inside a 10x10) -> tau 0 .. 0.80 (17).
+    assert _one((0, 0, 10, 10), (0, 0, 5, 5)).auc == pytest.approx(5 / 21)
+    assert _one((0, 0, 10, 10), (1, 1, 9, 9)).auc == pytest.approx(17 / 21)
+
+
+def test_mean_iou_and_centre_error_by_hand() -> None:
+    gt = np.array([[0, 0, 10, 10], [0, 0, 10, 10], [50, 50, 20, 20], [0, 0, 10, 10]], float)
+    pred = np.array([[0, 0, 10, 10], [5, 0, 10, 10], [53, 54, 20, 20], NAN], float)
+    r = evaluate(pred, gt)
+    # IoUs: 1, 50/150, (17*16)/(800-272), lost = 0
+    ious = [1.0, 1 / 3, 272 / 528, 0.0]
+    assert r.mean_iou == pytest.approx(sum(ious) / 4)
+    assert r.mean_center_error == pytest.approx((0 + 5 + 5) / 3), "over frames with both boxes"
+    assert r.lost_frames == 1 and r.precision_20 == pytest.approx(3 / 4)
+    assert r.auc == pytest.approx(sum(sum(i > t for t in np.linspace(0, 1, 21)) for i in ious) / (21 * 4))
+
+
+def test_frames_without_ground_truth_by_hand() -> None:
+    """pysot: such a frame stays in the denominator, never a success, always a precision hit;
+    --valid-only drops it."""
+    gt = np.array([[0, 0, 10, 10], NAN, [0, 0, 10, 10], [0, 0, -1, 10]], float)
+    pred = np.array([[5, 0, 10, 10], [0, 0, 10, 10], [40, 0, 10, 10], [0, 0, 10, 10]], float)
+    r = evaluate(pred, gt)
+    assert (r.frames, r.valid_frames, r.lost_frames) == (4, 2, 0)
+    assert r.auc == pytest.approx(7 / 21 / 4)  # only frame 0 (IoU 1/3) succeeds, at 7 thresholds
+    assert r.precision_20 == pytest.approx(3 / 4)  # frame 0 (5 px) + the two without gt; 40 px misses
+    assert r.norm_precision == pytest.approx(2 / 4)  # frame 0 is 0.5 normalised: only the two without gt
+    assert r.mean_iou == pytest.approx(1 / 3 / 4) and r.mean_center_error == pytest.approx((5 + 40) / 2)
+    v = evaluate(pred, gt, valid_only=True)
+    assert (v.frames, v.auc, v.precision_20) == (2, pytest.approx(7 / 21 / 2), 0.5)
+
+
+def test_curves_and_scores_match_got10k_otb_on_random_boxes() -> None:
+    """got10k's own OTB experiment code (success: IoU > linspace(0, 1, 21); precision: centre
+    error <= 0..50) against ours, and pysot's normalised precision written out here."""
+    from types import SimpleNamespace
+
+    got = pytest.importorskip("got10k.utils.metrics")
+    otb = pytest.importorskip("got10k.experiments.otb")
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        n = int(rng.integers(50, 400))
+        gt = np.column_stack([rng.uniform(0, 300, n), rng.uniform(0, 300, n), rng.uniform(4, 120, (n, 2))])
+        pred = gt + rng.normal(0, rng.uniform(2, 30), gt.shape)
+        pred[:, 2:] = np.abs(pred[:, 2:]) + 1
+        ious = got.rect_iou(pred.copy(), gt.copy())
+        ces = got.center_error(pred.copy(), gt.copy())
+        succ, prec = otb.ExperimentOTB._calc_curves(SimpleNamespace(nbins_iou=21, nbins_ce=51), ious, ces)
+        r = evaluate(pred, gt)
+        np.testing.assert_allclose(r.success_curve, succ, atol=1e-12)
+        np.testing.assert_allclose(r.precision_curve, prec, atol=1e-12)
+        assert r.auc == pytest.approx(float(np.mean(succ)), abs=1e-12)
+        assert r.precision_20 == pytest.approx(float(prec[20]), abs=1e-12)
+        assert r.mean_iou == pytest.approx(float(np.mean(ious)), abs=1e-12)
+        assert r.mean_center_error == pytest.approx(float(np.mean(ces)), abs=1e-9)
+        # pysot's normalised precision: centres divided by the ground truth's (w, h).
+        c_p, c_g = pred[:, :2] + pred[:, 2:] / 2, gt[:, :2] + gt[:, 2:] / 2
+        nce = np.sqrt((((c_p - c_g) / gt[:, 2:]) ** 2).sum(axis=1))
+        ref = [(nce <= t).mean() for t in np.arange(0, 51) / 100]
+        np.testing.assert_allclose(r.norm_precision_curve, ref, atol=1e-12)
