@@ -194,23 +194,23 @@ def _copy_tree(work: Path) -> None:
         (work / "shared").symlink_to(shared)  # the tests find ../shared beside the copy
 
 
-def _pytest(repo: Path, tests: list[str], timeout: float) -> tuple[str, float]:
-    env = {**os.environ, "PYTHONPATH": str(repo), "PYTHONDONTWRITEBYTECODE": "1", "HYPOTHESIS_PROFILE": "default"}
+def _pytest(repo: Path, tests: list[str], timeout: float) -> tuple[str, float, str]:
+    env = {**os.environ, "PYTHONPATH": str(repo), "PYTHONDONTWRITEBYTECODE": "1"}
     env.pop("DROTRACK_CI_NO_SKIP", None)
     t0 = time.monotonic()
     try:
         r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--timeout", str(int(timeout)), *tests],
                            cwd=repo, env=env, capture_output=True, text=True, timeout=timeout + 30)
     except subprocess.TimeoutExpired:
-        return "timeout", time.monotonic() - t0
-    dt = time.monotonic() - t0
+        return "timeout", time.monotonic() - t0, ""
+    dt, tail = time.monotonic() - t0, (r.stdout + r.stderr)[-3000:]
     if r.returncode == 0:
-        return "survived", dt
-    if r.returncode == 1:
-        return "killed", dt
+        return "survived", dt, tail
     if "Timeout" in r.stdout:
-        return "timeout", dt
-    return "killed" if r.returncode in (2, 3) else "error", dt  # 2/3: an import-time crash is a kill
+        return "timeout", dt, tail
+    if r.returncode == 1:
+        return "killed", dt, tail
+    return ("killed" if r.returncode in (2, 3) else "error"), dt, tail  # 2/3: an import-time crash is a kill
 
 
 def run(module_path: str, tests: list[str], limit: int | None = None, only: list[int] | None = None) -> tuple[list[Outcome], float]:
@@ -221,9 +221,9 @@ def run(module_path: str, tests: list[str], limit: int | None = None, only: list
         _copy_tree(work)
         repo = work / "repo"
         target = repo / module_path
-        status, base = _pytest(repo, tests, 900)
+        status, base, tail = _pytest(repo, tests, 900)
         if status != "survived":
-            raise SystemExit(f"error: {tests} do not pass on the unmutated code ({status}); fix that first")
+            raise SystemExit(f"error: {tests} do not pass on the unmutated code ({status}); fix that first:\n{tail}")
         timeout = max(60.0, 5 * base)
         out: list[Outcome] = []
         for m, text in mutants(source):
@@ -232,7 +232,7 @@ def run(module_path: str, tests: list[str], limit: int | None = None, only: list
             if limit is not None and len(out) >= limit:
                 break
             target.write_text(text)
-            st, dt = _pytest(repo, tests, timeout)
+            st, dt, _ = _pytest(repo, tests, timeout)
             out.append(Outcome(m, st, dt))
             print(f"  [{len(out)}] L{m.line} {m.kind:8s} {st:8s} {dt:5.1f}s  {m.mutated[:90]}", file=sys.stderr, flush=True)
         target.write_text(source)

@@ -5,6 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# No hypothesis deadline (200 ms per example by default): a deadline is a wall-clock assert,
+# and on a loaded 2-core machine an ordinary example can take longer (test_boxio failed so).
+# print_blob: a failure prints the line that reproduces it.
+settings.register_profile("drotrack", deadline=None, print_blob=True)
+settings.load_profile("drotrack")
 
 REPO = Path(__file__).resolve().parent.parent
 #: The real drone sequences and models live beside the checkout (never copied into the repo).

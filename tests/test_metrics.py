@@ -260,3 +260,120 @@ def test_curves_and_scores_match_got10k_otb_on_random_boxes() -> None:
         nce = np.sqrt((((c_p - c_g) / gt[:, 2:]) ** 2).sum(axis=1))
         ref = [(nce <= t).mean() for t in np.arange(0, 51) / 100]
         np.testing.assert_allclose(r.norm_precision_curve, ref, atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# Edges found by mutation testing (benchmarks/MUTATION.md): each would let a wrong change pass.
+def test_iou_and_centre_error_are_nan_where_a_box_is_absent() -> None:
+    """Zero-size boxes are absent like NaN rows: their IoU and centre error are NaN, not 0 or
+    a distance from a degenerate centre."""
+    a = np.array([[0, 0, 10, 10], [0, 0, 0, 10], [0, 0, 10, 0], [0, 0, 10, 10]], float)
+    b = np.array([[0, 0, 10, 10], [0, 0, 10, 10], [0, 0, 10, 10], NAN], float)
+    np.testing.assert_array_equal(np.isnan(iou(a, b)), [False, True, True, True])
+    np.testing.assert_array_equal(np.isnan(center_error(a, b)), [False, True, True, True])
+    np.testing.assert_array_equal(np.isnan(center_error(b, a)), [False, True, True, True])
+    assert iou(a, b)[0] == 1.0 and center_error(a, b)[0] == 0.0
+
+
+def test_zero_height_prediction_is_lost() -> None:
+    gt = _gt(2)
+    pred = gt.copy()
+    pred[1, 3] = 0
+    r = evaluate(pred, gt)
+    assert r.lost_frames == 1 and r.mean_iou == 0.5
+
+
+@pytest.mark.parametrize("shape", [(3, 5), (3, 3), (12,), (3, 4, 1)])
+def test_bad_shapes_are_refused(shape: tuple[int, ...]) -> None:
+    with pytest.raises(InputError, match=r"expected an \(N, 4\) array"):
+        evaluate(np.zeros(shape), np.zeros(shape))
+
+
+def test_boxes_to_array_keeps_the_values() -> None:
+    arr = boxes_to_array([Box(1.5, 2, 30, 40), None, Box(0, 0, 1, 1)])
+    np.testing.assert_array_equal(arr[[0, 2]], [[1.5, 2, 30, 40], [0, 0, 1, 1]])
+    assert np.isnan(arr[1]).all()
+
+
+def test_untimed_and_zero_time_runs_have_no_fps() -> None:
+    r = evaluate(_gt(3), _gt(3))
+    assert (r.fps, r.time_s, r.timed_frames) == (None, 0.0, 0)
+    assert (r.fps_tracked, r.time_tracked_s, r.tracked_frames) == (None, 0.0, 0)
+    z = evaluate(_gt(3), _gt(3), times=[np.nan, 0.0, 0.0])  # a clock too coarse to see the frames
+    assert (z.fps, z.time_s, z.timed_frames) == (None, 0.0, 2)
+    u = evaluate(_gt(3), _gt(3), times=[np.nan] * 3)
+    assert (u.fps, u.time_s, u.timed_frames) == (None, 0.0, 0)
+
+
+def test_valid_only_needs_one_frame_with_ground_truth() -> None:
+    gt = _gt(3)
+    gt[[0, 2]] = NAN
+    v = evaluate(_gt(3), gt, valid_only=True)
+    assert v.frames == 1 and v.auc == pytest.approx(20 / 21)
+    gt[1] = NAN
+    with pytest.raises(InputError, match="no frame has ground truth"):
+        evaluate(_gt(3), gt, valid_only=True)
+    with pytest.raises(InputError, match="no frames to evaluate"):
+        evaluate(np.zeros((0, 4)), np.zeros((0, 4)))
+
+
+def test_results_are_frozen_and_serialise_with_or_without_curves() -> None:
+    import dataclasses
+    import json
+
+    r = evaluate(_gt(), _gt())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.auc = 0.0  # type: ignore[misc]
+    d = r.to_dict()
+    assert d["success_curve"] == list(r.success_curve) and isinstance(d["precision_curve"], list)
+    assert len(d["norm_precision_curve"]) == 51 and d["auc"] == r.auc
+    json.dumps(d)
+    short = r.to_dict(curves=False)
+    assert not {"success_curve", "precision_curve", "norm_precision_curve"} & set(short) and short["frames"] == 4
+
+
+def test_mean_over_sequences_averages_the_curves() -> None:
+    a = evaluate(_gt(), _gt())
+    p = _gt()
+    p[:, 0] += 5
+    b = evaluate(p, _gt())
+    m = mean_over_sequences([a, b])
+    np.testing.assert_allclose(m.success_curve, (np.array(a.success_curve) + b.success_curve) / 2)
+    np.testing.assert_allclose(m.precision_curve, (np.array(a.precision_curve) + b.precision_curve) / 2)
+    np.testing.assert_allclose(m.norm_precision_curve, (np.array(a.norm_precision_curve) + b.norm_precision_curve) / 2)
+    assert m.mean_iou == pytest.approx((1 + 1 / 3) / 2) and m.mean_center_error == pytest.approx(2.5)
+    with pytest.raises(InputError):
+        mean_over_sequences([])
+
+
+def test_normalised_precision_is_read_at_0_2() -> None:
+    # 20.5 px off a 100 px wide box: 0.205, a miss at 0.20 and a hit at 0.21.
+    r = _one((0, 0, 100, 10), (20.5, 0, 100, 10))
+    assert r.norm_precision == 0.0 and r.norm_precision_curve[21] == 1.0
+    assert _one((0, 0, 100, 10), (19.5, 0, 100, 10)).norm_precision == 1.0
+
+
+def test_one_pixel_boxes_are_boxes() -> None:
+    """Only w <= 0 or h <= 0 means absent: a 1x1 (or 0.5 px) target is still a target."""
+    for size in (1.0, 0.5):
+        g = np.array([[10, 10, size, size]])
+        r = evaluate(g.copy(), g)
+        assert r.lost_frames == 0 and r.valid_frames == 1 and r.mean_iou == 1.0
+
+
+def test_mean_over_sequences_without_time_has_no_fps() -> None:
+    z = evaluate(_gt(3), _gt(3), times=[np.nan, 0.0, 0.0])
+    m = mean_over_sequences([z, z])
+    assert (m.fps, m.fps_tracked, m.timed_frames, m.tracked_frames) == (None, None, 4, 4)
+
+
+def test_precision_at_100_px_is_inclusive() -> None:
+    assert _one((0, 0, 10, 10), (100, 0, 10, 10)).precision_100 == 1.0
+    assert _one((0, 0, 10, 10), (100.5, 0, 10, 10)).precision_100 == 0.0
+
+
+def test_fps_over_less_than_a_second() -> None:
+    """fps is frames / time for any positive time, also under one second in total."""
+    a = evaluate(_gt(3), _gt(3), times=[np.nan, 0.1, 0.2])
+    m = mean_over_sequences([a])
+    assert m.fps == pytest.approx(2 / 0.3) and m.fps_tracked == pytest.approx(2 / 0.3)
