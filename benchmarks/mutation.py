@@ -49,7 +49,7 @@ MODULES: dict[str, tuple[str, list[str]]] = {
     "metrics": ("drotrack_annotate/metrics.py", ["tests/test_metrics.py"]),
     "boxio": ("drotrack_annotate/boxio.py", ["tests/test_boxio.py"]),
     "review_queue": ("drotrack_annotate/review_queue.py", ["tests/test_queue.py"]),
-    "journal": ("drotrack_annotate/store/journal.py", ["tests/test_journal.py"]),
+    "journal": ("drotrack_annotate/store/journal.py", ["tests/test_journal.py", "tests/test_journal_durability.py"]),
     "formats.otb": ("drotrack_annotate/formats/otb.py", ["tests/test_formats.py"]),
     "formats.uav123": ("drotrack_annotate/formats/uav123.py", ["tests/test_formats.py"]),
     "formats.mot": ("drotrack_annotate/formats/mot.py", ["tests/test_formats.py"]),
