@@ -1,0 +1,208 @@
+"""The queue's pure parts, signal by signal: each names itself, starts past its threshold, and
+scores more the stronger it is; ``rank`` orders worst first. (End to end on a tracked
+session: test_queue.py.) Thresholds are read from the module, so retuning them keeps these
+tests valid; what they pin is the contract, not the weights.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from drotrack_annotate import review_queue as rq
+from drotrack_annotate.review_queue import QueueItem, box_iou, find_fb_error, rank, score_frames
+from drotrack_annotate.types import Box, BoxSource, FrameLabel, TrackStatus
+
+B = Box(100, 100, 20, 20)
+
+
+def _prop(f: int, box: Box | None = B, conf: float | None = 0.99, status: TrackStatus = TrackStatus.TRACKING) -> FrameLabel:
+    return FrameLabel(f, box, source=BoxSource.PROPOSAL, confidence=conf, status=status)
+
+
+def _key(f: int, box: Box = B) -> FrameLabel:
+    return FrameLabel(f, box, source=BoxSource.CORRECTED)
+
+
+def _by_frame(labels: list[FrameLabel], extras: dict | None = None) -> dict[int, QueueItem]:
+    return {it.frame: it for it in score_frames(labels, extras, track_id=7)}
+
+
+# -- box_iou ----------------------------------------------------------------------------------
+@pytest.mark.parametrize(("a", "b", "expect"), [
+    (Box(0, 0, 10, 10), Box(0, 0, 10, 10), 1.0),
+    (Box(0, 0, 10, 10), Box(5, 0, 10, 10), 50 / 150),
+    (Box(0, 0, 10, 10), Box(0, 5, 10, 10), 50 / 150),
+    (Box(0, 0, 10, 10), Box(2, 3, 4, 5), 20 / 100),  # inside
+    (Box(2, 3, 4, 5), Box(0, 0, 10, 10), 20 / 100),
+    (Box(0, 0, 10, 10), Box(3, 4, 10, 20), (7 * 6) / (100 + 200 - 42)),
+    (Box(0, 0, 10, 10), Box(10, 0, 10, 10), 0.0),  # touching edges
+    (Box(0, 0, 10, 10), Box(0, 10, 10, 10), 0.0),
+    (Box(0, 0, 10, 10), Box(20, 20, 5, 5), 0.0),
+    (Box(0, 0, 10, 10), Box(5, 30, 10, 10), 0.0),  # overlapping in x only
+    (Box(0, 0, 10, 10), Box(30, 5, 10, 10), 0.0),  # in y only
+])
+def test_box_iou_by_hand(a: Box, b: Box, expect: float) -> None:
+    assert box_iou(a, b) == pytest.approx(expect, abs=1e-12)
+
+
+def test_box_iou_of_degenerate_boxes_is_zero() -> None:
+    assert box_iou(Box(0, 0, 0, 10), Box(0, 0, 0, 10)) == 0.0
+    assert box_iou(Box(0, 0, 10, 10), Box(5, 5, 0, 0)) == 0.0
+
+
+# -- find_fb_error ------------------------------------------------------------------------------
+@pytest.mark.parametrize(("diag", "expect"), [
+    (None, None), ({}, None), ({"flow": {"fb_error": 2.5}}, 2.5), ({"fb_error": 3}, 3.0),
+    ({"flow": {"fb_error": float("nan")}}, None), ({"flow": {"fb_error": float("inf")}}, None),
+    ({"flow": {"fb_error": "2"}}, None), ({"flow": {}}, None), ({"flow": 5, "fb_error": 1.5}, 1.5),
+])
+def test_find_fb_error(diag, expect) -> None:  # type: ignore[no-untyped-def]
+    assert find_fb_error(diag) == expect
+
+
+# -- signals --------------------------------------------------------------------------------------
+def test_keyframes_and_unlabelled_frames_are_never_scored() -> None:
+    labs = [_key(0), FrameLabel(1, None, source=BoxSource.NONE), _prop(2, conf=0.1), _key(3), _prop(4, conf=0.2)]
+    by = _by_frame(labs)
+    assert set(by) == {2, 4} and all(it.track_id == 7 for it in by.values())
+
+
+def test_lost_and_uncertain_add_to_low_confidence() -> None:
+    labs = [_key(0), _prop(1, conf=None, status=TrackStatus.LOST), _prop(2, conf=None, status=TrackStatus.UNCERTAIN),
+            _prop(3, conf=0.3, status=TrackStatus.LOST), _prop(4, conf=0.3)]
+    by = _by_frame(labs)
+    assert by[1].reasons == ("tracker lost the target",) and by[2].reasons == ("tracker uncertain",)
+    assert by[1].score > by[2].score > 0
+    assert by[3].reasons == ("tracker lost the target", "low confidence 0.30")
+    assert by[3].score == pytest.approx(by[1].score + by[4].score)  # signals add up
+
+
+def test_confidence_scores_its_doubt_and_names_it_below_the_threshold() -> None:
+    low, edge, high = rq.LOW_CONFIDENCE - 0.01, rq.LOW_CONFIDENCE, 0.9
+    by = _by_frame([_key(0), _prop(1, conf=low), _prop(2, conf=edge), _prop(3, conf=high), _prop(4, conf=1.0)])
+    assert by[1].reasons == (f"low confidence {low:.2f}",)
+    assert by[2].reasons == (f"confidence {edge:.2f}",)  # not "low" at the threshold itself
+    assert by[1].score > by[2].score > by[3].score > 0
+    assert by[3].score == pytest.approx(1 - high) and 4 not in by  # full confidence: nothing to say
+
+
+def test_forward_backward_error_past_its_threshold_grows_then_saturates() -> None:
+    t = rq.FB_ERROR_PX
+    labs = [_key(0)] + [_prop(f) for f in range(1, 6)]
+    extras = {1: {"fb_error": t}, 2: {"fb_error": t * 1.5}, 3: {"fb_error": t * 3}, 4: {"fb_error": t * 50}, 5: {"fb_error": t * 80}}
+    by = _by_frame(labs, extras)
+    assert not any("forward-backward" in r for r in by[1].reasons), "at the threshold: no signal"
+    assert f"forward-backward error {t * 1.5:.1f} px" in by[2].reasons
+    assert by[1].score < by[2].score < by[3].score < by[4].score
+    assert by[4].score == by[5].score, "saturates: one bad frame cannot drown the queue"
+
+
+def test_disagreeing_passes_weighed_by_the_distance_to_the_anchors() -> None:
+    labs = [_key(0)] + [_prop(f) for f in range(1, 6)]
+    extras = {1: {"fb_iou": 0.5}, 2: {"fb_iou": 0.4}, 3: {"fb_iou": 0.1}, 4: {"fb_iou": 0.1, "fb_amb": 0.05},
+              5: {"fb_iou": 0.1, "fb_amb": 0.5}}
+    by = _by_frame(labs, extras)
+    assert not any("disagree" in r for r in by[1].reasons), "IoU 0.5 is agreement"
+    assert any("passes disagree (IoU 0.40)" in r for r in by[2].reasons)
+    assert by[3].score > by[5].score > by[4].score  # next to an anchor its own pass is right
+    assert not any("disagree" in r for r in by[4].reasons), "a weak signal is not named"
+    base = _by_frame([_key(0), _prop(1)])[1].score
+    assert by[3].score == pytest.approx(base + 0.9) and by[5].score == pytest.approx(base + 0.45)
+
+
+def test_imported_box_a_confident_tracker_disagrees_with() -> None:
+    imp = [FrameLabel(0, B, source=BoxSource.IMPORTED), FrameLabel(1, B, source=BoxSource.IMPORTED),
+           FrameLabel(2, B, source=BoxSource.IMPORTED), FrameLabel(3, B, source=BoxSource.IMPORTED)]
+    extras = {0: {"prop_iou": 0.5, "prop_conf": 0.9}, 1: {"prop_iou": 0.2, "prop_conf": 0.9},
+              2: {"prop_iou": 0.2, "prop_conf": 0.3}, 3: {"prop_iou": 0.0}}
+    by = _by_frame(imp, extras)
+    assert 0 not in by, "IoU 0.5 with the tracker: agreement"
+    assert by[1].reasons[0] == "imported box disagrees with the tracker (IoU 0.20, tracker confidence 0.90)"
+    assert by[1].score > by[3].score > by[2].score > 0  # missing confidence counts as 0.5
+    # The same figures on a proposal are not an imported box's disagreement.
+    assert 1 not in _by_frame([_key(0), _prop(1, conf=1.0)], {1: {"prop_iou": 0.0, "prop_conf": 1.0}})
+
+
+def test_scale_and_centre_jumps_blame_the_outlier_only() -> None:
+    big = Box(B.x, B.y, B.w * 1.6, B.h * 1.6)
+    moved = Box(B.x + 30, B.y, B.w, B.h)
+    labs = [_key(0), _prop(1), _prop(2, big), _prop(3), _prop(4, moved), _prop(5), _prop(6)]
+    by = _by_frame(labs)
+    assert any(r.startswith("scale jump x1.60") for r in by[2].reasons)
+    assert any(r.startswith("centre jump") for r in by[4].reasons)
+    assert not any("jump" in r for r in by[3].reasons + by[5].reasons), "jumping back is not a jump"
+    assert by[2].score > by[1].score and by[4].score > by[6].score
+
+
+#: A keyframe far away two frames before: the frame under test is never "back where it was".
+FAR = Box(400, 400, 20, 20)
+
+
+@pytest.mark.parametrize("factor", [1.0, 1.1, 0.9])
+def test_a_small_scale_change_is_no_jump(factor: float) -> None:
+    labs = [_key(0, FAR), _prop(1), _prop(2, Box(B.x, B.y, B.w * factor, B.h * factor))]
+    assert not any("jump" in r for r in _by_frame(labs)[2].reasons)
+
+
+def test_scale_jump_threshold_and_growth() -> None:
+    s = math.sqrt(math.exp(rq.SCALE_JUMP))  # side ratio at the threshold
+    sides = [s * 0.99, s * 1.05, 1.6, 2.5, 4.0, 9.0]
+    scores = []
+    for k in sides:
+        labs = [_key(0, FAR), _prop(1), _prop(2, Box(B.x, B.y, B.w * k, B.h * k))]
+        it = _by_frame(labs)[2]
+        scores.append(it.score)
+        assert any("scale jump" in r for r in it.reasons) == (k > s)
+    assert scores[0] < scores[1] < scores[2] < scores[3] and scores[3] <= scores[4] == scores[5]
+    shrink = _by_frame([_key(0, FAR), _prop(1), _prop(2, Box(B.x, B.y, B.w / 1.6, B.h / 1.6))])[2]
+    assert shrink.score == pytest.approx(scores[2]), "shrinking counts like growing"
+
+
+def test_centre_jump_threshold_in_box_diagonals() -> None:
+    diag = math.hypot(B.w, B.h)
+    for d, jump in ((rq.CENTRE_JUMP * 0.95, False), (rq.CENTRE_JUMP * 1.05, True)):
+        labs = [_key(0), _prop(1), _prop(2, Box(B.x + d * diag, B.y, B.w, B.h))]
+        assert any("centre jump" in r for r in _by_frame(labs)[2].reasons) == jump
+    ds = [0.5, 0.8, 1.2, 3.0]
+    scores = [_by_frame([_key(0), _prop(1), _prop(2, Box(B.x, B.y + d * diag, B.w, B.h))])[2].score for d in ds]
+    assert scores[0] < scores[1] < scores[2] == scores[3], "grows, then saturates"
+    up = _by_frame([_key(0), _prop(1), _prop(2, Box(B.x, B.y - 0.8 * diag, B.w, B.h))])[2]
+    assert up.score == pytest.approx(scores[1]) and any("centre jump 0.80" in r for r in up.reasons)
+
+
+def test_disagreement_with_interpolation_between_keyframes() -> None:
+    a, b = Box(0, 100, 20, 20), Box(100, 100, 20, 20)
+    labs = [_key(0, a)] + [_prop(f, Box(5 * f, 100, 20, 20)) for f in range(1, 20)] + [_key(20, b)]
+    labs[10] = _prop(10, Box(50, 135, 20, 20))  # off the line between the keyframes
+    labs[11] = _prop(11, Box(55, 100, 20, 20))
+    by = _by_frame(labs)
+    assert any(r.startswith("disagrees with interpolation between keyframes 0 and 20") for r in by[10].reasons)
+    assert not any("interpolation" in r for r in by[5].reasons + by[15].reasons), "on the line"
+    assert by[10].score > by[5].score
+    # After the last keyframe there is nothing to interpolate: no such signal.
+    tail = labs[:21] + [_prop(21, Box(500, 0, 20, 20)), _prop(22, Box(500, 0, 20, 20))]
+    assert not any("interpolation" in r for r in _by_frame(tail)[22].reasons)
+
+
+def test_interpolation_counts_less_over_longer_gaps_and_not_beyond_the_limit() -> None:
+    def score_mid(gap: int) -> float:
+        a, b = Box(0, 100, 20, 20), Box(gap, 100, 20, 20)
+        labs = [_key(0, a)] + [_prop(f, Box(f, 100, 20, 20)) for f in range(1, gap)] + [_key(gap, b)]
+        mid = gap // 2
+        labs[mid] = _prop(mid, Box(mid, 160, 20, 20))
+        return _by_frame(labs)[mid].score
+
+    assert score_mid(10) > score_mid(50) > score_mid(rq.INTERP_MAX_GAP) == score_mid(rq.INTERP_MAX_GAP + 20)
+
+
+# -- rank -----------------------------------------------------------------------------------------
+def test_rank_worst_first_ties_by_track_then_frame_and_cuts() -> None:
+    items = [QueueItem(5, 0.5, ()), QueueItem(2, 0.9, ()), QueueItem(9, 0.5, (), 1), QueueItem(1, 0.5, ()),
+             QueueItem(3, rq.MIN_SCORE, ()), QueueItem(4, rq.MIN_SCORE - 0.01, ())]
+    assert [(it.frame, it.track_id) for it in rank(items, n=None)] == [(2, 0), (1, 0), (5, 0), (9, 1), (3, 0)]
+    assert [it.frame for it in rank(items, n=2)] == [2, 1]
+    assert rank(items, n=0) == [] and rank(items, n=-3) == []
+    assert len(rank(items)) == 5 and len(rank([QueueItem(i, 1.0, ()) for i in range(30)])) == 20
+    assert [it.frame for it in rank(items, n=None, min_score=0.6)] == [2]
