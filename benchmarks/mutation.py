@@ -34,6 +34,7 @@ import copy
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -279,6 +280,8 @@ def main() -> None:
             print(f"{m.index:4d} L{m.line:<4d} {m.kind:8s} {m.original}  ->  {m.mutated}")
         return
     os.nice(10)  # a shared machine: never compete with interactive work
+    # A kill (SIGTERM) still removes the private copy and restores nothing half-written.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     outcomes, base = run(path, tests, a.limit, a.only)
     if a.json:
         a.json.write_text(json.dumps({"module": path, "tests": tests, "baseline_s": base,
