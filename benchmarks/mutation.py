@@ -195,23 +195,70 @@ def _copy_tree(work: Path) -> None:
         (work / "shared").symlink_to(shared)  # the tests find ../shared beside the copy
 
 
+#: Third-party modules imported once by the parent: every mutant's test run is a fork of it,
+#: so it pays only for importing drotrack_annotate (never imported by the parent) and the
+#: tests, not numpy / OpenCV / torch / pytest each time (seconds per mutant on a loaded box).
+_PRELOAD = ("numpy", "cv2", "torch", "torchvision", "matplotlib", "mcap.reader", "mcap.writer", "click", "tqdm",
+            "hypothesis", "pytest", "google.protobuf.message", "foxglove_schemas_protobuf", "viser", "PIL.Image")
+
+
+def _preload() -> None:
+    import importlib
+
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    for name in _PRELOAD:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - not installed: the child imports what it needs
+            pass
+
+
 def _pytest(repo: Path, tests: list[str], timeout: float) -> tuple[str, float, str]:
-    env = {**os.environ, "PYTHONPATH": str(repo), "PYTHONDONTWRITEBYTECODE": "1"}
-    env.pop("DROTRACK_CI_NO_SKIP", None)
+    """Run ``tests`` on the copy in a forked child; (status, seconds, the output's tail)."""
+    log_path = repo.parent / "pytest.log"
     t0 = time.monotonic()
-    try:
-        r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--timeout", str(int(timeout)), *tests],
-                           cwd=repo, env=env, capture_output=True, text=True, timeout=timeout + 30)
-    except subprocess.TimeoutExpired:
-        return "timeout", time.monotonic() - t0, ""
-    dt, tail = time.monotonic() - t0, (r.stdout + r.stderr)[-3000:]
-    if r.returncode == 0:
+    pid = os.fork()
+    if pid == 0:  # the child: the copy first on the path, its own output file
+        code = 4
+        try:
+            fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            os.dup2(fd, 1)
+            os.dup2(fd, 2)
+            os.chdir(repo)
+            sys.path[:] = [str(repo)] + [p for p in sys.path if p and Path(p).resolve() not in (REPO, REPO / "benchmarks")]
+            os.environ["PYTHONPATH"] = str(repo)  # subprocesses of the tests (the CLI) use the copy too
+            os.environ["PYTHONDONTWRITEBYTECODE"] = "1"
+            os.environ.pop("DROTRACK_CI_NO_SKIP", None)
+            sys.dont_write_bytecode = True
+            import pytest
+
+            code = int(pytest.main(["-x", "-q", "-p", "no:cacheprovider", "--timeout", str(int(timeout)), *tests]))
+        except BaseException:  # noqa: BLE001 - whatever happens, the child must not return
+            code = 4
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+    end = t0 + timeout + 30
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        if time.monotonic() > end:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            return "timeout", time.monotonic() - t0, ""
+        time.sleep(0.05)
+    dt = time.monotonic() - t0
+    tail = log_path.read_text(errors="replace")[-3000:] if log_path.exists() else ""
+    rc = os.waitstatus_to_exitcode(status)
+    if rc == 0:
         return "survived", dt, tail
-    if "Timeout" in r.stdout:
+    if "Timeout" in tail:
         return "timeout", dt, tail
-    if r.returncode == 1:
+    if rc == 1:
         return "killed", dt, tail
-    return ("killed" if r.returncode in (2, 3) else "error"), dt, tail  # 2/3: an import-time crash is a kill
+    return ("killed" if rc in (2, 3) else "error"), dt, tail  # 2/3: an import-time crash is a kill
 
 
 def run(module_path: str, tests: list[str], limit: int | None = None, only: list[int] | None = None) -> tuple[list[Outcome], float]:
@@ -280,6 +327,7 @@ def main() -> None:
             print(f"{m.index:4d} L{m.line:<4d} {m.kind:8s} {m.original}  ->  {m.mutated}")
         return
     os.nice(10)  # a shared machine: never compete with interactive work
+    _preload()
     # A kill (SIGTERM) still removes the private copy and restores nothing half-written.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     outcomes, base = run(path, tests, a.limit, a.only)

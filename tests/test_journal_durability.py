@@ -108,3 +108,43 @@ def test_truncate_and_repair_are_synced(tmp_path: Path, monkeypatch: pytest.Monk
     j.truncate()
     assert log.synced_size(path) == 0 == path.stat().st_size
     j.close()
+
+
+# -- edges found by mutation testing (benchmarks/MUTATION.md) --------------------------------
+def test_a_journal_one_version_newer_is_refused_and_the_current_one_read(tmp_path: Path) -> None:
+    from drotrack_annotate.errors import StoreError
+    from drotrack_annotate.store.journal import JOURNAL_VERSION
+
+    p = tmp_path / "journal.jsonl"
+    p.write_text(f'{{"v":{JOURNAL_VERSION},"seq":1}}\n')
+    assert [r["seq"] for r in read_journal(p).records] == [1]
+    p.write_text(f'{{"v":{JOURNAL_VERSION + 1},"seq":1}}\n')
+    with pytest.raises(StoreError, match="newer"):
+        read_journal(p)
+
+
+def test_a_missing_or_empty_journal_reads_as_nothing(tmp_path: Path) -> None:
+    for r in (read_journal(tmp_path / "missing.jsonl"), read_journal(_empty(tmp_path))):
+        assert (r.records, r.warnings, r.valid_bytes, r.torn_bytes) == ([], [], 0, 0)
+
+
+def _empty(tmp_path: Path) -> Path:
+    p = tmp_path / "empty.jsonl"
+    p.write_bytes(b"")
+    return p
+
+
+def test_repair_says_what_it_cut_off(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    path = tmp_path / "journal.jsonl"
+    path.write_bytes(b'{"v":1,"seq":1}\n{"v":1,"se')
+    r = read_journal(path)
+    assert (r.valid_bytes, r.torn_bytes) == (16, 10)
+    with caplog.at_level("WARNING", logger="drotrack_annotate"):
+        Journal(path).repair(r)
+    assert any("cut a torn last line off" in m and "journal.jsonl.torn" in m for m in caplog.messages)
+    assert path.read_bytes() == b'{"v":1,"seq":1}\n'
+    assert (tmp_path / "journal.jsonl.torn").read_bytes() == b'{"v":1,"se\n'
+    # A read-only journal is never repaired.
+    path.write_bytes(b'{"v":1,"seq":1}\n{"v":1,"se')
+    Journal(path, read_only=True).repair(read_journal(path))
+    assert path.read_bytes().endswith(b'"se')
