@@ -148,3 +148,34 @@ def test_repair_says_what_it_cut_off(tmp_path: Path, caplog: pytest.LogCaptureFi
     path.write_bytes(b'{"v":1,"seq":1}\n{"v":1,"se')
     Journal(path, read_only=True).repair(read_journal(path))
     assert path.read_bytes().endswith(b'"se')
+
+
+def test_the_format_version_on_disk_is_1() -> None:
+    """Journals written today say v 1; a reader that took v 2 for its own would misread them."""
+    from drotrack_annotate.store.journal import JOURNAL_VERSION
+
+    assert JOURNAL_VERSION == 1
+
+
+def test_a_record_without_seq_before_the_last_line_is_corrupt(tmp_path: Path) -> None:
+    from drotrack_annotate.errors import StoreError
+
+    p = tmp_path / "journal.jsonl"
+    for bad in (b'{"v":1,"op":"x"}', b"[1, 2]", b'"seq"'):
+        p.write_bytes(b'{"v":1,"seq":1}\n' + bad + b'\n{"v":1,"seq":3}\n')
+        with pytest.raises(StoreError, match="line 2 is corrupt"):
+            read_journal(p)
+
+
+def test_appends_after_a_rewrite_land_in_the_new_file_and_no_descriptor_leaks(tmp_path: Path) -> None:
+    path = tmp_path / "journal.jsonl"
+    j = Journal(path)
+    for k in range(1, 4):
+        j.append({"v": 1, "seq": k, "op": "x"})
+    fds = len(os.listdir("/proc/self/fd"))
+    for _ in range(3):
+        j.rewrite([{"v": 1, "seq": 3, "op": "x"}])
+        j.append({"v": 1, "seq": 4, "op": "y"})
+        assert [r["seq"] for r in read_journal(path).records] == [3, 4], "the append after a rewrite was lost"
+    assert len(os.listdir("/proc/self/fd")) == fds, "the replaced journal's descriptor was closed"
+    j.close()
