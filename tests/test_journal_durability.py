@@ -179,3 +179,52 @@ def test_appends_after_a_rewrite_land_in_the_new_file_and_no_descriptor_leaks(tm
         assert [r["seq"] for r in read_journal(path).records] == [3, 4], "the append after a rewrite was lost"
     assert len(os.listdir("/proc/self/fd")) == fds, "the replaced journal's descriptor was closed"
     j.close()
+
+
+@pytest.mark.parametrize("bad", [b'{"v":"1","seq":2}', b'{"v":1,"seq":"2"}', b'{"v":1,"seq":true}', b'{"v":null,"seq":2}'])
+def test_seq_and_v_must_be_integers(tmp_path: Path, bad: bytes) -> None:
+    from drotrack_annotate.errors import StoreError
+
+    p = tmp_path / "journal.jsonl"
+    p.write_bytes(b'{"v":1,"seq":1}\n' + bad + b'\n{"v":1,"seq":3}\n')
+    with pytest.raises(StoreError, match="line 2 is corrupt"):
+        read_journal(p)
+
+
+def test_a_record_without_v_is_version_1(tmp_path: Path) -> None:
+    p = tmp_path / "journal.jsonl"
+    p.write_bytes(b'{"seq":1,"op":"x"}\n')
+    assert read_journal(p).records == [{"seq": 1, "op": "x"}]
+
+
+def test_an_unreadable_last_line_counts_as_torn_with_its_newline(tmp_path: Path) -> None:
+    p = tmp_path / "journal.jsonl"
+    p.write_bytes(b'{"v":1,"seq":1}\n\x00\x00\x00\n')
+    r = read_journal(p)
+    assert (r.valid_bytes, r.torn_bytes) == (16, 4) and len(r.warnings) == 1
+
+
+def test_a_non_finite_value_is_refused_before_anything_is_written(tmp_path: Path) -> None:
+    path = tmp_path / "journal.jsonl"
+    j = Journal(path)
+    j.append({"v": 1, "seq": 1, "op": "x"})
+    with pytest.raises(ValueError):
+        j.append({"v": 1, "seq": 2, "time": float("nan")})
+    assert [r["seq"] for r in read_journal(path).records] == [1]
+    j.close()
+
+
+def test_close_releases_the_descriptor_and_a_closed_journal_reopens(tmp_path: Path) -> None:
+    import stat
+
+    path = tmp_path / "journal.jsonl"
+    j = Journal(path)
+    fds = len(os.listdir("/proc/self/fd"))
+    j.append({"v": 1, "seq": 1, "op": "x"})
+    j.close()
+    assert len(os.listdir("/proc/self/fd")) == fds
+    j.append({"v": 1, "seq": 2, "op": "x"})
+    j.close()
+    assert [r["seq"] for r in read_journal(path).records] == [1, 2]
+    mode = stat.S_IMODE(path.stat().st_mode)
+    assert mode & 0o600 == 0o600 and mode & 0o111 == 0, oct(mode)  # read-write data, never executable
