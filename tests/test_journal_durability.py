@@ -228,3 +228,13 @@ def test_close_releases_the_descriptor_and_a_closed_journal_reopens(tmp_path: Pa
     assert [r["seq"] for r in read_journal(path).records] == [1, 2]
     mode = stat.S_IMODE(path.stat().st_mode)
     assert mode & 0o600 == 0o600 and mode & 0o111 == 0, oct(mode)  # read-write data, never executable
+
+
+def test_rewrite_refuses_a_non_finite_value_and_keeps_the_journal(tmp_path: Path) -> None:
+    path = tmp_path / "journal.jsonl"
+    j = Journal(path)
+    j.append({"v": 1, "seq": 1, "op": "x"})
+    with pytest.raises(ValueError):
+        j.rewrite([{"v": 1, "seq": 1, "time": float("inf")}])
+    assert [r["seq"] for r in read_journal(path).records] == [1]
+    j.close()
