@@ -206,3 +206,44 @@ def test_rank_worst_first_ties_by_track_then_frame_and_cuts() -> None:
     assert rank(items, n=0) == [] and rank(items, n=-3) == []
     assert len(rank(items)) == 5 and len(rank([QueueItem(i, 1.0, ()) for i in range(30)])) == 20
     assert [it.frame for it in rank(items, n=None, min_score=0.6)] == [2]
+
+
+# -- edges found by mutation testing (benchmarks/MUTATION.md) --------------------------------
+def test_box_iou_of_slivers_and_tiny_boxes() -> None:
+    assert box_iou(Box(0, 0, 10, 10), Box(9.5, 0, 10, 10)) == pytest.approx(5 / 195)  # 0.5 px overlap
+    assert box_iou(Box(0, 0, 10, 10), Box(0, 9.5, 10, 10)) == pytest.approx(5 / 195)
+    assert box_iou(Box(3, 3, 0.5, 0.5), Box(3, 3, 0.5, 0.5)) == 1.0  # union 0.25 px²
+
+
+@pytest.mark.parametrize("axis", ["y", "w", "h"])
+def test_interpolation_follows_every_coordinate(axis: str) -> None:
+    """The interpolated box moves in y and grows in w, h as well as moving in x."""
+    def box(t: float) -> Box:
+        d = {"y": (0, 80 * t, 0, 0), "w": (0, 0, 60 * t, 0), "h": (0, 0, 0, 60 * t)}[axis]
+        return Box(100 + d[0], 100 + d[1], 20 + d[2], 20 + d[3])
+
+    labs = [_key(0, box(0))] + [_prop(f, box(f / 20)) for f in range(1, 20)] + [_key(20, box(1))]
+    by = _by_frame(labs)
+    assert not any("interpolation" in r for f in range(1, 20) for r in by.get(f, QueueItem(f, 0, ())).reasons)
+    labs[10] = _prop(10, box(0))  # stayed at the first keyframe's box: off the line
+    assert any("interpolation" in r for r in _by_frame(labs)[10].reasons)
+
+
+def test_frames_before_the_first_keyframe_are_not_interpolated() -> None:
+    labs = [_prop(0, Box(300, 300, 20, 20)), _prop(1, Box(300, 300, 20, 20)), _key(2, Box(0, 0, 20, 20)),
+            _prop(3, Box(10, 0, 20, 20)), _key(4, Box(20, 0, 20, 20))]
+    assert not any("interpolation" in r for r in _by_frame(labs)[0].reasons)
+
+
+def test_unlabelled_frames_are_not_scored_whatever_the_extras() -> None:
+    labs = [_key(0), FrameLabel(1, None, source=BoxSource.NONE), _prop(2)]
+    assert 1 not in _by_frame(labs, {1: {"fb_error": 50.0, "fb_iou": 0.0}})
+
+
+def test_queue_items_are_frozen_and_default_to_track_0() -> None:
+    import dataclasses
+
+    it = score_frames([_key(0), _prop(1, conf=0.2)])[0]
+    assert it.track_id == 0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        it.score = 0.0  # type: ignore[misc]
