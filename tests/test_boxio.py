@@ -22,6 +22,8 @@ def test_separators_and_one_based(line: str) -> None:
 def test_absent_rows() -> None:
     text = "1,1,5,5\nNaN,NaN,NaN,NaN\nnan nan nan nan\n3,3,0,0\n"
     assert parse_boxes(text) == [Box(0, 0, 5, 5), None, None, None]
+    # Either side zero (or negative) is absent too, as the toolkits read it.
+    assert parse_boxes("3,3,0,5\n3,3,5,0\n3,3,-1,5\n3,3,0.5,0.5\n") == [None, None, None, Box(2, 2, 0.5, 0.5)]
 
 
 def test_zero_based_option() -> None:
