@@ -21,6 +21,9 @@ from typing import Any, TypeVar
 
 from drotrack_annotate.errors import InputError
 
+#: The preset every command, session and the UI use unless told otherwise.
+DEFAULT_PRESET = "full"
+
 #: Bumped when a parameter changes meaning, so stored runs say which reading produced them.
 PARAMS_VERSION = 1
 

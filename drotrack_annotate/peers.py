@@ -7,7 +7,9 @@ have no score). Frames are BGR uint8 ``(H, W, 3)``; boxes are 0-based :class:`Bo
 
 Names (:func:`make_tracker`):
 
-- ``drotrack-<preset>`` for every :func:`drotrack_annotate.params.preset_names` entry;
+- ``drotrack-<preset>`` for every :func:`drotrack_annotate.params.preset_names` entry, and
+  ``hybrid`` (:mod:`drotrack_annotate.tracker.hybrid`): the tool's engines, built by
+  :func:`drotrack_annotate.tracker.engines.make_engine`;
 - ``nano``: OpenCV's ``cv2.TrackerNano`` (in opencv-python-headless) with the NanoTrack v2
   ONNX files ``nanotrack_backbone_sim.onnx`` + ``nanotrack_head_sim.onnx`` from ``nano_dir``,
   ``$DROTRACK_NANOTRACK_DIR`` or ``../shared/models/nanotrackv2`` beside the repository
@@ -39,12 +41,11 @@ import numpy as np
 
 from drotrack_annotate import cv_worker
 from drotrack_annotate.errors import DroTrackError, InputError
+from drotrack_annotate.tracker.nano import NANO_ENV, NANO_FILES  # noqa: F401 - re-exported
 from drotrack_annotate.types import Box
 
 REPO = Path(__file__).resolve().parent.parent
-NANO_FILES = ("nanotrack_backbone_sim.onnx", "nanotrack_head_sim.onnx")
 CLASSIC_NAMES = tuple(cv_worker.CLASSIC)
-NANO_ENV = "DROTRACK_NANOTRACK_DIR"
 CONTRIB_ENV = "DROTRACK_CONTRIB_PYTHON"
 
 
@@ -74,7 +75,7 @@ def tracker_names() -> list[str]:
     """Every name :func:`make_tracker` knows (available or not)."""
     from drotrack_annotate.params import preset_names
 
-    return [f"drotrack-{p}" for p in preset_names()] + ["nano", *CLASSIC_NAMES]
+    return [f"drotrack-{p}" for p in preset_names()] + ["hybrid", "nano", *CLASSIC_NAMES]
 
 
 def _box_from_rect(rect: object, frame: np.ndarray) -> Box | None:
@@ -134,44 +135,27 @@ class OpenCVTracker:
 
 
 def find_nano_dir(nano_dir: Path | str | None = None) -> Path:
-    """The NanoTrack v2 model folder (argument, env, or ``../shared/models/nanotrackv2``)."""
-    cands = [Path(nano_dir)] if nano_dir else []
-    if not cands and os.environ.get(NANO_ENV):
-        cands.append(Path(os.environ[NANO_ENV]))
-    if not cands:
-        cands.append(REPO.parent / "shared" / "models" / "nanotrackv2")
-    d = cands[0]
-    missing = [f for f in NANO_FILES if not (d / f).is_file()]
-    if missing:
-        raise TrackerUnavailable(f"nano: {', '.join(missing)} not found in {d} (use --nano-models DIR or ${NANO_ENV})")
-    return d
+    """The NanoTrack v2 model folder as the engine looks it up (:func:`.tracker.nano.find_models`),
+    with one more place for the benchmarks: ``../shared/models/nanotrackv2`` beside the
+    repository, when neither an argument nor ``$DROTRACK_NANOTRACK_DIR`` is given."""
+    from drotrack_annotate.tracker.nano import NanoModelsMissing, find_models
 
-
-def _quiet_opencv() -> None:
-    # cv2's DNN warns "Targets are not supported by the new graph engine" on every model load:
-    # noise on a user's terminal, not a problem.
-    logging = getattr(getattr(cv2, "utils", None), "logging", None)
-    if logging is not None:
-        logging.setLogLevel(logging.LOG_LEVEL_ERROR)
+    shared = REPO.parent / "shared" / "models" / "nanotrackv2"
+    if not nano_dir and not os.environ.get(NANO_ENV) and shared.is_dir():
+        nano_dir = shared
+    try:
+        return find_models(nano_dir)
+    except NanoModelsMissing as e:
+        raise TrackerUnavailable(f"nano: {e}") from None
 
 
 def make_nano(nano_dir: Path | str | None = None) -> OpenCVTracker:
-    d = find_nano_dir(nano_dir)
-    if not hasattr(cv2, "TrackerNano"):
-        raise TrackerUnavailable(f"nano: cv2 {cv2.__version__} has no TrackerNano")
-
-    _quiet_opencv()
-
-    def factory() -> object:
-        p = cv2.TrackerNano_Params()
-        p.backbone = str(d / NANO_FILES[0])
-        p.neckhead = str(d / NANO_FILES[1])
-        return cv2.TrackerNano_create(p)
+    from drotrack_annotate.tracker.nano import NanoModelsMissing, nano_factory
 
     try:
-        factory()
-    except cv2.error as e:
-        raise TrackerUnavailable(f"nano: cannot load the ONNX models in {d}: {str(e).strip().splitlines()[-1]}") from None
+        factory = nano_factory(find_nano_dir(nano_dir))
+    except NanoModelsMissing as e:
+        raise TrackerUnavailable(f"nano: {e}") from None
     return OpenCVTracker("nano", factory, has_score=hasattr(cv2.TrackerNano, "getTrackingScore"))
 
 
@@ -277,27 +261,27 @@ def make_classic(name: str, contrib_python: Path | str | None = None) -> Tracker
 
 
 class DroTrackAdapter:
-    """DroTrack behind the peer interface; confidence is the tracker's own."""
+    """One of the tool's engines (DroTrack, the hybrid) behind the peer interface; confidence
+    is the engine's own, ``last_result`` its FrameResult (diagnostics, status)."""
 
-    def __init__(self, preset_name: str) -> None:
-        from drotrack_annotate.params import preset
+    def __init__(self, preset_name: str, nano_dir: Path | str | None = None) -> None:
+        from drotrack_annotate.tracker.engines import ENGINE_PRESETS, make_engine
+        from drotrack_annotate.tracker.nano import NanoModelsMissing
 
-        self.name = f"drotrack-{preset_name}"
-        self._params = preset(preset_name)
+        self.name = preset_name if preset_name in ENGINE_PRESETS else f"drotrack-{preset_name}"
         self.last_time = 0.0
         self.last_confidence: float | None = None
         self.last_result: object | None = None
-        try:
-            from drotrack_annotate.tracker import DroTrack
-        except ImportError as e:
-            raise TrackerUnavailable(f"{self.name}: the DroTrack tracker is not importable ({e})") from None
-        # One instance for the whole bench: DroTrack.init re-initialises it (a reviewer's
+        # One instance for the whole bench: init re-initialises it (a reviewer's
         # correction), and the CNN weights are loaded once.
-        self._t = DroTrack(self._params)
+        try:
+            self._t = make_engine(preset_name, nano_dir=nano_dir)
+        except NanoModelsMissing as e:
+            raise TrackerUnavailable(f"{self.name}: {e}") from None
 
     def init(self, frame: np.ndarray, box: Box) -> None:
         t0 = time.perf_counter()
-        self._t.init(frame, box)  # type: ignore[attr-defined]
+        self.last_result = self._t.init(frame, box)
         self.last_time = time.perf_counter() - t0
         self.last_confidence = None
 
@@ -324,6 +308,8 @@ def make_tracker(name: str, *, nano_dir: Path | str | None = None,
         if p not in preset_names():
             raise InputError(f"unknown tracker {name!r}; DroTrack presets: {', '.join(preset_names())}")
         return DroTrackAdapter(p)
+    if name == "hybrid":
+        return DroTrackAdapter("hybrid", nano_dir=find_nano_dir(nano_dir))
     if name == "nano":
         return make_nano(nano_dir)
     if name in CLASSIC_NAMES:

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from drotrack_annotate.errors import InputError, SourceError, StoreError
+from drotrack_annotate.params import DEFAULT_PRESET
 from drotrack_annotate.store.annotations import (
     ANNOTATIONS_FILE,
     Folded,
@@ -810,7 +811,7 @@ class Session:
         self,
         track_id: int,
         from_frame: int,
-        preset: str = "full",
+        preset: str = DEFAULT_PRESET,
         direction: str = "forward",
         progress: Callable[[int, int], None] | None = None,
         cancel: threading.Event | None = None,
@@ -838,15 +839,15 @@ class Session:
         frame; ``on_proposal(frame, label)`` as each frame is proposed (a two-pass frame
         is reported again when blended). Returns the run id (see :meth:`runs`).
         """
-        from drotrack_annotate import params as params_mod
         from drotrack_annotate.store.frames import read_ahead
         from drotrack_annotate.store.runs import RunWriter, new_run_id
+        from drotrack_annotate.tracker.engines import engine_params, make_engine
 
         if direction not in ("forward", "backward", "both"):
             raise InputError(f"direction must be forward, backward or both, got {direction!r}")
         if params is None:
-            params = params_mod.preset(preset)
-        preset_name = getattr(params, "name", preset) or preset
+            params = engine_params(preset)
+        preset_name = getattr(params, "name", None) or preset
         rev = reviewer or default_reviewer()
         with self._lock:
             self._check_track(track_id)
@@ -861,7 +862,7 @@ class Session:
         run_id = new_run_id(track_id)
         covered = [f for p in passes for f in p.frames]
         span = (min(covered), max(covered)) if covered else (from_frame, from_frame)
-        make = tracker_factory or (lambda: _drotrack(params))
+        make = tracker_factory or (lambda: make_engine(preset_name, params=params))
         writer = RunWriter(
             self.root,
             run_id,
@@ -1385,8 +1386,3 @@ def pass_ambiguity(a_anchor: int, b_anchor: int, frame: int) -> float:
     da, db = abs(frame - a_anchor), abs(frame - b_anchor)
     return 2.0 * min(da, db) / (da + db) if da + db > 0 else 0.0
 
-
-def _drotrack(params: Any) -> Any:
-    from drotrack_annotate.tracker import DroTrack
-
-    return DroTrack(params)

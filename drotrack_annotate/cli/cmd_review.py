@@ -13,6 +13,7 @@ from click.core import ParameterSource
 
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.errors import InputError, SourceError
+from drotrack_annotate.params import DEFAULT_PRESET
 
 #: Where the sample clip lives in a checkout (the package is installed editable from it).
 SAMPLE_DIR = Path(__file__).resolve().parent.parent.parent / "sample_data"
@@ -125,7 +126,7 @@ def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token:
               help="Where to put the demo session (default: ~/.local/share/drotrack-annotate/demo.session).")
 @click.option("--port", type=click.IntRange(0, 65535), default=8080, show_default=True,
               help="TCP port (0: any free port).")
-@click.option("--preset", default="full", show_default=True, help="Tracker preset for the proposals.")
+@click.option("--preset", default=DEFAULT_PRESET, show_default=True, help="Tracker preset for the proposals.")
 @click.option("--reviewer", help="Your name, recorded with every edit (default: the OS user name).")
 @click.option("--fresh", is_flag=True, help="Rebuild the demo session from the sample clip.")
 @click.option("--no-serve", is_flag=True, help="Prepare the session and exit (no browser UI).")

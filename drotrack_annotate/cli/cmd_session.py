@@ -18,6 +18,7 @@ from drotrack_annotate import boxio
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import check_output_path
+from drotrack_annotate.params import DEFAULT_PRESET
 from drotrack_annotate.session import NothingToTrack, Session
 from drotrack_annotate.types import TrackStatus
 
@@ -67,7 +68,7 @@ def track_session(
     *,
     track_id: int | None = None,
     from_frame: int | None = None,
-    preset: str = "full",
+    preset: str = DEFAULT_PRESET,
     direction: str = "forward",
     box_text: str | None = None,
     gt: Path | None = None,
@@ -79,6 +80,7 @@ def track_session(
     replace_imported: bool = False,
     params: Any = None,
     weights: Path | None = None,
+    nano_dir: Path | None = None,
 ) -> list[str]:
     """Run DroTrack over a session's track and store the run(s); returns the run ids.
 
@@ -100,12 +102,10 @@ def track_session(
         check_output_path(output, force)
     run_ids: list[str] = []
     factory = None
-    if weights is not None:
-        from drotrack_annotate.params import preset as preset_params
-        from drotrack_annotate.tracker import DroTrack
+    if weights is not None or nano_dir is not None:
+        from drotrack_annotate.tracker.engines import make_engine
 
-        p = params if params is not None else preset_params(preset)
-        factory = lambda: DroTrack(p, weights)  # noqa: E731
+        factory = lambda: make_engine(preset, params=params, weights=weights, nano_dir=nano_dir)  # noqa: E731
     with Session.open(session, autosave_s=None) as s:
         n = len(s)
         if from_frame is not None and not 0 <= from_frame < n:

@@ -17,9 +17,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from drotrack_annotate.errors import InputError
-from drotrack_annotate.params import DroTrackParams, preset
+from drotrack_annotate.params import DEFAULT_PRESET, DroTrackParams
 from drotrack_annotate.tracker.diagnostics import FrameResult, TimingDiagnostics
-from drotrack_annotate.tracker.drotrack import DroTrack
+from drotrack_annotate.tracker.engines import Engine, make_engine
 from drotrack_annotate.types import Box
 
 Progress = Callable[[int, int], None]
@@ -46,7 +46,7 @@ def _iter(source: Frames, indices: range) -> Iterator[tuple[int, np.ndarray]]:
 def track_sequence(
     source: Frames,
     init_box: Box,
-    params: DroTrackParams | str = "full",
+    params: DroTrackParams | str = DEFAULT_PRESET,
     start: int = 0,
     progress: Progress | None = None,
     cancel: threading.Event | None = None,
@@ -55,7 +55,7 @@ def track_sequence(
     direction: str = "forward",
     reinit: Mapping[int, Box] | None = None,
     weights: str | Path | None = None,
-    tracker: DroTrack | None = None,
+    tracker: Engine | None = None,
 ) -> Iterator[tuple[int, FrameResult]]:
     """Initialise on frame ``start`` with ``init_box`` and track ``forward`` (to ``stop``,
     exclusive, default the end) or ``backward`` (down to ``stop``, inclusive, default 0).
@@ -77,7 +77,7 @@ def track_sequence(
     else:
         raise InputError(f"direction must be 'forward' or 'backward', got {direction!r}")
     if tracker is None:
-        tracker = DroTrack(preset(params) if isinstance(params, str) else params, weights)
+        tracker = make_engine(params, weights=weights) if isinstance(params, str) else make_engine(params.name, params=params, weights=weights)
     total = len(indices)
     reinit = reinit or {}
     for done, (i, frame) in enumerate(_iter(source, indices), start=1):
