@@ -27,12 +27,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.metrics import boxes_to_array, iou
-from drotrack_annotate.types import Box
+from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
 
 #: IoU below which a reviewer corrects a proposal.
 IOU_THRESHOLD = 0.5
@@ -245,3 +246,198 @@ def sum_efforts(results: Sequence[EffortResult]) -> EffortResult:
         failures=sum(r.failures for r in results),
         sequences=sum(r.sequences for r in results),
     )
+
+
+# -- the tool's own workflow and queue-guided review ----------------------------------------
+#
+# Both drive the session's re-track semantics (session.plan_passes / blend_passes /
+# result_label: the same pure functions Session.retrack uses) over an in-memory label list,
+# so a simulated reviewer meets exactly what the tool would show, without MCAP files.
+
+@dataclass(frozen=True)
+class ReviewResult:
+    """A simulated reviewer's work on one sequence (or summed over several)."""
+
+    workflow: str  # "tool-forward", "tool-both", "queue-forward", ...
+    frames: int
+    corrections: int  # boxes drawn after the first one
+    state_fixes: int  # frames marked absent (a box was shown where the target is not)
+    looked_at: int  # frames the reviewer looked at (tool workflow: up to the last fix, in order)
+    wrong_left: int  # frames still wrong when the reviewer stopped (queue empty)
+    tracked: int  # tracker updates the re-tracks ran
+    sequences: int = 1
+
+    @property
+    def drawn(self) -> int:
+        return self.corrections + self.sequences
+
+    @property
+    def corrections_per_100(self) -> float:
+        return 100.0 * self.corrections / self.frames if self.frames else float("nan")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["drawn"] = self.drawn
+        d["corrections_per_100"] = self.corrections_per_100
+        return d
+
+
+def sum_reviews(results: Sequence[ReviewResult]) -> ReviewResult:
+    if not results:
+        raise InputError("no review results to sum")
+    return ReviewResult(
+        results[0].workflow, *(sum(getattr(r, k) for r in results) for k in
+                               ("frames", "corrections", "state_fixes", "looked_at", "wrong_left", "tracked", "sequences")),
+    )
+
+
+def label_wrong(lab: FrameLabel, g: Box | None, threshold: float = IOU_THRESHOLD) -> bool:
+    """A reviewer fixes this frame: the target is there and the box is missing or off
+    (IoU < ``threshold``), or a box is shown where the target is not."""
+    if g is None:
+        return lab.box is not None
+    return lab.box is None or _iou1(lab.box, g) < threshold
+
+
+class _Review:
+    """Labels of one track under a simulated reviewer; ``retrack`` is Session.retrack's
+    semantics (passes planned by keyframes, two-pass spans blended)."""
+
+    def __init__(self, make: Callable[[], Any], frame: Callable[[int], np.ndarray], gt: Sequence[Box | None],
+                 width: int, height: int, direction: str, threshold: float) -> None:
+        self.make, self.frame, self.gt, self.w, self.h = make, frame, list(gt), width, height
+        self.direction, self.threshold = direction, threshold
+        self.n = len(gt)
+        self.labels: list[FrameLabel] = [FrameLabel(f, None) for f in range(self.n)]
+        self.extras: dict[int, dict[str, float]] = {}
+        self.tracked = 0
+        self._engine: Any = None
+
+    def keys(self) -> list[int]:
+        return [f for f, lab in enumerate(self.labels) if lab.is_keyframe]
+
+    def set_key(self, f: int, box: Box | None) -> None:
+        state = FrameState.PRESENT if box is not None else FrameState.ABSENT
+        self.labels[f] = FrameLabel(f, box, state, BoxSource.CORRECTED, "sim")
+        self.extras.pop(f, None)
+
+    def wrong(self, f: int) -> bool:
+        return label_wrong(self.labels[f], self.gt[f], self.threshold)
+
+    def needs_box(self, f: int) -> bool:
+        return self.gt[f] is not None and self.wrong(f)
+
+    def retrack(self, c: int, lazy: bool) -> None:
+        """Re-propose from keyframe ``c``. ``lazy``: a pass that runs to the clip's end stops
+        at its first frame needing a box (a reviewer going in frame order fixes that one
+        next, and its re-track replaces everything after it)."""
+        from drotrack_annotate.review_queue import diagnostic_signals
+        from drotrack_annotate.session import blend_passes, pass_ambiguity, plan_passes, result_label
+
+        keys = self.keys()
+        box = self.labels[c].box
+        assert box is not None
+        passes = plan_passes(self.n, c, box, keys, {k: self.labels[k].box for k in keys}, self.direction)
+        if self._engine is None:
+            self._engine = self.make()
+        raw: list[dict[int, tuple[FrameLabel, dict]]] = [{} for _ in passes]
+        for pi, p in enumerate(passes):
+            self._engine.init(self.frame(p.init_frame), p.init_box)
+            open_ended = p.partner is None and (p.frames[-1] == self.n - 1 if p.direction == "forward" else p.frames[-1] == 0)
+            for f in p.frames:
+                res = self._engine.update(self.frame(f))
+                self.tracked += 1
+                lab = result_label(f, res, self.w, self.h, "sim", 0.0, "sim")
+                diag = res.diagnostics.to_dict() if getattr(res, "diagnostics", None) is not None else {}
+                raw[pi][f] = (lab, diagnostic_signals([diag]))
+                if lazy and open_ended and label_wrong(lab, self.gt[f], self.threshold) and self.gt[f] is not None:
+                    break
+        for pi, p in enumerate(passes):
+            for f, (lab, ex) in raw[pi].items():
+                if p.partner is not None and p.partner < pi:
+                    continue  # blended below, from the first pass's side
+                other = raw[p.partner].get(f) if p.partner is not None else None
+                if other is not None:
+                    q = passes[p.partner]  # type: ignore[index]
+                    lab, fbiou = blend_passes(lab, p.init_frame, other[0], q.init_frame, f)
+                    ex = {**ex, **{k: v for k, v in other[1].items() if k not in ex or v < ex[k]}}
+                    if fbiou is not None:
+                        ex["fb_iou"], ex["fb_amb"] = fbiou, pass_ambiguity(p.init_frame, q.init_frame, f)
+                self.labels[f], self.extras[f] = lab, ex
+
+    def wrong_frames(self) -> list[int]:
+        return [f for f in range(self.n) if self.wrong(f)]
+
+
+def _start(r: _Review) -> int | None:
+    first = next((f for f, g in enumerate(r.gt) if g is not None), None)
+    if first is None:
+        return None
+    r.set_key(first, r.gt[first])
+    return first
+
+
+def simulate_tool_review(
+    make: Callable[[], Any], frame: Callable[[int], np.ndarray], gt: Sequence[Box | None], width: int, height: int,
+    *, direction: str = "forward", threshold: float = IOU_THRESHOLD,
+) -> ReviewResult:
+    """The tool's own workflow: the first box is drawn and tracked (``direction``); then, in
+    frame order, the reviewer fixes the first wrong frame (draws the box, or marks the frame
+    absent) and re-tracks from a drawn box the way ``track SESSION --from F --direction D``
+    does: forward to the next keyframe, or ``both`` ways between the neighbouring keyframes,
+    blended; until no frame is wrong. A both-ways re-track can spoil a frame before the
+    fix; the reviewer, scanning again from the start, fixes that too."""
+    r = _Review(make, frame, gt, width, height, direction, threshold)
+    first = _start(r)
+    corrections = fixes = 0
+    if first is not None:
+        r.retrack(first, lazy=True)
+        while True:
+            w = next((f for f in range(r.n) if r.wrong(f)), None)
+            if w is None:
+                break
+            if r.gt[w] is None:
+                r.set_key(w, None)
+                fixes += 1
+                continue
+            r.set_key(w, r.gt[w])
+            corrections += 1
+            r.retrack(w, lazy=True)
+    looked = r.n if first is not None else 0  # in frame order, every frame
+    return ReviewResult(f"tool-{direction}", r.n, corrections, fixes, looked, len(r.wrong_frames()), r.tracked)
+
+
+def simulate_queue_review(
+    make: Callable[[], Any], frame: Callable[[int], np.ndarray], gt: Sequence[Box | None], width: int, height: int,
+    *, direction: str = "forward", threshold: float = IOU_THRESHOLD, max_looks: int | None = None,
+) -> ReviewResult:
+    """Queue-guided review: after the first box is tracked, the reviewer looks only at the
+    frames the review queue offers (worst first, :func:`~.review_queue.rank`), skipping
+    those already looked at and found right since they were last proposed. A wrong frame is
+    fixed (box drawn and re-tracked with ``direction``, or marked absent) and the queue
+    recomputed; the reviewer stops when every frame is right or the queue has nothing new."""
+    from drotrack_annotate.review_queue import rank, score_frames
+
+    r = _Review(make, frame, gt, width, height, direction, threshold)
+    first = _start(r)
+    corrections = fixes = looked = 0
+    if first is not None:
+        r.retrack(first, lazy=False)
+        seen: dict[int, FrameLabel] = {}  # frame -> the label it had when found right
+        while r.wrong_frames() and (max_looks is None or looked < max_looks):
+            queue = rank(score_frames(r.labels, r.extras), None)
+            nxt = next((it.frame for it in queue if seen.get(it.frame) != r.labels[it.frame]), None)
+            if nxt is None:
+                break
+            looked += 1
+            if not r.wrong(nxt):
+                seen[nxt] = r.labels[nxt]
+                continue
+            if r.gt[nxt] is None:
+                r.set_key(nxt, None)
+                fixes += 1
+                continue
+            r.set_key(nxt, r.gt[nxt])
+            corrections += 1
+            r.retrack(nxt, lazy=False)
+    return ReviewResult(f"queue-{direction}", r.n, corrections, fixes, looked, len(r.wrong_frames()), r.tracked)

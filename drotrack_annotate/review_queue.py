@@ -5,7 +5,11 @@ testable without a session. Each signal adds to a frame's score and names itself
 ``reasons`` so a reviewer sees *why* a frame is queued:
 
 * low tracker confidence, status uncertain / lost;
+* a box that looks unlike the target (``diagnostics.confidence.hist``, the colour histogram
+  against the template: drift onto background keeps a tracker's motion cues but not this);
+* a small target (trackers fail most on boxes of a few pixels);
 * a large forward-backward LK error (``diagnostics.flow.fb_error``);
+* a second tracker that disagrees (``diagnostics.hybrid.iou``: NanoTrack in ``hybrid``);
 * forward and backward passes that disagree where they meet (``fb_iou`` of a ``both`` run);
 * an abrupt jump of scale or centre relative to the previous frame;
 * disagreement with linear interpolation between the surrounding keyframes;
@@ -13,6 +17,11 @@ testable without a session. Each signal adds to a frame's score and names itself
   labels are often wrong in exactly the frames a tracker finds hard to believe.
 
 Keyframes (reviewed frames) never enter the queue; frames with nothing proposed neither.
+
+Failures come in runs (a tracker that lost or drifted stays wrong until re-initialised), and
+the run's first frame is the one to fix: correcting it and re-tracking repairs the rest. So
+the first frame of every run of suspicious frames (lost, uncertain or scoring at least
+``RUN_SCORE``) is ranked just above the run's worst frame, with the reason "failure starts".
 """
 
 from __future__ import annotations
@@ -33,6 +42,17 @@ LOW_CONFIDENCE = 0.5
 INTERP_MAX_GAP = 100  # frames: beyond this, interpolation says little about the truth
 #: Interpolation is a weak prior (drones turn): its disagreement counts less than the tracker's.
 INTERP_WEIGHT = 0.5
+#: Appearance: weight of (1 - histogram similarity of the box to the template); named below this.
+APPEARANCE_WEIGHT = 0.5
+LOW_APPEARANCE = 0.5
+#: Boxes with a side (sqrt of the area) under this many px add up to SMALL_WEIGHT.
+SMALL_SIDE = 24.0
+SMALL_WEIGHT = 0.3
+#: A second tracker (hybrid's NanoTrack) whose box overlaps less than this disagrees.
+PEER_IOU = 0.5
+PEER_WEIGHT = 0.8
+#: A frame scoring this much (or lost / uncertain) belongs to a run of suspicious frames.
+RUN_SCORE = 0.9
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +89,29 @@ def find_fb_error(diag: Mapping | None) -> float | None:
     return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
 
 
+def _num(v: object) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
+def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
+    """The queue's inputs from one frame's stored diagnostics (one dict per pass that reached
+    it): the worst ``fb_error``, the lowest appearance ``hist``, the lowest ``peer_iou``."""
+    out: dict[str, float] = {}
+    for d in diags:
+        fb = find_fb_error(d)
+        if fb is not None:
+            out["fb_error"] = max(out.get("fb_error", fb), fb)
+        conf = d.get("confidence")
+        h = _num(conf.get("hist")) if isinstance(conf, Mapping) else None
+        if h is not None:
+            out["hist"] = min(out.get("hist", h), h)
+        hyb = d.get("hybrid")
+        pi = _num(hyb.get("iou")) if isinstance(hyb, Mapping) and hyb.get("consulted") else None
+        if pi is not None:
+            out["peer_iou"] = min(out.get("peer_iou", pi), pi)
+    return out
+
+
 def score_frames(
     labels: Sequence[FrameLabel],
     extras: Mapping[int, Mapping[str, float]] | None = None,
@@ -77,7 +120,8 @@ def score_frames(
     """Score every proposed, unreviewed frame of one track; unsorted, ``score > 0`` only.
 
     ``labels``: one resolved label per frame (index = frame). ``extras``: per frame optional
-    ``fb_error`` (px), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
+    ``fb_error`` (px), ``hist`` (appearance similarity to the template, ``<= 1``), ``peer_iou``
+    (a second tracker's box against this one), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
     (0 next to an anchor keyframe, 1 half-way) and, for
     imported labels, ``prop_iou`` / ``prop_conf`` (overlap with the tracker's proposal under it
     and that proposal's confidence).
@@ -104,6 +148,21 @@ def score_frames(
             if lab.confidence < LOW_CONFIDENCE:
                 reasons.append(f"low confidence {lab.confidence:.2f}")
         ex = extras.get(f, {})
+        hist = ex.get("hist")
+        if hist is not None and lab.box is not None:
+            score += APPEARANCE_WEIGHT * (1.0 - max(0.0, min(hist, 1.0)))
+            if hist < LOW_APPEARANCE:
+                reasons.append(f"box looks unlike the target (appearance {hist:.2f})")
+        if lab.box is not None:
+            side = math.sqrt(max(lab.box.area, 0.0))
+            if side < SMALL_SIDE:
+                score += SMALL_WEIGHT * (SMALL_SIDE - side) / SMALL_SIDE
+                if side < SMALL_SIDE / 2:
+                    reasons.append(f"small target ({side:.0f} px)")
+        piou = ex.get("peer_iou")
+        if piou is not None and lab.box is not None and piou < PEER_IOU:
+            score += PEER_WEIGHT * (1.0 - piou / PEER_IOU)
+            reasons.append(f"NanoTrack disagrees (IoU {piou:.2f})")
         fb = ex.get("fb_error")
         if fb is not None and fb > FB_ERROR_PX:
             score += 0.5 * min(fb / (4 * FB_ERROR_PX), 1.0)
@@ -148,10 +207,109 @@ def score_frames(
             reasons.append(f"confidence {lab.confidence:.2f}")
         if score > 0:
             out.append(QueueItem(f, round(score, 4), tuple(reasons), track_id))
-    return out
+    return mark_failure_starts(out, labels)
+
+
+def mark_failure_starts(items: Sequence[QueueItem], labels: Sequence[FrameLabel]) -> list[QueueItem]:
+    """Raise the first frame of every run of two or more suspicious frames (lost, uncertain,
+    or scoring ``RUN_SCORE`` or more; keyframes end a run) just above the run's worst score, with the
+    reason "failure starts" and the run's extent."""
+    by = {it.frame: it for it in items}
+
+    def suspicious(f: int) -> bool:
+        lab, it = labels[f], by.get(f)
+        if it is None:
+            return False
+        return lab.status in (TrackStatus.LOST, TrackStatus.UNCERTAIN) or it.score >= RUN_SCORE
+
+    out = dict(by)
+    f, n = 0, len(labels)
+    while f < n:
+        if not suspicious(f):
+            f += 1
+            continue
+        e = f
+        while e + 1 < n and suspicious(e + 1):
+            e += 1
+        if e == f:  # a lone suspicious frame ranks by its own score
+            f += 1
+            continue
+        worst = max(by[g].score for g in range(f, e + 1))
+        it = by[f]
+        what = "lost" if all(labels[g].status is TrackStatus.LOST for g in range(f, e + 1)) else "suspicious"
+        reason = f"failure starts: {e - f + 1} {what} frames {f}-{e}"
+        out[f] = QueueItem(f, round(worst + 0.01, 4), (reason, *it.reasons), it.track_id)
+        f = e + 1
+    return [out[k] for k in sorted(out)]
 
 
 def rank(items: Sequence[QueueItem], n: int | None = 20, min_score: float = MIN_SCORE) -> list[QueueItem]:
     """The ``n`` worst items (all when ``n`` is None), highest score first, ties by frame."""
     kept = sorted((it for it in items if it.score >= min_score), key=lambda it: (-it.score, it.track_id, it.frame))
     return kept if n is None else kept[: max(0, int(n))]
+
+
+def auroc(scores: Sequence[float], positive: Sequence[bool]) -> float:
+    """Area under the ROC curve of ``scores`` for ``positive`` (Mann-Whitney U, ties count
+    half); NaN when either class is empty. 1 = every positive scores above every negative."""
+    import numpy as np
+
+    s = np.asarray(scores, dtype=np.float64)
+    p = np.asarray(positive, dtype=bool)
+    n_pos, n_neg = int(p.sum()), int((~p).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    order = np.argsort(s, kind="mergesort")
+    ranks = np.empty(len(s), dtype=np.float64)
+    sorted_s = s[order]
+    i = 0
+    while i < len(s):  # average ranks over ties
+        j = i
+        while j + 1 < len(s) and sorted_s[j + 1] == sorted_s[i]:
+            j += 1
+        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
+        i = j + 1
+    return float((ranks[p].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+
+
+@dataclass(frozen=True, slots=True)
+class QueueQuality:
+    """How well a queue ranks the wrong frames first (see :func:`queue_quality`)."""
+
+    auroc: float  # over frames 1..N-1 with a target
+    silent_auroc: float  # the same over those of them where a box is shown
+    frames: int
+    failures: int
+    silent_frames: int
+    silent_failures: int
+
+
+def frame_scores(items: Sequence[QueueItem], n: int, track_id: int | None = None) -> list[float]:
+    """Each frame's highest queue score (0 where it is not queued)."""
+    out = [0.0] * n
+    for it in items:
+        if (track_id is None or it.track_id == track_id) and 0 <= it.frame < n:
+            out[it.frame] = max(out[it.frame], it.score)
+    return out
+
+
+def queue_quality(scores: Sequence[float], boxes: Sequence[Box | None], gt: Sequence[Box | None],
+                  threshold: float = 0.5) -> QueueQuality:
+    """The queue's AUROC as the project measures it (docs: shared/notes/measuring.md): a frame
+    fails when it has a target and its box is missing or has IoU < ``threshold``; frames
+    1..N-1 with a target count (frame 0 holds the initial box); "silent": where a box is shown."""
+    if not len(scores) == len(boxes) == len(gt):
+        raise ValueError(f"{len(scores)} scores, {len(boxes)} boxes, {len(gt)} ground-truth rows")
+    s_all, f_all, s_sil, f_sil = [], [], [], []
+    for f in range(1, len(gt)):
+        g = gt[f]
+        if g is None:
+            continue
+        b = boxes[f]
+        fail = b is None or box_iou(b, g) < threshold
+        s_all.append(scores[f])
+        f_all.append(fail)
+        if b is not None:
+            s_sil.append(scores[f])
+            f_sil.append(fail)
+    return QueueQuality(auroc(s_all, f_all), auroc(s_sil, f_sil), len(s_all), sum(f_all), len(s_sil), sum(f_sil))

@@ -1004,7 +1004,7 @@ class Session:
     def queue(self, track_id: int | None = None, n: int | None = 20) -> list[QueueItem]:
         """Frames most likely wrong first (all tracks when ``track_id`` is None); see
         :mod:`drotrack_annotate.review_queue`. Reviewed frames are never in it."""
-        from drotrack_annotate.review_queue import find_fb_error, rank, score_frames
+        from drotrack_annotate.review_queue import diagnostic_signals, rank, score_frames
 
         with self._lock:
             ids = [track_id] if track_id is not None else sorted(self._tracks)
@@ -1032,9 +1032,7 @@ class Session:
                 if isinstance(p.get("fb_iou"), (int, float)):
                     ex["fb_iou"] = float(p["fb_iou"])
                     ex["fb_amb"] = float(p.get("fb_ambiguity", 1.0))
-                fbs = [v for v in (find_fb_error(d) for d in data.diagnostics.get(lab.frame, [])) if v is not None]
-                if fbs:
-                    ex["fb_error"] = max(fbs)
+                ex.update(diagnostic_signals(data.diagnostics.get(lab.frame, [])))
                 extras[lab.frame] = ex
             items += score_frames(labs, extras, t)
         return rank(items, n)
