@@ -1,13 +1,24 @@
-"""DroTrack against its peers on the real drone sequences and the synthetic sample.
+"""The tool's engines against their peers on the shared drone sequences, as a reviewer meets them.
 
-Runs ``drotrack_annotate.bench`` (OPE + labelling effort + DroTrack per-stage timing) with every
-tracker in the same process run, so fps are comparable within one table, and prints the
-tables. ``--write-results`` also writes ``benchmarks/RESULTS.md`` (with the date and machine)
-and copies the success / precision plots next to it.
+For every sequence of ``--data`` (frames decoded once, shared by every tracker), in one
+process run so speeds compare within the run:
 
-Usage (from the repository root; build .venv-contrib first for CSRT/KCF/...):
+* OPE from frame 1's ground truth (P@20, AUC, target frames reported lost) and fps of the
+  tracker's own calls, for the tool's engines (default DroTrack preset, ``hybrid``, ``nano``)
+  and the peers (CSRT and MedianFlow through ``.venv-contrib`` when it exists);
+* labelling effort: OPE-style corrections (first frame with IoU < 0.5, re-init there, on to
+  the end), CVAT-style keyframes + interpolation, and for the tool's engines the tool's own
+  workflow (fix the first wrong frame, re-track forward / both ways between keyframes) and
+  queue-guided review (look only at what the queue offers: frames looked at, boxes drawn,
+  frames left wrong);
+* the queue's AUROC after one forward run (overall and "silent": where a box is shown).
+
+``--write-results`` writes ``benchmarks/RESULTS.md``. ``--stage-timing`` also runs
+``benchmarks/bench_tracker.py`` (DroTrack per stage and preset; minutes more).
+
+Usage (repository root; build .venv-contrib first for CSRT/MedianFlow):
     benchmarks/setup_contrib_env.sh
-    .venv/bin/python benchmarks/run_benchmarks.py [--write-results] [--max-frames N] [--trackers ...]
+    .venv/bin/python benchmarks/run_benchmarks.py [--write-results] [--max-frames N]
 """
 
 from __future__ import annotations
@@ -15,7 +26,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import time
@@ -24,19 +34,24 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from drotrack_annotate.bench import bench, format_report, write_outputs  # noqa: E402
-from drotrack_annotate.datasets import load_dataset  # noqa: E402
-from drotrack_annotate.errors import DroTrackError  # noqa: E402
-from drotrack_annotate.params import preset_names  # noqa: E402
+import numpy as np  # noqa: E402
 
-PEERS = ["nano", "csrt", "kcf", "mosse", "medianflow", "mil", "boosting", "tld"]
-DEFAULT_TRACKERS = [f"drotrack-{p}" for p in preset_names()] + PEERS
+from drotrack_annotate.bench import FrameCache, bench, pooled_queue_quality, review_engine  # noqa: E402
+from drotrack_annotate.datasets import load_dataset  # noqa: E402
+from drotrack_annotate.effort import sum_efforts, sum_reviews  # noqa: E402
+from drotrack_annotate.metrics import mean_over_sequences  # noqa: E402
+from drotrack_annotate.params import DEFAULT_PRESET  # noqa: E402
+from drotrack_annotate.peers import TrackerUnavailable, find_nano_dir  # noqa: E402
+from drotrack_annotate.tracker.engines import make_engine  # noqa: E402
+
+DEFAULT_ENGINE = f"drotrack-{DEFAULT_PRESET}"
+TRACKERS = [DEFAULT_ENGINE, "hybrid", "nano", "csrt", "medianflow"]
+#: The tool's engines (reviewed in the tool's workflow), by bench name -> preset.
+ENGINES = {DEFAULT_ENGINE: DEFAULT_PRESET, "hybrid": "hybrid", "nano": "nano"}
 
 
 def machine() -> str:
-    """nproc, CPU model and the library versions behind the numbers."""
     import cv2
-    import numpy as np
 
     model = "unknown CPU"
     try:
@@ -46,142 +61,197 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    try:
-        import torch
-
-        torch_v = torch.__version__
-    except ImportError:
-        torch_v = "not installed"
     return (f"{os.cpu_count()} CPU cores (nproc) -- {model}; {platform.system()} {platform.release()}; "
-            f"Python {platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__}, torch {torch_v}")
+            f"Python {platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__}")
 
 
-def sample_dataset() -> Path | None:
-    """The synthetic sample (sample_data/) if the foundation's generator has produced it."""
-    d = REPO / "sample_data"
-    if not d.is_dir():
-        return None
-    try:
-        load_dataset(d)
-    except DroTrackError:
-        return None
-    return d
+def f3(v: float | None) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.3f}"
 
 
-def vgg_status() -> str:
-    try:
-        from drotrack_annotate.params import preset
-        from drotrack_annotate.tracker import DroTrack
-
-        status = DroTrack(preset("full")).cnn_status
-        return status() if callable(status) else str(status)
-    except Exception as e:  # noqa: BLE001 - informational only
-        return f"unknown ({type(e).__name__})"
+def f2(v: float | None) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.2f}"
 
 
-def run_one(title: str, path: Path, trackers: list[str], max_frames: int | None, out: Path) -> str:
-    seqs = load_dataset(path)
-    if max_frames:
-        seqs = [s.truncated(max_frames) for s in seqs]
-    t0 = time.perf_counter()
+def md_table(header: list[str], rows: list[list[str]]) -> str:
+    return "\n".join(["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)])
 
-    def progress(done: int, total: int, label: str) -> None:
-        print(f"\r[{title}] {done}/{total} {label[:50]:<50}", end="", file=sys.stderr, flush=True)
 
-    res = bench(seqs, trackers, progress=progress)
-    print(file=sys.stderr)
-    wall = time.perf_counter() - t0
-    write_outputs(res, out)
-    frames = sum(len(s) for s in seqs)
-    return f"### {title}\n\n`{path}` -- {len(seqs)} sequence(s), {frames} frames, bench wall time {wall:.0f} s\n\n```\n{format_report(res)}\n```\n"
+def pooled_fps(runs: list) -> float | None:
+    t = sum(r.ope.time_s for r in runs)
+    n = sum(r.ope.timed_frames for r in runs)
+    return n / t if t > 0 else None
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
-    ap.add_argument("--trackers", default=",".join(DEFAULT_TRACKERS))
+    ap.add_argument("--trackers", default=",".join(TRACKERS))
     ap.add_argument("--max-frames", type=int, default=None)
-    ap.add_argument("--out", type=Path, default=REPO / "bench-out")
-    ap.add_argument("--write-results", action="store_true", help="write benchmarks/RESULTS.md and plots")
-    ap.add_argument("--no-stage-timing", action="store_true", help="skip benchmarks/bench_tracker.py")
+    ap.add_argument("--nano-models", type=Path, default=None)
+    ap.add_argument("--write-results", action="store_true", help="write benchmarks/RESULTS.md")
+    ap.add_argument("--stage-timing", action="store_true", help="also run benchmarks/bench_tracker.py")
     args = ap.parse_args()
     trackers = [t for t in args.trackers.split(",") if t]
+    try:
+        nano_dir = find_nano_dir(args.nano_models)
+    except TrackerUnavailable as e:
+        print(f"warning: {e}; nano and hybrid will be unavailable", file=sys.stderr)
+        nano_dir = None
 
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    sections = []
-    if args.data.is_dir():
-        sections.append(run_one("Real drone sequences (DTB70 Gull2, UAV123@10fps wakeboard10)", args.data, trackers,
-                                args.max_frames, args.out / "real"))
-    else:
-        sections.append(f"### Real drone sequences\n\nnot found at `{args.data}`\n")
-    sample = sample_dataset()
-    if sample is not None:
-        sections.append(run_one("Synthetic sample (sample_data/, exact ground truth)", sample, trackers,
-                                args.max_frames, args.out / "sample"))
-    else:
-        sections.append("### Synthetic sample\n\n`sample_data/` has no sequence with ground truth yet: not run.\n")
+    t_start = time.perf_counter()
+    seqs = load_dataset(args.data)
+    if args.max_frames:
+        seqs = [s.truncated(args.max_frames) for s in seqs]
+    names = [s.name for s in seqs]
+    runs: dict[tuple[str, str], object] = {}
+    efforts: dict[tuple[str, str], object] = {}
+    status: dict[str, str] = {}
+    reviews: dict[tuple[str, str], object] = {}
+    for k, seq in enumerate(seqs, 1):
+        print(f"[{k}/{len(seqs)}] {seq.name}: decoding", file=sys.stderr, flush=True)
+        cache = FrameCache(seq)
+        res = bench([cache], trackers, nano_dir=nano_dir)  # type: ignore[list-item]
+        for t in trackers:
+            if res.status.get(t) != "ok":
+                status.setdefault(t, res.status.get(t, "not run"))
+                continue
+            runs[(t, seq.name)] = res.runs[(t, seq.name)]
+            efforts[(t, seq.name)] = res.effort_per_seq[(t, seq.name)]
+        efforts[("interpolation", seq.name)] = res.effort_per_seq[("interpolation", seq.name)]
+        for t, p in ENGINES.items():
+            if t not in trackers or res.status.get(t) != "ok":
+                continue
+            print(f"[{k}/{len(seqs)}] {seq.name}: reviewing with {t}", file=sys.stderr, flush=True)
+            reviews[(t, seq.name)] = review_engine(lambda p=p: make_engine(p, nano_dir=nano_dir), cache)
+        del cache
+    ok = [t for t in trackers if all((t, s) in runs for s in names)]
+    for t in ok:
+        status[t] = "ok"
+    wall = time.perf_counter() - t_start
 
-    stage_section = ""
-    if not args.no_stage_timing and (REPO / "benchmarks" / "bench_tracker.py").exists():
-        # The tracker engineer's per-stage benchmark, run as is: it times the CNN path with
-        # random VGG16 weights when the ImageNet ones are not on this machine.
-        cmd = [sys.executable, str(REPO / "benchmarks" / "bench_tracker.py"), "--random-weights"]
-        print("[stage timing] " + " ".join(cmd[1:]), file=sys.stderr)
-        p = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=REPO)
-        body = p.stdout.strip() if p.returncode == 0 else f"failed (exit {p.returncode}): {p.stderr.strip()[-500:]}"
-        stage_section = ("### DroTrack per-stage timing with the CNN path (`benchmarks/bench_tracker.py --random-weights`)\n\n"
-                         "fps there counts tracked frames only (lost frames excluded); cAUROC = how well the confidence "
-                         f"separates failed frames (IoU < 0.5) from good ones.\n\n```\n{body}\n```\n")
-        sections.append(stage_section)
+    # -- OPE ------------------------------------------------------------------------------
+    nano_fps = pooled_fps([runs[("nano", s)] for s in names]) if "nano" in ok else None
+    rows = []
+    for t in ok:
+        rs = [runs[(t, s)] for s in names]
+        m = mean_over_sequences([r.ope for r in rs])
+        targets = sum(r.ope.valid_frames for r in rs)
+        lost = sum(r.ope.lost_frames for r in rs)
+        fps = pooled_fps(rs)
+        rows.append([t, f3(m.precision_20), f3(m.auc), f"{100.0 * lost / targets:.1f} %" if targets else "n/a",
+                     f"{fps:.0f}" if fps else "n/a", f2(fps / nano_fps) if fps and nano_fps else "n/a"])
+    ope = md_table(["engine", "P@20", "AUC", "target frames lost", "tracker fps", "fps / nano"], rows)
+    per_seq = md_table(["engine", *names], [[t, *(f"{runs[(t, s)].ope.auc:.3f} / {runs[(t, s)].ope.precision_20:.3f}" for s in names)] for t in ok])
 
+    # -- effort ---------------------------------------------------------------------------
+    rows = []
+    for t in [*ok, "interpolation"]:
+        es = [efforts[(t, s)] for s in names if (t, s) in efforts]
+        if len(es) != len(names):
+            continue
+        tot = sum_efforts(es)  # type: ignore[arg-type]
+        cells = [t if t != "interpolation" else "keyframes + interpolation", *(f2(e.corrections_per_100) for e in es), f2(tot.corrections_per_100)]  # type: ignore[attr-defined]
+        rows.append(cells)
+    effort_ope = md_table(["workflow", *names, "pooled"], rows)
+    rows = []
+    for t in ENGINES:
+        if not all((t, s) in reviews for s in names):
+            continue
+        rv = [reviews[(t, s)] for s in names]
+        fw = sum_reviews([r.tool_forward for r in rv])  # type: ignore[attr-defined]
+        bo = sum_reviews([r.tool_both for r in rv])  # type: ignore[attr-defined]
+        qu = sum_reviews([r.queue for r in rv])  # type: ignore[attr-defined]
+        rows.append([t, f2(fw.corrections_per_100), str(fw.state_fixes), f2(bo.corrections_per_100), str(bo.state_fixes),
+                     str(qu.looked_at), str(qu.drawn), f2(qu.corrections_per_100), str(qu.wrong_left), f"{qu.frames}"])
+    effort_tool = md_table(["engine", "tool fwd corr/100", "fwd absent fixes", "tool both corr/100", "both absent fixes",
+                            "queue: frames looked at", "queue: boxes drawn", "queue corr/100", "queue: frames left wrong", "frames"], rows)
+    rows = []
+    for t in ENGINES:
+        if not all((t, s) in reviews for s in names):
+            continue
+        rv = [reviews[(t, s)] for s in names]
+        per = [f"{r.queue.looked_at} / {r.queue.drawn} / {r.queue.wrong_left}" for r in rv]  # type: ignore[attr-defined]
+        rows.append([t, *per])
+    queue_per_seq = md_table(["engine (looked at / drawn / left wrong)", *names], rows)
+
+    # -- queue AUROC ----------------------------------------------------------------------
+    rows = []
+    for t in ENGINES:
+        if not all((t, s) in reviews for s in names):
+            continue
+        rv = [reviews[(t, s)] for s in names]
+        pool = pooled_queue_quality([(r.queue_scores, r.boxes, list(seq.gt)) for r, seq in zip(rv, seqs)])  # type: ignore[attr-defined]
+        rows.append([t, *(f"{f2(r.queue_quality.auroc)} / {f2(r.queue_quality.silent_auroc)}" for r in rv),  # type: ignore[attr-defined]
+                     f"**{f3(pool.auroc)} / {f3(pool.silent_auroc)}**"])
+    queue_auc = md_table(["engine", *names, "pooled"], rows)
+
+    notes = [f"- {t}: {status[t]}" for t in trackers if status.get(t) != "ok"]
+    stage = ""
+    if args.stage_timing:
+        p = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_tracker.py")], capture_output=True, text=True, check=False, cwd=REPO)
+        stage = "\n## DroTrack per stage (`benchmarks/bench_tracker.py`)\n\n```\n" + (p.stdout.strip() or p.stderr.strip()[-800:]) + "\n```\n"
     try:
-        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, check=False).stdout.strip()
+        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False).stdout.strip()
     except OSError:
         commit = "?"
-    header = f"""# Benchmark results
+    frames = sum(len(s) for s in seqs)
+    text = f"""# Benchmark results
 
-Generated by `benchmarks/run_benchmarks.py` on {started} at commit `{commit}`.
-
+Generated by `benchmarks/run_benchmarks.py` on {started} at commit `{commit}`, in {wall:.0f} s.
 Machine: {machine()}.
-DroTrack CNN similarity: {vgg_status()}.
 
-**These machines are shared with other engineers' jobs and noisy**: fps can move by tens of
-percent between runs. Compare fps only within one table (all trackers ran in the same
-process run, one after the other, on the same frames); fps counts the tracker's own calls,
-not frame decoding, and excludes the init frame. Figures are means over sequences
-(unweighted, pysot's convention); `lost` is frames with ground truth but no box; `Dist.` is
-the mean centre error over frames where both boxes exist. OPE initialises on frame 1's
-ground truth and never again. Effort: a simulated reviewer corrects at the first frame with
-IoU < 0.5 and the tracker restarts there; `boxes drawn` includes the first box;
-`keyframes+interp` is CVAT-style linear interpolation with greedily placed keyframes;
-`fail@low10%conf` is the share of failure frames that fall among the 10% lowest-confidence
-frames (chance = 0.10; n/a = the tracker has no confidence score). Classic OpenCV trackers
-(CSRT, KCF, MOSSE, MedianFlow, Boosting, TLD) ran from opencv-contrib-python-headless 5.1.0.95
-in `.venv-contrib` through a worker subprocess (timing measured inside the worker); MIL and
-NanoTrack ran in-process on opencv-python-headless. OpenCV's MOSSE and KCF return failure (no
-box) once their correlation peak drops below their threshold and rarely recover; those frames
-count as `lost` (IoU 0), as a user of those trackers would see them. DroTrack, too, reports
-`lost` frames (it says when it has lost the target); plain fps includes those frames, where it
-only runs re-detection, so `fps(trk)` gives the speed over the frames where a tracker gave a
-box. `fps/MOSSE` etc. are plain-fps ratios within the same table.
+**All figures are from one run on a shared, loaded 2-core machine** (other engineers' jobs
+ran beside it): compare speeds only as ratios within this run (fps counts the tracker's own
+calls, frame decoding excluded, init frames excluded; `fps / nano` against NanoTrack's
+`update()` in the same run). Sequences: {', '.join(names)} ({frames} frames, `{args.data.name}/`).
+Default preset: `{DEFAULT_PRESET}`. P@20 and AUC are means over sequences (pysot); lost =
+target frames without a box; corrections / 100 frames are pooled (total over total).
 
-Plots: `plots/real_success.png`, `plots/real_precision.png`.
+## OPE and speed (mean over {len(names)} sequences)
 
-"""
-    text = header + "\n".join(sections)
+{ope}
+
+AUC / P@20 per sequence:
+
+{per_seq}
+
+## Labelling effort
+
+OPE-style (correct the first frame with IoU < 0.5 or no box, re-initialise there, go on),
+corrections per 100 frames; keyframes + interpolation is CVAT-style linear interpolation with
+greedily placed keyframes (no tracker):
+
+{effort_ope}
+
+The tool's own workflow (the first box drawn and tracked; then, in frame order, the first
+wrong frame fixed -- box drawn, or frame marked absent when a box is shown on an absent
+target -- and re-tracked from it to the next keyframe, forward or both ways between the
+neighbouring keyframes with the session's blending) and queue-guided review (the reviewer
+looks only at the frames the queue offers, worst first, fixes and re-tracks forward, until
+every frame is right or the queue has nothing new; "left wrong" = frames the queue never
+led to):
+
+{effort_tool}
+
+Queue-guided review per sequence:
+
+{queue_per_seq}
+
+## Queue AUROC (after one forward run from frame 0; overall / silent = among frames with a box)
+
+{queue_auc}
+
+Pooled: every sequence's frames 1..N-1 together (a score must rank failures of one clip
+above good frames of another). `benchmarks/bench_queue.py` measures the same through the CLI
+exactly as `shared/notes/measuring.md` says (ingest, track, queue --json, export).
+{chr(10).join(notes)}
+{stage}"""
     print(text)
     if args.write_results:
-        bench_dir = REPO / "benchmarks"
-        plots = bench_dir / "plots"
-        plots.mkdir(exist_ok=True)
-        for which in ("success", "precision"):
-            for kind in ("real", "sample"):
-                src = args.out / kind / f"{which}.png"
-                if src.exists():
-                    shutil.copyfile(src, plots / f"{kind}_{which}.png")
-        (bench_dir / "RESULTS.md").write_text(text)
-        print(f"wrote {bench_dir / 'RESULTS.md'}", file=sys.stderr)
+        (REPO / "benchmarks" / "RESULTS.md").write_text(text)
+        print(f"wrote {REPO / 'benchmarks' / 'RESULTS.md'}", file=sys.stderr)
     return 0
 
 

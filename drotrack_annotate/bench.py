@@ -21,11 +21,20 @@ import numpy as np
 
 from drotrack_annotate.boxio import write_boxes
 from drotrack_annotate.datasets import Sequence as DataSequence
-from drotrack_annotate.effort import EffortResult, simulate_corrections, simulate_interpolation, sum_efforts
+from drotrack_annotate.effort import (
+    EffortResult,
+    ReviewResult,
+    simulate_corrections,
+    simulate_interpolation,
+    simulate_queue_review,
+    simulate_tool_review,
+    sum_efforts,
+)
 from drotrack_annotate.errors import DroTrackError
 from drotrack_annotate.fileio import atomic_write_bytes, atomic_write_text
 from drotrack_annotate.metrics import PRECISION_THRESHOLDS, SUCCESS_THRESHOLDS, OPEResult, evaluate, mean_over_sequences
 from drotrack_annotate.peers import Tracker, TrackerUnavailable, make_tracker
+from drotrack_annotate.review_queue import QueueQuality
 from drotrack_annotate.types import Box
 
 SPEED_REFERENCES = ("mosse", "kcf", "csrt")
@@ -370,3 +379,78 @@ def write_outputs(res: BenchResult, outdir: Path) -> list[Path]:
         write_boxes(p, r.boxes)
         written.append(p)
     return written
+
+
+# -- the reviewer's view: the tool's own workflow, queue-guided review, queue AUROC ---------
+
+class FrameCache:
+    """A sequence's frames decoded once (several trackers and random access share them):
+    what :func:`run_ope`, :func:`run_effort` and the review simulations read."""
+
+    def __init__(self, seq: DataSequence) -> None:
+        self.name = seq.name
+        self.gt = seq.gt
+        self._seq = seq
+        self.frames = [f for _i, f in seq.iter_frames()]
+        self.height, self.width = self.frames[0].shape[:2]
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def first_box(self) -> Box:
+        return self._seq.first_box()
+
+    def iter_frames(self):  # type: ignore[no-untyped-def]
+        return enumerate(self.frames)
+
+    def frame(self, i: int) -> np.ndarray:
+        return self.frames[i]
+
+
+@dataclass(frozen=True)
+class EngineReview:
+    """One engine on one sequence as a reviewer meets it."""
+
+    tool_forward: ReviewResult
+    tool_both: ReviewResult
+    queue: ReviewResult
+    queue_quality: QueueQuality
+    queue_scores: tuple[float, ...]  # each frame's queue score after the first run
+    boxes: tuple[Box | None, ...]  # the first run's boxes
+
+
+def pooled_queue_quality(parts: Sequence[tuple[Sequence[float], Sequence[Box | None], Sequence[Box | None]]]) -> QueueQuality:
+    """:func:`~drotrack_annotate.review_queue.queue_quality` over several sequences' frames
+    together (``(scores, boxes, gt)`` each; every sequence's frame 0 left out)."""
+    from drotrack_annotate.review_queue import queue_quality
+
+    acc: tuple[list, list, list] = ([0.0], [None], [None])  # a stand-in frame 0
+    for part in parts:
+        for a, v in zip(acc, part):
+            a.extend(v[1:])
+    return queue_quality(*acc)
+
+
+def queue_quality_of_first_run(make: Callable[[], object], seq: FrameCache) -> tuple[QueueQuality, list[float], list[Box | None]]:
+    """The queue's AUROC after one forward run from frame 0's box (``track S --box GT0``,
+    then ``queue S``; see :func:`~drotrack_annotate.review_queue.queue_quality`), with the
+    frame scores and boxes behind it."""
+    from drotrack_annotate.effort import first_run
+    from drotrack_annotate.review_queue import frame_scores, queue_quality, rank, score_frames
+
+    labels, extras = first_run(make, seq.frame, list(seq.gt), seq.width, seq.height)
+    scores = frame_scores(rank(score_frames(labels, extras), None), len(seq))
+    boxes = [lab.box for lab in labels]
+    return queue_quality(scores, boxes, list(seq.gt)), scores, boxes
+
+
+def review_engine(make: Callable[[], object], seq: FrameCache) -> EngineReview:
+    """The tool workflow (forward and both ways), queue-guided review and the queue's AUROC."""
+    args = (make, seq.frame, list(seq.gt), seq.width, seq.height)
+    q, scores, boxes = queue_quality_of_first_run(make, seq)
+    return EngineReview(
+        simulate_tool_review(*args, direction="forward"),
+        simulate_tool_review(*args, direction="both"),
+        simulate_queue_review(*args, direction="forward"),
+        q, tuple(scores), tuple(boxes),
+    )

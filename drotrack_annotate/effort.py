@@ -377,6 +377,17 @@ def _start(r: _Review) -> int | None:
     return first
 
 
+def first_run(make: Callable[[], Any], frame: Callable[[int], np.ndarray], gt: Sequence[Box | None], width: int, height: int
+              ) -> tuple[list[FrameLabel], dict[int, dict[str, float]]]:
+    """The labels and queue inputs after the first box (first frame with a target) is drawn
+    and tracked forward to the end: ``track SESSION --box ...`` on a fresh session."""
+    r = _Review(make, frame, gt, width, height, "forward", IOU_THRESHOLD)
+    first = _start(r)
+    if first is not None:
+        r.retrack(first, lazy=False)
+    return r.labels, r.extras
+
+
 def simulate_tool_review(
     make: Callable[[], Any], frame: Callable[[int], np.ndarray], gt: Sequence[Box | None], width: int, height: int,
     *, direction: str = "forward", threshold: float = IOU_THRESHOLD,

@@ -54,6 +54,10 @@ class HybridParams:
     # consultations, from its own template, so it can see DroTrack drift away slowly; it is
     # re-initialised only where it lost the target itself while DroTrack is confident.
     resync: bool = False
+    # True: NanoTrack sees the frame translated by DroTrack's motion since its own last step,
+    # so the target is where NanoTrack's search expects it even after a gap of frames.
+    compensate: bool = True
+    agree_blend: float = 0.0  # where they agree, the output moves this far from DroTrack's box to NanoTrack's
 
     def __post_init__(self) -> None:
         for name in ("consult_below", "agree_iou", "takeover_score", "override_score", "lost_score"):
@@ -89,6 +93,18 @@ class HybridFrameDiagnostics(FrameDiagnostics):
     hybrid: HybridDiagnostics = field(default_factory=HybridDiagnostics)
 
 
+def shifted(frame: np.ndarray, sx: int, sy: int) -> np.ndarray:
+    """``frame`` moved by ``(-sx, -sy)``: pixel ``(x, y)`` of the result is ``(x + sx, y + sy)``
+    of ``frame``; black where that falls outside."""
+    h, w = frame.shape[:2]
+    out = np.zeros_like(frame)
+    x0, x1 = max(0, -sx), min(w, w - sx)
+    y0, y1 = max(0, -sy), min(h, h - sy)
+    if x0 < x1 and y0 < y1:
+        out[y0:y1, x0:x1] = frame[y0 + sy:y1 + sy, x0 + sx:x1 + sx]
+    return out
+
+
 def _with_hybrid(d: FrameDiagnostics, h: HybridDiagnostics, extra_ms: float) -> HybridFrameDiagnostics:
     base = {f.name: getattr(d, f.name) for f in dataclasses.fields(FrameDiagnostics)}
     base["timing"] = dataclasses.replace(d.timing, total=d.timing.total + extra_ms)
@@ -110,6 +126,8 @@ class HybridEngine:
         self._synced = False
         self._since_check = 0
         self._follow = 0
+        self._shift = (0, 0)  # NanoTrack's coordinates = image coordinates - shift (compensate)
+        self._nano_at: Box | None = None  # NanoTrack's own last box, in its coordinates
 
     @property
     def cnn_available(self) -> bool:
@@ -123,6 +141,7 @@ class HybridEngine:
         res = self._dt.init(frame, box)
         t0 = time.perf_counter()
         self._nano.init(frame, box)
+        self._shift, self._nano_at = (0, 0), box
         ms = (time.perf_counter() - t0) * 1000.0
         self._synced = True
         self._since_check = 0
@@ -163,8 +182,15 @@ class HybridEngine:
         prev_frame, prev_box = self._prev
         if self.hp.resync and not self._synced and prev_box is not None:
             self._nano.init(prev_frame, prev_box)
+            self._shift, self._nano_at = (0, 0), prev_box
             synced = True
-        n = self._nano.update(frame)
+        if hp.compensate and d.box is not None and self._nano_at is not None:
+            self._shift = (int(round(d.box.cx - self._nano_at.cx)), int(round(d.box.cy - self._nano_at.cy)))
+        sx, sy = self._shift
+        n = self._nano.update(shifted(frame, sx, sy) if (sx or sy) else frame)
+        if n.box:
+            self._nano_at = Box(*n.box)
+            n = dataclasses.replace(n, box=[n.box[0] + sx, n.box[1] + sy, n.box[2], n.box[3]])
         nb = nano_box(n, frame.shape[1], frame.shape[0])
         self._synced = True
         self._since_check = 0
@@ -187,6 +213,9 @@ class HybridEngine:
             conf = d.confidence * 0.8
         elif iou >= hp.agree_iou:
             decision = "agree"
+            if hp.agree_blend > 0:
+                t = hp.agree_blend * n.score
+                box = Box(d.box.x + (nb.x - d.box.x) * t, d.box.y + (nb.y - d.box.y) * t, d.box.w + (nb.w - d.box.w) * t, d.box.h + (nb.h - d.box.h) * t)
             # Two trackers on the same box: more trust, in proportion to NanoTrack's score.
             conf = d.confidence + (1.0 - d.confidence) * 0.5 * n.score * iou
             if status is TrackStatus.UNCERTAIN and conf >= 0.5:
@@ -210,6 +239,7 @@ class HybridEngine:
         elif (not hp.resync and d.box is not None and d.status is TrackStatus.TRACKING and d.confidence >= hp.consult_below
               and (nb is None or n.score < hp.lost_score)):
             self._nano.init(frame, d.box)  # NanoTrack lost it, DroTrack did not: start it again there
+            self._shift, self._nano_at = (0, 0), d.box
             synced = True
         ms = (time.perf_counter() - t0) * 1000.0
         self._prev = (frame, box)
