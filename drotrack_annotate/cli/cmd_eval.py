@@ -12,7 +12,7 @@ import click
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.errors import InputError
 
-DEFAULT_TRACKERS = "drotrack-full,drotrack-angular,drotrack-fcm,nano,csrt,kcf,mosse,medianflow,mil,boosting,tld"
+DEFAULT_TRACKERS = "drotrack-full,drotrack-angular,drotrack-fcm,hybrid,nano,csrt,kcf,mosse,medianflow,mil,boosting,tld"
 
 
 def _json_ready(d: dict) -> dict:
@@ -62,7 +62,7 @@ def eval_cmd(results: Path, gt: Path, as_json: bool, valid_only: bool) -> None:
 @main.command("bench")
 @click.argument("dataset_dir", type=click.Path(path_type=Path))
 @click.option("--trackers", "-t", default=DEFAULT_TRACKERS, show_default=True,
-              help="Comma-separated: drotrack-<preset> (any preset), nano, csrt, kcf, mosse, medianflow, mil, boosting, tld.")
+              help="Comma-separated: drotrack-<preset> (any preset), hybrid, nano, csrt, kcf, mosse, medianflow, mil, boosting, tld.")
 @click.option("-o", "--output", "outdir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Write success.png, precision.png, results.csv, results.json, report.txt and results/<tracker>/<seq>.txt here.")
 @click.option("--sequences", "-s", default="", help="Comma-separated sequence names (default: all).")

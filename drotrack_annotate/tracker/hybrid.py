@@ -57,6 +57,10 @@ class HybridParams:
     # True: NanoTrack sees the frame translated by DroTrack's motion since its own last step,
     # so the target is where NanoTrack's search expects it even after a gap of frames.
     compensate: bool = True
+    # ... but only by a motion a target can make: at most this many box diagonals per frame
+    # since NanoTrack's last step (a DroTrack that jumped onto background must not drag
+    # NanoTrack's search there too).
+    max_motion: float = 1.0
     agree_blend: float = 0.0  # where they agree, the output moves this far from DroTrack's box to NanoTrack's
 
     def __post_init__(self) -> None:
@@ -128,6 +132,7 @@ class HybridEngine:
         self._follow = 0
         self._shift = (0, 0)  # NanoTrack's coordinates = image coordinates - shift (compensate)
         self._nano_at: Box | None = None  # NanoTrack's own last box, in its coordinates
+        self._nano_gap = 0  # frames since NanoTrack's last step
 
     @property
     def cnn_available(self) -> bool:
@@ -141,7 +146,7 @@ class HybridEngine:
         res = self._dt.init(frame, box)
         t0 = time.perf_counter()
         self._nano.init(frame, box)
-        self._shift, self._nano_at = (0, 0), box
+        self._shift, self._nano_at, self._nano_gap = (0, 0), box, 0
         ms = (time.perf_counter() - t0) * 1000.0
         self._synced = True
         self._since_check = 0
@@ -169,6 +174,7 @@ class HybridEngine:
             raise InputError("hybrid: update() before init()")
         hp = self.hp
         d = self._dt.update(frame)
+        self._nano_gap += 1
         why = self._why(d)
         if not why:
             self._synced = False
@@ -185,8 +191,12 @@ class HybridEngine:
             self._shift, self._nano_at = (0, 0), prev_box
             synced = True
         if hp.compensate and d.box is not None and self._nano_at is not None:
-            self._shift = (int(round(d.box.cx - self._nano_at.cx)), int(round(d.box.cy - self._nano_at.cy)))
+            at = self._nano_at
+            moved = float(np.hypot(d.box.cx - (at.cx + self._shift[0]), d.box.cy - (at.cy + self._shift[1])))
+            if moved <= hp.max_motion * self._nano_gap * float(np.hypot(at.w, at.h)):
+                self._shift = (int(round(d.box.cx - at.cx)), int(round(d.box.cy - at.cy)))
         sx, sy = self._shift
+        self._nano_gap = 0
         n = self._nano.update(shifted(frame, sx, sy) if (sx or sy) else frame)
         if n.box:
             self._nano_at = Box(*n.box)
