@@ -51,6 +51,8 @@ SMALL_WEIGHT = 0.3
 #: A second tracker (hybrid's NanoTrack) whose box overlaps less than this disagrees.
 PEER_IOU = 0.5
 PEER_WEIGHT = 0.8
+#: ... and a box only the second tracker found (DroTrack lost): a re-detection to confirm.
+PEER_ONLY_WEIGHT = 0.5
 #: A frame scoring this much (or lost / uncertain) belongs to a run of suspicious frames.
 RUN_SCORE = 0.9
 
@@ -102,13 +104,20 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
         if fb is not None:
             out["fb_error"] = max(out.get("fb_error", fb), fb)
         conf = d.get("confidence")
-        h = _num(conf.get("hist")) if isinstance(conf, Mapping) else None
+        hyb = d.get("hybrid")
+        # hybrid output NanoTrack's box: DroTrack's appearance figure is about another box.
+        other_box = isinstance(hyb, Mapping) and hyb.get("source") == "nano"
+        h = _num(conf.get("hist")) if isinstance(conf, Mapping) and not other_box else None
         if h is not None:
             out["hist"] = min(out.get("hist", h), h)
-        hyb = d.get("hybrid")
         pi = _num(hyb.get("iou")) if isinstance(hyb, Mapping) and hyb.get("consulted") else None
         if pi is not None:
             out["peer_iou"] = min(out.get("peer_iou", pi), pi)
+        if other_box and hyb.get("drotrack_status") == "lost":
+            out["peer_only"] = 1.0
+        rh = _num(hyb.get("ref_hist")) if isinstance(hyb, Mapping) else None
+        if rh is not None:  # the output box against the reviewer's first box (hybrid)
+            out["hist"] = min(out.get("hist", rh), rh)
     return out
 
 
@@ -121,7 +130,8 @@ def score_frames(
 
     ``labels``: one resolved label per frame (index = frame). ``extras``: per frame optional
     ``fb_error`` (px), ``hist`` (appearance similarity to the template, ``<= 1``), ``peer_iou``
-    (a second tracker's box against this one), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
+    (a second tracker's box against this one), ``peer_only`` (1: only the second tracker
+    found a box), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
     (0 next to an anchor keyframe, 1 half-way) and, for
     imported labels, ``prop_iou`` / ``prop_conf`` (overlap with the tracker's proposal under it
     and that proposal's confidence).
@@ -163,6 +173,9 @@ def score_frames(
         if piou is not None and lab.box is not None and piou < PEER_IOU:
             score += PEER_WEIGHT * (1.0 - piou / PEER_IOU)
             reasons.append(f"NanoTrack disagrees (IoU {piou:.2f})")
+        if ex.get("peer_only") and lab.box is not None:
+            score += PEER_ONLY_WEIGHT
+            reasons.append("only NanoTrack sees the target (DroTrack lost it)")
         fb = ex.get("fb_error")
         if fb is not None and fb > FB_ERROR_PX:
             score += 0.5 * min(fb / (4 * FB_ERROR_PX), 1.0)

@@ -32,6 +32,7 @@ import numpy as np
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.params import DroTrackParams
 from drotrack_annotate.review_queue import box_iou
+from drotrack_annotate.tracker.corners import color_hist, hist_similarity
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, _Diag
 from drotrack_annotate.tracker.drotrack import DroTrack
 from drotrack_annotate.tracker.nano import NanoStep, nano_box, nano_factory
@@ -89,12 +90,24 @@ class HybridDiagnostics(_Diag):
     source: str = "drotrack"  # whose box was output: drotrack | nano | none
     decision: str = ""  # "agree", "disagree: kept drotrack", "nano took over", ...
     reinit: bool = False  # DroTrack was re-initialised on NanoTrack's box
+    # Colour histogram of the output box against the *initial* box's (the reviewer's): it
+    # survives DroTrack's re-initialisations, which re-make DroTrack's own template.
+    ref_hist: float = float("nan")
     ms_nano: float = 0.0
 
 
 @dataclass(frozen=True)
 class HybridFrameDiagnostics(FrameDiagnostics):
     hybrid: HybridDiagnostics = field(default_factory=HybridDiagnostics)
+
+
+def _box_hist(frame: np.ndarray, box: Box) -> np.ndarray | None:
+    h, w = frame.shape[:2]
+    x0, y0 = max(0, int(box.x)), max(0, int(box.y))
+    x1, y1 = min(w, int(np.ceil(box.x2))), min(h, int(np.ceil(box.y2)))
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    return color_hist(frame[y0:y1, x0:x1], 8)
 
 
 def shifted(frame: np.ndarray, sx: int, sy: int) -> np.ndarray:
@@ -133,6 +146,7 @@ class HybridEngine:
         self._shift = (0, 0)  # NanoTrack's coordinates = image coordinates - shift (compensate)
         self._nano_at: Box | None = None  # NanoTrack's own last box, in its coordinates
         self._nano_gap = 0  # frames since NanoTrack's last step
+        self._ref: np.ndarray | None = None  # the initial box's colour histogram
 
     @property
     def cnn_available(self) -> bool:
@@ -147,6 +161,7 @@ class HybridEngine:
         t0 = time.perf_counter()
         self._nano.init(frame, box)
         self._shift, self._nano_at, self._nano_gap = (0, 0), box, 0
+        self._ref = _box_hist(frame, box)
         ms = (time.perf_counter() - t0) * 1000.0
         self._synced = True
         self._since_check = 0
@@ -251,11 +266,15 @@ class HybridEngine:
             self._nano.init(frame, d.box)  # NanoTrack lost it, DroTrack did not: start it again there
             self._shift, self._nano_at = (0, 0), d.box
             synced = True
+        ref = float("nan")
+        if box is not None and self._ref is not None:
+            cur = _box_hist(frame, box)
+            ref = hist_similarity(self._ref, cur) if cur is not None else float("nan")
         ms = (time.perf_counter() - t0) * 1000.0
         self._prev = (frame, box)
         h = HybridDiagnostics(
             consulted=True, why=why, synced=synced, nano_score=n.score, nano_box=list(n.box), drotrack_confidence=d.confidence,
-            drotrack_status=d.status.value, iou=iou, source=source, decision=decision, reinit=reinit, ms_nano=ms,
+            drotrack_status=d.status.value, iou=iou, source=source, decision=decision, reinit=reinit, ref_hist=ref, ms_nano=ms,
         )
         return FrameResult(box, status if box is not None else TrackStatus.LOST, float(min(max(conf, 0.0), 1.0)),
                            _with_hybrid(d.diagnostics, h, ms))
