@@ -863,6 +863,7 @@ class Session:
         covered = [f for p in passes for f in p.frames]
         span = (min(covered), max(covered)) if covered else (from_frame, from_frame)
         make = tracker_factory or (lambda: make_engine(preset_name, params=params))
+        tracker = make()  # before the run file: missing model files leave no empty run behind
         writer = RunWriter(
             self.root,
             run_id,
@@ -894,7 +895,6 @@ class Session:
                 on_proposal(frame, lab)
 
         try:
-            tracker = make()
             for pi, p in enumerate(passes):
                 if cancel is not None and cancel.is_set():
                     break

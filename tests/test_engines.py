@@ -191,3 +191,15 @@ def test_make_engine_names() -> None:
     assert type(make_engine(DEFAULT_PRESET)).__name__ == "DroTrack"
     with pytest.raises(Exception, match="unknown preset 'nope'"):
         make_engine("nope")
+
+
+def test_session_retrack_without_models_leaves_no_run(gull, no_user_models: Path, tmp_path: Path) -> None:
+    img, _gtf, gt = gull
+    sess = tmp_path / "e.session"
+    assert run("ingest", img, "-o", sess, "--quiet").exit_code == 0
+    with Session.open(sess, autosave_s=None) as s:
+        t = s.add_track()
+        s.set_box(t, 0, gt[0])  # type: ignore[arg-type]
+        with pytest.raises(NanoModelsMissing, match=str(no_user_models)):
+            s.retrack(t, 0, preset="hybrid")
+        assert s.runs(t) == [] and s.labels(t)[1].box is None
