@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from drotrack_annotate.errors import InputError, StoreError
+from drotrack_annotate.params import DEFAULT_PRESET
 from drotrack_annotate.store.frames import FrameStore
 from drotrack_annotate.store.journal import JOURNAL_NAME, Journal
 from drotrack_annotate.review_queue import QueueItem, box_iou
@@ -116,7 +117,7 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         self,
         track_id: int,
         from_frame: int,
-        preset: str = "full",
+        preset: str = DEFAULT_PRESET,
         direction: str = "forward",
         progress: Callable[[int, int], None] | None = None,
         cancel: threading.Event | None = None,
@@ -144,15 +145,15 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         frame; ``on_proposal(frame, label)`` as each frame is proposed (a two-pass frame
         is reported again when blended). Returns the run id (see :meth:`runs`).
         """
-        from drotrack_annotate import params as params_mod
         from drotrack_annotate.store.frames import read_ahead
         from drotrack_annotate.store.runs import RunWriter, new_run_id
+        from drotrack_annotate.tracker.engines import engine_params, make_engine
 
         if direction not in ("forward", "backward", "both"):
             raise InputError(f"direction must be forward, backward or both, got {direction!r}")
         if params is None:
-            params = params_mod.preset(preset)
-        preset_name = getattr(params, "name", preset) or preset
+            params = engine_params(preset)
+        preset_name = getattr(params, "name", None) or preset
         rev = reviewer or default_reviewer()
         with self._lock:
             self._check_track(track_id)
@@ -167,7 +168,8 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         run_id = new_run_id(track_id)
         covered = [f for p in passes for f in p.frames]
         span = (min(covered), max(covered)) if covered else (from_frame, from_frame)
-        make = tracker_factory or (lambda: _drotrack(params))
+        make = tracker_factory or (lambda: make_engine(preset_name, params=params))
+        tracker = make()  # before the run file: missing model files leave no empty run behind
         writer = RunWriter(
             self.root,
             run_id,
@@ -199,7 +201,6 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
                 on_proposal(frame, lab)
 
         try:
-            tracker = make()
             for pi, p in enumerate(passes):
                 if cancel is not None and cancel.is_set():
                     break
@@ -309,7 +310,7 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
     def queue(self, track_id: int | None = None, n: int | None = 20) -> list[QueueItem]:
         """Frames most likely wrong first (all tracks when ``track_id`` is None); see
         :mod:`drotrack_annotate.review_queue`. Reviewed frames are never in it."""
-        from drotrack_annotate.review_queue import find_fb_error, rank, score_frames
+        from drotrack_annotate.review_queue import diagnostic_signals, rank, score_frames
 
         with self._lock:
             ids = [track_id] if track_id is not None else sorted(self._tracks)
@@ -337,16 +338,9 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
                 if isinstance(p.get("fb_iou"), (int, float)):
                     ex["fb_iou"] = float(p["fb_iou"])
                     ex["fb_amb"] = float(p.get("fb_ambiguity", 1.0))
-                fbs = [v for v in (find_fb_error(d) for d in data.diagnostics.get(lab.frame, [])) if v is not None]
-                if fbs:
-                    ex["fb_error"] = max(fbs)
+                ex.update(diagnostic_signals(data.diagnostics.get(lab.frame, [])))
                 extras[lab.frame] = ex
             items += score_frames(labs, extras, t)
         return rank(items, n)
 
 
-
-def _drotrack(params: Any) -> Any:
-    from drotrack_annotate.tracker import DroTrack
-
-    return DroTrack(params)
