@@ -38,7 +38,7 @@ from drotrack_annotate.store.salvage import scan
 from drotrack_annotate.types import Box, BoxSource
 from drotrack_annotate.ui.layout import image_to_screen, letterbox
 from tests.sessionkit import make_session
-from tests.uikit import FakeClient, make_ui_session, wait_for
+from tests.uikit import FakeClient, make_ui_session, token_query, wait_for
 
 CONSOLE = Path(sys.executable).with_name("drotrack-annotate")
 
@@ -127,7 +127,7 @@ def test_ui_correction_survives_kill_9_of_the_review_server(tmp_path: Path) -> N
                      "/?path=/etc/passwd", "//etc/passwd", f"/{root}/journal.jsonl"):
             _status, body = http_get(srv.port, path)
             assert b"root:" not in body and b'"op"' not in body, path
-        c = FakeClient(srv.port)
+        c = FakeClient(srv.port, query=token_query(srv.url))  # the token is required by default
         try:
             wait_for(lambda: c.received > 0, what="the UI's first messages")
             box = Box(seq.boxes[0].x + 3, seq.boxes[0].y + 2, 61, 47)

@@ -23,7 +23,7 @@ from drotrack_annotate.ui.app import (
 )
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
 from drotrack_annotate.ui.layout import image_to_screen, letterbox
-from uikit import FakeClient, make_ui_session, wait_for
+from uikit import FakeClient, make_ui_session, token_query, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +65,7 @@ def drag(client: FakeClient, app: ReviewApp, box: Box) -> None:
 
 def connect(app: ReviewApp, **kw) -> tuple[FakeClient, object]:
     before = {v.client.client_id for v in app.views()}
+    kw.setdefault("query", token_query(app))
     c = FakeClient(app.port, **kw)
     view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before
                                   and v.shown_count > 0), None), what="the client's first frame")
@@ -343,11 +344,10 @@ def test_token_gate(session):
         assert bad.closed.wait(5), "server must hang up on a client without the token"
         wrong = FakeClient(app.port, query="?token=" + "U" * 20)
         assert wrong.closed.wait(5)
-        import time as _t
-
-        _t.sleep(0.3)  # let any message read before the close reach the app
-        assert app.views() == [] and len(app.rejected) == 2
-        assert bad.received == 0 and wrong.received == 0  # not one message (GUI, frame) sent
+        # Refused at the handshake (HTTP 403): no websocket, so not one viser message.
+        assert bad.refused == 403 and wrong.refused == 403
+        assert app.views() == [] and app.refusals.count == 2
+        assert bad.received == 0 and wrong.received == 0
         good, view = connect(app, query="?token=" + "T" * 20)
         assert not good.closed.is_set() and view.shown_count > 0
         good.close()

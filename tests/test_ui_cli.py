@@ -15,7 +15,7 @@ import pytest
 
 from drotrack_annotate.session import Session
 from drotrack_annotate.types import BoxSource
-from uikit import make_ui_session
+from uikit import make_ui_session, token_of
 
 EXE = [sys.executable, "-m", "drotrack_annotate"]
 
@@ -77,6 +77,8 @@ def test_review_errors_are_one_line(sess, tmp_path):
         (("review", str(tmp_path / "missing")), ("no such session folder",)),
         (("review", str(sess), "--token", "short"), ("token",)),
         (("review", str(sess), "--reviewer", "a\tb"), ("reviewer name",)),
+        (("review", str(sess), "--host", "0.0.0.0", "--no-token"), ("--no-token", "loopback")),
+        (("review", str(sess), "--no-token", "--token", "T" * 20), ("--no-token",)),
     ):
         r = cli(*args)
         assert r.exit_code == 1 and isinstance(r.exception, SystemExit), r.output
@@ -99,7 +101,14 @@ def test_review_errors_are_one_line(sess, tmp_path):
 def test_review_serves_and_ctrl_c_saves(sess):
     p, url, lines = start("review", str(sess), "--port", "0", "--reviewer", "dora")
     try:
-        assert url.startswith("http://127.0.0.1:") and "token" not in url
+        # Private by default, also on loopback: the URL carries the session's token, which is
+        # kept in the session folder, readable by its owner only.
+        assert url.startswith("http://127.0.0.1:")
+        token = token_of(url)
+        assert token and len(token) >= 24, url
+        tok_file = sess / ".review-token"
+        assert tok_file.read_text().strip() == token
+        assert (tok_file.stat().st_mode & 0o777) == 0o600
         assert any("as dora" in ln for ln in lines)
         html = urllib.request.urlopen(url, timeout=10).read()
         assert b"<html" in html.lower()
@@ -111,6 +120,38 @@ def test_review_serves_and_ctrl_c_saves(sess):
     assert (sess / "annotations.mcap").is_file()
     # The lock is released: the session opens for writing again.
     Session.open(sess).close()
+    # A restart of the same session keeps the token: open tabs reconnect with their URL.
+    p, url2, _ = start("review", str(sess), "--port", "0")
+    try:
+        assert token_of(url2) == token
+    finally:
+        p.send_signal(signal.SIGTERM)
+        _out, err = p.communicate(timeout=30)
+    assert p.returncode == 0, err
+
+
+def test_review_no_token_on_loopback(sess):
+    p, url, _ = start("review", str(sess), "--port", "0", "--no-token")
+    try:
+        assert "token" not in url and token_of(url) is None
+        assert urllib.request.urlopen(url, timeout=10).status == 200
+    finally:
+        p.send_signal(signal.SIGTERM)
+        _out, err = p.communicate(timeout=30)
+    assert p.returncode == 0, err
+    assert not (sess / ".review-token").exists()
+
+
+def test_review_refuses_a_symlinked_token_file(sess, tmp_path):
+    target = tmp_path / "elsewhere.txt"
+    target.write_text("precious\n")
+    (sess / ".review-token").symlink_to(target)
+    one_line_error(run("review", str(sess), "--port", "0"), ".review-token", "symbolic link")
+    assert target.read_text() == "precious\n"
+    (sess / ".review-token").unlink()
+    (sess / ".review-token").write_text("A" * 30 + "\n")
+    os.chmod(sess / ".review-token", 0o644)  # readable by others: not a secret any more
+    one_line_error(run("review", str(sess), "--port", "0"), ".review-token", "0600")
 
 
 def test_review_beyond_loopback_warns_and_needs_token(sess):
@@ -129,6 +170,7 @@ def test_demo_ingests_tracks_and_serves(tmp_path):
     p, url, lines = start("demo", "--session", str(where), "--port", "0", "-q")
     try:
         assert any(str(where) in ln for ln in lines)  # says where the session is
+        assert token_of(url) == (where / ".review-token").read_text().strip()
         assert urllib.request.urlopen(url, timeout=10).status == 200
     finally:
         p.send_signal(signal.SIGINT)

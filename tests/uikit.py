@@ -10,8 +10,10 @@ thread pool exactly as for a browser, without one.
 from __future__ import annotations
 
 import asyncio
+import re
 import threading
 import time
+import urllib.parse
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -48,13 +50,32 @@ def wait_for(pred: Callable[[], Any], timeout: float = 10.0, what: str = "condit
         time.sleep(0.02)
 
 
-class FakeClient:
-    """A scripted viser client on its own thread. ``closed`` is set when the server hangs up."""
+def token_of(url: str) -> str | None:
+    """The access token inside a printed review URL (``?websocket=ws://...?token=T``)."""
+    ws = urllib.parse.parse_qs(urllib.parse.urlsplit(url).query).get("websocket")
+    if not ws:
+        return None
+    m = re.search(r"[?&]token=([A-Za-z0-9_\-]+)", ws[0])
+    return m.group(1) if m else None
 
-    def __init__(self, port: int, width: int = 1280, height: int = 720, query: str = "") -> None:
+
+def token_query(url_or_app: Any) -> str:
+    """``?token=T`` for a printed URL or a ReviewApp ('' when it needs none)."""
+    tok = getattr(url_or_app, "token", None) if not isinstance(url_or_app, str) else token_of(url_or_app)
+    return f"?token={tok}" if tok else ""
+
+
+class FakeClient:
+    """A scripted viser client on its own thread. ``closed`` is set when the server hangs up
+    (or refuses the handshake: ``refused`` then holds the HTTP status)."""
+
+    def __init__(self, port: int, width: int = 1280, height: int = 720, query: str = "",
+                 headers: dict[str, str] | None = None) -> None:
         self.url = f"ws://127.0.0.1:{port}/{query}"
         self.width, self.height = width, height
+        self.headers = headers or {}
         self.closed = threading.Event()
+        self.refused: int | None = None
         self.received = 0
         self._loop = asyncio.new_event_loop()
         self._ws: Any = None
@@ -71,13 +92,16 @@ class FakeClient:
     async def _main(self) -> None:
         try:
             async with websockets.connect(self.url, subprotocols=[f"viser-v{viser.__version__}"],
-                                          max_size=None, close_timeout=1) as ws:
+                                          max_size=None, close_timeout=1,
+                                          additional_headers=self.headers) as ws:
                 self._ws = ws
                 await self._send(self.camera_message())
                 self._ready.set()
                 async for _msg in ws:
                     self.received += 1
-        except Exception:  # closed by the server (e.g. the token gate)
+        except websockets.InvalidStatus as e:  # refused by the access gate
+            self.refused = e.response.status_code
+        except Exception:  # closed by the server
             pass
         finally:
             self._ready.set()

@@ -40,7 +40,7 @@ def find_sample(sample_dir: Path = SAMPLE_DIR) -> tuple[Path, Path]:
 
 
 def _serve(session: Any, *, host: str, port: int, strict_port: bool, reviewer: str | None,
-           token: str | None, where: Path) -> None:
+           token: str | None, where: Path, no_token: bool = False) -> None:
     """Serve until Ctrl-C (or SIGTERM), then save and close the session."""
     from drotrack_annotate.ui.app import ReviewApp, is_loopback
 
@@ -51,7 +51,7 @@ def _serve(session: Any, *, host: str, port: int, strict_port: bool, reviewer: s
             err=True,
         )
     app = ReviewApp(session, host=host, port=port, reviewer=reviewer, token=token,
-                    strict_port=strict_port)
+                    no_token=no_token, strict_port=strict_port)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: Any) -> None:
@@ -66,7 +66,8 @@ def _serve(session: Any, *, host: str, port: int, strict_port: bool, reviewer: s
         app.start()
         if app.requested_port and app.port != app.requested_port:
             click.echo(f"port {app.requested_port} is busy; using {app.port}", err=True)
-        click.echo(f"Reviewing {where} ({len(session)} frames) as {app.reviewer}")
+        who = app.reviewer if app.reviewer_given else f"{app.reviewer}-<tab> (one reviewer per browser tab)"
+        click.echo(f"Reviewing {where} ({len(session)} frames) as {who}")
         click.echo(f"Open {app.url}")
         click.echo("Ctrl-C saves and exits.")
         while not stop.wait(0.5):
@@ -92,12 +93,17 @@ def _open_session(path: Path) -> Any:
 @click.option("--port", type=click.IntRange(0, 65535), default=8080, show_default=True,
               help="TCP port (0: any free port). A busy port given here is an error.")
 @click.option("--host", default="127.0.0.1", show_default=True,
-              help="Address to listen on. Anything but loopback requires the access token.")
-@click.option("--reviewer", help="Your name, recorded with every edit (default: the OS user name).")
+              help="Address to listen on. Beyond loopback the traffic is not encrypted.")
+@click.option("--reviewer", help="Your name, recorded with every edit in every tab (default: the "
+              "OS user name tagged per browser tab, so each tab has its own undo).")
 @click.option("--token", envvar="DROTRACK_ANNOTATE_TOKEN",
-              help="Access token clients must present (default beyond loopback: a random one, "
-              "printed in the URL). Also read from $DROTRACK_ANNOTATE_TOKEN (not shown by ps).")
-def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token: str | None) -> None:
+              help="Access token clients must present (default: the session's own random token, "
+              "kept in SESSION/.review-token and printed in the URL). Also read from "
+              "$DROTRACK_ANNOTATE_TOKEN (not shown by ps).")
+@click.option("--no-token", is_flag=True,
+              help="No access token (loopback only): any local user's program can then connect.")
+def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token: str | None,
+               no_token: bool) -> None:
     """Serve SESSION in the browser review UI; prints the URL to open.
 
     Draw the object's box on a frame, track forward, then step through, accept or correct
@@ -107,14 +113,23 @@ def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token:
     Examples:
       drotrack-annotate review clip.session
       drotrack-annotate review clip.session --reviewer ana --port 8090
-      drotrack-annotate review clip.session --host 0.0.0.0   # prints a URL with a token
+      drotrack-annotate review clip.session --host 0.0.0.0
+
+    The printed URL carries the session's access token: open it as printed. Pages of other
+    origins, and requests naming another host (DNS rebinding), are refused.
     """
+    from drotrack_annotate.ui.access import is_loopback
+
+    if no_token and token is not None:
+        raise InputError("give either --token or --no-token, not both")
+    if no_token and not is_loopback(host):
+        raise InputError(f"--no-token is only allowed on loopback; {host} needs the access token")
     ctx = click.get_current_context()
     strict = ctx.get_parameter_source("port") is ParameterSource.COMMANDLINE
     s = _open_session(session)
     try:
         _serve(s, host=host, port=port, strict_port=strict, reviewer=reviewer, token=token,
-               where=session)
+               where=session, no_token=no_token)
     except BaseException:
         s.close()
         raise

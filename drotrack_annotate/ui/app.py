@@ -6,10 +6,11 @@ client through ``Session.subscribe``: the changed frames' versions are bumped an
 ticker re-renders what each client shows if its key changed. The same ticker drives playback
 and throttles the display while tracking, so the tracker never waits on the browser.
 
-Security: the server binds loopback by default. Beyond loopback a token is required: the
-printed URL carries it inside viser's ``?websocket=`` parameter, and the websocket handshake
-is checked before viser sends a single message (see :func:`_install_token_gate`). viser's
-share-link tunnel is disabled both in the UI and on the server.
+Security (see :mod:`drotrack_annotate.ui.access`): the server binds loopback by default;
+every request's Host, every websocket's Origin and its token are checked before viser sees
+it. The token is required by default (also on loopback), kept in the session folder, and
+carried in the printed URL inside viser's ``?websocket=`` parameter. viser's share-link
+tunnel is disabled both in the UI and on the server.
 """
 
 from __future__ import annotations
@@ -17,24 +18,34 @@ from __future__ import annotations
 import contextlib
 import getpass
 import io
-import ipaddress
 import logging
 import math
 import re
-import secrets
 import threading
 import time
 import urllib.parse
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
-from viser import _messages
 
 from drotrack_annotate.errors import DroTrackError, InputError
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
+from drotrack_annotate.ui import viser_compat
+from drotrack_annotate.ui.access import (
+    RefusalLog,
+    is_loopback,
+    load_or_create_token,
+    make_gate,
+    new_token,
+    policy_for,
+    tab_id,
+    validate_token,
+)
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
 from drotrack_annotate.ui.layout import Letterbox, letterbox, rect_to_box
 from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
@@ -92,23 +103,6 @@ def validate_reviewer(name: object) -> str:
     return name.strip()
 
 
-def validate_token(token: object) -> str:
-    """An access token: 16-128 URL-safe characters (a short one would be guessable)."""
-    if not isinstance(token, str) or not re.fullmatch(r"[A-Za-z0-9_\-]{16,128}", token):
-        raise InputError("token must be 16-128 characters of A-Z a-z 0-9 _ -")
-    return token
-
-
-def is_loopback(host: str) -> bool:
-    """True when ``host`` only accepts connections from this machine."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def preset_name(variant: str, half: bool, norc: bool = False) -> str:
     """The params preset name for a UI choice (``full-norc-hs`` style)."""
     if variant not in VARIANTS:
@@ -162,6 +156,7 @@ class ClientView:
 
     client: Any  # viser.ClientHandle (None only in tests driving the app without a browser)
     reviewer: str
+    tab: str | None = None  # the page's per-tab id (None: a client without the page script)
     frame: int = 0
     track_id: int | None = None
     run_id: str | None = None  # None: the label's own run (newest proposal)
@@ -179,6 +174,15 @@ class ClientView:
     w: _Widgets = field(default_factory=_Widgets)
     lock: threading.RLock = field(default_factory=threading.RLock)
     render_lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+@dataclass(frozen=True)
+class _TabMemory:
+    """What a tab showed when it went away: a reload (same tab id) resumes there."""
+
+    reviewer: str
+    frame: int
+    track_id: int | None
 
 
 @dataclass
@@ -202,33 +206,6 @@ class _Job:
     thread: threading.Thread | None = None
 
 
-def _install_token_gate(server: viser.ViserServer, token: str, rejected: list[str],
-                        authorised: set[int]) -> None:
-    """Close every websocket whose URL lacks ``?token=<token>``, before viser sends anything.
-
-    viser 1.1.1's infra layer runs its connect callbacks after the handshake and before the
-    producer tasks start; the raw connection (with the request path) is already registered
-    in ``_live_connections``. Private API, hence ``viser==1.1.1`` is pinned. Messages the
-    client sent before the close may still be read, so the app also builds nothing for a
-    client id missing from ``authorised``.
-    """
-    ws = server._websock_server
-
-    async def gate(conn: Any) -> None:
-        raw = ws._live_connections.get(conn.client_id)
-        path = getattr(getattr(raw, "request", None), "path", "") or ""
-        query = urllib.parse.parse_qs(urllib.parse.urlsplit(path).query)
-        given = (query.get("token") or [""])[0]
-        if secrets.compare_digest(given.encode(), token.encode()):
-            authorised.add(int(conn.client_id))
-            return
-        rejected.append(path.split("?")[0])
-        if raw is not None:
-            await raw.close(4401, "drotrack-annotate: missing or wrong access token")
-
-    ws.on_client_connect(gate)
-
-
 class ReviewApp:
     """Serve ``session`` in the browser. ``start`` binds the port; ``stop`` releases it.
 
@@ -244,6 +221,7 @@ class ReviewApp:
         port: int = 8080,
         reviewer: str | None = None,
         token: str | None = None,
+        no_token: bool = False,
         strict_port: bool = True,
         jpeg_quality: int = 80,
         max_width: int | None = None,
@@ -254,12 +232,19 @@ class ReviewApp:
         self.session = session
         self.host = host
         self.requested_port = int(port)
+        # A reviewer given by the user names every tab; otherwise each tab is its own reviewer
+        # (the OS user name and a tag of the tab), so two tabs never share one undo history.
+        self.reviewer_given = bool(reviewer)
         self.reviewer = validate_reviewer(reviewer) if reviewer else default_reviewer()
         self.loopback = is_loopback(host)
+        if no_token and not self.loopback:
+            raise InputError(f"--no-token is only allowed on loopback; {host} needs the access token")
+        if no_token and token is not None:
+            raise InputError("give either --token or --no-token, not both")
         if token is not None:
             token = validate_token(token)
-        elif not self.loopback:
-            token = secrets.token_urlsafe(24)
+        elif not no_token:
+            token = self._session_token(session)
         self.token = token
         self.strict_port = strict_port
         self.jpeg_quality = int(jpeg_quality)
@@ -268,8 +253,10 @@ class ReviewApp:
         info = session.info
         self.width, self.height, self.n = int(info.width), int(info.height), len(session)
         self.fps = float(info.fps) if info.fps and info.fps > 0 else 25.0
-        self.rejected: list[str] = []  # paths of websocket handshakes refused by the token gate
-        self._authorised: set[int] = set()  # client ids that presented the token
+        self.refusals = RefusalLog()  # requests refused by the access gate (bounded)
+        self._policy: Any = None  # the AccessPolicy, once the port is known
+        self._tab_of_client: dict[int, str] = {}  # client id -> the tab id its page sent
+        self._tabs: dict[str, _TabMemory] = {}  # tab id -> what it showed (reloads resume there)
 
         self._views: dict[int, ClientView] = {}
         self._views_lock = threading.Lock()
@@ -292,8 +279,10 @@ class ReviewApp:
     # -- lifecycle --------------------------------------------------------------------------
     def start(self) -> "ReviewApp":
         # viser prints its own banner (with a URL lacking the token): swallow it, we print ours.
+        viser_compat.quiet_client_errors()
+        gate = make_gate(lambda: self._policy, self.refusals)
         with contextlib.redirect_stdout(io.StringIO()):
-            server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
+            server = viser_compat.start_server(self.host, self.requested_port, gate)
         actual = server.get_port()
         if self.requested_port and actual != self.requested_port and self.strict_port:
             with contextlib.redirect_stdout(io.StringIO()):
@@ -303,14 +292,15 @@ class ReviewApp:
                 f"(choose another with --port, or 0 for any free port)"
             )
         self._server = server
+        self._policy = policy_for(self.host, actual, self.token)
+        viser_compat.make_sends_thread_safe(server)
+        viser_compat.on_handshake(server, self._on_handshake)
         # Never a share link: hide the button AND refuse the request a client can still send.
         server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
         server.gui.configure_theme(show_share_button=False, control_width="medium",
                                    dark_mode=True, brand_color=(255, 170, 0))
         # Docked, the panel takes its own column: it never hides part of the frame.
         server.gui.main_panel.dock_right()
-        if self.token is not None:
-            _install_token_gate(server, self.token, self.rejected, self._authorised)
         server.scene.set_up_direction("-y")
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -399,12 +389,18 @@ class ReviewApp:
 
     # -- per-client GUI ----------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        if self.token is not None and client.client_id not in self._authorised:
-            return  # closed by the token gate; never build a GUI or send a frame to it
-        view = ClientView(client=client, reviewer=self.reviewer)
+        if self._stop.is_set():
+            return
+        tab = self._tab_of_client.pop(int(client.client_id), None)
+        mem = self._tabs.get(tab) if tab else None
+        view = ClientView(client=client, reviewer=mem.reviewer if mem else self._tab_reviewer(tab), tab=tab)
+        if mem is not None:
+            # A reload of this tab (or its reconnect after a restart): back where it was.
+            view.frame = min(max(mem.frame, 0), self.n - 1)
         view.aspect = float(client.camera.aspect) if client.camera.aspect else None
         tracks = self._tracks()
-        view.track_id = tracks[0] if tracks else None
+        view.track_id = mem.track_id if mem is not None and mem.track_id in tracks else (
+            tracks[0] if tracks else None)
         # Build the whole GUI before the view is visible to the ticker and the other threads:
         # a half-built view has handles missing.
         self._build_gui(view)
@@ -423,7 +419,46 @@ class ReviewApp:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._views_lock:
-            self._views.pop(client.client_id, None)
+            view = self._views.pop(client.client_id, None)
+        if view is not None and view.tab:
+            self._remember_tab(view)
+
+    def _remember_tab(self, view: ClientView) -> None:
+        with view.lock:
+            mem = _TabMemory(view.reviewer, view.frame, view.track_id)
+        with self._views_lock:
+            self._tabs.pop(view.tab, None)
+            self._tabs[view.tab] = mem
+            while len(self._tabs) > 512:  # bounded: a client can invent tab ids
+                self._tabs.pop(next(iter(self._tabs)))
+
+    def _on_handshake(self, client_id: int, path: str) -> None:
+        tab = tab_id(path)
+        if tab is not None:
+            with self._views_lock:
+                self._tab_of_client[client_id] = tab
+                while len(self._tab_of_client) > 512:
+                    self._tab_of_client.pop(next(iter(self._tab_of_client)))
+
+    def _tab_reviewer(self, tab: str | None) -> str:
+        """The reviewer name of a new tab: the user's, or the OS user tagged with the tab
+        (stable for the tab's life, also across a restart of the server)."""
+        if self.reviewer_given:
+            return self.reviewer
+        tag = f"{zlib.crc32(tab.encode()) & 0xFFFF:04x}" if tab else new_token()[:4].lower()
+        return validate_reviewer(f"{self.reviewer[:59]}-{tag}")
+
+    @staticmethod
+    def _session_token(session: Any) -> str:
+        """The session's token (created on first use), or a fresh one for a read-only or
+        folder-less session (tabs then need the new URL after a restart)."""
+        root = getattr(session, "root", None)
+        if root is None:
+            return new_token()
+        path = Path(root)
+        if getattr(session, "read_only", False) and not (path / ".review-token").exists():
+            return new_token()
+        return load_or_create_token(path)
 
     def _tracks(self) -> list[int]:
         return [int(getattr(t, "track_id", t)) for t in self.session.tracks()]
@@ -983,10 +1018,7 @@ class ReviewApp:
             return
         # The JPEG is already encoded (and cached for every client at this aspect): send the
         # bytes as they are rather than let viser decode-free re-encode an array.
-        view.client.scene._websock_interface.queue_message(
-            _messages.BackgroundImageMessage(format="jpeg", rgb_data=jpg, depth_data=None)
-        )
-        view.client.flush()
+        viser_compat.send_jpeg(view.client, jpg)
 
     def _status_md(self, view: ClientView, lab: FrameLabel | None = None) -> str:
         with view.lock:

@@ -1,0 +1,242 @@
+"""Every place the review UI reaches into viser 1.1.1 beyond its public API, in one module.
+
+viser is pinned (``viser==1.1.1``); ``tests/test_ui_viser_compat.py`` fails when any attribute or
+behaviour relied on here changes. What and why:
+
+* :func:`start_server` — viser has no hook for its HTTP/websocket handshake. It calls
+  ``websockets.asyncio.server.serve(..., process_request=...)`` from its server thread while
+  ``ViserServer()`` waits for the bind; for exactly that window the function is wrapped so our
+  gate runs first on every request (refusing with HTTP 403 before the upgrade, so viser never
+  sends a byte to a refused client). The gate must be seen installed, or start fails (closed,
+  not open).
+* :func:`make_sends_thread_safe` — viser's ``AsyncMessageBuffer.push`` calls
+  ``asyncio.Event.set()`` directly from whichever thread queues a message. ``Event.set`` walks
+  the event's waiter deque, which the event loop thread changes in ``Event.wait``: under many
+  clients this raised ``deque mutated during iteration`` in a worker thread. Each buffer's
+  event is replaced by one whose ``set`` from another thread is handed to the loop thread
+  (push already schedules a thread-safe set as well, so nothing is lost).
+* :func:`send_jpeg` — an already-encoded JPEG is queued as a ``BackgroundImageMessage`` as it
+  is; the public ``set_background_image`` would decode and re-encode an array.
+* :func:`request_path` — the websocket request path of a client (its token and tab id).
+* :func:`quiet_client_errors` — a client that sends a malformed message makes viser's
+  consumer raise; websockets then logs "connection handler failed" with a traceback. Those
+  records (and asyncio's "Task exception was never retrieved" from viser's message dispatch)
+  become one line, rate-limited.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import gzip
+import logging
+import os
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import viser
+import websockets.asyncio.server as ws_server
+from viser import _messages
+
+log = logging.getLogger("drotrack_annotate.ui")
+
+#: (connection, request) -> a websockets Response to refuse, or None to let viser handle it.
+Gate = Callable[[Any, Any], Any]
+
+_start_lock = threading.Lock()
+_VISER_DIR = os.path.dirname(viser.__file__)
+
+
+#: Runs in the page before viser's client reads its URL. viser's client opens the websocket
+#: given by the page's ``?websocket=`` parameter (with our token in it) and reconnects to it.
+#: The script keeps that URL in sessionStorage (a reload or a bare URL in the same tab still
+#: has the token) and adds a random per-tab id (``tab=``), kept for the tab's life, so each
+#: tab is its own reviewer across reloads and server restarts.
+PAGE_SCRIPT = (
+    "<script>(function(){try{"
+    "var K='drotrack-ws:'+location.host,T='drotrack-tab';"
+    "var u=new URL(location.href),ws=u.searchParams.get('websocket')||sessionStorage.getItem(K);"
+    "var w=new URL(ws||((location.protocol==='https:'?'wss://':'ws://')+location.host+'/'));"
+    "var t=sessionStorage.getItem(T);"
+    "if(!t){t=Array.from(crypto.getRandomValues(new Uint8Array(12)),function(b){"
+    "return b.toString(16).padStart(2,'0')}).join('');sessionStorage.setItem(T,t);}"
+    "w.searchParams.set('tab',t);sessionStorage.setItem(K,w.href);"
+    "u.searchParams.set('websocket',w.href);history.replaceState(history.state,'',u.href);"
+    "}catch(e){}})();</script>"
+).encode()
+_PAGE_PATHS = ("/", "/index.html")
+
+
+def _inject(body: bytes) -> bytes:
+    i = body.find(b"<head>")
+    return body if i < 0 else body[: i + 6] + PAGE_SCRIPT + body[i + 6:]
+
+
+def start_server(host: str, port: int, gate: Gate) -> viser.ViserServer:
+    """A started ``ViserServer`` whose every HTTP request and websocket handshake goes through
+    ``gate`` first, and whose page carries :data:`PAGE_SCRIPT`. Raises RuntimeError when the
+    gate could not be installed."""
+    page_cache: dict[bytes, tuple[bytes, bytes]] = {}
+    real_serve = ws_server.serve
+    installed: list[bool] = []
+
+    def serve(handler: Any, *args: Any, process_request: Any = None, **kwargs: Any) -> Any:
+        inner = process_request
+
+        def gated(connection: Any, request: Any) -> Any:
+            refused = gate(connection, request)
+            if refused is not None:
+                return refused
+            if inner is None:
+                return None
+            page = request.path.partition("?")[0] in _PAGE_PATHS and "Upgrade" not in request.headers
+            if not page:
+                return inner(connection, request)
+            gzip_ok = "gzip" in request.headers.get("Accept-Encoding", "")
+            del request.headers["Accept-Encoding"]  # viser's page as is, to put our script in
+            response = inner(connection, request)
+            if response is None or response.status_code != 200:
+                return response
+            if response.body not in page_cache:
+                plain = _inject(bytes(response.body))
+                page_cache.clear()
+                page_cache[bytes(response.body)] = (plain, gzip.compress(plain))
+            plain, packed = page_cache[bytes(response.body)]
+            body = packed if gzip_ok else plain
+            for k in ("Content-Length", "Content-Encoding"):
+                del response.headers[k]
+            response.headers["Content-Length"] = str(len(body))
+            response.headers["Content-Encoding"] = "gzip" if gzip_ok else "identity"
+            response.headers["Cache-Control"] = "no-store"
+            response.body = body
+            return response
+
+        installed.append(True)
+        return real_serve(handler, *args, process_request=gated, **kwargs)
+
+    with _start_lock:
+        ws_server.serve = serve  # type: ignore[assignment, misc]
+        try:
+            server = viser.ViserServer(host=host, port=port, verbose=False)
+        finally:
+            ws_server.serve = real_serve  # type: ignore[misc]
+    if not installed:
+        server.stop()
+        raise RuntimeError("viser no longer starts its server through websockets.serve: "
+                           "the review server's access gate could not be installed")
+    return server
+
+
+class _LoopSafeEvent(asyncio.Event):
+    """An asyncio.Event whose ``set`` may be called from any thread."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        super().__init__()
+        self._home = loop
+
+    def set(self) -> None:
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is self._home:
+            super().set()
+            return
+        try:
+            self._home.call_soon_threadsafe(super().set)
+        except RuntimeError:  # the loop is closed: the server stopped, nobody waits
+            pass
+
+
+def _make_safe(buffer: Any) -> None:
+    buffer.message_event = _LoopSafeEvent(buffer.event_loop)
+
+
+def make_sends_thread_safe(server: viser.ViserServer) -> None:
+    """Replace the broadcast buffer's event now (no client yet) and each client's on connect
+    (before its producer starts waiting on it)."""
+    ws = server._websock_server
+    _make_safe(ws.get_message_buffer())
+
+    async def on_connect(conn: Any) -> None:
+        _make_safe(conn.get_message_buffer())
+
+    ws.on_client_connect(on_connect)
+
+
+def on_handshake(server: viser.ViserServer, cb: Callable[[int, str], None]) -> None:
+    """``cb(client_id, request_path)`` for every websocket client, on the event loop, before
+    viser sends it anything (its connect callbacks run before the producers start)."""
+    ws = server._websock_server
+
+    async def on_connect(conn: Any) -> None:
+        cb(int(conn.client_id), request_path(server, int(conn.client_id)))
+
+    ws.on_client_connect(on_connect)
+
+
+def request_path(server: viser.ViserServer, client_id: int) -> str:
+    raw = server._websock_server._live_connections.get(client_id)
+    return str(getattr(getattr(raw, "request", None), "path", "") or "")
+
+
+def send_jpeg(client: Any, jpg: bytes) -> None:
+    """Show ``jpg`` (JPEG bytes) as ``client``'s background, without decoding it."""
+    client.scene._websock_interface.queue_message(
+        _messages.BackgroundImageMessage(format="jpeg", rgb_data=jpg, depth_data=None)
+    )
+    client.flush()
+
+
+class _OneLine(logging.Filter):
+    """Turn tracebacks that pass through viser's message handling into one rate-limited line."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._last: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if exc is None and isinstance(getattr(record, "args", None), dict):
+            exc = record.args.get("exception")  # asyncio's "Task exception was never retrieved"
+        if exc is None or not _from_viser(exc):
+            return True
+        line = f"review server: ignored a malformed client message ({type(exc).__name__}: {exc})"[:300]
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last.get(line, -1e9) < 10.0:
+                return False
+            if len(self._last) > 256:
+                self._last.clear()
+            self._last[line] = now
+        record.msg, record.args, record.exc_info, record.exc_text = line, (), None, None
+        record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
+
+def _from_viser(exc: BaseException) -> bool:
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename.startswith(_VISER_DIR):
+            return True
+        tb = tb.tb_next
+    return False
+
+
+_quiet_installed = False
+
+
+def quiet_client_errors() -> None:
+    """Install the one-line filter (once per process)."""
+    global _quiet_installed
+    if _quiet_installed:
+        return
+    _quiet_installed = True
+    f = _OneLine()
+    for name in ("websockets.server", "websockets", "asyncio"):
+        logging.getLogger(name).addFilter(f)
+    # viser warns about each mistyped field before failing on it: the failure is the one line.
+    warnings.filterwarnings("ignore", message=r"\[viser\] .* does not match annotation")
