@@ -289,18 +289,20 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
         b.close()
 
 
-def test_playback_keeps_fps_and_stops_at_the_end(app):
-    import time as _t
-
+def test_playback_goes_forward_and_stops_at_the_end(app):
+    """Playback steps forward frame by frame and unticks Play on the last frame. (Its speed is
+    measured in benchmarks/bench_ui.py, not here: a loaded machine is not a clock.)"""
     c, view = connect(app)
+    shown: list[int] = []
+    real_send = app._send_background
+    app._send_background = lambda v, jpg: (shown.append(v.frame), real_send(v, jpg))
     try:
         app.goto(view, 20)
-        view.w.fps.value = 20
-        t0 = _t.monotonic()
+        view.w.fps.value = 8  # slow enough that a loaded machine still shows several frames
         view.w.play.value = True
-        wait_for(lambda: view.frame == 39 and not view.w.play.value, what="playback to the end")
-        took = _t.monotonic() - t0
-        assert 0.8 <= took <= 2.5, took  # 19 frames at 20 fps: about 0.95 s
+        wait_for(lambda: view.frame == 39 and not view.w.play.value, timeout=30, what="playback to the end")
+        assert shown and shown == sorted(shown) and shown[-1] == 39, shown
+        assert len(set(shown)) >= 3, shown  # it played, it did not jump to the end
         wait_for(lambda: view.w.jump.value == 39, what="panels updated when playback stopped")
     finally:
         c.close()
@@ -596,10 +598,10 @@ def test_a_box_drawn_while_the_video_moves_is_not_stored_on_another_frame(app, s
         view.w.play.value = True
         wait_for(lambda: view.frame >= 3, what="playback")
         drag(c, app, seq.boxes[5])
-        wait_for(lambda: not view.playing, what="the drag to stop playback")
+        # The app stops playback, then unticks Play: wait for what the reviewer sees.
+        wait_for(lambda: not view.playing and not view.w.play.value, what="the drag to stop playback")
         assert session.keyframes(tid) == [0]  # nothing stored on whatever frame was passing
         stopped = view.frame
-        assert not view.w.play.value
         drag(c, app, seq.boxes[stopped])  # now the frame holds still: the box is stored
         wait_for(lambda: stopped in session.keyframes(tid), what="the box on the stopped frame")
         assert view.frame == stopped

@@ -59,12 +59,16 @@ def open_page(browser, app: ReviewApp, outside: list[str]):
     page.goto(app.url)
     page.wait_for_selector("canvas")
     view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
-                    what="the browser to connect")
-    box = page.locator("canvas").first.bounding_box()
+                    timeout=30, what="the browser to connect")
     # The docked panel resizes the canvas after the first camera message: wait until the
-    # letterbox in use matches the canvas the page shows.
-    wait_for(lambda: view.shown_key is not None
-             and abs(view.aspect - box["width"] / box["height"]) < 0.01, what="layout to settle")
+    # letterbox in use matches the canvas the page shows now (measured again on every poll).
+    def settled():
+        box = page.locator("canvas").first.bounding_box()
+        ok = (box is not None and view.shown_key is not None and view.aspect is not None
+              and abs(view.aspect - box["width"] / box["height"]) < 0.01)
+        return box if ok else None
+
+    box = wait_for(settled, timeout=30, what="layout to settle")
     return page, view, box
 
 
@@ -218,4 +222,79 @@ def test_two_browsers_see_each_others_corrections(browser, served):
     finally:
         pa.close()
         pb.close()
+    assert outside == []
+
+
+def test_each_tab_is_its_own_reviewer_and_a_reload_resumes_it(browser, tmp_path):
+    """No --reviewer: two tabs are two reviewers (their own undo); a reload of a tab is the same
+    reviewer on the same frame (the page keeps a per-tab id in sessionStorage)."""
+    root = tmp_path / "t.session"
+    make_ui_session(root, n=20)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0).start()
+    outside: list[str] = []
+    try:
+        pa, va, _ca = open_page(browser, app, outside)
+        pb, vb, _cb = open_page(browser, app, outside)
+        assert va.reviewer != vb.reviewer and va.tab and vb.tab and va.tab != vb.tab
+        assert va.reviewer.startswith(app.reviewer + "-")
+        for _ in range(7):
+            pa.keyboard.press("ArrowRight")
+        wait_for(lambda: va.frame == 7, what="tab a on frame 7")
+        who, tab = va.reviewer, va.tab
+        before = {v.client.client_id for v in app.views()}
+        pa.reload()
+        pa.wait_for_selector("canvas")
+        va2 = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
+                       what="the reloaded tab")
+        assert va2.tab == tab and va2.reviewer == who
+        wait_for(lambda: va2.shown_key is not None and va2.shown_key[0] == 7, what="back on frame 7")
+        pa.close()
+        pb.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_queue_leads_worst_first_with_q_and_shift_q(browser, tmp_path):
+    """Q visits the queue by score (worst first), Shift+Q goes back; the panel says where in the
+    queue the frame is and why; a fixed frame leaves the queue and Q goes on to the next."""
+    root = tmp_path / "q.session"
+    seq = make_ui_session(root, n=30)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    s.retrack(tid, 0, preset="angular", direction="forward")
+    # A keyframe far from the proposals: the frames before it disagree with interpolation,
+    # more the nearer they are (a queue with distinct scores on an easy synthetic clip).
+    s.set_box(tid, 29, Box(5, 5, 40, 30), "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        items = list(s.queue(tid, n=500))
+        assert len(items) >= 3, items
+        assert [q.score for q in items] == sorted((q.score for q in items), reverse=True)
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)  # focus the canvas
+        page.keyboard.press("q")
+        wait_for(lambda: view.frame == items[0].frame, what="Q to the worst entry")
+        wait_for(lambda: view.w.queue.content.startswith(f"**Queue** 1 / {len(items)} · frame {items[0].frame}"),
+                 what="the queue position in the panel")
+        page.keyboard.press("q")
+        wait_for(lambda: view.frame == items[1].frame, what="Q to the second worst")
+        page.keyboard.press("Shift+Q")
+        wait_for(lambda: view.frame == items[0].frame, what="Shift+Q back to the worst")
+        # Fix it (accept with A): it leaves the queue, the panel follows, Q goes to the next.
+        page.keyboard.press("a")
+        wait_for(lambda: s.label(tid, items[0].frame).is_keyframe, what="accepted")
+        after = list(s.queue(tid, n=500))
+        assert items[0].frame not in [q.frame for q in after]
+        wait_for(lambda: "entries, worst first" in view.w.queue.content, what="panel refreshed after the edit")
+        page.keyboard.press("q")
+        wait_for(lambda: view.frame == after[0].frame, what="Q to the worst remaining entry")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
     assert outside == []

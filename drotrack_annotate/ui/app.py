@@ -57,6 +57,7 @@ MAX_FPS = 120.0
 TICK_S = 1 / 60  # ticker period when idle: edits from others, tracking display
 PLAY_TICK_S = 1 / 120  # ticker period while a client plays (frame times within 8 ms)
 TRACK_DISPLAY_HZ = 5.0  # how often a tracking client's view follows the newest proposal (the browser repaints cost CPU the tracker needs)
+QUEUE_N = 500  # queue entries the UI walks (worst first); the plot marks them too
 PLOT_HZ = 1.0  # how often the whole-video plot is re-sent while things change
 OFF = -1.0  # plot value for "no point": below the plot's fixed y range [0, 1.2]
 _NAME_RE = re.compile(r"^[\w.@+\- ]{1,64}$")
@@ -79,6 +80,7 @@ COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
     ("Undo", "Z", "cmd/ctrl", "Ctrl+Z"),
     ("Redo", "Y", "cmd/ctrl", "Ctrl+Y"),
     ("Next in review queue", "Q", None, "Q"),
+    ("Previous in review queue", "Q", "shift", "Shift+Q"),
     ("Previous keyframe", "pageup", None, "PgUp"),
     ("Next keyframe", "pagedown", None, "PgDn"),
     ("Save", "S", None, "S"),
@@ -168,6 +170,7 @@ class ClientView:
     shown_key: tuple | None = None
     shown_count: int = 0  # backgrounds sent (tests and benchmarks read it)
     seen_change: int = -1  # the app's change count at this view's last refresh
+    queue_pos: int = -1  # index (worst first) of the queue entry Q went to last
     plot_key: tuple | None = None
     plot_sent: float = 0.0
     panel_key: tuple | None = None
@@ -268,8 +271,17 @@ class ReviewApp:
         self._jpegs: LruCache[tuple, bytes] = LruCache(96)
         self._diag_cache: LruCache[tuple, Any] = LruCache(256)
         self._job: _Job | None = None
-        self._prefetching = threading.Event()
+        # One prefetch worker renders the frame a client will most likely ask for next; a new
+        # request replaces the pending one.
+        self._prefetch_cv = threading.Condition()
+        self._prefetch_req: tuple[ClientView, int] | None = None
+        self._prefetcher: threading.Thread | None = None
+        # Callbacks in progress (viser's pool threads): stop() waits for them, so no thread is
+        # inside OpenCV when the interpreter exits.
+        self._busy = 0
+        self._busy_cv = threading.Condition()
         self._plot_cache: tuple[tuple, tuple[np.ndarray, ...]] | None = None
+        self._queue_cache: tuple[tuple, tuple[Any, ...]] | None = None
         self._job_lock = threading.Lock()
         self._stop = threading.Event()
         self._server: viser.ViserServer | None = None
@@ -308,6 +320,8 @@ class ReviewApp:
         self._unsubscribe = self.session.subscribe(self._on_session_change)
         self._ticker = threading.Thread(target=self._tick_loop, name="review-ticker", daemon=True)
         self._ticker.start()
+        self._prefetcher = threading.Thread(target=self._prefetch_loop, name="review-prefetch", daemon=True)
+        self._prefetcher.start()
         return self
 
     @property
@@ -332,8 +346,13 @@ class ReviewApp:
         return base + "?websocket=" + urllib.parse.quote(ws, safe="")
 
     def stop(self) -> None:
-        """Cancel tracking, stop the server, unsubscribe. Does not close the session."""
+        """Cancel tracking, stop the server, unsubscribe, and join every thread that may be
+        inside OpenCV (tracking, ticker, prefetch, callbacks in progress): an interpreter exiting
+        under one aborts the process ("terminate called without an active exception") before
+        the session is saved. Does not close the session."""
         self._stop.set()
+        with self._prefetch_cv:
+            self._prefetch_cv.notify_all()
         with self._job_lock:
             job = self._job
         if job is not None:
@@ -342,11 +361,10 @@ class ReviewApp:
                 job.thread.join(timeout=30)
         if self._ticker is not None:
             self._ticker.join(timeout=10)  # under load a tick (render + encode) can take a while
-        # A prefetch may be inside OpenCV's decode/encode: exiting the interpreter under it
-        # aborts the process ("terminate called without an active exception") before the save.
-        pre = getattr(self, "_prefetch_thread", None)
-        if pre is not None:
-            pre.join(timeout=5)
+        if self._prefetcher is not None:
+            self._prefetcher.join(timeout=10)
+        with self._busy_cv:  # callbacks started before the stop finish; new ones do nothing
+            self._busy_cv.wait_for(lambda: self._busy == 0, timeout=20)
         if self._unsubscribe is not None:
             self._unsubscribe()
             self._unsubscribe = None
@@ -389,8 +407,11 @@ class ReviewApp:
 
     # -- per-client GUI ----------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        if self._stop.is_set():
-            return
+        with self._working() as live:
+            if live:
+                self._connect(client)
+
+    def _connect(self, client: viser.ClientHandle) -> None:
         tab = self._tab_of_client.pop(int(client.client_id), None)
         mem = self._tabs.get(tab) if tab else None
         view = ClientView(client=client, reviewer=mem.reviewer if mem else self._tab_reviewer(tab), tab=tab)
@@ -413,7 +434,7 @@ class ReviewApp:
             if aspect != view.aspect:
                 with view.lock:
                     view.aspect = aspect
-                self.refresh(view)
+                self._guard(view, lambda: self.refresh(view))
 
         self.refresh(view, force_panels=True)
 
@@ -495,6 +516,7 @@ class ReviewApp:
             b_save = gui.add_button("Save")
         with gui.add_folder("Review"):
             b_queue = gui.add_button("Next in review queue")
+            b_pqueue = gui.add_button("Previous in review queue")
             b_pkey = gui.add_button("Previous keyframe")
             b_nkey = gui.add_button("Next keyframe")
             w.queue = gui.add_markdown("")
@@ -547,6 +569,7 @@ class ReviewApp:
         on(b_redo, lambda: self.redo(view))
         on(b_save, lambda: self.save(view))
         on(b_queue, lambda: self.next_in_queue(view))
+        on(b_pqueue, lambda: self.next_in_queue(view, -1))
         on(b_pkey, lambda: self.keyframe_step(view, -1))
         on(b_nkey, lambda: self.keyframe_step(view, +1))
         on(b_apply, lambda: self.apply_box_fields(view))
@@ -562,7 +585,7 @@ class ReviewApp:
                 view.playing = bool(w.play.value)
                 view.last_play_step = time.monotonic()
             if not view.playing:
-                self.refresh(view, force_panels=True)
+                self._guard(view, lambda: self.refresh(view, force_panels=True))
 
         @w.reviewer.on_update
         def _(_ev: Any) -> None:
@@ -603,7 +626,7 @@ class ReviewApp:
             self._guard(view, set_track)
 
         for cb in (w.show_corners, w.show_search, w.show_segment):
-            cb.on_update(lambda _ev: self.refresh(view))
+            cb.on_update(lambda _ev: self._guard(view, lambda: self.refresh(view)))
 
         actions: dict[str, Callable[[], None]] = {
             "Next frame": lambda: self.step(view, +1),
@@ -622,6 +645,7 @@ class ReviewApp:
             "Undo": lambda: self.undo(view),
             "Redo": lambda: self.redo(view),
             "Next in review queue": lambda: self.next_in_queue(view),
+            "Previous in review queue": lambda: self.next_in_queue(view, -1),
             "Previous keyframe": lambda: self.keyframe_step(view, -1),
             "Next keyframe": lambda: self.keyframe_step(view, +1),
             "Save": lambda: self.save(view),
@@ -633,6 +657,11 @@ class ReviewApp:
 
     def _guard(self, view: ClientView, fn: Callable[[], None]) -> None:
         """Run a UI action; a user-facing error becomes a toast on that client, not a crash."""
+        with self._working() as live:
+            if live:
+                self._guard_inner(view, fn)
+
+    def _guard_inner(self, view: ClientView, fn: Callable[[], None]) -> None:
         try:
             fn()
         except (DroTrackError, OSError) as e:
@@ -787,21 +816,65 @@ class ReviewApp:
             raise InputError("no keyframe " + ("after" if direction > 0 else "before") + f" frame {cur}")
         self.goto(view, min(cands) if direction > 0 else max(cands))
 
-    def next_in_queue(self, view: ClientView) -> None:
+    def _queue(self, tid: int | None) -> tuple[Any, ...]:
+        """The track's review queue, worst first, as the session ranks it; cached until the
+        session changes (every edit and run refreshes it)."""
+        if tid is None:
+            return ()
+        key = (tid, self._change_count())
+        cached = self._queue_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        try:
+            items = tuple(self.session.queue(tid, n=QUEUE_N))
+        except DroTrackError:
+            items = ()
+        self._queue_cache = (key, items)
+        return items
+
+    def next_in_queue(self, view: ClientView, direction: int = +1) -> None:
+        """Q: the next entry by score (worst first); Shift+Q: the previous one. The position is
+        kept per tab: after fixing a frame (it leaves the queue) Q goes to the entry after it."""
         tid = self._require_track(view)
-        items = list(self.session.queue(tid, n=50))
+        items = self._queue(tid)
         if not items:
             raise InputError("the review queue is empty")
         with view.lock:
-            cur = view.frame
-        # Walk the queue in frame order from the current frame, wrapping around, so repeated
-        # presses visit every queued frame once.
-        ordered = sorted(items, key=lambda q: (int(q.frame) <= cur, int(q.frame)))
-        item = ordered[0]
-        self.goto(view, int(item.frame))
-        reasons = ", ".join(getattr(item, "reasons", ()) or ()) or "low confidence"
+            cur, pos = view.frame, view.queue_pos
+        on_entry = 0 <= pos < len(items) and int(items[pos].frame) == cur
+        if direction > 0:
+            nxt = pos + 1 if on_entry else max(pos, 0)
+            if nxt >= len(items):
+                self._notify(view, "Queue", f"end of the queue ({len(items)} entries): back to the worst")
+                nxt = 0
+        else:
+            nxt = (pos - 1 if on_entry else pos) if pos >= 0 else -1
+            if nxt < 0:
+                raise InputError("already at the worst entry of the queue")
+            nxt = min(nxt, len(items) - 1)
+        with view.lock:
+            view.queue_pos = nxt
+        self.goto(view, int(items[nxt].frame))
+        self._show_queue(view)
+
+    def _queue_md(self, view: ClientView) -> str:
+        with view.lock:
+            tid, cur, pos = view.track_id, view.frame, view.queue_pos
+        items = self._queue(tid)
+        if not items:
+            return "**Queue** empty"
+        here = next((i for i, q in enumerate(items) if int(q.frame) == cur), None)
+        if here is None:
+            return f"**Queue** {len(items)} entries, worst first (Q / Shift+Q)"
+        q = items[here]
+        why = ", ".join(getattr(q, "reasons", ()) or ()) or "low confidence"
+        return f"**Queue** {here + 1} / {len(items)} · frame {q.frame} · score {float(q.score):.2f} — {why}"
+
+    def _show_queue(self, view: ClientView) -> None:
         if view.w.queue is not None:
-            view.w.queue.content = f"**Queue** ({len(items)} frames): frame {item.frame} — {reasons}"
+            md = self._queue_md(view)
+            if view.w.queue.content != md:
+                view.w.queue.content = md
 
     def _preset(self, view: ClientView) -> str:
         w = view.w
@@ -996,25 +1069,41 @@ class ReviewApp:
 
     def _prefetch(self, view: ClientView, frame: int) -> None:
         """Render the next frame in the background: the next step is then a cache hit."""
-        if not 0 <= frame < self.n or self._prefetching.is_set():
+        if not 0 <= frame < self.n or self._stop.is_set():
             return
-        self._prefetching.set()
+        with self._prefetch_cv:
+            self._prefetch_req = (view, frame)
+            self._prefetch_cv.notify()
 
-        def work() -> None:
+    def _prefetch_loop(self) -> None:
+        while True:
+            with self._prefetch_cv:
+                self._prefetch_cv.wait_for(lambda: self._prefetch_req is not None or self._stop.is_set())
+                if self._stop.is_set():
+                    return
+                assert self._prefetch_req is not None
+                view, frame = self._prefetch_req
+                self._prefetch_req = None
             try:
                 key, ov, lb, _lab, _diag = self._compose(view, frame)
                 self._jpeg(key, ov, lb)
             except Exception:  # a prefetch is only a guess; the real step reports errors
                 pass
-            finally:
-                self._prefetching.clear()
 
-        t = threading.Thread(target=work, name="review-prefetch", daemon=True)
-        self._prefetch_thread = t
-        t.start()
+    @contextlib.contextmanager
+    def _working(self) -> Any:
+        """Count a callback in progress; yields False (do nothing) once the app is stopping."""
+        with self._busy_cv:
+            self._busy += 1
+        try:
+            yield not self._stop.is_set()
+        finally:
+            with self._busy_cv:
+                self._busy -= 1
+                self._busy_cv.notify_all()
 
     def _send_background(self, view: ClientView, jpg: bytes) -> None:
-        if view.client is None:
+        if view.client is None or self._stop.is_set():
             return
         # The JPEG is already encoded (and cached for every client at this aspect): send the
         # bytes as they are rather than let viser decode-free re-encode an array.
@@ -1048,6 +1137,7 @@ class ReviewApp:
                     w.box[k].value = round(float(v), 2)
         if w.diag is not None:
             w.diag.content = diagnostics_markdown(diag, run_id or lab.run_id)
+        self._show_queue(view)
         if w.jump is not None and w.jump.value != view.frame:
             w.jump.value = view.frame
 
@@ -1100,9 +1190,8 @@ class ReviewApp:
                     accepted[f] = 1.0
                 if lab.state in (FrameState.ABSENT, FrameState.OUT_OF_VIEW):
                     absent[f] = 0.0
-            with contextlib.suppress(Exception):
-                for q in self.session.queue(tid, n=50):
-                    queued[int(q.frame)] = 0.05
+            for q in self._queue(tid):
+                queued[int(q.frame)] = 0.05
         base = (x, conf, corrected, accepted, absent, queued)
         self._plot_cache = (key, base)
         return base
@@ -1207,6 +1296,8 @@ class ReviewApp:
                 self.refresh(view)
         if view.seen_change != self._change_count():
             self.refresh(view)  # someone (another reviewer, a run ending) changed the session
+            if not view.playing:
+                self._show_queue(view)  # the queue changed with it
         self._refresh_plot(view, now)
 
     def _finish_job(self, job: _Job) -> None:
