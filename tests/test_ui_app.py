@@ -623,3 +623,54 @@ def test_save_button_folds_and_names_the_session(app, session, seq_dir):
         assert ("Saved", str(session.root)) in toasts, toasts
     finally:
         c.close()
+
+
+def test_another_reviewers_retrack_of_my_frame_is_announced(app, session, seq_dir):
+    _, seq = seq_dir
+    a, va = connect(app)
+    b, vb = connect(app)
+    toasts: list[tuple[str, str]] = []
+    real_add = vb.client.add_notification
+    vb.client.add_notification = lambda title, body, **k: (toasts.append((title, body)), real_add(title, body, **k))[1]
+    try:
+        va.reviewer, vb.reviewer = "ana", "bob"
+        drag(a, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id), what="track")
+        tid = session.tracks()[0].track_id
+        wait_for(lambda: vb.track_id == tid, what="b on the object")
+        app.goto(vb, 12)
+        app.track_forward(va)
+        wait_for(lambda: app.job().finished and getattr(app.job(), "_reported", False), timeout=60, what="run")
+        assert vb.frame == 12  # b's frame is not moved ...
+        assert any(t == "Frame re-tracked" and "ana re-tracked frames 1–39" in body and "frame 12" in body
+                   for t, body in toasts), toasts  # ... but b is told its box changed
+    finally:
+        a.close()
+        b.close()
+
+
+def test_cancel_before_the_first_frame_says_so(app, session, seq_dir):
+    import threading
+
+    _, seq = seq_dir
+    c, view = connect(app)
+    gate = threading.Event()
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id), what="track")
+        real = session.retrack
+
+        def held(*a, **k):
+            gate.wait(30)
+            return real(*a, **k)
+
+        session.retrack = held
+        app.track_forward(view)
+        app.cancel_tracking()
+        gate.set()
+        wait_for(lambda: app.job().finished and getattr(app.job(), "_reported", False), timeout=60, what="cancel")
+        session.retrack = real
+        assert view.w.track_info.content == "Tracking cancelled before its first frame (from frame 0)"
+    finally:
+        gate.set()
+        c.close()

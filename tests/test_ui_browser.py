@@ -68,7 +68,11 @@ def open_page(browser, app: ReviewApp, outside: list[str]):
               and abs(view.aspect - box["width"] / box["height"]) < 0.01)
         return box if ok else None
 
-    box = wait_for(settled, timeout=30, what="layout to settle")
+    try:
+        box = wait_for(settled, timeout=30, what="layout to settle")
+    except AssertionError:
+        raise AssertionError(f"layout never settled: canvas {page.locator('canvas').first.bounding_box()}, "
+                             f"view aspect {view.aspect}, shown {view.shown_key and view.shown_key[2]}") from None
     return page, view, box
 
 
@@ -293,6 +297,52 @@ def test_queue_leads_worst_first_with_q_and_shift_q(browser, tmp_path):
         wait_for(lambda: "entries, worst first" in view.w.queue.content, what="panel refreshed after the edit")
         page.keyboard.press("q")
         wait_for(lambda: view.frame == after[0].frame, what="Q to the worst remaining entry")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_x_then_p_or_o_brings_the_box_back_and_r_says_it_accepts(browser, tmp_path):
+    root = tmp_path / "x.session"
+    seq = make_ui_session(root, n=20)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    run = s.retrack(tid, 0, preset="angular", direction="forward")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        for _ in range(5):
+            page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 5, what="frame 5")
+        proposed = s.label(tid, 5).box
+        wait_for(lambda: view.w.box["w"].value == pytest.approx(round(proposed.w, 2)), what="fields show the box")
+        page.keyboard.press("x")
+        wait_for(lambda: s.label(tid, 5).state is FrameState.ABSENT, what="X")
+        wait_for(lambda: view.w.box["w"].value == 0.0, what="no stale box in the fields")
+        page.keyboard.press("p")
+        wait_for(lambda: s.label(tid, 5).box is not None, what="P brings the box back")
+        lab = s.label(tid, 5)
+        assert lab.state is FrameState.PRESENT and lab.box.as_tuple() == pytest.approx(proposed.as_tuple())
+        page.keyboard.press("x")
+        wait_for(lambda: s.label(tid, 5).state is FrameState.ABSENT, what="X again")
+        page.keyboard.press("o")
+        wait_for(lambda: s.label(tid, 5).state is FrameState.OCCLUDED, what="O")
+        assert s.label(tid, 5).box.as_tuple() == pytest.approx(proposed.as_tuple())
+        # R on an untouched proposal accepts it as the start box, and says so.
+        page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 6, what="frame 6")
+        page.keyboard.press("r")
+        page.get_by_text("re-track's start box").first.wait_for(timeout=15000)
+        wait_for(lambda: app.job() is not None and app.job().finished, timeout=60, what="re-track")
+        assert s.label(tid, 6).source is BoxSource.ACCEPTED and s.label(tid, 10).run_id != run
+        # The reviewer field: the header names the new reviewer at once.
+        view.w.reviewer.value = "dora"  # as typed: on_update runs as for the browser's message
+        wait_for(lambda: "reviewer `dora`" in view.w.status.content, what="header follows the field")
         page.close()
     finally:
         app.stop()

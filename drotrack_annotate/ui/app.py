@@ -196,6 +196,7 @@ class _Job:
     from_frame: int
     preset: str
     owner: int | None  # client id that started it (its view follows the proposals)
+    reviewer: str = ""  # who started it (named to the other reviewers when it changes their frame)
     cancel: threading.Event = field(default_factory=threading.Event)
     done: int = 0
     total: int = 0
@@ -436,6 +437,11 @@ class ReviewApp:
                     view.aspect = aspect
                 self._guard(view, lambda: self.refresh(view))
 
+        # A resize (the panel docking) may have come while the GUI was being built, before the
+        # callback above existed: read the camera again now that any later change reaches it.
+        aspect = float(client.camera.aspect) if client.camera.aspect else None
+        with view.lock:
+            view.aspect = aspect
         self.refresh(view, force_panels=True)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
@@ -597,6 +603,7 @@ class ReviewApp:
                     raise
                 with view.lock:
                     view.reviewer = name
+                self.refresh(view, force_panels=True)  # the header names the new reviewer now
 
             self._guard(view, set_name)
 
@@ -755,8 +762,30 @@ class ReviewApp:
             frame, who = view.frame, view.reviewer
         if state in (FrameState.PRESENT, FrameState.OCCLUDED):
             self._refuse_while_live(tid, frame, f"mark {state.value}")  # keeps the frame's box
+            lab = self.session.label(tid, frame)
+            if lab.box is None:
+                # After X the frame has no box: bring back the one a run proposed here.
+                box = self._proposed_box(lab, frame)
+                if box is None:
+                    raise InputError(f"frame {frame} has no box to show: draw it")
+                self.session.set_box(tid, frame, box, who)
+                self._notify(view, "Box restored", f"frame {frame}: the tracker's box, now reviewed")
+                if state is FrameState.PRESENT:
+                    self.refresh(view, force_panels=True)
+                    return
         self.session.set_state(tid, frame, state, who)
         self.refresh(view, force_panels=True)
+
+    def _proposed_box(self, lab: FrameLabel, frame: int) -> Box | None:
+        """The box the label's run, else the newest run that has one, proposed for ``frame``."""
+        runs = [lab.run_id] if lab.run_id else []
+        with contextlib.suppress(Exception):
+            runs += [_run_id(r) for r in reversed(list(self.session.runs()))]
+        for rid in runs:
+            box = self._run_box(rid, frame)
+            if box is not None:
+                return box
+        return None
 
     def undo(self, view: ClientView) -> None:
         if not self.session.undo(reviewer=view.reviewer):
@@ -908,6 +937,9 @@ class ReviewApp:
             if lab.box is None:
                 raise InputError(f"frame {cur} has no box: draw one, then re-track")
             self.session.accept(tid, cur, who)
+            # Said, not silent: the re-track starts from this proposal, now a reviewed box.
+            self._notify(view, "Accepted", f"frame {cur}'s proposal is the re-track's start box "
+                         "(Ctrl+Z takes it back)")
         self._start_job(view, tid, cur)
 
     def cancel_tracking(self) -> None:
@@ -922,7 +954,8 @@ class ReviewApp:
             if self._job is not None and not self._job.finished:
                 raise InputError(f"already tracking (frame {self._job.latest}); cancel it first")
             owner = view.client.client_id if view.client is not None else None
-            job = _Job(track_id=tid, from_frame=from_frame, preset=preset, owner=owner)
+            job = _Job(track_id=tid, from_frame=from_frame, preset=preset, owner=owner,
+                       reviewer=view.reviewer)
             self._job = job
         with view.lock:
             view.follow_tracking = True
@@ -1131,10 +1164,12 @@ class ReviewApp:
             # are a dozen messages the browser would redraw 30 times a second for nothing.
             view.panel_key = None  # so they are brought up to date when playback stops
             return
-        if lab.box is not None:
-            for k, v in zip(("x", "y", "w", "h"), lab.box.as_tuple()):
-                if k in w.box:  # absent while _build_gui is still adding a new client's widgets
-                    w.box[k].value = round(float(v), 2)
+        # The fields show this frame's box; on a frame without one they are zero (they never
+        # show another frame's box; type a box there and Apply to draw it).
+        values = lab.box.as_tuple() if lab.box is not None else (0.0, 0.0, 0.0, 0.0)
+        for k, v in zip(("x", "y", "w", "h"), values):
+            if k in w.box:  # absent while _build_gui is still adding a new client's widgets
+                w.box[k].value = round(float(v), 2)
         if w.diag is not None:
             w.diag.content = diagnostics_markdown(diag, run_id or lab.run_id)
         self._show_queue(view)
@@ -1317,9 +1352,18 @@ class ReviewApp:
                 if job.error:
                     v.w.track_info.content = f"Tracking failed: {job.error}"
                 elif job.cancel.is_set():
-                    v.w.track_info.content = f"Tracking cancelled at frame {job.latest}"
+                    v.w.track_info.content = (
+                        f"Tracking cancelled at frame {job.latest}" if job.latest is not None
+                        else f"Tracking cancelled before its first frame (from frame {job.from_frame})")
                 else:
                     v.w.track_info.content = f"Tracked to frame {job.latest} (run `{job.run_id}`)"
+            with v.lock:
+                here, on_track = v.frame, v.track_id == job.track_id
+            if not is_owner and on_track and here in job.live and not job.error:
+                # Someone else's run changed the box on the frame this reviewer looks at: say so.
+                span = f"{min(job.live)}–{max(job.live)}"
+                self._notify(v, "Frame re-tracked", f"{job.reviewer} re-tracked frames {span}: "
+                             f"frame {here}'s box changed")
             if is_owner:
                 if job.error:
                     self._notify(v, "Tracking failed", job.error, error=True)
