@@ -348,3 +348,36 @@ def test_x_then_p_or_o_brings_the_box_back_and_r_says_it_accepts(browser, tmp_pa
         app.stop()
         s.close()
     assert outside == []
+
+
+def test_a_tab_says_when_it_is_disconnected_refuses_keys_and_reconnects_by_itself(browser, tmp_path):
+    """Server stopped: a banner says so and a key is refused with a message (not sent into the
+    void). Server restarted on the same port (same session, so the same token): the tab
+    reconnects by itself, as the same reviewer, and keys work again."""
+    root = tmp_path / "r.session"
+    make_ui_session(root, n=12)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0).start()
+    port = app.port
+    outside: list[str] = []
+    page, view, canvas = open_page(browser, app, outside)
+    who = view.reviewer
+    banner = page.locator("#drotrack-offline")
+    try:
+        app.stop()
+        banner.wait_for(state="visible", timeout=15000)
+        assert "Disconnected" in banner.inner_text()
+        page.keyboard.press("ArrowRight")
+        page.wait_for_function("document.getElementById('drotrack-offline').textContent.includes('was not sent')",
+                               timeout=15000)
+        app = ReviewApp(s, port=port).start()
+        view2 = wait_for(lambda: next(iter(app.views()), None), timeout=30, what="the tab to reconnect")
+        banner.wait_for(state="hidden", timeout=15000)
+        assert view2.reviewer == who and view2.tab == view.tab
+        page.keyboard.press("ArrowRight")
+        wait_for(lambda: view2.frame == 1, what="keys work again")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
