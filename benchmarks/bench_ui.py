@@ -9,6 +9,15 @@ Measured from the browser's side of the websocket:
 - tracking: ``Track forward`` in the UI (live display) against ``Session.retrack`` alone.
 Also the server-side cost of one render (decode, draw, letterbox, JPEG q80).
 
+Step breakdown (``--breakdown``), the way the project measures it (../shared/notes/measuring.md): keydown in the
+page (capture listener) to the first frame-sized WebGL texture upload (``texImage2D`` /
+``texSubImage2D`` of a texture >= 400 px wide), with the tab in front. Both ends are stamped
+in the page and the server's points in Python, all on the system's wall clock (same machine):
+  key -> server   : the browser sends the hotkey, viser dispatches it to a pool thread
+  server render   : the callback until the JPEG is queued (decode + draw + encode, or a cache hit)
+  send -> upload  : viser's send window, the websocket, the client's JPEG decode, the upload
+Frames are stepped cold (first visits, prefetch on as in use) on a 1280x720 sequence.
+
 Usage (from the repository root):
     .venv/bin/python benchmarks/bench_ui.py [--steps 60] [--sequence /path/to/seq] [--preset full-hs]
 """
@@ -52,7 +61,12 @@ def main() -> None:
     ap.add_argument("--sequence", type=Path, default=REPO.parent / "shared" / "data" / "Gull2")
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--preset", default="full")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="only the keydown -> texture-upload step breakdown (fast)")
     args = ap.parse_args()
+    if args.breakdown:
+        step_breakdown(args.sequence, args.steps)
+        return
     seq = args.sequence
     gt_file = next(seq.glob("*.txt"))
     from playwright.sync_api import sync_playwright
@@ -233,6 +247,150 @@ def main() -> None:
         print(f"track forward ({app._preset(view)}, {n - 1} frames): UI {ui_s:.2f} s "
               f"({(n - 1) / ui_s:.1f} fps, {shown_during} frames shown live) vs library "
               f"{lib_s:.2f} s ({(n - 1) / lib_s:.1f} fps)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+#: Page-side probes: keydown time and frame-sized texture uploads, on the wall clock (ms).
+PROBE_JS = """
+(() => {
+  const now = () => performance.timeOrigin + performance.now();
+  window.__keys = []; window.__uploads = []; window.__decodes = [];
+  const cob = URL.createObjectURL;
+  URL.createObjectURL = function (o) { if (o && o.size > 20000) window.__decodes.push(now()); return cob.call(URL, o); };
+  const cib = window.createImageBitmap;
+  if (cib) window.createImageBitmap = function (o, ...a) { if (o && o.size > 20000) window.__decodes.push(now()); return cib.call(window, o, ...a); };
+  window.addEventListener('keydown', () => window.__keys.push(now()), true);
+  for (const C of [window.WebGLRenderingContext, window.WebGL2RenderingContext]) {
+    if (!C) continue;
+    for (const name of ['texImage2D', 'texSubImage2D']) {
+      const orig = C.prototype[name];
+      C.prototype[name] = function (...a) {
+        const src = a.find(x => x && typeof x === 'object' && 'width' in x);
+        const w = src ? src.width : (typeof a[3] === 'number' ? a[3] : 0);
+        if (w >= 400) {
+          window.__uploads.push(now());
+          if (window.__onUpload && window.__keys.length) {
+            const f = window.__onUpload; window.__onUpload = null; f();
+          }
+        }
+        return orig.apply(this, a);
+      };
+    }
+  }
+})();
+"""
+
+
+def _steps(page, n: int, stamps: tuple[list[float], list[float], list[float]]) -> list[tuple]:
+    """``n`` ArrowRight steps; per step the segments (ms) between the five stamps."""
+    cb_at, sent_at, wire_at = stamps
+    rows = []
+    for _ in range(n):
+        page.evaluate("window.__keys = []; window.__uploads = []; window.__decodes = []")
+        for xs in stamps:
+            xs.clear()
+        # One call that resolves on the upload (polling the page would load it).
+        waiter = "new Promise(r => { window.__onUpload = r; setTimeout(r, 5000); })"
+        page.evaluate(f"() => {{ window.__wait = {waiter}; }}")  # not returned: not awaited
+        page.keyboard.press("ArrowRight")
+        got = page.evaluate("window.__wait.then(() => [window.__keys[0], "
+                            "window.__uploads.find(t => t > window.__keys[0]), "
+                            "window.__decodes.find(t => t > window.__keys[0])])")
+        if not (got and got[0] and got[1] and cb_at and sent_at and wire_at):
+            continue
+        key, up, dec_at = got
+        dec_at = dec_at or up
+        rows.append((cb_at[0] - key, sent_at[0] - cb_at[0], wire_at[0] - sent_at[0],
+                     dec_at - wire_at[0], up - dec_at, up - key))
+        page.wait_for_timeout(60)
+    return rows
+
+
+def step_breakdown(seq: Path, steps: int) -> None:
+    """Where a step's time goes: key -> server -> JPEG queued -> texture uploaded."""
+    from playwright.sync_api import sync_playwright
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ui_"))
+    try:
+        ingest(seq / "img", tmp / "s.session")
+        s = Session.open(tmp / "s.session", autosave_s=None)
+        app = ReviewApp(s, port=0, reviewer="bench").start()
+        cb_at: list[float] = []
+        sent_at: list[float] = []
+        real_step, real_send = app.step, app._send_background
+        app.step = lambda v, d: (cb_at.append(1000 * time.time()), real_step(v, d))[1]
+        app._send_background = lambda v, jpg: (sent_at.append(1000 * time.time()), real_send(v, jpg))
+        # When viser's producer hands a frame-sized message to the socket (benchmark-only hook).
+        import websockets.asyncio.server as wss
+
+        wire_at: list[float] = []
+        real_ws_send = wss.ServerConnection.send
+
+        async def stamped_send(self, message, *a, **k):
+            if isinstance(message, (bytes, bytearray)) and len(message) > BIG:
+                wire_at.append(1000 * time.time())
+            return await real_ws_send(self, message, *a, **k)
+
+        wss.ServerConnection.send = stamped_send
+        import os
+
+        print(f"{seq.name}: {len(s)} frames {s.info.width}x{s.info.height}; {os.cpu_count()} CPUs, "
+              f"load average {os.getloadavg()[0]:.1f}")
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                  args=["--headless", "--no-sandbox", "--disable-gpu",
+                                        "--disable-background-networking"])
+            page = b.new_page(viewport={"width": 1280, "height": 720})
+            page.add_init_script(PROBE_JS)
+            page.goto(app.url)
+            page.wait_for_selector("canvas")
+            while not app.views() or app.views()[0].shown_key is None:
+                time.sleep(0.05)
+            page.bring_to_front()
+            page.wait_for_timeout(1500)  # the docked panel settles the canvas size
+            canvas = page.locator("canvas").first.bounding_box()
+            page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+            variants: dict[str, list] = {}
+            real_prefetch, real_panels = app._prefetch, app._update_panels
+            plan = [("default", real_prefetch, real_panels),
+                    ("prefetch off", lambda *a: None, real_panels),
+                    ("no panel updates (upper bound of deferring them)", real_prefetch, lambda *a: None)] * 2
+            for name, pre, panels in plan:  # interleaved: the machine's load drifts
+                app._prefetch, app._update_panels = pre, panels
+                variants.setdefault(name, []).extend(
+                    _steps(page, steps // len(plan), (cb_at, sent_at, wire_at)))
+            app._prefetch, app._update_panels = real_prefetch, real_panels
+            # The client's own JPEG decode of one such frame, for the last segment's share.
+            jpg = app._jpegs.get_or_make(app.views()[0].shown_key, lambda: b"")
+            import base64
+
+            dec = page.evaluate("""async (b64) => {
+                const bytes = Uint8Array.from(atob(b64), c => c.charCodeAt(0));
+                const out = [];
+                for (let i = 0; i < 10; i++) {
+                  const t = performance.now();
+                  const bmp = await createImageBitmap(new Blob([bytes], {type: 'image/jpeg'}));
+                  out.push(performance.now() - t); bmp.close();
+                }
+                return out; }""", base64.b64encode(jpg).decode())
+            b.close()
+        app.stop()
+        s.close()
+        print(f"\nstep = keydown -> frame texture uploaded, tab in front, JPEG {len(jpg) // 1024} KiB "
+              f"per frame, load average {os.getloadavg()[0]:.1f} at the end")
+        names = ("key -> server callback", "server: callback -> JPEG queued",
+                 "server: JPEG queued -> handed to the socket (viser's send loop)",
+                 "socket -> page has the JPEG (ws, client worker, main thread)",
+                 "page has the JPEG -> texture uploaded (decode, next render)",
+                 "step: keydown -> upload")
+        for vname, rows in variants.items():
+            print(f"\n{vname}:\n")
+            print("| segment | n | median | p95 | max | unit |")
+            print("|---|---|---|---|---|---|")
+            for i, name in enumerate(names):
+                print(row(name, [r[i] for r in rows]))
+        print(row("client: createImageBitmap of one frame JPEG", dec))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
