@@ -171,36 +171,53 @@ class RefusalLog:
         return self.count
 
 
-def load_or_create_token(folder: Path) -> str:
-    """The session's review token: read from ``folder/.review-token``, or created there (0600).
+def read_token(folder: Path) -> str | None:
+    """The session's review token from ``folder/.review-token``; None when there is none yet.
 
-    Never follows a symlink and never writes outside the folder: the session may come from
-    someone else. A token file that is not a regular file owned by us with mode 0600 is refused.
+    Never follows a symlink: the session may come from someone else. A token file that is not
+    a regular file of ours with mode 0600 is refused (a secret others can read is no secret).
     """
     path = Path(folder) / TOKEN_FILE
     flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
     try:
         fd = os.open(path, flags)
     except FileNotFoundError:
-        fd = None
+        if path.is_symlink():  # dangling
+            raise InputError(f"{path}: is a symbolic link; refusing to use it (delete it)") from None
+        return None
     except OSError as e:
         if e.errno == errno.ELOOP:
             raise InputError(f"{path}: is a symbolic link; refusing to use it (delete it)") from None
         raise
-    if fd is not None:
-        with os.fdopen(fd, "r") as f:
-            st = os.fstat(f.fileno())
-            if not stat.S_ISREG(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o077:
-                raise InputError(f"{path}: must be a file of yours with mode 0600 (delete it to get a new token)")
-            token = f.read(256).strip()
-        return validate_token(token)
-    token = new_token()
-    wflags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
-    fd = os.open(path, wflags, 0o600)  # O_EXCL: a link planted meanwhile is never followed
+    with os.fdopen(fd, "r") as f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o077:
+            raise InputError(f"{path}: must be a file of yours with mode 0600 (delete it to get a new token)")
+        token = f.read(256).strip()
+    return validate_token(token)
+
+
+def store_token(folder: Path, token: str) -> None:
+    """Write ``token`` to ``folder/.review-token`` (0600). ``O_EXCL|O_NOFOLLOW``: a file or link
+    planted there meanwhile is never followed or overwritten."""
+    path = Path(folder) / TOKEN_FILE
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags, 0o600)
+    except FileExistsError:
+        raise InputError(f"{path}: appeared while starting; refusing to overwrite it") from None
     with os.fdopen(fd, "w") as f:
         f.write(token + "\n")
         f.flush()
         os.fsync(f.fileno())
+
+
+def load_or_create_token(folder: Path) -> str:
+    """The session's token, created (and stored) on first use."""
+    token = read_token(folder)
+    if token is None:
+        token = new_token()
+        store_token(folder, token)
     return token
 
 

@@ -39,10 +39,11 @@ from drotrack_annotate.ui import viser_compat
 from drotrack_annotate.ui.access import (
     RefusalLog,
     is_loopback,
-    load_or_create_token,
     make_gate,
     new_token,
     policy_for,
+    read_token,
+    store_token,
     tab_id,
     validate_token,
 )
@@ -245,6 +246,7 @@ class ReviewApp:
             raise InputError(f"--no-token is only allowed on loopback; {host} needs the access token")
         if no_token and token is not None:
             raise InputError("give either --token or --no-token, not both")
+        self._store_token = False  # a new session token is written once the server is up
         if token is not None:
             token = validate_token(token)
         elif not no_token:
@@ -305,6 +307,15 @@ class ReviewApp:
                 f"(choose another with --port, or 0 for any free port)"
             )
         self._server = server
+        if self._store_token and self.token is not None:
+            try:
+                store_token(Path(self.session.root), self.token)
+            except BaseException:
+                with contextlib.redirect_stdout(io.StringIO()):
+                    server.stop()
+                self._server = None
+                raise
+            self._store_token = False
         self._policy = policy_for(self.host, actual, self.token)
         viser_compat.make_sends_thread_safe(server)
         viser_compat.on_handshake(server, self._on_handshake)
@@ -475,17 +486,18 @@ class ReviewApp:
         tag = f"{zlib.crc32(tab.encode()) & 0xFFFF:04x}" if tab else new_token()[:4].lower()
         return validate_reviewer(f"{self.reviewer[:59]}-{tag}")
 
-    @staticmethod
-    def _session_token(session: Any) -> str:
-        """The session's token (created on first use), or a fresh one for a read-only or
-        folder-less session (tabs then need the new URL after a restart)."""
+    def _session_token(self, session: Any) -> str:
+        """The session's stored token, else a new one (stored by ``start`` once the server is
+        up, so a failed start changes no file; not stored for a read-only session, whose tabs
+        then need the new URL after a restart)."""
         root = getattr(session, "root", None)
         if root is None:
             return new_token()
-        path = Path(root)
-        if getattr(session, "read_only", False) and not (path / ".review-token").exists():
-            return new_token()
-        return load_or_create_token(path)
+        token = read_token(Path(root))
+        if token is None:
+            token = new_token()
+            self._store_token = not getattr(session, "read_only", False)
+        return token
 
     def _tracks(self) -> list[int]:
         return [int(getattr(t, "track_id", t)) for t in self.session.tracks()]
