@@ -331,8 +331,10 @@ def test_rendered_frame_shows_box_where_drawn(app, session, seq_dir):
         img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
         assert img.shape == (360, 640, 3)
         magenta = np.array((255, 0, 255))
-        assert np.abs(img[80, 160].astype(int) - magenta).max() < 60  # top edge
-        assert np.abs(img[125, 100].astype(int) - magenta).max() < 60  # left edge
+        # The outline sits just outside the box (2-3 px), never on its pixels.
+        assert np.abs(img[78, 160].astype(int) - magenta).max() < 60  # above the top edge
+        assert np.abs(img[125, 98].astype(int) - magenta).max() < 60  # left of the left edge
+        assert np.abs(img[81, 160].astype(int) - magenta).max() > 100  # the box's top row: the frame
         assert np.abs(img[125, 160].astype(int) - magenta).max() > 100  # inside: the frame
     finally:
         c.close()
@@ -452,7 +454,10 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         app.goto(view, 5)
         wait_for(lambda: "| flow |" in view.w.diag.content, what="diagnostics table")
         assert f"`{job.run_id}`" in view.w.diag.content
-        # The corners the tracker follows are drawn, on the object (full-resolution pixels).
+        # The corners the tracker follows are drawn when asked (off by default: they hide small
+        # targets), on the object (full-resolution pixels).
+        assert view.shown_key[1].corners == ()
+        view.w.show_corners.value = True
         wait_for(lambda: view.shown_key[0] == 5 and view.shown_key[1].corners, what="corners")
         b = session.label(tid, 5).box
         near = [b.x - b.w <= x <= b.x2 + b.w and b.y - b.h <= y <= b.y2 + b.h

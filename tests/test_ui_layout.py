@@ -23,6 +23,7 @@ from drotrack_annotate.ui.render import (
     Overlay,
     SOURCE_COLOURS,
     draw_overlay,
+    outline_box,
     pad_to_letterbox,
     render_jpeg,
 )
@@ -123,13 +124,20 @@ def _grey(w=320, h=180):
     return np.full((h, w, 3), 90, np.uint8)
 
 
-def test_draw_overlay_box_in_source_colour_at_exact_place():
-    img = draw_overlay(_grey(), Overlay(box=Box(40, 30, 100, 60), source=BoxSource.CORRECTED))
+@pytest.mark.parametrize("state", [FrameState.PRESENT, FrameState.OCCLUDED])
+def test_draw_overlay_outlines_the_box_outside_it_leaving_every_box_pixel(state):
+    """A 10 px drone target inside a box: the outline sits just outside, every pixel of the
+    box (its edges included) is the frame's own."""
+    src = np.random.default_rng(0).integers(0, 255, (180, 320, 3), dtype=np.uint8)
+    box = Box(40, 30, 10, 8)
+    img = draw_overlay(src, Overlay(box=box, source=BoxSource.CORRECTED, state=state))
+    assert (img[30:38, 40:50] == src[30:38, 40:50]).all()  # the box's pixels untouched
     colour = np.array(SOURCE_COLOURS[BoxSource.CORRECTED])
-    assert np.abs(img[30, 90].astype(int) - colour).max() < 40  # top edge
-    assert np.abs(img[60, 40].astype(int) - colour).max() < 40  # left edge
-    assert (img[60, 90] == 90).all()  # inside untouched
-    assert (img[5, 5] == 90).all()  # far away untouched
+    ring = np.concatenate([img[26:30, 36:54].reshape(-1, 3), img[38:42, 36:54].reshape(-1, 3)])
+    assert (np.abs(ring.astype(int) - colour).max(axis=1) < 40).sum() >= 8  # drawn just outside
+    assert (img[5:20, 5:20] == src[5:20, 5:20]).all()  # far away untouched
+    ob = outline_box(box, 2)
+    assert ob.x < box.x and ob.y < box.y and ob.x2 > box.x2 and ob.y2 > box.y2
 
 
 def test_draw_overlay_absent_draws_no_box_and_keeps_input():

@@ -549,7 +549,8 @@ class ReviewApp:
             w.run = gui.add_dropdown("Show run", self._run_options(), initial_value="latest")
             w.track = gui.add_dropdown("Object", self._track_options(), initial_value=self._track_value(view))
             b_newtrack = gui.add_button("New object (draw its box)")
-            w.show_corners = gui.add_checkbox("Show tracked corners", True)
+            # Off by default: the dots cover a small target (toggle to see what the tracker follows).
+            w.show_corners = gui.add_checkbox("Show tracked corners", False)
             w.show_search = gui.add_checkbox("Show search area", False)
             w.show_segment = gui.add_checkbox("Show FCM segment", False)
             w.reviewer = gui.add_text("Reviewer", view.reviewer)
@@ -1038,7 +1039,7 @@ class ReviewApp:
             parts.append("run box dashed white" if ghost is not None else "not in run")
         return Overlay(
             box=lab.box, source=lab.source, state=lab.state, confidence=conf, status=lab.status,
-            corners=corners if on(w.show_corners, True) else (),
+            corners=corners if on(w.show_corners, False) else (),
             search_area=search if on(w.show_search, False) else None,
             segment=segment if on(w.show_segment, False) else (),
             ghost=ghost,

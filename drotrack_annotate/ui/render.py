@@ -61,9 +61,16 @@ def _pt(x: float, y: float) -> tuple[int, int]:
 
 
 def _thickness(img: np.ndarray) -> int:
-    # 2 px on 640-wide frames, 3 px at 1280: visible (and surviving JPEG's chroma
-    # subsampling) without hiding the object's edge.
-    return max(2, round(img.shape[1] / 400))
+    # 2 px up to 1280 wide: visible (and surviving JPEG's chroma subsampling); the outline is
+    # drawn outside the box, so even a 10 px target keeps every one of its pixels.
+    return max(2, round(img.shape[1] / 640))
+
+
+def outline_box(box: Box, t: int) -> Box:
+    """Where a box's outline of thickness ``t`` is drawn: just outside it (a 1 px gap), so
+    the line never covers the box's own pixels (small drone targets are a few pixels)."""
+    o = t // 2 + 1.5
+    return Box(box.x - o, box.y - o, box.w + 2 * o, box.h + 2 * o)
 
 
 def _dashed_rect(img: np.ndarray, box: Box, colour: tuple[int, int, int], t: int) -> None:
@@ -74,7 +81,7 @@ def _dashed_rect(img: np.ndarray, box: Box, colour: tuple[int, int, int], t: int
         for s in range(a, b, 2 * dash):
             e = min(s + dash, b)
             p, q = ((s, fixed), (e, fixed)) if horiz else ((fixed, s), (fixed, e))
-            cv2.line(img, p, q, colour, t, cv2.LINE_AA)
+            cv2.line(img, p, q, colour, t, cv2.LINE_8)  # no anti-aliasing bleeding into the box
 
 
 def draw_overlay(frame_bgr: np.ndarray, ov: Overlay) -> np.ndarray:
@@ -97,11 +104,12 @@ def draw_overlay(frame_bgr: np.ndarray, ov: Overlay) -> np.ndarray:
     if ov.box is not None and not ov.box.is_empty() and ov.state in (
         FrameState.PRESENT, FrameState.OCCLUDED
     ):
+        out = outline_box(ov.box, t)
         if ov.state is FrameState.OCCLUDED or ov.status is TrackStatus.LOST:
-            _dashed_rect(img, ov.box, colour, t)  # dashed: "the box is a guess"
+            _dashed_rect(img, out, colour, t)  # dashed: "the box is a guess"
         else:
-            x1, y1, x2, y2 = ov.box.as_xyxy()
-            cv2.rectangle(img, _pt(x1, y1), _pt(x2, y2), colour, t, cv2.LINE_AA)
+            x1, y1, x2, y2 = out.as_xyxy()
+            cv2.rectangle(img, _pt(x1, y1), _pt(x2, y2), colour, t, cv2.LINE_8)
     caption = ov.caption
     if caption:
         scale = img.shape[1] / 1600
