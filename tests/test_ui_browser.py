@@ -381,3 +381,35 @@ def test_a_tab_says_when_it_is_disconnected_refuses_keys_and_reconnects_by_itsel
         app.stop()
         s.close()
     assert outside == []
+
+
+def test_i_interpolates_between_the_keyframes_around_the_frame_and_undo_takes_it_back(browser, tmp_path):
+    root = tmp_path / "i.session"
+    make_ui_session(root, n=20)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    a, b = Box(100, 80, 40, 30), Box(200, 130, 60, 50)
+    s.set_box(tid, 2, a, "carol")
+    s.set_box(tid, 12, b, "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        for _ in range(7):
+            page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 7, what="frame 7")
+        page.keyboard.press("i")
+        wait_for(lambda: s.label(tid, 7).source is BoxSource.INTERPOLATED, what="I")
+        for f in range(3, 12):
+            t = (f - 2) / 10
+            want = (a.x + t * (b.x - a.x), a.y + t * (b.y - a.y), a.w + t * (b.w - a.w), a.h + t * (b.h - a.h))
+            assert s.label(tid, f).box.as_tuple() == pytest.approx(want), f
+        assert s.label(tid, 13).box is None and s.keyframes(tid) == [2, 12]
+        page.keyboard.press("Control+Z")
+        wait_for(lambda: s.label(tid, 7).box is None, what="undo takes it back")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []

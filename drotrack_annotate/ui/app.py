@@ -75,6 +75,7 @@ COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
     ("Accept frame", "A", None, "A"),
     ("Correct (redraw)", "C", None, "C"),
     ("Re-track from here", "R", None, "R"),
+    ("Interpolate between keyframes", "I", None, "I"),
     ("Mark absent", "X", None, "X"),
     ("Mark occluded", "O", None, "O"),
     ("Mark present", "P", None, "P"),
@@ -526,6 +527,7 @@ class ReviewApp:
             b_accept = gui.add_button("Accept frame", color="green")
             b_correct = gui.add_button("Correct (redraw)")
             b_retrack = gui.add_button("Re-track from here")
+            b_interp = gui.add_button("Interpolate between keyframes")
             b_absent = gui.add_button("Mark absent")
             b_occl = gui.add_button("Mark occluded")
             b_present = gui.add_button("Mark present")
@@ -581,6 +583,7 @@ class ReviewApp:
         on(b_accept, lambda: self.accept(view))
         on(b_correct, lambda: self._notify(view, "Correct", "Drag the corrected box on the frame."))
         on(b_retrack, lambda: self.retrack_here(view))
+        on(b_interp, lambda: self.interpolate(view))
         on(b_absent, lambda: self.mark(view, FrameState.ABSENT))
         on(b_occl, lambda: self.mark(view, FrameState.OCCLUDED))
         on(b_present, lambda: self.mark(view, FrameState.PRESENT))
@@ -659,6 +662,7 @@ class ReviewApp:
             "Accept frame": lambda: self.accept(view),
             "Correct (redraw)": lambda: self._notify(view, "Correct", "Drag the corrected box on the frame."),
             "Re-track from here": lambda: self.retrack_here(view),
+            "Interpolate between keyframes": lambda: self.interpolate(view),
             "Mark absent": lambda: self.mark(view, FrameState.ABSENT),
             "Mark occluded": lambda: self.mark(view, FrameState.OCCLUDED),
             "Mark present": lambda: self.mark(view, FrameState.PRESENT),
@@ -954,6 +958,25 @@ class ReviewApp:
             self._notify(view, "Accepted", f"frame {cur}'s proposal is the re-track's start box "
                          "(Ctrl+Z takes it back)")
         self._start_job(view, tid, cur)
+
+    def interpolate(self, view: ClientView) -> None:
+        """CVAT-style linear boxes between the keyframes around the current frame (proposals,
+        so a re-track or a correction replaces them; one undoable edit)."""
+        tid = self._require_track(view)
+        with view.lock:
+            cur, who = view.frame, view.reviewer
+        keys = sorted(self.session.keyframes(tid))
+        before = [k for k in keys if k <= cur]
+        after = [k for k in keys if k > cur]  # on a keyframe: from it to the next
+        if not before or not after:
+            raise InputError(f"frame {cur} is not between two keyframes: draw or accept a box on each side")
+        a, b = before[-1], after[0]
+        job = self.job()
+        if job is not None and not job.finished and job.track_id == tid:
+            raise InputError(f"already tracking (frame {job.latest}); cancel it first")
+        n = self.session.interpolate(tid, a, b, reviewer=who)
+        self._notify(view, "Interpolated", f"frames {a + 1}–{b - 1} ({n} boxes) between keyframes {a} and {b}")
+        self.refresh(view, force_panels=True)
 
     def cancel_tracking(self) -> None:
         job = self.job()
