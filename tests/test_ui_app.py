@@ -23,7 +23,7 @@ from drotrack_annotate.ui.app import (
 )
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
 from drotrack_annotate.ui.layout import image_to_screen, letterbox
-from uikit import FakeClient, make_ui_session, wait_for
+from uikit import FakeClient, make_ui_session, token_query, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +65,7 @@ def drag(client: FakeClient, app: ReviewApp, box: Box) -> None:
 
 def connect(app: ReviewApp, **kw) -> tuple[FakeClient, object]:
     before = {v.client.client_id for v in app.views()}
+    kw.setdefault("query", token_query(app))
     c = FakeClient(app.port, **kw)
     view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before
                                   and v.shown_count > 0), None), what="the client's first frame")
@@ -288,18 +289,20 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
         b.close()
 
 
-def test_playback_keeps_fps_and_stops_at_the_end(app):
-    import time as _t
-
+def test_playback_goes_forward_and_stops_at_the_end(app):
+    """Playback steps forward frame by frame and unticks Play on the last frame. (Its speed is
+    measured in benchmarks/bench_ui.py, not here: a loaded machine is not a clock.)"""
     c, view = connect(app)
+    shown: list[int] = []
+    real_send = app._send_background
+    app._send_background = lambda v, jpg: (shown.append(v.frame), real_send(v, jpg))
     try:
         app.goto(view, 20)
-        view.w.fps.value = 20
-        t0 = _t.monotonic()
+        view.w.fps.value = 8  # slow enough that a loaded machine still shows several frames
         view.w.play.value = True
-        wait_for(lambda: view.frame == 39 and not view.w.play.value, what="playback to the end")
-        took = _t.monotonic() - t0
-        assert 0.8 <= took <= 2.5, took  # 19 frames at 20 fps: about 0.95 s
+        wait_for(lambda: view.frame == 39 and not view.w.play.value, timeout=30, what="playback to the end")
+        assert shown and shown == sorted(shown) and shown[-1] == 39, shown
+        assert len(set(shown)) >= 3, shown  # it played, it did not jump to the end
         wait_for(lambda: view.w.jump.value == 39, what="panels updated when playback stopped")
     finally:
         c.close()
@@ -328,8 +331,10 @@ def test_rendered_frame_shows_box_where_drawn(app, session, seq_dir):
         img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
         assert img.shape == (360, 640, 3)
         magenta = np.array((255, 0, 255))
-        assert np.abs(img[80, 160].astype(int) - magenta).max() < 60  # top edge
-        assert np.abs(img[125, 100].astype(int) - magenta).max() < 60  # left edge
+        # The outline sits just outside the box (2-3 px), never on its pixels.
+        assert np.abs(img[78, 160].astype(int) - magenta).max() < 60  # above the top edge
+        assert np.abs(img[125, 98].astype(int) - magenta).max() < 60  # left of the left edge
+        assert np.abs(img[81, 160].astype(int) - magenta).max() > 100  # the box's top row: the frame
         assert np.abs(img[125, 160].astype(int) - magenta).max() > 100  # inside: the frame
     finally:
         c.close()
@@ -343,11 +348,10 @@ def test_token_gate(session):
         assert bad.closed.wait(5), "server must hang up on a client without the token"
         wrong = FakeClient(app.port, query="?token=" + "U" * 20)
         assert wrong.closed.wait(5)
-        import time as _t
-
-        _t.sleep(0.3)  # let any message read before the close reach the app
-        assert app.views() == [] and len(app.rejected) == 2
-        assert bad.received == 0 and wrong.received == 0  # not one message (GUI, frame) sent
+        # Refused at the handshake (HTTP 403): no websocket, so not one viser message.
+        assert bad.refused == 403 and wrong.refused == 403
+        assert app.views() == [] and app.refusals.count == 2
+        assert bad.received == 0 and wrong.received == 0
         good, view = connect(app, query="?token=" + "T" * 20)
         assert not good.closed.is_set() and view.shown_count > 0
         good.close()
@@ -450,7 +454,10 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         app.goto(view, 5)
         wait_for(lambda: "| flow |" in view.w.diag.content, what="diagnostics table")
         assert f"`{job.run_id}`" in view.w.diag.content
-        # The corners the tracker follows are drawn, on the object (full-resolution pixels).
+        # The corners the tracker follows are drawn when asked (off by default: they hide small
+        # targets), on the object (full-resolution pixels).
+        assert view.shown_key[1].corners == ()
+        view.w.show_corners.value = True
         wait_for(lambda: view.shown_key[0] == 5 and view.shown_key[1].corners, what="corners")
         b = session.label(tid, 5).box
         near = [b.x - b.w <= x <= b.x2 + b.w and b.y - b.h <= y <= b.y2 + b.h
@@ -596,10 +603,10 @@ def test_a_box_drawn_while_the_video_moves_is_not_stored_on_another_frame(app, s
         view.w.play.value = True
         wait_for(lambda: view.frame >= 3, what="playback")
         drag(c, app, seq.boxes[5])
-        wait_for(lambda: not view.playing, what="the drag to stop playback")
+        # The app stops playback, then unticks Play: wait for what the reviewer sees.
+        wait_for(lambda: not view.playing and not view.w.play.value, what="the drag to stop playback")
         assert session.keyframes(tid) == [0]  # nothing stored on whatever frame was passing
         stopped = view.frame
-        assert not view.w.play.value
         drag(c, app, seq.boxes[stopped])  # now the frame holds still: the box is stored
         wait_for(lambda: stopped in session.keyframes(tid), what="the box on the stopped frame")
         assert view.frame == stopped
@@ -620,4 +627,55 @@ def test_save_button_folds_and_names_the_session(app, session, seq_dir):
         assert session.pending_edits == 0 and (Path(session.root) / "journal.jsonl").stat().st_size == 0
         assert ("Saved", str(session.root)) in toasts, toasts
     finally:
+        c.close()
+
+
+def test_another_reviewers_retrack_of_my_frame_is_announced(app, session, seq_dir):
+    _, seq = seq_dir
+    a, va = connect(app)
+    b, vb = connect(app)
+    toasts: list[tuple[str, str]] = []
+    real_add = vb.client.add_notification
+    vb.client.add_notification = lambda title, body, **k: (toasts.append((title, body)), real_add(title, body, **k))[1]
+    try:
+        va.reviewer, vb.reviewer = "ana", "bob"
+        drag(a, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id), what="track")
+        tid = session.tracks()[0].track_id
+        wait_for(lambda: vb.track_id == tid, what="b on the object")
+        app.goto(vb, 12)
+        app.track_forward(va)
+        wait_for(lambda: app.job().finished and getattr(app.job(), "_reported", False), timeout=60, what="run")
+        assert vb.frame == 12  # b's frame is not moved ...
+        assert any(t == "Frame re-tracked" and "ana re-tracked frames 1–39" in body and "frame 12" in body
+                   for t, body in toasts), toasts  # ... but b is told its box changed
+    finally:
+        a.close()
+        b.close()
+
+
+def test_cancel_before_the_first_frame_says_so(app, session, seq_dir):
+    import threading
+
+    _, seq = seq_dir
+    c, view = connect(app)
+    gate = threading.Event()
+    try:
+        drag(c, app, seq.boxes[0])
+        wait_for(lambda: session.tracks() and session.keyframes(session.tracks()[0].track_id), what="track")
+        real = session.retrack
+
+        def held(*a, **k):
+            gate.wait(30)
+            return real(*a, **k)
+
+        session.retrack = held
+        app.track_forward(view)
+        app.cancel_tracking()
+        gate.set()
+        wait_for(lambda: app.job().finished and getattr(app.job(), "_reported", False), timeout=60, what="cancel")
+        session.retrack = real
+        assert view.w.track_info.content == "Tracking cancelled before its first frame (from frame 0)"
+    finally:
+        gate.set()
         c.close()

@@ -59,12 +59,20 @@ def open_page(browser, app: ReviewApp, outside: list[str]):
     page.goto(app.url)
     page.wait_for_selector("canvas")
     view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
-                    what="the browser to connect")
-    box = page.locator("canvas").first.bounding_box()
+                    timeout=30, what="the browser to connect")
     # The docked panel resizes the canvas after the first camera message: wait until the
-    # letterbox in use matches the canvas the page shows.
-    wait_for(lambda: view.shown_key is not None
-             and abs(view.aspect - box["width"] / box["height"]) < 0.01, what="layout to settle")
+    # letterbox in use matches the canvas the page shows now (measured again on every poll).
+    def settled():
+        box = page.locator("canvas").first.bounding_box()
+        ok = (box is not None and view.shown_key is not None and view.aspect is not None
+              and abs(view.aspect - box["width"] / box["height"]) < 0.01)
+        return box if ok else None
+
+    try:
+        box = wait_for(settled, timeout=30, what="layout to settle")
+    except AssertionError:
+        raise AssertionError(f"layout never settled: canvas {page.locator('canvas').first.bounding_box()}, "
+                             f"view aspect {view.aspect}, shown {view.shown_key and view.shown_key[2]}") from None
     return page, view, box
 
 
@@ -218,4 +226,190 @@ def test_two_browsers_see_each_others_corrections(browser, served):
     finally:
         pa.close()
         pb.close()
+    assert outside == []
+
+
+def test_each_tab_is_its_own_reviewer_and_a_reload_resumes_it(browser, tmp_path):
+    """No --reviewer: two tabs are two reviewers (their own undo); a reload of a tab is the same
+    reviewer on the same frame (the page keeps a per-tab id in sessionStorage)."""
+    root = tmp_path / "t.session"
+    make_ui_session(root, n=20)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0).start()
+    outside: list[str] = []
+    try:
+        pa, va, _ca = open_page(browser, app, outside)
+        pb, vb, _cb = open_page(browser, app, outside)
+        assert va.reviewer != vb.reviewer and va.tab and vb.tab and va.tab != vb.tab
+        assert va.reviewer.startswith(app.reviewer + "-")
+        for _ in range(7):
+            pa.keyboard.press("ArrowRight")
+        wait_for(lambda: va.frame == 7, what="tab a on frame 7")
+        who, tab = va.reviewer, va.tab
+        before = {v.client.client_id for v in app.views()}
+        pa.reload()
+        pa.wait_for_selector("canvas")
+        va2 = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
+                       what="the reloaded tab")
+        assert va2.tab == tab and va2.reviewer == who
+        wait_for(lambda: va2.shown_key is not None and va2.shown_key[0] == 7, what="back on frame 7")
+        pa.close()
+        pb.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_queue_leads_worst_first_with_q_and_shift_q(browser, tmp_path):
+    """Q visits the queue by score (worst first), Shift+Q goes back; the panel says where in the
+    queue the frame is and why; a fixed frame leaves the queue and Q goes on to the next."""
+    root = tmp_path / "q.session"
+    seq = make_ui_session(root, n=30)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    s.retrack(tid, 0, preset="angular", direction="forward")
+    # A keyframe far from the proposals: the frames before it disagree with interpolation,
+    # more the nearer they are (a queue with distinct scores on an easy synthetic clip).
+    s.set_box(tid, 29, Box(5, 5, 40, 30), "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        items = list(s.queue(tid, n=500))
+        assert len(items) >= 3, items
+        assert [q.score for q in items] == sorted((q.score for q in items), reverse=True)
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)  # focus the canvas
+        page.keyboard.press("q")
+        wait_for(lambda: view.frame == items[0].frame, what="Q to the worst entry")
+        wait_for(lambda: view.w.queue.content.startswith(f"**Queue** 1 / {len(items)} · frame {items[0].frame}"),
+                 what="the queue position in the panel")
+        page.keyboard.press("q")
+        wait_for(lambda: view.frame == items[1].frame, what="Q to the second worst")
+        page.keyboard.press("Shift+Q")
+        wait_for(lambda: view.frame == items[0].frame, what="Shift+Q back to the worst")
+        # Fix it (accept with A): it leaves the queue, the panel follows, Q goes to the next.
+        page.keyboard.press("a")
+        wait_for(lambda: s.label(tid, items[0].frame).is_keyframe, what="accepted")
+        after = list(s.queue(tid, n=500))
+        assert items[0].frame not in [q.frame for q in after]
+        wait_for(lambda: "entries, worst first" in view.w.queue.content, what="panel refreshed after the edit")
+        page.keyboard.press("q")
+        wait_for(lambda: view.frame == after[0].frame, what="Q to the worst remaining entry")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_x_then_p_or_o_brings_the_box_back_and_r_says_it_accepts(browser, tmp_path):
+    root = tmp_path / "x.session"
+    seq = make_ui_session(root, n=20)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    run = s.retrack(tid, 0, preset="angular", direction="forward")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        for _ in range(5):
+            page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 5, what="frame 5")
+        proposed = s.label(tid, 5).box
+        wait_for(lambda: view.w.box["w"].value == pytest.approx(round(proposed.w, 2)), what="fields show the box")
+        page.keyboard.press("x")
+        wait_for(lambda: s.label(tid, 5).state is FrameState.ABSENT, what="X")
+        wait_for(lambda: view.w.box["w"].value == 0.0, what="no stale box in the fields")
+        page.keyboard.press("p")
+        wait_for(lambda: s.label(tid, 5).box is not None, what="P brings the box back")
+        lab = s.label(tid, 5)
+        assert lab.state is FrameState.PRESENT and lab.box.as_tuple() == pytest.approx(proposed.as_tuple())
+        page.keyboard.press("x")
+        wait_for(lambda: s.label(tid, 5).state is FrameState.ABSENT, what="X again")
+        page.keyboard.press("o")
+        wait_for(lambda: s.label(tid, 5).state is FrameState.OCCLUDED, what="O")
+        assert s.label(tid, 5).box.as_tuple() == pytest.approx(proposed.as_tuple())
+        # R on an untouched proposal accepts it as the start box, and says so.
+        page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 6, what="frame 6")
+        page.keyboard.press("r")
+        page.get_by_text("re-track's start box").first.wait_for(timeout=15000)
+        wait_for(lambda: app.job() is not None and app.job().finished, timeout=60, what="re-track")
+        assert s.label(tid, 6).source is BoxSource.ACCEPTED and s.label(tid, 10).run_id != run
+        # The reviewer field: the header names the new reviewer at once.
+        view.w.reviewer.value = "dora"  # as typed: on_update runs as for the browser's message
+        wait_for(lambda: "reviewer `dora`" in view.w.status.content, what="header follows the field")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_a_tab_says_when_it_is_disconnected_refuses_keys_and_reconnects_by_itself(browser, tmp_path):
+    """Server stopped: a banner says so and a key is refused with a message (not sent into the
+    void). Server restarted on the same port (same session, so the same token): the tab
+    reconnects by itself, as the same reviewer, and keys work again."""
+    root = tmp_path / "r.session"
+    make_ui_session(root, n=12)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0).start()
+    port = app.port
+    outside: list[str] = []
+    page, view, canvas = open_page(browser, app, outside)
+    who = view.reviewer
+    banner = page.locator("#drotrack-offline")
+    try:
+        app.stop()
+        banner.wait_for(state="visible", timeout=15000)
+        assert "Disconnected" in banner.inner_text()
+        page.keyboard.press("ArrowRight")
+        page.wait_for_function("document.getElementById('drotrack-offline').textContent.includes('was not sent')",
+                               timeout=15000)
+        app = ReviewApp(s, port=port).start()
+        view2 = wait_for(lambda: next(iter(app.views()), None), timeout=30, what="the tab to reconnect")
+        banner.wait_for(state="hidden", timeout=15000)
+        assert view2.reviewer == who and view2.tab == view.tab
+        page.keyboard.press("ArrowRight")
+        wait_for(lambda: view2.frame == 1, what="keys work again")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_i_interpolates_between_the_keyframes_around_the_frame_and_undo_takes_it_back(browser, tmp_path):
+    root = tmp_path / "i.session"
+    make_ui_session(root, n=20)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    a, b = Box(100, 80, 40, 30), Box(200, 130, 60, 50)
+    s.set_box(tid, 2, a, "carol")
+    s.set_box(tid, 12, b, "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        for _ in range(7):
+            page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 7, what="frame 7")
+        page.keyboard.press("i")
+        wait_for(lambda: s.label(tid, 7).source is BoxSource.INTERPOLATED, what="I")
+        for f in range(3, 12):
+            t = (f - 2) / 10
+            want = (a.x + t * (b.x - a.x), a.y + t * (b.y - a.y), a.w + t * (b.w - a.w), a.h + t * (b.h - a.h))
+            assert s.label(tid, f).box.as_tuple() == pytest.approx(want), f
+        assert s.label(tid, 13).box is None and s.keyframes(tid) == [2, 12]
+        page.keyboard.press("Control+Z")
+        wait_for(lambda: s.label(tid, 7).box is None, what="undo takes it back")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
     assert outside == []

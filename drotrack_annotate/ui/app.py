@@ -6,10 +6,11 @@ client through ``Session.subscribe``: the changed frames' versions are bumped an
 ticker re-renders what each client shows if its key changed. The same ticker drives playback
 and throttles the display while tracking, so the tracker never waits on the browser.
 
-Security: the server binds loopback by default. Beyond loopback a token is required: the
-printed URL carries it inside viser's ``?websocket=`` parameter, and the websocket handshake
-is checked before viser sends a single message (see :func:`_install_token_gate`). viser's
-share-link tunnel is disabled both in the UI and on the server.
+Security (see :mod:`drotrack_annotate.ui.access`): the server binds loopback by default;
+every request's Host, every websocket's Origin and its token are checked before viser sees
+it. The token is required by default (also on loopback), kept in the session folder, and
+carried in the printed URL inside viser's ``?websocket=`` parameter. viser's share-link
+tunnel is disabled both in the UI and on the server.
 """
 
 from __future__ import annotations
@@ -17,24 +18,35 @@ from __future__ import annotations
 import contextlib
 import getpass
 import io
-import ipaddress
 import logging
 import math
 import re
-import secrets
 import threading
 import time
 import urllib.parse
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
-from viser import _messages
 
 from drotrack_annotate.errors import DroTrackError, InputError
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
+from drotrack_annotate.ui import viser_compat
+from drotrack_annotate.ui.access import (
+    RefusalLog,
+    is_loopback,
+    make_gate,
+    new_token,
+    policy_for,
+    read_token,
+    store_token,
+    tab_id,
+    validate_token,
+)
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
 from drotrack_annotate.ui.layout import Letterbox, letterbox, rect_to_box
 from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
@@ -46,6 +58,7 @@ MAX_FPS = 120.0
 TICK_S = 1 / 60  # ticker period when idle: edits from others, tracking display
 PLAY_TICK_S = 1 / 120  # ticker period while a client plays (frame times within 8 ms)
 TRACK_DISPLAY_HZ = 5.0  # how often a tracking client's view follows the newest proposal (the browser repaints cost CPU the tracker needs)
+QUEUE_N = 500  # queue entries the UI walks (worst first); the plot marks them too
 PLOT_HZ = 1.0  # how often the whole-video plot is re-sent while things change
 OFF = -1.0  # plot value for "no point": below the plot's fixed y range [0, 1.2]
 _NAME_RE = re.compile(r"^[\w.@+\- ]{1,64}$")
@@ -62,12 +75,14 @@ COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
     ("Accept frame", "A", None, "A"),
     ("Correct (redraw)", "C", None, "C"),
     ("Re-track from here", "R", None, "R"),
+    ("Interpolate between keyframes", "I", None, "I"),
     ("Mark absent", "X", None, "X"),
     ("Mark occluded", "O", None, "O"),
     ("Mark present", "P", None, "P"),
     ("Undo", "Z", "cmd/ctrl", "Ctrl+Z"),
     ("Redo", "Y", "cmd/ctrl", "Ctrl+Y"),
     ("Next in review queue", "Q", None, "Q"),
+    ("Previous in review queue", "Q", "shift", "Shift+Q"),
     ("Previous keyframe", "pageup", None, "PgUp"),
     ("Next keyframe", "pagedown", None, "PgDn"),
     ("Save", "S", None, "S"),
@@ -90,23 +105,6 @@ def validate_reviewer(name: object) -> str:
             f"reviewer name {name!r}: use 1-64 letters, digits, spaces or . @ + - _"
         )
     return name.strip()
-
-
-def validate_token(token: object) -> str:
-    """An access token: 16-128 URL-safe characters (a short one would be guessable)."""
-    if not isinstance(token, str) or not re.fullmatch(r"[A-Za-z0-9_\-]{16,128}", token):
-        raise InputError("token must be 16-128 characters of A-Z a-z 0-9 _ -")
-    return token
-
-
-def is_loopback(host: str) -> bool:
-    """True when ``host`` only accepts connections from this machine."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def preset_name(variant: str, half: bool, norc: bool = False) -> str:
@@ -162,6 +160,7 @@ class ClientView:
 
     client: Any  # viser.ClientHandle (None only in tests driving the app without a browser)
     reviewer: str
+    tab: str | None = None  # the page's per-tab id (None: a client without the page script)
     frame: int = 0
     track_id: int | None = None
     run_id: str | None = None  # None: the label's own run (newest proposal)
@@ -173,12 +172,22 @@ class ClientView:
     shown_key: tuple | None = None
     shown_count: int = 0  # backgrounds sent (tests and benchmarks read it)
     seen_change: int = -1  # the app's change count at this view's last refresh
+    queue_pos: int = -1  # index (worst first) of the queue entry Q went to last
     plot_key: tuple | None = None
     plot_sent: float = 0.0
     panel_key: tuple | None = None
     w: _Widgets = field(default_factory=_Widgets)
     lock: threading.RLock = field(default_factory=threading.RLock)
     render_lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+@dataclass(frozen=True)
+class _TabMemory:
+    """What a tab showed when it went away: a reload (same tab id) resumes there."""
+
+    reviewer: str
+    frame: int
+    track_id: int | None
 
 
 @dataclass
@@ -189,6 +198,7 @@ class _Job:
     from_frame: int
     preset: str
     owner: int | None  # client id that started it (its view follows the proposals)
+    reviewer: str = ""  # who started it (named to the other reviewers when it changes their frame)
     cancel: threading.Event = field(default_factory=threading.Event)
     done: int = 0
     total: int = 0
@@ -200,33 +210,6 @@ class _Job:
     error: str | None = None
     run_id: str | None = None
     thread: threading.Thread | None = None
-
-
-def _install_token_gate(server: viser.ViserServer, token: str, rejected: list[str],
-                        authorised: set[int]) -> None:
-    """Close every websocket whose URL lacks ``?token=<token>``, before viser sends anything.
-
-    viser 1.1.1's infra layer runs its connect callbacks after the handshake and before the
-    producer tasks start; the raw connection (with the request path) is already registered
-    in ``_live_connections``. Private API, hence ``viser==1.1.1`` is pinned. Messages the
-    client sent before the close may still be read, so the app also builds nothing for a
-    client id missing from ``authorised``.
-    """
-    ws = server._websock_server
-
-    async def gate(conn: Any) -> None:
-        raw = ws._live_connections.get(conn.client_id)
-        path = getattr(getattr(raw, "request", None), "path", "") or ""
-        query = urllib.parse.parse_qs(urllib.parse.urlsplit(path).query)
-        given = (query.get("token") or [""])[0]
-        if secrets.compare_digest(given.encode(), token.encode()):
-            authorised.add(int(conn.client_id))
-            return
-        rejected.append(path.split("?")[0])
-        if raw is not None:
-            await raw.close(4401, "drotrack-annotate: missing or wrong access token")
-
-    ws.on_client_connect(gate)
 
 
 class ReviewApp:
@@ -244,6 +227,7 @@ class ReviewApp:
         port: int = 8080,
         reviewer: str | None = None,
         token: str | None = None,
+        no_token: bool = False,
         strict_port: bool = True,
         jpeg_quality: int = 80,
         max_width: int | None = None,
@@ -254,12 +238,20 @@ class ReviewApp:
         self.session = session
         self.host = host
         self.requested_port = int(port)
+        # A reviewer given by the user names every tab; otherwise each tab is its own reviewer
+        # (the OS user name and a tag of the tab), so two tabs never share one undo history.
+        self.reviewer_given = bool(reviewer)
         self.reviewer = validate_reviewer(reviewer) if reviewer else default_reviewer()
         self.loopback = is_loopback(host)
+        if no_token and not self.loopback:
+            raise InputError(f"--no-token is only allowed on loopback; {host} needs the access token")
+        if no_token and token is not None:
+            raise InputError("give either --token or --no-token, not both")
+        self._store_token = False  # a new session token is written once the server is up
         if token is not None:
             token = validate_token(token)
-        elif not self.loopback:
-            token = secrets.token_urlsafe(24)
+        elif not no_token:
+            token = self._session_token(session)
         self.token = token
         self.strict_port = strict_port
         self.jpeg_quality = int(jpeg_quality)
@@ -268,8 +260,10 @@ class ReviewApp:
         info = session.info
         self.width, self.height, self.n = int(info.width), int(info.height), len(session)
         self.fps = float(info.fps) if info.fps and info.fps > 0 else 25.0
-        self.rejected: list[str] = []  # paths of websocket handshakes refused by the token gate
-        self._authorised: set[int] = set()  # client ids that presented the token
+        self.refusals = RefusalLog()  # requests refused by the access gate (bounded)
+        self._policy: Any = None  # the AccessPolicy, once the port is known
+        self._tab_of_client: dict[int, str] = {}  # client id -> the tab id its page sent
+        self._tabs: dict[str, _TabMemory] = {}  # tab id -> what it showed (reloads resume there)
 
         self._views: dict[int, ClientView] = {}
         self._views_lock = threading.Lock()
@@ -281,8 +275,17 @@ class ReviewApp:
         self._jpegs: LruCache[tuple, bytes] = LruCache(96)
         self._diag_cache: LruCache[tuple, Any] = LruCache(256)
         self._job: _Job | None = None
-        self._prefetching = threading.Event()
+        # One prefetch worker renders the frame a client will most likely ask for next; a new
+        # request replaces the pending one.
+        self._prefetch_cv = threading.Condition()
+        self._prefetch_req: tuple[ClientView, int] | None = None
+        self._prefetcher: threading.Thread | None = None
+        # Callbacks in progress (viser's pool threads): stop() waits for them, so no thread is
+        # inside OpenCV when the interpreter exits.
+        self._busy = 0
+        self._busy_cv = threading.Condition()
         self._plot_cache: tuple[tuple, tuple[np.ndarray, ...]] | None = None
+        self._queue_cache: tuple[tuple, tuple[Any, ...]] | None = None
         self._job_lock = threading.Lock()
         self._stop = threading.Event()
         self._server: viser.ViserServer | None = None
@@ -292,8 +295,10 @@ class ReviewApp:
     # -- lifecycle --------------------------------------------------------------------------
     def start(self) -> "ReviewApp":
         # viser prints its own banner (with a URL lacking the token): swallow it, we print ours.
+        viser_compat.quiet_client_errors()
+        gate = make_gate(lambda: self._policy, self.refusals)
         with contextlib.redirect_stdout(io.StringIO()):
-            server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
+            server = viser_compat.start_server(self.host, self.requested_port, gate)
         actual = server.get_port()
         if self.requested_port and actual != self.requested_port and self.strict_port:
             with contextlib.redirect_stdout(io.StringIO()):
@@ -303,14 +308,24 @@ class ReviewApp:
                 f"(choose another with --port, or 0 for any free port)"
             )
         self._server = server
+        if self._store_token and self.token is not None:
+            try:
+                store_token(Path(self.session.root), self.token)
+            except BaseException:
+                with contextlib.redirect_stdout(io.StringIO()):
+                    server.stop()
+                self._server = None
+                raise
+            self._store_token = False
+        self._policy = policy_for(self.host, actual, self.token)
+        viser_compat.make_sends_thread_safe(server)
+        viser_compat.on_handshake(server, self._on_handshake)
         # Never a share link: hide the button AND refuse the request a client can still send.
         server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
         server.gui.configure_theme(show_share_button=False, control_width="medium",
                                    dark_mode=True, brand_color=(255, 170, 0))
         # Docked, the panel takes its own column: it never hides part of the frame.
         server.gui.main_panel.dock_right()
-        if self.token is not None:
-            _install_token_gate(server, self.token, self.rejected, self._authorised)
         server.scene.set_up_direction("-y")
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -318,6 +333,8 @@ class ReviewApp:
         self._unsubscribe = self.session.subscribe(self._on_session_change)
         self._ticker = threading.Thread(target=self._tick_loop, name="review-ticker", daemon=True)
         self._ticker.start()
+        self._prefetcher = threading.Thread(target=self._prefetch_loop, name="review-prefetch", daemon=True)
+        self._prefetcher.start()
         return self
 
     @property
@@ -342,8 +359,13 @@ class ReviewApp:
         return base + "?websocket=" + urllib.parse.quote(ws, safe="")
 
     def stop(self) -> None:
-        """Cancel tracking, stop the server, unsubscribe. Does not close the session."""
+        """Cancel tracking, stop the server, unsubscribe, and join every thread that may be
+        inside OpenCV (tracking, ticker, prefetch, callbacks in progress): an interpreter exiting
+        under one aborts the process ("terminate called without an active exception") before
+        the session is saved. Does not close the session."""
         self._stop.set()
+        with self._prefetch_cv:
+            self._prefetch_cv.notify_all()
         with self._job_lock:
             job = self._job
         if job is not None:
@@ -352,11 +374,10 @@ class ReviewApp:
                 job.thread.join(timeout=30)
         if self._ticker is not None:
             self._ticker.join(timeout=10)  # under load a tick (render + encode) can take a while
-        # A prefetch may be inside OpenCV's decode/encode: exiting the interpreter under it
-        # aborts the process ("terminate called without an active exception") before the save.
-        pre = getattr(self, "_prefetch_thread", None)
-        if pre is not None:
-            pre.join(timeout=5)
+        if self._prefetcher is not None:
+            self._prefetcher.join(timeout=10)
+        with self._busy_cv:  # callbacks started before the stop finish; new ones do nothing
+            self._busy_cv.wait_for(lambda: self._busy == 0, timeout=20)
         if self._unsubscribe is not None:
             self._unsubscribe()
             self._unsubscribe = None
@@ -399,12 +420,21 @@ class ReviewApp:
 
     # -- per-client GUI ----------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        if self.token is not None and client.client_id not in self._authorised:
-            return  # closed by the token gate; never build a GUI or send a frame to it
-        view = ClientView(client=client, reviewer=self.reviewer)
+        with self._working() as live:
+            if live:
+                self._connect(client)
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        tab = self._tab_of_client.pop(int(client.client_id), None)
+        mem = self._tabs.get(tab) if tab else None
+        view = ClientView(client=client, reviewer=mem.reviewer if mem else self._tab_reviewer(tab), tab=tab)
+        if mem is not None:
+            # A reload of this tab (or its reconnect after a restart): back where it was.
+            view.frame = min(max(mem.frame, 0), self.n - 1)
         view.aspect = float(client.camera.aspect) if client.camera.aspect else None
         tracks = self._tracks()
-        view.track_id = tracks[0] if tracks else None
+        view.track_id = mem.track_id if mem is not None and mem.track_id in tracks else (
+            tracks[0] if tracks else None)
         # Build the whole GUI before the view is visible to the ticker and the other threads:
         # a half-built view has handles missing.
         self._build_gui(view)
@@ -417,13 +447,58 @@ class ReviewApp:
             if aspect != view.aspect:
                 with view.lock:
                     view.aspect = aspect
-                self.refresh(view)
+                self._guard(view, lambda: self.refresh(view))
 
+        # A resize (the panel docking) may have come while the GUI was being built, before the
+        # callback above existed: read the camera again now that any later change reaches it.
+        aspect = float(client.camera.aspect) if client.camera.aspect else None
+        with view.lock:
+            view.aspect = aspect
         self.refresh(view, force_panels=True)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._views_lock:
-            self._views.pop(client.client_id, None)
+            view = self._views.pop(client.client_id, None)
+        if view is not None and view.tab:
+            self._remember_tab(view)
+
+    def _remember_tab(self, view: ClientView) -> None:
+        with view.lock:
+            mem = _TabMemory(view.reviewer, view.frame, view.track_id)
+        with self._views_lock:
+            self._tabs.pop(view.tab, None)
+            self._tabs[view.tab] = mem
+            while len(self._tabs) > 512:  # bounded: a client can invent tab ids
+                self._tabs.pop(next(iter(self._tabs)))
+
+    def _on_handshake(self, client_id: int, path: str) -> None:
+        tab = tab_id(path)
+        if tab is not None:
+            with self._views_lock:
+                self._tab_of_client[client_id] = tab
+                while len(self._tab_of_client) > 512:
+                    self._tab_of_client.pop(next(iter(self._tab_of_client)))
+
+    def _tab_reviewer(self, tab: str | None) -> str:
+        """The reviewer name of a new tab: the user's, or the OS user tagged with the tab
+        (stable for the tab's life, also across a restart of the server)."""
+        if self.reviewer_given:
+            return self.reviewer
+        tag = f"{zlib.crc32(tab.encode()) & 0xFFFF:04x}" if tab else new_token()[:4].lower()
+        return validate_reviewer(f"{self.reviewer[:59]}-{tag}")
+
+    def _session_token(self, session: Any) -> str:
+        """The session's stored token, else a new one (stored by ``start`` once the server is
+        up, so a failed start changes no file; not stored for a read-only session, whose tabs
+        then need the new URL after a restart)."""
+        root = getattr(session, "root", None)
+        if root is None:
+            return new_token()
+        token = read_token(Path(root))
+        if token is None:
+            token = new_token()
+            self._store_token = not getattr(session, "read_only", False)
+        return token
 
     def _tracks(self) -> list[int]:
         return [int(getattr(t, "track_id", t)) for t in self.session.tracks()]
@@ -452,6 +527,7 @@ class ReviewApp:
             b_accept = gui.add_button("Accept frame", color="green")
             b_correct = gui.add_button("Correct (redraw)")
             b_retrack = gui.add_button("Re-track from here")
+            b_interp = gui.add_button("Interpolate between keyframes")
             b_absent = gui.add_button("Mark absent")
             b_occl = gui.add_button("Mark occluded")
             b_present = gui.add_button("Mark present")
@@ -460,6 +536,7 @@ class ReviewApp:
             b_save = gui.add_button("Save")
         with gui.add_folder("Review"):
             b_queue = gui.add_button("Next in review queue")
+            b_pqueue = gui.add_button("Previous in review queue")
             b_pkey = gui.add_button("Previous keyframe")
             b_nkey = gui.add_button("Next keyframe")
             w.queue = gui.add_markdown("")
@@ -474,7 +551,8 @@ class ReviewApp:
             w.run = gui.add_dropdown("Show run", self._run_options(), initial_value="latest")
             w.track = gui.add_dropdown("Object", self._track_options(), initial_value=self._track_value(view))
             b_newtrack = gui.add_button("New object (draw its box)")
-            w.show_corners = gui.add_checkbox("Show tracked corners", True)
+            # Off by default: the dots cover a small target (toggle to see what the tracker follows).
+            w.show_corners = gui.add_checkbox("Show tracked corners", False)
             w.show_search = gui.add_checkbox("Show search area", False)
             w.show_segment = gui.add_checkbox("Show FCM segment", False)
             w.reviewer = gui.add_text("Reviewer", view.reviewer)
@@ -505,6 +583,7 @@ class ReviewApp:
         on(b_accept, lambda: self.accept(view))
         on(b_correct, lambda: self._notify(view, "Correct", "Drag the corrected box on the frame."))
         on(b_retrack, lambda: self.retrack_here(view))
+        on(b_interp, lambda: self.interpolate(view))
         on(b_absent, lambda: self.mark(view, FrameState.ABSENT))
         on(b_occl, lambda: self.mark(view, FrameState.OCCLUDED))
         on(b_present, lambda: self.mark(view, FrameState.PRESENT))
@@ -512,6 +591,7 @@ class ReviewApp:
         on(b_redo, lambda: self.redo(view))
         on(b_save, lambda: self.save(view))
         on(b_queue, lambda: self.next_in_queue(view))
+        on(b_pqueue, lambda: self.next_in_queue(view, -1))
         on(b_pkey, lambda: self.keyframe_step(view, -1))
         on(b_nkey, lambda: self.keyframe_step(view, +1))
         on(b_apply, lambda: self.apply_box_fields(view))
@@ -527,7 +607,7 @@ class ReviewApp:
                 view.playing = bool(w.play.value)
                 view.last_play_step = time.monotonic()
             if not view.playing:
-                self.refresh(view, force_panels=True)
+                self._guard(view, lambda: self.refresh(view, force_panels=True))
 
         @w.reviewer.on_update
         def _(_ev: Any) -> None:
@@ -539,6 +619,7 @@ class ReviewApp:
                     raise
                 with view.lock:
                     view.reviewer = name
+                self.refresh(view, force_panels=True)  # the header names the new reviewer now
 
             self._guard(view, set_name)
 
@@ -568,7 +649,7 @@ class ReviewApp:
             self._guard(view, set_track)
 
         for cb in (w.show_corners, w.show_search, w.show_segment):
-            cb.on_update(lambda _ev: self.refresh(view))
+            cb.on_update(lambda _ev: self._guard(view, lambda: self.refresh(view)))
 
         actions: dict[str, Callable[[], None]] = {
             "Next frame": lambda: self.step(view, +1),
@@ -581,12 +662,14 @@ class ReviewApp:
             "Accept frame": lambda: self.accept(view),
             "Correct (redraw)": lambda: self._notify(view, "Correct", "Drag the corrected box on the frame."),
             "Re-track from here": lambda: self.retrack_here(view),
+            "Interpolate between keyframes": lambda: self.interpolate(view),
             "Mark absent": lambda: self.mark(view, FrameState.ABSENT),
             "Mark occluded": lambda: self.mark(view, FrameState.OCCLUDED),
             "Mark present": lambda: self.mark(view, FrameState.PRESENT),
             "Undo": lambda: self.undo(view),
             "Redo": lambda: self.redo(view),
             "Next in review queue": lambda: self.next_in_queue(view),
+            "Previous in review queue": lambda: self.next_in_queue(view, -1),
             "Previous keyframe": lambda: self.keyframe_step(view, -1),
             "Next keyframe": lambda: self.keyframe_step(view, +1),
             "Save": lambda: self.save(view),
@@ -598,6 +681,11 @@ class ReviewApp:
 
     def _guard(self, view: ClientView, fn: Callable[[], None]) -> None:
         """Run a UI action; a user-facing error becomes a toast on that client, not a crash."""
+        with self._working() as live:
+            if live:
+                self._guard_inner(view, fn)
+
+    def _guard_inner(self, view: ClientView, fn: Callable[[], None]) -> None:
         try:
             fn()
         except (DroTrackError, OSError) as e:
@@ -691,8 +779,30 @@ class ReviewApp:
             frame, who = view.frame, view.reviewer
         if state in (FrameState.PRESENT, FrameState.OCCLUDED):
             self._refuse_while_live(tid, frame, f"mark {state.value}")  # keeps the frame's box
+            lab = self.session.label(tid, frame)
+            if lab.box is None:
+                # After X the frame has no box: bring back the one a run proposed here.
+                box = self._proposed_box(lab, frame)
+                if box is None:
+                    raise InputError(f"frame {frame} has no box to show: draw it")
+                self.session.set_box(tid, frame, box, who)
+                self._notify(view, "Box restored", f"frame {frame}: the tracker's box, now reviewed")
+                if state is FrameState.PRESENT:
+                    self.refresh(view, force_panels=True)
+                    return
         self.session.set_state(tid, frame, state, who)
         self.refresh(view, force_panels=True)
+
+    def _proposed_box(self, lab: FrameLabel, frame: int) -> Box | None:
+        """The box the label's run, else the newest run that has one, proposed for ``frame``."""
+        runs = [lab.run_id] if lab.run_id else []
+        with contextlib.suppress(Exception):
+            runs += [_run_id(r) for r in reversed(list(self.session.runs()))]
+        for rid in runs:
+            box = self._run_box(rid, frame)
+            if box is not None:
+                return box
+        return None
 
     def undo(self, view: ClientView) -> None:
         if not self.session.undo(reviewer=view.reviewer):
@@ -752,21 +862,65 @@ class ReviewApp:
             raise InputError("no keyframe " + ("after" if direction > 0 else "before") + f" frame {cur}")
         self.goto(view, min(cands) if direction > 0 else max(cands))
 
-    def next_in_queue(self, view: ClientView) -> None:
+    def _queue(self, tid: int | None) -> tuple[Any, ...]:
+        """The track's review queue, worst first, as the session ranks it; cached until the
+        session changes (every edit and run refreshes it)."""
+        if tid is None:
+            return ()
+        key = (tid, self._change_count())
+        cached = self._queue_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        try:
+            items = tuple(self.session.queue(tid, n=QUEUE_N))
+        except DroTrackError:
+            items = ()
+        self._queue_cache = (key, items)
+        return items
+
+    def next_in_queue(self, view: ClientView, direction: int = +1) -> None:
+        """Q: the next entry by score (worst first); Shift+Q: the previous one. The position is
+        kept per tab: after fixing a frame (it leaves the queue) Q goes to the entry after it."""
         tid = self._require_track(view)
-        items = list(self.session.queue(tid, n=50))
+        items = self._queue(tid)
         if not items:
             raise InputError("the review queue is empty")
         with view.lock:
-            cur = view.frame
-        # Walk the queue in frame order from the current frame, wrapping around, so repeated
-        # presses visit every queued frame once.
-        ordered = sorted(items, key=lambda q: (int(q.frame) <= cur, int(q.frame)))
-        item = ordered[0]
-        self.goto(view, int(item.frame))
-        reasons = ", ".join(getattr(item, "reasons", ()) or ()) or "low confidence"
+            cur, pos = view.frame, view.queue_pos
+        on_entry = 0 <= pos < len(items) and int(items[pos].frame) == cur
+        if direction > 0:
+            nxt = pos + 1 if on_entry else max(pos, 0)
+            if nxt >= len(items):
+                self._notify(view, "Queue", f"end of the queue ({len(items)} entries): back to the worst")
+                nxt = 0
+        else:
+            nxt = (pos - 1 if on_entry else pos) if pos >= 0 else -1
+            if nxt < 0:
+                raise InputError("already at the worst entry of the queue")
+            nxt = min(nxt, len(items) - 1)
+        with view.lock:
+            view.queue_pos = nxt
+        self.goto(view, int(items[nxt].frame))
+        self._show_queue(view)
+
+    def _queue_md(self, view: ClientView) -> str:
+        with view.lock:
+            tid, cur, pos = view.track_id, view.frame, view.queue_pos
+        items = self._queue(tid)
+        if not items:
+            return "**Queue** empty"
+        here = next((i for i, q in enumerate(items) if int(q.frame) == cur), None)
+        if here is None:
+            return f"**Queue** {len(items)} entries, worst first (Q / Shift+Q)"
+        q = items[here]
+        why = ", ".join(getattr(q, "reasons", ()) or ()) or "low confidence"
+        return f"**Queue** {here + 1} / {len(items)} · frame {q.frame} · score {float(q.score):.2f} — {why}"
+
+    def _show_queue(self, view: ClientView) -> None:
         if view.w.queue is not None:
-            view.w.queue.content = f"**Queue** ({len(items)} frames): frame {item.frame} — {reasons}"
+            md = self._queue_md(view)
+            if view.w.queue.content != md:
+                view.w.queue.content = md
 
     def _preset(self, view: ClientView) -> str:
         w = view.w
@@ -800,7 +954,29 @@ class ReviewApp:
             if lab.box is None:
                 raise InputError(f"frame {cur} has no box: draw one, then re-track")
             self.session.accept(tid, cur, who)
+            # Said, not silent: the re-track starts from this proposal, now a reviewed box.
+            self._notify(view, "Accepted", f"frame {cur}'s proposal is the re-track's start box "
+                         "(Ctrl+Z takes it back)")
         self._start_job(view, tid, cur)
+
+    def interpolate(self, view: ClientView) -> None:
+        """CVAT-style linear boxes between the keyframes around the current frame (proposals,
+        so a re-track or a correction replaces them; one undoable edit)."""
+        tid = self._require_track(view)
+        with view.lock:
+            cur, who = view.frame, view.reviewer
+        keys = sorted(self.session.keyframes(tid))
+        before = [k for k in keys if k <= cur]
+        after = [k for k in keys if k > cur]  # on a keyframe: from it to the next
+        if not before or not after:
+            raise InputError(f"frame {cur} is not between two keyframes: draw or accept a box on each side")
+        a, b = before[-1], after[0]
+        job = self.job()
+        if job is not None and not job.finished and job.track_id == tid:
+            raise InputError(f"already tracking (frame {job.latest}); cancel it first")
+        n = self.session.interpolate(tid, a, b, reviewer=who)
+        self._notify(view, "Interpolated", f"frames {a + 1}–{b - 1} ({n} boxes) between keyframes {a} and {b}")
+        self.refresh(view, force_panels=True)
 
     def cancel_tracking(self) -> None:
         job = self.job()
@@ -814,7 +990,8 @@ class ReviewApp:
             if self._job is not None and not self._job.finished:
                 raise InputError(f"already tracking (frame {self._job.latest}); cancel it first")
             owner = view.client.client_id if view.client is not None else None
-            job = _Job(track_id=tid, from_frame=from_frame, preset=preset, owner=owner)
+            job = _Job(track_id=tid, from_frame=from_frame, preset=preset, owner=owner,
+                       reviewer=view.reviewer)
             self._job = job
         with view.lock:
             view.follow_tracking = True
@@ -885,7 +1062,7 @@ class ReviewApp:
             parts.append("run box dashed white" if ghost is not None else "not in run")
         return Overlay(
             box=lab.box, source=lab.source, state=lab.state, confidence=conf, status=lab.status,
-            corners=corners if on(w.show_corners, True) else (),
+            corners=corners if on(w.show_corners, False) else (),
             search_area=search if on(w.show_search, False) else None,
             segment=segment if on(w.show_segment, False) else (),
             ghost=ghost,
@@ -961,32 +1138,45 @@ class ReviewApp:
 
     def _prefetch(self, view: ClientView, frame: int) -> None:
         """Render the next frame in the background: the next step is then a cache hit."""
-        if not 0 <= frame < self.n or self._prefetching.is_set():
+        if not 0 <= frame < self.n or self._stop.is_set():
             return
-        self._prefetching.set()
+        with self._prefetch_cv:
+            self._prefetch_req = (view, frame)
+            self._prefetch_cv.notify()
 
-        def work() -> None:
+    def _prefetch_loop(self) -> None:
+        while True:
+            with self._prefetch_cv:
+                self._prefetch_cv.wait_for(lambda: self._prefetch_req is not None or self._stop.is_set())
+                if self._stop.is_set():
+                    return
+                assert self._prefetch_req is not None
+                view, frame = self._prefetch_req
+                self._prefetch_req = None
             try:
                 key, ov, lb, _lab, _diag = self._compose(view, frame)
                 self._jpeg(key, ov, lb)
             except Exception:  # a prefetch is only a guess; the real step reports errors
                 pass
-            finally:
-                self._prefetching.clear()
 
-        t = threading.Thread(target=work, name="review-prefetch", daemon=True)
-        self._prefetch_thread = t
-        t.start()
+    @contextlib.contextmanager
+    def _working(self) -> Any:
+        """Count a callback in progress; yields False (do nothing) once the app is stopping."""
+        with self._busy_cv:
+            self._busy += 1
+        try:
+            yield not self._stop.is_set()
+        finally:
+            with self._busy_cv:
+                self._busy -= 1
+                self._busy_cv.notify_all()
 
     def _send_background(self, view: ClientView, jpg: bytes) -> None:
-        if view.client is None:
+        if view.client is None or self._stop.is_set():
             return
         # The JPEG is already encoded (and cached for every client at this aspect): send the
         # bytes as they are rather than let viser decode-free re-encode an array.
-        view.client.scene._websock_interface.queue_message(
-            _messages.BackgroundImageMessage(format="jpeg", rgb_data=jpg, depth_data=None)
-        )
-        view.client.flush()
+        viser_compat.send_jpeg(view.client, jpg)
 
     def _status_md(self, view: ClientView, lab: FrameLabel | None = None) -> str:
         with view.lock:
@@ -1010,12 +1200,15 @@ class ReviewApp:
             # are a dozen messages the browser would redraw 30 times a second for nothing.
             view.panel_key = None  # so they are brought up to date when playback stops
             return
-        if lab.box is not None:
-            for k, v in zip(("x", "y", "w", "h"), lab.box.as_tuple()):
-                if k in w.box:  # absent while _build_gui is still adding a new client's widgets
-                    w.box[k].value = round(float(v), 2)
+        # The fields show this frame's box; on a frame without one they are zero (they never
+        # show another frame's box; type a box there and Apply to draw it).
+        values = lab.box.as_tuple() if lab.box is not None else (0.0, 0.0, 0.0, 0.0)
+        for k, v in zip(("x", "y", "w", "h"), values):
+            if k in w.box:  # absent while _build_gui is still adding a new client's widgets
+                w.box[k].value = round(float(v), 2)
         if w.diag is not None:
             w.diag.content = diagnostics_markdown(diag, run_id or lab.run_id)
+        self._show_queue(view)
         if w.jump is not None and w.jump.value != view.frame:
             w.jump.value = view.frame
 
@@ -1068,9 +1261,8 @@ class ReviewApp:
                     accepted[f] = 1.0
                 if lab.state in (FrameState.ABSENT, FrameState.OUT_OF_VIEW):
                     absent[f] = 0.0
-            with contextlib.suppress(Exception):
-                for q in self.session.queue(tid, n=50):
-                    queued[int(q.frame)] = 0.05
+            for q in self._queue(tid):
+                queued[int(q.frame)] = 0.05
         base = (x, conf, corrected, accepted, absent, queued)
         self._plot_cache = (key, base)
         return base
@@ -1175,6 +1367,8 @@ class ReviewApp:
                 self.refresh(view)
         if view.seen_change != self._change_count():
             self.refresh(view)  # someone (another reviewer, a run ending) changed the session
+            if not view.playing:
+                self._show_queue(view)  # the queue changed with it
         self._refresh_plot(view, now)
 
     def _finish_job(self, job: _Job) -> None:
@@ -1194,9 +1388,18 @@ class ReviewApp:
                 if job.error:
                     v.w.track_info.content = f"Tracking failed: {job.error}"
                 elif job.cancel.is_set():
-                    v.w.track_info.content = f"Tracking cancelled at frame {job.latest}"
+                    v.w.track_info.content = (
+                        f"Tracking cancelled at frame {job.latest}" if job.latest is not None
+                        else f"Tracking cancelled before its first frame (from frame {job.from_frame})")
                 else:
                     v.w.track_info.content = f"Tracked to frame {job.latest} (run `{job.run_id}`)"
+            with v.lock:
+                here, on_track = v.frame, v.track_id == job.track_id
+            if not is_owner and on_track and here in job.live and not job.error:
+                # Someone else's run changed the box on the frame this reviewer looks at: say so.
+                span = f"{min(job.live)}–{max(job.live)}"
+                self._notify(v, "Frame re-tracked", f"{job.reviewer} re-tracked frames {span}: "
+                             f"frame {here}'s box changed")
             if is_owner:
                 if job.error:
                     self._notify(v, "Tracking failed", job.error, error=True)
