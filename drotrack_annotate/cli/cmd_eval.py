@@ -9,6 +9,7 @@ from pathlib import Path
 
 import click
 
+from drotrack_annotate.cli import cmd_project
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.errors import InputError
 
@@ -76,9 +77,10 @@ def eval_cmd(results: Path, gt: Path, as_json: bool, valid_only: bool) -> None:
               help="Interpreter with opencv-contrib for CSRT/KCF/... [env DROTRACK_CONTRIB_PYTHON; default .venv-contrib].")
 @click.option("--force", is_flag=True, help="Write into an existing output folder.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+@cmd_project.bench_options
 def bench_cmd(dataset_dir: Path, trackers: str, outdir: Path | None, sequences: str, max_frames: int | None,
               no_effort: bool, valid_only: bool, nano_models: Path | None, contrib_python: Path | None,
-              force: bool, quiet: bool) -> None:
+              force: bool, quiet: bool, workers: int | None = None, ray_address: str | None = None) -> None:
     """Run trackers on a dataset (OPE from frame 1's ground truth) and print the paper-style
     table, the labelling-effort table and DroTrack's per-stage timing.
 
@@ -119,8 +121,13 @@ def bench_cmd(dataset_dir: Path, trackers: str, outdir: Path | None, sequences: 
             bar.update(done - bar.n)
 
     try:
-        res = bench(seqs, names, nano_dir=nano_models, contrib_python=contrib_python, effort=not no_effort,
-                    valid_only=valid_only, progress=progress)
+        if workers not in (None, 1) or ray_address:  # (tracker, sequence) pairs as Ray tasks
+            res = cmd_project.bench_workers(seqs, names, workers=workers, ray_address=ray_address, progress=progress,
+                                            per_pair=1 if no_effort else 2, nano_dir=nano_models, contrib_python=contrib_python,
+                                            effort=not no_effort, valid_only=valid_only)
+        else:
+            res = bench(seqs, names, nano_dir=nano_models, contrib_python=contrib_python, effort=not no_effort,
+                        valid_only=valid_only, progress=progress)
     finally:
         if bar is not None:
             bar.close()

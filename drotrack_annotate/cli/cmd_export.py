@@ -50,7 +50,12 @@ def export_cmd(session: Path, fmt: str, out: Path, track_ids: tuple[int, ...], o
       drotrack-annotate export gull2.session --format cvat -o gull2.xml --only-reviewed
       drotrack-annotate export gull2.session --format uav123 --track 2 -o gull2.txt
       drotrack-annotate export clip.session --format mot --track 1 --track 3 -o out/CLIP-01
+      drotrack-annotate export uav123.project --format got10k -o out/val   (the toolkit's dataset layout)
     """
+    if (session / "project.json").is_file():
+        from drotrack_annotate.cli.cmd_project import export_project
+
+        return export_project(session, fmt, out, track_ids=track_ids, only_reviewed=only_reviewed, decimals=decimals, force=force)
     from drotrack_annotate.session import Session
 
     s = Session.open(session, read_only=True, autosave_s=None)

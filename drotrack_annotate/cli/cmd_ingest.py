@@ -10,6 +10,7 @@ from typing import IO, Any
 import click
 from tqdm import tqdm
 
+from drotrack_annotate.cli import cmd_project
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.ingest import ingest, session_info
 
@@ -45,15 +46,19 @@ def progress_bar(total: int, quiet: bool, desc: str, file: IO[str] | None = None
 @click.option("--discard-labels", is_flag=True,
               help="With --force: also replace a session that holds labels, runs or edits (they are deleted).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@cmd_project.ingest_options
 def ingest_cmd(source: Path, session: Path, gt: Path | None, fps: float | None, quality: int,
-               force: bool, discard_labels: bool, quiet: bool) -> None:
+               force: bool, discard_labels: bool, quiet: bool, **project_opts: Any) -> None:
     """Create session folder SESSION from SOURCE: a video file or a folder of frames.
 
     \b
     Examples:
       drotrack-annotate ingest clip.mp4 -o clip.session
       drotrack-annotate ingest DTB70/Gull2 --gt DTB70/Gull2/Gull2.txt -o gull2.session
+      drotrack-annotate ingest UAV123 -o uav123.project --project --workers 2   (one session per clip)
     """
+    if cmd_project.ingest_hook(source, session, quality=quality, fps=fps, quiet=quiet, gt=gt, force=force, **project_opts):
+        return
     bar, update = progress_bar(0, quiet, "ingest")
     try:
         info = ingest(source, session, gt=gt, quality=quality, fps=fps, force=force, discard_labels=discard_labels, progress=update)
@@ -86,7 +91,10 @@ def info_cmd(session: Path, as_json: bool) -> None:
     \b
     Example:
       drotrack-annotate info clip.session --json
+      drotrack-annotate info uav123.project          (a table of its sessions)
     """
+    if (session / "project.json").is_file():
+        return cmd_project.info_project(session, as_json)
     d = session_info(session)
     from drotrack_annotate.session import labelling_info  # tracks, keyframes, runs, review counts
 

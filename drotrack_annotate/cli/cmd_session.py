@@ -37,7 +37,12 @@ def queue_cmd(session: Path, track_id: int | None, count: int, as_json: bool) ->
     Examples:
       drotrack-annotate queue gull2.session -n 10
       drotrack-annotate queue gull2.session --track 1 --json
+      drotrack-annotate queue uav123.project -n 50   (across its sessions)
     """
+    if (session / "project.json").is_file():
+        from drotrack_annotate.cli.cmd_project import queue_project
+
+        return queue_project(session, count, as_json)
     with Session.open(session, read_only=True, autosave_s=None) as s:
         items = s.queue(track_id, n=count)
     if as_json:

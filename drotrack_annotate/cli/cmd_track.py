@@ -11,6 +11,7 @@ from pathlib import Path
 import click
 
 from drotrack_annotate import boxio
+from drotrack_annotate.cli import cmd_project
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import check_output_path
@@ -64,6 +65,7 @@ def initial_box(box_text: str | None, gt_file: Path | None) -> tuple[Box, int]:
 @click.option("--direction", type=click.Choice(["forward", "backward", "both"]), default="forward", show_default=True, help="Session: track forward, backward, or both ways between keyframes (blended).")
 @click.option("--label", default="object", show_default=True, help="Session: label of a new track.")
 @click.option("--replace-imported", is_flag=True, help="Session: let the proposals replace imported ground truth in the tracked span.")
+@cmd_project.track_options
 def track(
     source: Path,
     box_text: str | None,
@@ -80,6 +82,7 @@ def track(
     direction: str = "forward",
     label: str = "object",
     replace_imported: bool = False,
+    **project_opts: object,
 ) -> None:
     """Track one object through SOURCE (video, frame folder or session) with DroTrack.
 
@@ -89,7 +92,14 @@ def track(
       drotrack-annotate track clip.mp4 --gt clip_gt.txt --preset full-hs -o boxes.txt --json-stats
       drotrack-annotate track gull2.session --box 666,12,29,24     (new track, run stored in the session)
       drotrack-annotate track gull2.session --track 1 --direction both   (from every keyframe)
+      drotrack-annotate track uav123.project --workers 2   (every session, from its first ground-truth box)
     """
+    if (source / "project.json").is_file():
+        if any(v is not None for v in (box_text, gt_file, params_file, weights, output, track_id, from_frame)):
+            raise InputError("track PROJECT takes --preset, --label, --boxes and the job options; --box/--gt/--params/--weights/-o/--track/--from are for one session")
+        return cmd_project.track_project(source, preset=preset_name, label=label, quiet=quiet, **project_opts)  # type: ignore[arg-type]
+    if any(v not in (None, False) for v in project_opts.values()):
+        raise InputError("--boxes, --workers, --ray-address and --resume are for a project")
     if (source / "frames.mcap").is_file():
         from drotrack_annotate.cli.cmd_session import track_session
 
