@@ -96,6 +96,10 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
     # Before Ray is imported: no usage-stats prompt or upload, no import-time warnings.
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     os.environ.setdefault("RAY_DISABLE_IMPORT_WARNING", "1")
+    if ray_address is None:
+        # An embedded Ray is one node: Ray's single-machine mode keeps its node address on
+        # loopback (otherwise it registers the machine's network address).
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
     except ImportError:
@@ -105,8 +109,7 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
         if ray_address is not None:
             ray.init(address=ray_address, **kw)
         else:
-            ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
-                     _node_ip_address="127.0.0.1", **kw)
+            ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES, **kw)
     except (ConnectionError, RuntimeError, ValueError) as e:
         where = f"the Ray cluster at {ray_address}" if ray_address else "an embedded Ray"
         raise InputError(f"cannot start {where}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None

@@ -1,0 +1,478 @@
+"""Projects (issue 15): a dataset as many sessions; ingest / info / track / queue / export on it,
+serially, on an embedded Ray and on a real two-node Ray cluster; resume after a killed job.
+
+Datasets are synthetic (exact ground truth, drotrack_annotate.synth) written in each layout
+datasets.py reads; the exports are read back by the got10k toolkit's loaders where they are
+generic (DTB70, GOT-10k) and by our own dataset reader otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from drotrack_annotate import boxio, synth
+from drotrack_annotate.cli import main
+from drotrack_annotate.datasets import load_dataset
+from drotrack_annotate.project import read_manifest, session_path
+from drotrack_annotate.session import Session
+from drotrack_annotate.store.frames import FrameStore, read_imported_gt
+
+REPO = Path(__file__).resolve().parent.parent
+PRESET = "angular"  # the fastest DroTrack variant: the tests are about the project, not the tracker
+
+
+def run(*args: object) -> "click.testing.Result":  # type: ignore[name-defined]  # noqa: F821
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def cli(*args: object, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
+    """The real command in a fresh interpreter (what a user runs; Ray tests need a clean process)."""
+    p = subprocess.run([sys.executable, "-m", "drotrack_annotate", *map(str, args)], capture_output=True,
+                       text=True, timeout=timeout, env=_env())
+    if check:
+        assert p.returncode == 0, p.stdout + p.stderr
+    return p
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", **extra)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
+# -- synthetic datasets in every layout ------------------------------------------------------
+def _seq(n: int, seed: int) -> synth.SyntheticSequence:
+    return synth.make_small(n, seed=seed)
+
+
+def write_folder_dataset(root: Path, lengths: list[int], no_gt: int = 0) -> Path:
+    """``<seq>/img/000001.jpg`` + ``<seq>/<seq>.txt`` (the shared data's layout)."""
+    for k, n in enumerate(lengths):
+        s = _seq(n, k)
+        d = root / f"seq{k}"
+        synth.write_folder(iter(s), d / "img", ext=".jpg")
+        boxio.write_boxes(d / f"seq{k}.txt", s.boxes)
+    for k in range(no_gt):
+        synth.write_folder(iter(_seq(10, 50 + k)), root / f"raw{k}", ext=".jpg")
+    return root
+
+
+def write_layout(root: Path, layout: str) -> dict[str, list]:
+    """Two short sequences in ``layout``; returns name -> ground truth (None = absent)."""
+    truth: dict[str, list] = {}
+    for k, name in enumerate(["alpha", "bravo"]):
+        s = _seq(8 + 2 * k, 10 + k)
+        gt: list = list(s.boxes)
+        if layout == "otb":
+            d = root / name
+            synth.write_folder(iter(s), d / "img", ext=".jpg", digits=4)
+            boxio.write_boxes(d / "groundtruth_rect.txt", gt)
+        elif layout == "got10k":
+            d = root / name
+            synth.write_folder(iter(s), d, ext=".jpg", digits=8)
+            boxio.write_boxes(d / "groundtruth.txt", gt)
+            absence = [0] * len(gt)
+            absence[3] = 1
+            (d / "absence.label").write_text("".join(f"{a}\n" for a in absence))
+            (d / "cover.label").write_text("".join(f"{0 if a else 8}\n" for a in absence))
+            gt[3] = None
+        elif layout == "lasot":
+            name = f"car-{k + 1}"
+            d = root / "car" / name
+            synth.write_folder(iter(s), d / "img", ext=".jpg", digits=8)
+            boxio.write_boxes(d / "groundtruth.txt", gt)
+            occ = [0] * len(gt)
+            occ[2] = 1
+            (d / "full_occlusion.txt").write_text(",".join(map(str, occ)))
+            (d / "out_of_view.txt").write_text(",".join("0" for _ in gt))
+            gt[2] = None
+        elif layout == "uav123":
+            synth.write_folder(iter(s), root / "data_seq" / "UAV123" / name, ext=".jpg")
+            (root / "anno" / "UAV123").mkdir(parents=True, exist_ok=True)
+            boxio.write_boxes(root / "anno" / "UAV123" / f"{name}.txt", gt)
+        elif layout == "video":
+            root.mkdir(parents=True, exist_ok=True)
+            synth.write_video(iter(s), root / f"{name}.avi", fourcc="MJPG")
+            if k == 0:
+                boxio.write_boxes(root / f"{name}_gt.txt", gt)
+            else:
+                gt = None  # a video without ground truth: a clip to label from scratch
+        truth[name] = gt
+    return truth
+
+
+def _close(a, b) -> bool:  # noqa: ANN001
+    if a is None or b is None:
+        return a is None and b is None
+    return bool(np.allclose(a.as_tuple(), b.as_tuple(), atol=1e-3))
+
+
+@pytest.mark.parametrize("layout", ["otb", "got10k", "lasot", "uav123", "video"])
+def test_ingest_project_reads_every_layout(tmp_path: Path, layout: str) -> None:
+    truth = write_layout(tmp_path / "ds", layout)
+    r = run("ingest", tmp_path / "ds", "-o", tmp_path / "p", "--project", "-q")
+    assert r.exit_code == 0, r.output
+    m = read_manifest(tmp_path / "p")
+    assert [e.name for e in m.sessions] == list(truth)
+    for e in m.sessions:
+        gt = truth[e.name]
+        with FrameStore.open(session_path(tmp_path / "p", e.name)) as fs:
+            assert len(fs) == e.frames == (len(gt) if gt is not None else 10)
+        stored = read_imported_gt(session_path(tmp_path / "p", e.name))
+        assert e.gt == (gt is not None)
+        if gt is None:
+            assert stored is None
+        else:
+            want = [None if b is None else boxio.parse_boxes(boxio.format_box(b))[0] for b in gt]
+            assert all(_close(a, b) for a, b in zip(stored, want, strict=True))
+
+
+def test_ingest_project_refuses_bad_input(tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    r = run("ingest", tmp_path / "empty", "-o", tmp_path / "p", "--project")
+    assert r.exit_code != 0 and "Error:" in r.output and "no clips" in r.output
+    write_folder_dataset(tmp_path / "ds", [6])
+    assert run("ingest", tmp_path / "ds", "-o", tmp_path / "p", "--project", "-q").exit_code == 0
+    r = run("ingest", tmp_path / "ds", "-o", tmp_path / "p", "--project")
+    assert r.exit_code != 0 and "--resume" in r.output
+    r = run("ingest", tmp_path / "ds" / "seq0" / "img", "-o", tmp_path / "s", "--workers", "2")
+    assert r.exit_code != 0 and "need --project" in r.output
+    # A clip whose ground truth does not match its frames fails alone; the others are ingested.
+    write_folder_dataset(tmp_path / "ds2", [6, 7])
+    (tmp_path / "ds2" / "seq1" / "seq1.txt").write_text("1,1,5,5\n")
+    r = run("ingest", tmp_path / "ds2", "-o", tmp_path / "p2", "--project", "-q")
+    assert r.exit_code != 0 and "seq1" in r.output
+
+
+# -- the serial workflow on one project -------------------------------------------------------
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_folder_dataset(tmp_path_factory.mktemp("ds") / "ds", [30, 24, 20], no_gt=1)
+
+
+@pytest.fixture(scope="module")
+def ingested(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untouched ingested project (copy it before changing it)."""
+    p = tmp_path_factory.mktemp("proj") / "p"
+    r = run("ingest", dataset, "-o", p, "--project", "-q")
+    assert r.exit_code == 0, r.output
+    return p
+
+
+@pytest.fixture(scope="module")
+def tracked(ingested: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("tracked") / "p"
+    shutil.copytree(ingested, p)
+    boxes = p.parent / "boxes.txt"
+    boxes.write_text("raw0 41,31,30,20   # the clip without ground truth\n")
+    r = run("track", p, "--preset", PRESET, "--boxes", boxes, "--quiet")
+    assert r.exit_code == 0, r.output
+    return p
+
+
+def proposals(project: Path) -> dict[str, list]:
+    """Every session's proposals, exactly (boxes, state, confidence, status) per frame."""
+    out = {}
+    for e in read_manifest(project).sessions:
+        with Session.open(session_path(project, e.name), read_only=True, autosave_s=None) as s:
+            out[e.name] = [
+                (t.track_id, f, None if p.box is None else p.box.as_tuple(), p.state, p.confidence, p.status)
+                for t in s.tracks() for f in range(len(s)) if (p := s.proposal(t.track_id, f)) is not None
+            ]
+    return out
+
+
+def test_info_project_table_and_json(tracked: Path) -> None:
+    r = run("info", tracked, "--json")
+    d = json.loads(r.output)
+    rows = {s["name"]: s for s in d["sessions"]}
+    assert list(rows) == ["seq0", "seq1", "seq2", "raw0"]
+    assert [rows[n]["frames"] for n in rows] == [30, 24, 20, 10]
+    assert all(rows[n]["tracks"] == 1 and rows[n]["reviewed"] in (0, 1) for n in rows)
+    # Pre-labelling proposed every frame after the first box, also under imported ground truth.
+    assert [rows[n]["proposed"] for n in rows] == [29, 23, 19, 9]
+    assert all(set(s) >= {"name", "frames", "tracks", "reviewed", "proposed", "queue"} for s in d["sessions"])
+    table = run("info", tracked).output.splitlines()
+    assert table[1].split() == ["session", "status", "frames", "tracks", "proposed", "reviewed", "queue"]
+    assert table[2].split()[:4] == ["seq0", "tracked", "30", "1"]
+    assert table[-1].split()[:4] == ["total", "4", "sessions", "84"]
+
+
+def test_track_project_proposes_from_first_boxes(tracked: Path) -> None:
+    with Session.open(session_path(tracked, "raw0"), read_only=True, autosave_s=None) as s:
+        assert s.keyframes(1) == [0]
+        assert s.label(1, 0).box.as_tuple() == (40.0, 30.0, 30.0, 20.0)  # 1-based in the file
+    with Session.open(session_path(tracked, "seq0"), read_only=True, autosave_s=None) as s:
+        (t,) = s.tracks()
+        assert len(s.runs(1)) == 1 and s.runs(1)[0].preset == PRESET
+    assert {e.status for e in read_manifest(tracked).sessions} == {"tracked"}
+
+
+def test_track_project_bad_boxes_file(ingested: Path, tmp_path: Path) -> None:
+    p = tmp_path / "p"
+    shutil.copytree(ingested, p)
+    bad = tmp_path / "b.txt"
+    bad.write_text("nosuchclip 1,1,5,5\n")
+    r = run("track", p, "--boxes", bad)
+    assert r.exit_code != 0 and "no session named nosuchclip" in r.output
+    bad.write_text("raw0 1,1,0,5\n")
+    r = run("track", p, "--boxes", bad)
+    assert r.exit_code != 0 and "Error:" in r.output and "b.txt:1" in r.output
+    # Without a box for the clip that has no ground truth: the others are tracked, it is named.
+    r = run("track", p, "--preset", PRESET, "--quiet")
+    assert r.exit_code != 0 and "1 of 4 sessions not tracked: raw0" in r.output
+    assert [e.status for e in read_manifest(p).sessions] == ["tracked"] * 3 + ["ingested"]
+
+
+def test_queue_project_merges_the_sessions_queues(tracked: Path) -> None:
+    got = json.loads(run("queue", tracked, "-n", "1000", "--json").output)
+    want = []
+    for order, e in enumerate(read_manifest(tracked).sessions):
+        for it in json.loads(run("queue", session_path(tracked, e.name), "-n", "1000", "--json").output):
+            want.append((-it["score"], order, it["track"], it["frame"], e.name))
+    want.sort()
+    assert [(g["session"], g["frame"]) for g in got] == [(w[4], w[3]) for w in want]
+    assert len({g["session"] for g in got}) > 1
+    top = json.loads(run("queue", tracked, "-n", "3", "--json").output)
+    assert top == got[:3]
+    assert run("queue", tracked, "-n", "3").output.splitlines()[0].split()[:3] == ["rank", "session", "track"]
+
+
+def _session_boxes(project: Path, name: str) -> list:
+    with Session.open(session_path(project, name), read_only=True, autosave_s=None) as s:
+        return [lab.box for lab in s.labels(1)]
+
+
+def _jpeg(project: Path, name: str, i: int) -> bytes:
+    with FrameStore.open(session_path(project, name)) as fs:
+        return fs.jpeg(i)
+
+
+def _same_boxes(a: np.ndarray, boxes: list) -> None:
+    for row, b in zip(a, boxes, strict=True):
+        if b is None:
+            assert np.all(np.isnan(row)) or row[2] <= 0
+        else:
+            assert np.allclose(row, [b.x + 1, b.y + 1, b.w, b.h], atol=1e-3)
+
+
+def test_export_project_layouts_read_back(tracked: Path, tmp_path: Path) -> None:
+    from got10k.datasets import DTB70, GOT10k
+
+    names = [e.name for e in read_manifest(tracked).sessions]
+    # OTB / DTB70: one sequence folder per session; the toolkit's DTB70 loader reads them.
+    assert run("export", tracked, "--format", "dtb70", "-o", tmp_path / "dtb").exit_code == 0
+    ds = DTB70(str(tmp_path / "dtb"))
+    assert sorted(ds.seq_names) == sorted(names)
+    for k, name in enumerate(ds.seq_names):
+        files, anno = ds[k]
+        _same_boxes(anno, _session_boxes(tracked, name))
+        assert Path(files[0]).read_bytes() == _jpeg(tracked, name, 0)
+    # GOT-10k: <split>/<seq>/ + <split>/list.txt, read by the toolkit as that split.
+    assert run("export", tracked, "--format", "got10k", "-o", tmp_path / "g" / "val").exit_code == 0
+    ds = GOT10k(str(tmp_path / "g"), subset="val")
+    assert ds.seq_names == names
+    for k, name in enumerate(names):
+        files, anno = ds[k]
+        assert len(files) == len(anno) == len(_session_boxes(tracked, name))
+        _same_boxes(anno, _session_boxes(tracked, name))
+    # UAV123 (anno/ + data_seq/) and LaSOT (class folders): read back as datasets.
+    for fmt in ("uav123", "lasot"):
+        out = tmp_path / fmt
+        assert run("export", tracked, "--format", fmt, "-o", out).exit_code == 0
+        seqs = load_dataset(out)
+        assert {s.layout for s in seqs} == {fmt} and len(seqs) == 4
+        assert sorted(len(s) for s in seqs) == sorted(len(_session_boxes(tracked, n)) for n in names)
+    seqs = {s.name: s for s in load_dataset(tmp_path / "uav123")}
+    for name in names:
+        assert all(_close(a, b) for a, b in zip(seqs[name].gt, _session_boxes(tracked, name), strict=True))
+        assert seqs[name].frame_paths[0].read_bytes() == _jpeg(tracked, name, 0)
+    assert sorted(p.name for p in (tmp_path / "lasot" / "object").iterdir()) == [f"object-{k}" for k in (1, 2, 3, 4)]
+    # MOT: train/<seq>/ with gt/gt.txt and img1/.
+    assert run("export", tracked, "--format", "mot", "-o", tmp_path / "mot").exit_code == 0
+    from drotrack_annotate.export import read_tracks
+
+    for name in names:
+        seq = tmp_path / "mot" / "train" / name
+        assert (seq / "img1" / "000001.jpg").read_bytes() == _jpeg(tracked, name, 0)
+        (t,) = read_tracks("mot", seq).tracks
+        got = {lab.frame: lab.box for lab in t.labels}
+        assert all(_close(got.get(i), b) for i, b in enumerate(_session_boxes(tracked, name)))
+    r = run("export", tracked, "--format", "mot", "-o", tmp_path / "mot")
+    assert r.exit_code != 0 and "--force" in r.output
+
+
+def test_single_session_commands_do_not_import_ray(tracked: Path) -> None:
+    code = (
+        "import sys\n"
+        "import drotrack_annotate.cli as c\n"
+        "assert 'ray' not in sys.modules, 'import'\n"
+        "for args in (['info', sys.argv[1]], ['info', sys.argv[2]], ['queue', sys.argv[2]]):\n"
+        "    try:\n"
+        "        c.main(args)\n"
+        "    except SystemExit as e:\n"
+        "        assert e.code in (0, None), (args, e.code)\n"
+        "    assert 'ray' not in sys.modules, args\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code, str(session_path(tracked, "seq0")), str(tracked)],
+                       capture_output=True, text=True, env=_env(), timeout=300)
+    assert p.returncode == 0, p.stderr
+
+
+# -- resume after a killed job ---------------------------------------------------------------
+def _kill_after_first_session(args: list[str]) -> str:
+    """Start the job, wait for its first finished-session line (an observable point), SIGKILL it."""
+    p = subprocess.Popen([sys.executable, "-m", "drotrack_annotate", *args], stdout=subprocess.PIPE,
+                         stderr=subprocess.DEVNULL, text=True, env=_env())
+    try:
+        first = p.stdout.readline()  # type: ignore[union-attr]
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == -signal.SIGKILL, "the job ended before it was killed"
+    return first
+
+
+@pytest.fixture(scope="module")
+def long_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_folder_dataset(tmp_path_factory.mktemp("lds") / "ds", [20, 90, 90, 90])
+
+
+def test_ingest_resume_after_kill(long_dataset: Path, tmp_path: Path) -> None:
+    ref = tmp_path / "ref"
+    cli("ingest", long_dataset, "-o", ref, "--project", "-q")
+    p = tmp_path / "p"
+    first = _kill_after_first_session(["ingest", str(long_dataset), "-o", str(p), "--project", "-q"])
+    assert first.startswith("seq0:")
+    m = read_manifest(p)
+    assert m.sessions[0].status == "ingested" and "pending" in {e.status for e in m.sessions}
+    r = cli("ingest", long_dataset, "-o", p, "--project", "--resume", "-q")
+    assert "seq0: already ingested" in r.stdout
+    assert [e.status for e in read_manifest(p).sessions] == ["ingested"] * 4
+    assert not [q for q in (p / "sessions").iterdir() if q.name.startswith(".")]  # no half-built session left
+    for e in read_manifest(ref).sessions:
+        with FrameStore.open(session_path(ref, e.name)) as a, FrameStore.open(session_path(p, e.name)) as b:
+            assert len(a) == len(b) and all(a.jpeg(i) == b.jpeg(i) for i in range(len(a)))
+        assert read_imported_gt(session_path(ref, e.name)) == read_imported_gt(session_path(p, e.name))
+
+
+def test_track_resume_after_kill(long_dataset: Path, tmp_path: Path) -> None:
+    base = tmp_path / "base"
+    cli("ingest", long_dataset, "-o", base, "--project", "-q")
+    ref, p = tmp_path / "ref", tmp_path / "p"
+    shutil.copytree(base, ref)
+    shutil.copytree(base, p)
+    cli("track", ref, "--preset", PRESET, "--quiet")
+    first = _kill_after_first_session(["track", str(p), "--preset", PRESET, "--quiet"])
+    assert first.startswith("seq0: track 1:")
+    statuses = [e.status for e in read_manifest(p).sessions]
+    assert statuses[0] == "tracked" and "ingested" in statuses
+    r = cli("track", p, "--preset", PRESET, "--quiet", "--resume")
+    assert "seq0: already tracked" in r.stdout
+    assert r.stdout.count("already tracked") < 4
+    assert proposals(p) == proposals(ref)
+    with Session.open(session_path(p, "seq0"), read_only=True, autosave_s=None) as s:
+        assert len(s.runs(1)) == 1  # not tracked twice
+    r = cli("track", p, "--preset", PRESET, "--quiet", "--resume")
+    assert r.stdout.count("already tracked") == 4
+
+
+# -- Ray: embedded, and a real two-node cluster ----------------------------------------------
+@pytest.mark.slow
+def test_workers_on_embedded_ray_equal_the_serial_path(dataset: Path, ingested: Path, tracked: Path,
+                                                       tmp_path: Path) -> None:
+    # ingest: the same frames and ground truth as the serial ingest
+    p = tmp_path / "p"
+    r = cli("ingest", dataset, "-o", p, "--project", "--workers", "2", "-q")
+    assert "ray" not in r.stderr.lower() or "Error" not in r.stderr
+    for e in read_manifest(ingested).sessions:
+        with FrameStore.open(session_path(ingested, e.name)) as a, FrameStore.open(session_path(p, e.name)) as b:
+            assert [a.jpeg(i) for i in range(len(a))] == [b.jpeg(i) for i in range(len(b))]
+        assert read_imported_gt(session_path(ingested, e.name)) == read_imported_gt(session_path(p, e.name))
+    assert read_manifest(p).sessions == read_manifest(ingested).sessions
+    # track: bit-for-bit the serial proposals
+    (tmp_path / "boxes.txt").write_text("raw0 41,31,30,20\n")
+    cli("track", p, "--preset", PRESET, "--boxes", tmp_path / "boxes.txt", "--workers", "2", "--quiet")
+    assert proposals(p) == proposals(tracked)
+    # bench: the pairs on two workers give the serial bench's boxes and figures
+    args = ["bench", dataset, "-t", "drotrack-angular,drotrack-fcm", "--max-frames", "12", "--quiet", "--force"]
+    cli(*args, "-o", tmp_path / "b1")
+    cli(*args, "-o", tmp_path / "b2", "--workers", "2")
+    files = sorted(q.relative_to(tmp_path / "b1") for q in (tmp_path / "b1" / "results").rglob("*.txt"))
+    assert len(files) == 2 * 3
+    assert all((tmp_path / "b1" / f).read_bytes() == (tmp_path / "b2" / f).read_bytes() for f in files)
+    j1, j2 = (json.loads((tmp_path / b / "results.json").read_text()) for b in ("b1", "b2"))
+    strip = lambda d: {k: {m: v for m, v in x.items() if "fps" not in m and "time" not in m and m != "stage_ms"} for k, x in d.items()}  # noqa: E731
+    assert strip(j1["per_sequence"]) == strip(j2["per_sequence"])
+    assert j1["effort"] == j2["effort"] and j1["status"] == j2["status"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def ray_cluster() -> str:
+    """A head and a second node, separate ``ray start`` processes on this machine, loopback
+    addresses (127.0.0.2: Ray rewrites 127.0.0.1 to the machine's network address)."""
+    ray = Path(sys.executable).with_name("ray")
+    port = _free_port()
+    tmp = tempfile.mkdtemp(prefix="rayt", dir="/tmp")  # short: Ray's unix sockets live under it
+    common = ["--num-cpus=1", "--node-ip-address=127.0.0.2", f"--temp-dir={tmp}", "--object-store-memory=100000000",
+              "--disable-usage-stats", "--block"]
+    procs: list[subprocess.Popen] = []
+    try:
+        for extra in (["--head", f"--port={port}", "--include-dashboard=false"], [f"--address=127.0.0.2:{port}"]):
+            p = subprocess.Popen([str(ray), "start", *extra, *common], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                 text=True, env=_env(), start_new_session=True)
+            procs.append(p)
+            for line in p.stdout:  # type: ignore[union-attr]
+                if "Ray runtime started" in line:
+                    break
+            else:
+                pytest.fail(f"ray start {extra[0]} exited: rc {p.wait()}")
+        address = f"127.0.0.2:{port}"
+        code = ("import ray, sys, time\nray.init(address=sys.argv[1], logging_level='ERROR')\n"
+                "while sum(n['Alive'] for n in ray.nodes()) < 2: time.sleep(0.2)\n"
+                "print(sorted(n['NodeManagerAddress'] for n in ray.nodes() if n['Alive']))\n")
+        out = subprocess.run([sys.executable, "-c", code, address], capture_output=True, text=True, env=_env(), timeout=120)
+        assert out.stdout.strip() == "['127.0.0.2', '127.0.0.2']", out.stdout + out.stderr
+        yield address
+    finally:
+        for p in reversed(procs):  # only the processes this fixture started (their groups)
+            with __import__("contextlib").suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_project_job_on_a_two_node_ray_cluster(dataset: Path, ingested: Path, tracked: Path, tmp_path: Path,
+                                               ray_cluster: str) -> None:
+    p = tmp_path / "p"
+    cli("ingest", dataset, "-o", p, "--project", "--ray-address", ray_cluster, "-q")
+    assert read_manifest(p).sessions == read_manifest(ingested).sessions
+    (tmp_path / "boxes.txt").write_text("raw0 41,31,30,20\n")
+    r = cli("track", p, "--preset", PRESET, "--boxes", tmp_path / "boxes.txt", "--ray-address", ray_cluster, "--quiet")
+    assert "4 of 4 sessions pre-labelled" in r.stdout
+    assert proposals(p) == proposals(tracked)
