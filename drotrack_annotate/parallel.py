@@ -41,8 +41,17 @@ class Task:
 OnResult = Callable[[Task, Any, str | None], None]  # (task, result, error) -- error: a worker died
 
 
+@dataclass(frozen=True)
+class JobStats:
+    """Where a job's time went: starting/connecting Ray, and running the tasks."""
+
+    workers: int
+    start_s: float
+    run_s: float
+
+
 def run_tasks(tasks: Sequence[Task], on_result: OnResult, *, workers: int = 1, ray_address: str | None = None,
-              progress: Callable[[int], None] | None = None) -> None:
+              progress: Callable[[int], None] | None = None) -> JobStats:
     """Run every task once; ``on_result`` is called in the caller's thread as each finishes.
 
     ``workers == 1`` without ``ray_address`` runs in this process, in order. Otherwise at most
@@ -52,10 +61,11 @@ def run_tasks(tasks: Sequence[Task], on_result: OnResult, *, workers: int = 1, r
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
     if workers == 1 and ray_address is None:
+        t0 = time.perf_counter()
         for t in tasks:
             on_result(t, t.fn(*t.args, progress=progress, **t.kwargs), None)
-        return
-    _run_ray(tasks, on_result, workers, ray_address, progress)
+        return JobStats(1, 0.0, time.perf_counter() - t0)
+    return _run_ray(tasks, on_result, workers, ray_address, progress)
 
 
 def _call(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any], reporter: Any) -> Any:
@@ -117,8 +127,10 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
 
 
 def _run_ray(tasks: Sequence[Task], on_result: OnResult, workers: int | None, ray_address: str | None,
-             progress: Callable[[int], None] | None) -> None:
+             progress: Callable[[int], None] | None) -> JobStats:
+    t0 = time.perf_counter()
     ray = start_ray(workers, ray_address)
+    t1 = time.perf_counter()
     try:
         limit = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         reporter = ray.remote(num_cpus=0)(_Progress).remote()
@@ -152,5 +164,6 @@ def _run_ray(tasks: Sequence[Task], on_result: OnResult, workers: int | None, ra
                     continue
                 on_result(t, result, None)
         poll()
+        return JobStats(limit, t1 - t0, time.perf_counter() - t1)
     finally:
         ray.shutdown()

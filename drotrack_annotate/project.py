@@ -453,6 +453,35 @@ def track_clip(session_dir: Path | str, *, box: Box | None = None, preset: str =
     return Outcome(name, True, n, detail={"track": tid, "runs": runs, "proposed": len(props), "lost": lost})
 
 
+# -- jobs -----------------------------------------------------------------------------------
+def ingest_tasks(project: Path, clips: Sequence[Clip], m: Manifest, *, quality: int = 90,
+                 fps: float | None = None, resume: bool = False) -> list[Any]:
+    """One :class:`~drotrack_annotate.parallel.Task` per clip of the manifest."""
+    from drotrack_annotate.parallel import Task
+
+    by_name = {c.name: c for c in clips}
+    return [Task(e.name, ingest_clip, (by_name[e.name], project), {"quality": quality, "fps": fps, "resume": resume},
+                 weight=e.frames or 0) for e in m.sessions if e.name in by_name]
+
+
+def track_tasks(project: Path, m: Manifest, *, boxes: dict[str, Box] | None = None, preset: str = "full",
+                label: str = "object", resume: bool = False) -> list[Any]:
+    """One tracking task per ingested session (``boxes``: first boxes by session name)."""
+    from drotrack_annotate.parallel import Task
+
+    boxes = boxes or {}
+    unknown = sorted(set(boxes) - {e.name for e in m.sessions})
+    if unknown:
+        have = ", ".join(sorted(e.name for e in m.sessions)[:10])
+        raise InputError(f"--boxes: no session named {', '.join(unknown[:10])} in {project} (have: {have})")
+    todo = [e for e in m.sessions if e.status in (INGESTED, TRACKED)]
+    if not todo:
+        raise InputError(f"{project}: no ingested session to track")
+    return [Task(e.name, track_clip, (session_path(project, e.name),),
+                 {"box": boxes.get(e.name), "preset": preset, "label": label, "resume": resume},
+                 weight=e.frames or 0) for e in todo]
+
+
 # -- reading a project ----------------------------------------------------------------------
 @dataclass(frozen=True)
 class SessionRow:
@@ -491,6 +520,15 @@ def session_rows(project: Path | str) -> list[SessionRow]:
             sum(t["reviewed"] for t in summ["tracks"]), q, e.error,
         ))
     return rows
+
+
+def next_to_review(rows: Sequence[SessionRow]) -> SessionRow:
+    """The session a reviewer should open next: the first (manifest order) with frames in its
+    queue, else the first without a track (it needs its first box), else the first."""
+    ready = [r for r in rows if r.tracks is not None]
+    if not ready:
+        raise InputError("no ingested session to review")
+    return next((r for r in ready if r.queue), next((r for r in ready if not r.tracks), ready[0]))
 
 
 @dataclass(frozen=True)

@@ -226,7 +226,7 @@ def test_track_project_bad_boxes_file(ingested: Path, tmp_path: Path) -> None:
     bad = tmp_path / "b.txt"
     bad.write_text("nosuchclip 1,1,5,5\n")
     r = run("track", p, "--boxes", bad)
-    assert r.exit_code != 0 and "no session named nosuchclip" in r.output
+    assert r.exit_code != 0 and "--boxes: no session named nosuchclip" in r.output
     bad.write_text("raw0 1,1,0,5\n")
     r = run("track", p, "--boxes", bad)
     assert r.exit_code != 0 and "Error:" in r.output and "b.txt:1" in r.output
@@ -476,3 +476,20 @@ def test_project_job_on_a_two_node_ray_cluster(dataset: Path, ingested: Path, tr
     r = cli("track", p, "--preset", PRESET, "--boxes", tmp_path / "boxes.txt", "--ray-address", ray_cluster, "--quiet")
     assert "4 of 4 sessions pre-labelled" in r.stdout
     assert proposals(p) == proposals(tracked)
+
+
+def test_review_project_opens_the_next_session_to_review(tracked: Path, tmp_path: Path) -> None:
+    from drotrack_annotate.cli.cmd_project import review_pick
+    from drotrack_annotate.project import next_to_review, session_rows
+
+    p = tmp_path / "p"
+    shutil.copytree(tracked, p)
+    rows = session_rows(p)
+    assert rows[0].queue  # seq0's proposals disagree with its imported boxes somewhere
+    assert review_pick(p) == session_path(p, "seq0")
+    # Once seq0's queued frames are accepted, the next session with a queue comes first.
+    with Session.open(session_path(p, "seq0"), autosave_s=None) as s:
+        for it in s.queue(None, n=None):
+            s.accept(it.track_id, it.frame, reviewer="t")
+    rows = session_rows(p)
+    assert rows[0].queue == 0 and next_to_review(rows).name == next(r.name for r in rows if r.queue)

@@ -102,9 +102,8 @@ def ingest_hook(source: Path, out: Path, *, quality: int, fps: float | None, qui
     prj.write_manifest(out, m)
     with prj.locked(out):
         prj.clean_stale(out)
-        by_name = {c.name: c for c in clips}
-        todo = [e for e in m.sessions if e.name in by_name]
-        total = sum(e.frames or 0 for e in todo)
+        tasks = prj.ingest_tasks(out, clips, m, quality=quality, fps=fps, resume=resume)
+        total = sum(t.weight for t in tasks)
         bar = _Bar(total, quiet, "ingest")
         failed: list[prj.Outcome] = []
         state = {"m": m}
@@ -122,10 +121,8 @@ def ingest_hook(source: Path, out: Path, *, quality: int, fps: float | None, qui
             note = "already ingested" if o.skipped else (f"{o.frames} frames" if o.ok else f"failed: {o.error}")
             bar.say(f"{o.name}: {note}")
 
-        from drotrack_annotate.parallel import Task, run_tasks
+        from drotrack_annotate.parallel import run_tasks
 
-        tasks = [Task(e.name, prj.ingest_clip, (by_name[e.name], out), {"quality": quality, "fps": fps, "resume": resume},
-                      weight=e.frames or 0) for e in todo]
         try:
             run_tasks(tasks, on_result, workers=_workers(workers, ray_address), ray_address=ray_address, progress=bar.add)
         finally:
@@ -133,7 +130,7 @@ def ingest_hook(source: Path, out: Path, *, quality: int, fps: float | None, qui
     ok = [e for e in state["m"].sessions if e.status in (prj.INGESTED, prj.TRACKED)]
     gt = sum(e.gt for e in ok)
     click.echo(f"{out}: {len(ok)} sessions, {sum(e.frames or 0 for e in ok)} frames, {gt} with ground truth")
-    _fail(failed, len(todo), "ingested")
+    _fail(failed, len(tasks), "ingested")
     return True
 
 
@@ -143,16 +140,9 @@ def track_project(project: Path, *, preset: str, label: str, boxes_file: Path | 
     """``track PROJECT``: pre-label every ingested session."""
     m = prj.read_manifest(project)
     boxes = prj.read_first_boxes(boxes_file) if boxes_file is not None else {}
-    names = {e.name for e in m.sessions}
-    unknown = sorted(set(boxes) - names)
-    if unknown:
-        raise InputError(f"{boxes_file}: no session named {', '.join(unknown[:10])} in {project} "
-                         f"(have: {', '.join(sorted(names)[:10])})")
-    todo = [e for e in m.sessions if e.status in (prj.INGESTED, prj.TRACKED)]
-    if not todo:
-        raise InputError(f"{project}: no ingested session to track")
+    tasks = prj.track_tasks(project, m, boxes=boxes, preset=preset, label=label, resume=resume)
     with prj.locked(project):
-        bar = _Bar(sum(e.frames or 0 for e in todo), quiet, "track")
+        bar = _Bar(sum(t.weight for t in tasks), quiet, "track")
         failed: list[prj.Outcome] = []
         state = {"m": m}
 
@@ -172,18 +162,15 @@ def track_project(project: Path, *, preset: str, label: str, boxes_file: Path | 
             prj.write_manifest(project, state["m"])
             bar.say(f"{o.name}: {note}")
 
-        from drotrack_annotate.parallel import Task, run_tasks
+        from drotrack_annotate.parallel import run_tasks
 
-        tasks = [Task(e.name, prj.track_clip, (prj.session_path(project, e.name),),
-                      {"box": boxes.get(e.name), "preset": preset, "label": label, "resume": resume},
-                      weight=e.frames or 0) for e in todo]
         try:
             run_tasks(tasks, on_result, workers=_workers(workers, ray_address), ray_address=ray_address, progress=bar.add)
         finally:
             bar.close()
-    done = len(todo) - len(failed)
-    click.echo(f"{project}: {done} of {len(todo)} sessions pre-labelled; `drotrack-annotate queue {project}` lists what to check first")
-    _fail(failed, len(todo), "tracked")
+    done = len(tasks) - len(failed)
+    click.echo(f"{project}: {done} of {len(tasks)} sessions pre-labelled; `drotrack-annotate queue {project}` lists what to check first")
+    _fail(failed, len(tasks), "tracked")
 
 
 # -- info / queue ---------------------------------------------------------------------------
@@ -212,6 +199,23 @@ def info_project(project: Path, as_json: bool) -> None:
     for r in rows:
         if r.error:
             click.echo(f"  {r.name}: {r.error}")
+
+
+def review_pick(project: Path) -> Path:
+    """``review PROJECT``: print the sessions with their progress and queue, pick the next
+    one to review (:func:`project.next_to_review`) and return its folder. The UI serves one
+    session; to switch, stop it (Ctrl-C saves) and run ``review PROJECT`` again, or name the
+    session: ``review PROJECT/sessions/NAME``."""
+    rows = prj.session_rows(project)
+    pick = prj.next_to_review(rows)
+    for k, r in enumerate(rows, 1):
+        frames = r.frames or 0
+        done = f"{r.reviewed or 0}/{frames} reviewed" if r.tracks is not None else r.status
+        mark = ">" if r is pick else " "
+        click.echo(f"{mark} {k:>3}. {r.name}: {done}, queue {'-' if r.queue is None else r.queue}")
+    click.echo(f"Opening {pick.name}; Ctrl-C saves it, then `drotrack-annotate review {project}` opens the next "
+               f"(or review {prj.session_path(project, '<name>')})")
+    return prj.session_path(project, pick.name)
 
 
 def queue_project(project: Path, count: int, as_json: bool) -> None:

@@ -109,6 +109,10 @@ def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token:
       drotrack-annotate review clip.session --reviewer ana --port 8090
       drotrack-annotate review clip.session --host 0.0.0.0   # prints a URL with a token
     """
+    if (session / "project.json").is_file():  # a project: list its sessions, open the next to review
+        from drotrack_annotate.cli.cmd_project import review_pick
+
+        session = review_pick(session)
     ctx = click.get_current_context()
     strict = ctx.get_parameter_source("port") is ParameterSource.COMMANDLINE
     s = _open_session(session)
