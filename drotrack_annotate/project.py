@@ -510,7 +510,7 @@ def session_rows(project: Path | str) -> list[SessionRow]:
         if e.status == PENDING or not d.is_dir():
             rows.append(SessionRow(e.name, e.status, e.frames, error=e.error))
             continue
-        with Session.open(d, read_only=True, autosave_s=None) as s:
+        with _named(e.name), Session.open(d, read_only=True, autosave_s=None) as s:
             summ = s.summary()
             q = len(s.queue(None, n=None)) if summ["tracks"] else 0
             # Proposals under imported ground truth count too: pre-labelling made them.
@@ -550,7 +550,7 @@ def project_queue(project: Path | str, n: int | None = 20) -> list[ProjectQueueI
         d = session_path(project, e.name)
         if e.status == PENDING or not d.is_dir():
             continue
-        with Session.open(d, read_only=True, autosave_s=None) as s:
+        with _named(e.name), Session.open(d, read_only=True, autosave_s=None) as s:
             if not s.tracks():
                 continue
             for it in s.queue(None, n=None):
@@ -586,7 +586,8 @@ def export_project(project: Path | str, fmt: str, out: Path | str, *, track_id: 
 
     uav123: ``anno/UAV123/<seq>.txt`` + ``data_seq/UAV123/<seq>/000001.jpg``; otb/dtb70:
     ``<seq>/groundtruth_rect.txt`` + ``img/``; got10k: ``<seq>/`` + ``list.txt``; lasot:
-    ``<class>/<class>-N/``; mot: ``train/<seq>/``. Returns ``(session, path, summary)``.
+    ``<class>/<class>-N/``; mot: ``train/<seq>/``. Returns ``(session, path, summary)``;
+    ``summary`` is None for a session without a track (skipped).
     """
     from drotrack_annotate.export import export_session, spec
     from drotrack_annotate.fileio import atomic_write_bytes
@@ -602,10 +603,13 @@ def export_project(project: Path | str, fmt: str, out: Path | str, *, track_id: 
         raise InputError(f"{out}: already exists and is not empty (use --force to write into it)")
     out.mkdir(parents=True, exist_ok=True)
     index: dict[str, int] = {}
-    done = []
+    done: list[tuple[str, Path, Any]] = []
     for e in todo:
-        with Session.open(session_path(project, e.name), read_only=True, autosave_s=None) as s:
+        with _named(e.name), Session.open(session_path(project, e.name), read_only=True, autosave_s=None) as s:
             tracks = s.tracks()
+            if not tracks:
+                done.append((e.name, session_path(project, e.name), None))  # nothing labelled yet
+                continue
             tid: int | None = track_id
             if tid is None and not f.multi_track and len(tracks) > 1:
                 ids = ", ".join(f"{t.track_id} ({t.label})" for t in tracks)
@@ -624,5 +628,14 @@ def export_project(project: Path | str, fmt: str, out: Path | str, *, track_id: 
             if progress is not None:
                 progress(len(s))
     if f.name == "got10k":
-        atomic_write_text(out / "list.txt", "".join(f"{name}\n" for name, _, _ in done))
+        atomic_write_text(out / "list.txt", "".join(f"{name}\n" for name, _, s in done if s is not None))
     return done
+
+
+@contextlib.contextmanager
+def _named(name: str) -> Iterator[None]:
+    """Prefix an error with the session it happened in (a project has hundreds)."""
+    try:
+        yield
+    except DroTrackError as e:
+        raise type(e)(f"{name}: {e}") from None

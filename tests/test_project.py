@@ -234,6 +234,10 @@ def test_track_project_bad_boxes_file(ingested: Path, tmp_path: Path) -> None:
     r = run("track", p, "--preset", PRESET, "--quiet")
     assert r.exit_code != 0 and "1 of 4 sessions not tracked: raw0" in r.output
     assert [e.status for e in read_manifest(p).sessions] == ["tracked"] * 3 + ["ingested"]
+    # Export skips (and names) the session nobody has labelled yet.
+    r = CliRunner().invoke(main, ["export", str(p), "--format", "got10k", "-o", str(tmp_path / "g" / "val")])
+    assert r.exit_code == 0 and "raw0: no track yet" in r.output
+    assert (tmp_path / "g" / "val" / "list.txt").read_text().split() == ["seq0", "seq1", "seq2"]
 
 
 def test_queue_project_merges_the_sessions_queues(tracked: Path) -> None:

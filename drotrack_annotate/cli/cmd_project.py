@@ -99,8 +99,8 @@ def ingest_hook(source: Path, out: Path, *, quality: int, fps: float | None, qui
         raise InputError("--gt and --force are for one session; a project takes ground truth from the dataset's layout")
     clips = prj.discover(source)
     m = prj.new_project(out, source, clips, resume)
-    prj.write_manifest(out, m)
     with prj.locked(out):
+        prj.write_manifest(out, m)
         prj.clean_stale(out)
         tasks = prj.ingest_tasks(out, clips, m, quality=quality, fps=fps, resume=resume)
         total = sum(t.weight for t in tasks)
@@ -240,10 +240,13 @@ def export_project(project: Path, fmt: str, out: Path, *, track_ids: tuple[int, 
         raise InputError("export PROJECT: give at most one --track (the same id in every session)")
     done = prj.export_project(project, fmt, out, track_id=track_ids[0] if track_ids else None,
                               reviewed_only=only_reviewed, force=force, decimals=decimals)
-    unreviewed = sum(s.unreviewed_total for _, _, s in done)
+    unreviewed = sum(s.unreviewed_total for _, _, s in done if s is not None)
     for name, path, s in done:
+        if s is None:
+            click.echo(f"warning: {name}: no track yet, not exported", err=True)
+            continue
         click.echo(f"{name}: {s.boxes} boxes, {s.frames} frames -> {path}")
-    click.echo(f"{out}: {fmt} dataset of {len(done)} sequences with frames")
+    click.echo(f"{out}: {fmt} dataset of {sum(s is not None for _, _, s in done)} sequences with frames")
     if unreviewed and not only_reviewed:
         click.echo(f"warning: {unreviewed} frames are unreviewed tracker proposals; --only-reviewed leaves them out", err=True)
 
