@@ -8,7 +8,8 @@ On the six real sequences of ``../shared/data`` (1,564 frames of 1280x720 JPEG),
 * ``bench``: the existing serial ``bench.bench`` (one tracker object per tracker, reused over
   the sequences), the pair tasks mapped serially, then N workers.
 
-Each row gives the wall time of the job (what the user waits for, Ray's start included), the
+``--repeat R`` alternates serial and parallel R times (the load of a shared machine drifts
+within minutes). Each row gives the wall time of the job (what the user waits for, Ray's start included), the
 part spent starting Ray, frames per second and the speed-up over the serial row. The
 parallel results are checked equal to the serial ones (proposals / boxes), so a faster wrong
 answer cannot pass. The machine is shared: the table header prints the load average; compare
@@ -26,6 +27,7 @@ import shutil
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -35,7 +37,7 @@ from drotrack_annotate import project as prj  # noqa: E402
 from drotrack_annotate.bench import bench  # noqa: E402
 from drotrack_annotate.bench_parallel import bench_parallel  # noqa: E402
 from drotrack_annotate.datasets import load_dataset  # noqa: E402
-from drotrack_annotate.parallel import JobStats, run_tasks  # noqa: E402
+from drotrack_annotate.parallel import JobStats, Task, run_tasks  # noqa: E402
 
 
 def _proposals(project: Path) -> dict[str, list]:
@@ -49,15 +51,29 @@ def _proposals(project: Path) -> dict[str, list]:
     return out
 
 
-def _job(tasks: list, workers: int) -> tuple[float, JobStats, list]:
+def _timed(fn, *args, progress=None, **kw):  # noqa: ANN001, ANN002, ANN003, ANN202
+    """The task, and the CPU seconds its process spent on it (threads included): on a shared
+    machine the wall time says how much CPU the scheduler gave, the CPU time what the work costs.
+    (Defined in __main__, so Ray ships it to the workers by value.)"""
+    import resource
+
+    r0 = resource.getrusage(resource.RUSAGE_SELF)
+    out = fn(*args, progress=progress, **kw)
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    return out, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def _job(tasks: list, workers: int) -> tuple[float, JobStats, list, float]:
+    """Run the tasks; returns wall s, the job's stats, the results and the tasks' CPU s."""
     results: list = []
+    timed = [Task(t.key, _timed, (t.fn, *t.args), t.kwargs, t.weight) for t in tasks]
     t0 = time.perf_counter()
-    stats = run_tasks(tasks, lambda t, r, e: results.append((t.key, r, e)), workers=workers)
+    stats = run_tasks(timed, lambda t, r, e: results.append((t.key, r, e)), workers=workers)
     wall = time.perf_counter() - t0
-    bad = [(k, e or r.error) for k, r, e in results if e or not r.ok]
+    bad = [(k, e or r[0].error) for k, r, e in results if e or not r[0].ok]
     if bad:
         raise SystemExit(f"job failed: {bad}")
-    return wall, stats, results
+    return wall, stats, [r[0] for _, r, _ in results], sum(r[1] for _, r, _ in results)
 
 
 def main() -> None:
@@ -67,54 +83,65 @@ def main() -> None:
     ap.add_argument("--preset", default="full")
     ap.add_argument("--trackers", default="drotrack-full,drotrack-angular")
     ap.add_argument("--no-effort", action="store_true", help="bench: OPE only")
+    ap.add_argument("--jobs", default="ingest,track,bench", help="which jobs to measure")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="serial and parallel alternated this many times (a shared machine's load drifts)")
     args = ap.parse_args()
     n = args.workers
-    rows: list[tuple[str, str, float, float, float, float]] = []  # job, mode, wall, ray start, units, base
+    jobs = set(args.jobs.split(","))
+    rows: list[tuple[str, str, float, float, float | None, float, float]] = []  # job, mode, wall, start, cpu, units, base
     tmp = Path(tempfile.mkdtemp(prefix="bench_project-"))
+    mode = lambda w, what="": ("serial" if w == 1 else f"{w} workers") if not what else (  # noqa: E731
+        f"{what}, serial" if w == 1 else f"{what}, {w} workers")
     try:
         clips = prj.discover(args.data)
         frames = sum(c.frames_hint or 0 for c in clips)
-        # ingest
-        walls = {}
-        for w in (1, n):
-            p = tmp / f"ingest{w}"
-            m = prj.new_project(p, args.data, clips, False)
-            prj.write_manifest(p, m)
-            walls[w], st, _ = _job(prj.ingest_tasks(p, clips, m), w)
-            rows.append(("ingest", "serial" if w == 1 else f"{w} workers", walls[w], st.start_s, frames, walls[1]))
-        base = tmp / "ingest1"
-        m = prj.read_manifest(base)
-        m = prj.Manifest(m.name, m.source, m.created, tuple(prj.Entry(e.name, e.source, e.layout, e.frames, e.gt, prj.INGESTED)
-                                                             for e in m.sessions))
-        prj.write_manifest(base, m)
-        # track
-        got = {}
-        for w in (1, n):
-            p = tmp / f"track{w}"
-            shutil.copytree(base, p)
-            wall, st, _ = _job(prj.track_tasks(p, prj.read_manifest(p), preset=args.preset), w)
-            walls[f"t{w}"] = wall
-            rows.append((f"track ({args.preset})", "serial" if w == 1 else f"{w} workers", wall, st.start_s, frames, walls["t1"]))
-            got[w] = _proposals(p)
-        assert got[1] == got[n], "parallel track differs from the serial one"
-        # bench
-        seqs = load_dataset(args.data)
         trackers = [t for t in args.trackers.split(",") if t]
+        base = tmp / "base"
+        m = prj.new_project(base, args.data, clips, False)
+        prj.write_manifest(base, m)
+        _job(prj.ingest_tasks(base, clips, m), 1)
+        m = prj.Manifest(m.name, m.source, m.created,
+                         tuple(replace(e, status=prj.INGESTED) for e in m.sessions))
+        prj.write_manifest(base, m)
+        seqs = load_dataset(args.data)
         nano = REPO.parent / "shared" / "models" / "nanotrackv2"
         kw = {"nano_dir": nano if nano.is_dir() else None, "effort": not args.no_effort}
-        t0 = time.perf_counter()
-        ref = bench(seqs, trackers, **kw)
-        b0 = time.perf_counter() - t0
-        bench_frames = frames * len(trackers)
-        rows.append(("bench", "bench.bench (serial)", b0, 0.0, bench_frames, b0))
-        for w in (1, n):
-            t0 = time.perf_counter()
-            res = bench_parallel(seqs, trackers, workers=w, **kw)
-            wall = time.perf_counter() - t0
-            rows.append(("bench", "pairs, serial" if w == 1 else f"pairs, {w} workers", wall, 0.0, bench_frames, b0))
-            for key, r in ref.runs.items():
-                assert res.runs[key].boxes == r.boxes, f"bench pair {key} differs from the serial bench"
-            assert {k: v.to_dict() for k, v in res.effort.items()} == {k: v.to_dict() for k, v in ref.effort.items()}
+        ref = None
+        for rep in range(args.repeat):
+            if "ingest" in jobs:
+                walls = {}
+                for w in (1, n):
+                    p = tmp / f"ingest{rep}-{w}"
+                    m2 = prj.new_project(p, args.data, clips, False)
+                    prj.write_manifest(p, m2)
+                    walls[w], st, _, cpu = _job(prj.ingest_tasks(p, clips, m2), w)
+                    rows.append(("ingest", mode(w), walls[w], st.start_s, cpu, frames, walls[1]))
+                    shutil.rmtree(p)
+            if "track" in jobs:
+                got, walls = {}, {}
+                for w in (1, n):
+                    p = tmp / f"track{rep}-{w}"
+                    shutil.copytree(base, p)
+                    walls[w], st, _, cpu = _job(prj.track_tasks(p, prj.read_manifest(p), preset=args.preset), w)
+                    rows.append((f"track ({args.preset})", mode(w), walls[w], st.start_s, cpu, frames, walls[1]))
+                    got[w] = _proposals(p)
+                    shutil.rmtree(p)
+                assert got[1] == got[n], "parallel track differs from the serial one"
+            if "bench" in jobs:
+                bench_frames = frames * len(trackers)
+                t0 = time.perf_counter()
+                ref = bench(seqs, trackers, **kw)
+                b0 = time.perf_counter() - t0
+                rows.append(("bench", "bench.bench (serial)", b0, 0.0, None, bench_frames, b0))
+                for w in (1, n) if rep == 0 else (n,):
+                    t0 = time.perf_counter()
+                    res = bench_parallel(seqs, trackers, workers=w, **kw)
+                    wall = time.perf_counter() - t0
+                    rows.append(("bench", mode(w, "pairs"), wall, 0.0, None, bench_frames, b0))
+                    for key, r in ref.runs.items():
+                        assert res.runs[key].boxes == r.boxes, f"bench pair {key} differs from the serial bench"
+                    assert {k: v.to_dict() for k, v in res.effort.items()} == {k: v.to_dict() for k, v in ref.effort.items()}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     load = os.getloadavg()
@@ -123,10 +150,12 @@ def main() -> None:
     print(f"bench trackers: {', '.join(trackers)}{'' if not args.no_effort else ' (OPE only)'}; "
           "bench fps = tracker-frames (OPE) per second of wall time")
     print()
-    print(f"| job | mode | wall s | of which Ray start s | frames/s | speed-up |")
-    print("|---|---|---|---|---|---|")
-    for job, mode, wall, start, units, b in rows:
-        print(f"| {job} | {mode} | {wall:.1f} | {start:.1f} | {units / wall:.1f} | {b / wall:.2f}x |")
+    print("| job | mode | wall s | of which Ray start s | task CPU s | frames/s (wall) | frames per CPU s | speed-up (wall) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for job, mode, wall, start, cpu, units, b in rows:
+        per_cpu = f"{units / cpu:.1f}" if cpu else "n/a"
+        cpu_s = f"{cpu:.1f}" if cpu is not None else "n/a"
+        print(f"| {job} | {mode} | {wall:.1f} | {start:.1f} | {cpu_s} | {units / wall:.1f} | {per_cpu} | {b / wall:.2f}x |")
 
 
 if __name__ == "__main__":
