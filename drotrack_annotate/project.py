@@ -401,7 +401,8 @@ def track_clip(session_dir: Path | str, *, box: Box | None = None, preset: str =
 
     With ``box`` (``--boxes``): a track labelled ``label`` with that box as frame 0's keyframe
     (reused on resume). Without: the session's imported ground truth (the lowest track with
-    imported labels), from each of its keyframes, or from its first box when it has none.
+    imported labels), else the lowest track with a keyframe box; from each of its keyframes,
+    or from its first box when it has none.
     """
     from drotrack_annotate.session import NothingToTrack, Session
     from drotrack_annotate.types import BoxSource, TrackStatus
@@ -421,10 +422,14 @@ def track_clip(session_dir: Path | str, *, box: Box | None = None, preset: str =
                     s.set_box(tid, 0, box, reviewer=reviewer)
                 starts = [0]
             else:
+                # The imported ground truth, else a track a reviewer (or an earlier --boxes) started.
                 tid = next((t.track_id for t in s.tracks()
                             if any(lab.source is BoxSource.IMPORTED for lab in s.labels(t.track_id))), None)
                 if tid is None:
-                    return Outcome(name, False, error="no ground truth to start from; give its first box in --boxes FILE")
+                    tid = next((t.track_id for t in s.tracks()
+                                if any(s.label(t.track_id, k).box is not None for k in s.keyframes(t.track_id))), None)
+                if tid is None:
+                    return Outcome(name, False, error="no ground truth or box to start from; give its first box in --boxes FILE")
                 keys = [k for k in s.keyframes(tid) if s.label(tid, k).box is not None]
                 first = next((lab.frame for lab in s.labels(tid) if lab.box is not None), None)
                 if first is None:

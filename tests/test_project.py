@@ -232,7 +232,7 @@ def test_track_project_bad_boxes_file(ingested: Path, tmp_path: Path) -> None:
     assert r.exit_code != 0 and "Error:" in r.output and "b.txt:1" in r.output
     # Without a box for the clip that has no ground truth: the others are tracked, it is named.
     r = run("track", p, "--preset", PRESET, "--quiet")
-    assert r.exit_code != 0 and "1 of 4 sessions not tracked: raw0" in r.output
+    assert r.exit_code != 0 and "1 of 4 sessions not tracked: raw0: no ground truth or box" in r.output
     assert [e.status for e in read_manifest(p).sessions] == ["tracked"] * 3 + ["ingested"]
     # Export skips (and names) the session nobody has labelled yet.
     r = CliRunner().invoke(main, ["export", str(p), "--format", "got10k", "-o", str(tmp_path / "g" / "val")])
@@ -318,19 +318,21 @@ def test_export_project_layouts_read_back(tracked: Path, tmp_path: Path) -> None
     assert r.exit_code != 0 and "--force" in r.output
 
 
-def test_single_session_commands_do_not_import_ray(tracked: Path) -> None:
+def test_single_session_commands_do_not_import_ray(tracked: Path, tmp_path: Path) -> None:
+    shutil.copytree(tracked, tmp_path / "p")
     code = (
         "import sys\n"
         "import drotrack_annotate.cli as c\n"
         "assert 'ray' not in sys.modules, 'import'\n"
-        "for args in (['info', sys.argv[1]], ['info', sys.argv[2]], ['queue', sys.argv[2]]):\n"
+        "for args in (['info', sys.argv[1]], ['info', sys.argv[2]], ['queue', sys.argv[2]],\n"
+        "             ['track', sys.argv[3], '--workers', '1', '--resume', '--preset', 'angular', '--quiet']):\n"
         "    try:\n"
         "        c.main(args)\n"
         "    except SystemExit as e:\n"
         "        assert e.code in (0, None), (args, e.code)\n"
         "    assert 'ray' not in sys.modules, args\n"
     )
-    p = subprocess.run([sys.executable, "-c", code, str(session_path(tracked, "seq0")), str(tracked)],
+    p = subprocess.run([sys.executable, "-c", code, str(session_path(tracked, "seq0")), str(tracked), str(tmp_path / "p")],
                        capture_output=True, text=True, env=_env(), timeout=300)
     assert p.returncode == 0, p.stderr
 
