@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from drotrack_annotate.cli.app import main
+from drotrack_annotate.project import is_project
 from drotrack_annotate.export import FORMATS, export_session, import_into_session
 
 _FORMAT = click.Choice(sorted(FORMATS), case_sensitive=False)
@@ -52,7 +53,7 @@ def export_cmd(session: Path, fmt: str, out: Path, track_ids: tuple[int, ...], o
       drotrack-annotate export clip.session --format mot --track 1 --track 3 -o out/CLIP-01
       drotrack-annotate export uav123.project --format got10k -o out/val   (the toolkit's dataset layout)
     """
-    if (session / "project.json").is_file():
+    if is_project(session):
         from drotrack_annotate.cli.cmd_project import export_project
 
         return export_project(session, fmt, out, track_ids=track_ids, only_reviewed=only_reviewed, decimals=decimals, force=force)

@@ -93,7 +93,7 @@ def info_cmd(session: Path, as_json: bool) -> None:
       drotrack-annotate info clip.session --json
       drotrack-annotate info uav123.project          (a table of its sessions)
     """
-    if (session / "project.json").is_file():
+    if cmd_project.is_project(session):
         return cmd_project.info_project(session, as_json)
     d = session_info(session)
     from drotrack_annotate.session import labelling_info  # tracks, keyframes, runs, review counts

@@ -17,6 +17,7 @@ import click
 
 from drotrack_annotate import project as prj
 from drotrack_annotate.errors import InputError
+from drotrack_annotate.project import is_project  # noqa: F401  (the commands' dispatch test)
 
 _RAY_HELP = "Ray cluster to run on (ray://HOST:10001 or HOST:6379); default: an embedded local Ray when --workers > 1."
 

@@ -12,6 +12,7 @@ import click
 from click.core import ParameterSource
 
 from drotrack_annotate.cli.app import main
+from drotrack_annotate.project import is_project
 from drotrack_annotate.errors import InputError, SourceError
 
 #: Where the sample clip lives in a checkout (the package is installed editable from it).
@@ -109,7 +110,7 @@ def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token:
       drotrack-annotate review clip.session --reviewer ana --port 8090
       drotrack-annotate review clip.session --host 0.0.0.0   # prints a URL with a token
     """
-    if (session / "project.json").is_file():  # a project: list its sessions, open the next to review
+    if is_project(session):  # a project: list its sessions, open the next to review
         from drotrack_annotate.cli.cmd_project import review_pick
 
         session = review_pick(session)

@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from drotrack_annotate import boxio
 from drotrack_annotate.cli.app import main
+from drotrack_annotate.project import is_project
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import check_output_path
 from drotrack_annotate.session import NothingToTrack, Session
@@ -39,7 +40,7 @@ def queue_cmd(session: Path, track_id: int | None, count: int, as_json: bool) ->
       drotrack-annotate queue gull2.session --track 1 --json
       drotrack-annotate queue uav123.project -n 50   (across its sessions)
     """
-    if (session / "project.json").is_file():
+    if is_project(session):
         from drotrack_annotate.cli.cmd_project import queue_project
 
         return queue_project(session, count, as_json)

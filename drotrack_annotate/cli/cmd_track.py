@@ -94,7 +94,7 @@ def track(
       drotrack-annotate track gull2.session --track 1 --direction both   (from every keyframe)
       drotrack-annotate track uav123.project --workers 2   (every session, from its first ground-truth box)
     """
-    if (source / "project.json").is_file():
+    if cmd_project.is_project(source):
         if any(v is not None for v in (box_text, gt_file, params_file, weights, output, track_id, from_frame)):
             raise InputError("track PROJECT takes --preset, --label, --boxes and the job options; --box/--gt/--params/--weights/-o/--track/--from are for one session")
         return cmd_project.track_project(source, preset=preset_name, label=label, quiet=quiet, **project_opts)  # type: ignore[arg-type]
