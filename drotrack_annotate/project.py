@@ -125,8 +125,12 @@ def discover(source: Path | str) -> list[Clip]:
     else:
         try:
             seqs = datasets.load_dataset(root)
-        except SourceError:
-            seqs = []  # no annotated sequence: maybe frame folders only (below)
+        except SourceError as e:
+            # Only "nothing annotated here" (frame folders only, below); a missing frame or an
+            # unreadable file of a real sequence must not make a clip silently disappear.
+            if (root / "anno").is_dir() or not str(e).startswith(f"{root}: no sequences found"):
+                raise
+            seqs = []
         covered: set[Path] = set()
         for s in seqs:
             if s.frame_paths is not None:

@@ -154,6 +154,11 @@ def test_ingest_project_refuses_bad_input(tmp_path: Path) -> None:
     (tmp_path / "ds2" / "seq1" / "seq1.txt").write_text("1,1,5,5\n")
     r = run("ingest", tmp_path / "ds2", "-o", tmp_path / "p2", "--project", "-q")
     assert r.exit_code != 0 and "seq1" in r.output
+    # A dataset with a sequence's frames missing is an error, not a project without that clip.
+    write_layout(tmp_path / "uav", "uav123")
+    shutil.rmtree(tmp_path / "uav" / "data_seq" / "UAV123" / "bravo")
+    r = run("ingest", tmp_path / "uav", "-o", tmp_path / "p3", "--project", "-q")
+    assert r.exit_code != 0 and "bravo" in r.output and not (tmp_path / "p3").exists()
 
 
 # -- the serial workflow on one project -------------------------------------------------------
