@@ -101,6 +101,24 @@ class _Progress:
         return n
 
 
+def check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Refuse an address nothing listens on, at once: Ray itself retries for minutes."""
+    import socket
+
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        raise InputError(f"--ray-address {address!r}: expected HOST:PORT (or ray://HOST:PORT)")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as e:
+        raise InputError(f"--ray-address {address}: nothing answers there ({e.strerror or e}); "
+                         "start the cluster with `ray start --head` or fix the address") from None
+
+
 def start_ray(workers: int | None, ray_address: str | None) -> Any:
     """Connect to ``ray_address`` or start an embedded local Ray of ``workers`` CPUs."""
     # Before Ray is imported: no usage-stats prompt or upload, no import-time warnings.
@@ -115,6 +133,8 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
     except ImportError:
         raise InputError("--workers / --ray-address need Ray: pip install 'ray==2.61.0'") from None
     kw: dict[str, Any] = {"logging_level": logging.ERROR, "log_to_driver": False, "configure_logging": True}
+    if ray_address is not None:
+        check_reachable(ray_address)
     try:
         if ray_address is not None:
             ray.init(address=ray_address, **kw)

@@ -235,6 +235,9 @@ def test_track_project_bad_boxes_file(ingested: Path, tmp_path: Path) -> None:
     bad.write_text("raw0 1,1,0,5\n")
     r = run("track", p, "--boxes", bad)
     assert r.exit_code != 0 and "Error:" in r.output and "b.txt:1" in r.output
+    # A cluster address nothing listens on: one line at once (Ray itself would retry for minutes).
+    r = run("track", p, "--ray-address", f"127.0.0.1:{_free_port()}")
+    assert r.exit_code != 0 and "nothing answers there" in r.output
     # Without a box for the clip that has no ground truth: the others are tracked, it is named.
     r = run("track", p, "--preset", PRESET, "--quiet")
     assert r.exit_code != 0 and "1 of 4 sessions not tracked: raw0: no ground truth or box" in r.output
