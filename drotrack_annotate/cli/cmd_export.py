@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from drotrack_annotate.cli.app import main
+from drotrack_annotate.project import is_project
 from drotrack_annotate.export import FORMATS, export_session, import_into_session
 from drotrack_annotate.formats import ReadOptions
 
@@ -63,7 +64,12 @@ def export_cmd(session: Path, fmt: str, out: Path, track_ids: tuple[int, ...], o
       drotrack-annotate export gull2.session --format uav123 --track 2 -o gull2.txt
       drotrack-annotate export clip.session --format mot --track 1 --track 3 -o out/CLIP-01
       drotrack-annotate export clip.session --format coco -o out/clip --with-frames --label-map car=1,person=2
+      drotrack-annotate export uav123.project --format got10k -o out/val   (the toolkit's dataset layout)
     """
+    if is_project(session):
+        from drotrack_annotate.cli.cmd_project import export_project
+
+        return export_project(session, fmt, out, track_ids=track_ids, only_reviewed=only_reviewed, decimals=decimals, force=force)
     from drotrack_annotate.session import Session
 
     s = Session.open(session, read_only=True, autosave_s=None)

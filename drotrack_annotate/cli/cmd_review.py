@@ -12,6 +12,7 @@ import click
 from click.core import ParameterSource
 
 from drotrack_annotate.cli.app import main
+from drotrack_annotate.project import is_project
 from drotrack_annotate.errors import InputError, SourceError
 from drotrack_annotate.params import DEFAULT_PRESET
 
@@ -125,6 +126,10 @@ def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token:
         raise InputError("give either --token or --no-token, not both")
     if no_token and not is_loopback(host):
         raise InputError(f"--no-token is only allowed on loopback; {host} needs the access token")
+    if is_project(session):  # a project: list its sessions, open the next to review
+        from drotrack_annotate.cli.cmd_project import review_pick
+
+        session = review_pick(session)
     ctx = click.get_current_context()
     strict = ctx.get_parameter_source("port") is ParameterSource.COMMANDLINE
     s = _open_session(session)

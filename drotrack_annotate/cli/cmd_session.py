@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from drotrack_annotate import boxio
 from drotrack_annotate.cli.app import main
+from drotrack_annotate.project import is_project
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import check_output_path
 from drotrack_annotate.params import DEFAULT_PRESET
@@ -39,7 +40,12 @@ def queue_cmd(session: Path, track_id: int | None, count: int, as_json: bool) ->
     Examples:
       drotrack-annotate queue gull2.session -n 10
       drotrack-annotate queue gull2.session --track 1 --json
+      drotrack-annotate queue uav123.project -n 50   (across its sessions)
     """
+    if is_project(session):
+        from drotrack_annotate.cli.cmd_project import queue_project
+
+        return queue_project(session, count, as_json)
     with Session.open(session, read_only=True, autosave_s=None) as s:
         items = s.queue(track_id, n=count)
     if as_json:

@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 
 from drotrack_annotate import boxio
+from drotrack_annotate.cli import cmd_project
 from drotrack_annotate.cli.app import main
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.fileio import check_output_path
@@ -70,6 +71,7 @@ def initial_box(box_text: str | None, gt_file: Path | None) -> tuple[Box, int]:
 @click.option("--direction", type=click.Choice(["forward", "backward", "both"]), default="forward", show_default=True, help="Session: track forward, backward, or both ways between keyframes (blended).")
 @click.option("--label", default="object", show_default=True, help="Session: label of a new track.")
 @click.option("--replace-imported", is_flag=True, help="Session: let the proposals replace imported ground truth in the tracked span.")
+@cmd_project.track_options
 def track(
     source: Path,
     box_text: str | None,
@@ -87,6 +89,7 @@ def track(
     direction: str = "forward",
     label: str = "object",
     replace_imported: bool = False,
+    **project_opts: object,
 ) -> None:
     """Track one object through SOURCE (video, frame folder or session) with DroTrack
     (or NanoTrack, or both: --preset nano / hybrid).
@@ -98,8 +101,15 @@ def track(
       drotrack-annotate track gull2.session --box 666,12,29,24     (new track, run stored in the session)
       drotrack-annotate track gull2.session --track 1 --direction both   (from every keyframe)
       drotrack-annotate track Gull2/img --box 666,12,29,24 --preset hybrid --nano-models models/ -o gull2.txt
+      drotrack-annotate track uav123.project --workers 2   (every session, from its first ground-truth box)
     """
     require(preset_name, nano_models)  # missing NanoTrack models: one line, before any work
+    if cmd_project.is_project(source):
+        if any(v is not None for v in (box_text, gt_file, params_file, weights, output, track_id, from_frame)):
+            raise InputError("track PROJECT takes --preset, --label, --boxes and the job options; --box/--gt/--params/--weights/-o/--track/--from are for one session")
+        return cmd_project.track_project(source, preset=preset_name, label=label, quiet=quiet, **project_opts)  # type: ignore[arg-type]
+    if any(v not in (None, False) for v in project_opts.values()):
+        raise InputError("--boxes, --workers, --ray-address and --resume are for a project")
     if (source / "frames.mcap").is_file():
         from drotrack_annotate.cli.cmd_session import track_session
 
