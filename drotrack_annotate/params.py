@@ -8,7 +8,11 @@ JSON round trip; ``from_dict`` accepts a *partial* nested dict over a base, whic
 
 Preset names: the variant (``angular``, ``fcm``, ``full``), then ``-norc`` (no optical-flow
 relative correction), then ``-hs`` (work on half-size frames, report full-size boxes), e.g.
-``angular``, ``angular-hs``, ``full-norc``, ``fcm-norc-hs``.
+``angular``, ``angular-hs``, ``full-norc``, ``fcm-norc-hs``. These carry this tool's departures
+from the paper (each a switch in its group: ``flow.velocity_rate``, ``flow.grid``,
+``refine.*``, ``confidence.keep_uncertain``, ``recovery.enabled``, ``scaling.point_weight``,
+FCM's uncertainty trigger); ``paper-angular``, ``paper-fcm``, ``paper-full`` are the same
+variants with every one of them off (:func:`paper_only`).
 """
 
 from __future__ import annotations
@@ -96,6 +100,8 @@ class FlowParams:
     roi_margin: float = 1.5  # ROI around the box: margin * max(w, h) on each side (LK range)
     roi_margin_min: int = 48  # px at least, so small targets still get a pyramid
     roi_margin_max: int = 128  # px at most
+    velocity_rate: float = 0.5  # LK starts from the box's recent motion (EMA rate of its per-frame displacement; 0 = from rest, the paper)
+    grid: int = 0  # Median Flow on a grid x grid point grid over the box, every frame (0 = the paper's corners only)
 
     def __post_init__(self) -> None:
         _check(_int_ge(self.win_size, 5) and self.win_size <= 101, "flow.win_size", self.win_size, "an integer in [5, 101]")
@@ -109,6 +115,8 @@ class FlowParams:
         _check(_num(self.min_eig_threshold) and self.min_eig_threshold > 0, "flow.min_eig_threshold", self.min_eig_threshold, "> 0")
         _check(_in(self.roi_margin, 0.1, 20.0), "flow.roi_margin", self.roi_margin, "in [0.1, 20]")
         _check(_int_ge(self.roi_margin_min, 8), "flow.roi_margin_min", self.roi_margin_min, "an integer >= 8")
+        _check(_in(self.velocity_rate, 0.0, 1.0), "flow.velocity_rate", self.velocity_rate, "in [0, 1]")
+        _check(_int_ge(self.grid, 0) and self.grid <= 32 and self.grid != 1, "flow.grid", self.grid, "0 or an integer in [2, 32]")
         _check(_int_ge(self.roi_margin_max, self.roi_margin_min), "flow.roi_margin_max", self.roi_margin_max, "an integer >= flow.roi_margin_min")
 
 
@@ -243,6 +251,14 @@ class ConfidenceParams:
     recover_similarity: float = 0.6  # histogram correlation to leave LOST ...
     recover_margin: float = 0.15  # ... and by this much more than the template's surroundings had
     appearance_rate: float = 0.1  # update rate of the recent-appearance histogram (confident frames)
+    # Not in the paper: a frame whose flow holds but whose confidence is below lost_below is
+    # reported ``uncertain`` with its box, not ``lost``: a right box at low confidence costs the
+    # reviewer nothing, a lost frame with the target in view is a correction (wakeboard4 was
+    # declared lost at IoU 0.68 when the rider turned and never found again).
+    keep_uncertain: bool = True
+    # Which flow signals enter the confidence: "fb" (the forward-backward error), or "all"
+    # (survival, FB and LK error, the earlier formula).
+    flow_signals: str = "fb"
 
     def __post_init__(self) -> None:
         _check(_num(self.fb_scale) and self.fb_scale > 0, "confidence.fb_scale", self.fb_scale, "> 0")
@@ -253,6 +269,8 @@ class ConfidenceParams:
         _check(self.lost_below <= self.uncertain_below, "confidence.lost_below", self.lost_below, "<= confidence.uncertain_below")
         _check(_in(self.recover_similarity, -1.0, 1.0), "confidence.recover_similarity", self.recover_similarity, "in [-1, 1]")
         _check(_in(self.recover_margin, 0.0, 2.0), "confidence.recover_margin", self.recover_margin, "in [0, 2]")
+        _check(self.flow_signals in ("fb", "all"), "confidence.flow_signals", self.flow_signals, "'fb' or 'all'")
+        _check(isinstance(self.keep_uncertain, bool), "confidence.keep_uncertain", self.keep_uncertain, "true or false")
         _check(_in(self.appearance_rate, 0.0, 1.0), "confidence.appearance_rate", self.appearance_rate, "in [0, 1]")
 
 
@@ -309,6 +327,60 @@ class RecoveryParams:
 
 
 @dataclass(frozen=True)
+class RefineParams:
+    """Appearance refinement (not in the paper, :mod:`drotrack_annotate.tracker.refine`): NCC
+    of the first-frame and a recent template around the flow's box, every frame.
+
+    The box moves to the NCC peak when the peak reaches ``min_ncc`` and beats the flow's own
+    place by ``gain``; when the flow has lost its points the peak carries the track on if it
+    reaches ``coast_ncc`` (``uncertain``, never a silent guess). The NCC of the final place
+    enters the confidence with ``confidence_weight``.
+    """
+
+    enabled: bool = True
+    # Moving the box to a better NCC peak while the flow holds was tried and is off: on the six
+    # real sequences it helped none (wakeboard4 went to the spray, the synthetic clip to its
+    # look-alike); the NCC still feeds the confidence and carries the track when the flow fails.
+    move: bool = False
+    extent: float = 1.0  # the window reaches this many box sides beyond the box ...
+    min_window: float = 16.0  # ... and at least this many px (work resolution)
+    coast_extent: float = 2.0  # wider when the flow has failed (the target outran LK)
+    max_side: int = 64  # the window's longer side after downscaling (px): bounds the cost
+    template_side: int = 12  # the template's smaller side after downscaling (px)
+    min_template: int = 5  # ... but never smaller than this
+    min_side: float = 8.0  # px (work res): a smaller box is not searched (a few-pixel template correlates with any blob)
+    min_ncc: float = 0.6
+    gain: float = 0.15
+    coast_ncc: float = 0.5
+    distance_penalty: float = 0.1  # NCC taken off a place per box side of distance from the flow's centre
+    hist_gain: float = 0.0  # the peak's colour histogram must match at least this much better than the flow box's ...
+    min_hist: float = 0.3  # ... and at least this well (the best of the first-frame and recent appearance)
+    coast_hist: float = 0.5  # while coasting the peak's histogram must reach this
+    # The NCC at the box in the confidence: 0 by default, it ranked failures worse than the
+    # histogram on five of the six real sequences (pooled AUROC 0.85 vs 0.86, shown 0.69 vs 0.78).
+    confidence_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "refine.enabled", self.enabled, "true or false")
+        _check(isinstance(self.move, bool), "refine.move", self.move, "true or false")
+        _check(_in(self.extent, 0.1, 20.0), "refine.extent", self.extent, "in [0.1, 20]")
+        _check(_in(self.min_window, 0.0, 1024.0), "refine.min_window", self.min_window, "in [0, 1024]")
+        _check(_in(self.coast_extent, 0.1, 20.0), "refine.coast_extent", self.coast_extent, "in [0.1, 20]")
+        _check(_int_ge(self.max_side, 16) and self.max_side <= 1024, "refine.max_side", self.max_side, "an integer in [16, 1024]")
+        _check(_int_ge(self.template_side, 3) and self.template_side <= 128, "refine.template_side", self.template_side, "an integer in [3, 128]")
+        _check(_int_ge(self.min_template, 3) and self.min_template <= self.template_side, "refine.min_template", self.min_template, "an integer in [3, refine.template_side]")
+        _check(_in(self.min_side, 1.0, 1024.0), "refine.min_side", self.min_side, "in [1, 1024]")
+        _check(_in(self.min_ncc, -1.0, 1.0), "refine.min_ncc", self.min_ncc, "in [-1, 1]")
+        _check(_in(self.gain, 0.0, 2.0), "refine.gain", self.gain, "in [0, 2]")
+        _check(_in(self.coast_ncc, -1.0, 1.0), "refine.coast_ncc", self.coast_ncc, "in [-1, 1]")
+        _check(_in(self.distance_penalty, 0.0, 10.0), "refine.distance_penalty", self.distance_penalty, "in [0, 10]")
+        _check(_in(self.hist_gain, -2.0, 2.0), "refine.hist_gain", self.hist_gain, "in [-2, 2]")
+        _check(_in(self.min_hist, -1.0, 1.0), "refine.min_hist", self.min_hist, "in [-1, 1]")
+        _check(_in(self.coast_hist, -1.0, 1.0), "refine.coast_hist", self.coast_hist, "in [-1, 1]")
+        _check(_in(self.confidence_weight, 0.0, 1.0), "refine.confidence_weight", self.confidence_weight, "in [0, 1]")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -322,6 +394,7 @@ class DroTrackParams:
     scaling: ScalingParams = field(default_factory=ScalingParams)
     confidence: ConfidenceParams = field(default_factory=ConfidenceParams)
     recovery: RecoveryParams = field(default_factory=RecoveryParams)
+    refine: RefineParams = field(default_factory=RefineParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -369,6 +442,7 @@ _GROUPS: dict[str, type] = {
     "scaling": ScalingParams,
     "confidence": ConfidenceParams,
     "recovery": RecoveryParams,
+    "refine": RefineParams,
 }
 
 T = TypeVar("T")
@@ -399,16 +473,43 @@ def _replace(obj: T, d: dict[str, Any], prefix: str) -> T:
 
 VARIANTS = ("angular", "fcm", "full")
 
+#: The paper's variants with every switchable departure from it turned off (see paper_only()).
+PAPER_PRESETS = tuple(f"paper-{v}" for v in VARIANTS)
+
 
 def preset_names() -> list[str]:
-    """Every valid preset name: variant[-norc][-hs]."""
-    return [v + rc + hs for v in VARIANTS for rc in ("", "-norc") for hs in ("", "-hs")]
+    """Every valid preset name: variant[-norc][-hs], then paper-<variant>."""
+    return [v + rc + hs for v in VARIANTS for rc in ("", "-norc") for hs in ("", "-hs")] + list(PAPER_PRESETS)
+
+
+def paper_only(p: DroTrackParams) -> DroTrackParams:
+    """``p`` with every departure from the paper that is a switch turned off.
+
+    Off: the LK velocity prior, Median Flow's grid, the NCC refinement (and its coasting and
+    confidence term), keeping low-confidence frames ``uncertain``, re-detection after a loss,
+    the corners' spread in the scaling (angular scaling alone), and FCM's uncertainty trigger
+    (it runs every 5 frames, as the authors' code does). Not switches, because the tracker
+    would follow garbage without them: LK's status and forward-backward check, the bounded
+    corner search and the ROI (the authors' code ignores LK's status and searches the whole
+    frame for corners without bound).
+    """
+    return dataclasses.replace(
+        p,
+        flow=dataclasses.replace(p.flow, velocity_rate=0.0, grid=0),
+        refine=dataclasses.replace(p.refine, enabled=False),
+        confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
+        recovery=dataclasses.replace(p.recovery, enabled=False),
+        scaling=dataclasses.replace(p.scaling, point_weight=0.0),
+        fcm=dataclasses.replace(p.fcm, run_every=5, min_interval=5, run_below_confidence=0.0),
+    )
 
 
 def preset(name: str) -> DroTrackParams:
     """The named preset's parameters (paper defaults with that variant's stages on/off)."""
     if not isinstance(name, str) or name not in preset_names():
         raise InputError(f"unknown preset {name!r}; valid: {', '.join(preset_names())}")
+    if name in PAPER_PRESETS:
+        return dataclasses.replace(paper_only(preset(name[len("paper-"):])), name=name)
     parts = name.split("-")
     variant = parts[0]
     norc = "norc" in parts[1:]

@@ -20,16 +20,26 @@ from drotrack_annotate.params import (
 
 def test_every_preset_name_builds_the_right_stages() -> None:
     names = preset_names()
-    assert len(names) == 12 and len(set(names)) == 12
+    assert len(names) == 15 and len(set(names)) == 15
     for name in names:
         p = preset(name)
-        variant = name.split("-")[0]
+        variant = name.removeprefix("paper-").split("-")[0]
         assert p.name == name
         assert p.fcm.enabled == (variant in ("fcm", "full"))
         assert p.scaling.enabled == (variant in ("angular", "full"))
         assert p.correction.enabled == ("-norc" not in name)
         assert p.half_size == name.endswith("-hs")
         assert p.scale == (0.5 if p.half_size else 1.0)
+
+
+def test_paper_presets_turn_every_departure_off() -> None:
+    for v in ("angular", "fcm", "full"):
+        ours, paper = preset(v), preset(f"paper-{v}")
+        assert (paper.fcm.enabled, paper.scaling.enabled) == (ours.fcm.enabled, ours.scaling.enabled)
+        assert ours.refine.enabled and ours.confidence.keep_uncertain and ours.recovery.enabled and ours.flow.velocity_rate > 0
+        assert not paper.refine.enabled and not paper.confidence.keep_uncertain and not paper.recovery.enabled
+        assert paper.flow.velocity_rate == 0 and paper.flow.grid == 0 and paper.scaling.point_weight == 0
+        assert paper.fcm.run_every == 5 and paper.fcm.run_below_confidence == 0
 
 
 @pytest.mark.parametrize("bad", ["", "angualr", "full-hs-norc", "hs", "angular-", 3])

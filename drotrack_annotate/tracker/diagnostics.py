@@ -119,6 +119,8 @@ class ConfidenceDiagnostics(_Diag):
     hist: float = float("nan")  # histogram correlation of the box vs the template, clipped
     cnn: float = float("nan")  # CNN similarity of the chosen segment, when the CNN ran
     reason: str = ""  # why status is not "tracking"
+    ncc: float = float("nan")  # template NCC at the final box (refinement on), in [-1, 1]
+    moved: bool = False  # the refinement moved the box to the templates' NCC peak
 
 
 @dataclass(frozen=True)
@@ -153,6 +155,7 @@ class TimingDiagnostics(_Diag):
     scaling: float = 0.0
     confidence: float = 0.0
     recovery: float = 0.0
+    refine: float = 0.0
     total: float = 0.0
 
 

@@ -51,8 +51,9 @@ from drotrack_annotate.tracker.diagnostics import (
     TimingDiagnostics,
 )
 from drotrack_annotate.tracker.fcm import segments, sifcm
-from drotrack_annotate.tracker.flow import roi_around, track_points, window_for
+from drotrack_annotate.tracker.flow import median_flow, roi_around, track_points, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
+from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale
 from drotrack_annotate.types import Box, TrackStatus
 
@@ -126,6 +127,8 @@ class DroTrack:
         self._template_hist = corners_mod.color_hist(self._template, self.params.corners.hist_bins)
         self._recent_hist = self._template_hist.copy()
         self._recent_patch = self._template.copy()
+        self._template_gray = cv2.cvtColor(self._template, cv2.COLOR_BGR2GRAY) if self._template.size else np.zeros((0, 0), np.uint8)
+        self._recent_gray = self._template_gray.copy()
         # How much the template's own surroundings look like it: recovery from LOST must
         # beat that, or on a uniform background it would "recover" anywhere.
         self._bg_sim = self._surround_similarity(frame, bx, by, bw, bh)
@@ -144,6 +147,7 @@ class DroTrack:
         self._count = 0
         self._since_fcm = 0
         self._last_conf = 1.0
+        self._vel = np.zeros(2, np.float64)  # the box centre's recent motion, px/frame (work res)
         self._store_prev(frame)
         self._initialised = True
         tot = (time.perf_counter() - t0) * _ms
@@ -177,7 +181,8 @@ class DroTrack:
         t = time.perf_counter()
         org = np.array([x0, y0], np.float32)
         win = window_for(self._w, self._h, p.flow)
-        new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win)
+        vel = (float(self._vel[0]), float(self._vel[1])) if p.flow.velocity_rate > 0 else None
+        new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win, vel)
         cdiag = CornerDiagnostics()
         tm["corners"] = 0.0
         if not good.any():
@@ -186,10 +191,19 @@ class DroTrack:
             tc = time.perf_counter()
             cdiag = self._detect_prev("redetect: all points lost")
             tm["corners"] = (time.perf_counter() - tc) * _ms
-            new, good, fdiag2 = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win)
+            new, good, fdiag2 = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win, vel)
             fdiag = replace(fdiag2, redetected=True)
+        mf = None
+        if p.flow.grid > 0:
+            mf = median_flow(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow.grid, p.flow, win)
         tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
+        if not good.any() and mf is not None:
+            return self._median_flow_step(frame, mf, fdiag, cdiag, tm, t_start)
         if not good.any():
+            if p.refine.enabled:
+                coasted = self._coast(frame, fdiag, cdiag, tm, t_start)
+                if coasted is not None:
+                    return coasted
             return self._declare_lost(frame, fdiag, cdiag, "points lost (LK/forward-backward failed)", tm, t_start)
         good = _consistent(new, self._points - org, good, p.flow.fb_threshold * 3)
         fdiag = replace(fdiag, survived=int(good.sum()))
@@ -212,6 +226,11 @@ class DroTrack:
         if p.scaling.point_weight > 0:
             s_abs = point_scale(anchors, pts)
             pf = s_abs * self._anchor_h / self._h if math.isfinite(s_abs) else float("nan")
+        if mf is not None:
+            # Median Flow's centre (and, with scaling on, its spread ratio as the points' factor):
+            # the grid does not drift with a few corners that slid off the target.
+            cx, cy = self._cx + mf[0], self._cy + mf[1]
+            pf = mf[2]
         (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
         tm["scaling"] = (time.perf_counter() - t) * _ms
 
@@ -219,9 +238,29 @@ class DroTrack:
         t = time.perf_counter()
         survival = fdiag.survived / max(fdiag.tracked, 1)
         fb_c = math.exp(-fdiag.fb_error / p.confidence.fb_scale) if math.isfinite(fdiag.fb_error) else 0.0
+        if mf is not None:
+            survival = max(survival, min(1.0, 2.0 * mf[3] / p.flow.grid**2))
         lk_c = math.exp(-fdiag.lk_error / p.confidence.err_scale) if math.isfinite(fdiag.lk_error) else 0.0
         flow_conf = (survival * fb_c * lk_c) ** (1.0 / 3.0)
         tm["confidence"] = (time.perf_counter() - t) * _ms
+
+        # -- appearance refinement (not in the paper): NCC of the templates around the box
+        moved = False
+        ncc = float("nan")
+        if p.refine.enabled:
+            t = time.perf_counter()
+            rr = self._ncc_search(frame, (cx, cy), (w, h), p.refine.extent)
+            if rr is not None:
+                ncc = rr.at_ncc
+                if p.refine.move and rr.peak_ncc >= p.refine.min_ncc and rr.peak_ncc >= rr.at_ncc + p.refine.gain:
+                    # Grey NCC of a small template matches water and spray too (wakeboard4):
+                    # the peak must also look at least as much like the target in colour.
+                    h_peak = self._hist_at(frame, rr.peak, (w, h))
+                    h_flow = self._hist_at(frame, (cx, cy), (w, h))
+                    if h_peak >= max(h_flow + p.refine.hist_gain, p.refine.min_hist):
+                        cx, cy = rr.peak
+                        ncc, moved = rr.peak_ncc, True
+            tm["refine"] = (time.perf_counter() - t) * _ms
 
         # -- stages 4-5: FCM + CNN, uncertainty-driven
         self._since_fcm += 1
@@ -250,7 +289,14 @@ class DroTrack:
         hist = corners_mod.hist_similarity(self._template_hist, box_hist)
         hist_c = min(1.0, max(0.0, hist))
         hw = p.confidence.hist_weight
-        conf = (flow_conf ** (1 - hw)) * (hist_c**hw)
+        # The flow's part: its forward-backward error alone by default. On the six real
+        # sequences LK's patch error and the point survival ranked failures worse than chance
+        # among shown boxes (0.58, 0.51) and diluted the FB error (0.82).
+        box_flow = fb_c if p.confidence.flow_signals == "fb" else flow_conf
+        conf = (box_flow ** (1 - hw)) * (hist_c**hw)
+        if math.isfinite(ncc):
+            cw = p.refine.confidence_weight
+            conf = (conf ** (1 - cw)) * (min(1.0, max(0.0, ncc)) ** cw)
         cnn_c = float("nan")
         if mdiag.used and mdiag.similarity_kind == "cnn" and mdiag.chosen >= 0:
             cnn_c = max(0.0, min(1.0, mdiag.similarities[mdiag.chosen]))
@@ -263,15 +309,16 @@ class DroTrack:
         conf = float(min(1.0, max(0.0, conf)))
         reason = ""
         if conf < p.confidence.lost_below:
-            reason = "confidence below lost threshold"
+            reason = "confidence below lost threshold" + (" (kept: the flow holds)" if p.confidence.keep_uncertain else "")
         elif conf < p.confidence.uncertain_below:
             reason = "low confidence"
         tm["confidence"] += (time.perf_counter() - t) * _ms
-        kdiag = ConfidenceDiagnostics(survival=survival, fb=fb_c, lk=lk_c, hist=hist_c, cnn=cnn_c, reason=reason)
-        if conf < p.confidence.lost_below:
+        kdiag = ConfidenceDiagnostics(survival=survival, fb=fb_c, lk=lk_c, hist=hist_c, cnn=cnn_c, reason=reason, ncc=ncc, moved=moved)
+        if conf < p.confidence.lost_below and not p.confidence.keep_uncertain:
             return self._declare_lost(frame, fdiag, cdiag, reason, tm, t_start, kdiag=kdiag, confidence=conf)
 
         # -- commit the state
+        self._track_velocity(cx, cy)
         self._cx, self._cy, self._w, self._h = cx, cy, w, h
         self._points = pts.astype(np.float32)
         self._anchor_pts = anchors
@@ -283,6 +330,12 @@ class DroTrack:
             self._h_ref = h
         else:
             self._offsets = offsets
+        if moved:
+            # The flow's corners were not on the target (or the target outran them): new ones
+            # around the refined box.
+            tc = time.perf_counter()
+            cdiag = self._detect(frame, "refine: moved to the template's NCC peak")
+            tm["corners"] += (time.perf_counter() - tc) * _ms
         # Too few points left: replenish around the new box now, while it is good.
         self._since_detect += 1
         if fdiag.survived < max(1, (p.corners.n_points + 1) // 2) and self._since_detect >= p.corners.replenish_interval:
@@ -302,6 +355,8 @@ class DroTrack:
             if self._count % 5 == 0:
                 # The recent appearance recovery also matches; a copy every few frames is enough.
                 self._recent_patch = box_crop.copy()
+                if box_crop.size:
+                    self._recent_gray = cv2.cvtColor(box_crop, cv2.COLOR_BGR2GRAY)
         self._last_conf = conf
         t = time.perf_counter()
         self._store_prev(frame)
@@ -330,6 +385,79 @@ class DroTrack:
         return self._result(self._box_out(), status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag)
 
     # ------------------------------------------------------------------ helpers
+    def _ncc_search(self, frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float], extent: float) -> RefineResult | None:
+        """The refinement search (work coordinates in and out)."""
+        rp = self.params.refine
+        if min(size) < rp.min_side:
+            # A template of a few pixels correlates with any blob: no evidence either way.
+            return None
+        x0, y0, x1, y1 = search_region(centre, size, self._wsize, extent, rp.min_window)
+        region = self._work_crop(frame, x0, y0, x1, y1)
+        if region.shape[0] < 3 or region.shape[1] < 3:
+            return None
+        gray = cv2.cvtColor(region, cv2.COLOR_BGR2GRAY)
+        rr = ncc_refine(gray, [self._template_gray, self._recent_gray], size, (centre[0] - x0, centre[1] - y0), rp)
+        if rr is None:
+            return None
+        return dataclasses.replace(rr, peak=(rr.peak[0] + x0, rr.peak[1] + y0))
+
+    def _median_flow_step(self, frame: np.ndarray, mf: tuple[float, float, float, int, float], fdiag: FlowDiagnostics, cdiag: CornerDiagnostics, tm: dict[str, float], t_start: float) -> FrameResult:
+        """Every corner was lost but the grid's Median Flow holds: move by it, re-select corners
+        at the moved box, and report the frame ``uncertain`` when its appearance is weak."""
+        p = self.params
+        self._track_velocity(self._cx + mf[0], self._cy + mf[1])
+        self._cx, self._cy = self._cx + mf[0], self._cy + mf[1]
+        if p.scaling.enabled:
+            k = min(1.0 + p.scaling.max_step, max(1.0 - p.scaling.max_step, mf[2]))
+            self._w, self._h = max(self._w * k, self._min_size), max(self._h * k, self._min_size)
+        ww, wh = self._wsize
+        if not (0 <= self._cx < ww and 0 <= self._cy < wh):
+            return self._declare_lost(frame, fdiag, cdiag, "target left the frame", tm, t_start)
+        tc = time.perf_counter()
+        cdiag = self._detect(frame, "redetect: corners lost, moved by the grid's median flow")
+        tm["corners"] += (time.perf_counter() - tc) * _ms
+        hist = self._hist_at(frame, (self._cx, self._cy), (self._w, self._h))
+        fb_c = math.exp(-mf[4] / p.confidence.fb_scale)
+        conf = float(min(1.0, max(0.0, (fb_c * max(0.0, hist)) ** 0.5)) * 0.5)
+        self._store_prev(frame)
+        self._last_conf = conf
+        status = TrackStatus.TRACKING if conf >= p.confidence.uncertain_below else TrackStatus.UNCERTAIN
+        kdiag = ConfidenceDiagnostics(fb=fb_c, hist=max(0.0, hist), reason="" if status is TrackStatus.TRACKING else "corners lost, median flow only")
+        return self._result(self._box_out(), status, conf, cdiag, replace(fdiag, dx=mf[0], dy=mf[1]), None, None, None, kdiag, tm, t_start)
+
+    def _track_velocity(self, cx: float, cy: float) -> None:
+        r = self.params.flow.velocity_rate
+        if r > 0:
+            self._vel = (1 - r) * self._vel + r * np.array([cx - self._cx, cy - self._cy])
+
+    def _hist_at(self, frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float]) -> float:
+        """Histogram similarity (first-frame RT or recent appearance) of the box at ``centre``."""
+        x, y = centre[0] - size[0] / 2, centre[1] - size[1] / 2
+        return self._appearance(corners_mod.color_hist(self._work_crop(frame, x, y, x + size[0], y + size[1]), self.params.corners.hist_bins))
+
+    def _coast(self, frame: np.ndarray, fdiag: FlowDiagnostics, cdiag: CornerDiagnostics, tm: dict[str, float], t_start: float) -> FrameResult | None:
+        """The flow lost every point: carry the track to the templates' NCC peak in a wider
+        window when it is plausible (``uncertain``), else None (the caller declares lost)."""
+        p = self.params
+        t = time.perf_counter()
+        pred = (self._cx + float(self._vel[0]), self._cy + float(self._vel[1]))
+        rr = self._ncc_search(frame, pred, (self._w, self._h), p.refine.coast_extent)
+        tm["refine"] = (time.perf_counter() - t) * _ms
+        if rr is None or rr.peak_ncc < p.refine.coast_ncc:
+            return None
+        if self._hist_at(frame, rr.peak, (self._w, self._h)) < p.refine.coast_hist:
+            return None
+        self._track_velocity(*rr.peak)
+        self._cx, self._cy = rr.peak
+        tc = time.perf_counter()
+        cdiag = self._detect(frame, "coast: flow lost, moved to the template's NCC peak")
+        tm["corners"] += (time.perf_counter() - tc) * _ms
+        self._store_prev(frame)
+        conf = float(min(p.confidence.uncertain_below, max(0.0, rr.peak_ncc) * 0.5))
+        self._last_conf = conf
+        kdiag = ConfidenceDiagnostics(ncc=rr.peak_ncc, moved=True, reason="flow lost: coasting on the template match")
+        return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, fdiag, None, None, None, kdiag, tm, t_start)
+
     def _work_crop(self, frame: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
         """Crop [x0, x1) x [y0, y1) in *work* coordinates (half size: crop full-res, then halve)."""
         if not self.params.half_size:
@@ -610,6 +738,7 @@ class DroTrack:
             self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified, self._since_detect = kept
             return None
         self._anchor_h = self._h
+        self._vel = np.zeros(2, np.float64)  # a jump is no motion to extrapolate
         self._store_prev(frame)
         return cdiag
 

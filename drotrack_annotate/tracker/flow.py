@@ -55,10 +55,13 @@ def track_points(
     points: np.ndarray,
     params: FlowParams,
     win: int | None = None,
+    guess: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, FlowDiagnostics]:
     """Track (N, 2) float32 points from ``prev_gray`` to ``cur_gray`` ((H, W) uint8, same size).
 
     ``win`` is the LK window side (default ``params.win_size``; see :func:`window_for`).
+    ``guess`` is a predicted displacement (dx, dy) LK starts from (the target's recent
+    velocity): a fast target then stays inside LK's reach.
 
     Returns ``(new_points (N, 2) float32, good (N,) bool, diagnostics)``; ``new_points`` of
     bad points are meaningless.
@@ -73,8 +76,13 @@ def track_points(
         criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, params.iterations, params.epsilon),
         minEigThreshold=params.min_eig_threshold,
     )
-    p1, st1, err1 = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, None, **lk)
-    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur_gray, prev_gray, p1, None, **lk)
+    if guess is not None and (guess[0] or guess[1]):
+        init = (p0 + np.array(guess, np.float32).reshape(1, 1, 2)).astype(np.float32)
+        p1, st1, err1 = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, init, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur_gray, prev_gray, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+    else:
+        p1, st1, err1 = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, None, **lk)
+        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur_gray, prev_gray, p1, None, **lk)
     p1 = p1.reshape(-1, 2)
     fb = np.linalg.norm(p0r.reshape(-1, 2) - points.reshape(-1, 2), axis=1)
     err = err1.reshape(-1)
@@ -92,3 +100,62 @@ def track_points(
         dx=float(np.median(d[:, 0])) if len(d) else float("nan"),
         dy=float(np.median(d[:, 1])) if len(d) else float("nan"),
     )
+
+
+def grid_points(box: tuple[float, float, float, float], n: int, inset: float = 0.1) -> np.ndarray:
+    """An n x n grid of (n*n, 2) float32 points over ``box`` (x, y, w, h), ``inset`` of each side kept clear."""
+    x, y, w, h = box
+    xs = np.linspace(x + inset * w, x + (1 - inset) * w, n, dtype=np.float32)
+    ys = np.linspace(y + inset * h, y + (1 - inset) * h, n, dtype=np.float32)
+    gx, gy = np.meshgrid(xs, ys)
+    return np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float32)
+
+
+def median_flow(
+    prev_gray: np.ndarray,
+    cur_gray: np.ndarray,
+    box: tuple[float, float, float, float],
+    n: int,
+    params: FlowParams,
+    win: int,
+) -> tuple[float, float, float, int, float] | None:
+    """Median Flow (Kalal et al. 2010) on an n x n grid over ``box`` (ROI coordinates).
+
+    Not in the paper: DroTrack follows a few corners near the centre, which slide onto the
+    background together; a grid re-seeded every frame, filtered to the better half by
+    forward-backward error, does not accumulate that drift. Returns ``(dx, dy, scale,
+    points kept, median FB error)`` or None when fewer than 4 points survive.
+    """
+    pts = grid_points(box, n)
+    hh, ww = prev_gray.shape[:2]
+    inside = (pts[:, 0] >= 0) & (pts[:, 0] < ww) & (pts[:, 1] >= 0) & (pts[:, 1] < hh)
+    pts = pts[inside]
+    if len(pts) < 4 or prev_gray.size == 0 or prev_gray.shape != cur_gray.shape:
+        return None
+    lk = dict(
+        winSize=(win, win),
+        maxLevel=params.max_level,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, params.iterations, params.epsilon),
+        minEigThreshold=params.min_eig_threshold,
+    )
+    p0 = pts.reshape(-1, 1, 2)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, None, **lk)
+    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur_gray, prev_gray, p1, None, **lk)
+    p1 = p1.reshape(-1, 2)
+    fb = np.linalg.norm(p0r.reshape(-1, 2) - pts, axis=1)
+    ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1) & np.isfinite(fb)
+    if ok.sum() < 4:
+        return None
+    med = float(np.median(fb[ok]))
+    good = ok & (fb <= med) & (fb < params.fb_threshold * 2)
+    if good.sum() < 4:
+        return None
+    d = p1[good] - pts[good]
+    dx, dy = float(np.median(d[:, 0])), float(np.median(d[:, 1]))
+    a, b = pts[good], p1[good]
+    i, j = np.triu_indices(len(a), 1)
+    d0 = np.linalg.norm(a[i] - a[j], axis=1)
+    d1 = np.linalg.norm(b[i] - b[j], axis=1)
+    keep = d0 > 1.0
+    scale = float(np.median(d1[keep] / d0[keep])) if keep.any() else 1.0
+    return dx, dy, scale, int(good.sum()), med
