@@ -356,12 +356,17 @@ class RefineParams:
     hist_gain: float = 0.0  # the peak's colour histogram must match at least this much better than the flow box's ...
     min_hist: float = 0.3  # ... and at least this well (the best of the first-frame and recent appearance)
     coast_hist: float = 0.5  # while coasting the peak's histogram must reach this
+    # An uncertain frame also searches the wider window and jumps to a peak beating its box's
+    # NCC by gain. Off: on the six real sequences it cut lost frames (29 -> 27 %) but cost
+    # corrections (3.45 -> 3.71 /100, wakeboard4 7.7 -> 8.6); it fixes a jump the flow misses.
+    jump_when_uncertain: bool = False
     # The NCC at the box in the confidence: 0 by default, it ranked failures worse than the
     # histogram on five of the six real sequences (pooled AUROC 0.85 vs 0.86, shown 0.69 vs 0.78).
     confidence_weight: float = 0.0
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "refine.enabled", self.enabled, "true or false")
+        _check(isinstance(self.jump_when_uncertain, bool), "refine.jump_when_uncertain", self.jump_when_uncertain, "true or false")
         _check(isinstance(self.move, bool), "refine.move", self.move, "true or false")
         _check(_in(self.extent, 0.1, 20.0), "refine.extent", self.extent, "in [0.1, 20]")
         _check(_in(self.min_window, 0.0, 1024.0), "refine.min_window", self.min_window, "in [0, 1024]")

@@ -234,3 +234,90 @@ def test_point_scale_measures_a_known_zoom() -> None:
     p = ScalingParams(point_weight=1.0, max_step=0.5)
     (w, h), d = angular_scale((5, 5), (20, 5), (20, 10), (640, 480), p, 4.0, points_factor=1.2)
     assert (w, h) == pytest.approx((24.0, 12.0)) and d.points == pytest.approx(1.2)
+
+
+# -- not in the paper: velocity prior, Median Flow grid, NCC refinement, coasting ---------------
+def test_lk_velocity_prior_follows_a_shift_beyond_lk_reach() -> None:
+    prev = texture(160, 240, seed=3)
+    cur = shift(prev, 36.0, 0.0)
+    pts = np.array([[100.0, 80.0], [110.0, 70.0], [90.0, 90.0]], np.float32)
+    fp = FlowParams(max_level=0, win_size=11)  # no pyramid: LK alone reaches a few px
+    _, good0, _ = track_points(prev, cur, pts, fp, 11)
+    new, good, _ = track_points(prev, cur, pts, fp, 11, guess=(33.0, 2.0))
+    assert not good0.all()
+    assert good.all() and np.allclose(new - pts, [36.0, 0.0], atol=0.3)
+
+
+def test_median_flow_grid_measures_a_known_shift_and_zoom() -> None:
+    from drotrack_annotate.tracker.flow import grid_points, median_flow
+
+    g = grid_points((10.0, 20.0, 40.0, 30.0), 5)
+    assert g.shape == (25, 2) and g[:, 0].min() == pytest.approx(14.0) and g[:, 1].max() == pytest.approx(47.0)
+    prev = texture(160, 240, seed=4)
+    m = cv2.getRotationMatrix2D((120.0, 80.0), 0.0, 1.04)
+    m[:, 2] += (3.0, -2.0)
+    cur = cv2.warpAffine(prev, m, (240, 160), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    dx, dy, s, kept, fb = median_flow(prev, cur, (100.0, 60.0, 40.0, 40.0), 6, FlowParams(), 15)
+    assert (dx, dy) == pytest.approx((3.0, -2.0), abs=0.3) and s == pytest.approx(1.04, abs=0.01)
+    assert kept >= 4 and fb < 0.5
+    assert median_flow(prev, np.zeros_like(prev), (100.0, 60.0, 40.0, 40.0), 6, FlowParams(), 15) is None
+
+
+def test_ncc_refine_finds_the_template_and_scores_the_flow_place() -> None:
+    from drotrack_annotate.params import RefineParams
+    from drotrack_annotate.tracker.refine import ncc_refine, search_region
+
+    img = texture(120, 160, seed=5)
+    tmpl = img[40:70, 60:90].copy()  # centre (75, 55)
+    rr = ncc_refine(img, [tmpl], (30.0, 30.0), (40.0, 60.0), RefineParams(template_side=30, max_side=256))
+    assert rr is not None and rr.peak == pytest.approx((75.0, 55.0), abs=1.0) and rr.peak_ncc > 0.99
+    assert rr.at_ncc < 0.5 and rr.second_ncc < rr.peak_ncc
+    # Downscaled (the cost bound): the peak is still found to within the downscale step.
+    rr = ncc_refine(img, [tmpl], (30.0, 30.0), (75.0, 55.0), RefineParams(template_side=10, max_side=64))
+    assert rr is not None and rr.peak == pytest.approx((75.0, 55.0), abs=3.5) and rr.at_ncc == pytest.approx(rr.peak_ncc, abs=0.15)
+    # Two copies: the distance penalty takes the one near the flow's place.
+    two = img.copy()
+    two[40:70, 10:40] = tmpl  # a copy centred at (25, 55)
+    near = ncc_refine(two, [tmpl], (30.0, 30.0), (30.0, 50.0), RefineParams(template_side=30, max_side=256, distance_penalty=0.1))
+    assert near is not None and near.peak == pytest.approx((25.0, 55.0), abs=1.0)
+    assert ncc_refine(img[:10, :10], [tmpl], (30.0, 30.0), (5.0, 5.0), RefineParams()) is None
+    assert search_region((50.0, 50.0), (20.0, 10.0), (160, 120), 1.0, 4.0) == (20, 25, 80, 75)
+    assert search_region((5.0, 5.0), (20.0, 10.0), (160, 120), 1.0, 4.0) == (0, 0, 35, 30)
+
+
+def _jump_clip() -> tuple[list[np.ndarray], list[tuple[float, float]]]:
+    """A red textured 30x30 target on a grey texture, 2 px/frame, then a 26 px jump at frame 4."""
+    bg = cv2.cvtColor(texture(160, 240, seed=6) // 2 + 60, cv2.COLOR_GRAY2BGR)
+    patch = cv2.cvtColor(texture(30, 30, seed=7), cv2.COLOR_GRAY2BGR).astype(np.int16)
+    patch = np.clip(patch * np.array([0.3, 0.3, 1.0]) + np.array([0, 0, 60]), 0, 255).astype(np.uint8)
+    xs = [60.0, 62.0, 64.0, 66.0, 92.0, 94.0]
+    frames = []
+    for x in xs:
+        f = bg.copy()
+        f[60:90, int(x) : int(x) + 30] = patch
+        frames.append(f)
+    return frames, [(x, 60.0) for x in xs]
+
+
+def test_coasting_carries_the_track_through_a_jump_the_flow_cannot_follow() -> None:
+    from drotrack_annotate.params import DroTrackParams, preset
+    from drotrack_annotate.tracker import DroTrack
+    from drotrack_annotate.types import Box, TrackStatus
+
+    frames, pos = _jump_clip()
+    slow_lk = {"flow": {"max_level": 0, "velocity_rate": 0.0}}
+    results = {}
+    for name, extra in (("coast", {"refine": {"jump_when_uncertain": True}}), ("no refine", {"refine": {"enabled": False}})):
+        t = DroTrack(DroTrackParams.from_dict({**slow_lk, **extra}, preset("angular")))
+        t.init(frames[0], Box(pos[0][0], pos[0][1], 30, 30))
+        results[name] = [t.update(f) for f in frames[1:]]
+    r = results["coast"][3]  # frame 4, after the jump
+    assert r.status is TrackStatus.UNCERTAIN and r.box is not None
+    assert r.box.x == pytest.approx(pos[4][0], abs=2.0) and r.box.y == pytest.approx(60.0, abs=2.0)
+    assert r.diagnostics.confidence.moved and r.diagnostics.confidence.ncc > 0.8
+    assert 0 < r.confidence <= 0.5
+    after = results["coast"][4]  # the track goes on from the new place
+    assert after.box is not None and after.box.x == pytest.approx(pos[5][0], abs=2.0)
+    # Without the refinement the flow's last point stays on the background where the target was.
+    stale = results["no refine"][3]
+    assert stale.box is None or stale.box.x < pos[3][0] + 5

@@ -314,6 +314,12 @@ class DroTrack:
             reason = "low confidence"
         tm["confidence"] += (time.perf_counter() - t) * _ms
         kdiag = ConfidenceDiagnostics(survival=survival, fb=fb_c, lk=lk_c, hist=hist_c, cnn=cnn_c, reason=reason, ncc=ncc, moved=moved)
+        if p.refine.enabled and p.refine.jump_when_uncertain and conf < p.confidence.uncertain_below and math.isfinite(ncc):
+            # The flow barely holds (a point or two left on what may be the background): a
+            # clearly better template match in the wider window takes the track instead.
+            jumped = self._coast(frame, fdiag, cdiag, tm, t_start, beat=ncc + p.refine.gain)
+            if jumped is not None:
+                return jumped
         if conf < p.confidence.lost_below and not p.confidence.keep_uncertain:
             return self._declare_lost(frame, fdiag, cdiag, reason, tm, t_start, kdiag=kdiag, confidence=conf)
 
@@ -435,15 +441,16 @@ class DroTrack:
         x, y = centre[0] - size[0] / 2, centre[1] - size[1] / 2
         return self._appearance(corners_mod.color_hist(self._work_crop(frame, x, y, x + size[0], y + size[1]), self.params.corners.hist_bins))
 
-    def _coast(self, frame: np.ndarray, fdiag: FlowDiagnostics, cdiag: CornerDiagnostics, tm: dict[str, float], t_start: float) -> FrameResult | None:
-        """The flow lost every point: carry the track to the templates' NCC peak in a wider
-        window when it is plausible (``uncertain``), else None (the caller declares lost)."""
+    def _coast(self, frame: np.ndarray, fdiag: FlowDiagnostics, cdiag: CornerDiagnostics, tm: dict[str, float], t_start: float, beat: float = -1.0) -> FrameResult | None:
+        """The flow lost every point (or barely holds): carry the track to the templates' NCC
+        peak in a wider window when it is plausible and its NCC beats ``beat``
+        (``uncertain``), else None (the caller declares lost or keeps the flow's box)."""
         p = self.params
         t = time.perf_counter()
         pred = (self._cx + float(self._vel[0]), self._cy + float(self._vel[1]))
         rr = self._ncc_search(frame, pred, (self._w, self._h), p.refine.coast_extent)
-        tm["refine"] = (time.perf_counter() - t) * _ms
-        if rr is None or rr.peak_ncc < p.refine.coast_ncc:
+        tm["refine"] = tm.get("refine", 0.0) + (time.perf_counter() - t) * _ms
+        if rr is None or rr.peak_ncc < max(p.refine.coast_ncc, beat):
             return None
         if self._hist_at(frame, rr.peak, (self._w, self._h)) < p.refine.coast_hist:
             return None
@@ -455,7 +462,8 @@ class DroTrack:
         self._store_prev(frame)
         conf = float(min(p.confidence.uncertain_below, max(0.0, rr.peak_ncc) * 0.5))
         self._last_conf = conf
-        kdiag = ConfidenceDiagnostics(ncc=rr.peak_ncc, moved=True, reason="flow lost: coasting on the template match")
+        why = "flow lost: coasting on the template match" if beat < 0 else "low confidence: jumped to a better template match"
+        kdiag = ConfidenceDiagnostics(ncc=rr.peak_ncc, moved=True, reason=why)
         return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, fdiag, None, None, None, kdiag, tm, t_start)
 
     def _work_crop(self, frame: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:

@@ -89,7 +89,7 @@ def ncc_refine(
     else:
         ranked = score
     _, _, _, (px, py) = cv2.minMaxLoc(ranked)
-    mx = float(ranked[py, px])
+    mx = float(score[py, px])  # the peak's own NCC: thresholds compare like with like
     inside = 0 <= ay < score.shape[0] and 0 <= ax < score.shape[1]
     at_ncc = float(score[ay, ax]) if inside else -1.0
     masked = score.copy()
