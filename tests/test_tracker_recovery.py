@@ -121,12 +121,26 @@ def test_match_candidates_finds_the_template_at_another_scale_and_costs_little()
     c = match_candidates(img, [obj], (S, S), p)
     assert c and abs(c[0].box[0] + c[0].box[2] / 2 - 918) < 12 and abs(c[0].box[1] + c[0].box[3] / 2 - 418) < 12
     assert c[0].ncc > 0.7 and abs(c[0].box[2] - 37.5) < 1
-    import time
+    # The cost bound, without a clock: a whole 1280x720 window is downscaled before matching,
+    # so every matchTemplate call sees a region whose longer side is at most max_side, unless
+    # that would shrink the smallest template under min_template (then by that factor).
+    import drotrack_annotate.tracker.recovery as rec
 
-    t = time.perf_counter()
-    for _ in range(5):
-        match_candidates(img, [obj, obj], (S, S), p)  # a whole 1280x720 window: downscaled first
-    assert (time.perf_counter() - t) / 5 < 0.02
+    seen: list[tuple[int, ...]] = []
+    real = cv2.matchTemplate
+
+    def spy(region, templ, method):  # type: ignore[no-untyped-def]
+        seen.append(region.shape)
+        return real(region, templ, method)
+
+    rec.cv2.matchTemplate = spy  # type: ignore[attr-defined]
+    try:
+        match_candidates(img, [obj, obj], (S, S), p)
+    finally:
+        rec.cv2.matchTemplate = real  # type: ignore[attr-defined]
+    smallest = S * p.scale_step ** -(p.n_scales // 2)
+    r = max(p.max_side / 1280, p.min_template / smallest)
+    assert seen and max(max(sh[:2]) for sh in seen) <= round(1280 * r) < 1280 / 3
 
 
 def test_gull2_slide_onto_the_background_has_low_confidence(shared_data) -> None:
