@@ -101,6 +101,7 @@ class FlowParams:
     roi_margin_min: int = 48  # px at least, so small targets still get a pyramid
     roi_margin_max: int = 128  # px at most
     velocity_rate: float = 0.5  # LK starts from the box's recent motion (EMA rate of its per-frame displacement; 0 = from rest, the paper)
+    camera_motion: bool = False  # predict LK's start from the background's motion around the box (RANSAC similarity) plus the target's own
     grid: int = 0  # Median Flow on a grid x grid point grid over the box, every frame (0 = the paper's corners only)
 
     def __post_init__(self) -> None:
@@ -115,6 +116,7 @@ class FlowParams:
         _check(_num(self.min_eig_threshold) and self.min_eig_threshold > 0, "flow.min_eig_threshold", self.min_eig_threshold, "> 0")
         _check(_in(self.roi_margin, 0.1, 20.0), "flow.roi_margin", self.roi_margin, "in [0.1, 20]")
         _check(_int_ge(self.roi_margin_min, 8), "flow.roi_margin_min", self.roi_margin_min, "an integer >= 8")
+        _check(isinstance(self.camera_motion, bool), "flow.camera_motion", self.camera_motion, "true or false")
         _check(_in(self.velocity_rate, 0.0, 1.0), "flow.velocity_rate", self.velocity_rate, "in [0, 1]")
         _check(_int_ge(self.grid, 0) and self.grid <= 32 and self.grid != 1, "flow.grid", self.grid, "0 or an integer in [2, 32]")
         _check(_int_ge(self.roi_margin_max, self.roi_margin_min), "flow.roi_margin_max", self.roi_margin_max, "an integer >= flow.roi_margin_min")

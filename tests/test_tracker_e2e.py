@@ -49,6 +49,33 @@ def test_synthetic_clip_mean_iou(clip, preset: str, bar: float) -> None:
         assert r.precision_20 == 1.0
 
 
+# Every departure from the paper is a switch; each one flipped from the default still tracks the
+# synthetic clip (so a switch is never a dead or crashing path).
+@pytest.mark.parametrize(
+    "override",
+    [
+        {"flow": {"camera_motion": True}},
+        {"flow": {"grid": 8}},
+        {"flow": {"velocity_rate": 0.0}},
+        {"refine": {"enabled": False}},
+        {"refine": {"move": True}},
+        {"refine": {"jump_when_uncertain": True}},
+        {"confidence": {"keep_uncertain": False}},
+        {"confidence": {"flow_signals": "all"}},
+        {"recovery": {"enabled": False}},
+    ],
+    ids=lambda o: next(f"{g}.{k}" for g, d in o.items() for k in d),
+)
+def test_each_switch_still_tracks_the_synthetic_clip(clip, override: dict) -> None:
+    from drotrack_annotate.params import DroTrackParams, preset
+
+    frames, gt = clip
+    t = DroTrack(DroTrackParams.from_dict(override, preset("angular")))
+    res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
+    r = evaluate([x.box for x in res], gt)
+    assert r.mean_iou >= 0.6 and r.precision_20 >= 0.85, (override, r.mean_iou, r.precision_20)
+
+
 def test_init_result_and_json_ready_diagnostics(clip) -> None:
     frames, gt = clip
     t = DroTrack("full")

@@ -321,3 +321,16 @@ def test_coasting_carries_the_track_through_a_jump_the_flow_cannot_follow() -> N
     # Without the refinement the flow's last point stays on the background where the target was.
     stale = results["no refine"][3]
     assert stale.box is None or stale.box.x < pos[3][0] + 5
+
+
+def test_camera_motion_is_the_background_shift_not_the_target_s() -> None:
+    from drotrack_annotate.tracker.flow import camera_motion
+
+    prev = texture(200, 280, seed=8)
+    cur = shift(prev, 5.0, -3.0)  # the camera's motion
+    target = texture(40, 40, seed=9)
+    prev[80:120, 120:160] = target
+    cur[80:120, 132:172] = target  # the target moves its own way (+12, 0)
+    got = camera_motion(prev, cur, (120.0, 80.0, 40.0, 40.0), FlowParams())
+    assert got is not None and got == pytest.approx((5.0, -3.0), abs=0.3)
+    assert camera_motion(np.zeros_like(prev), np.zeros_like(prev), (120.0, 80.0, 40.0, 40.0), FlowParams()) is None

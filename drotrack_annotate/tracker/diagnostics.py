@@ -156,6 +156,7 @@ class TimingDiagnostics(_Diag):
     confidence: float = 0.0
     recovery: float = 0.0
     refine: float = 0.0
+    camera: float = 0.0
     total: float = 0.0
 
 

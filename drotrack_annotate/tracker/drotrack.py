@@ -51,7 +51,7 @@ from drotrack_annotate.tracker.diagnostics import (
     TimingDiagnostics,
 )
 from drotrack_annotate.tracker.fcm import segments, sifcm
-from drotrack_annotate.tracker.flow import median_flow, roi_around, track_points, window_for
+from drotrack_annotate.tracker.flow import camera_motion, median_flow, roi_around, track_points, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale
@@ -148,6 +148,8 @@ class DroTrack:
         self._since_fcm = 0
         self._last_conf = 1.0
         self._vel = np.zeros(2, np.float64)  # the box centre's recent motion, px/frame (work res)
+        self._rel_vel = np.zeros(2, np.float64)  # ... and relative to the camera's
+        self._cam: tuple[float, float] | None = None
         self._store_prev(frame)
         self._initialised = True
         tot = (time.perf_counter() - t0) * _ms
@@ -182,6 +184,16 @@ class DroTrack:
         org = np.array([x0, y0], np.float32)
         win = window_for(self._w, self._h, p.flow)
         vel = (float(self._vel[0]), float(self._vel[1])) if p.flow.velocity_rate > 0 else None
+        self._cam = None
+        if p.flow.camera_motion:
+            # The camera's motion at the box now, plus the target's own recent motion on top of
+            # the camera's: a jerk of the drone moves the prediction with it.
+            tcm = time.perf_counter()
+            self._cam = camera_motion(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow)
+            if self._cam is not None:
+                rel = self._rel_vel if p.flow.velocity_rate > 0 else np.zeros(2)
+                vel = (self._cam[0] + float(rel[0]), self._cam[1] + float(rel[1]))
+            tm["camera"] = (time.perf_counter() - tcm) * _ms
         new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win, vel)
         cdiag = CornerDiagnostics()
         tm["corners"] = 0.0
@@ -434,7 +446,10 @@ class DroTrack:
     def _track_velocity(self, cx: float, cy: float) -> None:
         r = self.params.flow.velocity_rate
         if r > 0:
-            self._vel = (1 - r) * self._vel + r * np.array([cx - self._cx, cy - self._cy])
+            d = np.array([cx - self._cx, cy - self._cy])
+            self._vel = (1 - r) * self._vel + r * d
+            if self._cam is not None:
+                self._rel_vel = (1 - r) * self._rel_vel + r * (d - np.array(self._cam))
 
     def _hist_at(self, frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float]) -> float:
         """Histogram similarity (first-frame RT or recent appearance) of the box at ``centre``."""
@@ -747,6 +762,7 @@ class DroTrack:
             return None
         self._anchor_h = self._h
         self._vel = np.zeros(2, np.float64)  # a jump is no motion to extrapolate
+        self._rel_vel = np.zeros(2, np.float64)
         self._store_prev(frame)
         return cdiag
 

@@ -159,3 +159,45 @@ def median_flow(
     keep = d0 > 1.0
     scale = float(np.median(d1[keep] / d0[keep])) if keep.any() else 1.0
     return dx, dy, scale, int(good.sum()), med
+
+
+def camera_motion(
+    prev_gray: np.ndarray,
+    cur_gray: np.ndarray,
+    box: tuple[float, float, float, float],
+    params: FlowParams,
+    n: int = 40,
+) -> tuple[float, float] | None:
+    """The background's displacement (dx, dy) around ``box`` (ROI coordinates), or None.
+
+    Not in the paper: drone video is dominated by the camera's motion. Shi-Tomasi corners of
+    the ROI outside the box (grown by half its size) are tracked by LK and a similarity
+    transform is fitted with RANSAC (``cv2.estimateAffinePartial2D``); its displacement at
+    the box centre is the camera's there. None with fewer than 6 inliers.
+    """
+    if prev_gray.size == 0 or prev_gray.shape != cur_gray.shape:
+        return None
+    hh, ww = prev_gray.shape[:2]
+    x, y, w, h = box
+    mask = np.full((hh, ww), 255, np.uint8)
+    x0, y0 = max(0, int(x - w / 2)), max(0, int(y - h / 2))
+    x1, y1 = min(ww, int(x + 1.5 * w) + 1), min(hh, int(y + 1.5 * h) + 1)
+    mask[y0:y1, x0:x1] = 0
+    pts = cv2.goodFeaturesToTrack(prev_gray, maxCorners=n, qualityLevel=0.01, minDistance=8, blockSize=5, mask=mask)
+    if pts is None or len(pts) < 6:
+        return None
+    lk = dict(
+        winSize=(15, 15),
+        maxLevel=params.max_level,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, params.iterations, params.epsilon),
+    )
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, pts, None, **lk)
+    ok = st.reshape(-1) == 1
+    if ok.sum() < 6:
+        return None
+    m, inl = cv2.estimateAffinePartial2D(pts[ok], p1[ok], method=cv2.RANSAC, ransacReprojThreshold=1.5)
+    if m is None or inl is None or int(inl.sum()) < 6:
+        return None
+    c = np.array([x + w / 2, y + h / 2, 1.0])
+    moved = m @ c
+    return float(moved[0] - c[0]), float(moved[1] - c[1])
