@@ -9,6 +9,7 @@ a box is shown) and tracker fps (``update`` alone, decode excluded), with ratios
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_quality.py -t full,angular,nano
     ... -t full --set full:recovery.enabled=false        # one switch off (ablation)
     ... -t full --seqs Gull2,boat1 --no-effort --dump /tmp/q.json
+    ... -t angular,full,nano --no-effort --repeat 3    # speed: the fastest of 3 runs each
 
 Frames are decoded once into ``$TMPDIR/drotrack-frames/<seq>.npy`` and memory-mapped on later
 runs (decode is ~10 s for the six; a cached run starts at once).
@@ -184,6 +185,7 @@ def main() -> None:
     ap.add_argument("--seqs", default=",".join(SEQS))
     ap.add_argument("--set", action="append", default=[], help="name:group.field=json (name may be base+tag)")
     ap.add_argument("--no-effort", action="store_true")
+    ap.add_argument("--repeat", type=int, default=1, help="OPE runs per tracker and sequence; fps from the fastest")
     ap.add_argument("--dump", help="write per-frame results (json) here")
     a = ap.parse_args()
     names = a.trackers.split(",")
@@ -195,6 +197,11 @@ def main() -> None:
         for n in names:
             trk = make(n, sets)
             r = run_ope(trk, frames, gt)
+            for _ in range(a.repeat - 1):
+                # Speed on a shared machine: the fastest of several runs is the least disturbed.
+                again = run_ope(make(n, sets), frames, gt)
+                if sum(again["times"]) < sum(r["times"]):
+                    r["times"] = again["times"]
             met = seq_metrics(r, gt)
             met["fps"] = len(r["times"]) / max(sum(r["times"]), 1e-9)
             met["time"] = sum(r["times"])
@@ -239,7 +246,8 @@ def main() -> None:
                 rs = [res["nano"][q] for q in seqs]
                 nano_fps = sum(r["updates"] for r in rs) / sum(r["time"] for r in rs)
             ratio = f"{fps / nano_fps:6.2f}" if nano_fps else "     -"
-            print(f"{s:12s} {n:22s} {p20:6.3f} {auc_:6.3f} {100 * lost:6.1f} {corr:6.2f} {au:6.3f} {aus:6.3f} {fps:7.1f} {ratio}")
+            cs = f"{corr:6.2f}" if corr >= 0 else "     -"
+            print(f"{s:12s} {n:22s} {p20:6.3f} {auc_:6.3f} {100 * lost:6.1f} {cs} {au:6.3f} {aus:6.3f} {fps:7.1f} {ratio}")
         print()
     if a.dump:
         out = {n: {s: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()} for s, d in res[n].items()} for n in names}

@@ -230,6 +230,7 @@ class ScalingParams:
     max_step: float = 0.05  # the size changes at most this fraction per frame
     min_size: float = 4.0  # px (full resolution), a box never shrinks below this
     min_motion: float = 0.5  # px of centre motion below which "no motion" (case 1)
+    aspect: bool = False  # the box's aspect follows the corners' x/y spread ratio (not in the paper)
     point_weight: float = 1.0  # weight of the tracked corners' spread ratio vs the angular factor (0 = the paper's angular only); the angular factor alone when < 2 corners survive
 
     def __post_init__(self) -> None:
@@ -238,6 +239,7 @@ class ScalingParams:
         _check(_in(self.max_step, 0.0, 1.0), "scaling.max_step", self.max_step, "in [0, 1]")
         _check(_in(self.min_size, 1.0, 1e4), "scaling.min_size", self.min_size, "in [1, 10000]")
         _check(_in(self.min_motion, 0.0, 100.0), "scaling.min_motion", self.min_motion, "in [0, 100]")
+        _check(isinstance(self.aspect, bool), "scaling.aspect", self.aspect, "true or false")
         _check(_in(self.point_weight, 0.0, 1.0), "scaling.point_weight", self.point_weight, "in [0, 1]")
 
 
@@ -308,6 +310,8 @@ class RecoveryParams:
     strict_ncc: float = 0.8
     peak_margin: float = 0.15
     every_uncertain: int = 5  # also search every this many uncertain frames (0 = only when lost)
+    sparse_after: int = 10  # lost frames searched every frame ...
+    sparse_every: int = 3  # ... then every this many (1 = every frame)
     uncertain_gain: float = 0.2  # an uncertain track jumps only to a candidate this much more template-like (hist)
 
     def __post_init__(self) -> None:
@@ -324,6 +328,8 @@ class RecoveryParams:
         _check(_in(self.min_ncc, -1.0, 1.0), "recovery.min_ncc", self.min_ncc, "in [-1, 1]")
         _check(_in(self.strict_ncc, -1.0, 1.0), "recovery.strict_ncc", self.strict_ncc, "in [-1, 1]")
         _check(_in(self.peak_margin, 0.0, 2.0), "recovery.peak_margin", self.peak_margin, "in [0, 2]")
+        _check(_int_ge(self.sparse_after, 0), "recovery.sparse_after", self.sparse_after, "an integer >= 0")
+        _check(_int_ge(self.sparse_every, 1), "recovery.sparse_every", self.sparse_every, "an integer >= 1")
         _check(_int_ge(self.every_uncertain, 0), "recovery.every_uncertain", self.every_uncertain, "an integer >= 0")
         _check(_in(self.uncertain_gain, 0.0, 2.0), "recovery.uncertain_gain", self.uncertain_gain, "in [0, 2]")
 

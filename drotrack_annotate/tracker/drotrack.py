@@ -54,7 +54,7 @@ from drotrack_annotate.tracker.fcm import segments, sifcm
 from drotrack_annotate.tracker.flow import camera_motion, median_flow, roi_around, track_points, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
-from drotrack_annotate.tracker.scaling import angular_scale, point_scale
+from drotrack_annotate.tracker.scaling import angular_scale, point_scale, point_scale_xy
 from drotrack_annotate.types import Box, TrackStatus
 
 if TYPE_CHECKING:
@@ -244,6 +244,8 @@ class DroTrack:
             cx, cy = self._cx + mf[0], self._cy + mf[1]
             pf = mf[2]
         (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
+        if p.scaling.enabled and p.scaling.aspect and mf is None:
+            w, h = self._aspect_step(anchors, pts, w, h)
         tm["scaling"] = (time.perf_counter() - t) * _ms
 
         # -- flow confidence (before FCM: it decides whether FCM runs)
@@ -342,7 +344,7 @@ class DroTrack:
         self._anchor_pts = anchors
         if seg is not None:
             # The segment changed the size: measure later spreads against this frame.
-            self._anchor_pts, self._anchor_h = self._points.copy(), h
+            self._anchor_pts, self._anchor_h, self._anchor_aspect = self._points.copy(), h, w / h
         if seg is not None or not p.correction.enabled:
             self._offsets = anchor_offsets(self._points, (cx, cy), h)
             self._h_ref = h
@@ -358,12 +360,12 @@ class DroTrack:
         self._since_detect += 1
         if fdiag.survived < max(1, (p.corners.n_points + 1) // 2) and self._since_detect >= p.corners.replenish_interval:
             tc = time.perf_counter()
-            kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified)
+            kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified)
             cdiag = self._detect(frame, "replenish: points dropped")
             if not cdiag.accepted:
                 # Nothing passed alpha/beta: the survivors (which did pass, once) are worth more
                 # than the best-of-the-rest corner, which may well be background.
-                self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified = kept
+                self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified = kept
                 cdiag = replace(cdiag, reason="replenish: nothing passed, survivors kept")
             tm["corners"] += (time.perf_counter() - tc) * _ms
         if conf >= p.confidence.uncertain_below:
@@ -442,6 +444,21 @@ class DroTrack:
         status = TrackStatus.TRACKING if conf >= p.confidence.uncertain_below else TrackStatus.UNCERTAIN
         kdiag = ConfidenceDiagnostics(fb=fb_c, hist=max(0.0, hist), reason="" if status is TrackStatus.TRACKING else "corners lost, median flow only")
         return self._result(self._box_out(), status, conf, cdiag, replace(fdiag, dx=mf[0], dy=mf[1]), None, None, None, kdiag, tm, t_start)
+
+    def _aspect_step(self, anchors: np.ndarray, pts: np.ndarray, w: float, h: float) -> tuple[float, float]:
+        """Move the box's aspect toward the corners' (x-spread / y-spread ratio since the
+        anchor frame, times the anchor's aspect), at most ``max_step`` per frame, keeping its
+        area: a car turning from portrait to landscape (car14 ~200) no longer keeps its old
+        shape at IoU 0.45."""
+        sx, sy = point_scale_xy(anchors, pts)
+        if not (math.isfinite(sx) and math.isfinite(sy)) or sx <= 0 or sy <= 0:
+            return w, h
+        target = self._anchor_aspect * sx / sy
+        k = target / (w / h)
+        m = 1.0 + self.params.scaling.max_step
+        k = min(m, max(1.0 / m, k))
+        r = math.sqrt(k)
+        return w * r, h / r
 
     def _track_velocity(self, cx: float, cy: float) -> None:
         r = self.params.flow.velocity_rate
@@ -535,7 +552,7 @@ class DroTrack:
         self._points = (sel.points + np.array([ox, oy], np.float32)).astype(np.float32)
         self._offsets = anchor_offsets(self._points, (self._cx, self._cy), self._h)
         self._h_ref = self._h
-        self._anchor_pts, self._anchor_h = self._points.copy(), self._h
+        self._anchor_pts, self._anchor_h, self._anchor_aspect = self._points.copy(), self._h, self._w / self._h
         self._unverified = not diag.accepted
         return diag
 
@@ -753,14 +770,14 @@ class DroTrack:
         old = (self._cx, self._cy, self._w, self._h)
         # _detect replaces the points and their anchors even when nothing passes; a rejected
         # jump must restore them too, or the next frame tracks the rejected place's corner.
-        kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified, self._since_detect)
+        kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified, self._since_detect)
         self._cx, self._cy, self._w, self._h = x + w / 2, y + h / 2, w, h
         cdiag = self._detect(frame, reason)
         if not cdiag.accepted:
             self._cx, self._cy, self._w, self._h = old
-            self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified, self._since_detect = kept
+            self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified, self._since_detect = kept
             return None
-        self._anchor_h = self._h
+        self._anchor_h, self._anchor_aspect = self._h, self._w / self._h
         self._vel = np.zeros(2, np.float64)  # a jump is no motion to extrapolate
         self._rel_vel = np.zeros(2, np.float64)
         self._store_prev(frame)
@@ -772,7 +789,11 @@ class DroTrack:
         self._lost_frames += 1
         tm: dict[str, float] = {}
         vdiag = None
-        if p.recovery.enabled:
+        rp = p.recovery
+        # A long loss is searched every sparse_every frames only: the search is most of a lost
+        # frame's cost, and a target found one or two frames later costs the reviewer nothing.
+        due = self._lost_frames <= rp.sparse_after or (self._lost_frames - rp.sparse_after) % rp.sparse_every == 0
+        if rp.enabled and due:
             t = time.perf_counter()
             vdiag, found = self._search(frame, self._lost_frames, "lost")
             if found is not None:

@@ -86,6 +86,23 @@ def point_scale(old: np.ndarray, new: np.ndarray, min_dist: float = 3.0) -> floa
     return float(np.median(d1[ok] / d0[ok]))
 
 
+def point_scale_xy(old: np.ndarray, new: np.ndarray, min_dist: float = 3.0) -> tuple[float, float]:
+    """Median ratios of the pairwise |dx| and |dy| of (N, 2) points after / before (pairs at
+    least ``min_dist`` apart on that axis); NaN for an axis without such a pair. Not in the
+    paper: their quotient is the change of the box's aspect (``ScalingParams.aspect``)."""
+    n = len(old)
+    if n < 2:
+        return float("nan"), float("nan")
+    i, j = np.triu_indices(n, 1)
+    out = []
+    for a in (0, 1):
+        d0 = np.abs(old[i, a] - old[j, a])
+        d1 = np.abs(new[i, a] - new[j, a])
+        ok = d0 >= min_dist
+        out.append(float(np.median(d1[ok] / d0[ok])) if ok.any() else float("nan"))
+    return out[0], out[1]
+
+
 def angular_scale(
     prev_centre: tuple[float, float],
     centre: tuple[float, float],
