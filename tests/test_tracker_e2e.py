@@ -63,6 +63,8 @@ def test_synthetic_clip_mean_iou(clip, preset: str, bar: float) -> None:
         {"confidence": {"keep_uncertain": False}},
         {"confidence": {"flow_signals": "all"}},
         {"recovery": {"enabled": False}},
+        {"recovery": {"sparse_every": 1}},
+        {"scaling": {"aspect": True}},
     ],
     ids=lambda o: next(f"{g}.{k}" for g, d in o.items() for k in d),
 )

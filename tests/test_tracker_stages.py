@@ -334,3 +334,31 @@ def test_camera_motion_is_the_background_shift_not_the_target_s() -> None:
     got = camera_motion(prev, cur, (120.0, 80.0, 40.0, 40.0), FlowParams())
     assert got is not None and got == pytest.approx((5.0, -3.0), abs=0.3)
     assert camera_motion(np.zeros_like(prev), np.zeros_like(prev), (120.0, 80.0, 40.0, 40.0), FlowParams()) is None
+
+
+def test_a_target_whose_colour_changes_stays_uncertain_with_its_box() -> None:
+    """The flow holds (same texture), the colour histogram no longer matches (a turn, a shadow):
+    reported ``uncertain`` with the right box, not ``lost`` (the paper's reading: lost)."""
+    from drotrack_annotate.params import DroTrackParams, preset
+    from drotrack_annotate.tracker import DroTrack
+    from drotrack_annotate.types import Box, TrackStatus
+
+    bg = cv2.cvtColor(texture(160, 240, seed=10) // 3 + 40, cv2.COLOR_GRAY2BGR)
+    tex = cv2.cvtColor(texture(30, 30, seed=11), cv2.COLOR_GRAY2BGR).astype(np.float32)
+    red = np.clip(tex * np.array([0.2, 0.2, 1.0]), 0, 255).astype(np.uint8)
+    blue = np.clip(tex * np.array([1.0, 0.2, 0.2]), 0, 255).astype(np.uint8)
+    frames = []
+    for k in range(6):
+        f = bg.copy()
+        x = 80 + 2 * k
+        f[60:90, x : x + 30] = red if k < 3 else blue
+        frames.append(f)
+    out = {}
+    for keep in (True, False):
+        t = DroTrack(DroTrackParams.from_dict({"confidence": {"keep_uncertain": keep}}, preset("angular")))
+        t.init(frames[0], Box(80, 60, 30, 30))
+        out[keep] = [t.update(f) for f in frames[1:]]
+    kept = out[True][2]  # frame 3: blue
+    assert kept.confidence < 0.05 and kept.status is TrackStatus.UNCERTAIN
+    assert kept.box is not None and kept.box.x == pytest.approx(86.0, abs=2.0)
+    assert out[False][2].status is TrackStatus.LOST and out[False][2].box is None
