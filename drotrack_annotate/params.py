@@ -371,10 +371,14 @@ class RefineParams:
     # The NCC at the box in the confidence: 0 by default, it ranked failures worse than the
     # histogram on five of the six real sequences (pooled AUROC 0.85 vs 0.86, shown 0.69 vs 0.78).
     confidence_weight: float = 0.0
+    # Search every frame for the diagnostics' NCC even when nothing above uses it (0.3-3.6 ms a
+    # frame on the six sequences; the box's cost grows with its size).
+    diagnose: bool = False
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "refine.enabled", self.enabled, "true or false")
         _check(isinstance(self.jump_when_uncertain, bool), "refine.jump_when_uncertain", self.jump_when_uncertain, "true or false")
+        _check(isinstance(self.diagnose, bool), "refine.diagnose", self.diagnose, "true or false")
         _check(isinstance(self.move, bool), "refine.move", self.move, "true or false")
         _check(_in(self.extent, 0.1, 20.0), "refine.extent", self.extent, "in [0.1, 20]")
         _check(_in(self.min_window, 0.0, 1024.0), "refine.min_window", self.min_window, "in [0, 1024]")

@@ -261,7 +261,9 @@ class DroTrack:
         # -- appearance refinement (not in the paper): NCC of the templates around the box
         moved = False
         ncc = float("nan")
-        if p.refine.enabled:
+        rf = p.refine
+        if rf.enabled and (rf.move or rf.jump_when_uncertain or rf.confidence_weight > 0 or rf.diagnose):
+            # Only when something uses it: in the default the search runs when LK fails (coast).
             t = time.perf_counter()
             rr = self._ncc_search(frame, (cx, cy), (w, h), p.refine.extent)
             if rr is not None:
