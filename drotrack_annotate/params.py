@@ -310,6 +310,7 @@ class RecoveryParams:
     strict_ncc: float = 0.8
     peak_margin: float = 0.15
     every_uncertain: int = 5  # also search every this many uncertain frames (0 = only when lost)
+    from_last_confident: bool = False  # a lost target is searched around its last confident box, not the last box
     sparse_after: int = 10  # lost frames searched every frame ...
     sparse_every: int = 3  # ... then every this many (1 = every frame)
     uncertain_gain: float = 0.2  # an uncertain track jumps only to a candidate this much more template-like (hist)
@@ -328,6 +329,7 @@ class RecoveryParams:
         _check(_in(self.min_ncc, -1.0, 1.0), "recovery.min_ncc", self.min_ncc, "in [-1, 1]")
         _check(_in(self.strict_ncc, -1.0, 1.0), "recovery.strict_ncc", self.strict_ncc, "in [-1, 1]")
         _check(_in(self.peak_margin, 0.0, 2.0), "recovery.peak_margin", self.peak_margin, "in [0, 2]")
+        _check(isinstance(self.from_last_confident, bool), "recovery.from_last_confident", self.from_last_confident, "true or false")
         _check(_int_ge(self.sparse_after, 0), "recovery.sparse_after", self.sparse_after, "an integer >= 0")
         _check(_int_ge(self.sparse_every, 1), "recovery.sparse_every", self.sparse_every, "an integer >= 1")
         _check(_int_ge(self.every_uncertain, 0), "recovery.every_uncertain", self.every_uncertain, "an integer >= 0")

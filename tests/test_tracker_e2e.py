@@ -64,6 +64,7 @@ def test_synthetic_clip_mean_iou(clip, preset: str, bar: float) -> None:
         {"confidence": {"flow_signals": "all"}},
         {"recovery": {"enabled": False}},
         {"recovery": {"sparse_every": 1}},
+        {"recovery": {"from_last_confident": True}},
         {"scaling": {"aspect": True}},
     ],
     ids=lambda o: next(f"{g}.{k}" for g, d in o.items() for k in d),

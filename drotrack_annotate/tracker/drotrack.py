@@ -150,6 +150,7 @@ class DroTrack:
         self._vel = np.zeros(2, np.float64)  # the box centre's recent motion, px/frame (work res)
         self._rel_vel = np.zeros(2, np.float64)  # ... and relative to the camera's
         self._cam: tuple[float, float] | None = None
+        self._last_good: tuple[float, float, int] | None = (self._cx, self._cy, 0)
         self._store_prev(frame)
         self._initialised = True
         tot = (time.perf_counter() - t0) * _ms
@@ -371,6 +372,7 @@ class DroTrack:
                 cdiag = replace(cdiag, reason="replenish: nothing passed, survivors kept")
             tm["corners"] += (time.perf_counter() - tc) * _ms
         if conf >= p.confidence.uncertain_below:
+            self._last_good = (cx, cy, self._count)
             # Only confident frames teach the appearance model, so drift cannot.
             r = p.confidence.appearance_rate
             self._recent_hist = ((1 - r) * self._recent_hist + r * box_hist).astype(np.float32)
@@ -710,7 +712,14 @@ class DroTrack:
         p = self.params
         rp = p.recovery
         t = time.perf_counter()
-        win = search_window((self._cx, self._cy), (self._w, self._h), frames_lost, self._wsize, rp)
+        centre, since = (self._cx, self._cy), frames_lost
+        if frames_lost > 0 and rp.from_last_confident and self._last_good is not None:
+            # A track that slid off at low confidence before it was lost (Gull2: ~200 px onto
+            # the sky) is looked for where it was last seen confidently, the window grown by
+            # the frames since then.
+            gx, gy, gcount = self._last_good
+            centre, since = (gx, gy), self._count - gcount
+        win = search_window(centre, (self._w, self._h), since, self._wsize, rp)
         x0, y0, x1, y1 = win
         s = self.s
         wdiag = [x0 / s, y0 / s, (x1 - x0) / s, (y1 - y0) / s]
