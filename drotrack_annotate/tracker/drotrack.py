@@ -16,6 +16,13 @@ Half-size presets (``half_size``) crop the needed regions from the full frame an
 them (INTER_AREA of an even-aligned crop equals the same region of a halved frame); boxes come
 back in full-resolution coordinates.
 
+Beyond the paper (each a switch in ``params``; ``paper-*`` presets turn them all off): LK
+starts from the box's recent motion (``flow.velocity_rate``) or the camera's
+(``flow.camera_motion``, off); when LK loses every point the track coasts to the templates'
+NCC peak when its colour matches (``refine``, ``uncertain``); a frame whose flow holds is never
+``lost`` for low confidence alone (``confidence.keep_uncertain``); Median Flow on a grid
+(``flow.grid``, off) and the corners' x/y spread as the aspect (``scaling.aspect``, off).
+
 Lost target: ``status = LOST`` and ``box = None`` (no guess). While lost, each new frame is
 searched (``recovery``: NCC template matching of the first-frame and a recent confident
 appearance in a window around the last box that widens with the frames since the loss,
@@ -307,8 +314,8 @@ class DroTrack:
         hist_c = min(1.0, max(0.0, hist))
         hw = p.confidence.hist_weight
         # The flow's part: its forward-backward error alone by default. On the six real
-        # sequences LK's patch error and the point survival ranked failures worse than chance
-        # among shown boxes (0.58, 0.51) and diluted the FB error (0.82).
+        # sequences LK's patch error and the point survival ranked failures among shown boxes
+        # barely above chance (AUROC 0.58, 0.51) and diluted the FB error (0.82).
         box_flow = fb_c if p.confidence.flow_signals == "fb" else flow_conf
         conf = (box_flow ** (1 - hw)) * (hist_c**hw)
         if math.isfinite(ncc):
