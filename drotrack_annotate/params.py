@@ -8,7 +8,11 @@ JSON round trip; ``from_dict`` accepts a *partial* nested dict over a base, whic
 
 Preset names: the variant (``angular``, ``fcm``, ``full``), then ``-norc`` (no optical-flow
 relative correction), then ``-hs`` (work on half-size frames, report full-size boxes), e.g.
-``angular``, ``angular-hs``, ``full-norc``, ``fcm-norc-hs``.
+``angular``, ``angular-hs``, ``full-norc``, ``fcm-norc-hs``. These carry this tool's departures
+from the paper (each a switch in its group: ``flow.velocity_rate``, ``flow.grid``,
+``refine.*``, ``confidence.keep_uncertain``, ``recovery.enabled``, ``scaling.point_weight``,
+FCM's uncertainty trigger); ``paper-angular``, ``paper-fcm``, ``paper-full`` are the same
+variants with every one of them off (:func:`paper_only`).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from typing import Any, TypeVar
 from drotrack_annotate.errors import InputError
 
 #: The preset every command, session and the UI use unless told otherwise.
-DEFAULT_PRESET = "full"
+DEFAULT_PRESET = "angular"
 
 #: Bumped when a parameter changes meaning, so stored runs say which reading produced them.
 PARAMS_VERSION = 1
@@ -99,6 +103,9 @@ class FlowParams:
     roi_margin: float = 1.5  # ROI around the box: margin * max(w, h) on each side (LK range)
     roi_margin_min: int = 48  # px at least, so small targets still get a pyramid
     roi_margin_max: int = 128  # px at most
+    velocity_rate: float = 0.5  # LK starts from the box's recent motion (EMA rate of its per-frame displacement; 0 = from rest, the paper)
+    camera_motion: bool = False  # predict LK's start from the background's motion around the box (RANSAC similarity) plus the target's own
+    grid: int = 0  # Median Flow on a grid x grid point grid over the box, every frame (0 = the paper's corners only)
 
     def __post_init__(self) -> None:
         _check(_int_ge(self.win_size, 5) and self.win_size <= 101, "flow.win_size", self.win_size, "an integer in [5, 101]")
@@ -112,6 +119,9 @@ class FlowParams:
         _check(_num(self.min_eig_threshold) and self.min_eig_threshold > 0, "flow.min_eig_threshold", self.min_eig_threshold, "> 0")
         _check(_in(self.roi_margin, 0.1, 20.0), "flow.roi_margin", self.roi_margin, "in [0.1, 20]")
         _check(_int_ge(self.roi_margin_min, 8), "flow.roi_margin_min", self.roi_margin_min, "an integer >= 8")
+        _check(isinstance(self.camera_motion, bool), "flow.camera_motion", self.camera_motion, "true or false")
+        _check(_in(self.velocity_rate, 0.0, 1.0), "flow.velocity_rate", self.velocity_rate, "in [0, 1]")
+        _check(_int_ge(self.grid, 0) and self.grid <= 32 and self.grid != 1, "flow.grid", self.grid, "0 or an integer in [2, 32]")
         _check(_int_ge(self.roi_margin_max, self.roi_margin_min), "flow.roi_margin_max", self.roi_margin_max, "an integer >= flow.roi_margin_min")
 
 
@@ -223,6 +233,7 @@ class ScalingParams:
     max_step: float = 0.05  # the size changes at most this fraction per frame
     min_size: float = 4.0  # px (full resolution), a box never shrinks below this
     min_motion: float = 0.5  # px of centre motion below which "no motion" (case 1)
+    aspect: bool = False  # the box's aspect follows the corners' x/y spread ratio (not in the paper)
     point_weight: float = 1.0  # weight of the tracked corners' spread ratio vs the angular factor (0 = the paper's angular only); the angular factor alone when < 2 corners survive
 
     def __post_init__(self) -> None:
@@ -231,6 +242,7 @@ class ScalingParams:
         _check(_in(self.max_step, 0.0, 1.0), "scaling.max_step", self.max_step, "in [0, 1]")
         _check(_in(self.min_size, 1.0, 1e4), "scaling.min_size", self.min_size, "in [1, 10000]")
         _check(_in(self.min_motion, 0.0, 100.0), "scaling.min_motion", self.min_motion, "in [0, 100]")
+        _check(isinstance(self.aspect, bool), "scaling.aspect", self.aspect, "true or false")
         _check(_in(self.point_weight, 0.0, 1.0), "scaling.point_weight", self.point_weight, "in [0, 1]")
 
 
@@ -246,6 +258,14 @@ class ConfidenceParams:
     recover_similarity: float = 0.6  # histogram correlation to leave LOST ...
     recover_margin: float = 0.15  # ... and by this much more than the template's surroundings had
     appearance_rate: float = 0.1  # update rate of the recent-appearance histogram (confident frames)
+    # Not in the paper: a frame whose flow holds but whose confidence is below lost_below is
+    # reported ``uncertain`` with its box, not ``lost``: a right box at low confidence costs the
+    # reviewer nothing, a lost frame with the target in view is a correction (wakeboard4 was
+    # declared lost at IoU 0.68 when the rider turned and never found again).
+    keep_uncertain: bool = True
+    # Which flow signals enter the confidence: "fb" (the forward-backward error), or "all"
+    # (survival, FB and LK error, the earlier formula).
+    flow_signals: str = "fb"
 
     def __post_init__(self) -> None:
         _check(_num(self.fb_scale) and self.fb_scale > 0, "confidence.fb_scale", self.fb_scale, "> 0")
@@ -256,6 +276,8 @@ class ConfidenceParams:
         _check(self.lost_below <= self.uncertain_below, "confidence.lost_below", self.lost_below, "<= confidence.uncertain_below")
         _check(_in(self.recover_similarity, -1.0, 1.0), "confidence.recover_similarity", self.recover_similarity, "in [-1, 1]")
         _check(_in(self.recover_margin, 0.0, 2.0), "confidence.recover_margin", self.recover_margin, "in [0, 2]")
+        _check(self.flow_signals in ("fb", "all"), "confidence.flow_signals", self.flow_signals, "'fb' or 'all'")
+        _check(isinstance(self.keep_uncertain, bool), "confidence.keep_uncertain", self.keep_uncertain, "true or false")
         _check(_in(self.appearance_rate, 0.0, 1.0), "confidence.appearance_rate", self.appearance_rate, "in [0, 1]")
 
 
@@ -291,6 +313,9 @@ class RecoveryParams:
     strict_ncc: float = 0.8
     peak_margin: float = 0.15
     every_uncertain: int = 5  # also search every this many uncertain frames (0 = only when lost)
+    from_last_confident: bool = False  # a lost target is searched around its last confident box, not the last box
+    sparse_after: int = 10  # lost frames searched every frame ...
+    sparse_every: int = 3  # ... then every this many (1 = every frame)
     uncertain_gain: float = 0.2  # an uncertain track jumps only to a candidate this much more template-like (hist)
 
     def __post_init__(self) -> None:
@@ -307,8 +332,74 @@ class RecoveryParams:
         _check(_in(self.min_ncc, -1.0, 1.0), "recovery.min_ncc", self.min_ncc, "in [-1, 1]")
         _check(_in(self.strict_ncc, -1.0, 1.0), "recovery.strict_ncc", self.strict_ncc, "in [-1, 1]")
         _check(_in(self.peak_margin, 0.0, 2.0), "recovery.peak_margin", self.peak_margin, "in [0, 2]")
+        _check(isinstance(self.from_last_confident, bool), "recovery.from_last_confident", self.from_last_confident, "true or false")
+        _check(_int_ge(self.sparse_after, 0), "recovery.sparse_after", self.sparse_after, "an integer >= 0")
+        _check(_int_ge(self.sparse_every, 1), "recovery.sparse_every", self.sparse_every, "an integer >= 1")
         _check(_int_ge(self.every_uncertain, 0), "recovery.every_uncertain", self.every_uncertain, "an integer >= 0")
         _check(_in(self.uncertain_gain, 0.0, 2.0), "recovery.uncertain_gain", self.uncertain_gain, "in [0, 2]")
+
+
+@dataclass(frozen=True)
+class RefineParams:
+    """Appearance refinement (not in the paper, :mod:`drotrack_annotate.tracker.refine`): NCC
+    of the first-frame and a recent template around the flow's box, every frame.
+
+    The box moves to the NCC peak when the peak reaches ``min_ncc`` and beats the flow's own
+    place by ``gain``; when the flow has lost its points the peak carries the track on if it
+    reaches ``coast_ncc`` (``uncertain``, never a silent guess). The NCC of the final place
+    enters the confidence with ``confidence_weight``.
+    """
+
+    enabled: bool = True
+    # Moving the box to a better NCC peak while the flow holds was tried and is off: on the six
+    # real sequences it helped none (wakeboard4 went to the spray, the synthetic clip to its
+    # look-alike); the NCC still feeds the confidence and carries the track when the flow fails.
+    move: bool = False
+    extent: float = 1.0  # the window reaches this many box sides beyond the box ...
+    min_window: float = 16.0  # ... and at least this many px (work resolution)
+    coast_extent: float = 2.0  # wider when the flow has failed (the target outran LK)
+    max_side: int = 64  # the window's longer side after downscaling (px): bounds the cost
+    template_side: int = 12  # the template's smaller side after downscaling (px)
+    min_template: int = 5  # ... but never smaller than this
+    min_side: float = 8.0  # px (work res): a smaller box is not searched (a few-pixel template correlates with any blob)
+    min_ncc: float = 0.6
+    gain: float = 0.15
+    coast_ncc: float = 0.5
+    distance_penalty: float = 0.1  # NCC taken off a place per box side of distance from the flow's centre
+    hist_gain: float = 0.0  # the peak's colour histogram must match at least this much better than the flow box's ...
+    min_hist: float = 0.3  # ... and at least this well (the best of the first-frame and recent appearance)
+    coast_hist: float = 0.5  # while coasting the peak's histogram must reach this
+    # An uncertain frame also searches the wider window and jumps to a peak beating its box's
+    # NCC by gain. Off: on the six real sequences it cut lost frames (29 -> 27 %) but cost
+    # corrections (3.45 -> 3.71 /100, wakeboard4 7.7 -> 8.6); it fixes a jump the flow misses.
+    jump_when_uncertain: bool = False
+    # The NCC at the box in the confidence: 0 by default, it ranked failures worse than the
+    # histogram on five of the six real sequences (pooled AUROC 0.85 vs 0.86, shown 0.69 vs 0.78).
+    confidence_weight: float = 0.0
+    # Search every frame for the diagnostics' NCC even when nothing above uses it (0.3-3.6 ms a
+    # frame on the six sequences; the box's cost grows with its size).
+    diagnose: bool = False
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "refine.enabled", self.enabled, "true or false")
+        _check(isinstance(self.jump_when_uncertain, bool), "refine.jump_when_uncertain", self.jump_when_uncertain, "true or false")
+        _check(isinstance(self.diagnose, bool), "refine.diagnose", self.diagnose, "true or false")
+        _check(isinstance(self.move, bool), "refine.move", self.move, "true or false")
+        _check(_in(self.extent, 0.1, 20.0), "refine.extent", self.extent, "in [0.1, 20]")
+        _check(_in(self.min_window, 0.0, 1024.0), "refine.min_window", self.min_window, "in [0, 1024]")
+        _check(_in(self.coast_extent, 0.1, 20.0), "refine.coast_extent", self.coast_extent, "in [0.1, 20]")
+        _check(_int_ge(self.max_side, 16) and self.max_side <= 1024, "refine.max_side", self.max_side, "an integer in [16, 1024]")
+        _check(_int_ge(self.template_side, 3) and self.template_side <= 128, "refine.template_side", self.template_side, "an integer in [3, 128]")
+        _check(_int_ge(self.min_template, 3) and self.min_template <= self.template_side, "refine.min_template", self.min_template, "an integer in [3, refine.template_side]")
+        _check(_in(self.min_side, 1.0, 1024.0), "refine.min_side", self.min_side, "in [1, 1024]")
+        _check(_in(self.min_ncc, -1.0, 1.0), "refine.min_ncc", self.min_ncc, "in [-1, 1]")
+        _check(_in(self.gain, 0.0, 2.0), "refine.gain", self.gain, "in [0, 2]")
+        _check(_in(self.coast_ncc, -1.0, 1.0), "refine.coast_ncc", self.coast_ncc, "in [-1, 1]")
+        _check(_in(self.distance_penalty, 0.0, 10.0), "refine.distance_penalty", self.distance_penalty, "in [0, 10]")
+        _check(_in(self.hist_gain, -2.0, 2.0), "refine.hist_gain", self.hist_gain, "in [-2, 2]")
+        _check(_in(self.min_hist, -1.0, 1.0), "refine.min_hist", self.min_hist, "in [-1, 1]")
+        _check(_in(self.coast_hist, -1.0, 1.0), "refine.coast_hist", self.coast_hist, "in [-1, 1]")
+        _check(_in(self.confidence_weight, 0.0, 1.0), "refine.confidence_weight", self.confidence_weight, "in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -325,6 +416,7 @@ class DroTrackParams:
     scaling: ScalingParams = field(default_factory=ScalingParams)
     confidence: ConfidenceParams = field(default_factory=ConfidenceParams)
     recovery: RecoveryParams = field(default_factory=RecoveryParams)
+    refine: RefineParams = field(default_factory=RefineParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -372,6 +464,7 @@ _GROUPS: dict[str, type] = {
     "scaling": ScalingParams,
     "confidence": ConfidenceParams,
     "recovery": RecoveryParams,
+    "refine": RefineParams,
 }
 
 T = TypeVar("T")
@@ -402,16 +495,43 @@ def _replace(obj: T, d: dict[str, Any], prefix: str) -> T:
 
 VARIANTS = ("angular", "fcm", "full")
 
+#: The paper's variants with every switchable departure from it turned off (see paper_only()).
+PAPER_PRESETS = tuple(f"paper-{v}" for v in VARIANTS)
+
 
 def preset_names() -> list[str]:
-    """Every valid preset name: variant[-norc][-hs]."""
-    return [v + rc + hs for v in VARIANTS for rc in ("", "-norc") for hs in ("", "-hs")]
+    """Every valid preset name: variant[-norc][-hs], then paper-<variant>."""
+    return [v + rc + hs for v in VARIANTS for rc in ("", "-norc") for hs in ("", "-hs")] + list(PAPER_PRESETS)
+
+
+def paper_only(p: DroTrackParams) -> DroTrackParams:
+    """``p`` with every departure from the paper that is a switch turned off.
+
+    Off: the LK velocity prior, Median Flow's grid, the NCC refinement (and its coasting and
+    confidence term), keeping low-confidence frames ``uncertain``, re-detection after a loss,
+    the corners' spread in the scaling (angular scaling alone), and FCM's uncertainty trigger
+    (it runs every 5 frames, as the authors' code does). Not switches, because the tracker
+    would follow garbage without them: LK's status and forward-backward check, the bounded
+    corner search and the ROI (the authors' code ignores LK's status and searches the whole
+    frame for corners without bound).
+    """
+    return dataclasses.replace(
+        p,
+        flow=dataclasses.replace(p.flow, velocity_rate=0.0, grid=0),
+        refine=dataclasses.replace(p.refine, enabled=False),
+        confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
+        recovery=dataclasses.replace(p.recovery, enabled=False),
+        scaling=dataclasses.replace(p.scaling, point_weight=0.0),
+        fcm=dataclasses.replace(p.fcm, run_every=5, min_interval=5, run_below_confidence=0.0),
+    )
 
 
 def preset(name: str) -> DroTrackParams:
     """The named preset's parameters (paper defaults with that variant's stages on/off)."""
     if not isinstance(name, str) or name not in preset_names():
         raise InputError(f"unknown preset {name!r}; valid: {', '.join(preset_names())}")
+    if name in PAPER_PRESETS:
+        return dataclasses.replace(paper_only(preset(name[len("paper-"):])), name=name)
     parts = name.split("-")
     variant = parts[0]
     norc = "norc" in parts[1:]

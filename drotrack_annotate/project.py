@@ -35,6 +35,7 @@ from typing import Any
 from drotrack_annotate import boxio
 from drotrack_annotate.errors import DroTrackError, InputError, SourceError
 from drotrack_annotate.fileio import atomic_write_text, fsync_dir
+from drotrack_annotate.params import DEFAULT_PRESET
 from drotrack_annotate.types import Box
 
 MANIFEST = "project.json"
@@ -399,7 +400,7 @@ def _done(s: Any, track_id: int, start: int, preset: str) -> bool:
     return False
 
 
-def track_clip(session_dir: Path | str, *, box: Box | None = None, preset: str = "full", label: str = "object",
+def track_clip(session_dir: Path | str, *, box: Box | None = None, preset: str = DEFAULT_PRESET, label: str = "object",
                resume: bool = False, reviewer: str | None = None, progress: Progress | None = None) -> Outcome:
     """Pre-label one session: track forward from its first box.
 
@@ -473,7 +474,7 @@ def ingest_tasks(project: Path, clips: Sequence[Clip], m: Manifest, *, quality: 
                  weight=e.frames or 0) for e in m.sessions if e.name in by_name]
 
 
-def track_tasks(project: Path, m: Manifest, *, boxes: dict[str, Box] | None = None, preset: str = "full",
+def track_tasks(project: Path, m: Manifest, *, boxes: dict[str, Box] | None = None, preset: str = DEFAULT_PRESET,
                 label: str = "object", resume: bool = False) -> list[Any]:
     """One tracking task per ingested session (``boxes``: first boxes by session name)."""
     from drotrack_annotate.parallel import Task

@@ -16,6 +16,13 @@ Half-size presets (``half_size``) crop the needed regions from the full frame an
 them (INTER_AREA of an even-aligned crop equals the same region of a halved frame); boxes come
 back in full-resolution coordinates.
 
+Beyond the paper (each a switch in ``params``; ``paper-*`` presets turn them all off): LK
+starts from the box's recent motion (``flow.velocity_rate``) or the camera's
+(``flow.camera_motion``, off); when LK loses every point the track coasts to the templates'
+NCC peak when its colour matches (``refine``, ``uncertain``); a frame whose flow holds is never
+``lost`` for low confidence alone (``confidence.keep_uncertain``); Median Flow on a grid
+(``flow.grid``, off) and the corners' x/y spread as the aspect (``scaling.aspect``, off).
+
 Lost target: ``status = LOST`` and ``box = None`` (no guess). While lost, each new frame is
 searched (``recovery``: NCC template matching of the first-frame and a recent confident
 appearance in a window around the last box that widens with the frames since the loss,
@@ -51,9 +58,10 @@ from drotrack_annotate.tracker.diagnostics import (
     TimingDiagnostics,
 )
 from drotrack_annotate.tracker.fcm import segments, sifcm
-from drotrack_annotate.tracker.flow import roi_around, track_points, window_for
+from drotrack_annotate.tracker.flow import camera_motion, median_flow, roi_around, track_points, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
-from drotrack_annotate.tracker.scaling import angular_scale, point_scale
+from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
+from drotrack_annotate.tracker.scaling import angular_scale, point_scale, point_scale_xy
 from drotrack_annotate.types import Box, TrackStatus
 
 if TYPE_CHECKING:
@@ -126,6 +134,8 @@ class DroTrack:
         self._template_hist = corners_mod.color_hist(self._template, self.params.corners.hist_bins)
         self._recent_hist = self._template_hist.copy()
         self._recent_patch = self._template.copy()
+        self._template_gray = cv2.cvtColor(self._template, cv2.COLOR_BGR2GRAY) if self._template.size else np.zeros((0, 0), np.uint8)
+        self._recent_gray = self._template_gray.copy()
         # How much the template's own surroundings look like it: recovery from LOST must
         # beat that, or on a uniform background it would "recover" anywhere.
         self._bg_sim = self._surround_similarity(frame, bx, by, bw, bh)
@@ -144,6 +154,10 @@ class DroTrack:
         self._count = 0
         self._since_fcm = 0
         self._last_conf = 1.0
+        self._vel = np.zeros(2, np.float64)  # the box centre's recent motion, px/frame (work res)
+        self._rel_vel = np.zeros(2, np.float64)  # ... and relative to the camera's
+        self._cam: tuple[float, float] | None = None
+        self._last_good: tuple[float, float, int] | None = (self._cx, self._cy, 0)
         self._store_prev(frame)
         self._initialised = True
         tot = (time.perf_counter() - t0) * _ms
@@ -177,7 +191,18 @@ class DroTrack:
         t = time.perf_counter()
         org = np.array([x0, y0], np.float32)
         win = window_for(self._w, self._h, p.flow)
-        new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win)
+        vel = (float(self._vel[0]), float(self._vel[1])) if p.flow.velocity_rate > 0 else None
+        self._cam = None
+        if p.flow.camera_motion:
+            # The camera's motion at the box now, plus the target's own recent motion on top of
+            # the camera's: a jerk of the drone moves the prediction with it.
+            tcm = time.perf_counter()
+            self._cam = camera_motion(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow)
+            if self._cam is not None:
+                rel = self._rel_vel if p.flow.velocity_rate > 0 else np.zeros(2)
+                vel = (self._cam[0] + float(rel[0]), self._cam[1] + float(rel[1]))
+            tm["camera"] = (time.perf_counter() - tcm) * _ms
+        new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win, vel)
         cdiag = CornerDiagnostics()
         tm["corners"] = 0.0
         if not good.any():
@@ -186,10 +211,19 @@ class DroTrack:
             tc = time.perf_counter()
             cdiag = self._detect_prev("redetect: all points lost")
             tm["corners"] = (time.perf_counter() - tc) * _ms
-            new, good, fdiag2 = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win)
+            new, good, fdiag2 = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win, vel)
             fdiag = replace(fdiag2, redetected=True)
+        mf = None
+        if p.flow.grid > 0:
+            mf = median_flow(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow.grid, p.flow, win)
         tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
+        if not good.any() and mf is not None:
+            return self._median_flow_step(frame, mf, fdiag, cdiag, tm, t_start)
         if not good.any():
+            if p.refine.enabled:
+                coasted = self._coast(frame, fdiag, cdiag, tm, t_start)
+                if coasted is not None:
+                    return coasted
             return self._declare_lost(frame, fdiag, cdiag, "points lost (LK/forward-backward failed)", tm, t_start)
         good = _consistent(new, self._points - org, good, p.flow.fb_threshold * 3)
         fdiag = replace(fdiag, survived=int(good.sum()))
@@ -212,16 +246,45 @@ class DroTrack:
         if p.scaling.point_weight > 0:
             s_abs = point_scale(anchors, pts)
             pf = s_abs * self._anchor_h / self._h if math.isfinite(s_abs) else float("nan")
+        if mf is not None:
+            # Median Flow's centre (and, with scaling on, its spread ratio as the points' factor):
+            # the grid does not drift with a few corners that slid off the target.
+            cx, cy = self._cx + mf[0], self._cy + mf[1]
+            pf = mf[2]
         (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
+        if p.scaling.enabled and p.scaling.aspect and mf is None:
+            w, h = self._aspect_step(anchors, pts, w, h)
         tm["scaling"] = (time.perf_counter() - t) * _ms
 
         # -- flow confidence (before FCM: it decides whether FCM runs)
         t = time.perf_counter()
         survival = fdiag.survived / max(fdiag.tracked, 1)
         fb_c = math.exp(-fdiag.fb_error / p.confidence.fb_scale) if math.isfinite(fdiag.fb_error) else 0.0
+        if mf is not None:
+            survival = max(survival, min(1.0, 2.0 * mf[3] / p.flow.grid**2))
         lk_c = math.exp(-fdiag.lk_error / p.confidence.err_scale) if math.isfinite(fdiag.lk_error) else 0.0
         flow_conf = (survival * fb_c * lk_c) ** (1.0 / 3.0)
         tm["confidence"] = (time.perf_counter() - t) * _ms
+
+        # -- appearance refinement (not in the paper): NCC of the templates around the box
+        moved = False
+        ncc = float("nan")
+        rf = p.refine
+        if rf.enabled and (rf.move or rf.jump_when_uncertain or rf.confidence_weight > 0 or rf.diagnose):
+            # Only when something uses it: in the default the search runs when LK fails (coast).
+            t = time.perf_counter()
+            rr = self._ncc_search(frame, (cx, cy), (w, h), p.refine.extent)
+            if rr is not None:
+                ncc = rr.at_ncc
+                if p.refine.move and rr.peak_ncc >= p.refine.min_ncc and rr.peak_ncc >= rr.at_ncc + p.refine.gain:
+                    # Grey NCC of a small template matches water and spray too (wakeboard4):
+                    # the peak must also look at least as much like the target in colour.
+                    h_peak = self._hist_at(frame, rr.peak, (w, h))
+                    h_flow = self._hist_at(frame, (cx, cy), (w, h))
+                    if h_peak >= max(h_flow + p.refine.hist_gain, p.refine.min_hist):
+                        cx, cy = rr.peak
+                        ncc, moved = rr.peak_ncc, True
+            tm["refine"] = (time.perf_counter() - t) * _ms
 
         # -- stages 4-5: FCM + CNN, uncertainty-driven
         self._since_fcm += 1
@@ -250,7 +313,14 @@ class DroTrack:
         hist = corners_mod.hist_similarity(self._template_hist, box_hist)
         hist_c = min(1.0, max(0.0, hist))
         hw = p.confidence.hist_weight
-        conf = (flow_conf ** (1 - hw)) * (hist_c**hw)
+        # The flow's part: its forward-backward error alone by default. On the six real
+        # sequences LK's patch error and the point survival ranked failures among shown boxes
+        # barely above chance (AUROC 0.58, 0.51) and diluted the FB error (0.82).
+        box_flow = fb_c if p.confidence.flow_signals == "fb" else flow_conf
+        conf = (box_flow ** (1 - hw)) * (hist_c**hw)
+        if math.isfinite(ncc):
+            cw = p.refine.confidence_weight
+            conf = (conf ** (1 - cw)) * (min(1.0, max(0.0, ncc)) ** cw)
         cnn_c = float("nan")
         if mdiag.used and mdiag.similarity_kind == "cnn" and mdiag.chosen >= 0:
             cnn_c = max(0.0, min(1.0, mdiag.similarities[mdiag.chosen]))
@@ -263,45 +333,61 @@ class DroTrack:
         conf = float(min(1.0, max(0.0, conf)))
         reason = ""
         if conf < p.confidence.lost_below:
-            reason = "confidence below lost threshold"
+            reason = "confidence below lost threshold" + (" (kept: the flow holds)" if p.confidence.keep_uncertain else "")
         elif conf < p.confidence.uncertain_below:
             reason = "low confidence"
         tm["confidence"] += (time.perf_counter() - t) * _ms
-        kdiag = ConfidenceDiagnostics(survival=survival, fb=fb_c, lk=lk_c, hist=hist_c, cnn=cnn_c, reason=reason)
-        if conf < p.confidence.lost_below:
+        kdiag = ConfidenceDiagnostics(survival=survival, fb=fb_c, lk=lk_c, hist=hist_c, cnn=cnn_c, reason=reason, ncc=ncc, moved=moved)
+        if p.refine.enabled and p.refine.jump_when_uncertain and conf < p.confidence.uncertain_below and math.isfinite(ncc):
+            # The flow barely holds (a point or two left on what may be the background): a
+            # clearly better template match in the wider window takes the track instead.
+            jumped = self._coast(frame, fdiag, cdiag, tm, t_start, beat=ncc + p.refine.gain)
+            if jumped is not None:
+                return jumped
+        if conf < p.confidence.lost_below and not p.confidence.keep_uncertain:
             return self._declare_lost(frame, fdiag, cdiag, reason, tm, t_start, kdiag=kdiag, confidence=conf)
 
         # -- commit the state
+        self._track_velocity(cx, cy)
         self._cx, self._cy, self._w, self._h = cx, cy, w, h
         self._points = pts.astype(np.float32)
         self._anchor_pts = anchors
         if seg is not None:
             # The segment changed the size: measure later spreads against this frame.
-            self._anchor_pts, self._anchor_h = self._points.copy(), h
+            self._anchor_pts, self._anchor_h, self._anchor_aspect = self._points.copy(), h, w / h
         if seg is not None or not p.correction.enabled:
             self._offsets = anchor_offsets(self._points, (cx, cy), h)
             self._h_ref = h
         else:
             self._offsets = offsets
+        if moved:
+            # The flow's corners were not on the target (or the target outran them): new ones
+            # around the refined box.
+            tc = time.perf_counter()
+            cdiag = self._detect(frame, "refine: moved to the template's NCC peak")
+            tm["corners"] += (time.perf_counter() - tc) * _ms
         # Too few points left: replenish around the new box now, while it is good.
         self._since_detect += 1
         if fdiag.survived < max(1, (p.corners.n_points + 1) // 2) and self._since_detect >= p.corners.replenish_interval:
             tc = time.perf_counter()
-            kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified)
+            kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified)
             cdiag = self._detect(frame, "replenish: points dropped")
             if not cdiag.accepted:
                 # Nothing passed alpha/beta: the survivors (which did pass, once) are worth more
                 # than the best-of-the-rest corner, which may well be background.
-                self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified = kept
+                self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified = kept
                 cdiag = replace(cdiag, reason="replenish: nothing passed, survivors kept")
             tm["corners"] += (time.perf_counter() - tc) * _ms
         if conf >= p.confidence.uncertain_below:
+            self._last_good = (cx, cy, self._count)
             # Only confident frames teach the appearance model, so drift cannot.
             r = p.confidence.appearance_rate
             self._recent_hist = ((1 - r) * self._recent_hist + r * box_hist).astype(np.float32)
             if self._count % 5 == 0:
                 # The recent appearance recovery also matches; a copy every few frames is enough.
                 self._recent_patch = box_crop.copy()
+                if box_crop.size:
+                    self._recent_gray = cv2.cvtColor(box_crop, cv2.COLOR_BGR2GRAY)
         self._last_conf = conf
         t = time.perf_counter()
         self._store_prev(frame)
@@ -330,6 +416,99 @@ class DroTrack:
         return self._result(self._box_out(), status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag)
 
     # ------------------------------------------------------------------ helpers
+    def _ncc_search(self, frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float], extent: float) -> RefineResult | None:
+        """The refinement search (work coordinates in and out)."""
+        rp = self.params.refine
+        if min(size) < rp.min_side:
+            # A template of a few pixels correlates with any blob: no evidence either way.
+            return None
+        x0, y0, x1, y1 = search_region(centre, size, self._wsize, extent, rp.min_window)
+        region = self._work_crop(frame, x0, y0, x1, y1)
+        if region.shape[0] < 3 or region.shape[1] < 3:
+            return None
+        gray = cv2.cvtColor(region, cv2.COLOR_BGR2GRAY)
+        rr = ncc_refine(gray, [self._template_gray, self._recent_gray], size, (centre[0] - x0, centre[1] - y0), rp)
+        if rr is None:
+            return None
+        return dataclasses.replace(rr, peak=(rr.peak[0] + x0, rr.peak[1] + y0))
+
+    def _median_flow_step(self, frame: np.ndarray, mf: tuple[float, float, float, int, float], fdiag: FlowDiagnostics, cdiag: CornerDiagnostics, tm: dict[str, float], t_start: float) -> FrameResult:
+        """Every corner was lost but the grid's Median Flow holds: move by it, re-select corners
+        at the moved box, and report the frame ``uncertain`` when its appearance is weak."""
+        p = self.params
+        self._track_velocity(self._cx + mf[0], self._cy + mf[1])
+        self._cx, self._cy = self._cx + mf[0], self._cy + mf[1]
+        if p.scaling.enabled:
+            k = min(1.0 + p.scaling.max_step, max(1.0 - p.scaling.max_step, mf[2]))
+            self._w, self._h = max(self._w * k, self._min_size), max(self._h * k, self._min_size)
+        ww, wh = self._wsize
+        if not (0 <= self._cx < ww and 0 <= self._cy < wh):
+            return self._declare_lost(frame, fdiag, cdiag, "target left the frame", tm, t_start)
+        tc = time.perf_counter()
+        cdiag = self._detect(frame, "redetect: corners lost, moved by the grid's median flow")
+        tm["corners"] += (time.perf_counter() - tc) * _ms
+        hist = self._hist_at(frame, (self._cx, self._cy), (self._w, self._h))
+        fb_c = math.exp(-mf[4] / p.confidence.fb_scale)
+        conf = float(min(1.0, max(0.0, (fb_c * max(0.0, hist)) ** 0.5)) * 0.5)
+        self._store_prev(frame)
+        self._last_conf = conf
+        status = TrackStatus.TRACKING if conf >= p.confidence.uncertain_below else TrackStatus.UNCERTAIN
+        kdiag = ConfidenceDiagnostics(fb=fb_c, hist=max(0.0, hist), reason="" if status is TrackStatus.TRACKING else "corners lost, median flow only")
+        return self._result(self._box_out(), status, conf, cdiag, replace(fdiag, dx=mf[0], dy=mf[1]), None, None, None, kdiag, tm, t_start)
+
+    def _aspect_step(self, anchors: np.ndarray, pts: np.ndarray, w: float, h: float) -> tuple[float, float]:
+        """Move the box's aspect toward the corners' (x-spread / y-spread ratio since the
+        anchor frame, times the anchor's aspect), at most ``max_step`` per frame, keeping its
+        area: a car turning from portrait to landscape (car14 ~200) no longer keeps its old
+        shape at IoU 0.45."""
+        sx, sy = point_scale_xy(anchors, pts)
+        if not (math.isfinite(sx) and math.isfinite(sy)) or sx <= 0 or sy <= 0:
+            return w, h
+        target = self._anchor_aspect * sx / sy
+        k = target / (w / h)
+        m = 1.0 + self.params.scaling.max_step
+        k = min(m, max(1.0 / m, k))
+        r = math.sqrt(k)
+        return w * r, h / r
+
+    def _track_velocity(self, cx: float, cy: float) -> None:
+        r = self.params.flow.velocity_rate
+        if r > 0:
+            d = np.array([cx - self._cx, cy - self._cy])
+            self._vel = (1 - r) * self._vel + r * d
+            if self._cam is not None:
+                self._rel_vel = (1 - r) * self._rel_vel + r * (d - np.array(self._cam))
+
+    def _hist_at(self, frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float]) -> float:
+        """Histogram similarity (first-frame RT or recent appearance) of the box at ``centre``."""
+        x, y = centre[0] - size[0] / 2, centre[1] - size[1] / 2
+        return self._appearance(corners_mod.color_hist(self._work_crop(frame, x, y, x + size[0], y + size[1]), self.params.corners.hist_bins))
+
+    def _coast(self, frame: np.ndarray, fdiag: FlowDiagnostics, cdiag: CornerDiagnostics, tm: dict[str, float], t_start: float, beat: float = -1.0) -> FrameResult | None:
+        """The flow lost every point (or barely holds): carry the track to the templates' NCC
+        peak in a wider window when it is plausible and its NCC beats ``beat``
+        (``uncertain``), else None (the caller declares lost or keeps the flow's box)."""
+        p = self.params
+        t = time.perf_counter()
+        pred = (self._cx + float(self._vel[0]), self._cy + float(self._vel[1]))
+        rr = self._ncc_search(frame, pred, (self._w, self._h), p.refine.coast_extent)
+        tm["refine"] = tm.get("refine", 0.0) + (time.perf_counter() - t) * _ms
+        if rr is None or rr.peak_ncc < max(p.refine.coast_ncc, beat):
+            return None
+        if self._hist_at(frame, rr.peak, (self._w, self._h)) < p.refine.coast_hist:
+            return None
+        self._track_velocity(*rr.peak)
+        self._cx, self._cy = rr.peak
+        tc = time.perf_counter()
+        cdiag = self._detect(frame, "coast: flow lost, moved to the template's NCC peak")
+        tm["corners"] += (time.perf_counter() - tc) * _ms
+        self._store_prev(frame)
+        conf = float(min(p.confidence.uncertain_below, max(0.0, rr.peak_ncc) * 0.5))
+        self._last_conf = conf
+        why = "flow lost: coasting on the template match" if beat < 0 else "low confidence: jumped to a better template match"
+        kdiag = ConfidenceDiagnostics(ncc=rr.peak_ncc, moved=True, reason=why)
+        return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, fdiag, None, None, None, kdiag, tm, t_start)
+
     def _work_crop(self, frame: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
         """Crop [x0, x1) x [y0, y1) in *work* coordinates (half size: crop full-res, then halve)."""
         if not self.params.half_size:
@@ -384,7 +563,7 @@ class DroTrack:
         self._points = (sel.points + np.array([ox, oy], np.float32)).astype(np.float32)
         self._offsets = anchor_offsets(self._points, (self._cx, self._cy), self._h)
         self._h_ref = self._h
-        self._anchor_pts, self._anchor_h = self._points.copy(), self._h
+        self._anchor_pts, self._anchor_h, self._anchor_aspect = self._points.copy(), self._h, self._w / self._h
         self._unverified = not diag.accepted
         return diag
 
@@ -540,7 +719,14 @@ class DroTrack:
         p = self.params
         rp = p.recovery
         t = time.perf_counter()
-        win = search_window((self._cx, self._cy), (self._w, self._h), frames_lost, self._wsize, rp)
+        centre, since = (self._cx, self._cy), frames_lost
+        if frames_lost > 0 and rp.from_last_confident and self._last_good is not None:
+            # A track that slid off at low confidence before it was lost (Gull2: ~200 px onto
+            # the sky) is looked for where it was last seen confidently, the window grown by
+            # the frames since then.
+            gx, gy, gcount = self._last_good
+            centre, since = (gx, gy), self._count - gcount
+        win = search_window(centre, (self._w, self._h), since, self._wsize, rp)
         x0, y0, x1, y1 = win
         s = self.s
         wdiag = [x0 / s, y0 / s, (x1 - x0) / s, (y1 - y0) / s]
@@ -602,14 +788,16 @@ class DroTrack:
         old = (self._cx, self._cy, self._w, self._h)
         # _detect replaces the points and their anchors even when nothing passes; a rejected
         # jump must restore them too, or the next frame tracks the rejected place's corner.
-        kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified, self._since_detect)
+        kept = (self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified, self._since_detect)
         self._cx, self._cy, self._w, self._h = x + w / 2, y + h / 2, w, h
         cdiag = self._detect(frame, reason)
         if not cdiag.accepted:
             self._cx, self._cy, self._w, self._h = old
-            self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._unverified, self._since_detect = kept
+            self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified, self._since_detect = kept
             return None
-        self._anchor_h = self._h
+        self._anchor_h, self._anchor_aspect = self._h, self._w / self._h
+        self._vel = np.zeros(2, np.float64)  # a jump is no motion to extrapolate
+        self._rel_vel = np.zeros(2, np.float64)
         self._store_prev(frame)
         return cdiag
 
@@ -619,7 +807,11 @@ class DroTrack:
         self._lost_frames += 1
         tm: dict[str, float] = {}
         vdiag = None
-        if p.recovery.enabled:
+        rp = p.recovery
+        # A long loss is searched every sparse_every frames only: the search is most of a lost
+        # frame's cost, and a target found one or two frames later costs the reviewer nothing.
+        due = self._lost_frames <= rp.sparse_after or (self._lost_frames - rp.sparse_after) % rp.sparse_every == 0
+        if rp.enabled and due:
             t = time.perf_counter()
             vdiag, found = self._search(frame, self._lost_frames, "lost")
             if found is not None:
