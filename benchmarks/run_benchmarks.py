@@ -9,8 +9,8 @@ process run so speeds compare within the run:
 * labelling effort: OPE-style corrections (first frame with IoU < 0.5, re-init there, on to
   the end), CVAT-style keyframes + interpolation, and for the tool's engines the tool's own
   workflow (fix the first wrong frame, re-track forward / both ways between keyframes) and
-  queue-guided review (look only at what the queue offers: frames looked at, boxes drawn,
-  frames left wrong);
+  queue-guided review (look only at what the queue offers, fix and re-track both ways:
+  frames looked at, boxes drawn, frames left wrong);
 * the queue's AUROC after one forward run (overall and "silent": where a box is shown).
 
 ``--write-results`` writes ``benchmarks/RESULTS.md``. ``--stage-timing`` also runs
@@ -229,9 +229,9 @@ The tool's own workflow (the first box drawn and tracked; then, in frame order, 
 wrong frame fixed -- box drawn, or frame marked absent when a box is shown on an absent
 target -- and re-tracked from it to the next keyframe, forward or both ways between the
 neighbouring keyframes with the session's blending) and queue-guided review (the reviewer
-looks only at the frames the queue offers, worst first, fixes and re-tracks forward, until
-every frame is right or the queue has nothing new; "left wrong" = frames the queue never
-led to):
+looks only at the frames the queue offers, worst first, fixes and re-tracks both ways between
+the neighbouring keyframes, until every frame is right or the queue has nothing new; "left
+wrong" = frames the queue never led to):
 
 {effort_tool}
 

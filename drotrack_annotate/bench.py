@@ -451,6 +451,8 @@ def review_engine(make: Callable[[], object], seq: FrameCache) -> EngineReview:
     return EngineReview(
         simulate_tool_review(*args, direction="forward"),
         simulate_tool_review(*args, direction="both"),
-        simulate_queue_review(*args, direction="forward"),
+        # Both ways: a fix in the middle of a drift also repairs the frames before it (with
+        # forward-only re-tracks the reviewer walks the drift back one box at a time).
+        simulate_queue_review(*args, direction="both"),
         q, tuple(scores), tuple(boxes),
     )

@@ -55,6 +55,8 @@ PEER_WEIGHT = 0.8
 PEER_ONLY_WEIGHT = 0.5
 #: A frame scoring this much (or lost / uncertain) belongs to a run of suspicious frames.
 RUN_SCORE = 0.9
+#: ... and the frames just before it scoring this fraction of RUN_SCORE lead into it.
+LEAD_IN = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,6 +238,7 @@ def mark_failure_starts(items: Sequence[QueueItem], labels: Sequence[FrameLabel]
         return lab.status in (TrackStatus.LOST, TrackStatus.UNCERTAIN) or it.score >= RUN_SCORE
 
     out = dict(by)
+    out_starts: set[int] = set()
     f, n = 0, len(labels)
     while f < n:
         if not suspicious(f):
@@ -247,11 +250,15 @@ def mark_failure_starts(items: Sequence[QueueItem], labels: Sequence[FrameLabel]
         if e == f:  # a lone suspicious frame ranks by its own score
             f += 1
             continue
+        # A tracker drifts before it doubts: the run starts where the score began to rise.
+        while f > 0 and (f - 1) in by and not labels[f - 1].is_keyframe and by[f - 1].score >= RUN_SCORE * LEAD_IN and (f - 1) not in out_starts:
+            f -= 1
         worst = max(by[g].score for g in range(f, e + 1))
         it = by[f]
         what = "lost" if all(labels[g].status is TrackStatus.LOST for g in range(f, e + 1)) else "suspicious"
         reason = f"failure starts: {e - f + 1} {what} frames {f}-{e}"
         out[f] = QueueItem(f, round(worst + 0.01, 4), (reason, *it.reasons), it.track_id)
+        out_starts.update(range(f, e + 1))
         f = e + 1
     return [out[k] for k in sorted(out)]
 
