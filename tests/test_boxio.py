@@ -110,3 +110,24 @@ def test_write_read_round_trip(tmp_path_factory: pytest.TempPathFactory, boxes: 
             assert b is not None
             for u, v in zip(a.as_tuple(), b.as_tuple()):
                 assert math.isclose(u, v, abs_tol=0.0051)
+
+
+def test_parse_box_refuses_each_side_zero_and_keeps_a_1px_box() -> None:
+    for text in ("1,1,0,5", "1,1,5,0", "1,1,-2,5", "1,1,5,-2"):
+        with pytest.raises(InputError, match="must be positive"):
+            parse_box(text)
+    assert parse_box("1,1,1,1") == Box(0, 0, 1, 1) and parse_box("1,1,0.5,0.5") == Box(0, 0, 0.5, 0.5)
+
+
+def test_check_in_frame_refuses_only_a_box_wholly_outside(tmp_path: Path) -> None:
+    from drotrack_annotate.boxio import check_in_frame
+
+    check_in_frame([None, Box(0, 0, 10, 10), Box(-5, -5, 10, 10), Box(95, 45, 20, 20)], 100, 50, "gt.txt")
+    with pytest.raises(InputError, match=r"gt.txt: row 3 \(frame 2\): box 101,1,10,10 \(1-based\) lies outside the 100x50"):
+        check_in_frame([None, Box(0, 0, 10, 10), Box(100, 0, 10, 10)], 100, 50, "gt.txt")
+
+
+def test_write_boxes_rounds_to_2_decimals_by_default(tmp_path: Path) -> None:
+    p = tmp_path / "b.txt"
+    write_boxes(p, [Box(0.123456, 1, 2.5, 3.999), None])
+    assert p.read_text() == "1.12,2,2.5,4\nNaN,NaN,NaN,NaN\n"
