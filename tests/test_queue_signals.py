@@ -247,3 +247,71 @@ def test_queue_items_are_frozen_and_default_to_track_0() -> None:
     assert it.track_id == 0
     with pytest.raises(dataclasses.FrozenInstanceError):
         it.score = 0.0  # type: ignore[misc]
+
+
+def _interp_case(a_frame: int, b_frame: int, off: Box | None, at: int) -> QueueItem | None:
+    """Keyframes at a_frame (x=100) and b_frame (x=300); proposals on the line, ``off`` at ``at``."""
+    def on_line(f: int) -> Box:
+        return Box(100 + 200 * (f - a_frame) / (b_frame - a_frame), 50, 20, 20)
+
+    labs = [_prop(f, on_line(a_frame)) for f in range(a_frame)] + [_key(a_frame, on_line(a_frame))]
+    labs += [_prop(f, on_line(f)) for f in range(a_frame + 1, b_frame)] + [_key(b_frame, on_line(b_frame))]
+    if off is not None:
+        labs[at] = _prop(at, off)
+    return _by_frame(labs).get(at)
+
+
+def test_interpolation_between_keyframes_not_at_frame_0() -> None:
+    # Keyframes 10 (x=100) and 30 (x=300): frame 20 belongs at x=200.
+    on = _interp_case(10, 30, Box(200, 50, 20, 20), 20)
+    assert on is None or not any("interpolation" in r for r in on.reasons)
+    off = _interp_case(10, 30, Box(200, 80, 20, 20), 20)
+    assert any("between keyframes 10 and 30" in r for r in off.reasons)
+
+
+def test_interpolation_at_exactly_half_overlap_or_the_longest_gap_says_nothing() -> None:
+    # IoU exactly 0.5 with the interpolated box (its top half): agreement.
+    half = _interp_case(10, 30, Box(200, 50, 20, 10), 20)
+    assert half is None or not any("interpolation" in r for r in half.reasons)
+    g = rq.INTERP_MAX_GAP
+    far = _interp_case(0, g, Box(500, 500, 20, 20), g // 2)
+    assert not any("interpolation" in r for r in far.reasons), "a gap of INTERP_MAX_GAP is too long"
+    near = _interp_case(0, g - 1, Box(500, 500, 20, 20), g // 2)
+    assert any("interpolation" in r for r in near.reasons)
+
+
+def test_interpolation_scores_more_the_less_it_overlaps() -> None:
+    scores = [_interp_case(10, 30, Box(200, 50 + dy, 20, 20), 20).score for dy in (12, 16, 40)]
+    assert scores[0] < scores[1] < scores[2]
+
+
+def test_imported_disagreement_scores_more_the_less_it_overlaps() -> None:
+    imp = [FrameLabel(f, B, source=BoxSource.IMPORTED) for f in range(3)]
+    by = _by_frame(imp, {0: {"prop_iou": 0.4, "prop_conf": 0.8}, 1: {"prop_iou": 0.1, "prop_conf": 0.8},
+                         2: {"prop_iou": 0.1, "prop_conf": 0.4}})
+    assert by[1].score > by[0].score and by[1].score > by[2].score
+
+
+def test_the_first_frames_never_compare_with_the_last() -> None:
+    """Frame 0 has no previous frame and frame 1 no frame before that (no wrap-around)."""
+    far = Box(400, 300, 20, 20)
+    labs = [_prop(0, B), _prop(1, B), _prop(2, B), _prop(3, far)]
+    assert not any("jump" in r for r in _by_frame(labs)[0].reasons)
+    labs = [_key(0, B), _prop(1, far), _prop(2, far), _prop(3, far)]
+    assert any("centre jump" in r for r in _by_frame(labs)[1].reasons), "not taken for a jump back"
+
+
+def test_tiny_and_empty_boxes() -> None:
+    one = Box(100, 100, 1, 1)
+    labs = [_key(0, FAR), _prop(1, one), _prop(2, Box(100, 100, 3, 3))]
+    assert any("scale jump" in r for r in _by_frame(labs)[2].reasons), "a 1 px target's growth is a jump"
+    labs = [_key(0, FAR), _prop(1, Box(100, 100, 0, 0)), _prop(2, B), _prop(3, Box(100, 100, 20, 0))]
+    by = _by_frame(labs)  # empty boxes: no jump can be measured, and nothing crashes
+    assert not any("jump" in r for r in by[2].reasons + by[3].reasons)
+
+
+def test_an_area_change_of_exactly_the_threshold_is_no_jump() -> None:
+    k = round(math.exp(rq.SCALE_JUMP), 9)  # the area ratio at the threshold (1.25), exact
+    labs = [_key(0, FAR), _prop(1), _prop(2, Box(B.x, B.y, B.w * k, B.h))]
+    assert math.log(B.w * k * B.h / B.area) == rq.SCALE_JUMP
+    assert not any("scale jump" in r for r in _by_frame(labs)[2].reasons)
