@@ -278,11 +278,30 @@ def test_interpolation_at_exactly_half_overlap_or_the_longest_gap_says_nothing()
     assert not any("interpolation" in r for r in far.reasons), "a gap of INTERP_MAX_GAP is too long"
     near = _interp_case(0, g - 1, Box(500, 500, 20, 20), g // 2)
     assert any("interpolation" in r for r in near.reasons)
+    late = _interp_case(10, 10 + g - 1, Box(500, 500, 20, 20), 10 + g // 2)  # the gap, not the frame numbers
+    assert any("interpolation" in r for r in late.reasons)
 
 
 def test_interpolation_scores_more_the_less_it_overlaps() -> None:
-    scores = [_interp_case(10, 30, Box(200, 50 + dy, 20, 20), 20).score for dy in (12, 16, 40)]
+    def score(dy: float, a: int = 10, b: int = 30) -> float:
+        # Proposals on the line between keyframes a and b (2 px a frame: no jumps), except
+        # the five frames around the middle, all off it by dy: the middle one has no jump
+        # either, only the interpolation's disagreement.
+        mid = (a + b) // 2
+
+        def box(f: int) -> Box:
+            return Box(100 + 2 * (f - a), 50 + (dy if abs(f - mid) <= 2 else 0), 20, 20)
+
+        labs = [_prop(f, box(f)) for f in range(a)] + [_key(a, box(a))]
+        labs += [_prop(f, box(f)) for f in range(a + 1, b)] + [_key(b, box(b))]
+        it = _by_frame(labs)[mid]
+        assert not any("jump" in r for r in it.reasons), it
+        return it.score
+
+    scores = [score(dy) for dy in (12, 16, 40)]
     assert scores[0] < scores[1] < scores[2]
+    # ... and less over a longer gap between the keyframes (the prior weakens).
+    assert score(40, 10, 30) > score(40, 10, 70) == score(40, 50, 110), "the gap counts, not the frame numbers"
 
 
 def test_imported_disagreement_scores_more_the_less_it_overlaps() -> None:
@@ -315,3 +334,22 @@ def test_an_area_change_of_exactly_the_threshold_is_no_jump() -> None:
     labs = [_key(0, FAR), _prop(1), _prop(2, Box(B.x, B.y, B.w * k, B.h))]
     assert math.log(B.w * k * B.h / B.area) == rq.SCALE_JUMP
     assert not any("scale jump" in r for r in _by_frame(labs)[2].reasons)
+
+
+def test_a_weak_disagreement_of_the_passes_at_the_naming_threshold_is_not_named() -> None:
+    # (1 - 0.4) * 0.25 is exactly 0.15 in floating point: scored, not named.
+    it = _by_frame([_key(0), _prop(1)], {1: {"fb_iou": 0.4, "fb_amb": 0.25}})[1]
+    assert not any("disagree" in r for r in it.reasons)
+    assert it.score == pytest.approx(_by_frame([_key(0), _prop(1)])[1].score + 0.15)
+
+
+def test_a_return_on_frame_2_after_an_outlier_on_frame_1_is_not_blamed() -> None:
+    labs = [_key(0, B), _prop(1, Box(300, 300, 20, 20)), _prop(2, B), _prop(3, B)]
+    by = _by_frame(labs)
+    assert any("centre jump" in r for r in by[1].reasons)
+    assert not any("jump" in r for r in by[2].reasons)
+
+
+def test_a_box_shrinking_to_one_pixel_is_a_jump() -> None:
+    labs = [_key(0, FAR), _prop(1, Box(100, 100, 3, 3)), _prop(2, Box(101, 101, 1, 1))]
+    assert any("scale jump" in r for r in _by_frame(labs)[2].reasons)
