@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -113,9 +114,9 @@ def ingest_hook(source: Path, out: Path, *, quality: int, fps: float | None, qui
             o = o if o is not None else prj.Outcome(t.key, False, error=error or "failed")
             e = state["m"].entry(o.name)
             if o.ok:
-                e = prj.Entry(e.name, e.source, e.layout, o.frames, e.gt, e.status if e.status == prj.TRACKED else prj.INGESTED)
+                e = replace(e, frames=o.frames, status=e.status if e.status == prj.TRACKED else prj.INGESTED, error="")
             else:
-                e = prj.Entry(e.name, e.source, e.layout, e.frames, e.gt, prj.FAILED, o.error)
+                e = replace(e, status=prj.FAILED, error=o.error)
                 failed.append(o)
             state["m"] = state["m"].with_entry(e)
             prj.write_manifest(out, state["m"])  # after each session: a killed job's manifest is current
@@ -139,10 +140,10 @@ def ingest_hook(source: Path, out: Path, *, quality: int, fps: float | None, qui
 def track_project(project: Path, *, preset: str, label: str, boxes_file: Path | None, quiet: bool,
                   workers: int | None, ray_address: str | None, resume: bool) -> None:
     """``track PROJECT``: pre-label every ingested session."""
-    m = prj.read_manifest(project)
     boxes = prj.read_first_boxes(boxes_file) if boxes_file is not None else {}
-    tasks = prj.track_tasks(project, m, boxes=boxes, preset=preset, label=label, resume=resume)
     with prj.locked(project):
+        m = prj.read_manifest(project)  # under the lock: another job may just have changed it
+        tasks = prj.track_tasks(project, m, boxes=boxes, preset=preset, label=label, resume=resume)
         bar = _Bar(sum(t.weight for t in tasks), quiet, "track")
         failed: list[prj.Outcome] = []
         state = {"m": m}
@@ -151,12 +152,12 @@ def track_project(project: Path, *, preset: str, label: str, boxes_file: Path | 
             o = o if o is not None else prj.Outcome(t.key, False, error=error or "failed")
             e = state["m"].entry(o.name)
             if o.ok:
-                e = prj.Entry(e.name, e.source, e.layout, e.frames, e.gt, prj.TRACKED)
+                e = replace(e, status=prj.TRACKED, error="")
                 d = o.detail
                 note = "already tracked" if o.skipped else (
                     f"track {d['track']}: {d['proposed']} proposed, {d['lost']} lost ({len(d['runs'])} run(s))")
             else:
-                e = prj.Entry(e.name, e.source, e.layout, e.frames, e.gt, e.status, o.error)
+                e = replace(e, error=o.error)
                 failed.append(o)
                 note = f"failed: {o.error}"
             state["m"] = state["m"].with_entry(e)
