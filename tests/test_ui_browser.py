@@ -97,8 +97,12 @@ def screen_rgb(page) -> np.ndarray:
 
 
 def box_drawn_at(page, app, canvas, box: Box, colour=MAGENTA) -> bool:
-    """The box's colour on its top and bottom edges, at their midpoints (screen pixels)."""
+    """The box's colour on its outline (drawn just outside the box), at the midpoints of its
+    four sides (screen pixels)."""
+    from drotrack_annotate.ui.render import outline_box
+
     img = screen_rgb(page)
+    box = outline_box(box, 2)
     ok = 0
     for x, y in ((box.cx, box.y), (box.cx, box.y2), (box.x, box.cy), (box.x2, box.cy)):
         px, py = to_page(app, canvas, x, y)
@@ -408,6 +412,66 @@ def test_i_interpolates_between_the_keyframes_around_the_frame_and_undo_takes_it
         assert s.label(tid, 13).box is None and s.keyframes(tid) == [2, 12]
         page.keyboard.press("Control+Z")
         wait_for(lambda: s.label(tid, 7).box is None, what="undo takes it back")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
+    """+ = - zoom about the view (the page turns them into viser hotkeys), 0 fits, Shift+arrows
+    pan, F follows the box; a box dragged while zoomed lands on the image pixels under it."""
+    from drotrack_annotate.ui.layout import image_to_screen as to_screen
+
+    root = tmp_path / "z.session"
+    seq = make_ui_session(root, n=12)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    s.retrack(tid, 0, preset="angular", direction="forward")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        page.keyboard.press("=")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), what="= zooms in")
+        page.keyboard.press("+")
+        wait_for(lambda: view.zoom == pytest.approx(2.25), what="+ zooms in")
+        b0 = seq.boxes[0]
+        assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
+        page.keyboard.press("-")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), what="- zooms out")
+        page.keyboard.press("+")
+        wait_for(lambda: view.shown_key[3].zoom == pytest.approx(2.25), what="zoomed picture shown")
+        c0 = view.centre
+        page.keyboard.press("Shift+ArrowRight")
+        wait_for(lambda: view.centre[0] > c0[0] + 10, what="Shift+→ pans right")
+        page.keyboard.press("Shift+ArrowDown")
+        wait_for(lambda: view.centre[1] > c0[1] + 5, what="Shift+↓ pans down")
+        # F follows the current box while stepping.
+        page.keyboard.press("f")
+        wait_for(lambda: view.follow and "follow" in view.w.status.content, what="F, said in the status line")
+        for _ in range(3):
+            page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 3 and view.shown_key[0] == 3, what="step while following")
+        b1 = s.label(tid, 3).box
+        win1 = view.shown_key[3]
+        assert (win1.x0 + win1.w / 2, win1.y0 + win1.h / 2) == pytest.approx((b1.cx, b1.cy), abs=1.0)
+        # Draw while zoomed: the box is where the zoomed picture showed it.
+        win = view.shown_key[3]
+        want = Box(win.x0 + win.w * 0.55, win.y0 + win.h * 0.5, win.w * 0.2, win.h * 0.25)  # clear of toasts
+        (u0, v0), (u1, v1) = to_screen(win, want.x, want.y), to_screen(win, want.x2, want.y2)
+        page.mouse.move(canvas["x"] + u0 * canvas["width"], canvas["y"] + v0 * canvas["height"])
+        page.mouse.down()
+        page.mouse.move(canvas["x"] + u1 * canvas["width"], canvas["y"] + v1 * canvas["height"], steps=6)
+        page.mouse.up()
+        wait_for(lambda: s.label(tid, 3).source is BoxSource.CORRECTED, what="the zoomed drag")
+        assert s.label(tid, 3).box.as_tuple() == pytest.approx(want.as_tuple(), abs=0.5)
+        # 0 fits the frame again.
+        page.keyboard.press("0")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
         page.close()
     finally:
         app.stop()

@@ -222,3 +222,47 @@ def test_lru_cache_makes_a_value_once_for_concurrent_callers():
     with pytest.raises(ZeroDivisionError):
         c.get_or_make(2, lambda: 1 / 0)
     assert c.get_or_make(2, lambda: 5) == 5
+
+
+def test_view_window_is_the_letterbox_at_zoom_1_and_maps_both_ways_at_any_zoom():
+    from drotrack_annotate.ui.layout import image_to_screen, screen_to_image, view_window
+
+    lb = letterbox(1280, 720, 956 / 720)
+    w1 = view_window(lb)
+    assert (w1.x0, w1.y0, w1.w, w1.h) == (-lb.off_x, -lb.off_y, lb.pad_w, lb.pad_h)
+    for u, v in ((0.1, 0.2), (0.5, 0.5), (0.93, 0.77)):
+        assert screen_to_image(w1, u, v) == pytest.approx(screen_to_image(lb, u, v))
+    w4 = view_window(lb, 4.0, (300.0, 200.0))
+    assert w4.w == pytest.approx(lb.pad_w / 4) and w4.h == pytest.approx(lb.pad_h / 4)
+    assert screen_to_image(w4, 0.5, 0.5) == pytest.approx((300.0, 200.0))  # centred
+    assert w4.w / w4.h == pytest.approx(956 / 720, abs=0.01)  # undistorted
+    for x, y in ((290.0, 190.0), (330.5, 221.25)):
+        assert screen_to_image(w4, *image_to_screen(w4, x, y)) == pytest.approx((x, y))
+    # A drag on the zoomed screen is the box under it, to a fraction of an image pixel.
+    box = rect_to_box(w4, image_to_screen(w4, 290, 190), image_to_screen(w4, 310, 205))
+    assert box.as_tuple() == pytest.approx((290, 190, 20, 15))
+    # The centre stays on the frame; absurd zooms are clamped; NaN refused.
+    edge = view_window(lb, 8.0, (5000.0, -50.0))
+    assert screen_to_image(edge, 0.5, 0.5) == pytest.approx((1280.0, 0.0))
+    assert view_window(lb, 1000.0).zoom == 16.0 and view_window(lb, 0.1).zoom == 1.0
+    with pytest.raises(InputError, match="zoom"):
+        view_window(lb, float("nan"))
+
+
+def test_zoomed_render_magnifies_the_window_and_keeps_the_outline_thin():
+    from drotrack_annotate.ui.layout import view_window
+    from drotrack_annotate.ui.render import render_zoomed
+
+    frame = np.zeros((180, 320, 3), np.uint8)
+    frame[90:100, 160:170] = (0, 0, 255)  # a 10 px red target
+    lb = letterbox(320, 180, 16 / 9)
+    win = view_window(lb, 4.0, (165.0, 95.0))
+    img = render_zoomed(frame, Overlay(box=Box(160, 90, 10, 10), source=BoxSource.CORRECTED), win)
+    assert img.shape == (180, 320, 3)
+    # The target fills the middle 40x40 screen pixels, untouched by the outline.
+    mid = img[72:108, 142:178]
+    assert (np.abs(mid.astype(int) - (0, 0, 255)).max(axis=2) < 10).all()
+    colour = np.array(SOURCE_COLOURS[BoxSource.CORRECTED])
+    ring = img[66:70, 140:180].reshape(-1, 3)
+    assert (np.abs(ring.astype(int) - colour).max(axis=1) < 40).any()
+    assert (np.abs(img[60:66, 140:180].astype(int) - colour).max(axis=2) >= 40).all()  # 2-3 px, not 8

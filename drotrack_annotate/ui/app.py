@@ -48,7 +48,7 @@ from drotrack_annotate.ui.access import (
     validate_token,
 )
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
-from drotrack_annotate.ui.layout import Letterbox, letterbox, rect_to_box
+from drotrack_annotate.ui.layout import Letterbox, ViewWindow, letterbox, rect_to_box, view_window
 from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
 
 log = logging.getLogger(__name__)
@@ -86,7 +86,18 @@ COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
     ("Previous keyframe", "pageup", None, "PgUp"),
     ("Next keyframe", "pagedown", None, "PgDn"),
     ("Save", "S", None, "S"),
+    # Viewport. viser binds no + - = keys: the page turns them into Alt+Shift+↑/↓.
+    ("Zoom in", "arrowup", "alt+shift", "+ or ="),
+    ("Zoom out", "arrowdown", "alt+shift", "-"),
+    ("Fit the frame", "0", None, "0"),
+    ("Follow the box", "F", None, "F"),
+    ("Pan left", "arrowleft", "shift", "Shift+←"),
+    ("Pan right", "arrowright", "shift", "Shift+→"),
+    ("Pan up", "arrowup", "shift", "Shift+↑"),
+    ("Pan down", "arrowdown", "shift", "Shift+↓"),
 )
+ZOOM_STEP = 1.5
+FOLLOW_ZOOM = 3.0  # F at zoom 1 zooms to this (following the whole frame would show nothing)
 
 
 def default_reviewer() -> str:
@@ -173,6 +184,9 @@ class ClientView:
     shown_count: int = 0  # backgrounds sent (tests and benchmarks read it)
     seen_change: int = -1  # the app's change count at this view's last refresh
     queue_pos: int = -1  # index (worst first) of the queue entry Q went to last
+    zoom: float = 1.0  # 1: the whole frame fits the canvas
+    centre: tuple[float, float] | None = None  # image point in the middle of a zoomed view
+    follow: bool = False  # keep the current box in the middle while stepping, playing, tracking
     plot_key: tuple | None = None
     plot_sent: float = 0.0
     panel_key: tuple | None = None
@@ -673,6 +687,14 @@ class ReviewApp:
             "Previous keyframe": lambda: self.keyframe_step(view, -1),
             "Next keyframe": lambda: self.keyframe_step(view, +1),
             "Save": lambda: self.save(view),
+            "Zoom in": lambda: self.zoom(view, ZOOM_STEP),
+            "Zoom out": lambda: self.zoom(view, 1 / ZOOM_STEP),
+            "Fit the frame": lambda: self.zoom(view, 0.0),
+            "Follow the box": lambda: self.toggle_follow(view),
+            "Pan left": lambda: self.pan(view, -1, 0),
+            "Pan right": lambda: self.pan(view, +1, 0),
+            "Pan up": lambda: self.pan(view, 0, -1),
+            "Pan down": lambda: self.pan(view, 0, +1),
         }
         for label, hotkey, modifier, _k in COMMANDS:
             cmd = gui.add_command(label, hotkey=hotkey, modifier=modifier)  # type: ignore[arg-type]
@@ -1105,7 +1127,56 @@ class ReviewApp:
         caps = [c for c in (self.max_width, canvas_w) if c]
         cap = min(caps) if caps else None
         lb = letterbox(self.width, self.height, aspect, cap)
-        return (frame, ov, lb), ov, lb, lab, diag
+        win = self._window(view, lb, lab)
+        return (frame, ov, lb, win), ov, (win if win.zoom > 1 else lb), lab, diag
+
+    def _window(self, view: ClientView, lb: Letterbox, lab: FrameLabel | None) -> ViewWindow:
+        with view.lock:
+            zoom, centre, follow = view.zoom, view.centre, view.follow
+        if follow and lab is not None and lab.box is not None:
+            centre = (lab.box.cx, lab.box.cy)
+        return view_window(lb, zoom, centre)
+
+    # -- viewport ----------------------------------------------------------------------------
+    def _current_window(self, view: ClientView) -> ViewWindow | None:
+        key = view.shown_key
+        return key[3] if key is not None and len(key) > 3 else None
+
+    def zoom(self, view: ClientView, factor: float) -> None:
+        """Zoom by ``factor`` about the middle of the view (0: fit the whole frame)."""
+        win = self._current_window(view)
+        with view.lock:
+            if factor <= 0:
+                view.zoom, view.centre = 1.0, None
+            else:
+                if view.centre is None or view.zoom == 1.0:
+                    # From the fitted view: zoom onto the current box if there is one.
+                    lab = self._label(view.track_id, view.frame)
+                    view.centre = ((lab.box.cx, lab.box.cy) if lab.box is not None
+                                   else (self.width / 2, self.height / 2))
+                elif win is not None:
+                    view.centre = (win.x0 + win.w / 2, win.y0 + win.h / 2)
+                view.zoom = min(max(view.zoom * factor, 1.0), 16.0)
+        self.refresh(view, force_panels=True)
+
+    def pan(self, view: ClientView, dx: int, dy: int) -> None:
+        """Move a zoomed view by a quarter of its size (stops following)."""
+        win = self._current_window(view)
+        with view.lock:
+            if view.zoom == 1.0 or win is None:
+                raise InputError("zoom in first (+ or =) to pan")
+            cx, cy = win.x0 + win.w / 2, win.y0 + win.h / 2
+            view.centre = (cx + dx * win.w / 4, cy + dy * win.h / 4)
+            view.follow = False
+        self.refresh(view, force_panels=True)
+
+    def toggle_follow(self, view: ClientView) -> None:
+        with view.lock:
+            view.follow = not view.follow
+            if view.follow and view.zoom == 1.0:
+                view.zoom = FOLLOW_ZOOM
+        # Said in the status line ("zoom 3x · follow"), not a toast over the frame being drawn on.
+        self.refresh(view, force_panels=True)
 
     def _jpeg(self, key: tuple, ov: Overlay, lb: Letterbox) -> bytes:
         frame = key[0]
@@ -1183,6 +1254,8 @@ class ReviewApp:
             frame, tid, who = view.frame, view.track_id, view.reviewer
         obj = "no object yet — drag a box on the frame" if tid is None else f"object {tid}"
         line = f"**Frame {frame}** (0–{self.n - 1}) · {obj} · reviewer `{who}`"
+        if view.zoom > 1.0:
+            line += f" · zoom {view.zoom:g}x" + (" · follow" if view.follow else "")
         if lab is not None and tid is not None:
             src = lab.source.value
             conf = f" · confidence {lab.confidence:.2f}" if lab.confidence is not None else ""
@@ -1418,7 +1491,9 @@ class ReviewApp:
         def act() -> None:
             with view.lock:
                 aspect = view.aspect
-            lb = letterbox(self.width, self.height, aspect, self.max_width)
+            # Map through the picture on screen (its zoom and centre), not a recomputed one.
+            shown = self._current_window(view)
+            lb = shown if shown is not None else letterbox(self.width, self.height, aspect, self.max_width)
             cam = view.client.camera if view.client is not None else None
             canvas = (int(cam.image_width), int(cam.image_height)) if cam is not None else None
             box = rect_to_box(lb, tuple(ev.screen_min), tuple(ev.screen_max), canvas_px=canvas)

@@ -85,21 +85,75 @@ def letterbox(
     return Letterbox(image_w, image_h, pad_w, pad_h, off_x, off_y, scale)
 
 
-def screen_to_image(lb: Letterbox, u: float, v: float) -> tuple[float, float]:
+#: The closest zoom: 16 screen pixels per image pixel on a full-width frame.
+MAX_ZOOM = 16.0
+
+
+@dataclass(frozen=True, slots=True)
+class ViewWindow:
+    """The image region a (zoomed) canvas shows: ``(x0, y0)`` its top-left and ``w`` x ``h``
+    its size, in image pixels (``w / h`` is the canvas aspect; it may reach past the image,
+    which is then drawn as bars). The picture sent is ``out_w`` x ``out_h`` pixels."""
+
+    image_w: int
+    image_h: int
+    x0: float
+    y0: float
+    w: float
+    h: float
+    out_w: int
+    out_h: int
+    zoom: float = 1.0
+
+    @property
+    def scale(self) -> float:
+        """Output pixels per image pixel."""
+        return self.out_w / self.w
+
+
+def view_window(lb: Letterbox, zoom: float = 1.0, centre: tuple[float, float] | None = None) -> ViewWindow:
+    """What the canvas of letterbox ``lb`` shows at ``zoom`` (1: the whole frame, fitted)
+    centred on image point ``centre`` (default: the frame's centre; kept inside the frame).
+    At zoom 1 it is exactly the letterbox."""
+    if not math.isfinite(zoom):
+        raise InputError(f"zoom must be a finite number, got {zoom!r}")
+    z = min(max(float(zoom), 1.0), MAX_ZOOM)
+    out_w, out_h = lb.out_size
+    if z == 1.0:
+        return ViewWindow(lb.image_w, lb.image_h, -lb.off_x, -lb.off_y, lb.pad_w, lb.pad_h, out_w, out_h)
+    w, h = lb.pad_w / z, lb.pad_h / z
+    cx, cy = centre if centre is not None else (lb.image_w / 2, lb.image_h / 2)
+    if not (math.isfinite(cx) and math.isfinite(cy)):
+        cx, cy = lb.image_w / 2, lb.image_h / 2
+    # Keep the frame in view: the centre may go to the frame's edge, not beyond it.
+    cx = min(max(cx, 0.0), float(lb.image_w))
+    cy = min(max(cy, 0.0), float(lb.image_h))
+    return ViewWindow(lb.image_w, lb.image_h, cx - w / 2, cy - h / 2, w, h, out_w, out_h, z)
+
+
+def _window(lb: Letterbox | ViewWindow) -> tuple[float, float, float, float]:
+    if isinstance(lb, ViewWindow):
+        return lb.x0, lb.y0, lb.w, lb.h
+    return -lb.off_x, -lb.off_y, lb.pad_w, lb.pad_h
+
+
+def screen_to_image(lb: Letterbox | ViewWindow, u: float, v: float) -> tuple[float, float]:
     """Normalised screen point ``(u, v)`` (0..1 from the canvas top-left) -> image pixels.
 
     The result is continuous 0-based pixels and may lie outside the image (in a bar).
     """
-    return (u * lb.pad_w - lb.off_x, v * lb.pad_h - lb.off_y)
+    x0, y0, w, h = _window(lb)
+    return (x0 + u * w, y0 + v * h)
 
 
-def image_to_screen(lb: Letterbox, x: float, y: float) -> tuple[float, float]:
+def image_to_screen(lb: Letterbox | ViewWindow, x: float, y: float) -> tuple[float, float]:
     """Inverse of :func:`screen_to_image`: image pixels -> normalised screen ``(u, v)``."""
-    return ((x + lb.off_x) / lb.pad_w, (y + lb.off_y) / lb.pad_h)
+    x0, y0, w, h = _window(lb)
+    return ((x - x0) / w, (y - y0) / h)
 
 
 def rect_to_box(
-    lb: Letterbox,
+    lb: Letterbox | ViewWindow,
     screen_a: tuple[float, float],
     screen_b: tuple[float, float],
     min_size: float = 2.0,

@@ -18,7 +18,7 @@ import numpy as np
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.types import Box, BoxSource, FrameState, TrackStatus
-from drotrack_annotate.ui.layout import Letterbox
+from drotrack_annotate.ui.layout import Letterbox, ViewWindow
 
 #: BGR colour per label source: what a reviewer must tell apart at a glance.
 SOURCE_COLOURS: dict[BoxSource, tuple[int, int, int]] = {
@@ -150,9 +150,38 @@ def encode_jpeg(img_bgr: np.ndarray, quality: int = 80) -> bytes:
     return buf.tobytes()
 
 
-def render_jpeg(frame_bgr: np.ndarray, ov: Overlay, lb: Letterbox, quality: int = 80) -> bytes:
-    """The letterboxed JPEG a client is shown for one frame and its overlay."""
+def render_jpeg(frame_bgr: np.ndarray, ov: Overlay, lb: Letterbox | ViewWindow, quality: int = 80) -> bytes:
+    """The letterboxed (or zoomed) JPEG a client is shown for one frame and its overlay."""
+    if isinstance(lb, ViewWindow) and lb.zoom > 1.0:
+        return encode_jpeg(render_zoomed(frame_bgr, ov, lb), quality)
+    if isinstance(lb, ViewWindow):
+        raise InputError("render a zoom-1 view through its Letterbox")
     return encode_jpeg(pad_to_letterbox(draw_overlay(frame_bgr, ov), lb), quality)
+
+
+def _map_box(b: Box | None, s: float, x0: float, y0: float) -> Box | None:
+    if b is None:
+        return None
+    return Box((b.x - x0) * s, (b.y - y0) * s, b.w * s, b.h * s)
+
+
+def render_zoomed(frame_bgr: np.ndarray, ov: Overlay, win: ViewWindow) -> np.ndarray:
+    """The window ``win`` of the frame, magnified to ``win.out_w`` x ``win.out_h``, with the
+    overlay drawn afterwards in screen pixels (outlines stay thin at any zoom)."""
+    s = win.scale
+    m = np.array([[s, 0.0, -win.x0 * s], [0.0, s, -win.y0 * s]], np.float64)
+    # Nearest above 3x: a zoomed-in reviewer wants to see the pixels, not a blur of them.
+    interp = cv2.INTER_NEAREST if s >= 3 else cv2.INTER_LINEAR
+    img = cv2.warpAffine(frame_bgr, m, (win.out_w, win.out_h), flags=interp,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=BAR_COLOUR)
+    mp = lambda pts: tuple(((x - win.x0) * s, (y - win.y0) * s) for x, y in pts)  # noqa: E731
+    mapped = Overlay(
+        box=_map_box(ov.box, s, win.x0, win.y0), source=ov.source, state=ov.state,
+        confidence=ov.confidence, status=ov.status, corners=mp(ov.corners),
+        search_area=_map_box(ov.search_area, s, win.x0, win.y0), segment=mp(ov.segment),
+        ghost=_map_box(ov.ghost, s, win.x0, win.y0), caption=f"{ov.caption}  zoom {win.zoom:g}x",
+    )
+    return draw_overlay(img, mapped)
 
 
 K = TypeVar("K", bound=Hashable)

@@ -83,7 +83,14 @@ PAGE_SCRIPT = (
     "setInterval(poll,250);"
     "window.addEventListener('keydown',function(e){if(ever&&!up){e.preventDefault();"
     "e.stopImmediatePropagation();say('Not connected: \u201c'+e.key+'\u201d was not sent. "
-    "Reconnecting\u2026');}},true);})();</script>"
+    "Reconnecting\u2026');}},true);"
+    # viser binds only letters, digits and named keys: + = - become Alt+Shift+Up/Down (the
+    # app's zoom commands), except while typing in a field.
+    "window.addEventListener('keydown',function(e){var z={'+':'ArrowUp','=':'ArrowUp','-':'ArrowDown'}[e.key];"
+    "var t=e.target;if(!z||e.ctrlKey||e.metaKey||e.altKey||(t&&(t.isContentEditable||/^(INPUT|TEXTAREA|SELECT)$/"
+    ".test(t.tagName))))return;e.preventDefault();e.stopImmediatePropagation();"
+    "document.body.dispatchEvent(new KeyboardEvent('keydown',{key:z,code:z,altKey:true,shiftKey:true,"
+    "bubbles:true}));},true);})();</script>"
 ).encode()
 _PAGE_PATHS = ("/", "/index.html")
 
