@@ -645,10 +645,11 @@ def test_another_reviewers_retrack_of_my_frame_is_announced(app, session, seq_di
         wait_for(lambda: vb.track_id == tid, what="b on the object")
         app.goto(vb, 12)
         app.track_forward(va)
-        wait_for(lambda: app.job().finished and getattr(app.job(), "_reported", False), timeout=60, what="run")
-        assert vb.frame == 12  # b's frame is not moved ...
-        assert any(t == "Frame re-tracked" and "ana re-tracked frames 1–39" in body and "frame 12" in body
-                   for t, body in toasts), toasts  # ... but b is told its box changed
+        # b is told its box changed (wait for the toast itself: the run's end is reported
+        # by the ticker after the job is marked finished) ...
+        wait_for(lambda: any(t == "Frame re-tracked" and "ana re-tracked frames 1–39" in body
+                             and "frame 12" in body for t, body in toasts), timeout=60, what="the notice")
+        assert vb.frame == 12  # ... and its frame is not moved
     finally:
         a.close()
         b.close()
@@ -673,9 +674,9 @@ def test_cancel_before_the_first_frame_says_so(app, session, seq_dir):
         app.track_forward(view)
         app.cancel_tracking()
         gate.set()
-        wait_for(lambda: app.job().finished and getattr(app.job(), "_reported", False), timeout=60, what="cancel")
+        wait_for(lambda: view.w.track_info.content == "Tracking cancelled before its first frame (from frame 0)",
+                 timeout=60, what="the cancel reported")
         session.retrack = real
-        assert view.w.track_info.content == "Tracking cancelled before its first frame (from frame 0)"
     finally:
         gate.set()
         c.close()

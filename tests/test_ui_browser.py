@@ -477,3 +477,47 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
         app.stop()
         s.close()
     assert outside == []
+
+
+def test_edit_in_place_drag_a_corner_or_an_edge_and_nudge_with_ctrl_arrows(browser, tmp_path):
+    root = tmp_path / "e.session"
+    make_ui_session(root, n=6)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    b = Box(200, 120, 80, 60)
+    s.set_box(tid, 0, b, "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+
+        def drag(x0, y0, x1, y1):
+            page.mouse.move(*to_page(app, canvas, x0, y0))
+            page.mouse.down()
+            page.mouse.move(*to_page(app, canvas, x1, y1), steps=6)
+            page.mouse.up()
+
+        # The bottom-right corner dragged out: the box grows from its top-left, not a new box.
+        drag(b.x2, b.y2, 300, 200)
+        wait_for(lambda: s.label(tid, 0).box.x2 > b.x2 + 10, what="corner resize")
+        assert s.label(tid, 0).box.as_xyxy() == pytest.approx((200, 120, 300, 200), abs=1.0)
+        # The left edge dragged left: only x moves.
+        drag(200, 160, 170, 165)
+        wait_for(lambda: s.label(tid, 0).box.x < 190, what="edge resize")
+        assert s.label(tid, 0).box.as_xyxy() == pytest.approx((170, 120, 300, 200), abs=1.0)
+        # Nudges: Ctrl+→ 1 px, Ctrl+Shift+↓ 10 px, each an undoable correction.
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        before = s.label(tid, 0).box
+        page.keyboard.press("Control+ArrowRight")
+        wait_for(lambda: s.label(tid, 0).box.x == pytest.approx(before.x + 1), what="Ctrl+→")
+        page.keyboard.press("Control+Shift+ArrowDown")
+        wait_for(lambda: s.label(tid, 0).box.y == pytest.approx(before.y + 10), what="Ctrl+Shift+↓")
+        assert view.frame == 0  # nudging never steps the frame
+        page.keyboard.press("Control+Z")
+        wait_for(lambda: s.label(tid, 0).box.y == pytest.approx(before.y), what="undo the nudge")
+        assert s.label(tid, 0).box.w == pytest.approx(before.w)
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []

@@ -266,3 +266,27 @@ def test_zoomed_render_magnifies_the_window_and_keeps_the_outline_thin():
     ring = img[66:70, 140:180].reshape(-1, 3)
     assert (np.abs(ring.astype(int) - colour).max(axis=1) < 40).any()
     assert (np.abs(img[60:66, 140:180].astype(int) - colour).max(axis=2) >= 40).all()  # 2-3 px, not 8
+
+
+def test_edit_from_drag_resizes_by_corner_or_edge_and_otherwise_draws_anew():
+    from drotrack_annotate.ui.layout import edit_from_drag
+
+    b = Box(100, 100, 50, 40)  # x2 = 150, y2 = 140
+    # Bottom-right corner dragged to (170, 160): the rectangle is (150,140)-(170,160).
+    assert edit_from_drag(b, Box.from_xyxy(150, 140, 170, 160), 4).as_xyxy() == (100, 100, 170, 160)
+    # Top-left corner dragged inwards to (110, 105).
+    assert edit_from_drag(b, Box.from_xyxy(110, 105, 101, 99), 4).as_xyxy() == (110, 105, 150, 140)
+    # Right edge (a point on it) dragged right to x = 180: only x2 moves.
+    assert edit_from_drag(b, Box.from_xyxy(150, 120, 180, 125), 4).as_xyxy() == (100, 100, 180, 140)
+    # Top edge dragged up to y = 80.
+    assert edit_from_drag(b, Box.from_xyxy(120, 100, 126, 80), 4).as_xyxy() == (100, 80, 150, 140)
+    # A corner dragged past the opposite one flips (normalised).
+    assert edit_from_drag(b, Box.from_xyxy(150, 140, 60, 70), 4).as_xyxy() == (60, 70, 100, 100)
+    # Nowhere near the box: a new box.
+    assert edit_from_drag(b, Box.from_xyxy(200, 200, 260, 250), 4) is None
+    # Started inside, away from the edges: a new box too.
+    assert edit_from_drag(b, Box.from_xyxy(120, 115, 135, 130), 4) is None
+    # A redraw of about the same box, started near its corner (or on its edge) and ended near
+    # the opposite one: a new box, not a resize.
+    assert edit_from_drag(b, Box.from_xyxy(103, 102, 148, 139), 4) is None
+    assert edit_from_drag(b, Box.from_xyxy(100, 110, 152, 141), 4) is None

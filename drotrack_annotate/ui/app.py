@@ -48,7 +48,14 @@ from drotrack_annotate.ui.access import (
     validate_token,
 )
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
-from drotrack_annotate.ui.layout import Letterbox, ViewWindow, letterbox, rect_to_box, view_window
+from drotrack_annotate.ui.layout import (
+    Letterbox,
+    ViewWindow,
+    edit_from_drag,
+    letterbox,
+    rect_to_box,
+    view_window,
+)
 from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
 
 log = logging.getLogger(__name__)
@@ -95,7 +102,17 @@ COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
     ("Pan right", "arrowright", "shift", "Shift+→"),
     ("Pan up", "arrowup", "shift", "Shift+↑"),
     ("Pan down", "arrowdown", "shift", "Shift+↓"),
+    # Edit in place: each nudge is an ordinary (undoable) correction.
+    ("Nudge box left", "arrowleft", "cmd/ctrl", "Ctrl+← (Ctrl+Shift: 10 px)"),
+    ("Nudge box right", "arrowright", "cmd/ctrl", "Ctrl+→"),
+    ("Nudge box up", "arrowup", "cmd/ctrl", "Ctrl+↑"),
+    ("Nudge box down", "arrowdown", "cmd/ctrl", "Ctrl+↓"),
+    ("Nudge box left 10 px", "arrowleft", "cmd/ctrl+shift", "Ctrl+Shift+←"),
+    ("Nudge box right 10 px", "arrowright", "cmd/ctrl+shift", "Ctrl+Shift+→"),
+    ("Nudge box up 10 px", "arrowup", "cmd/ctrl+shift", "Ctrl+Shift+↑"),
+    ("Nudge box down 10 px", "arrowdown", "cmd/ctrl+shift", "Ctrl+Shift+↓"),
 )
+EDIT_TOL_PX = 8  # screen pixels: a drag starting this close to a box corner or edge resizes it
 ZOOM_STEP = 1.5
 FOLLOW_ZOOM = 3.0  # F at zoom 1 zooms to this (following the whole frame would show nothing)
 
@@ -695,6 +712,14 @@ class ReviewApp:
             "Pan right": lambda: self.pan(view, +1, 0),
             "Pan up": lambda: self.pan(view, 0, -1),
             "Pan down": lambda: self.pan(view, 0, +1),
+            "Nudge box left": lambda: self.nudge(view, -1, 0),
+            "Nudge box right": lambda: self.nudge(view, +1, 0),
+            "Nudge box up": lambda: self.nudge(view, 0, -1),
+            "Nudge box down": lambda: self.nudge(view, 0, +1),
+            "Nudge box left 10 px": lambda: self.nudge(view, -10, 0),
+            "Nudge box right 10 px": lambda: self.nudge(view, +10, 0),
+            "Nudge box up 10 px": lambda: self.nudge(view, 0, -10),
+            "Nudge box down 10 px": lambda: self.nudge(view, 0, +10),
         }
         for label, hotkey, modifier, _k in COMMANDS:
             cmd = gui.add_command(label, hotkey=hotkey, modifier=modifier)  # type: ignore[arg-type]
@@ -776,6 +801,19 @@ class ReviewApp:
             self._refresh_track_options()
         self.session.set_box(tid, frame, box, who)
         self.refresh(view, force_panels=True)
+
+    def nudge(self, view: ClientView, dx: float, dy: float) -> None:
+        """Move the current frame's box by (dx, dy) image pixels: a correction (undoable)."""
+        tid = self._require_track(view)
+        with view.lock:
+            frame = view.frame
+        self._refuse_while_live(tid, frame, "nudge")
+        box = self.session.label(tid, frame).box
+        if box is None:
+            raise InputError(f"frame {frame} has no box to move: draw one")
+        x = min(max(box.x + dx, 0.0), self.width - box.w)
+        y = min(max(box.y + dy, 0.0), self.height - box.h)
+        self.draw_box(view, Box(x, y, box.w, box.h))
 
     def new_track(self, view: ClientView) -> None:
         with view.lock:
@@ -1513,6 +1551,13 @@ class ReviewApp:
                     view.w.play.value = False
                 self.refresh(view, force_panels=True)
                 raise InputError(f"the video moved while you drew: stopped on frame {frame}; drag the box again")
+            # A drag that starts on the box's corner or edge resizes it (edit in place).
+            cur = self._label(view.track_id, frame).box if view.track_id is not None else None
+            if cur is not None and canvas is not None and canvas[0] > 0:
+                w_img = shown.w if shown is not None else float(lb.pad_w)  # image px across the canvas
+                edited = edit_from_drag(cur, box, EDIT_TOL_PX * w_img / canvas[0])
+                if edited is not None:
+                    box = edited.clipped(self.width, self.height)
             self.draw_box(view, box)
 
         self._guard(view, act)

@@ -178,3 +178,54 @@ def rect_to_box(
     if box.w < min_size or box.h < min_size:
         return None
     return box
+
+
+def edit_from_drag(box: Box, rect: Box, tol: float) -> Box | None:
+    """The box after a drag that started on one of its corners or edges, or None when the
+    drag did not start there (then it draws a new box).
+
+    viser reports only the dragged rectangle (its min and max corners, not which was the
+    start), so the start is the rectangle's corner lying on ``box``'s corner (within ``tol``
+    image pixels) or on one of its edges; the opposite corner is where it was dropped. A
+    corner moves both its edges, an edge only itself. The result is normalised (a corner
+    dragged past the opposite one flips the box). A drag that ends near the opposite corner
+    (or edge) is a redraw of about the same box, not an edit: None.
+    """
+    if tol <= 0 or box.is_empty():
+        return None
+    rc = [(rect.x, rect.y), (rect.x2, rect.y), (rect.x, rect.y2), (rect.x2, rect.y2)]
+    opposite = {0: 3, 1: 2, 2: 1, 3: 0}
+    bx = {"l": box.x, "r": box.x2}
+    by = {"t": box.y, "b": box.y2}
+    best: tuple[float, int, str, str] | None = None
+    for i, (px, py) in enumerate(rc):
+        for hx, vx in bx.items():
+            for hy, vy in by.items():
+                d = max(abs(px - vx), abs(py - vy))
+                if d <= tol and (best is None or d < best[0]):
+                    best = (d, i, hx, hy)
+    x1, y1, x2, y2 = box.as_xyxy()
+    far_x, far_y = 0.5 * box.w, 0.5 * box.h  # "near the opposite side": a redraw
+    if best is not None:
+        _d, i, hx, hy = best
+        ex, ey = rc[opposite[i]]
+        ox, oy = (x2 if hx == "l" else x1), (y2 if hy == "t" else y1)
+        if abs(ex - ox) < far_x and abs(ey - oy) < far_y:
+            return None
+        x1, x2 = (ex, x2) if hx == "l" else (x1, ex)
+        y1, y2 = (ey, y2) if hy == "t" else (y1, ey)
+        return Box.from_xyxy(x1, y1, x2, y2)
+    # An edge: a rectangle corner on it, inside its span.
+    for i, (px, py) in enumerate(rc):
+        ex, ey = rc[opposite[i]]
+        if box.y - tol <= py <= box.y2 + tol:
+            if abs(px - box.x) <= tol and abs(ex - x2) >= far_x:
+                return Box.from_xyxy(ex, y1, x2, y2)
+            if abs(px - box.x2) <= tol and abs(ex - x1) >= far_x:
+                return Box.from_xyxy(x1, y1, ex, y2)
+        if box.x - tol <= px <= box.x2 + tol:
+            if abs(py - box.y) <= tol and abs(ey - y2) >= far_y:
+                return Box.from_xyxy(x1, ey, x2, y2)
+            if abs(py - box.y2) <= tol and abs(ey - y1) >= far_y:
+                return Box.from_xyxy(x1, y1, x2, ey)
+    return None
