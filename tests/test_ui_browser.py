@@ -521,3 +521,34 @@ def test_edit_in_place_drag_a_corner_or_an_edge_and_nudge_with_ctrl_arrows(brows
         app.stop()
         s.close()
     assert outside == []
+
+
+def test_a_click_on_the_plot_seeks_and_the_marker_sits_at_the_frames_confidence(browser, tmp_path):
+    root = tmp_path / "p.session"
+    seq = make_ui_session(root, n=30)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    s.retrack(tid, 0, preset="angular", direction="forward")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        over = page.locator(".u-over").first
+        over.wait_for(timeout=15000)
+        over.scroll_into_view_if_needed()  # the plot sits below the buttons in the panel
+        wait_for(lambda: (over.bounding_box() or {}).get("y", -1) >= 0, what="the plot in view")
+        r = over.bounding_box()
+        page.mouse.click(r["x"] + r["width"] * 20 / 29, r["y"] + r["height"] / 2)
+        wait_for(lambda: view.frame == 20, timeout=15, what="the click on the plot to seek to frame 20")
+        view.plot_sent = 0.0
+        app._refresh_plot(view, 1e9)
+        cur = view.w.plot.data[-1]
+        conf = s.label(tid, 20).confidence
+        assert [i for i, v in enumerate(cur) if v >= 0] == [20]
+        assert cur[20] == pytest.approx(conf)
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []

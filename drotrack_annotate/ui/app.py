@@ -1332,7 +1332,9 @@ class ReviewApp:
             tid, frame = view.track_id, view.frame
         x, conf, corrected, accepted, absent, queued = self._plot_base(tid)
         current = np.full(self.n, OFF)
-        current[frame] = 1.1
+        # At the frame's real confidence (1 for a reviewed box); a frame without one sits on
+        # the axis rather than pretending to be certain.
+        current[frame] = conf[frame] if conf[frame] > OFF else 0.0
         pts = lambda c, s=6: {"show": True, "size": s, "fill": c, "stroke": c}  # noqa: E731
         series = (
             {"label": "frame"},

@@ -90,7 +90,19 @@ PAGE_SCRIPT = (
     "var t=e.target;if(!z||e.ctrlKey||e.metaKey||e.altKey||(t&&(t.isContentEditable||/^(INPUT|TEXTAREA|SELECT)$/"
     ".test(t.tagName))))return;e.preventDefault();e.stopImmediatePropagation();"
     "document.body.dispatchEvent(new KeyboardEvent('keydown',{key:z,code:z,altKey:true,shiftKey:true,"
-    "bubbles:true}));},true);})();</script>"
+    "bubbles:true}));},true);"
+    # A click on the confidence plot seeks: the frame under the pointer goes into "Jump to
+    # frame" and "Go to frame" is pressed (viser reports no clicks on plots to the server).
+    "document.addEventListener('click',function(e){var o=e.target&&e.target.closest&&"
+    "e.target.closest('.u-over');if(!o)return;var r=o.getBoundingClientRect(),"
+    "f=(e.clientX-r.left)/r.width;var lab=Array.from(document.querySelectorAll('label')).find("
+    "function(l){return l.textContent.trim()==='Jump to frame';});var inp=lab&&document.getElementById"
+    "(lab.htmlFor);var sl=document.querySelector('[role=slider]');var n=sl?Number(sl.getAttribute"
+    "('aria-valuemax')):NaN;var go=Array.from(document.querySelectorAll('button')).find(function(b)"
+    "{return b.textContent.trim()==='Go to frame';});if(!inp||!go||!(n>=0))return;"
+    "var v=String(Math.max(0,Math.min(n,Math.round(f*n))));Object.getOwnPropertyDescriptor("
+    "HTMLInputElement.prototype,'value').set.call(inp,v);inp.dispatchEvent(new Event('input',"
+    "{bubbles:true}));setTimeout(function(){go.click();},50);},true);})();</script>"
 ).encode()
 _PAGE_PATHS = ("/", "/index.html")
 
