@@ -552,3 +552,27 @@ def test_a_click_on_the_plot_seeks_and_the_marker_sits_at_the_frames_confidence(
         app.stop()
         s.close()
     assert outside == []
+
+
+def test_h_hides_the_panel_so_the_frame_takes_the_window_and_brings_it_back(browser, tmp_path):
+    root = tmp_path / "h.session"
+    make_ui_session(root, n=5)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        width = lambda: page.locator("canvas").first.bounding_box()["width"]  # noqa: E731
+        w0 = width()
+        page.keyboard.press("h")
+        wait_for(lambda: width() > w0 + 100, what="the canvas widening")
+        wait_for(lambda: abs(view.aspect - width() / page.locator("canvas").first.bounding_box()["height"]) < 0.01,
+                 timeout=30, what="the frame re-letterboxed to the wider canvas")
+        page.keyboard.press("h")
+        wait_for(lambda: abs(width() - w0) < 2, what="the panel back")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []

@@ -97,6 +97,7 @@ COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
     ("Zoom in", "arrowup", "alt+shift", "+ or ="),
     ("Zoom out", "arrowdown", "alt+shift", "-"),
     ("Fit the frame", "0", None, "0"),
+    ("Hide / show the panel", "H", None, "H"),
     ("Follow the box", "F", None, "F"),
     ("Pan left", "arrowleft", "shift", "Shift+←"),
     ("Pan right", "arrowright", "shift", "Shift+→"),
@@ -204,6 +205,7 @@ class ClientView:
     zoom: float = 1.0  # 1: the whole frame fits the canvas
     centre: tuple[float, float] | None = None  # image point in the middle of a zoomed view
     follow: bool = False  # keep the current box in the middle while stepping, playing, tracking
+    panel_hidden: bool = False  # H: the panel minimised to a strip, the frame takes the window
     plot_key: tuple | None = None
     plot_sent: float = 0.0
     panel_key: tuple | None = None
@@ -707,6 +709,7 @@ class ReviewApp:
             "Zoom in": lambda: self.zoom(view, ZOOM_STEP),
             "Zoom out": lambda: self.zoom(view, 1 / ZOOM_STEP),
             "Fit the frame": lambda: self.zoom(view, 0.0),
+            "Hide / show the panel": lambda: self.toggle_panel(view),
             "Follow the box": lambda: self.toggle_follow(view),
             "Pan left": lambda: self.pan(view, -1, 0),
             "Pan right": lambda: self.pan(view, +1, 0),
@@ -1207,6 +1210,19 @@ class ReviewApp:
             view.centre = (cx + dx * win.w / 4, cy + dy * win.h / 4)
             view.follow = False
         self.refresh(view, force_panels=True)
+
+    def toggle_panel(self, view: ClientView) -> None:
+        """H: minimise this tab's panel (the frame takes the space) or bring it back. The
+        canvas resizes, so the next camera message re-letterboxes the frame."""
+        with view.lock:
+            view.panel_hidden = not view.panel_hidden
+            hidden = view.panel_hidden
+        if view.client is not None:
+            panel = view.client.gui.main_panel
+            if hidden:
+                panel.minimize()
+            else:
+                panel.expand()
 
     def toggle_follow(self, view: ClientView) -> None:
         with view.lock:
