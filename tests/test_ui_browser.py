@@ -576,3 +576,37 @@ def test_h_hides_the_panel_so_the_frame_takes_the_window_and_brings_it_back(brow
         app.stop()
         s.close()
     assert outside == []
+
+
+def test_the_timeline_shows_states_and_a_click_on_it_seeks(browser, tmp_path):
+    from drotrack_annotate.ui.timeline import COLOURS
+
+    root = tmp_path / "t.session"
+    seq = make_ui_session(root, n=30)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    s.retrack(tid, 0, preset="angular", direction="forward")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        strip = view.w.timeline.image
+        assert strip.shape[1] == 600 and tuple(strip[-1, 0]) == COLOURS["corrected"]
+        img = page.locator("img[src^='blob:']").first
+        img.wait_for(timeout=15000)
+        img.scroll_into_view_if_needed()
+        wait_for(lambda: (img.bounding_box() or {}).get("y", -1) >= 0, what="the strip in view")
+        r = img.bounding_box()
+        page.mouse.click(r["x"] + r["width"] * 15.5 / 30, r["y"] + r["height"] / 2)
+        wait_for(lambda: view.frame in (15, 16), timeout=15, what="the click on the timeline to seek")
+        # An edit shows on the strip (through the plot's throttle).
+        app.goto(view, 20)
+        app.accept(view)
+        wait_for(lambda: tuple(view.w.timeline.image[-1, 20 * 20 + 5]) == COLOURS["accepted"], timeout=15,
+                 what="the strip follows the edit")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []

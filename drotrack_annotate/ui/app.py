@@ -57,6 +57,7 @@ from drotrack_annotate.ui.layout import (
     view_window,
 )
 from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
+from drotrack_annotate.ui.timeline import timeline_strip
 
 log = logging.getLogger(__name__)
 
@@ -179,6 +180,7 @@ class _Widgets:
     track: Any = None
     reviewer: Any = None
     plot: Any = None
+    timeline: Any = None
     diag: Any = None
     queue: Any = None
 
@@ -319,6 +321,7 @@ class ReviewApp:
         self._busy_cv = threading.Condition()
         self._plot_cache: tuple[tuple, tuple[np.ndarray, ...]] | None = None
         self._queue_cache: tuple[tuple, tuple[Any, ...]] | None = None
+        self._timeline_cache: tuple[tuple, np.ndarray] | None = None
         self._job_lock = threading.Lock()
         self._stop = threading.Event()
         self._server: viser.ViserServer | None = None
@@ -589,6 +592,8 @@ class ReviewApp:
             w.show_search = gui.add_checkbox("Show search area", False)
             w.show_segment = gui.add_checkbox("Show FCM segment", False)
             w.reviewer = gui.add_text("Reviewer", view.reviewer)
+        w.timeline = gui.add_image(self._timeline(view.track_id), label="Timeline (click to seek)",
+                                   format="png")
         w.plot = gui.add_uplot(
             *self._plot_args(view), title="confidence · keyframes · queue", aspect=2.2,
             scales={"x": {"time": False, "auto": True}, "y": {"auto": False, "range": (0.0, 1.2)}},
@@ -1396,6 +1401,17 @@ class ReviewApp:
         self._plot_cache = (key, base)
         return base
 
+    def _timeline(self, tid: int | None) -> np.ndarray:
+        """The track's timeline strip (cached until the session changes)."""
+        key = (tid, self._change_count())
+        cached = self._timeline_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        labels = self.session.labels(tid) if tid is not None else []
+        img = timeline_strip(labels, self.n, (int(q.frame) for q in self._queue(tid)))
+        self._timeline_cache = (key, img)
+        return img
+
     def _refresh_plot(self, view: ClientView, now: float) -> None:
         if view.w.plot is None:
             return
@@ -1404,6 +1420,8 @@ class ReviewApp:
             return
         data, _series = self._plot_args(view)
         view.w.plot.data = data
+        if view.w.timeline is not None and (view.plot_key is None or view.plot_key[1:] != key[1:]):
+            view.w.timeline.image = self._timeline(view.track_id)  # it changes with the session only
         view.plot_key, view.plot_sent = key, now
 
     def _run_options(self) -> tuple[str, ...]:

@@ -91,10 +91,12 @@ PAGE_SCRIPT = (
     ".test(t.tagName))))return;e.preventDefault();e.stopImmediatePropagation();"
     "document.body.dispatchEvent(new KeyboardEvent('keydown',{key:z,code:z,altKey:true,shiftKey:true,"
     "bubbles:true}));},true);"
-    # A click on the confidence plot seeks: the frame under the pointer goes into "Jump to
-    # frame" and "Go to frame" is pressed (viser reports no clicks on plots to the server).
+    # A click on the confidence plot or the timeline strip (the UI's only blob: image) seeks:
+    # the frame under the pointer goes into "Jump to frame" and "Go to frame" is pressed
+    # (viser reports no clicks on plots or images to the server).
     "document.addEventListener('click',function(e){var o=e.target&&e.target.closest&&"
-    "e.target.closest('.u-over');if(!o)return;var r=o.getBoundingClientRect(),"
+    "(e.target.closest('.u-over')||(e.target.tagName==='IMG'&&/^blob:/.test(e.target.src)&&e.target));"
+    "if(!o)return;var r=o.getBoundingClientRect(),"
     "f=(e.clientX-r.left)/r.width;var lab=Array.from(document.querySelectorAll('label')).find("
     "function(l){return l.textContent.trim()==='Jump to frame';});var inp=lab&&document.getElementById"
     "(lab.htmlFor);var sl=document.querySelector('[role=slider]');var n=sl?Number(sl.getAttribute"
