@@ -50,14 +50,14 @@ from drotrack_annotate.ui.access import (
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
 from drotrack_annotate.ui.layout import (
     Letterbox,
-    ViewWindow,
     edit_from_drag,
     letterbox,
     rect_to_box,
-    view_window,
 )
 from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
-from drotrack_annotate.ui.timeline import timeline_strip
+from drotrack_annotate.ui.review_panels import ReviewPanels
+from drotrack_annotate.ui.tracking import TrackingActions, _Job
+from drotrack_annotate.ui.viewport import ViewportActions
 
 log = logging.getLogger(__name__)
 
@@ -66,9 +66,6 @@ MAX_FPS = 120.0
 TICK_S = 1 / 60  # ticker period when idle: edits from others, tracking display
 PLAY_TICK_S = 1 / 120  # ticker period while a client plays (frame times within 8 ms)
 TRACK_DISPLAY_HZ = 5.0  # how often a tracking client's view follows the newest proposal (the browser repaints cost CPU the tracker needs)
-QUEUE_N = 500  # queue entries the UI walks (worst first); the plot marks them too
-PLOT_HZ = 1.0  # how often the whole-video plot is re-sent while things change
-OFF = -1.0  # plot value for "no point": below the plot's fixed y range [0, 1.2]
 _NAME_RE = re.compile(r"^[\w.@+\- ]{1,64}$")
 
 #: (label, hotkey, modifier, help) of every command; the help panel is built from this.
@@ -116,7 +113,6 @@ COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
 )
 EDIT_TOL_PX = 8  # screen pixels: a drag starting this close to a box corner or edge resizes it
 ZOOM_STEP = 1.5
-FOLLOW_ZOOM = 3.0  # F at zoom 1 zooms to this (following the whole frame would show nothing)
 
 
 def default_reviewer() -> str:
@@ -225,29 +221,7 @@ class _TabMemory:
     track_id: int | None
 
 
-@dataclass
-class _Job:
-    """The tracking run in progress (one per app: the tracker uses both cores anyway)."""
-
-    track_id: int
-    from_frame: int
-    preset: str
-    owner: int | None  # client id that started it (its view follows the proposals)
-    reviewer: str = ""  # who started it (named to the other reviewers when it changes their frame)
-    cancel: threading.Event = field(default_factory=threading.Event)
-    done: int = 0
-    total: int = 0
-    latest: int | None = None
-    # The session applies a run's proposals when it ends; until then the UI shows them from
-    # here, as on_proposal reports them.
-    live: dict[int, FrameLabel] = field(default_factory=dict)
-    finished: bool = False
-    error: str | None = None
-    run_id: str | None = None
-    thread: threading.Thread | None = None
-
-
-class ReviewApp:
+class ReviewApp(ViewportActions, TrackingActions, ReviewPanels):
     """Serve ``session`` in the browser. ``start`` binds the port; ``stop`` releases it.
 
     ``session`` follows the Session contract in docs/ARCHITECTURE.md. ``port`` 0 picks a free
@@ -810,19 +784,6 @@ class ReviewApp:
         self.session.set_box(tid, frame, box, who)
         self.refresh(view, force_panels=True)
 
-    def nudge(self, view: ClientView, dx: float, dy: float) -> None:
-        """Move the current frame's box by (dx, dy) image pixels: a correction (undoable)."""
-        tid = self._require_track(view)
-        with view.lock:
-            frame = view.frame
-        self._refuse_while_live(tid, frame, "nudge")
-        box = self.session.label(tid, frame).box
-        if box is None:
-            raise InputError(f"frame {frame} has no box to move: draw one")
-        x = min(max(box.x + dx, 0.0), self.width - box.w)
-        y = min(max(box.y + dy, 0.0), self.height - box.h)
-        self.draw_box(view, Box(x, y, box.w, box.h))
-
     def new_track(self, view: ClientView) -> None:
         with view.lock:
             view.track_id = None
@@ -930,103 +891,6 @@ class ReviewApp:
             raise InputError("no keyframe " + ("after" if direction > 0 else "before") + f" frame {cur}")
         self.goto(view, min(cands) if direction > 0 else max(cands))
 
-    def _queue(self, tid: int | None) -> tuple[Any, ...]:
-        """The track's review queue, worst first, as the session ranks it; cached until the
-        session changes (every edit and run refreshes it)."""
-        if tid is None:
-            return ()
-        key = (tid, self._change_count())
-        cached = self._queue_cache
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        try:
-            items = tuple(self.session.queue(tid, n=QUEUE_N))
-        except DroTrackError:
-            items = ()
-        self._queue_cache = (key, items)
-        return items
-
-    def next_in_queue(self, view: ClientView, direction: int = +1) -> None:
-        """Q: the next entry by score (worst first); Shift+Q: the previous one. The position is
-        kept per tab: after fixing a frame (it leaves the queue) Q goes to the entry after it."""
-        tid = self._require_track(view)
-        items = self._queue(tid)
-        if not items:
-            raise InputError("the review queue is empty")
-        with view.lock:
-            cur, pos = view.frame, view.queue_pos
-        on_entry = 0 <= pos < len(items) and int(items[pos].frame) == cur
-        if direction > 0:
-            nxt = pos + 1 if on_entry else max(pos, 0)
-            if nxt >= len(items):
-                self._notify(view, "Queue", f"end of the queue ({len(items)} entries): back to the worst")
-                nxt = 0
-        else:
-            nxt = (pos - 1 if on_entry else pos) if pos >= 0 else -1
-            if nxt < 0:
-                raise InputError("already at the worst entry of the queue")
-            nxt = min(nxt, len(items) - 1)
-        with view.lock:
-            view.queue_pos = nxt
-        self.goto(view, int(items[nxt].frame))
-        self._show_queue(view)
-
-    def _queue_md(self, view: ClientView) -> str:
-        with view.lock:
-            tid, cur, pos = view.track_id, view.frame, view.queue_pos
-        items = self._queue(tid)
-        if not items:
-            return "**Queue** empty"
-        here = next((i for i, q in enumerate(items) if int(q.frame) == cur), None)
-        if here is None:
-            return f"**Queue** {len(items)} entries, worst first (Q / Shift+Q)"
-        q = items[here]
-        why = ", ".join(getattr(q, "reasons", ()) or ()) or "low confidence"
-        return f"**Queue** {here + 1} / {len(items)} · frame {q.frame} · score {float(q.score):.2f} — {why}"
-
-    def _show_queue(self, view: ClientView) -> None:
-        if view.w.queue is not None:
-            md = self._queue_md(view)
-            if view.w.queue.content != md:
-                view.w.queue.content = md
-
-    def _preset(self, view: ClientView) -> str:
-        w = view.w
-        if w.variant is None:
-            return preset_name(self.default_variant, False)
-        return preset_name(str(w.variant.value), bool(w.half.value), bool(w.norc.value))
-
-    def track_forward(self, view: ClientView) -> None:
-        """Track from the last keyframe at or before the current frame, to the end."""
-        tid = self._require_track(view)
-        keys = [k for k in self.session.keyframes(tid)]
-        with view.lock:
-            cur = view.frame
-        before = [k for k in keys if k <= cur]
-        if not before:
-            raise InputError(f"no keyframe at or before frame {cur}: draw or accept a box first")
-        self._start_job(view, tid, max(before))
-
-    def retrack_here(self, view: ClientView) -> None:
-        """Re-track from the current frame; a proposal there is accepted first (the reviewer
-        asked to start from this box, so it is reviewed)."""
-        tid = self._require_track(view)
-        with view.lock:
-            cur, who = view.frame, view.reviewer
-        job = self.job()
-        if job is not None and not job.finished:
-            # Before the accept below: a refused re-track must not leave a keyframe behind.
-            raise InputError(f"already tracking (frame {job.latest}); cancel it first")
-        lab = self.session.label(tid, cur)
-        if not lab.is_keyframe:
-            if lab.box is None:
-                raise InputError(f"frame {cur} has no box: draw one, then re-track")
-            self.session.accept(tid, cur, who)
-            # Said, not silent: the re-track starts from this proposal, now a reviewed box.
-            self._notify(view, "Accepted", f"frame {cur}'s proposal is the re-track's start box "
-                         "(Ctrl+Z takes it back)")
-        self._start_job(view, tid, cur)
-
     def interpolate(self, view: ClientView) -> None:
         """CVAT-style linear boxes between the keyframes around the current frame (proposals,
         so a re-track or a correction replaces them; one undoable edit)."""
@@ -1045,46 +909,6 @@ class ReviewApp:
         n = self.session.interpolate(tid, a, b, reviewer=who)
         self._notify(view, "Interpolated", f"frames {a + 1}–{b - 1} ({n} boxes) between keyframes {a} and {b}")
         self.refresh(view, force_panels=True)
-
-    def cancel_tracking(self) -> None:
-        job = self.job()
-        if job is None or job.finished:
-            raise InputError("no tracking in progress")
-        job.cancel.set()
-
-    def _start_job(self, view: ClientView, tid: int, from_frame: int) -> None:
-        preset = self._preset(view)
-        with self._job_lock:
-            if self._job is not None and not self._job.finished:
-                raise InputError(f"already tracking (frame {self._job.latest}); cancel it first")
-            owner = view.client.client_id if view.client is not None else None
-            job = _Job(track_id=tid, from_frame=from_frame, preset=preset, owner=owner,
-                       reviewer=view.reviewer)
-            self._job = job
-        with view.lock:
-            view.follow_tracking = True
-            reviewer = view.reviewer
-
-        def progress(done: int, total: int) -> None:
-            job.done, job.total = int(done), int(total)
-
-        def on_proposal(frame: int, label: FrameLabel) -> None:
-            job.live[int(frame)] = label
-            job.latest = int(frame)
-
-        def work() -> None:
-            try:
-                job.run_id = self.session.retrack(
-                    tid, from_frame, preset=preset, direction="forward", progress=progress,
-                    cancel=job.cancel, on_proposal=on_proposal, reviewer=reviewer,
-                )
-            except Exception as e:  # reported to the owner's UI; the server keeps running
-                job.error = str(e) or type(e).__name__
-            finally:
-                job.finished = True
-
-        job.thread = threading.Thread(target=work, name="review-track", daemon=True)
-        job.thread.start()
 
     # -- rendering ---------------------------------------------------------------------------
     def _frame_bgr(self, i: int) -> np.ndarray:
@@ -1176,66 +1000,7 @@ class ReviewApp:
         win = self._window(view, lb, lab)
         return (frame, ov, lb, win), ov, (win if win.zoom > 1 else lb), lab, diag
 
-    def _window(self, view: ClientView, lb: Letterbox, lab: FrameLabel | None) -> ViewWindow:
-        with view.lock:
-            zoom, centre, follow = view.zoom, view.centre, view.follow
-        if follow and lab is not None and lab.box is not None:
-            centre = (lab.box.cx, lab.box.cy)
-        return view_window(lb, zoom, centre)
-
     # -- viewport ----------------------------------------------------------------------------
-    def _current_window(self, view: ClientView) -> ViewWindow | None:
-        key = view.shown_key
-        return key[3] if key is not None and len(key) > 3 else None
-
-    def zoom(self, view: ClientView, factor: float) -> None:
-        """Zoom by ``factor`` about the middle of the view (0: fit the whole frame)."""
-        win = self._current_window(view)
-        with view.lock:
-            if factor <= 0:
-                view.zoom, view.centre = 1.0, None
-            else:
-                if view.centre is None or view.zoom == 1.0:
-                    # From the fitted view: zoom onto the current box if there is one.
-                    lab = self._label(view.track_id, view.frame)
-                    view.centre = ((lab.box.cx, lab.box.cy) if lab.box is not None
-                                   else (self.width / 2, self.height / 2))
-                elif win is not None:
-                    view.centre = (win.x0 + win.w / 2, win.y0 + win.h / 2)
-                view.zoom = min(max(view.zoom * factor, 1.0), 16.0)
-        self.refresh(view, force_panels=True)
-
-    def pan(self, view: ClientView, dx: int, dy: int) -> None:
-        """Move a zoomed view by a quarter of its size (stops following)."""
-        win = self._current_window(view)
-        with view.lock:
-            if view.zoom == 1.0 or win is None:
-                raise InputError("zoom in first (+ or =) to pan")
-            cx, cy = win.x0 + win.w / 2, win.y0 + win.h / 2
-            view.centre = (cx + dx * win.w / 4, cy + dy * win.h / 4)
-            view.follow = False
-        self.refresh(view, force_panels=True)
-
-    def toggle_panel(self, view: ClientView) -> None:
-        """H: minimise this tab's panel (the frame takes the space) or bring it back. The
-        canvas resizes, so the next camera message re-letterboxes the frame."""
-        with view.lock:
-            view.panel_hidden = not view.panel_hidden
-            hidden = view.panel_hidden
-        if view.client is not None:
-            panel = view.client.gui.main_panel
-            if hidden:
-                panel.minimize()
-            else:
-                panel.expand()
-
-    def toggle_follow(self, view: ClientView) -> None:
-        with view.lock:
-            view.follow = not view.follow
-            if view.follow and view.zoom == 1.0:
-                view.zoom = FOLLOW_ZOOM
-        # Said in the status line ("zoom 3x · follow"), not a toast over the frame being drawn on.
-        self.refresh(view, force_panels=True)
 
     def _jpeg(self, key: tuple, ov: Overlay, lb: Letterbox) -> bytes:
         frame = key[0]
@@ -1345,84 +1110,6 @@ class ReviewApp:
             w.jump.value = view.frame
 
     # -- plot --------------------------------------------------------------------------------
-    def _plot_args(self, view: ClientView) -> tuple[tuple[np.ndarray, ...], tuple[dict, ...]]:
-        """uPlot data over the whole video: confidence, corrected/accepted keyframes, queue,
-        and the client's current frame. "No point" is OFF, below the fixed y range: viser
-        sends typed arrays (no nulls) and uPlot cannot scale or draw NaN."""
-        with view.lock:
-            tid, frame = view.track_id, view.frame
-        x, conf, corrected, accepted, absent, queued = self._plot_base(tid)
-        current = np.full(self.n, OFF)
-        # At the frame's real confidence (1 for a reviewed box); a frame without one sits on
-        # the axis rather than pretending to be certain.
-        current[frame] = conf[frame] if conf[frame] > OFF else 0.0
-        pts = lambda c, s=6: {"show": True, "size": s, "fill": c, "stroke": c}  # noqa: E731
-        series = (
-            {"label": "frame"},
-            {"label": "confidence", "stroke": "#ffaa00", "width": 1.5, "spanGaps": False},
-            {"label": "corrected", "stroke": "#ff00ff", "width": 0, "points": pts("#ff00ff")},
-            {"label": "accepted", "stroke": "#00dd00", "width": 0, "points": pts("#00dd00")},
-            {"label": "absent", "stroke": "#888888", "width": 0, "points": pts("#888888", 4)},
-            {"label": "queue", "stroke": "#ff3333", "width": 0, "points": pts("#ff3333")},
-            {"label": "current", "stroke": "#ffffff", "width": 0, "points": pts("#ffffff", 9)},
-        )
-        return (x, conf, corrected, accepted, absent, queued, current), series
-
-    def _plot_base(self, tid: int | None) -> tuple[np.ndarray, ...]:
-        """The per-frame series of a track, cached until the session changes (the queue
-        reads the runs' diagnostics: too slow to redo on every step)."""
-        key = (tid, self._change_count())
-        cached = self._plot_cache
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        n = self.n
-        x = np.arange(n, dtype=np.float64)
-        conf = np.full(n, OFF)
-        corrected = np.full(n, OFF)
-        accepted = np.full(n, OFF)
-        absent = np.full(n, OFF)
-        queued = np.full(n, OFF)
-        if tid is not None:
-            for lab in self.session.labels(tid):
-                f = int(lab.frame)
-                if lab.confidence is not None and lab.source is BoxSource.PROPOSAL:
-                    conf[f] = float(lab.confidence)
-                elif lab.source.is_reviewed and lab.box is not None:
-                    conf[f] = 1.0  # a reviewer vouches for it
-                if lab.source is BoxSource.CORRECTED:
-                    corrected[f] = 1.0
-                elif lab.source is BoxSource.ACCEPTED:
-                    accepted[f] = 1.0
-                if lab.state in (FrameState.ABSENT, FrameState.OUT_OF_VIEW):
-                    absent[f] = 0.0
-            for q in self._queue(tid):
-                queued[int(q.frame)] = 0.05
-        base = (x, conf, corrected, accepted, absent, queued)
-        self._plot_cache = (key, base)
-        return base
-
-    def _timeline(self, tid: int | None) -> np.ndarray:
-        """The track's timeline strip (cached until the session changes)."""
-        key = (tid, self._change_count())
-        cached = self._timeline_cache
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        labels = self.session.labels(tid) if tid is not None else []
-        img = timeline_strip(labels, self.n, (int(q.frame) for q in self._queue(tid)))
-        self._timeline_cache = (key, img)
-        return img
-
-    def _refresh_plot(self, view: ClientView, now: float) -> None:
-        if view.w.plot is None:
-            return
-        key = (view.frame, view.track_id, self._change_count())
-        if key == view.plot_key or now - view.plot_sent < 1.0 / PLOT_HZ:
-            return
-        data, _series = self._plot_args(view)
-        view.w.plot.data = data
-        if view.w.timeline is not None and (view.plot_key is None or view.plot_key[1:] != key[1:]):
-            view.w.timeline.image = self._timeline(view.track_id)  # it changes with the session only
-        view.plot_key, view.plot_sent = key, now
 
     def _run_options(self) -> tuple[str, ...]:
         with contextlib.suppress(Exception):
@@ -1517,43 +1204,6 @@ class ReviewApp:
             if not view.playing:
                 self._show_queue(view)  # the queue changed with it
         self._refresh_plot(view, now)
-
-    def _finish_job(self, job: _Job) -> None:
-        opts = self._run_options()
-        for v in self.views():
-            if v.w.progress is not None:
-                v.w.progress.visible = False
-            if v.w.run is not None and tuple(v.w.run.options) != opts:
-                v.w.run.options = opts
-            with v.lock:
-                follow, v.follow_tracking = v.follow_tracking, False
-            if follow:
-                # Back where the reviewer started, ready to step through the new proposals.
-                self.goto(v, job.from_frame)
-            is_owner = v.client is not None and v.client.client_id == job.owner
-            if v.w.track_info is not None:
-                if job.error:
-                    v.w.track_info.content = f"Tracking failed: {job.error}"
-                elif job.cancel.is_set():
-                    v.w.track_info.content = (
-                        f"Tracking cancelled at frame {job.latest}" if job.latest is not None
-                        else f"Tracking cancelled before its first frame (from frame {job.from_frame})")
-                else:
-                    v.w.track_info.content = f"Tracked to frame {job.latest} (run `{job.run_id}`)"
-            with v.lock:
-                here, on_track = v.frame, v.track_id == job.track_id
-            if not is_owner and on_track and here in job.live and not job.error:
-                # Someone else's run changed the box on the frame this reviewer looks at: say so.
-                span = f"{min(job.live)}–{max(job.live)}"
-                self._notify(v, "Frame re-tracked", f"{job.reviewer} re-tracked frames {span}: "
-                             f"frame {here}'s box changed")
-            if is_owner:
-                if job.error:
-                    self._notify(v, "Tracking failed", job.error, error=True)
-                else:
-                    self._notify(v, "Tracking done" if not job.cancel.is_set() else "Tracking cancelled",
-                                 f"{job.done} frames")
-            v.plot_sent = 0.0  # the plot changed everywhere: let it through the throttle
 
     # -- drawing -----------------------------------------------------------------------------
     def _on_rect(self, ev: viser.SceneRectSelectEvent) -> None:
