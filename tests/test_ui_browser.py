@@ -97,8 +97,12 @@ def screen_rgb(page) -> np.ndarray:
 
 
 def box_drawn_at(page, app, canvas, box: Box, colour=MAGENTA) -> bool:
-    """The box's colour on its top and bottom edges, at their midpoints (screen pixels)."""
+    """The box's colour on its outline (drawn just outside the box), at the midpoints of its
+    four sides (screen pixels)."""
+    from drotrack_annotate.ui.render import outline_box
+
     img = screen_rgb(page)
+    box = outline_box(box, 2)
     ok = 0
     for x, y in ((box.cx, box.y), (box.cx, box.y2), (box.x, box.cy), (box.x2, box.cy)):
         px, py = to_page(app, canvas, x, y)
@@ -408,6 +412,199 @@ def test_i_interpolates_between_the_keyframes_around_the_frame_and_undo_takes_it
         assert s.label(tid, 13).box is None and s.keyframes(tid) == [2, 12]
         page.keyboard.press("Control+Z")
         wait_for(lambda: s.label(tid, 7).box is None, what="undo takes it back")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
+    """+ = - zoom about the view (the page turns them into viser hotkeys), 0 fits, Shift+arrows
+    pan, F follows the box; a box dragged while zoomed lands on the image pixels under it."""
+    from drotrack_annotate.ui.layout import image_to_screen as to_screen
+
+    root = tmp_path / "z.session"
+    seq = make_ui_session(root, n=12)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    s.retrack(tid, 0, preset="angular", direction="forward")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        page.keyboard.press("=")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), what="= zooms in")
+        page.keyboard.press("+")
+        wait_for(lambda: view.zoom == pytest.approx(2.25), what="+ zooms in")
+        b0 = seq.boxes[0]
+        assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
+        page.keyboard.press("-")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), what="- zooms out")
+        page.keyboard.press("+")
+        wait_for(lambda: view.shown_key[3].zoom == pytest.approx(2.25), what="zoomed picture shown")
+        c0 = view.centre
+        page.keyboard.press("Shift+ArrowRight")
+        wait_for(lambda: view.centre[0] > c0[0] + 10, what="Shift+→ pans right")
+        page.keyboard.press("Shift+ArrowDown")
+        wait_for(lambda: view.centre[1] > c0[1] + 5, what="Shift+↓ pans down")
+        # F follows the current box while stepping.
+        page.keyboard.press("f")
+        wait_for(lambda: view.follow and "follow" in view.w.status.content, what="F, said in the status line")
+        for _ in range(3):
+            page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 3 and view.shown_key[0] == 3, what="step while following")
+        b1 = s.label(tid, 3).box
+        win1 = view.shown_key[3]
+        assert (win1.x0 + win1.w / 2, win1.y0 + win1.h / 2) == pytest.approx((b1.cx, b1.cy), abs=1.0)
+        # Draw while zoomed: the box is where the zoomed picture showed it.
+        win = view.shown_key[3]
+        want = Box(win.x0 + win.w * 0.55, win.y0 + win.h * 0.5, win.w * 0.2, win.h * 0.25)  # clear of toasts
+        (u0, v0), (u1, v1) = to_screen(win, want.x, want.y), to_screen(win, want.x2, want.y2)
+        page.mouse.move(canvas["x"] + u0 * canvas["width"], canvas["y"] + v0 * canvas["height"])
+        page.mouse.down()
+        page.mouse.move(canvas["x"] + u1 * canvas["width"], canvas["y"] + v1 * canvas["height"], steps=6)
+        page.mouse.up()
+        wait_for(lambda: s.label(tid, 3).source is BoxSource.CORRECTED, what="the zoomed drag")
+        assert s.label(tid, 3).box.as_tuple() == pytest.approx(want.as_tuple(), abs=0.5)
+        # 0 fits the frame again.
+        page.keyboard.press("0")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_edit_in_place_drag_a_corner_or_an_edge_and_nudge_with_ctrl_arrows(browser, tmp_path):
+    root = tmp_path / "e.session"
+    make_ui_session(root, n=6)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    b = Box(200, 120, 80, 60)
+    s.set_box(tid, 0, b, "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+
+        def drag(x0, y0, x1, y1):
+            page.mouse.move(*to_page(app, canvas, x0, y0))
+            page.mouse.down()
+            page.mouse.move(*to_page(app, canvas, x1, y1), steps=6)
+            page.mouse.up()
+
+        # The bottom-right corner dragged out: the box grows from its top-left, not a new box.
+        drag(b.x2, b.y2, 300, 200)
+        wait_for(lambda: s.label(tid, 0).box.x2 > b.x2 + 10, what="corner resize")
+        assert s.label(tid, 0).box.as_xyxy() == pytest.approx((200, 120, 300, 200), abs=1.0)
+        # The left edge dragged left: only x moves.
+        drag(200, 160, 170, 165)
+        wait_for(lambda: s.label(tid, 0).box.x < 190, what="edge resize")
+        assert s.label(tid, 0).box.as_xyxy() == pytest.approx((170, 120, 300, 200), abs=1.0)
+        # Nudges: Ctrl+→ 1 px, Ctrl+Shift+↓ 10 px, each an undoable correction.
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        before = s.label(tid, 0).box
+        page.keyboard.press("Control+ArrowRight")
+        wait_for(lambda: s.label(tid, 0).box.x == pytest.approx(before.x + 1), what="Ctrl+→")
+        page.keyboard.press("Control+Shift+ArrowDown")
+        wait_for(lambda: s.label(tid, 0).box.y == pytest.approx(before.y + 10), what="Ctrl+Shift+↓")
+        assert view.frame == 0  # nudging never steps the frame
+        page.keyboard.press("Control+Z")
+        wait_for(lambda: s.label(tid, 0).box.y == pytest.approx(before.y), what="undo the nudge")
+        assert s.label(tid, 0).box.w == pytest.approx(before.w)
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_a_click_on_the_plot_seeks_and_the_marker_sits_at_the_frames_confidence(browser, tmp_path):
+    root = tmp_path / "p.session"
+    seq = make_ui_session(root, n=30)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    s.retrack(tid, 0, preset="angular", direction="forward")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        over = page.locator(".u-over").first
+        over.wait_for(timeout=15000)
+        over.scroll_into_view_if_needed()  # the plot sits below the buttons in the panel
+        wait_for(lambda: (over.bounding_box() or {}).get("y", -1) >= 0, what="the plot in view")
+        r = over.bounding_box()
+        page.mouse.click(r["x"] + r["width"] * 20 / 29, r["y"] + r["height"] / 2)
+        wait_for(lambda: view.frame == 20, timeout=15, what="the click on the plot to seek to frame 20")
+        view.plot_sent = 0.0
+        app._refresh_plot(view, 1e9)
+        cur = view.w.plot.data[-1]
+        conf = s.label(tid, 20).confidence
+        assert [i for i, v in enumerate(cur) if v >= 0] == [20]
+        assert cur[20] == pytest.approx(conf)
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_h_hides_the_panel_so_the_frame_takes_the_window_and_brings_it_back(browser, tmp_path):
+    root = tmp_path / "h.session"
+    make_ui_session(root, n=5)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        width = lambda: page.locator("canvas").first.bounding_box()["width"]  # noqa: E731
+        w0 = width()
+        page.keyboard.press("h")
+        wait_for(lambda: width() > w0 + 100, what="the canvas widening")
+        wait_for(lambda: abs(view.aspect - width() / page.locator("canvas").first.bounding_box()["height"]) < 0.01,
+                 timeout=30, what="the frame re-letterboxed to the wider canvas")
+        page.keyboard.press("h")
+        wait_for(lambda: abs(width() - w0) < 2, what="the panel back")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+def test_the_timeline_shows_states_and_a_click_on_it_seeks(browser, tmp_path):
+    from drotrack_annotate.ui.timeline import COLOURS
+
+    root = tmp_path / "t.session"
+    seq = make_ui_session(root, n=30)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    s.retrack(tid, 0, preset="angular", direction="forward")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        strip = view.w.timeline.image
+        assert strip.shape[1] == 600 and tuple(strip[-1, 0]) == COLOURS["corrected"]
+        img = page.locator("img[src^='blob:']").first
+        img.wait_for(timeout=15000)
+        img.scroll_into_view_if_needed()
+        wait_for(lambda: (img.bounding_box() or {}).get("y", -1) >= 0, what="the strip in view")
+        r = img.bounding_box()
+        page.mouse.click(r["x"] + r["width"] * 15.5 / 30, r["y"] + r["height"] / 2)
+        wait_for(lambda: view.frame in (15, 16), timeout=15, what="the click on the timeline to seek")
+        # An edit shows on the strip (through the plot's throttle).
+        app.goto(view, 20)
+        app.accept(view)
+        wait_for(lambda: tuple(view.w.timeline.image[-1, 20 * 20 + 5]) == COLOURS["accepted"], timeout=15,
+                 what="the strip follows the edit")
         page.close()
     finally:
         app.stop()

@@ -85,21 +85,75 @@ def letterbox(
     return Letterbox(image_w, image_h, pad_w, pad_h, off_x, off_y, scale)
 
 
-def screen_to_image(lb: Letterbox, u: float, v: float) -> tuple[float, float]:
+#: The closest zoom: 16 screen pixels per image pixel on a full-width frame.
+MAX_ZOOM = 16.0
+
+
+@dataclass(frozen=True, slots=True)
+class ViewWindow:
+    """The image region a (zoomed) canvas shows: ``(x0, y0)`` its top-left and ``w`` x ``h``
+    its size, in image pixels (``w / h`` is the canvas aspect; it may reach past the image,
+    which is then drawn as bars). The picture sent is ``out_w`` x ``out_h`` pixels."""
+
+    image_w: int
+    image_h: int
+    x0: float
+    y0: float
+    w: float
+    h: float
+    out_w: int
+    out_h: int
+    zoom: float = 1.0
+
+    @property
+    def scale(self) -> float:
+        """Output pixels per image pixel."""
+        return self.out_w / self.w
+
+
+def view_window(lb: Letterbox, zoom: float = 1.0, centre: tuple[float, float] | None = None) -> ViewWindow:
+    """What the canvas of letterbox ``lb`` shows at ``zoom`` (1: the whole frame, fitted)
+    centred on image point ``centre`` (default: the frame's centre; kept inside the frame).
+    At zoom 1 it is exactly the letterbox."""
+    if not math.isfinite(zoom):
+        raise InputError(f"zoom must be a finite number, got {zoom!r}")
+    z = min(max(float(zoom), 1.0), MAX_ZOOM)
+    out_w, out_h = lb.out_size
+    if z == 1.0:
+        return ViewWindow(lb.image_w, lb.image_h, -lb.off_x, -lb.off_y, lb.pad_w, lb.pad_h, out_w, out_h)
+    w, h = lb.pad_w / z, lb.pad_h / z
+    cx, cy = centre if centre is not None else (lb.image_w / 2, lb.image_h / 2)
+    if not (math.isfinite(cx) and math.isfinite(cy)):
+        cx, cy = lb.image_w / 2, lb.image_h / 2
+    # Keep the frame in view: the centre may go to the frame's edge, not beyond it.
+    cx = min(max(cx, 0.0), float(lb.image_w))
+    cy = min(max(cy, 0.0), float(lb.image_h))
+    return ViewWindow(lb.image_w, lb.image_h, cx - w / 2, cy - h / 2, w, h, out_w, out_h, z)
+
+
+def _window(lb: Letterbox | ViewWindow) -> tuple[float, float, float, float]:
+    if isinstance(lb, ViewWindow):
+        return lb.x0, lb.y0, lb.w, lb.h
+    return -lb.off_x, -lb.off_y, lb.pad_w, lb.pad_h
+
+
+def screen_to_image(lb: Letterbox | ViewWindow, u: float, v: float) -> tuple[float, float]:
     """Normalised screen point ``(u, v)`` (0..1 from the canvas top-left) -> image pixels.
 
     The result is continuous 0-based pixels and may lie outside the image (in a bar).
     """
-    return (u * lb.pad_w - lb.off_x, v * lb.pad_h - lb.off_y)
+    x0, y0, w, h = _window(lb)
+    return (x0 + u * w, y0 + v * h)
 
 
-def image_to_screen(lb: Letterbox, x: float, y: float) -> tuple[float, float]:
+def image_to_screen(lb: Letterbox | ViewWindow, x: float, y: float) -> tuple[float, float]:
     """Inverse of :func:`screen_to_image`: image pixels -> normalised screen ``(u, v)``."""
-    return ((x + lb.off_x) / lb.pad_w, (y + lb.off_y) / lb.pad_h)
+    x0, y0, w, h = _window(lb)
+    return ((x - x0) / w, (y - y0) / h)
 
 
 def rect_to_box(
-    lb: Letterbox,
+    lb: Letterbox | ViewWindow,
     screen_a: tuple[float, float],
     screen_b: tuple[float, float],
     min_size: float = 2.0,
@@ -124,3 +178,54 @@ def rect_to_box(
     if box.w < min_size or box.h < min_size:
         return None
     return box
+
+
+def edit_from_drag(box: Box, rect: Box, tol: float) -> Box | None:
+    """The box after a drag that started on one of its corners or edges, or None when the
+    drag did not start there (then it draws a new box).
+
+    viser reports only the dragged rectangle (its min and max corners, not which was the
+    start), so the start is the rectangle's corner lying on ``box``'s corner (within ``tol``
+    image pixels) or on one of its edges; the opposite corner is where it was dropped. A
+    corner moves both its edges, an edge only itself. The result is normalised (a corner
+    dragged past the opposite one flips the box). A drag that ends near the opposite corner
+    (or edge) is a redraw of about the same box, not an edit: None.
+    """
+    if tol <= 0 or box.is_empty():
+        return None
+    rc = [(rect.x, rect.y), (rect.x2, rect.y), (rect.x, rect.y2), (rect.x2, rect.y2)]
+    opposite = {0: 3, 1: 2, 2: 1, 3: 0}
+    bx = {"l": box.x, "r": box.x2}
+    by = {"t": box.y, "b": box.y2}
+    best: tuple[float, int, str, str] | None = None
+    for i, (px, py) in enumerate(rc):
+        for hx, vx in bx.items():
+            for hy, vy in by.items():
+                d = max(abs(px - vx), abs(py - vy))
+                if d <= tol and (best is None or d < best[0]):
+                    best = (d, i, hx, hy)
+    x1, y1, x2, y2 = box.as_xyxy()
+    far_x, far_y = 0.5 * box.w, 0.5 * box.h  # "near the opposite side": a redraw
+    if best is not None:
+        _d, i, hx, hy = best
+        ex, ey = rc[opposite[i]]
+        ox, oy = (x2 if hx == "l" else x1), (y2 if hy == "t" else y1)
+        if abs(ex - ox) < far_x and abs(ey - oy) < far_y:
+            return None
+        x1, x2 = (ex, x2) if hx == "l" else (x1, ex)
+        y1, y2 = (ey, y2) if hy == "t" else (y1, ey)
+        return Box.from_xyxy(x1, y1, x2, y2)
+    # An edge: a rectangle corner on it, inside its span.
+    for i, (px, py) in enumerate(rc):
+        ex, ey = rc[opposite[i]]
+        if box.y - tol <= py <= box.y2 + tol:
+            if abs(px - box.x) <= tol and abs(ex - x2) >= far_x:
+                return Box.from_xyxy(ex, y1, x2, y2)
+            if abs(px - box.x2) <= tol and abs(ex - x1) >= far_x:
+                return Box.from_xyxy(x1, y1, ex, y2)
+        if box.x - tol <= px <= box.x2 + tol:
+            if abs(py - box.y) <= tol and abs(ey - y2) >= far_y:
+                return Box.from_xyxy(x1, ey, x2, y2)
+            if abs(py - box.y2) <= tol and abs(ey - y1) >= far_y:
+                return Box.from_xyxy(x1, y1, x2, ey)
+    return None

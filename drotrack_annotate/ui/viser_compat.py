@@ -83,7 +83,28 @@ PAGE_SCRIPT = (
     "setInterval(poll,250);"
     "window.addEventListener('keydown',function(e){if(ever&&!up){e.preventDefault();"
     "e.stopImmediatePropagation();say('Not connected: \u201c'+e.key+'\u201d was not sent. "
-    "Reconnecting\u2026');}},true);})();</script>"
+    "Reconnecting\u2026');}},true);"
+    # viser binds only letters, digits and named keys: + = - become Alt+Shift+Up/Down (the
+    # app's zoom commands), except while typing in a field.
+    "window.addEventListener('keydown',function(e){var z={'+':'ArrowUp','=':'ArrowUp','-':'ArrowDown'}[e.key];"
+    "var t=e.target;if(!z||e.ctrlKey||e.metaKey||e.altKey||(t&&(t.isContentEditable||/^(INPUT|TEXTAREA|SELECT)$/"
+    ".test(t.tagName))))return;e.preventDefault();e.stopImmediatePropagation();"
+    "document.body.dispatchEvent(new KeyboardEvent('keydown',{key:z,code:z,altKey:true,shiftKey:true,"
+    "bubbles:true}));},true);"
+    # A click on the confidence plot or the timeline strip (the UI's only blob: image) seeks:
+    # the frame under the pointer goes into "Jump to frame" and "Go to frame" is pressed
+    # (viser reports no clicks on plots or images to the server).
+    "document.addEventListener('click',function(e){var o=e.target&&e.target.closest&&"
+    "(e.target.closest('.u-over')||(e.target.tagName==='IMG'&&/^blob:/.test(e.target.src)&&e.target));"
+    "if(!o)return;var r=o.getBoundingClientRect(),"
+    "f=(e.clientX-r.left)/r.width;var lab=Array.from(document.querySelectorAll('label')).find("
+    "function(l){return l.textContent.trim()==='Jump to frame';});var inp=lab&&document.getElementById"
+    "(lab.htmlFor);var sl=document.querySelector('[role=slider]');var n=sl?Number(sl.getAttribute"
+    "('aria-valuemax')):NaN;var go=Array.from(document.querySelectorAll('button')).find(function(b)"
+    "{return b.textContent.trim()==='Go to frame';});if(!inp||!go||!(n>=0))return;"
+    "var v=String(Math.max(0,Math.min(n,Math.round(f*n))));Object.getOwnPropertyDescriptor("
+    "HTMLInputElement.prototype,'value').set.call(inp,v);inp.dispatchEvent(new Event('input',"
+    "{bubbles:true}));setTimeout(function(){go.click();},50);},true);})();</script>"
 ).encode()
 _PAGE_PATHS = ("/", "/index.html")
 
