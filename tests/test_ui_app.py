@@ -97,6 +97,26 @@ def test_reviewer_ok_and_tokens():
         preset_name("../../x", False)
 
 
+def test_the_preset_list_offers_the_engines_that_can_run(monkeypatch, tmp_path):
+    """NanoTrack's engines are offered only when its model files are found; the options that
+    exist only for DroTrack's variants are refused for the others, not silently dropped."""
+    from drotrack_annotate.ui.app import engine_choices
+
+    monkeypatch.setenv("DROTRACK_NANOTRACK_DIR", str(tmp_path / "none"))
+    monkeypatch.setenv("HOME", str(tmp_path))  # no models in the user data folder either
+    monkeypatch.delenv("XDG_DATA_HOME", raising=False)
+    without = engine_choices()
+    assert without[0] == "angular" and "nano" not in without and "hybrid" not in without
+    assert {"full", "fcm", "paper-angular", "paper-full"} <= set(without)
+    assert not any(p.endswith(("-hs", "-norc")) for p in without)
+    models = Path(__file__).resolve().parents[2] / "shared" / "models" / "nanotrackv2"
+    monkeypatch.setenv("DROTRACK_NANOTRACK_DIR", str(models))
+    assert engine_choices()[-2:] == ["nano", "hybrid"]
+    assert preset_name("hybrid", False) == "hybrid" and preset_name("paper-fcm", False) == "paper-fcm"
+    with pytest.raises(InputError, match="Half size"):
+        preset_name("nano", True)
+
+
 def test_diagnostics_table_and_geometry_tolerate_odd_input():
     d = {"frame": 3, "flow": {"points": [[1, 2], [3, "x"], [float("nan"), 1]], "fb_error": 0.25},
          "fcm": {"search_area": [10, 20, 30, 40], "segment_box": [1, 1, 0, 5], "reason": "a|b\nc"}}

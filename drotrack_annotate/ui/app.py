@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from drotrack_annotate.params import DEFAULT_PRESET
 from drotrack_annotate.errors import DroTrackError, InputError
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
 from drotrack_annotate.ui import viser_compat
@@ -61,7 +62,16 @@ from drotrack_annotate.ui.viewport import ViewportActions
 
 log = logging.getLogger(__name__)
 
+#: The DroTrack variants that take the "half size" and "no relative correction" options.
 VARIANTS = ("full", "angular", "fcm")
+
+
+def engine_choices() -> list[str]:
+    """The engines the Preset list offers: the presets that can run here (NanoTrack's only when
+    its model files are found), default first, without the -hs / -norc spellings (checkboxes)."""
+    from drotrack_annotate.tracker.engines import available_presets
+
+    return [p for p in available_presets() if not p.endswith(("-hs", "-norc"))]
 MAX_FPS = 120.0
 TICK_S = 1 / 60  # ticker period when idle: edits from others, tracking display
 PLAY_TICK_S = 1 / 120  # ticker period while a client plays (frame times within 8 ms)
@@ -134,9 +144,16 @@ def validate_reviewer(name: object) -> str:
 
 
 def preset_name(variant: str, half: bool, norc: bool = False) -> str:
-    """The params preset name for a UI choice (``full-norc-hs`` style)."""
+    """The preset name for a UI choice (``full-norc-hs`` style); the other engines (``paper-*``,
+    ``nano``, ``hybrid``) take neither option."""
+    from drotrack_annotate.tracker.engines import all_presets
+
     if variant not in VARIANTS:
-        raise InputError(f"unknown tracker variant {variant!r}; valid: {', '.join(VARIANTS)}")
+        if variant in all_presets() and not variant.endswith(("-hs", "-norc")):
+            if half or norc:
+                raise InputError(f"'Half size' and 'No relative correction' apply to {', '.join(VARIANTS)}, not {variant}")
+            return variant
+        raise InputError(f"unknown tracker variant or engine {variant!r}; valid: {', '.join(engine_choices())}")
     return variant + ("-norc" if norc else "") + ("-hs" if half else "")
 
 
@@ -240,7 +257,7 @@ class ReviewApp(ViewportActions, TrackingActions, ReviewPanels):
         strict_port: bool = True,
         jpeg_quality: int = 80,
         max_width: int | None = None,
-        default_variant: str = "full",
+        default_variant: str = DEFAULT_PRESET,
     ) -> None:
         if not 0 <= int(port) <= 65535:
             raise InputError(f"port {port} is outside 0..65535")
@@ -265,7 +282,8 @@ class ReviewApp(ViewportActions, TrackingActions, ReviewPanels):
         self.strict_port = strict_port
         self.jpeg_quality = int(jpeg_quality)
         self.max_width = max_width
-        self.default_variant = default_variant if default_variant in VARIANTS else "full"
+        self.engines = engine_choices()
+        self.default_variant = default_variant if default_variant in self.engines else self.engines[0]
         info = session.info
         self.width, self.height, self.n = int(info.width), int(info.height), len(session)
         self.fps = float(info.fps) if info.fps and info.fps > 0 else 25.0
@@ -555,7 +573,7 @@ class ReviewApp(ViewportActions, TrackingActions, ReviewPanels):
                 w.box[k] = gui.add_number(k, 0.0, step=0.5)
             b_apply = gui.add_button("Apply box")
         with gui.add_folder("Tracker and view", expand_by_default=False):
-            w.variant = gui.add_dropdown("Preset", VARIANTS, initial_value=self.default_variant)
+            w.variant = gui.add_dropdown("Preset", self.engines, initial_value=self.default_variant)
             w.half = gui.add_checkbox("Half size (faster)", False)
             w.norc = gui.add_checkbox("No relative correction", False)
             w.run = gui.add_dropdown("Show run", self._run_options(), initial_value="latest")
