@@ -128,7 +128,19 @@ def score_frames(
     extras: Mapping[int, Mapping[str, float]] | None = None,
     track_id: int = 0,
 ) -> list[QueueItem]:
-    """Score every proposed, unreviewed frame of one track; unsorted, ``score > 0`` only.
+    """Score every proposed, unreviewed frame of one track, each failure's first frame raised
+    to lead it (:func:`mark_failure_starts`); unsorted, ``score > 0`` only. See
+    :func:`signal_scores` for ``labels`` and ``extras``."""
+    return mark_failure_starts(signal_scores(labels, extras, track_id), labels)
+
+
+def signal_scores(
+    labels: Sequence[FrameLabel],
+    extras: Mapping[int, Mapping[str, float]] | None = None,
+    track_id: int = 0,
+) -> list[QueueItem]:
+    """Each frame's own signals, summed: every proposed, unreviewed frame of one track;
+    unsorted, ``score > 0`` only.
 
     ``labels``: one resolved label per frame (index = frame). ``extras``: per frame optional
     ``fb_error`` (px), ``hist`` (appearance similarity to the template, ``<= 1``), ``peer_iou``
@@ -222,7 +234,7 @@ def score_frames(
             reasons.append(f"confidence {lab.confidence:.2f}")
         if score > 0:
             out.append(QueueItem(f, round(score, 4), tuple(reasons), track_id))
-    return mark_failure_starts(out, labels)
+    return out
 
 
 def mark_failure_starts(items: Sequence[QueueItem], labels: Sequence[FrameLabel]) -> list[QueueItem]:

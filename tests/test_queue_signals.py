@@ -14,7 +14,8 @@ from drotrack_annotate import review_queue as rq
 from drotrack_annotate.review_queue import QueueItem, box_iou, find_fb_error, rank, score_frames
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, TrackStatus
 
-B = Box(100, 100, 20, 20)
+#: Larger than ``SMALL_SIDE``: the small-target signal stays out of the other signals' tests.
+B = Box(100, 100, 40, 40)
 
 
 def _prop(f: int, box: Box | None = B, conf: float | None = 0.99, status: TrackStatus = TrackStatus.TRACKING) -> FrameLabel:
@@ -26,7 +27,8 @@ def _key(f: int, box: Box = B) -> FrameLabel:
 
 
 def _by_frame(labels: list[FrameLabel], extras: dict | None = None) -> dict[int, QueueItem]:
-    return {it.frame: it for it in score_frames(labels, extras, track_id=7)}
+    """Each frame's own signals (the failure-start pass is tested on its own)."""
+    return {it.frame: it for it in rq.signal_scores(labels, extras, track_id=7)}
 
 
 # -- box_iou ----------------------------------------------------------------------------------
@@ -353,3 +355,28 @@ def test_a_return_on_frame_2_after_an_outlier_on_frame_1_is_not_blamed() -> None
 def test_a_box_shrinking_to_one_pixel_is_a_jump() -> None:
     labs = [_key(0, FAR), _prop(1, Box(100, 100, 3, 3)), _prop(2, Box(101, 101, 1, 1))]
     assert any("scale jump" in r for r in _by_frame(labs)[2].reasons)
+
+
+def test_small_targets_appearance_and_a_second_tracker_each_add_their_doubt() -> None:
+    tiny = Box(100, 100, rq.SMALL_SIDE / 4, rq.SMALL_SIDE / 4)
+    small = _by_frame([_key(0, tiny), _prop(1, tiny, conf=1.0)])[1]
+    assert small.score == pytest.approx(rq.SMALL_WEIGHT * 0.75) and small.reasons == ("small target (6 px)",)
+    labs = [_key(0), _prop(1, conf=1.0), _prop(2, conf=1.0), _prop(3, conf=1.0), _prop(4, conf=1.0),
+            _prop(5, conf=1.0)]
+    extras = {3: {"hist": 0.2}, 4: {"peer_iou": 0.1}, 5: {"peer_only": 1.0}}
+    by = _by_frame(labs, extras)
+    assert 1 not in by and 2 not in by, "a confident, large, unquestioned box: nothing to say"
+    assert by[3].score == pytest.approx(rq.APPEARANCE_WEIGHT * 0.8)
+    assert by[3].reasons == ("box looks unlike the target (appearance 0.20)",)
+    assert by[4].score == pytest.approx(rq.PEER_WEIGHT * (1 - 0.1 / rq.PEER_IOU)) and by[4].reasons == ("NanoTrack disagrees (IoU 0.10)",)
+    assert by[5].reasons == ("only NanoTrack sees the target (DroTrack lost it)",)
+
+
+def test_a_run_of_suspicious_frames_is_led_by_its_first_frame() -> None:
+    labs = [_key(0), _prop(1)] + [_prop(f, conf=None, status=TrackStatus.LOST) for f in range(2, 6)] + [_prop(6)]
+    raw = _by_frame(labs)
+    led = {it.frame: it for it in score_frames(labs, None, track_id=7)}
+    assert led[2].reasons[0] == "failure starts: 4 lost frames 2-5"
+    assert led[2].score == pytest.approx(max(raw[f].score for f in range(2, 6)) + 0.01)
+    assert [it.frame for it in rank(list(led.values()), None)][0] == 2, "the start leads the queue"
+    assert all(led[f] == raw[f] for f in (3, 4, 5)), "only the first frame is raised"
