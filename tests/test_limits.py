@@ -56,7 +56,8 @@ def _patch_chunk_index(path: Path, field: str, value: int) -> None:
 
 
 def _cli_in_subprocess(args: list[str], env: dict | None = None) -> tuple[int, str, int]:
-    """Run the CLI in a fresh interpreter; returns (exit code, output, its own peak RSS in MiB)."""
+    """Run the CLI in a fresh interpreter; returns (exit code, output, its own peak RSS in MiB
+    (VmHWM of its own address space))."""
     code = (
         "import resource, sys\n"
         "from click.testing import CliRunner\n"
@@ -65,7 +66,10 @@ def _cli_in_subprocess(args: list[str], env: dict | None = None) -> tuple[int, s
         "sys.stdout.write(r.output)\n"
         "if r.exception is not None and not isinstance(r.exception, SystemExit):\n"
         "    import traceback; traceback.print_exception(r.exception)\n"
-        "print('RSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n"
+        # VmHWM, not ru_maxrss: Linux carries the parent's high-water mark across fork+exec
+        # into ru_maxrss, so a child of a 1 GB pytest would report 1 GB whatever it did.
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM:')][0].split()[1]\n"
+        "print('RSS', int(hwm) // 1024)\n"
         "sys.exit(r.exit_code)\n"
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
