@@ -680,3 +680,76 @@ def test_cancel_before_the_first_frame_says_so(app, session, seq_dir):
     finally:
         gate.set()
         c.close()
+
+
+def test_keyframes_around_a_frame():
+    from drotrack_annotate.ui.tracking import keyframes_around
+
+    assert keyframes_around([2, 14, 30], 8) == (2, 14)
+    assert keyframes_around([2, 14, 30], 14) == (14, 30)  # on a keyframe: from it to the next
+    assert keyframes_around([2, 14], 1) == (None, 2)
+    assert keyframes_around([2, 14], 20) == (14, None)
+    assert keyframes_around([], 5) == (None, None)
+
+
+def test_retrack_between_refuses_without_a_boxed_keyframe_on_each_side_and_esc_cancels(app, session, seq_dir):
+    """B needs a keyframe with a box before and after the frame (refused with why, nothing
+    run); a run in progress shows its live proposals and Esc (cancel) stops it, keeping the
+    keyframes and a cancelled run of direction both."""
+    import threading
+
+    _, seq = seq_dir
+    c, view = connect(app)
+    try:
+        tid = session.add_track(label="object", reviewer="alice")
+        session.set_box(tid, 5, seq.boxes[5], "alice")
+        with view.lock:
+            view.track_id = tid
+        app.goto(view, 3)
+        with pytest.raises(InputError, match="no keyframe before frame 3"):
+            app.retrack_between(view)
+        app.goto(view, 9)
+        with pytest.raises(InputError, match="no keyframe after frame 9"):
+            app.retrack_between(view)
+        session.set_box(tid, 6, seq.boxes[6], "alice")
+        app.goto(view, 5)
+        with pytest.raises(InputError, match="keyframes 5 and 6 are neighbours"):
+            app.retrack_between(view)
+        session.set_state(tid, 30, FrameState.ABSENT, "alice")
+        app.goto(view, 20)
+        with pytest.raises(InputError, match="keyframe 30 has no box"):
+            app.retrack_between(view)
+        assert session.runs(tid) == [] and app.job() is None
+        session.set_box(tid, 30, seq.boxes[30], "alice")
+        keys = {k: session.label(tid, k) for k in session.keyframes(tid)}
+        # Held after the 10th proposal so the run is surely in progress when cancelled.
+        real_retrack, gate = session.retrack, threading.Event()
+
+        def held_retrack(*a, on_proposal=None, **k):
+            def held(f, lab):
+                on_proposal(f, lab)
+                if len(app.job().live) >= 10:
+                    gate.wait(30)
+
+            return real_retrack(*a, on_proposal=held, **k)
+
+        session.retrack = held_retrack
+        app.retrack_between(view)
+        job = app.job()
+        assert (job.direction, job.from_frame, job.span) == ("both", 6, (7, 29))
+        wait_for(lambda: len(job.live) >= 10, timeout=30, what="live proposals")
+        live = next(f for f in job.live if 6 < f < 30)
+        assert app._label(tid, live) == job.live[live]  # shown live, before the session applies it
+        app.cancel_tracking()
+        gate.set()
+        wait_for(lambda: job.finished, timeout=60, what="the cancelled run")
+        session.retrack = real_retrack
+        assert job.error is None, job.error
+        info = next(r for r in session.runs(tid) if r.run_id == job.run_id)
+        assert info.direction == "both" and info.cancelled
+        assert {k: session.label(tid, k) for k in session.keyframes(tid)} == keys
+        wait_for(lambda: "cancelled" in view.w.track_info.content, what="the cancel reported")
+        wait_for(lambda: view.frame == 20, what="the view back on the frame")
+    finally:
+        gate.set()
+        c.close()

@@ -419,6 +419,64 @@ def test_i_interpolates_between_the_keyframes_around_the_frame_and_undo_takes_it
     assert outside == []
 
 
+def test_b_retracks_both_ways_between_the_keyframes_around_the_frame(browser, tmp_path):
+    """B on a frame between keyframes 2 and 14: one run with direction both from keyframe 2
+    re-proposes 3..13 (every frame there blended from the forward and the backward pass),
+    keyframes untouched, the view back on the frame; after the last keyframe B is refused."""
+    from drotrack_annotate.review_queue import box_iou
+
+    root = tmp_path / "b.session"
+    seq = make_ui_session(root, n=20)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 2, seq.boxes[2], "carol")
+    s.set_box(tid, 14, seq.boxes[14], "carol")
+    old_run = s.retrack(tid, 2, preset="angular", direction="forward")
+    after_run = s.retrack(tid, 14, preset="angular", direction="forward")
+    keys_before = {k: s.label(tid, k) for k in s.keyframes(tid)}
+    app = ReviewApp(s, port=0, reviewer="carol", default_variant="angular").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        for _ in range(8):
+            page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 8, what="frame 8")
+        page.keyboard.press("b")
+        page.get_by_text("frames 3–13 between keyframes 2 and 14").first.wait_for(timeout=15000)
+        wait_for(lambda: app.job() is not None and app.job().finished, timeout=120, what="the run")
+        job = app.job()
+        assert job.error is None and not job.cancel.is_set()
+        info = next(r for r in s.runs(tid) if r.run_id == job.run_id)
+        assert (info.direction, info.from_frame) == ("both", 2)
+        props = s.run_data(job.run_id).proposals
+        for f in range(3, 14):
+            lab = s.label(tid, f)
+            assert lab.source is BoxSource.PROPOSAL and lab.run_id == job.run_id != old_run, f
+            assert props[f]["direction"] == "both", (f, props[f])  # both passes reached it
+            assert box_iou(lab.box, seq.boxes[f]) >= 0.5, f
+        assert s.keyframes(tid) == [2, 14]
+        assert {k: s.label(tid, k) for k in s.keyframes(tid)} == keys_before
+        assert s.label(tid, 15).run_id == after_run  # beyond keyframe 14: not this run's
+        # "both" from keyframe 2 also goes back from it to the clip's start (and says so).
+        assert [s.label(tid, f).run_id for f in (0, 1)] == [job.run_id] * 2
+        page.get_by_text("and frames 0–1 before keyframe 2").first.wait_for(timeout=15000)
+        wait_for(lambda: view.frame == 8, what="the view back on the frame B was pressed on")
+        wait_for(lambda: f"run `{job.run_id}`" in view.w.track_info.content, what="the run's report")
+        # After the last keyframe there is nothing to re-track towards: refused, said why.
+        for _ in range(8):
+            page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 16, what="frame 16")
+        page.keyboard.press("b")
+        page.get_by_text("no keyframe after frame 16").first.wait_for(timeout=15000)
+        assert app.job() is job and len(s.runs(tid)) == 3
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
 def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
     """+ = - zoom about the view (the page turns them into viser hotkeys), 0 fits, Shift+arrows
     pan, F follows the box; a box dragged while zoomed lands on the image pixels under it."""

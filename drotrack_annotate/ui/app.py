@@ -56,7 +56,7 @@ from drotrack_annotate.ui.layout import (
 )
 from drotrack_annotate.ui.render import LruCache, Overlay, render_jpeg
 from drotrack_annotate.ui.review_panels import ReviewPanels
-from drotrack_annotate.ui.tracking import TrackingActions, _Job
+from drotrack_annotate.ui.tracking import TrackingActions, _Job, keyframes_around
 from drotrack_annotate.ui.viewport import ViewportActions
 
 log = logging.getLogger(__name__)
@@ -80,6 +80,7 @@ COMMANDS: tuple[tuple[str, str, str | None, str], ...] = (
     ("Accept frame", "A", None, "A"),
     ("Correct (redraw)", "C", None, "C"),
     ("Re-track from here", "R", None, "R"),
+    ("Re-track both ways between keyframes", "B", None, "B"),
     ("Interpolate between keyframes", "I", None, "I"),
     ("Mark absent", "X", None, "X"),
     ("Mark occluded", "O", None, "O"),
@@ -537,6 +538,7 @@ class ReviewApp(ViewportActions, TrackingActions, ReviewPanels):
             b_accept = gui.add_button("Accept frame", color="green")
             b_correct = gui.add_button("Correct (redraw)")
             b_retrack = gui.add_button("Re-track from here")
+            b_both = gui.add_button("Re-track both ways between keyframes")
             b_interp = gui.add_button("Interpolate between keyframes")
             b_absent = gui.add_button("Mark absent")
             b_occl = gui.add_button("Mark occluded")
@@ -595,6 +597,7 @@ class ReviewApp(ViewportActions, TrackingActions, ReviewPanels):
         on(b_accept, lambda: self.accept(view))
         on(b_correct, lambda: self._notify(view, "Correct", "Drag the corrected box on the frame."))
         on(b_retrack, lambda: self.retrack_here(view))
+        on(b_both, lambda: self.retrack_between(view))
         on(b_interp, lambda: self.interpolate(view))
         on(b_absent, lambda: self.mark(view, FrameState.ABSENT))
         on(b_occl, lambda: self.mark(view, FrameState.OCCLUDED))
@@ -674,6 +677,7 @@ class ReviewApp(ViewportActions, TrackingActions, ReviewPanels):
             "Accept frame": lambda: self.accept(view),
             "Correct (redraw)": lambda: self._notify(view, "Correct", "Drag the corrected box on the frame."),
             "Re-track from here": lambda: self.retrack_here(view),
+            "Re-track both ways between keyframes": lambda: self.retrack_between(view),
             "Interpolate between keyframes": lambda: self.interpolate(view),
             "Mark absent": lambda: self.mark(view, FrameState.ABSENT),
             "Mark occluded": lambda: self.mark(view, FrameState.OCCLUDED),
@@ -897,12 +901,9 @@ class ReviewApp(ViewportActions, TrackingActions, ReviewPanels):
         tid = self._require_track(view)
         with view.lock:
             cur, who = view.frame, view.reviewer
-        keys = sorted(self.session.keyframes(tid))
-        before = [k for k in keys if k <= cur]
-        after = [k for k in keys if k > cur]  # on a keyframe: from it to the next
-        if not before or not after:
+        a, b = keyframes_around(sorted(self.session.keyframes(tid)), cur)
+        if a is None or b is None:
             raise InputError(f"frame {cur} is not between two keyframes: draw or accept a box on each side")
-        a, b = before[-1], after[0]
         job = self.job()
         if job is not None and not job.finished and job.track_id == tid:
             raise InputError(f"already tracking (frame {job.latest}); cancel it first")

@@ -1,4 +1,5 @@
-"""The tracking job: track forward, re-track from a frame, cancel, and the run's report.
+"""The tracking job: track forward, re-track from a frame or both ways between keyframes,
+cancel, and the run's report.
 
 A mixin of :class:`~drotrack_annotate.ui.app.ReviewApp`. One job per app (the tracker uses both
 cores anyway); its live proposals are shown from here until the session applies the run.
@@ -11,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from drotrack_annotate.errors import InputError
+from drotrack_annotate.session import plan_passes
 from drotrack_annotate.types import FrameLabel
 
 if TYPE_CHECKING:
@@ -37,6 +39,17 @@ class _Job:
     error: str | None = None
     run_id: str | None = None
     thread: threading.Thread | None = None
+    direction: str = "forward"
+    back_to: int | None = None  # the frame the owner's view returns to (None: from_frame)
+    span: tuple[int, int] | None = None  # first and last frame the run re-proposes (both ways)
+
+
+def keyframes_around(keys: list[int], frame: int) -> tuple[int | None, int | None]:
+    """The keyframe at or before ``frame`` and the first one after it (None where there is
+    none); on a keyframe, the span is from it to the next, as for interpolation."""
+    before = [k for k in keys if k <= frame]
+    after = [k for k in keys if k > frame]
+    return (before[-1] if before else None, after[0] if after else None)
 
 
 class TrackingActions:
@@ -80,20 +93,50 @@ class TrackingActions:
                          "(Ctrl+Z takes it back)")
         self._start_job(view, tid, cur)
 
+    def retrack_between(self, view: ClientView) -> None:
+        """Re-track both ways between the keyframes around the current frame: the session runs
+        the tracker forward from the keyframe before and backward from the one after, and
+        blends the two passes (``Session.retrack(direction="both")``; keyframes stay as they are)."""
+        tid = self._require_track(view)
+        with view.lock:
+            cur = view.frame
+        keys = sorted(self.session.keyframes(tid))
+        a, b = keyframes_around(keys, cur)
+        if a is None or b is None:
+            side = "before" if a is None else "after"
+            raise InputError(f"no keyframe {side} frame {cur}: re-tracking both ways needs a keyframe "
+                             "on each side (draw or accept a box there, or use T / R)")
+        if b == a + 1:
+            raise InputError(f"keyframes {a} and {b} are neighbours: nothing between them to re-track")
+        boxes = {k: self.session.label(tid, k).box for k in keys}
+        for k in (a, b):
+            if boxes[k] is None:
+                raise InputError(f"keyframe {k} has no box (the object is marked not visible there): "
+                                 "re-tracking both ways needs a box on each side; use T or R for one way")
+        # "both" from the keyframe before also re-proposes the span before it (back to the
+        # previous keyframe or the clip's start): name every frame it will change.
+        covered = [f for p in plan_passes(self.n, a, boxes[a], keys, boxes, "both") for f in p.frames]  # type: ignore[arg-type]
+        span = (min(covered), max(covered))
+        self._start_job(view, tid, a, direction="both", back_to=cur, span=span)
+        extra = f" (and frames {span[0]}–{a - 1} before keyframe {a})" if span[0] < a else ""
+        self._notify(view, "Re-tracking both ways",
+                     f"frames {a + 1}–{b - 1} between keyframes {a} and {b}{extra}; Esc cancels")
+
     def cancel_tracking(self) -> None:
         job = self.job()
         if job is None or job.finished:
             raise InputError("no tracking in progress")
         job.cancel.set()
 
-    def _start_job(self, view: ClientView, tid: int, from_frame: int) -> None:
+    def _start_job(self, view: ClientView, tid: int, from_frame: int, direction: str = "forward",
+                   back_to: int | None = None, span: tuple[int, int] | None = None) -> None:
         preset = self._preset(view)
         with self._job_lock:
             if self._job is not None and not self._job.finished:
                 raise InputError(f"already tracking (frame {self._job.latest}); cancel it first")
             owner = view.client.client_id if view.client is not None else None
             job = _Job(track_id=tid, from_frame=from_frame, preset=preset, owner=owner,
-                       reviewer=view.reviewer)
+                       reviewer=view.reviewer, direction=direction, back_to=back_to, span=span)
             self._job = job
         with view.lock:
             view.follow_tracking = True
@@ -109,7 +152,7 @@ class TrackingActions:
         def work() -> None:
             try:
                 job.run_id = self.session.retrack(
-                    tid, from_frame, preset=preset, direction="forward", progress=progress,
+                    tid, from_frame, preset=preset, direction=direction, progress=progress,
                     cancel=job.cancel, on_proposal=on_proposal, reviewer=reviewer,
                 )
             except Exception as e:  # reported to the owner's UI; the server keeps running
@@ -131,7 +174,7 @@ class TrackingActions:
                 follow, v.follow_tracking = v.follow_tracking, False
             if follow:
                 # Back where the reviewer started, ready to step through the new proposals.
-                self.goto(v, job.from_frame)
+                self.goto(v, job.from_frame if job.back_to is None else job.back_to)
             is_owner = v.client is not None and v.client.client_id == job.owner
             if v.w.track_info is not None:
                 if job.error:
@@ -140,6 +183,9 @@ class TrackingActions:
                     v.w.track_info.content = (
                         f"Tracking cancelled at frame {job.latest}" if job.latest is not None
                         else f"Tracking cancelled before its first frame (from frame {job.from_frame})")
+                elif job.span is not None:
+                    v.w.track_info.content = (f"Re-tracked frames {job.span[0]}–{job.span[1]} {job.direction} "
+                                              f"ways (run `{job.run_id}`)")
                 else:
                     v.w.track_info.content = f"Tracked to frame {job.latest} (run `{job.run_id}`)"
             with v.lock:
