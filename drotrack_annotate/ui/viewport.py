@@ -1,4 +1,4 @@
-"""The viewport of a tab: zoom, pan, follow the box, the panel hidden; box nudges.
+"""The viewport of a tab: zoom, pan, follow the box, the panel hidden.
 
 A mixin of :class:`~drotrack_annotate.ui.app.ReviewApp` (it uses its session, views and
 refresh). The screen<->image mapping itself is the pure :func:`~drotrack_annotate.ui.layout.view_window`.
@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from drotrack_annotate.errors import InputError
-from drotrack_annotate.types import Box, FrameLabel
+from drotrack_annotate.types import FrameLabel
 
 from drotrack_annotate.ui.layout import Letterbox, ViewWindow, view_window
 
@@ -81,16 +81,3 @@ class ViewportActions:
                 view.zoom = FOLLOW_ZOOM
         # Said in the status line ("zoom 3x · follow"), not a toast over the frame being drawn on.
         self.refresh(view, force_panels=True)
-
-    def nudge(self, view: ClientView, dx: float, dy: float) -> None:
-        """Move the current frame's box by (dx, dy) image pixels: a correction (undoable)."""
-        tid = self._require_track(view)
-        with view.lock:
-            frame = view.frame
-        self._refuse_while_live(tid, frame, "nudge")
-        box = self.session.label(tid, frame).box
-        if box is None:
-            raise InputError(f"frame {frame} has no box to move: draw one")
-        x = min(max(box.x + dx, 0.0), self.width - box.w)
-        y = min(max(box.y + dy, 0.0), self.height - box.h)
-        self.draw_box(view, Box(x, y, box.w, box.h))
