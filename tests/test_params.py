@@ -12,6 +12,7 @@ from drotrack_annotate.params import (
     CornerParams,
     DroTrackParams,
     FCMParams,
+    RecoveryParams,
     ScalingParams,
     preset,
     preset_names,
@@ -38,6 +39,7 @@ def test_paper_presets_turn_every_departure_off() -> None:
         assert (paper.fcm.enabled, paper.scaling.enabled) == (ours.fcm.enabled, ours.scaling.enabled)
         assert ours.refine.enabled and ours.confidence.keep_uncertain and ours.recovery.enabled and ours.flow.velocity_rate > 0
         assert not paper.refine.enabled and not paper.confidence.keep_uncertain and not paper.recovery.enabled
+        assert ours.recovery.cnn and not paper.recovery.cnn
         assert paper.flow.velocity_rate == 0 and paper.flow.grid == 0 and paper.scaling.point_weight == 0
         assert paper.fcm.run_every == 5 and paper.fcm.run_below_confidence == 0
 
@@ -69,6 +71,8 @@ def test_paper_defaults() -> None:
         (lambda: CornerParams(n_points=True), "corners.n_points=True"),  # bool is not an int here
         (lambda: CNNParams(backbone="vgg16", layer="stage5"), "cnn.layer='stage5': must be a layer of vgg16"),
         (lambda: CNNParams(backbone="resnet"), "cnn.backbone='resnet'"),
+        (lambda: RecoveryParams(cnn_layer="stage2"), "recovery.cnn_layer='stage2'"),
+        (lambda: RecoveryParams(cnn_every=0), "recovery.cnn_every=0"),
     ],
 )
 def test_validation_names_the_bad_value(make, needle: str) -> None:

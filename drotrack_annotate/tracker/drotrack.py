@@ -28,7 +28,10 @@ searched (``recovery``: NCC template matching of the first-frame and a recent co
 appearance in a window around the last box that widens with the frames since the loss,
 bounded) and the track resumes at a candidate only when its colour histogram (and the CNN
 similarity, when on) passes the recovery thresholds and corners are found; the same search
-runs every ``recovery.every_uncertain`` frames while ``uncertain``.
+runs every ``recovery.every_uncertain`` frames while ``uncertain``. Every ``recovery.cnn_every``
+lost frames a wide window is also searched by CNN appearance (``recovery.cnn``, ``redetect``:
+EfficientNet-Lite0 feature cells of the first-frame and a recent target, cosine-correlated), and
+the track resumes at an unambiguous peak whose colour matches.
 """
 
 from __future__ import annotations
@@ -100,6 +103,14 @@ class DroTrack:
             from drotrack_annotate.tracker.features import load_extractor
 
             self._extractor, self._cnn_reason = load_extractor(params.cnn, weights)
+        self._redetector: FeatureExtractor | None = None
+        if params.recovery.enabled and params.recovery.cnn:
+            # Loaded here (once per process, cached) like the CNN stage's: a first loss mid-run
+            # must not stall on a model load. Without the package the NCC recovery runs alone.
+            from drotrack_annotate.tracker.features import load_extractor
+
+            cp = replace(params.cnn, backbone="efficientnet_lite0", layer=params.recovery.cnn_layer, crop_size=0)
+            self._redetector = load_extractor(cp, None)[0]
         self._initialised = False
 
     # ------------------------------------------------------------------ public
@@ -143,6 +154,14 @@ class DroTrack:
         if self._extractor is not None:
             full = corners_mod.crop(frame, box.x, box.y, box.x2, box.y2)
             self._template_emb = self._extractor.embed([full])[0]
+        # The first-frame and a recent confident appearance for the CNN re-detection, kept as
+        # context crops (full res) and turned into feature templates when a search needs them.
+        self._cnn_ctx: list = []
+        self._cnn_tpls: list = []
+        if self._redetector is not None:
+            from drotrack_annotate.tracker.redetect import context
+
+            self._cnn_ctx = [context(frame, box.as_tuple()), None]
         self._cx, self._cy, self._w, self._h = bx + bw / 2, by + bh / 2, bw, bh
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
@@ -383,6 +402,14 @@ class DroTrack:
             # Only confident frames teach the appearance model, so drift cannot.
             r = p.confidence.appearance_rate
             self._recent_hist = ((1 - r) * self._recent_hist + r * box_hist).astype(np.float32)
+            if self._cnn_ctx and self._count % (3 * p.recovery.cnn_every) == 0:
+                # A recent confident appearance for the CNN search (a crop; features only when lost).
+                from drotrack_annotate.tracker.redetect import context
+
+                x, y, bw, bh = self._box_tuple()
+                s = self.s
+                self._cnn_ctx[1] = context(frame, (x / s, y / s, bw / s, bh / s))
+                self._cnn_tpls = []
             if self._count % 5 == 0:
                 # The recent appearance recovery also matches; a copy every few frames is enough.
                 self._recent_patch = box_crop.copy()
@@ -783,6 +810,35 @@ class DroTrack:
         )
         return diag, ((hists[chosen], boxes[chosen]) if chosen >= 0 else None)
 
+    def _cnn_redetect(self, frame: np.ndarray) -> tuple[CornerDiagnostics, float] | None:
+        """The CNN similarity search over the wide window; the track moves to its best peak when
+        that is unambiguous and its colour matches. Returns (corners, similarity) or None."""
+        from drotrack_annotate.tracker.redetect import STRIDE, search
+
+        rp = self.params.recovery
+        s = self.s
+        if self._redetector is None:
+            return None
+        if not self._cnn_tpls:
+            from drotrack_annotate.tracker.redetect import make_template
+
+            made = [make_template(self._redetector, c[0], c[1], rp.cnn_cells, STRIDE[rp.cnn_layer]) for c in self._cnn_ctx if c is not None]
+            self._cnn_tpls = [t for t in made if t is not None]
+        if not self._cnn_tpls:
+            return None
+        peaks, _ = search(self._redetector, frame, (self._cx / s, self._cy / s), (self._w / s, self._h / s), self._cnn_tpls, STRIDE[rp.cnn_layer], rp.cnn_max_side)
+        if not peaks:
+            return None
+        runner_up = peaks[1].sim if len(peaks) > 1 else -1.0
+        best = peaks[0]
+        if best.sim < rp.cnn_min_sim or best.sim < runner_up + rp.cnn_margin:
+            return None
+        cx, cy = best.centre[0] * s, best.centre[1] * s
+        if self._hist_at(frame, (cx, cy), (self._w, self._h)) < rp.cnn_min_hist:
+            return None
+        cdiag = self._reinit_at(frame, cx - self._w / 2, cy - self._h / 2, self._w, self._h, "recover: re-detected by CNN appearance")
+        return None if cdiag is None else (cdiag, best.sim)
+
     def _reinit_at(self, frame: np.ndarray, x: float, y: float, w: float, h: float, reason: str) -> CornerDiagnostics | None:
         """Move the track to the work-res box (x, y, w, h) when corners are accepted there."""
         old = (self._cx, self._cy, self._w, self._h)
@@ -827,6 +883,19 @@ class DroTrack:
                 vdiag = replace(vdiag, accepted=False)
             tm["recovery"] = (time.perf_counter() - t) * _ms
             vdiag = replace(vdiag, ms=tm["recovery"])
+        if rp.enabled and self._cnn_ctx and (self._lost_frames - 1) % rp.cnn_every == 0:
+            # The wide CNN search, on its own sparse schedule (it costs a forward pass).
+            t = time.perf_counter()
+            got = self._cnn_redetect(frame)
+            ms = (time.perf_counter() - t) * _ms
+            tm["recovery"] = tm.get("recovery", 0.0) + ms
+            if got is not None:
+                cdiag, sim = got
+                vdiag = RecoveryDiagnostics(ran=True, reason="lost: re-detected by CNN appearance", frames_lost=self._lost_frames, cnn=[sim], chosen=0, accepted=True, ms=tm["recovery"])
+                self._lost = False
+                conf = float(min(p.confidence.uncertain_below, max(0.0, sim)))
+                kdiag = ConfidenceDiagnostics(cnn=sim, reason="recovered (CNN re-detection)")
+                return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
         t = time.perf_counter()
         x, y, w, h = self._box_tuple()
         # The first-frame RT only: a recent appearance may have learnt the background.
