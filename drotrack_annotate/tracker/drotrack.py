@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from concurrent.futures import Future
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -104,13 +105,14 @@ class DroTrack:
 
             self._extractor, self._cnn_reason = load_extractor(params.cnn, weights)
         self._redetector: FeatureExtractor | None = None
+        self._redetector_future: Future[FeatureExtractor | None] | None = None
         if params.recovery.enabled and params.recovery.cnn:
-            # Loaded here (once per process, cached) like the CNN stage's: a first loss mid-run
-            # must not stall on a model load. Without the package the NCC recovery runs alone.
-            from drotrack_annotate.tracker.features import load_extractor
+            # Loaded in the background (torch's import and the weights take seconds; cached per
+            # process): constructing the tracker stays instant and the first loss rarely waits.
+            # Without the package the NCC recovery runs alone.
+            from drotrack_annotate.tracker.redetect import load_async
 
-            cp = replace(params.cnn, backbone="efficientnet_lite0", layer=params.recovery.cnn_layer, crop_size=0)
-            self._redetector = load_extractor(cp, None)[0]
+            self._redetector_future = load_async(replace(params.cnn, backbone="efficientnet_lite0", layer=params.recovery.cnn_layer, crop_size=0))
         self._initialised = False
 
     # ------------------------------------------------------------------ public
@@ -158,7 +160,7 @@ class DroTrack:
         # context crops (full res) and turned into feature templates when a search needs them.
         self._cnn_ctx: list = []
         self._cnn_tpls: list = []
-        if self._redetector is not None:
+        if self._redetector_future is not None:
             from drotrack_annotate.tracker.redetect import context
 
             self._cnn_ctx = [context(frame, box.as_tuple()), None]
@@ -817,6 +819,8 @@ class DroTrack:
 
         rp = self.params.recovery
         s = self.s
+        if self._redetector_future is not None:
+            self._redetector, self._redetector_future = self._redetector_future.result(), None
         if self._redetector is None:
             return None
         if not self._cnn_tpls:

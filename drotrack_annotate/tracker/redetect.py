@@ -16,6 +16,8 @@ frame or box size; the tracker runs it only on lost frames, every ``every`` fram
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -27,10 +29,29 @@ from drotrack_annotate.tracker.recovery import _peaks
 if TYPE_CHECKING:
     import torch
 
+    from drotrack_annotate.params import CNNParams
     from drotrack_annotate.tracker.features import FeatureExtractor
 
 #: Output stride of the EfficientNet-Lite0 cuts (stage3: 8, stage4/5: 16).
 STRIDE = {"stage3": 8, "stage4": 16, "stage5": 16, "stage6": 32}
+
+
+def _load(params: "CNNParams", fut: "Future[FeatureExtractor | None]") -> None:
+    from drotrack_annotate.tracker.features import load_extractor
+
+    try:
+        fut.set_result(load_extractor(params, None)[0])
+    except BaseException as e:  # handed to whoever waits on it
+        fut.set_exception(e)
+
+
+def load_async(params: "CNNParams") -> "Future[FeatureExtractor | None]":
+    """The extractor for ``params``, loaded on a background daemon thread (a short process does
+    not wait for it at exit; the loader caches per process, so later trackers get the same
+    model at once)."""
+    fut: Future[FeatureExtractor | None] = Future()
+    threading.Thread(target=_load, args=(params, fut), name="drotrack-redetect-load", daemon=True).start()
+    return fut
 
 
 @dataclass(frozen=True)
