@@ -102,3 +102,26 @@ def test_search_finds_the_template_in_a_large_frame_and_the_forward_pass_is_boun
     assert win[2] - win[0] <= 256 / 0.8 + 2
     assert peaks and abs(peaks[0].centre[0] - 1015) < 10 and abs(peaks[0].centre[1] - 515) < 10
     assert peaks[0].sim > peaks[1].sim + 0.12
+
+
+def test_the_cnn_search_runs_only_every_cnn_every_lost_frames(monkeypatch) -> None:
+    """Its cost is bounded by the schedule: a target gone for 20 frames is searched on lost
+    frames 1, 9 and 17 only, and never while it is tracked."""
+    bg, _ = scene()
+    frames, gt = jump_sequence()
+    frames = frames[:8] + [bg.copy() for _ in range(20)]
+    calls: list[int] = []
+    real = redetect.search
+
+    def spy(*a, **k):  # type: ignore[no-untyped-def]
+        calls.append(len(res))
+        return real(*a, **k)
+
+    monkeypatch.setattr(redetect, "search", spy)
+    t = DroTrack("angular")
+    res = [t.init(frames[0], gt[0])]
+    for f in frames[1:]:
+        res.append(t.update(f))
+    lost_from = next(i for i, r in enumerate(res) if r.status is TrackStatus.LOST)
+    assert all(r.status is TrackStatus.LOST for r in res[lost_from:])
+    assert calls == [lost_from + 1, lost_from + 9, lost_from + 17], (lost_from, calls)
