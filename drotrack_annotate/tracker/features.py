@@ -184,6 +184,14 @@ class FeatureExtractor:
     def describe(self) -> str:
         return f"{self.backbone} {self.layer} @{self.crop_size}px on {self.device.type}"
 
+    def feature_map(self, bgr: np.ndarray) -> torch.Tensor:
+        """The (C, H/s, W/s) feature map of one (H, W, 3) uint8 BGR image, on the model's device
+        (the dense map the re-detection correlates; no resize, no pooling)."""
+        rgb = (bgr[..., ::-1].astype(np.float32) / 255.0 - self._mean) / self._std
+        t = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))[None].to(self.device)
+        with self._lock, torch.inference_mode():
+            return self.net(t)[0]
+
     def embed(self, crops: list[np.ndarray], size: int | None = None) -> np.ndarray:
         """(N, D) float32 unit vectors for N (h, w, 3) uint8 BGR crops, resized to size x size."""
         if not crops:

@@ -76,13 +76,7 @@ def scale_for(size: tuple[float, float], cells: int, stride: int) -> float:
 
 
 def _features(ex: "FeatureExtractor", bgr: np.ndarray) -> "torch.Tensor":
-    import torch
-
-    rgb = bgr[..., ::-1].astype(np.float32) / 255.0
-    rgb = (rgb - ex._mean) / ex._std
-    t = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))[None].to(ex.device)
-    with ex._lock, torch.inference_mode():
-        return ex.net(t)[0]
+    return ex.feature_map(bgr)
 
 
 def context(frame: np.ndarray, box: tuple[float, float, float, float]) -> tuple[np.ndarray, tuple[float, float, float, float]]:
