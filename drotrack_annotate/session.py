@@ -135,6 +135,8 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         from the keyframe at its far end, where there is one with a box; where two passes
         reach a frame they are blended (see :func:`blend_passes`), so with equal confidences
         this is linear interpolation between keyframes, corrected by the tracker.
+        ``between``: only the span after ``from_frame``, the two ways of ``both`` (the UI's
+        "re-track between keyframes": the span the reviewer is on, nothing before it).
 
         Only proposals change (tracker output never overwrites a keyframe; imported labels
         stay in front of the proposals unless ``replace_imported``); the whole retrack
@@ -149,8 +151,8 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         from drotrack_annotate.store.runs import RunWriter, new_run_id
         from drotrack_annotate.tracker.engines import engine_params, make_engine
 
-        if direction not in ("forward", "backward", "both"):
-            raise InputError(f"direction must be forward, backward or both, got {direction!r}")
+        if direction not in ("forward", "backward", "both", "between"):
+            raise InputError(f"direction must be forward, backward, both or between, got {direction!r}")
         if params is None:
             params = engine_params(preset)
         preset_name = getattr(params, "name", None) or preset

@@ -32,15 +32,17 @@ class Pass:
 
 
 def plan_passes(n: int, from_frame: int, box: Box, keys: Sequence[int], key_boxes: dict[int, Box | None], direction: str) -> list[Pass]:
-    """The passes of a retrack (see :meth:`Session.retrack`); ``keys`` sorted keyframes."""
+    """The passes of a retrack (see :meth:`Session.retrack`); ``keys`` sorted keyframes.
+    ``between``: only the span up to the next keyframe, forward from ``from_frame`` and backward
+    from that keyframe, blended (``both`` does that on each side of ``from_frame``)."""
     nxt = next((k for k in keys if k > from_frame), None)
     prv = next((k for k in reversed(keys) if k < from_frame), None)
     after = tuple(range(from_frame + 1, nxt if nxt is not None else n))
     before = tuple(range(from_frame - 1, prv if prv is not None else -1, -1))
     out: list[Pass] = []
-    if direction in ("forward", "both") and after:
+    if direction in ("forward", "both", "between") and after:
         out.append(Pass("forward", from_frame, box, after))
-        if direction == "both" and nxt is not None and key_boxes.get(nxt) is not None:
+        if direction in ("both", "between") and nxt is not None and key_boxes.get(nxt) is not None:
             out[-1] = Pass("forward", from_frame, box, after, partner=len(out))
             out.append(Pass("backward", nxt, key_boxes[nxt], tuple(reversed(after)), partner=len(out) - 1))  # type: ignore[arg-type]
     if direction in ("backward", "both") and before:

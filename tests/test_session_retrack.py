@@ -269,3 +269,21 @@ def test_drop_beyond_new_keys_two_passes_keep_their_own_side() -> None:
     got = drop_beyond_new_keys(passes, [fwd, bwd], blended, {0, 9, 5})
     # Frames 1..4 only the forward pass reached validly, 6..8 only the backward one; 5 is the key.
     assert got == {**{f: fwd[f] for f in range(1, 5)}, **{f: bwd[f] for f in range(6, 9)}}
+
+
+def test_between_retracks_only_the_span_after_the_frame_both_ways() -> None:
+    """``between`` (the UI's B): forward from the frame and backward from the next keyframe,
+    paired for blending, and nothing before the frame (``both`` also re-proposes that side)."""
+    from drotrack_annotate.session_plan import plan_passes
+    from drotrack_annotate.types import Box
+
+    box = Box(10, 10, 20, 20)
+    keys, boxes = [2, 8, 14], {2: box, 8: box, 14: box}
+    between = plan_passes(20, 8, box, keys, boxes, "between")
+    assert [(p.direction, p.init_frame, p.frames) for p in between] == [
+        ("forward", 8, tuple(range(9, 14))), ("backward", 14, tuple(range(13, 8, -1)))]
+    assert between[0].partner == 1 and between[1].partner == 0
+    both = plan_passes(20, 8, box, keys, boxes, "both")
+    assert {f for p in both for f in p.frames} == set(range(3, 8)) | set(range(9, 14))
+    # No keyframe after: one way, as ``forward`` would.
+    assert [p.frames for p in plan_passes(20, 14, box, keys, boxes, "between")] == [tuple(range(15, 20))]

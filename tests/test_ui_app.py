@@ -715,7 +715,7 @@ def test_keyframes_around_a_frame():
 def test_retrack_between_refuses_without_a_boxed_keyframe_on_each_side_and_esc_cancels(app, session, seq_dir):
     """B needs a keyframe with a box before and after the frame (refused with why, nothing
     run); a run in progress shows its live proposals and Esc (cancel) stops it, keeping the
-    keyframes and a cancelled run of direction both."""
+    keyframes and a cancelled run of direction between."""
     import threading
 
     _, seq = seq_dir
@@ -756,7 +756,7 @@ def test_retrack_between_refuses_without_a_boxed_keyframe_on_each_side_and_esc_c
         session.retrack = held_retrack
         app.retrack_between(view)
         job = app.job()
-        assert (job.direction, job.from_frame, job.span) == ("both", 6, (7, 29))
+        assert (job.direction, job.from_frame, job.span) == ("between", 6, (7, 29))
         wait_for(lambda: len(job.live) >= 10, timeout=30, what="live proposals")
         live = next(f for f in job.live if 6 < f < 30)
         assert app._label(tid, live) == job.live[live]  # shown live, before the session applies it
@@ -766,7 +766,7 @@ def test_retrack_between_refuses_without_a_boxed_keyframe_on_each_side_and_esc_c
         session.retrack = real_retrack
         assert job.error is None, job.error
         info = next(r for r in session.runs(tid) if r.run_id == job.run_id)
-        assert info.direction == "both" and info.cancelled
+        assert info.direction == "between" and info.cancelled
         assert {k: session.label(tid, k) for k in session.keyframes(tid)} == keys
         wait_for(lambda: "cancelled" in view.w.track_info.content, what="the cancel reported")
         wait_for(lambda: view.frame == 20, what="the view back on the frame")

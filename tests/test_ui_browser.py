@@ -420,8 +420,8 @@ def test_i_interpolates_between_the_keyframes_around_the_frame_and_undo_takes_it
 
 
 def test_b_retracks_both_ways_between_the_keyframes_around_the_frame(browser, tmp_path):
-    """B on a frame between keyframes 2 and 14: one run with direction both from keyframe 2
-    re-proposes 3..13 (every frame there blended from the forward and the backward pass),
+    """B on a frame between keyframes 2 and 14: one run from keyframe 2 re-proposes 3..13
+    (every frame there blended from the forward and the backward pass) and nothing else,
     keyframes untouched, the view back on the frame; after the last keyframe B is refused."""
     from drotrack_annotate.review_queue import box_iou
 
@@ -448,7 +448,7 @@ def test_b_retracks_both_ways_between_the_keyframes_around_the_frame(browser, tm
         job = app.job()
         assert job.error is None and not job.cancel.is_set()
         info = next(r for r in s.runs(tid) if r.run_id == job.run_id)
-        assert (info.direction, info.from_frame) == ("both", 2)
+        assert (info.direction, info.from_frame) == ("between", 2)
         props = s.run_data(job.run_id).proposals
         for f in range(3, 14):
             lab = s.label(tid, f)
@@ -458,9 +458,8 @@ def test_b_retracks_both_ways_between_the_keyframes_around_the_frame(browser, tm
         assert s.keyframes(tid) == [2, 14]
         assert {k: s.label(tid, k) for k in s.keyframes(tid)} == keys_before
         assert s.label(tid, 15).run_id == after_run  # beyond keyframe 14: not this run's
-        # "both" from keyframe 2 also goes back from it to the clip's start (and says so).
-        assert [s.label(tid, f).run_id for f in (0, 1)] == [job.run_id] * 2
-        page.get_by_text("and frames 0–1 before keyframe 2").first.wait_for(timeout=15000)
+        # Only the span the reviewer is on: the frames before keyframe 2 are not this run's.
+        assert all(s.label(tid, f).run_id != job.run_id for f in (0, 1))
         wait_for(lambda: view.frame == 8, what="the view back on the frame B was pressed on")
         wait_for(lambda: f"run `{job.run_id}`" in view.w.track_info.content, what="the run's report")
         # After the last keyframe there is nothing to re-track towards: refused, said why.

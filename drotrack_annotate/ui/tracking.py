@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from drotrack_annotate.errors import InputError
-from drotrack_annotate.session import plan_passes
 from drotrack_annotate.types import FrameLabel
 
 if TYPE_CHECKING:
@@ -96,7 +95,8 @@ class TrackingActions:
     def retrack_between(self, view: ClientView) -> None:
         """Re-track both ways between the keyframes around the current frame: the session runs
         the tracker forward from the keyframe before and backward from the one after, and
-        blends the two passes (``Session.retrack(direction="both")``; keyframes stay as they are)."""
+        blends the two passes (``Session.retrack(direction="between")``: that span only;
+        keyframes stay as they are)."""
         tid = self._require_track(view)
         with view.lock:
             cur = view.frame
@@ -113,14 +113,9 @@ class TrackingActions:
             if boxes[k] is None:
                 raise InputError(f"keyframe {k} has no box (the object is marked not visible there): "
                                  "re-tracking both ways needs a box on each side; use T or R for one way")
-        # "both" from the keyframe before also re-proposes the span before it (back to the
-        # previous keyframe or the clip's start): name every frame it will change.
-        covered = [f for p in plan_passes(self.n, a, boxes[a], keys, boxes, "both") for f in p.frames]  # type: ignore[arg-type]
-        span = (min(covered), max(covered))
-        self._start_job(view, tid, a, direction="both", back_to=cur, span=span)
-        extra = f" (and frames {span[0]}–{a - 1} before keyframe {a})" if span[0] < a else ""
+        self._start_job(view, tid, a, direction="between", back_to=cur, span=(a + 1, b - 1))
         self._notify(view, "Re-tracking both ways",
-                     f"frames {a + 1}–{b - 1} between keyframes {a} and {b}{extra}; Esc cancels")
+                     f"frames {a + 1}–{b - 1} between keyframes {a} and {b}; Esc cancels")
 
     def cancel_tracking(self) -> None:
         job = self.job()
