@@ -163,9 +163,11 @@ def test_raw_clients_are_refused_before_viser_sends_a_byte(served):
     ok = raw_handshake(port, f"/?token={app.token}", {"Host": good, "Origin": f"http://{good}"})
     assert ok.startswith(b"HTTP/1.1 101")
     # Plain HTTP: the page for the right Host, 403 for a rebinding one.
-    for host, status in ((good, 200), ("localhost", 200), ("rebind.evil.example", 403)):
+    # (Without Accept-Encoding too, as curl asks: that once failed the handshake, HTTP 500.)
+    for host, status, plain in ((good, 200, False), (good, 200, True), ("localhost", 200, False),
+                                ("rebind.evil.example", 403, False)):
         c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
-        c.putrequest("GET", "/", skip_host=True)
+        c.putrequest("GET", "/", skip_host=True, skip_accept_encoding=plain)
         c.putheader("Host", host)
         c.endheaders()
         r = c.getresponse()

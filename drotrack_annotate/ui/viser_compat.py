@@ -135,7 +135,8 @@ def start_server(host: str, port: int, gate: Gate) -> viser.ViserServer:
             if not page:
                 return inner(connection, request)
             gzip_ok = "gzip" in request.headers.get("Accept-Encoding", "")
-            del request.headers["Accept-Encoding"]  # viser's page as is, to put our script in
+            if "Accept-Encoding" in request.headers:  # curl and scripts send none
+                del request.headers["Accept-Encoding"]  # viser's page as is, to put our script in
             response = inner(connection, request)
             if response is None or response.status_code != 200:
                 return response
