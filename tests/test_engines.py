@@ -203,3 +203,18 @@ def test_session_retrack_without_models_leaves_no_run(gull, no_user_models: Path
         with pytest.raises(NanoModelsMissing, match=str(no_user_models)):
             s.retrack(t, 0, preset="hybrid")
         assert s.runs(t) == [] and s.labels(t)[1].box is None
+
+
+def test_nanotracks_box_leaving_the_frame_is_no_box_once_a_sliver() -> None:
+    """What is left inside the frame of a box leaving it: a box while it is one, none once a
+    sliver (the hybrid re-initialises DroTrack on NanoTrack's box; a 35x1 one crashed it)."""
+    from drotrack_annotate.tracker.nano import MIN_SIDE, NanoDiagnostics, nano_box
+
+    def clip(x: float, y: float, w: float, h: float) -> Box | None:
+        return nano_box(NanoDiagnostics(ran=True, ok=True, box=[x, y, w, h]), 640, 480)
+
+    assert clip(10, 10, 35, 20) == Box(10, 10, 35, 20)
+    assert clip(-10, 470, 35, 20) == Box(0, 470, 25, 10)
+    assert clip(100, 480 - 1, 35, 20) is None  # 35x1 inside: a sliver
+    assert clip(640 - MIN_SIDE, 10, 35, 20) == Box(640 - MIN_SIDE, 10, MIN_SIDE, 20)
+    assert clip(700, 10, 35, 20) is None and nano_box(NanoDiagnostics(), 640, 480) is None

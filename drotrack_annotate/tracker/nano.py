@@ -174,12 +174,18 @@ class NanoStep:
         return NanoDiagnostics(True, score if np.isfinite(score) else 0.0, good, [x, y, w, h] if good else [], "", ms)
 
 
+#: A box narrower than this (px) is no box: what is left of one leaving the frame, which no
+#: tracker can be initialised on (DroTrack refuses it; the hybrid re-initialises on NanoTrack's).
+MIN_SIDE = 2.0
+
+
 def nano_box(d: NanoDiagnostics, width: int, height: int) -> Box | None:
-    """NanoTrack's box, clipped to the frame; None when it gave none or it left the frame."""
+    """NanoTrack's box, clipped to the frame; None when it gave none, it left the frame, or
+    what is left inside is a sliver under ``MIN_SIDE``."""
     if not d.box:
         return None
     b = Box(*d.box).clipped(width, height)
-    return None if b.is_empty() else b
+    return None if b.is_empty() or min(b.w, b.h) < MIN_SIDE else b
 
 
 class NanoEngine:
