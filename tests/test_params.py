@@ -39,7 +39,7 @@ def test_paper_presets_turn_every_departure_off() -> None:
         assert (paper.fcm.enabled, paper.scaling.enabled) == (ours.fcm.enabled, ours.scaling.enabled)
         assert ours.refine.enabled and ours.confidence.keep_uncertain and ours.recovery.enabled and ours.flow.velocity_rate > 0
         assert not paper.refine.enabled and not paper.confidence.keep_uncertain and not paper.recovery.enabled
-        assert ours.recovery.cnn and not paper.recovery.cnn
+        assert not paper.recovery.cnn
         assert paper.flow.velocity_rate == 0 and paper.flow.grid == 0 and paper.scaling.point_weight == 0
         assert paper.fcm.run_every == 5 and paper.fcm.run_below_confidence == 0
 

@@ -49,7 +49,7 @@ PINS: dict[tuple[str, str], tuple[float, float, float]] = {
     ("wakeboard4", "paper-angular"): (0.007, 0.006, 1.000),
     ("wakeboard4", "paper-fcm"): (0.007, 0.006, 1.000),
     ("wakeboard4", "paper-full"): (0.007, 0.006, 1.000),
-    ("wakeboard4", "angular"): (0.347, 0.217, 0.436),  # CNN re-detection (recovery.cnn); 0.227, 0.154, 0.678 without
+    ("wakeboard4", "angular"): (0.227, 0.154, 0.678),  # 0.347, 0.217, 0.436 with recovery.cnn (off by default)
 }
 
 

@@ -20,6 +20,10 @@ pytestmark = pytest.mark.skipif(efficientnet_lite0_file() is None, reason="effic
 W, H, S = 400, 300, 30
 
 
+
+#: The default with the switch under test on (it is off by default: see params.RecoveryParams.cnn).
+ON = DroTrackParams.from_dict({"recovery": {"cnn": True}}, preset("angular"))
+
 def scene(seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     bg = cv2.GaussianBlur((rng.random((H, W, 3)) * 255).astype(np.uint8), (0, 0), 3)
@@ -51,7 +55,7 @@ def _run(params: DroTrackParams) -> list:
 
 def test_target_that_jumped_far_is_redetected_on_the_first_lost_frame() -> None:
     _, gt = jump_sequence()
-    res = _run(preset("angular"))
+    res = _run(ON)
     st = [r.status for r in res]
     assert all(s is not TrackStatus.LOST for s in st[:8]), st
     assert st[8] is TrackStatus.LOST  # LK and coasting cannot follow the jump
@@ -72,7 +76,7 @@ def test_twin_makes_the_peak_ambiguous_and_the_track_stays_lost() -> None:
     for i in range(8, 16):
         frames[i] = frames[i].copy()
         frames[i][200:230, 120:150] = obj  # the twin, same distance class from the last box
-    t = DroTrack("angular")
+    t = DroTrack(ON)
     res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
     assert res[9].status is TrackStatus.LOST
 
@@ -118,7 +122,7 @@ def test_the_cnn_search_runs_only_every_cnn_every_lost_frames(monkeypatch) -> No
         return real(*a, **k)
 
     monkeypatch.setattr(redetect, "search", spy)
-    t = DroTrack("angular")
+    t = DroTrack(ON)
     res = [t.init(frames[0], gt[0])]
     for f in frames[1:]:
         res.append(t.update(f))
