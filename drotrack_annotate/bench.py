@@ -167,19 +167,31 @@ def bench(
             if progress:
                 progress(done, total, f"{name} {seq.name}")
         tracker.close()
-        if failures:
-            res.status[name] = "failed: " + "; ".join(failures)
-            continue
-        res.status[name] = "ok"
-        res.mean[name] = mean_over_sequences([res.runs[(name, s.name)].ope for s in sequences])
-        if effort:
-            res.effort[name] = sum_efforts([res.effort_per_seq[(name, s.name)] for s in sequences])
+        summarise_tracker(res, name, failures, sequences, effort)
+    add_interpolation(res, sequences, effort)
+    return res
+
+
+def summarise_tracker(res: BenchResult, name: str, failures: Sequence[str], sequences: Sequence[DataSequence],
+                      effort: bool) -> None:
+    """``name``'s status, mean OPE and pooled effort over ``sequences``, from its per-sequence
+    results in ``res`` (serial and parallel benches alike)."""
+    if failures:
+        res.status[name] = "failed: " + "; ".join(failures)
+        return
+    res.status[name] = "ok"
+    res.mean[name] = mean_over_sequences([res.runs[(name, s.name)].ope for s in sequences])
+    if effort:
+        res.effort[name] = sum_efforts([res.effort_per_seq[(name, s.name)] for s in sequences])
+
+
+def add_interpolation(res: BenchResult, sequences: Sequence[DataSequence], effort: bool) -> None:
+    """The CVAT-style keyframes + interpolation baseline's effort, per sequence and pooled."""
     if effort and sequences:
         interp = [simulate_interpolation(list(s.gt)) for s in sequences]
         for s, r in zip(sequences, interp):
             res.effort_per_seq[("interpolation", s.name)] = r
         res.effort["interpolation"] = sum_efforts(interp)
-    return res
 
 
 # -- reporting -----------------------------------------------------------------------------

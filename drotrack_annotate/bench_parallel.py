@@ -13,11 +13,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from drotrack_annotate.bench import BenchResult, Run, run_effort, run_ope
+from drotrack_annotate.bench import BenchResult, Run, add_interpolation, run_effort, run_ope, summarise_tracker
 from drotrack_annotate.datasets import Sequence as DataSequence
-from drotrack_annotate.effort import EffortResult, simulate_interpolation, sum_efforts
+from drotrack_annotate.effort import EffortResult
 from drotrack_annotate.errors import DroTrackError
-from drotrack_annotate.metrics import mean_over_sequences
 from drotrack_annotate.parallel import Task, run_tasks
 from drotrack_annotate.peers import TrackerUnavailable, make_tracker
 
@@ -80,18 +79,8 @@ def merge_pairs(sequences: Sequence[DataSequence], trackers: Sequence[str], pair
                 if effort and p.effort is not None:
                     res.effort_per_seq[(name, p.sequence)] = p.effort
         failures = [p.status.removeprefix("failed: ") for p in got if p.status.startswith("failed")]
-        if failures:
-            res.status[name] = "failed: " + "; ".join(failures)
-            continue
-        res.status[name] = "ok"
-        res.mean[name] = mean_over_sequences([res.runs[(name, s.name)].ope for s in sequences])
-        if effort:
-            res.effort[name] = sum_efforts([res.effort_per_seq[(name, s.name)] for s in sequences])
-    if effort and sequences:
-        interp = [simulate_interpolation(list(s.gt)) for s in sequences]
-        for s, r in zip(sequences, interp):
-            res.effort_per_seq[("interpolation", s.name)] = r
-        res.effort["interpolation"] = sum_efforts(interp)
+        summarise_tracker(res, name, failures, sequences, effort)
+    add_interpolation(res, sequences, effort)
     return res
 
 
