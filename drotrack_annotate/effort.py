@@ -39,18 +39,13 @@ from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
 IOU_THRESHOLD = 0.5
 
 
-@dataclass(frozen=True)
-class EffortResult:
-    """The reviewer's work on one sequence (or summed over several) with one workflow."""
+class _Counted:
+    """What every reviewer simulation reports beside its own counts (``frames``,
+    ``corrections``, ``sequences`` are the dataclass's fields)."""
 
-    workflow: str  # tracker name, or "interpolation"
     frames: int
-    corrections: int  # boxes drawn after the first one
-    state_fixes: int  # frames marked absent by hand (tracker proposed a box on an absent frame)
-    mean_iou: float  # of the final labels against the ground truth, over frames with a target
-    failure_recall: float | None  # see failure_recall(); None when the tracker has no confidence
-    failures: int = 0  # failure frames behind failure_recall
-    sequences: int = 1
+    corrections: int
+    sequences: int
 
     @property
     def drawn(self) -> int:
@@ -65,6 +60,20 @@ class EffortResult:
         d["drawn"] = self.drawn
         d["corrections_per_100"] = self.corrections_per_100
         return d
+
+
+@dataclass(frozen=True)
+class EffortResult(_Counted):
+    """The reviewer's work on one sequence (or summed over several) with one workflow."""
+
+    workflow: str  # tracker name, or "interpolation"
+    frames: int
+    corrections: int  # boxes drawn after the first one
+    state_fixes: int  # frames marked absent by hand (tracker proposed a box on an absent frame)
+    mean_iou: float  # of the final labels against the ground truth, over frames with a target
+    failure_recall: float | None  # see failure_recall(); None when the tracker has no confidence
+    failures: int = 0  # failure frames behind failure_recall
+    sequences: int = 1
 
 
 def _iou1(a: Box | None, b: Box | None) -> float:
@@ -255,7 +264,7 @@ def sum_efforts(results: Sequence[EffortResult]) -> EffortResult:
 # so a simulated reviewer meets exactly what the tool would show, without MCAP files.
 
 @dataclass(frozen=True)
-class ReviewResult:
+class ReviewResult(_Counted):
     """A simulated reviewer's work on one sequence (or summed over several)."""
 
     workflow: str  # "tool-forward", "tool-both", "queue-forward", ...
@@ -266,20 +275,6 @@ class ReviewResult:
     wrong_left: int  # frames still wrong when the reviewer stopped (queue empty)
     tracked: int  # tracker updates the re-tracks ran
     sequences: int = 1
-
-    @property
-    def drawn(self) -> int:
-        return self.corrections + self.sequences
-
-    @property
-    def corrections_per_100(self) -> float:
-        return 100.0 * self.corrections / self.frames if self.frames else float("nan")
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["drawn"] = self.drawn
-        d["corrections_per_100"] = self.corrections_per_100
-        return d
 
 
 def sum_reviews(results: Sequence[ReviewResult]) -> ReviewResult:
