@@ -26,7 +26,7 @@ from drotrack_annotate.store.frames import (
     FrameStore,
     write_frames,
 )
-from drotrack_annotate.types import Box, SequenceInfo
+from drotrack_annotate.types import ABSURD_BOX_FRAMES, Box, SequenceInfo
 from drotrack_annotate.video import open_source
 
 
@@ -133,9 +133,6 @@ def ingest(
     return info
 
 
-#: A ground-truth box wider or taller than this many frames cannot be meant (datasets hold boxes
-#: partly outside the frame, never several frames wide); exports would carry absurd areas.
-ABSURD_BOX_FRAMES = 4.0
 
 
 def check_gt_sizes(boxes: list[Box | None], width: int, height: int, where: str) -> None:

@@ -17,6 +17,11 @@ from dataclasses import dataclass
 from drotrack_annotate.errors import InputError
 
 
+#: A box wider or taller than this many frames cannot be meant (datasets hold boxes partly
+#: outside the frame, never several frames wide); exports would carry absurd areas.
+ABSURD_BOX_FRAMES = 4.0
+
+
 @dataclass(frozen=True, slots=True)
 class Box:
     """An axis-aligned box: top-left ``(x, y)``, size ``(w, h)``; 0-based continuous pixels."""
@@ -95,12 +100,18 @@ class Box:
         return self.w <= 0 or self.h <= 0
 
     def validate_in_frame(self, width: int, height: int) -> "Box":
-        """Refuse a box a user could not have meant: zero/negative size or outside the frame.
+        """Refuse a box a user could not have meant: zero/negative size, outside the frame, or
+        more than ``ABSURD_BOX_FRAMES`` frames wide or tall (a typo, or another video's box).
 
         Returns the box clipped to the frame when it overlaps it only partly.
         """
         if self.w <= 0 or self.h <= 0:
             raise InputError(f"box {self.w:g}x{self.h:g} has zero size")
+        if self.w > ABSURD_BOX_FRAMES * width or self.h > ABSURD_BOX_FRAMES * height:
+            raise InputError(
+                f"box {self.w:g}x{self.h:g} is far larger than the {width}x{height} frame "
+                f"(more than {ABSURD_BOX_FRAMES:g} frames wide or tall)"
+            )
         c = self.clipped(width, height)
         if c.is_empty():
             raise InputError(

@@ -371,6 +371,7 @@ ROWS = [
     # track -----------------------------------------------------------------------------------
     Row("track-box-outside", ["track", "{w}/img", "--box", "500,500,10,10", "-o", "{w}/t.txt"], "outside"),
     Row("track-box-zero", ["track", "{w}/img", "--box", "10,10,0,10", "-o", "{w}/t.txt"], "must be positive"),
+    Row("track-box-absurd", ["track", "{w}/img", "--box", "1,1,1e200,1e200", "-o", "{w}/t.txt"], "far larger than"),
     Row("track-box-negative", ["track", "{w}/img", "--box", "10,10,-5,10", "-o", "{w}/t.txt"], "must be positive"),
     Row("track-box-nan", ["track", "{w}/img", "--box", "nan,1,2,3", "-o", "{w}/t.txt"], "NaN"),
     Row("track-box-inf", ["track", "{w}/img", "--box", "inf,1,2,3", "-o", "{w}/t.txt"], "infinite"),

@@ -81,6 +81,12 @@ def test_validate_in_frame() -> None:
         Box(200, 10, 5, 5).validate_in_frame(100, 50)
     with pytest.raises(InputError, match="outside"):
         Box(100, 10, 5, 5).validate_in_frame(100, 50)  # touching the right edge only
+    # Absurdly larger than the frame: a typo or another video's box, never clipped to the frame.
+    with pytest.raises(InputError, match="far larger than the 100x50 frame"):
+        Box(1, 1, 1e200, 1e200).validate_in_frame(100, 50)
+    with pytest.raises(InputError, match="more than 4 frames"):
+        Box(0, 0, 50, 201).validate_in_frame(100, 50)
+    assert Box(-150, -75, 400, 200).validate_in_frame(100, 50) == Box(0, 0, 100, 50)  # 4 frames: kept
 
 
 @given(finite, finite, size, size)
