@@ -316,6 +316,16 @@ class _Review:
         self.labels[f] = FrameLabel(f, box, state, BoxSource.CORRECTED, "sim")
         self.extras.pop(f, None)
 
+    def fix(self, f: int, lazy: bool) -> bool:
+        """Fix wrong frame ``f`` as a reviewer does: mark it absent (no target there), or draw
+        the true box and re-track from it. True when a box was drawn (a correction)."""
+        if self.gt[f] is None:
+            self.set_key(f, None)
+            return False
+        self.set_key(f, self.gt[f])
+        self.retrack(f, lazy=lazy)
+        return True
+
     def wrong(self, f: int) -> bool:
         return label_wrong(self.labels[f], self.gt[f], self.threshold)
 
@@ -402,13 +412,9 @@ def simulate_tool_review(
             w = next((f for f in range(r.n) if r.wrong(f)), None)
             if w is None:
                 break
-            if r.gt[w] is None:
-                r.set_key(w, None)
-                fixes += 1
-                continue
-            r.set_key(w, r.gt[w])
-            corrections += 1
-            r.retrack(w, lazy=True)
+            drew = r.fix(w, lazy=True)
+            corrections += drew
+            fixes += not drew
     looked = r.n if first is not None else 0  # in frame order, every frame
     return ReviewResult(f"tool-{direction}", r.n, corrections, fixes, looked, len(r.wrong_frames()), r.tracked)
 
@@ -439,11 +445,7 @@ def simulate_queue_review(
             if not r.wrong(nxt):
                 seen[nxt] = r.labels[nxt]
                 continue
-            if r.gt[nxt] is None:
-                r.set_key(nxt, None)
-                fixes += 1
-                continue
-            r.set_key(nxt, r.gt[nxt])
-            corrections += 1
-            r.retrack(nxt, lazy=False)
+            drew = r.fix(nxt, lazy=False)
+            corrections += drew
+            fixes += not drew
     return ReviewResult(f"queue-{direction}", r.n, corrections, fixes, looked, len(r.wrong_frames()), r.tracked)
