@@ -369,11 +369,8 @@ class StoreMixin:
                 cells=[(tid, layer, lab) for tid, ls in sorted(layers.items()) for layer in LAYERS for lab in ls[layer].values()],
                 edits=[self._edit_bytes(e) for e in history],
             )
-            resolved: dict[int, list[tuple[int, FrameLabel]]] = {}
-            for tid in track_ids:
-                ls = layers[tid]
-                for f in sorted(set(ls[KEY]) | set(ls[IMP]) | set(ls[PROP])):
-                    resolved.setdefault(f, []).append((tid, ls[KEY].get(f) or ls[IMP].get(f) or ls[PROP][f]))
+            # A frame's label is its first layer with a cell: key over imp over prop.
+            resolved = {tid: {**layers[tid][PROP], **layers[tid][IMP], **layers[tid][KEY]} for tid in track_ids}
             write_annotations(self.root / ANNOTATIONS_FILE, folded, fps=self.info.fps, frame_count=len(self), resolved=resolved,
                               cache=self._fold_cache)
             with self._lock:

@@ -248,7 +248,9 @@ def test_truncated_annotations_recover_every_complete_message(copy: Path, caplog
     m = re.search(r"recovered (\d+) of (\d+) labels and (\d+) of (\d+) history entries", err)
     assert m, err
     labels, edits = (int(m.group(1)), int(m.group(2))), (int(m.group(3)), int(m.group(4)))
-    assert labels[0] == len(left.on(LABELS_TOPIC)) and edits[0] == len(left.on(EDITS_TOPIC))
+    # Labels come in blocks of frames, edits in runs (JSON arrays): count what the messages hold.
+    assert labels[0] == sum(len(rec["labels"]) for rec in left.json_on(LABELS_TOPIC))
+    assert edits[0] == sum(len(json.loads(m.data)) for m in left.on(EDITS_TOPIC))
     assert labels[1] == 62 and edits[1] == 5
     assert labels[0] + edits[0] < labels[1] + edits[1]  # something was lost, and it says what
     # A writable open keeps the damaged original before any fold replaces it.

@@ -53,6 +53,18 @@ def test_typescript_reader_reads_runs_and_annotations(tmp_path: Path) -> None:
         frame_times = {str(m.log_time) for _s, _c, m in SeekingReader(fh).iter_messages(topics=["/camera/image/compressed"])}
     assert set(ts["indexed"]["log_times"]["/drotrack/annotations"]) <= frame_times
     ann = _read(root / "annotations.mcap")
+    # Written by our own chunk writer (store/mcapblocks.py): the overlay is still one
+    # foxglove.ImageAnnotations per frame; labels come in one message per track, layer and block.
     assert ann["indexed"]["topics"]["/drotrack/annotations"] == 20 and ann["stream"]["done"]
-    assert ann["indexed"]["metadata"]["drotrack.annotations"]["format_version"] == "1"
+    assert ann["indexed"]["topics"]["/drotrack/labels"] == 2  # key (frames 0, 12) and prop, one block each
+    assert ann["stream"]["topics"] == ann["indexed"]["topics"]  # the stream reader validated every CRC
+    assert ann["indexed"]["metadata"]["drotrack.annotations"]["format_version"] == "2"
     assert set(ann["indexed"]["log_times"]["/drotrack/annotations"]) == frame_times
+    assert {"foxglove.ImageAnnotations:protobuf", "drotrack.LabelBlock:jsonschema"} <= set(ann["indexed"]["schemas"])
+
+
+def test_typescript_reader_reads_the_old_annotations_layout() -> None:
+    """A format_version 1 file (mcap's own writer, a message per label) still reads in Foxglove's reader."""
+    ann = _read(Path(__file__).parent / "data" / "annotations_v1" / "annotations.mcap")
+    assert ann["stream"]["done"] and ann["stream"]["topics"] == ann["indexed"]["topics"]
+    assert ann["indexed"]["topics"]["/drotrack/labels"] == 57 and ann["indexed"]["topics"]["/drotrack/annotations"] == 40

@@ -1,17 +1,33 @@
 """The folded reviewer labels: ``SESSION/annotations.mcap`` (atomic replace on every save).
 
-Layout (format_version 1)
+Layout (format_version 2)
 - metadata ``drotrack.annotations``: format_version, last_seq (the journal seq folded into this
-  file: replay on open starts after it), counts of every topic below (so a damaged file says
-  how much was lost), saved_at, frame_count, fps.
+  file: replay on open starts after it), counts of stored cells and edits (so a damaged file
+  says how much was lost), saved_at, frame_count, fps.
 - ``/drotrack/session`` JSON, one message: tracks, next track id, flags.
-- ``/drotrack/labels`` JSON, one message per stored cell (track, layer ``key`` = reviewer
-  keyframes, ``imp`` = imported ground truth, ``prop`` = tracker proposals / interpolation),
-  ``log_time`` = the frame's time.
-- ``/drotrack/edits`` JSON, one message per edit of the history (who changed what, when; undo
-  and redo are rebuilt from it), ``log_time`` = the edit's wall-clock time.
+- ``/drotrack/labels`` JSON, one message per track, layer (``key`` = reviewer keyframes,
+  ``imp`` = imported ground truth, ``prop`` = tracker proposals / interpolation) and block of
+  :data:`LABEL_BLOCK` frames: ``{"track", "layer", "block", "labels": [label, ...]}``,
+  ``log_time`` = the time of the block's first stored frame.
+- ``/drotrack/edits`` JSON, one message per run of edits of the history (who changed what,
+  when; undo and redo are rebuilt from it; at most :data:`EDIT_BLOCK` edits and 32 KiB, or one
+  larger edit alone), oldest first: a JSON array whose
+  compact records are separated by ``",\n"`` (a compact record has no raw newline, so a
+  reader splits the array without decoding it), ``log_time`` 0.
 - ``/drotrack/annotations`` ``foxglove.ImageAnnotations``, one per frame at the frame's time:
-  the resolved boxes of every track, so Foxglove shows the labels over ``frames.mcap``.
+  the resolved boxes of every track, so Foxglove shows the labels over ``frames.mcap``. In
+  chunks of their own (:data:`OVERLAY_BLOCK` frames), after everything else: our readers skip
+  them without decompressing.
+
+Every message or run of messages is a chunk of its own, written by
+:class:`~drotrack_annotate.store.mcapblocks.BlockWriter` from chunks kept across saves.
+
+Format_version 1 (up to 0.x of 2026-12) had one message per cell on ``/drotrack/labels``
+(the label dict with ``track`` and ``layer``) and one per edit on ``/drotrack/edits``; it is
+read as well (``tests/data/annotations_v1``). Why blocks: mcap's Python writer costs a few
+microseconds per message and compresses every chunk on every save, so a 5,000-frame track
+cost 10,000 messages per save whatever changed, and a reader as many records and JSON
+documents per open.
 
 Labels travel as small dicts (:func:`label_to_dict` / :func:`label_from_dict`); the same dicts
 are what the journal stores.
@@ -29,11 +45,11 @@ from pathlib import Path
 from typing import Any
 
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
-from mcap.writer import CompressionType, Writer
 
 from drotrack_annotate.errors import StoreError
 from drotrack_annotate.fileio import atomic_write_under
 from drotrack_annotate.store import mcapio
+from drotrack_annotate.store.mcapblocks import BlockWriter, encode_chunk
 from drotrack_annotate.store.frames import frame_times_ns
 from drotrack_annotate.store.salvage import scan
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, TrackStatus
@@ -42,8 +58,15 @@ log = logging.getLogger(__name__)
 
 ANNOTATIONS_FILE = "annotations.mcap"
 ANNOTATIONS_KIND = "drotrack.annotations"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 CHUNK_SIZE = 32 << 10
+#: Frames per ``/drotrack/labels`` message: a save after one edit re-encodes one block of one
+#: layer (about 40 KB of JSON for proposals); a torn chunk loses about one block.
+LABEL_BLOCK = 256
+#: At most this many edits per ``/drotrack/edits`` message (and CHUNK_SIZE bytes of them).
+EDIT_BLOCK = 256
+#: Frames per chunk of the Foxglove overlay.
+OVERLAY_BLOCK = 256
 
 SESSION_TOPIC = "/drotrack/session"
 LABELS_TOPIC = "/drotrack/labels"
@@ -77,7 +100,18 @@ _LABEL_SCHEMA = {
         "run": {"type": "string"},
     },
 }
+_LABEL_BLOCK_SCHEMA = {
+    "title": "drotrack.LabelBlock",
+    "type": "object",
+    "properties": {
+        "track": {"type": "integer"},
+        "layer": {"type": "string", "enum": ["key", "imp", "prop"]},
+        "block": {"type": "integer"},
+        "labels": {"type": "array", "items": {k: v for k, v in _LABEL_SCHEMA.items() if k != "title"}},
+    },
+}
 _ANY_SCHEMA = {"title": "drotrack.Record", "type": "object"}
+_EDITS_SCHEMA = {"title": "drotrack.Edits", "type": "array", "items": {"type": "object"}}
 
 
 # --------------------------------------------------------------------------------------------
@@ -106,19 +140,36 @@ def label_from_dict(d: Mapping[str, Any]) -> FrameLabel:
     """Inverse of :func:`label_to_dict`; a malformed dict raises StoreError."""
     try:
         b = d.get("box")
+        status = d.get("status")
+        t = d.get("time")
+        conf = d.get("conf")
         return FrameLabel(
             frame=int(d["f"]),
-            box=None if b is None else Box(*(float(v) for v in b)),
-            state=FrameState(d.get("state", FrameState.PRESENT.value)),
-            source=BoxSource(d.get("src", BoxSource.NONE.value)),
+            box=None if b is None else _box(b),
+            # Dict look-ups, not Enum(value) calls: a session open decodes every label.
+            state=_STATES[d.get("state", "present")],
+            source=_SOURCES[d.get("src", "none")],
             reviewer=d.get("rev"),
-            time=None if d.get("time") is None else _finite(d["time"], "time"),
-            confidence=None if d.get("conf") is None else _finite(d["conf"], "conf"),
-            status=None if d.get("status") is None else TrackStatus(d["status"]),
+            time=None if t is None else _finite(t, "time"),
+            confidence=None if conf is None else _finite(conf, "conf"),
+            status=None if status is None else _STATUSES[status],
             run_id=d.get("run"),
         )
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
+    except KeyError as e:
+        raise StoreError(f"bad label record {repr(d)[:200]} (missing or unknown {e})") from None
+    except (TypeError, ValueError, AttributeError) as e:
         raise StoreError(f"bad label record {repr(d)[:200]} ({e})") from None
+
+
+_STATES = {s.value: s for s in FrameState}
+_SOURCES = {s.value: s for s in BoxSource}
+_STATUSES = {s.value: s for s in TrackStatus}
+
+
+def _box(b: Any) -> Box:
+    if len(b) != 4:
+        raise ValueError(f"box {b!r} is not [x, y, w, h]")
+    return Box(float(b[0]), float(b[1]), float(b[2]), float(b[3]))
 
 
 def _finite(v: Any, name: str) -> float:
@@ -155,27 +206,23 @@ def write_annotations(
     *,
     fps: float,
     frame_count: int,
-    resolved: Mapping[int, list[tuple[int, FrameLabel]]] | None = None,
-    cache: dict[Any, tuple[Any, bytes]] | None = None,
+    resolved: Mapping[int, Mapping[int, FrameLabel]] | None = None,
+    cache: dict[Any, tuple[Any, Any]] | None = None,
 ) -> None:
     """Write ``folded`` to ``path`` atomically (temp file, fsync, rename, fsync dir).
 
-    ``resolved``: frame -> [(track_id, label)] of resolved boxes to show in Foxglove.
-    ``cache``: kept by the caller across saves; each cell's JSON and each frame's overlay are
-    encoded again only when their labels changed (labels are immutable: compared by identity),
-    so a save after one edit encodes one cell, not every frame.
+    ``resolved``: track_id -> frame -> the resolved label, shown in Foxglove.
+    ``cache``: kept by the caller across saves; each chunk (a block of labels, a run of edits,
+    a block of overlay frames) is encoded again only when what it holds changed (labels are
+    immutable, and tuples compare their items by identity first), so a save after one edit
+    encodes two or three chunks, not every frame.
     """
     cache = {} if cache is None else cache
+    times = frame_times_ns(frame_count, fps).tolist()
     with atomic_write_under(path.parent, path.name, "wb") as fh:
-        # zstd: this file is all JSON, which compresses ~10x. Small chunks: a torn copy loses
-        # at most one 32 KiB run of labels, not the whole file.
-        w = Writer(fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, enable_crcs=True)
-        w.start(profile="", library=mcapio.LIBRARY)
-        sess_c = mcapio.json_channel(w, SESSION_TOPIC, "drotrack.Session", _ANY_SCHEMA)
-        lab_c = mcapio.json_channel(w, LABELS_TOPIC, "drotrack.Label", _LABEL_SCHEMA)
-        edit_c = mcapio.json_channel(w, EDITS_TOPIC, "drotrack.Edit", _ANY_SCHEMA)
-        ann_c = mcapio.protobuf_channel(w, ANNOTATIONS_TOPIC, ImageAnnotations)
-        # Metadata first: a damaged file still tells how many messages it should hold.
+        w = BlockWriter(fh, library=mcapio.LIBRARY)
+        # Metadata first (before the schemas: the protobuf one is KiBs): a damaged file still
+        # tells how many messages it should hold.
         mcapio.add_kind_metadata(
             w,
             ANNOTATIONS_KIND,
@@ -191,31 +238,95 @@ def write_annotations(
                 "frame_count": int(frame_count),
             },
         )
-        w.add_message(sess_c, 0, json.dumps(folded.session).encode(), 0, 0)
-        times = frame_times_ns(frame_count, fps).tolist()
-        for track_id, layer, lab in sorted(folded.cells, key=lambda c: (c[2].frame, c[0], c[1])):
-            t = times[lab.frame]
-            key = ("cell", track_id, layer, lab.frame)
+        sess_c = mcapio.json_channel(w, SESSION_TOPIC, "drotrack.Session", _ANY_SCHEMA)
+        lab_c = mcapio.json_channel(w, LABELS_TOPIC, "drotrack.LabelBlock", _LABEL_BLOCK_SCHEMA)
+        edit_c = mcapio.json_channel(w, EDITS_TOPIC, "drotrack.Edits", _EDITS_SCHEMA)
+        ann_c = mcapio.protobuf_channel(w, ANNOTATIONS_TOPIC, ImageAnnotations)
+        # One chunk per message or run of messages, each kept in ``cache`` with the immutable
+        # parts it was made of: a save re-encodes only the chunks whose parts changed.
+        w.chunk(encode_chunk([(sess_c, 0, 0, 0, json.dumps(folded.session).encode())]))
+        for (track_id, layer, block), labs in _label_blocks(folded.cells):
+            key = ("labels", track_id, layer, block)
             hit = cache.get(key)
-            if hit is None or hit[0] is not lab:
-                hit = cache[key] = (lab, json.dumps({"track": track_id, "layer": layer, **label_to_dict(lab)}).encode())
-            w.add_message(lab_c, t, hit[1], t, lab.frame)
-        for k, e in enumerate(folded.edits):
-            # log_time 0: the edit's wall-clock time is inside the record; reading its bytes
-            # back is all a writer of cached records needs (no decode per save).
-            data = e if isinstance(e, bytes) else json.dumps(e, separators=(",", ":"), allow_nan=False).encode()
-            w.add_message(edit_c, 0, data, 0, k)
+            if hit is None or hit[0] != labs:
+                rec = {"track": track_id, "layer": layer, "block": block, "labels": [label_to_dict(lab) for lab in labs]}
+                t = times[labs[0].frame]
+                data = json.dumps(rec, separators=(",", ":"), allow_nan=False).encode()
+                hit = cache[key] = (labs, encode_chunk([(lab_c, t, t, block, data)]))
+            w.chunk(hit[1])
+        for k, run in enumerate(_edit_runs([_edit_record(e) for e in folded.edits])):
+            key = ("edits", k)
+            hit = cache.get(key)
+            if hit is None or hit[0] != run:
+                hit = cache[key] = (run, encode_chunk([(edit_c, 0, 0, k, b"[" + b",\n".join(run) + b"]")]))
+            w.chunk(hit[1])
         if resolved is not None:
-            for frame in range(frame_count):
-                t = times[frame]
-                labs = tuple(lab for _tid, lab in resolved.get(frame, []))
-                key = ("overlay", frame)
+            tracks = [resolved[tid] for tid in sorted(resolved)]
+            for first in range(0, frame_count, OVERLAY_BLOCK):
+                frames = range(first, min(first + OVERLAY_BLOCK, frame_count))
+                # Every track's label on every frame of the block, in a fixed order: equal to
+                # the kept one, the block's chunk is the kept one (labels compare by identity first).
+                labs = tuple(m.get(f) for f in frames for m in tracks)
+                key = ("overlay", first)
                 hit = cache.get(key)
-                if hit is None or len(hit[0]) != len(labs) or any(a is not b for a, b in zip(hit[0], labs)):
-                    boxes = [(lab.box, COLORS.get(lab.source, COLORS[BoxSource.NONE])) for lab in labs if lab.box is not None]
-                    hit = cache[key] = (labs, mcapio.box_annotations(boxes, t).SerializeToString())
-                w.add_message(ann_c, t, hit[1], t, frame)
+                if hit is None or hit[0] != labs:
+                    msgs = [(ann_c, times[f], times[f], f, _overlay(cache, [m[f] for m in tracks if f in m], f, times[f])) for f in frames]
+                    hit = cache[key] = (labs, encode_chunk(msgs))
+                w.chunk(hit[1])
         w.finish()
+
+
+def _overlay(cache: dict[Any, tuple[Any, Any]], labs: list[FrameLabel], frame: int, t: int) -> bytes:
+    """The frame's ``foxglove.ImageAnnotations``, encoded again only when its labels changed."""
+    key = ("frame", frame)
+    hit = cache.get(key)
+    if hit is None or hit[0] != labs:
+        boxes = [(lab.box, COLORS.get(lab.source, COLORS[BoxSource.NONE])) for lab in labs if lab.box is not None]
+        hit = cache[key] = (labs, mcapio.box_annotations(boxes, t).SerializeToString())
+    return hit[1]
+
+
+def _edit_runs(records: list[bytes]) -> list[tuple[bytes, ...]]:
+    """The edit records in runs of at most EDIT_BLOCK records and CHUNK_SIZE bytes (a larger
+    record alone): fixed by the records themselves, so unchanged runs keep their chunks."""
+    runs: list[tuple[bytes, ...]] = []
+    run: list[bytes] = []
+    size = 0
+    for r in records:
+        if run and (len(run) == EDIT_BLOCK or size + len(r) > CHUNK_SIZE):
+            runs.append(tuple(run))
+            run, size = [], 0
+        run.append(r)
+        size += len(r)
+    if run:
+        runs.append(tuple(run))
+    return runs
+
+
+def _label_blocks(cells: list[tuple[int, str, FrameLabel]]) -> list[tuple[tuple[int, str, int], tuple[FrameLabel, ...]]]:
+    """The cells grouped by (track, layer, frame // LABEL_BLOCK), each group in frame order."""
+    groups: dict[tuple[int, str, int], list[FrameLabel]] = {}
+    for track_id, layer, lab in cells:
+        groups.setdefault((track_id, layer, lab.frame // LABEL_BLOCK), []).append(lab)
+    return [(k, tuple(sorted(v, key=lambda lab: lab.frame))) for k, v in sorted(groups.items())]
+
+
+def _edit_record(e: dict[str, Any] | bytes) -> bytes:
+    """One edit's compact JSON, with no raw newline (the separator of an edits block)."""
+    if isinstance(e, bytes) and b"\n" not in e:
+        return e
+    rec = json.loads(e) if isinstance(e, bytes) else e
+    return json.dumps(rec, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _edit_records(data: bytes) -> list[bytes]:
+    """The edit records of one ``/drotrack/edits`` message, undecoded: a block (version 2) is
+    split on its separators; a single record (version 1) is itself."""
+    body = data.strip()
+    if not body.startswith(b"["):
+        return [data]
+    body = body[1:-1].strip() if body.endswith(b"]") else b""
+    return [r for r in body.split(b",\n") if r] if body else []
 
 
 def read_annotations(path: Path) -> Folded:
@@ -223,7 +334,7 @@ def read_annotations(path: Path) -> Folded:
 
     A file from a newer format version raises StoreError.
     """
-    res = scan(path)
+    res = scan(path, skip_topics=frozenset({ANNOTATIONS_TOPIC}))
     meta = res.metadata.get(ANNOTATIONS_KIND)
     if meta is None:
         raise StoreError(f"{path}: not a drotrack-annotate annotations file (no {ANNOTATIONS_KIND!r} metadata)")
@@ -237,12 +348,25 @@ def read_annotations(path: Path) -> Folded:
             out.session = json.loads(meta.get("session", "{}"))
         except ValueError:
             out.session = {}
+    bad = 0
     for rec in res.json_on(LABELS_TOPIC):
         try:
-            out.cells.append((int(rec["track"]), str(rec["layer"]), label_from_dict(rec)))
-        except (KeyError, ValueError, StoreError):
-            out.warnings.append(f"{path}: skipped a bad label record")
-    out.edits = [m.data for m in res.on(EDITS_TOPIC)]
+            track_id, layer = int(rec["track"]), str(rec["layer"])
+            # Version 2: a block of labels; version 1: the message is the label.
+            labels = rec["labels"] if "labels" in rec else [rec]
+            if not isinstance(labels, list):
+                raise ValueError("labels is not a list")
+        except (KeyError, ValueError, TypeError):
+            bad += 1
+            continue
+        for d in labels:
+            try:
+                out.cells.append((track_id, layer, label_from_dict(d)))
+            except StoreError:
+                bad += 1
+    if bad:
+        out.warnings.append(f"{path}: skipped {bad} bad label records")
+    out.edits = [r for m in res.on(EDITS_TOPIC) for r in _edit_records(m.data)]
     if not res.complete:
         want_cells = int(meta.get("cells", "0"))
         want_edits = int(meta.get("edits", "0"))

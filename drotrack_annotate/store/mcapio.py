@@ -20,7 +20,7 @@ import os
 import struct
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
@@ -37,6 +37,9 @@ from mcap_protobuf.schema import register_schema
 from drotrack_annotate import __version__
 from drotrack_annotate.errors import StoreError
 from drotrack_annotate.types import Box
+
+if TYPE_CHECKING:
+    from drotrack_annotate.store.mcapblocks import BlockWriter
 
 #: Chunk size for every file we write. Foxglove and mcap's SeekingReader read a whole chunk
 #: per seek, so small chunks keep their random access fast (0.8 ms at 256 KiB vs 3.9 ms at
@@ -58,13 +61,13 @@ def open_writer(fh: IO[bytes], compression: CompressionType = CompressionType.NO
     return w
 
 
-def protobuf_channel(writer: Writer, topic: str, message_class: Any) -> int:
+def protobuf_channel(writer: "Writer | BlockWriter", topic: str, message_class: Any) -> int:
     """Register ``message_class``'s schema (e.g. ``foxglove.CompressedImage``) and a channel."""
     schema_id = register_schema(writer, message_class)
     return writer.register_channel(topic, MessageEncoding.Protobuf, schema_id)
 
 
-def json_channel(writer: Writer, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
+def json_channel(writer: "Writer | BlockWriter", topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
     """Register a JSON-schema schema and a JSON channel for it."""
     schema_id = writer.register_schema(
         schema_name, SchemaEncoding.JSONSchema, json.dumps(schema, sort_keys=True).encode()
@@ -72,7 +75,7 @@ def json_channel(writer: Writer, topic: str, schema_name: str, schema: Mapping[s
     return writer.register_channel(topic, MessageEncoding.JSON, schema_id)
 
 
-def add_kind_metadata(writer: Writer, kind: str, format_version: int, fields: Mapping[str, object]) -> None:
+def add_kind_metadata(writer: "Writer | BlockWriter", kind: str, format_version: int, fields: Mapping[str, object]) -> None:
     """Write the file's one metadata record: ``kind`` with ``format_version`` + ``fields``.
 
     MCAP metadata values are strings; numbers are written with ``repr`` so floats round-trip.

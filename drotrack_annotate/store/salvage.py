@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Footer, Message, MessageIndex, Metadata
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from drotrack_annotate.errors import StoreError
 
@@ -65,8 +65,13 @@ class ScanResult:
         return out
 
 
-def scan(path: Path | str) -> ScanResult:
+def scan(path: Path | str, skip_topics: frozenset[str] = frozenset()) -> ScanResult:
     """Read every complete record of ``path`` in file order; never raises for a torn file.
+
+    ``skip_topics``: messages the caller does not need. A chunk whose message indexes name only
+    channels of these topics is not decompressed at all (the annotations file keeps its
+    per-frame Foxglove overlay in chunks of its own, which no reader of ours needs). A chunk
+    without message indexes (a torn file) is read whole, as any other.
 
     Raises :class:`StoreError` only when the file is missing or is not MCAP at all.
     """
@@ -77,6 +82,25 @@ def scan(path: Path | str) -> ScanResult:
         fh = open(path, "rb")
     except FileNotFoundError:
         raise StoreError(f"{path}: file not found") from None
+
+    def take(rec: object) -> None:
+        if isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            ch = channels.get(rec.channel_id)
+            if ch is not None and ch.topic not in skip_topics:
+                res.messages.append(ScannedMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence, rec.data))
+        elif isinstance(rec, Metadata):
+            res.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Footer):
+            res.complete = True
+
+    def take_chunk(chunk: Chunk, indexed: set[int]) -> None:
+        if indexed and all(i in channels and channels[i].topic in skip_topics for i in indexed):
+            return
+        for rec in breakup_chunk(chunk, validate_crc=True):
+            take(rec)
+
     with fh:
         if fh.read(8)[:5] != b"\x89MCAP":
             raise StoreError(f"{path}: not an MCAP file")
@@ -84,24 +108,27 @@ def scan(path: Path | str) -> ScanResult:
         # CRC validation turns a chunk torn by a crash into an error rather than garbage.
         # No record is larger than its file: a crafted length is an error, never an allocation.
         limit = max(1, min(1 << 30, os.fstat(fh.fileno()).st_size))
-        reader = StreamReader(fh, validate_crcs=True, record_size_limit=limit)
+        reader = StreamReader(fh, validate_crcs=True, record_size_limit=limit, emit_chunks=True)
+        # A chunk is held until the records after it show its message indexes (the channels
+        # it holds); then it is read or skipped.
+        chunk: Chunk | None = None
+        indexed: set[int] = set()
         try:
-            for rec in reader.records:
-                if isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    if ch is None:
+            try:
+                for rec in reader.records:
+                    if isinstance(rec, MessageIndex) and chunk is not None:
+                        indexed.add(rec.channel_id)
                         continue
-                    res.messages.append(
-                        ScannedMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence, rec.data)
-                    )
-                elif isinstance(rec, Metadata):
-                    res.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Footer):
-                    res.complete = True
-                elif isinstance(rec, Schema):
-                    pass
+                    if chunk is not None:
+                        pending, chunk = chunk, None
+                        take_chunk(pending, indexed)
+                    if isinstance(rec, Chunk):
+                        chunk, indexed = rec, set()
+                    else:
+                        take(rec)
+            finally:
+                if chunk is not None:  # complete, and the file ended (or broke) right after it
+                    take_chunk(chunk, indexed)
         except (McapError, EOFError, ValueError, OSError, MemoryError) as e:
             res.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
         except Exception as e:  # noqa: BLE001 - the mcap reader raises assorted errors on garbage
