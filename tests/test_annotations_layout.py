@@ -264,3 +264,26 @@ def test_a_torn_new_layout_file_recovers_whole_blocks_and_says_how_many(tmp_path
         assert frames == list(range(1, len(frames) + 1)) and all(lab.run_id == "r1" for _t, _l, lab in f.cells)
         seen.append(len(frames))
     assert seen == sorted(seen) and seen[-1] == n - 1  # the labels come before the overlay
+
+
+def test_damage_inside_the_skipped_overlay_is_still_reported(tmp_path: Path) -> None:
+    n = 600
+    root, gt = make_session(tmp_path / "s", n=n)
+    with Session.create(root, autosave_s=None) as s:
+        t = s.add_track()
+        s.set_proposals(t, _props(n), op="retrack", reviewer="bot", run_id="r1")
+    path = root / "annotations.mcap"
+    with open(path, "rb") as fh:
+        summary = SeekingReader(fh).get_summary()
+    ann_id = next(c.id for c in summary.channels.values() if c.topic == "/drotrack/annotations")
+    ci = next(ci for ci in summary.chunk_indexes if set(ci.message_index_offsets) == {ann_id})
+    data = bytearray(path.read_bytes())
+    at = ci.chunk_start_offset + ci.chunk_length - 10  # inside the chunk's compressed bytes
+    data[at] ^= 0x40
+    path.write_bytes(bytes(data))
+    f = read_annotations(path)
+    assert not f.complete and "damaged" in f.warnings[-1] and "CRC" in f.warnings[-1]
+    assert len(f.cells) == n - 1  # every label was before the damage, and all came back
+    with Session.open(root, autosave_s=None) as s:
+        assert any("original kept as" in w for w in s.warnings)
+        assert s.labels(t)[300].run_id == "r1"

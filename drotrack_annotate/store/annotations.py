@@ -322,11 +322,14 @@ def _edit_record(e: dict[str, Any] | bytes) -> bytes:
 def _edit_records(data: bytes) -> list[bytes]:
     """The edit records of one ``/drotrack/edits`` message, undecoded: a block (version 2) is
     split on its separators; a single record (version 1) is itself."""
-    body = data.strip()
-    if not body.startswith(b"["):
+    if not data.startswith(b"["):
         return [data]
-    body = body[1:-1].strip() if body.endswith(b"]") else b""
-    return [r for r in body.split(b",\n") if r] if body else []
+    # Split the message itself, then trim the brackets off the two ends: the history can hold
+    # megabytes, which a slice of the whole would copy once more.
+    parts = data.split(b",\n")
+    parts[0] = parts[0][1:]
+    parts[-1] = parts[-1][:-1] if parts[-1].endswith(b"]") else b""
+    return [r for r in parts if r]
 
 
 def read_annotations(path: Path) -> Folded:
@@ -366,13 +369,19 @@ def read_annotations(path: Path) -> Folded:
                 bad += 1
     if bad:
         out.warnings.append(f"{path}: skipped {bad} bad label records")
-    out.edits = [r for m in res.on(EDITS_TOPIC) for r in _edit_records(m.data)]
+    # The history can hold megabytes: split one message at a time and let it go, so the
+    # records and the messages they came from are never all in memory together.
+    recovered = res.recovered
+    pending = res.on(EDITS_TOPIC)[::-1]
+    res.messages.clear()
+    while pending:
+        out.edits.extend(_edit_records(pending.pop().data))
     if not res.complete:
         want_cells = int(meta.get("cells", "0"))
         want_edits = int(meta.get("edits", "0"))
         out.warnings.append(
             f"{path}: damaged ({res.error}); recovered {len(out.cells)} of {want_cells} labels "
-            f"and {len(out.edits)} of {want_edits} history entries ({res.recovered} messages)"
+            f"and {len(out.edits)} of {want_edits} history entries ({recovered} messages)"
         )
     for w in out.warnings:
         log.warning("%s", w)
