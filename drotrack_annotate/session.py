@@ -30,6 +30,7 @@ from typing import Any
 
 from drotrack_annotate.errors import InputError, StoreError
 from drotrack_annotate.params import DEFAULT_PRESET
+from drotrack_annotate.store.annotations import DeferredEdits
 from drotrack_annotate.store.frames import FrameStore
 from drotrack_annotate.store.journal import JOURNAL_NAME, Journal
 from drotrack_annotate.review_queue import QueueItem, box_iou
@@ -93,7 +94,7 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         self._compact_at = 0  # history before this index is compacted
         self._edit_json: dict[str, bytes] = {}  # edit id -> its record, encoded once
         self._fold_cache: dict[Any, Any] = {}  # cells and overlays encoded by earlier saves
-        self._lazy_history: list | None = None  # a read-only open's fold history, not decoded yet
+        self._lazy_history: "list | DeferredEdits | None" = None  # a read-only open's fold history, not decoded yet
         self._seq = 0
         self._folded_seq = 0
         self._next_track_id = 1

@@ -101,7 +101,7 @@ class StoreMixin:
         jr = read_journal(self._journal.path)
         ann = self.root / ANNOTATIONS_FILE
         if ann.exists():
-            folded = read_annotations(ann)
+            folded = read_annotations(ann, defer_history=self.read_only)
             self.warnings.extend(folded.warnings)
             if not folded.complete and not self.read_only:
                 # Damaged (an interrupted copy, a bad disk): keep the original bytes before the
@@ -169,8 +169,9 @@ class StoreMixin:
             self.warnings.append(f"{ann}: skipped {bad_cells} label records that are out of range or of an unknown layer")
             log.warning("%s", self.warnings[-1])
         if self.read_only:
-            # info, queue and export never need the history's values: decoded on first use only.
-            self._lazy_history = list(folded.edits)
+            # info, queue and export never need the history's values: decompressed and decoded
+            # on first use only (a finished fold's count comes from its metadata meanwhile).
+            self._lazy_history = folded.edits
         else:
             self._load_history(folded.edits)
 

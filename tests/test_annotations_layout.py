@@ -287,3 +287,27 @@ def test_damage_inside_the_skipped_overlay_is_still_reported(tmp_path: Path) -> 
     with Session.open(root, autosave_s=None) as s:
         assert any("original kept as" in w for w in s.warnings)
         assert s.labels(t)[300].run_id == "r1"
+
+
+def test_a_read_only_open_decompresses_the_history_only_when_asked(tmp_path: Path) -> None:
+    n = 400
+    root, gt = make_session(tmp_path / "s", n=n)
+    with Session.create(root, autosave_s=None) as s:
+        t = s.add_track()
+        s.set_box(t, 0, gt[0], reviewer="ana")
+        for k in range(3):
+            s.set_proposals(t, _props(n, dx=k, run=f"r{k}"), op="retrack", reviewer="bot", run_id=f"r{k}")
+        s.set_box(t, 9, gt[9], reviewer="ana")
+        want = [(e.seq, e.op, e.reviewer, len(e.changes)) for e in s.history()]
+        summary = {**s.summary(), "pending_edits": 0}  # all folded at close
+    with Session.open(root, read_only=True, autosave_s=None) as s:
+        lazy = s._lazy_history
+        assert isinstance(lazy, ann.DeferredEdits) and lazy._records is None
+        assert s.summary() == summary and lazy._records is None  # counted from the metadata
+        assert [(e.seq, e.op, e.reviewer, len(e.changes)) for e in s.history()] == want
+        assert s.can_undo(reviewer="ana") and not s.warnings
+    # A damaged file is read whole at once, so its warning counts the history too.
+    data = (root / "annotations.mcap").read_bytes()
+    (root / "annotations.mcap").write_bytes(data[: len(data) * 3 // 4])
+    f = read_annotations(root / "annotations.mcap", defer_history=True)
+    assert isinstance(f.edits, list) and not f.complete and "history entries" in f.warnings[-1]

@@ -39,7 +39,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,7 +51,7 @@ from drotrack_annotate.fileio import atomic_write_under
 from drotrack_annotate.store import mcapio
 from drotrack_annotate.store.mcapblocks import BlockWriter, encode_chunk
 from drotrack_annotate.store.frames import frame_times_ns
-from drotrack_annotate.store.salvage import scan
+from drotrack_annotate.store.salvage import ScannedMessage, ScanResult, scan
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState, TrackStatus
 
 log = logging.getLogger(__name__)
@@ -194,7 +194,7 @@ class Folded:
     #: The edit history, oldest first, as journal records: dicts, or their compact JSON bytes
     #: (what :func:`read_annotations` gives, left undecoded: a reader that does not need the
     #: history, such as ``info``, never pays for it; a writer passes cached bytes back).
-    edits: list[dict[str, Any] | bytes] = field(default_factory=list)
+    edits: "list[dict[str, Any] | bytes] | DeferredEdits" = field(default_factory=list)
     #: Read back: False when the file was truncated/damaged and only part was recovered.
     complete: bool = True
     warnings: list[str] = field(default_factory=list)
@@ -319,25 +319,73 @@ def _edit_record(e: dict[str, Any] | bytes) -> bytes:
     return json.dumps(rec, separators=(",", ":"), allow_nan=False).encode()
 
 
+def _count(raw: str | None, file_size: int) -> int | None:
+    """The metadata's edit count, when it is one a file of this size can hold."""
+    try:
+        n = int(raw) if raw is not None else -1
+    except ValueError:
+        return None
+    return n if 0 <= n <= file_size else None
+
+
+def _history_records(messages: list[ScannedMessage]) -> list[bytes]:
+    """The edit records of the ``/drotrack/edits`` messages, oldest first, undecoded. One message
+    at a time is split and let go: the history can hold megabytes."""
+    out: list[bytes] = []
+    pending = [m.data for m in messages if m.topic == EDITS_TOPIC][::-1]
+    messages.clear()
+    while pending:
+        out.extend(_edit_records(pending.pop()))
+    return out
+
+
 def _edit_records(data: bytes) -> list[bytes]:
     """The edit records of one ``/drotrack/edits`` message, undecoded: a block (version 2) is
     split on its separators; a single record (version 1) is itself."""
     if not data.startswith(b"["):
         return [data]
-    # Split the message itself, then trim the brackets off the two ends: the history can hold
-    # megabytes, which a slice of the whole would copy once more.
-    parts = data.split(b",\n")
+    # Split on the newline alone (a one-byte search; ",\n" is a slow one in JSON full of commas),
+    # then trim the separator's comma and the brackets: the history can hold megabytes.
+    parts = data.split(b"\n")
     parts[0] = parts[0][1:]
     parts[-1] = parts[-1][:-1] if parts[-1].endswith(b"]") else b""
-    return [r for r in parts if r]
+    return [r[:-1] if r.endswith(b",") else r for r in parts if r]
 
 
-def read_annotations(path: Path) -> Folded:
+class DeferredEdits:
+    """The history of a finished fold, still compressed: its records come on first iteration.
+
+    A read-only open (``info``, ``queue``, export) rarely needs the history; decompressing and
+    splitting its megabytes cost more than the rest of the open. ``len`` is the count the
+    file's metadata declares (the file is whole: its data-section CRC was checked)."""
+
+    def __init__(self, res: ScanResult, count: int) -> None:
+        self._res: ScanResult | None = res
+        self._count = count
+        self._records: list[bytes] | None = None
+
+    def __len__(self) -> int:
+        return self._count if self._records is None else len(self._records)
+
+    def __iter__(self) -> Iterator[bytes]:
+        if self._records is None:
+            assert self._res is not None
+            messages = self._res.deferred_messages()
+            if self._res.error:
+                log.warning("%s: history damaged (%s); read up to the damage", self._res.path, self._res.error)
+            self._records = _history_records(messages)
+            self._res = None
+        return iter(self._records)
+
+
+def read_annotations(path: Path, defer_history: bool = False) -> Folded:
     """Read ``path`` back; a damaged file gives what could be recovered (and warnings).
 
+    ``defer_history``: a finished file's history is left compressed until first iterated
+    (:class:`DeferredEdits`); a damaged one is always read now, so its warning counts it.
     A file from a newer format version raises StoreError.
     """
-    res = scan(path, skip_topics=frozenset({ANNOTATIONS_TOPIC}))
+    res = scan(path, skip_topics=frozenset({ANNOTATIONS_TOPIC}), defer_topics=frozenset({EDITS_TOPIC}))
     meta = res.metadata.get(ANNOTATIONS_KIND)
     if meta is None:
         raise StoreError(f"{path}: not a drotrack-annotate annotations file (no {ANNOTATIONS_KIND!r} metadata)")
@@ -369,13 +417,15 @@ def read_annotations(path: Path) -> Folded:
                 bad += 1
     if bad:
         out.warnings.append(f"{path}: skipped {bad} bad label records")
-    # The history can hold megabytes: split one message at a time and let it go, so the
-    # records and the messages they came from are never all in memory together.
-    recovered = res.recovered
-    pending = res.on(EDITS_TOPIC)[::-1]
-    res.messages.clear()
-    while pending:
-        out.edits.extend(_edit_records(pending.pop().data))
+    res.messages.clear()  # decoded above; the history's own messages are in res.deferred
+    count = _count(meta.get("edits"), path.stat().st_size)
+    if res.complete and defer_history and count is not None:
+        out.edits = DeferredEdits(res, count)
+        return out
+    edit_messages = res.deferred_messages()
+    out.complete = res.complete
+    recovered = res.recovered + len(edit_messages)
+    out.edits = _history_records(edit_messages)
     if not res.complete:
         want_cells = int(meta.get("cells", "0"))
         want_edits = int(meta.get("edits", "0"))

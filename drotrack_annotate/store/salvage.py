@@ -46,6 +46,10 @@ class ScanResult:
     complete: bool = False
     #: Why reading stopped early (None for a complete file).
     error: str | None = None
+    #: The messages of ``defer_topics``, in file order: chunks of theirs alone still compressed,
+    #: messages of mixed chunks decoded. :meth:`deferred_messages` decodes the rest.
+    deferred: list[Chunk | ScannedMessage] = field(default_factory=list)
+    channels: dict[int, Channel] = field(default_factory=dict)
 
     @property
     def recovered(self) -> int:
@@ -53,6 +57,28 @@ class ScanResult:
 
     def on(self, topic: str) -> list[ScannedMessage]:
         return [m for m in self.messages if m.topic == topic]
+
+    def deferred_messages(self) -> list[ScannedMessage]:
+        """The deferred messages, oldest first; each chunk's CRC checked as it is decompressed.
+
+        A chunk that fails its CRC or does not parse ends the list there: ``complete`` turns
+        False and ``error`` says why, as for damage found by :func:`scan` itself."""
+        out = []
+        for d in self.deferred:
+            if isinstance(d, ScannedMessage):
+                out.append(d)
+                continue
+            try:
+                records = breakup_chunk(d, validate_crc=True)
+            except Exception as e:  # noqa: BLE001 - the mcap reader raises assorted errors on garbage
+                self.complete = False
+                self.error = self.error or (f"{type(e).__name__}: {e}" if str(e) else type(e).__name__)
+                break
+            for rec in records:
+                ch = self.channels.get(rec.channel_id) if isinstance(rec, Message) else None
+                if ch is not None:
+                    out.append(ScannedMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence, rec.data))
+        return out
 
     def json_on(self, topic: str) -> list[dict]:
         """Decode the JSON messages of one topic (a corrupt message is skipped, not fatal)."""
@@ -65,19 +91,21 @@ class ScanResult:
         return out
 
 
-def scan(path: Path | str, skip_topics: frozenset[str] = frozenset()) -> ScanResult:
+def scan(path: Path | str, skip_topics: frozenset[str] = frozenset(), defer_topics: frozenset[str] = frozenset()) -> ScanResult:
     """Read every complete record of ``path`` in file order; never raises for a torn file.
 
     ``skip_topics``: messages the caller does not need. A chunk whose message indexes name only
     channels of these topics is not decompressed at all (the annotations file keeps its
     per-frame Foxglove overlay in chunks of its own, which no reader of ours needs). A chunk
     without message indexes (a torn file) is read whole, as any other.
+    ``defer_topics``: messages the caller may need later (the edit history of a read-only
+    open): kept in ``deferred`` instead of ``messages``, their own chunks undecompressed.
 
     Raises :class:`StoreError` only when the file is missing or is not MCAP at all.
     """
     path = Path(path)
     res = ScanResult(path=path)
-    channels: dict[int, Channel] = {}
+    channels = res.channels
     try:
         fh = open(path, "rb")
     except FileNotFoundError:
@@ -89,7 +117,8 @@ def scan(path: Path | str, skip_topics: frozenset[str] = frozenset()) -> ScanRes
         elif isinstance(rec, Message):
             ch = channels.get(rec.channel_id)
             if ch is not None and ch.topic not in skip_topics:
-                res.messages.append(ScannedMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence, rec.data))
+                m = ScannedMessage(ch.topic, rec.log_time, rec.publish_time, rec.sequence, rec.data)
+                (res.deferred if ch.topic in defer_topics else res.messages).append(m)
         elif isinstance(rec, Metadata):
             res.metadata[rec.name] = dict(rec.metadata)
         elif isinstance(rec, Footer):
@@ -97,6 +126,9 @@ def scan(path: Path | str, skip_topics: frozenset[str] = frozenset()) -> ScanRes
 
     def take_chunk(chunk: Chunk, indexed: set[int]) -> None:
         if indexed and all(i in channels and channels[i].topic in skip_topics for i in indexed):
+            return
+        if indexed and all(i in channels and channels[i].topic in defer_topics for i in indexed):
+            res.deferred.append(chunk)
             return
         for rec in breakup_chunk(chunk, validate_crc=True):
             take(rec)
