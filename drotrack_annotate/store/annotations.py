@@ -11,9 +11,10 @@ Layout (format_version 2)
   ``log_time`` = the time of the block's first stored frame.
 - ``/drotrack/edits`` JSON, one message per run of edits of the history (who changed what,
   when; undo and redo are rebuilt from it; at most :data:`EDIT_BLOCK` edits and 32 KiB, or one
-  larger edit alone), oldest first: a JSON array whose
-  compact records are separated by ``",\n"`` (a compact record has no raw newline, so a
-  reader splits the array without decoding it), ``log_time`` 0.
+  larger edit alone), oldest first: a JSON array whose compact records are separated by
+  ``",\n"`` (a compact record has no raw newline, so a reader splits the array without
+  decoding it), ``log_time`` 0. A read-only open leaves these chunks compressed until the
+  history is asked for (:class:`DeferredEdits`).
 - ``/drotrack/annotations`` ``foxglove.ImageAnnotations``, one per frame at the frame's time:
   the resolved boxes of every track, so Foxglove shows the labels over ``frames.mcap``. In
   chunks of their own (:data:`OVERLAY_BLOCK` frames), after everything else: our readers skip
@@ -22,7 +23,7 @@ Layout (format_version 2)
 Every message or run of messages is a chunk of its own, written by
 :class:`~drotrack_annotate.store.mcapblocks.BlockWriter` from chunks kept across saves.
 
-Format_version 1 (up to 0.x of 2026-12) had one message per cell on ``/drotrack/labels``
+Format_version 1 (written up to commit 63a242c) had one message per cell on ``/drotrack/labels``
 (the label dict with ``track`` and ``layer``) and one per edit on ``/drotrack/edits``; it is
 read as well (``tests/data/annotations_v1``). Why blocks: mcap's Python writer costs a few
 microseconds per message and compresses every chunk on every save, so a 5,000-frame track
