@@ -259,7 +259,7 @@ def sum_efforts(results: Sequence[EffortResult]) -> EffortResult:
 
 # -- the tool's own workflow and queue-guided review ----------------------------------------
 #
-# Both drive the session's re-track semantics (session.plan_passes / blend_passes /
+# Both drive the session's re-track semantics (session_plan.plan_passes / blend_span /
 # result_label: the same pure functions Session.retrack uses) over an in-memory label list,
 # so a simulated reviewer meets exactly what the tool would show, without MCAP files.
 
@@ -337,7 +337,7 @@ class _Review:
         at its first frame needing a box (a reviewer going in frame order fixes that one
         next, and its re-track replaces everything after it)."""
         from drotrack_annotate.review_queue import diagnostic_signals
-        from drotrack_annotate.session import blend_passes, pass_ambiguity, plan_passes, result_label
+        from drotrack_annotate.session_plan import blend_span, pass_ambiguity, plan_passes, result_label
 
         keys = self.keys()
         box = self.labels[c].box
@@ -358,17 +358,24 @@ class _Review:
                 if lazy and open_ended and label_wrong(lab, self.gt[f], self.threshold) and self.gt[f] is not None:
                     break
         for pi, p in enumerate(passes):
+            if p.partner is not None and p.partner < pi:
+                continue  # blended below, from the first pass's side
+            blended: dict[int, tuple[FrameLabel, float | None]] = {}
+            if p.partner is not None:
+                q, other = passes[p.partner], raw[p.partner]
+                blended = blend_span({f: v[0] for f, v in raw[pi].items()}, p.init_frame,
+                                     {f: v[0] for f, v in other.items()}, q.init_frame)
             for f, (lab, ex) in raw[pi].items():
-                if p.partner is not None and p.partner < pi:
-                    continue  # blended below, from the first pass's side
-                other = raw[p.partner].get(f) if p.partner is not None else None
-                if other is not None:
-                    q = passes[p.partner]  # type: ignore[index]
-                    lab, fbiou = blend_passes(lab, p.init_frame, other[0], q.init_frame, f)
-                    ex = {**ex, **{k: v for k, v in other[1].items() if k not in ex or v < ex[k]}}
+                if f in blended:
+                    lab, fbiou = blended[f]
+                    oex = other[f][1]
+                    ex = {**ex, **{k: v for k, v in oex.items() if k not in ex or v < ex[k]}}
                     if fbiou is not None:
                         ex["fb_iou"], ex["fb_amb"] = fbiou, pass_ambiguity(p.init_frame, q.init_frame, f)
                 self.labels[f], self.extras[f] = lab, ex
+            for f, (lab, ex) in (raw[p.partner].items() if p.partner is not None else ()):
+                if f not in raw[pi]:  # only the second pass got here
+                    self.labels[f], self.extras[f] = lab, ex
 
     def wrong_frames(self) -> list[int]:
         return [f for f in range(self.n) if self.wrong(f)]

@@ -61,6 +61,7 @@ from drotrack_annotate.session_plan import (  # noqa: F401
     LOST_CONFIDENCE,
     Pass,
     blend_passes,
+    blend_span,
     drop_beyond_new_keys,
     pass_ambiguity,
     plan_passes,
@@ -133,7 +134,7 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         the end. ``backward``: the frames before it back to the previous keyframe (the
         tracker runs on reversed frames). ``both``: both spans, and on each span a second pass
         from the keyframe at its far end, where there is one with a box; where two passes
-        reach a frame they are blended (see :func:`blend_passes`), so with equal confidences
+        reach a frame they are blended (see :func:`blend_span`), so with equal confidences
         this is linear interpolation between keyframes, corrected by the tracker.
         ``between``: only the span after ``from_frame``, the two ways of ``both`` (the UI's
         "re-track between keyframes": the span the reviewer is on, nothing before it).
@@ -222,18 +223,8 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
                         writer.add_diagnostics(f, d)
                         if p.partner is None:
                             finalise(f, lab, p.direction)
-                        elif p.partner > pi:
-                            # First of two passes over this span: provisional until the second.
-                            if on_proposal is not None:
-                                on_proposal(f, lab)
-                        else:
-                            other = raw[p.partner].get(f)
-                            if other is None:
-                                finalise(f, lab, p.direction)
-                            else:
-                                a_pass, b_pass = passes[p.partner], p
-                                blended, iou = blend_passes(other, a_pass.init_frame, lab, b_pass.init_frame, f)
-                                finalise(f, blended, "both", iou, pass_ambiguity(a_pass.init_frame, b_pass.init_frame, f))
+                        elif on_proposal is not None:  # one of two passes: provisional until both are blended
+                            on_proposal(f, lab)
                         done += 1
                         if progress is not None:
                             progress(done, total)
@@ -242,7 +233,12 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         except BaseException as e:  # Ctrl-C included: keep what was proposed, then re-raise
             interrupted = e
         finally:
-            # Frames only the first of two passes reached keep its proposal.
+            for pi, p in enumerate(passes):  # a two-pass span is blended whole (its crossover)
+                if p.partner is not None and p.partner < pi:
+                    a_pass = passes[p.partner]
+                    for f, (blended, iou) in blend_span(raw[p.partner], a_pass.init_frame, raw[pi], p.init_frame).items():
+                        finalise(f, blended, "both", iou, pass_ambiguity(a_pass.init_frame, p.init_frame, f))
+            # Frames only one of two passes reached keep its proposal.
             for pi, p in enumerate(passes):
                 for f, lab in raw[pi].items():
                     if f not in finals:

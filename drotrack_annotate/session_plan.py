@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -94,23 +94,33 @@ def result_label(frame: int, res: Any, width: int, height: int, reviewer: str, n
     return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, reviewer, now, conf, status, run_id)
 
 
-def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, frame: int) -> tuple[FrameLabel, float | None]:
+def _pass_weights(a_anchor: int, b_anchor: int, frame: int) -> tuple[float, float]:
+    """Each pass's closeness to its own anchor, summing to 1 (linear interpolation's weights)."""
+    da, db = abs(frame - a_anchor), abs(frame - b_anchor)
+    return (db / (da + db), da / (da + db)) if da + db > 0 else (0.5, 0.5)
+
+
+def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, frame: int, keep: str | None = None
+                 ) -> tuple[FrameLabel, float | None]:
     """Combine two passes' proposals for ``frame`` (started at ``a_anchor`` / ``b_anchor``).
 
     Each pass is weighted by its closeness to its own anchor times its confidence. Boxes that
     agree (IoU >= 0.5) are averaged with those weights -- with equal confidences this is
-    exactly linear interpolation between the anchors; boxes that disagree keep the
+    exactly linear interpolation between the anchors; boxes that disagree keep pass ``keep``
+    (``"a"`` or ``"b"``: :func:`blend_span` decides it for a whole span), or without it the
     better-weighted one, its confidence lowered (and UNCERTAIN) in proportion to how far from
-    both anchors the frame is and how little the passes overlap.
+    both anchors the frame is and how little the passes overlap. With ``keep``, a frame only
+    one pass has a box on takes the kept pass's label, box or not.
     Returns the label and the two passes' IoU (None when either had no box).
     """
-    da, db = abs(frame - a_anchor), abs(frame - b_anchor)
-    wa, wb = (db / (da + db), da / (da + db)) if da + db > 0 else (0.5, 0.5)
+    wa, wb = _pass_weights(a_anchor, b_anchor, frame)
     ca = a.confidence if a.confidence is not None else 0.5
     cb = b.confidence if b.confidence is not None else 0.5
     if a.box is None and b.box is None:
-        return (a if wa * ca >= wb * cb else b), None
+        return (a if (keep == "a" if keep else wa * ca >= wb * cb) else b), None
     if a.box is None or b.box is None:
+        if keep:
+            return (a if keep == "a" else b), None
         return (b if a.box is None else a), None
     iou = box_iou(a.box, b.box)
     sa, sb = wa * ca, wb * cb
@@ -123,13 +133,59 @@ def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, fra
         worst = TrackStatus.TRACKING if a.status is b.status is TrackStatus.TRACKING else TrackStatus.UNCERTAIN
         base = a if sa >= sb else b
         return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, base.reviewer, base.time, conf, worst, base.run_id), iou
-    best = a if sa >= sb else b
+    best = (a if keep == "a" else b) if keep else (a if sa >= sb else b)
     # Near an anchor its own pass is trustworthy whatever the far pass says; the disagreement
     # counts most half-way, where neither pass has the better claim.
     penalty = pass_ambiguity(a_anchor, b_anchor, frame) * (AGREE_IOU - iou)
     conf = (best.confidence if best.confidence is not None else 0.5) * (1.0 - penalty)
     status = TrackStatus.UNCERTAIN if penalty > 0.1 else best.status
     return FrameLabel(frame, best.box, best.state, BoxSource.PROPOSAL, best.reviewer, best.time, conf, status, best.run_id), iou
+
+
+def blend_span(a: Mapping[int, FrameLabel], a_anchor: int, b: Mapping[int, FrameLabel], b_anchor: int
+               ) -> dict[int, tuple[FrameLabel, float | None]]:
+    """Blend two passes over one span (``a`` tracked from keyframe ``a_anchor``, ``b`` from
+    ``b_anchor``; frame -> proposal) on the frames both reached: ``(label, passes' IoU)``.
+
+    A tracker that has lost the target rarely finds its way back, so each pass is right from
+    its own keyframe up to where it fails, and where both are right they agree. So each pass
+    is kept from its own keyframe up to one crossover frame, and the other pass beyond it;
+    the crossover is a frame where the two agree (IoU >= AGREE_IOU) whenever there is one --
+    then a pass that failed (lost, or confidently on the wrong thing) half-way is cut off
+    before it fails and a frame either pass had right stays right. Among the admissible
+    crossovers the one with the most support wins: the sum, over the frames each pass keeps,
+    of its confidence times its closeness to its keyframe. Frames where the passes agree are
+    averaged (:func:`blend_passes`); a per-frame choice would instead hand frames to whichever
+    pass reports the higher confidence there, and a tracker's confidence is least trustworthy
+    exactly where it has drifted.
+    """
+    frames = sorted(set(a) & set(b), key=lambda f: abs(f - a_anchor))
+    n = len(frames)
+    if n == 0:
+        return {}
+
+    def support(lab: FrameLabel, w: float) -> float:
+        return w * (lab.confidence if lab.confidence is not None else 0.5) if lab.box is not None else 0.0
+
+    sa, sb, overlap = [], [], []
+    for f in frames:
+        wa, wb = _pass_weights(a_anchor, b_anchor, f)
+        sa.append(support(a[f], wa))
+        sb.append(support(b[f], wb))
+        la, lb = a[f].box, b[f].box
+        overlap.append(box_iou(la, lb) if la is not None and lb is not None else 0.0)
+    best = max(overlap)
+    agree = [i for i, v in enumerate(overlap) if v >= min(AGREE_IOU, best)] if best > 0 else []
+    # score(k): pass a keeps frames[:k + 1], pass b the rest
+    total_b = sum(sb)
+    scores, acc_a, acc_b = [total_b], 0.0, total_b
+    for i in range(n):
+        acc_a += sa[i]
+        acc_b -= sb[i]
+        scores.append(acc_a + acc_b)
+    candidates = agree if agree else range(-1, n)
+    k = max(candidates, key=lambda c: (scores[c + 1], -abs(2 * c + 1 - n)))  # ties: nearer the middle
+    return {f: blend_passes(a[f], a_anchor, b[f], b_anchor, f, keep="a" if i <= k else "b") for i, f in enumerate(frames)}
 
 
 def pass_ambiguity(a_anchor: int, b_anchor: int, frame: int) -> float:
