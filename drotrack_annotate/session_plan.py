@@ -16,8 +16,11 @@ from drotrack_annotate.session_model import lerp_box
 # --------------------------------------------------------------------------------------------
 #: Confidence given to frames the tracker reports LOST (so they head the review queue).
 LOST_CONFIDENCE = 0.1
-#: Two passes agree when their boxes overlap at least this much; then they are averaged.
+#: Two passes agree when their boxes overlap at least this much (a crossover between them).
 AGREE_IOU = 0.5
+#: Two passes' boxes overlapping this much are on the same target, a few pixels apart (on a
+#: 13x10 px truck, 3 px is IoU 0.45): they are averaged, which beats keeping either one.
+SAME_TARGET_IOU = 0.35
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,13 +107,15 @@ def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, fra
                  ) -> tuple[FrameLabel, float | None]:
     """Combine two passes' proposals for ``frame`` (started at ``a_anchor`` / ``b_anchor``).
 
-    Each pass is weighted by its closeness to its own anchor times its confidence. Boxes that
-    agree (IoU >= 0.5) are averaged with those weights -- with equal confidences this is
-    exactly linear interpolation between the anchors; boxes that disagree keep pass ``keep``
-    (``"a"`` or ``"b"``: :func:`blend_span` decides it for a whole span), or without it the
-    better-weighted one, its confidence lowered (and UNCERTAIN) in proportion to how far from
-    both anchors the frame is and how little the passes overlap. With ``keep``, a frame only
-    one pass has a box on takes the kept pass's label, box or not.
+    Each pass is weighted by its closeness to its own anchor times its confidence. Boxes on
+    the same target (IoU >= SAME_TARGET_IOU) are averaged with those weights -- with equal
+    confidences this is exactly linear interpolation between the anchors -- except that
+    below AGREE_IOU pass ``keep`` (``"a"`` or ``"b"``: :func:`blend_span` decides it for a
+    whole span) weighs at least half; boxes further apart keep pass ``keep``, or without it
+    the better-weighted one. Below AGREE_IOU the confidence is lowered (and the status
+    UNCERTAIN) in proportion to how far from both anchors the frame is and how little the
+    passes overlap. With ``keep``, a frame only one pass has a box on takes the kept pass's
+    label, box or not.
     Returns the label and the two passes' IoU (None when either had no box).
     """
     wa, wb = _pass_weights(a_anchor, b_anchor, frame)
@@ -124,19 +129,22 @@ def blend_passes(a: FrameLabel, a_anchor: int, b: FrameLabel, b_anchor: int, fra
         return (b if a.box is None else a), None
     iou = box_iou(a.box, b.box)
     sa, sb = wa * ca, wb * cb
-    if iou >= AGREE_IOU:
+    # Near an anchor its own pass is trustworthy whatever the far pass says; the disagreement
+    # counts most half-way, where neither pass has the better claim.
+    penalty = pass_ambiguity(a_anchor, b_anchor, frame) * max(0.0, AGREE_IOU - iou)
+    if iou >= SAME_TARGET_IOU:
         if sa + sb <= 0:
             sa, sb = wa, wb
         k = sb / (sa + sb)
+        if keep and iou < AGREE_IOU:  # the same target, not agreeing: the kept pass leads
+            k = min(k, 0.5) if keep == "a" else max(k, 0.5)
         box = lerp_box(a.box, b.box, k)
         conf = (sa * ca + sb * cb) / (sa + sb) if sa + sb > 0 else min(ca, cb)
-        worst = TrackStatus.TRACKING if a.status is b.status is TrackStatus.TRACKING else TrackStatus.UNCERTAIN
+        worst = TrackStatus.TRACKING if a.status is b.status is TrackStatus.TRACKING and penalty <= 0.1 else TrackStatus.UNCERTAIN
         base = a if sa >= sb else b
-        return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, base.reviewer, base.time, conf, worst, base.run_id), iou
+        return FrameLabel(frame, box, FrameState.PRESENT, BoxSource.PROPOSAL, base.reviewer, base.time, conf * (1.0 - penalty), worst,
+                          base.run_id), iou
     best = (a if keep == "a" else b) if keep else (a if sa >= sb else b)
-    # Near an anchor its own pass is trustworthy whatever the far pass says; the disagreement
-    # counts most half-way, where neither pass has the better claim.
-    penalty = pass_ambiguity(a_anchor, b_anchor, frame) * (AGREE_IOU - iou)
     conf = (best.confidence if best.confidence is not None else 0.5) * (1.0 - penalty)
     status = TrackStatus.UNCERTAIN if penalty > 0.1 else best.status
     return FrameLabel(frame, best.box, best.state, BoxSource.PROPOSAL, best.reviewer, best.time, conf, status, best.run_id), iou
@@ -150,14 +158,15 @@ def blend_span(a: Mapping[int, FrameLabel], a_anchor: int, b: Mapping[int, Frame
     A tracker that has lost the target rarely finds its way back, so each pass is right from
     its own keyframe up to where it fails, and where both are right they agree. So each pass
     is kept from its own keyframe up to one crossover frame, and the other pass beyond it;
-    the crossover is a frame where the two agree (IoU >= AGREE_IOU) whenever there is one --
-    then a pass that failed (lost, or confidently on the wrong thing) half-way is cut off
-    before it fails and a frame either pass had right stays right. Among the admissible
-    crossovers the one with the most support wins: the sum, over the frames each pass keeps,
-    of its confidence times its closeness to its keyframe. Frames where the passes agree are
-    averaged (:func:`blend_passes`); a per-frame choice would instead hand frames to whichever
-    pass reports the higher confidence there, and a tracker's confidence is least trustworthy
-    exactly where it has drifted.
+    the crossover is a frame where the two agree (IoU >= AGREE_IOU) whenever there is one
+    (else where they overlap most) -- then a pass that failed (lost, or confidently on the
+    wrong thing) half-way is cut off before it fails and a frame either pass had right stays
+    right. Among the admissible crossovers the one with the most support wins: the sum, over
+    the frames each pass keeps, of its confidence times its closeness to its keyframe. Boxes
+    on the same target are averaged (:func:`blend_passes`, the kept pass leading). A
+    per-frame choice would instead hand frames to whichever pass reports the higher
+    confidence there, and a tracker's confidence is least trustworthy exactly where it has
+    drifted.
     """
     frames = sorted(set(a) & set(b), key=lambda f: abs(f - a_anchor))
     n = len(frames)
