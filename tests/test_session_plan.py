@@ -94,21 +94,22 @@ class SilentDrift:
     """Exact boxes until ``fail_after`` updates since the last init, then a drift that keeps
     a high confidence (a silent failure), while the right boxes report a middling one."""
 
-    def __init__(self, fail_after: int) -> None:
-        self.fail_after, self.since, self.start = fail_after, 0, 0
+    def __init__(self, fail_after: int, gt: list[Box] = GT, index=read_frame_index) -> None:  # type: ignore[no-untyped-def]
+        self.fail_after, self.gt, self.index = fail_after, gt, index
+        self.since = self.start = 0
 
     def init(self, frame, box: Box) -> FrameResult:  # type: ignore[no-untyped-def]
-        self.since, self.start = 0, read_frame_index(frame)
+        self.since, self.start = 0, self.index(frame)
         return FrameResult(box, TrackStatus.TRACKING, 1.0, FrameDiagnostics(0))
 
     def update(self, frame) -> FrameResult:  # type: ignore[no-untyped-def]
-        f = read_frame_index(frame)
+        f = self.index(frame)
         self.since += 1
         k = self.since - self.fail_after
         sign = 1.0 if f > self.start else -1.0
         if k >= 0:
-            return FrameResult(off(GT[f], sign * (0.5 + 0.05 * k)), TrackStatus.TRACKING, 0.9, FrameDiagnostics(self.since))
-        return FrameResult(GT[f], TrackStatus.TRACKING, 0.4, FrameDiagnostics(self.since))
+            return FrameResult(off(self.gt[f], sign * (0.5 + 0.05 * k)), TrackStatus.TRACKING, 0.9, FrameDiagnostics(self.since))
+        return FrameResult(self.gt[f], TrackStatus.TRACKING, 0.4, FrameDiagnostics(self.since))
 
 
 def test_both_ways_between_correct_keyframes_is_never_worse_than_forward_frame_by_frame() -> None:
@@ -130,6 +131,28 @@ def test_tool_workflow_both_ways_needs_no_more_boxes_than_forward() -> None:
     sim = lambda d: simulate_tool_review(lambda: SilentDrift(12), FRAMES.__getitem__, GT, 320, 240, direction=d)  # noqa: E731
     fwd, both = sim("forward"), sim("both")
     assert fwd.corrections == 3 and both.corrections == fwd.corrections and both.wrong_left == 0
+
+
+def test_session_retrack_between_keyframes_blends_the_span_whole(tmp_path: Path) -> None:
+    # What the UI's B runs: Session.retrack(direction="between") on a real session (frames
+    # in MCAP, proposals read back), with the silently drifting engine.
+    from drotrack_annotate.session import Session
+    from tests.sessionkit import make_session
+
+    root, gt = make_session(tmp_path / "s", n=N)
+    with Session.create(root, autosave_s=None) as s:
+        t = s.add_track("square", reviewer="ann")
+        index = {s.frames.frame(f).tobytes(): f for f in range(N)}
+        make = lambda: SilentDrift(25, gt, lambda img: index[img.tobytes()])  # noqa: E731
+        s.set_box(t, 0, gt[0])
+        s.set_box(t, N - 1, gt[N - 1])
+        s.retrack(t, 0, direction="forward", tracker_factory=make)
+        wrong = lambda: [f for f in range(1, N - 1) if _iou1(s.labels(t)[f].box, gt[f]) < 0.5]  # noqa: E731
+        assert wrong() == list(range(25, N - 1))
+        seen: list[int] = []
+        s.retrack(t, 0, direction="between", tracker_factory=make, on_proposal=lambda f, lab: seen.append(f))
+        assert wrong() == []
+        assert sorted(set(seen)) == list(range(1, N - 1))
 
 
 def _gull2(shared_data: Path, frames: range) -> tuple[dict[int, object], list[Box | None]]:
