@@ -34,7 +34,7 @@ from drotrack_annotate.tracker import DroTrack  # noqa: E402
 from drotrack_annotate.types import Box, TrackStatus  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
-STAGES = ("prepare", "corners", "flow", "camera", "correction", "scaling", "refine", "fcm", "cnn", "confidence", "recovery")
+STAGES = ("prepare", "corners", "flow", "camera", "dcf", "correction", "scaling", "refine", "fcm", "cnn", "confidence", "recovery")
 
 
 def load_real(name: str) -> tuple[list[np.ndarray], list[Box | None]]:

@@ -431,6 +431,67 @@ class RefineParams:
 
 
 @dataclass(frozen=True)
+class DCFParams:
+    """The correlation-filter stage (not in the paper, :mod:`drotrack_annotate.tracker.dcf`).
+
+    A translation filter on gradient-orientation + grey (+ colour) cells, learnt online in a
+    window ``padding`` times the box (at least ``min_window`` px a side), run beside LK every
+    frame. Its peak takes the box when LK loses every point (``take_psr``), and when LK holds
+    but the two disagree by more than ``disagree`` box sides while the filter is sure
+    (``override_psr``, 0 = never); it re-finds a lost target near the last box
+    (``recover_psr``, 0 = never). The filter learns at the final box on frames whose
+    confidence reaches ``learn_confidence``.
+    """
+
+    enabled: bool = False
+    padding: float = 2.5  # search window / box, per axis ...
+    min_window: float = 64.0  # ... and at least this many px (full res), for small fast targets
+    model_side: int = 96  # the window is resized so its longer side is this many px ...
+    cell: int = 4  # ... and pooled into cells of this many px (24 cells: the FFT stays tiny)
+    color: bool = False  # Lab a/b channels beside the gradients and grey
+    lam: float = 1e-3  # regularisation of the filter
+    sigma_factor: float = 0.1  # the desired response's Gaussian sigma, of the box's sqrt(area)
+    learning_rate: float = 0.02  # running-average rate of the filter on trusted frames
+    learn_psr: float = 5.0  # the filter follows and learns its own peak at this PSR ...
+    learn_confidence: float = 0.5  # ... else it is put back on the final box, learnt there at this confidence
+    blend: float = 0.0  # when the two agree, this share of the way from the corners' centre to the filter's
+    take_psr: float = 6.0  # LK lost its points: the filter's peak takes the box at this PSR
+    override_psr: float = 0.0  # LK holds but disagrees: the filter wins at this PSR (0 = never)
+    disagree: float = 0.5  # box sides (sqrt of its area) between the two centres to disagree
+    recover_psr: float = 0.0  # lost: the filter's peak near the last box resumes the track (0 = never)
+    confidence_weight: float = 0.0  # weight of the PSR term in the confidence (0 = not used)
+    psr_low: float = 3.0  # PSR mapped to confidence 0 ...
+    psr_high: float = 10.0  # ... and to 1
+    scales: int = 1  # window scales searched (1, or 3/5: DSST-like size from the filter)
+    scale_step: float = 1.03
+    scale_penalty: float = 0.99  # a peak at another scale must beat the current one by this factor
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "dcf.enabled", self.enabled, "true or false")
+        _check(isinstance(self.color, bool), "dcf.color", self.color, "true or false")
+        _check(_in(self.padding, 1.0, 8.0), "dcf.padding", self.padding, "in [1, 8]")
+        _check(_in(self.min_window, 8.0, 1024.0), "dcf.min_window", self.min_window, "in [8, 1024]")
+        _check(_int_ge(self.cell, 1) and self.cell <= 16, "dcf.cell", self.cell, "an integer in [1, 16]")
+        _check(_int_ge(self.model_side, 4 * self.cell) and self.model_side <= 512, "dcf.model_side", self.model_side, "an integer in [4 * dcf.cell, 512]")
+        _check(_num(self.lam) and 0 < self.lam <= 10, "dcf.lam", self.lam, "in (0, 10]")
+        _check(_in(self.sigma_factor, 0.01, 2.0), "dcf.sigma_factor", self.sigma_factor, "in [0.01, 2]")
+        _check(_in(self.learning_rate, 0.0, 1.0), "dcf.learning_rate", self.learning_rate, "in [0, 1]")
+        _check(_in(self.learn_confidence, 0.0, 1.0), "dcf.learn_confidence", self.learn_confidence, "in [0, 1]")
+        _check(_in(self.learn_psr, 0.0, 100.0), "dcf.learn_psr", self.learn_psr, "in [0, 100]")
+        _check(_in(self.blend, 0.0, 1.0), "dcf.blend", self.blend, "in [0, 1]")
+        _check(_in(self.take_psr, 0.0, 100.0), "dcf.take_psr", self.take_psr, "in [0, 100]")
+        _check(_in(self.override_psr, 0.0, 100.0), "dcf.override_psr", self.override_psr, "in [0, 100] (0 = never)")
+        _check(_in(self.disagree, 0.0, 10.0), "dcf.disagree", self.disagree, "in [0, 10]")
+        _check(_in(self.recover_psr, 0.0, 100.0), "dcf.recover_psr", self.recover_psr, "in [0, 100] (0 = never)")
+        _check(_in(self.confidence_weight, 0.0, 1.0), "dcf.confidence_weight", self.confidence_weight, "in [0, 1]")
+        _check(_in(self.psr_low, 0.0, 100.0), "dcf.psr_low", self.psr_low, "in [0, 100]")
+        _check(_in(self.psr_high, 0.0, 100.0) and self.psr_high > self.psr_low, "dcf.psr_high", self.psr_high, "in (dcf.psr_low, 100]")
+        _check(_int_ge(self.scales, 1) and self.scales % 2 == 1 and self.scales <= 7, "dcf.scales", self.scales, "1, 3, 5 or 7")
+        _check(_in(self.scale_step, 1.0, 1.5), "dcf.scale_step", self.scale_step, "in [1, 1.5]")
+        _check(_in(self.scale_penalty, 0.5, 1.0), "dcf.scale_penalty", self.scale_penalty, "in [0.5, 1]")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -445,6 +506,7 @@ class DroTrackParams:
     confidence: ConfidenceParams = field(default_factory=ConfidenceParams)
     recovery: RecoveryParams = field(default_factory=RecoveryParams)
     refine: RefineParams = field(default_factory=RefineParams)
+    dcf: DCFParams = field(default_factory=DCFParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -493,6 +555,7 @@ _GROUPS: dict[str, type] = {
     "confidence": ConfidenceParams,
     "recovery": RecoveryParams,
     "refine": RefineParams,
+    "dcf": DCFParams,
 }
 
 T = TypeVar("T")
@@ -535,7 +598,7 @@ def preset_names() -> list[str]:
 def paper_only(p: DroTrackParams) -> DroTrackParams:
     """``p`` with every departure from the paper that is a switch turned off.
 
-    Off: the LK velocity prior, Median Flow's grid, the NCC refinement (and its coasting and
+    Off: the LK velocity prior, Median Flow's grid, the correlation filter, the NCC refinement (and its coasting and
     confidence term), keeping low-confidence frames ``uncertain``, re-detection after a loss,
     the corners' spread in the scaling (angular scaling alone), and FCM's uncertainty trigger
     (it runs every 5 frames, as the authors' code does). Not switches, because the tracker
@@ -547,6 +610,7 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         p,
         flow=dataclasses.replace(p.flow, velocity_rate=0.0, grid=0),
         refine=dataclasses.replace(p.refine, enabled=False),
+        dcf=dataclasses.replace(p.dcf, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),

@@ -121,6 +121,8 @@ class ConfidenceDiagnostics(_Diag):
     reason: str = ""  # why status is not "tracking"
     ncc: float = float("nan")  # template NCC at the final box (refinement on), in [-1, 1]
     moved: bool = False  # the refinement moved the box to the templates' NCC peak
+    psr: float = float("nan")  # the correlation filter's peak-to-sidelobe ratio (dcf on)
+    dcf_moved: bool = False  # the correlation filter's peak took the box (dcf on)
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,7 @@ class TimingDiagnostics(_Diag):
     recovery: float = 0.0
     refine: float = 0.0
     camera: float = 0.0
+    dcf: float = 0.0
     total: float = 0.0
 
 

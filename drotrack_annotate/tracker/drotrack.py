@@ -61,6 +61,7 @@ from drotrack_annotate.tracker.diagnostics import (
     RecoveryDiagnostics,
     TimingDiagnostics,
 )
+from drotrack_annotate.tracker import dcf as dcf_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
 from drotrack_annotate.tracker.flow import camera_motion, median_flow, roi_around, track_points, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
@@ -165,6 +166,10 @@ class DroTrack:
 
             self._cnn_ctx = [context(frame, box.as_tuple()), None]
         self._cx, self._cy, self._w, self._h = bx + bw / 2, by + bh / 2, bw, bh
+        # The correlation filter learns the reviewer's box from scratch (full-res coordinates).
+        self._dcf = dcf_mod.init_model(frame, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.dcf) if self.params.dcf.enabled else None
+        self._dcf_c = (self._cx, self._cy)  # where the filter itself tracks the target (work res)
+        self._frame_psr = float("nan")
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
         # The reviewer's box is the truth: corners on it are the target's, passed or not.
@@ -197,6 +202,7 @@ class DroTrack:
                 f"{self._full_size[0]}x{self._full_size[1]}"
             )
         self._count += 1
+        self._frame_psr = float("nan")  # the filter's PSR on this frame, for every result path
         if self._lost:
             return self._try_recover(frame, t_start)
         p = self.params
@@ -238,6 +244,10 @@ class DroTrack:
         if p.flow.grid > 0:
             mf = median_flow(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow.grid, p.flow, win)
         tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
+        ddet = self._dcf_detect(frame, tm)
+        if not good.any() and ddet is not None and ddet.psr >= p.dcf.take_psr:
+            # LK lost every point (a target faster than its window, blur): the filter is sure.
+            return self._dcf_step(frame, ddet, fdiag, cdiag, tm, t_start)
         if not good.any() and mf is not None:
             return self._median_flow_step(frame, mf, fdiag, cdiag, tm, t_start)
         if not good.any():
@@ -256,6 +266,17 @@ class DroTrack:
         t = time.perf_counter()
         (cx, cy), rdiag = corrected_centre(pts, offsets, self._h, self._h_ref, p.correction.enabled)
         tm["correction"] = (time.perf_counter() - t) * _ms
+        overridden = False
+        if ddet is not None and p.dcf.override_psr > 0 and ddet.psr >= p.dcf.override_psr:
+            # LK holds, but on something the filter does not see as the target (a look-alike
+            # took the points, the corners slid onto the background): a sure filter wins.
+            dx, dy = ddet.centre[0] * self.s - cx, ddet.centre[1] * self.s - cy
+            if math.hypot(dx, dy) > p.dcf.disagree * math.sqrt(self._w * self._h):
+                cx, cy = ddet.centre[0] * self.s, ddet.centre[1] * self.s
+                overridden = True
+            elif p.dcf.blend > 0:
+                # They agree: the filter's sub-cell peak and the corners' centre, averaged.
+                cx, cy = cx + p.dcf.blend * dx, cy + p.dcf.blend * dy
 
         # -- stage 6: relative angular scaling (size from the motion of the centre)
         t = time.perf_counter()
@@ -264,7 +285,7 @@ class DroTrack:
         # noise (|d + n| > |d| on average) and that bias compounds; one ratio does not.
         anchors = self._anchor_pts[good]
         pf = float("nan")
-        if p.scaling.point_weight > 0:
+        if p.scaling.point_weight > 0 and not overridden:
             s_abs = point_scale(anchors, pts)
             pf = s_abs * self._anchor_h / self._h if math.isfinite(s_abs) else float("nan")
         if mf is not None:
@@ -275,6 +296,8 @@ class DroTrack:
         (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
         if p.scaling.enabled and p.scaling.aspect and mf is None:
             w, h = self._aspect_step(anchors, pts, w, h)
+        if p.scaling.enabled and ddet is not None and ddet.scale != 1.0:
+            w, h = max(w * ddet.scale, self._min_size), max(h * ddet.scale, self._min_size)
         tm["scaling"] = (time.perf_counter() - t) * _ms
 
         # -- flow confidence (before FCM: it decides whether FCM runs)
@@ -338,10 +361,17 @@ class DroTrack:
         # sequences LK's patch error and the point survival ranked failures among shown boxes
         # barely above chance (AUROC 0.58, 0.51) and diluted the FB error (0.82).
         box_flow = fb_c if p.confidence.flow_signals == "fb" else flow_conf
+        if overridden:
+            # The flow's evidence was overruled: the filter's PSR stands in for it.
+            box_flow = self._psr_conf(ddet.psr)  # type: ignore[union-attr]
         conf = (box_flow ** (1 - hw)) * (hist_c**hw)
         if math.isfinite(ncc):
             cw = p.refine.confidence_weight
             conf = (conf ** (1 - cw)) * (min(1.0, max(0.0, ncc)) ** cw)
+        psr = float("nan") if ddet is None else ddet.psr
+        if ddet is not None and p.dcf.confidence_weight > 0:
+            cw = p.dcf.confidence_weight
+            conf = (conf ** (1 - cw)) * (self._psr_conf(ddet.psr) ** cw)
         cnn_c = float("nan")
         if mdiag.used and mdiag.similarity_kind == "cnn" and mdiag.chosen >= 0:
             cnn_c = max(0.0, min(1.0, mdiag.similarities[mdiag.chosen]))
@@ -358,7 +388,7 @@ class DroTrack:
         elif conf < p.confidence.uncertain_below:
             reason = "low confidence"
         tm["confidence"] += (time.perf_counter() - t) * _ms
-        kdiag = ConfidenceDiagnostics(survival=survival, fb=fb_c, lk=lk_c, hist=hist_c, cnn=cnn_c, reason=reason, ncc=ncc, moved=moved)
+        kdiag = ConfidenceDiagnostics(survival=survival, fb=fb_c, lk=lk_c, hist=hist_c, cnn=cnn_c, reason=reason, ncc=ncc, moved=moved, psr=psr, dcf_moved=overridden)
         if p.refine.enabled and p.refine.jump_when_uncertain and conf < p.confidence.uncertain_below and math.isfinite(ncc):
             # The flow barely holds (a point or two left on what may be the background): a
             # clearly better template match in the wider window takes the track instead.
@@ -381,11 +411,11 @@ class DroTrack:
             self._h_ref = h
         else:
             self._offsets = offsets
-        if moved:
+        if moved or overridden:
             # The flow's corners were not on the target (or the target outran them): new ones
             # around the refined box.
             tc = time.perf_counter()
-            cdiag = self._detect(frame, "refine: moved to the template's NCC peak")
+            cdiag = self._detect(frame, "refine: moved to the template's NCC peak" if moved else "dcf: moved to the correlation filter's peak")
             tm["corners"] += (time.perf_counter() - tc) * _ms
         # Too few points left: replenish around the new box now, while it is good.
         self._since_detect += 1
@@ -418,6 +448,7 @@ class DroTrack:
                 if box_crop.size:
                     self._recent_gray = cv2.cvtColor(box_crop, cv2.COLOR_BGR2GRAY)
         self._last_conf = conf
+        self._dcf_learn(frame, ddet, conf, tm)
         t = time.perf_counter()
         self._store_prev(frame)
         tm["prepare"] += (time.perf_counter() - t) * _ms
@@ -445,6 +476,72 @@ class DroTrack:
         return self._result(self._box_out(), status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag)
 
     # ------------------------------------------------------------------ helpers
+    def _dcf_detect(self, frame: np.ndarray, tm: dict[str, float], centre: tuple[float, float] | None = None) -> dcf_mod.DCFDetection | None:
+        """The correlation filter's peak around ``centre`` (work res; default: the box moved by
+        its recent motion), or None when the stage is off."""
+        if self._dcf is None:
+            return None
+        t = time.perf_counter()
+        s = self.s
+        if centre is None:
+            # The filter runs as a tracker of its own (from its own last peak), so the flow's
+            # drift does not carry it along; the box's recent motion predicts both.
+            vx, vy = (float(self._vel[0]), float(self._vel[1])) if self.params.flow.velocity_rate > 0 else (0.0, 0.0)
+            centre = (self._dcf_c[0] + vx, self._dcf_c[1] + vy)
+        det = dcf_mod.detect(self._dcf, frame, (centre[0] / s, centre[1] / s), (self._w / s, self._h / s), self.params.dcf)
+        self._frame_psr = det.psr
+        tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
+        return det
+
+    def _dcf_learn(self, frame: np.ndarray, det: dcf_mod.DCFDetection | None, conf: float, tm: dict[str, float]) -> None:
+        """Move the filter's own track and teach it: at its own peak while that is clear
+        (``dcf.learn_psr``), else back at the final box (the filter lost the target), which
+        it learns only on a frame the tracker trusts (``dcf.learn_confidence``)."""
+        if self._dcf is None:
+            return
+        dp = self.params.dcf
+        s = self.s
+        if det is not None and det.psr >= dp.learn_psr:
+            self._dcf_c = (det.centre[0] * s, det.centre[1] * s)
+        else:
+            self._dcf_c = (self._cx, self._cy)
+            if conf < dp.learn_confidence:
+                return
+        t = time.perf_counter()
+        self._dcf = dcf_mod.learn(self._dcf, frame, (self._dcf_c[0] / s, self._dcf_c[1] / s), (self._w / s, self._h / s), dp)
+        tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
+
+    def _psr_conf(self, psr: float) -> float:
+        """The PSR mapped linearly onto [0, 1] between ``dcf.psr_low`` and ``dcf.psr_high``."""
+        dp = self.params.dcf
+        return float(min(1.0, max(0.0, (psr - dp.psr_low) / (dp.psr_high - dp.psr_low))))
+
+    def _dcf_step(self, frame: np.ndarray, det: dcf_mod.DCFDetection, fdiag: FlowDiagnostics, cdiag: CornerDiagnostics, tm: dict[str, float], t_start: float) -> FrameResult:
+        """LK lost every point but the filter's peak is clear: the box goes there, corners are
+        re-selected around it, and the confidence is the filter's and the colour's."""
+        p = self.params
+        cx, cy = det.centre[0] * self.s, det.centre[1] * self.s
+        self._track_velocity(cx, cy)
+        self._cx, self._cy = cx, cy
+        if p.scaling.enabled and det.scale != 1.0:
+            self._w, self._h = max(self._w * det.scale, self._min_size), max(self._h * det.scale, self._min_size)
+        ww, wh = self._wsize
+        if not (0 <= cx < ww and 0 <= cy < wh):
+            return self._declare_lost(frame, fdiag, cdiag, "target left the frame", tm, t_start)
+        tc = time.perf_counter()
+        cdiag = self._detect(frame, "dcf: flow lost, moved to the correlation filter's peak")
+        tm["corners"] += (time.perf_counter() - tc) * _ms
+        hist = self._hist_at(frame, (cx, cy), (self._w, self._h))
+        conf = float(math.sqrt(self._psr_conf(det.psr) * min(1.0, max(0.0, hist))))
+        self._last_conf = conf
+        self._dcf_learn(frame, det, conf, tm)
+        self._store_prev(frame)
+        status = TrackStatus.TRACKING if conf >= p.confidence.uncertain_below else TrackStatus.UNCERTAIN
+        if status is TrackStatus.TRACKING:
+            self._last_good = (cx, cy, self._count)
+        kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), psr=det.psr, dcf_moved=True, reason="" if status is TrackStatus.TRACKING else "flow lost: on the correlation filter")
+        return self._result(self._box_out(), status, conf, cdiag, fdiag, None, None, None, kdiag, tm, t_start)
+
     def _ncc_search(self, frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float], extent: float) -> RefineResult | None:
         """The refinement search (work coordinates in and out)."""
         rp = self.params.refine
@@ -856,6 +953,7 @@ class DroTrack:
             self._points, self._offsets, self._h_ref, self._anchor_pts, self._anchor_h, self._anchor_aspect, self._unverified, self._since_detect = kept
             return None
         self._anchor_h, self._anchor_aspect = self._h, self._w / self._h
+        self._dcf_c = (self._cx, self._cy)
         self._vel = np.zeros(2, np.float64)  # a jump is no motion to extrapolate
         self._rel_vel = np.zeros(2, np.float64)
         self._store_prev(frame)
@@ -887,6 +985,17 @@ class DroTrack:
                 vdiag = replace(vdiag, accepted=False)
             tm["recovery"] = (time.perf_counter() - t) * _ms
             vdiag = replace(vdiag, ms=tm["recovery"])
+        if self._dcf is not None and p.dcf.recover_psr > 0:
+            # The filter's window around the last box: a clear peak resumes the track there.
+            det = self._dcf_detect(frame, tm, (self._cx, self._cy))
+            if det is not None and det.psr >= p.dcf.recover_psr:
+                bx, by = det.centre[0] * self.s - self._w / 2, det.centre[1] * self.s - self._h / 2
+                cdiag = self._reinit_at(frame, bx, by, self._w, self._h, "recover: correlation filter peak near the last box")
+                if cdiag is not None:
+                    self._lost = False
+                    conf = float(min(p.confidence.uncertain_below, self._psr_conf(det.psr)))
+                    kdiag = ConfidenceDiagnostics(psr=det.psr, dcf_moved=True, reason="recovered (correlation filter)")
+                    return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
         if rp.enabled and self._cnn_ctx and (self._lost_frames - 1) % rp.cnn_every == 0:
             # The wide CNN search, on its own sparse schedule (it costs a forward pass).
             t = time.perf_counter()
@@ -924,6 +1033,8 @@ class DroTrack:
 
     def _result(self, box, status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag=None) -> FrameResult:  # type: ignore[no-untyped-def]
         tot = (time.perf_counter() - t_start) * _ms
+        if kdiag is not None and math.isfinite(self._frame_psr) and not math.isfinite(kdiag.psr):
+            kdiag = replace(kdiag, psr=self._frame_psr)
         timing = TimingDiagnostics(**{k: v for k, v in tm.items() if k in _TIMING_FIELDS}, total=tot)
         d = FrameDiagnostics(frame=self._count, corners=cdiag, flow=fdiag, timing=timing, confidence=kdiag)
         extra = {}
