@@ -437,13 +437,18 @@ class DCFParams:
     A translation filter on gradient-orientation + grey (+ colour) cells, learnt online in a
     window ``padding`` times the box (at least ``min_window`` px a side), run beside LK every
     frame. Its peak takes the box when LK loses every point (``take_psr``), and when LK holds
-    but the two disagree by more than ``disagree`` box sides while the filter is sure
-    (``override_psr``, 0 = never); it re-finds a lost target near the last box
-    (``recover_psr``, 0 = never). The filter learns at the final box on frames whose
-    confidence reaches ``learn_confidence``.
+    fewer than ``override_points`` points and the two disagree by more than ``disagree`` box
+    sides while the filter is sure (``override_psr``, 0 = never); it can re-find a lost target
+    near the last box (``recover_psr``, 0 = never, the default: not measured yet). The filter
+    follows and learns its own peak while its PSR reaches ``learn_psr``, else it is put back on
+    the final box and learns there on frames whose confidence reaches ``learn_confidence``.
     """
 
-    enabled: bool = False
+    # On in every preset but paper-*: on the six real sequences it keeps Gull2 on the gull when
+    # the second gull takes LK's points (P@20 0.22 -> 0.88) and follows wakeboard4's rider where
+    # LK fails in the spray (0.15 -> 0.80, a fragile gain); the other four clips get identical
+    # boxes; pooled corrections 3.45 -> 3.13 /100 (benchmarks/FAILURES.md, third round).
+    enabled: bool = True
     padding: float = 2.5  # search window / box, per axis ...
     min_window: float = 64.0  # ... and at least this many px (full res), for small fast targets
     model_side: int = 96  # the window is resized so its longer side is this many px ...
@@ -456,8 +461,9 @@ class DCFParams:
     learn_confidence: float = 0.5  # ... else it is put back on the final box, learnt there at this confidence
     blend: float = 0.0  # when the two agree, this share of the way from the corners' centre to the filter's
     take_psr: float = 6.0  # LK lost its points: the filter's peak takes the box at this PSR
-    override_psr: float = 0.0  # LK holds but disagrees: the filter wins at this PSR (0 = never)
+    override_psr: float = 8.0  # LK holds but disagrees: the filter wins at this PSR (0 = never)
     disagree: float = 0.5  # box sides (sqrt of its area) between the two centres to disagree
+    override_points: int = 4  # ... and only when fewer than this many LK points survive (half of corners.n_points; 0 = however many)
     recover_psr: float = 0.0  # lost: the filter's peak near the last box resumes the track (0 = never)
     confidence_weight: float = 0.0  # weight of the PSR term in the confidence (0 = not used)
     psr_low: float = 3.0  # PSR mapped to confidence 0 ...
@@ -482,6 +488,7 @@ class DCFParams:
         _check(_in(self.take_psr, 0.0, 100.0), "dcf.take_psr", self.take_psr, "in [0, 100]")
         _check(_in(self.override_psr, 0.0, 100.0), "dcf.override_psr", self.override_psr, "in [0, 100] (0 = never)")
         _check(_in(self.disagree, 0.0, 10.0), "dcf.disagree", self.disagree, "in [0, 10]")
+        _check(_int_ge(self.override_points, 0), "dcf.override_points", self.override_points, "an integer >= 0")
         _check(_in(self.recover_psr, 0.0, 100.0), "dcf.recover_psr", self.recover_psr, "in [0, 100] (0 = never)")
         _check(_in(self.confidence_weight, 0.0, 1.0), "dcf.confidence_weight", self.confidence_weight, "in [0, 1]")
         _check(_in(self.psr_low, 0.0, 100.0), "dcf.psr_low", self.psr_low, "in [0, 100]")

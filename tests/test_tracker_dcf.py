@@ -104,6 +104,24 @@ def test_learning_moves_the_filter_toward_the_new_appearance() -> None:
     assert after.psr > before.psr + 5, (before.psr, after.psr)
 
 
+def test_learning_at_the_peak_from_the_spectrum_matches_sampling_again() -> None:
+    """learn_at_peak shifts the searched window's spectrum to the peak instead of sampling
+    the frame there: the filter it learns finds the target where the sampled one does."""
+    bg, tgt = scene()
+    m = dcf.init_model(paste(bg, tgt, 200, 160), (216.0, 176.0), (32.0, 32.0), ON)
+    moved = paste(bg, tgt, 206, 157)
+    det = dcf.detect(m, moved, (216.0, 176.0), (32.0, 32.0), ON)
+    fast = dataclasses.replace(ON, learning_rate=0.5)
+    a = dcf.learn_at_peak(m, det, fast)
+    b = dcf.learn(m, moved, det.centre, (32.0, 32.0), fast)
+    nxt = paste(bg, tgt, 211, 161)
+    da = dcf.detect(a, nxt, det.centre, (32.0, 32.0), ON)
+    db = dcf.detect(b, nxt, det.centre, (32.0, 32.0), ON)
+    assert abs(da.centre[0] - 227) <= 1.5 and abs(da.centre[1] - 177) <= 1.5, da
+    assert np.hypot(da.centre[0] - db.centre[0], da.centre[1] - db.centre[1]) <= 1.0
+    assert da.psr == pytest.approx(db.psr, rel=0.25)
+
+
 def test_window_outside_the_frame_repeats_the_border() -> None:
     img = np.zeros((40, 50, 3), np.uint8)
     img[:, :, 1] = np.arange(50, dtype=np.uint8)[None, :]
@@ -150,14 +168,20 @@ def test_an_occluded_target_lowers_the_psr_in_the_tracker() -> None:
     assert max(hidden) < min(seen) / 2, (seen, hidden)
 
 
-def test_the_psr_lowers_the_confidence_of_a_hidden_target() -> None:
+def test_the_psr_lowers_the_confidence_of_a_half_hidden_target() -> None:
+    """Half the target behind a flat panel: the box is kept, the filter's PSR falls and so
+    does the confidence."""
     bg, tgt = scene()
     frames = [paste(bg, tgt, 200 + 2 * i, 160) for i in range(12)]
-    frames += [paste(bg, np.full_like(tgt, 120), 224, 160)] * 3
-    res = track(preset("angular"), frames, Box(200, 160, 32, 32))
-    if preset("angular").dcf.confidence_weight == 0:
-        pytest.skip("the PSR is not part of the default's confidence")
-    assert max(r.confidence for r in res[12:]) < min(r.confidence for r in res[1:12])
+    half = tgt.copy()
+    half[:, 16:] = 120
+    frames += [paste(bg, half, 224 + 2 * i, 160) for i in range(3)]
+    b = track(preset("angular"), frames, Box(200, 160, 32, 32))
+    assert all(r.box is not None for r in b)
+    psr_seen = min(r.diagnostics.confidence.psr for r in b[1:12])
+    psr_half = max(r.diagnostics.confidence.psr for r in b[12:])
+    assert psr_half < psr_seen, (psr_seen, psr_half)
+    assert max(r.confidence for r in b[12:]) < min(r.confidence for r in b[1:12])
 
 
 def _boxes(params: DroTrackParams, seq) -> list[tuple[float, ...] | None]:  # type: ignore[no-untyped-def]

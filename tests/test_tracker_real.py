@@ -29,7 +29,7 @@ PINS: dict[tuple[str, str], tuple[float, float, float]] = {
     ("Gull2", "paper-angular"): (0.320, 0.217, 0.685),
     ("Gull2", "paper-fcm"): (0.320, 0.183, 0.685),
     ("Gull2", "paper-full"): (0.320, 0.220, 0.685),
-    ("Gull2", "angular"): (0.340, 0.207, 0.523),
+    ("Gull2", "angular"): (1.000, 0.516, 0.000),  # 0.340, 0.207, 0.523 with dcf.enabled off
     ("wakeboard10", "paper-angular"): (1.000, 0.352, 0.000),
     ("wakeboard10", "paper-fcm"): (1.000, 0.350, 0.000),
     ("wakeboard10", "paper-full"): (1.000, 0.352, 0.000),
@@ -49,7 +49,9 @@ PINS: dict[tuple[str, str], tuple[float, float, float]] = {
     ("wakeboard4", "paper-angular"): (0.007, 0.006, 1.000),
     ("wakeboard4", "paper-fcm"): (0.007, 0.006, 1.000),
     ("wakeboard4", "paper-full"): (0.007, 0.006, 1.000),
-    ("wakeboard4", "angular"): (0.227, 0.154, 0.678),  # 0.347, 0.217, 0.436 with recovery.cnn (off by default)
+    # 0.227, 0.154, 0.678 with dcf.enabled off; the filter's gain here swings with small changes
+    # to it (0.64-0.89 P@20 over 150 frames): benchmarks/FAILURES.md, third round.
+    ("wakeboard4", "angular"): (0.887, 0.529, 0.000),
 }
 
 

@@ -38,9 +38,10 @@ _BINS = 9  # unsigned gradient orientations, as in HOG
 class DCFModel:
     """A learnt filter and the geometry it was learnt with.
 
-    ``num``: (gh, gw, C) complex128, the numerator ``Y * conj(X)`` (running average);
-    ``den``: (gh, gw) float64, ``sum_c |X_c|^2`` (running average); ``label``: (gh, gw)
-    complex128, the FFT of the desired Gaussian response (peak at cell (0, 0));
+    Spectra are real-input half spectra (``rfft2``: gw // 2 + 1 columns). ``num``:
+    (gh, gw//2+1, C) complex128, the numerator ``Y * conj(X)`` (running average); ``den``:
+    (gh, gw//2+1) float64, ``sum_c |X_c|^2`` (running average); ``label``: (gh, gw//2+1)
+    complex128, the spectrum of the desired Gaussian response (peak at cell (0, 0));
     ``window``: (gh, gw) float32 cosine window; ``grid``: (gw, gh) cells; ``pad``: the search
     window's size over the box's (x, y), fixed at init so the window follows the box's scale.
     """
@@ -61,6 +62,11 @@ class DCFDetection:
     psr: float  # peak-to-sidelobe ratio of the response
     peak: float  # the response's maximum (about 1 on the training patch itself)
     scale: float = 1.0  # the window scale that gave the peak (1 when only one is searched)
+    # The searched window's windowed features' half spectrum, (gh, gw//2+1, C) complex, and
+    # the peak's offset from the window centre in cells (x, y): :func:`learn_at_peak` reuses
+    # them instead of sampling the frame again.
+    xf: np.ndarray | None = None
+    offset: tuple[float, float] = (0.0, 0.0)
 
 
 def geometry(size: tuple[float, float], p: DCFParams) -> tuple[tuple[int, int], tuple[float, float]]:
@@ -91,33 +97,41 @@ def patch(frame: np.ndarray, centre: tuple[float, float], wsize: tuple[float, fl
     roi = frame[b:d, a:c]
     if (a, b, c, d) != (x0, y0, x1, y1):
         roi = cv2.copyMakeBorder(roi, b - y0 if b > y0 else 0, y1 - d if y1 > d else 0, a - x0 if a > x0 else 0, x1 - c if x1 > c else 0, cv2.BORDER_REPLICATE)
+    step = int(min(roi.shape[1] / out[0], roi.shape[0] / out[1]) / 2)
+    if step >= 2:
+        # A large window (boat1: 800x390 px into 96x48) is first subsampled to about twice the
+        # grid (cells pool 4x4 px anyway): INTER_AREA over the full crop cost ~2 ms a frame.
+        roi = roi[::step, ::step]
     interp = cv2.INTER_AREA if roi.shape[1] > out[0] else cv2.INTER_LINEAR
     return cv2.resize(roi, out, interpolation=interp)
 
 
 def features(img: np.ndarray, grid: tuple[int, int], color: bool) -> np.ndarray:
-    """(gh, gw, C) float32 cell features of a BGR uint8 patch (grid ``(gw, gh)`` cells).
+    """(gh, gw, C) float32 cell features of a BGR uint8 patch of exactly ``gw * cell`` x
+    ``gh * cell`` px (grid ``(gw, gh)`` cells).
 
-    Channels: 9 gradient orientations (magnitude-weighted, pooled per cell, normalised by the
-    gradient energy of the 3x3 cells around), the cell's mean grey level (centred), and with
-    ``color`` Lab's a and b (centred).
+    Channels: 9 gradient orientations (magnitude-weighted, averaged per cell, normalised by the
+    gradient energy of the 3x3 cells around, clipped), the cell's mean grey level (centred),
+    and with ``color`` Lab's a and b (centred).
     """
     gw, gh = grid
+    hh, ww = img.shape[:2]
+    cell = ww // gw
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1.0 / 255.0)
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1)
     mag, ang = cv2.cartToPolar(gx, gy)
     b = (ang * (_BINS / math.pi)).astype(np.int32) % _BINS  # unsigned: opposite gradients alike
-    hog = np.zeros((*gray.shape, _BINS), np.float32)
-    np.put_along_axis(hog, b[..., None], mag[..., None], axis=2)
-    hog = cv2.resize(hog, (gw, gh), interpolation=cv2.INTER_AREA)
-    if hog.ndim == 2:
-        hog = hog[..., None]
+    # One bincount over (cell, orientation) pools every channel at once.
+    cells = (np.arange(hh) // cell)[:, None] * gw + (np.arange(ww) // cell)[None, :]
+    hog = np.bincount((cells * _BINS + b).ravel(), weights=mag.ravel(), minlength=gh * gw * _BINS)
+    hog = hog.reshape(gh, gw, _BINS).astype(np.float32) * (1.0 / (cell * cell))
     energy = cv2.blur((hog * hog).sum(axis=2), (3, 3), borderType=cv2.BORDER_REFLECT)
     hog = np.minimum(hog / np.sqrt(energy + 1e-4)[..., None], 0.4)  # clipped as HOG's 0.2 of a 4-cell block
-    chans = [hog, (cv2.resize(gray, (gw, gh), interpolation=cv2.INTER_AREA) - 0.5)[..., None]]
+    mean = gray.reshape(gh, cell, gw, cell).mean(axis=(1, 3))
+    chans = [hog, (mean - 0.5)[..., None]]
     if color:
-        lab = cv2.resize(cv2.cvtColor(img, cv2.COLOR_BGR2Lab), (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float32)
+        lab = cv2.cvtColor(img, cv2.COLOR_BGR2Lab).astype(np.float32).reshape(gh, cell, gw, cell, 3).mean(axis=(1, 3))
         chans.append((lab[..., 1:] - 128.0) * (1.0 / 128.0))
     return np.concatenate(chans, axis=2)
 
@@ -134,7 +148,7 @@ def _label(grid: tuple[int, int], sigma: float) -> np.ndarray:
     xs = np.arange(gw) - gw // 2
     g = np.exp(-0.5 * (ys[:, None] ** 2 + xs[None, :] ** 2) / sigma**2)
     g = np.roll(g, (-(gh // 2), -(gw // 2)), axis=(0, 1))
-    return np.fft.fft2(g)
+    return np.fft.rfft2(g)
 
 
 def _sample(frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float], grid: tuple[int, int], pad: tuple[float, float], p: DCFParams) -> np.ndarray:
@@ -150,23 +164,47 @@ def init_model(frame: np.ndarray, centre: tuple[float, float], size: tuple[float
     sigma = max(0.5, math.sqrt(size[0] * size[1]) * k * p.sigma_factor)
     window = _cosine(grid)
     label = _label(grid, sigma)
-    x = np.fft.fft2(_sample(frame, centre, size, grid, pad, p) * window[..., None], axes=(0, 1))
+    x = np.fft.rfft2(_sample(frame, centre, size, grid, pad, p) * window[..., None], axes=(0, 1))
     return DCFModel(num=label[..., None] * np.conj(x), den=(x.real**2 + x.imag**2).sum(axis=2), label=label, window=window, grid=grid, pad=pad)
 
 
 def learn(model: DCFModel, frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float], p: DCFParams) -> DCFModel:
     """``model`` updated with the box at ``centre`` of ``size`` (rate ``p.learning_rate``)."""
-    x = np.fft.fft2(_sample(frame, centre, size, model.grid, model.pad, p) * model.window[..., None], axes=(0, 1))
-    r = p.learning_rate
+    return _update(model, _spectrum(model, _sample(frame, centre, size, model.grid, model.pad, p)), p.learning_rate)
+
+
+def _update(model: DCFModel, x: np.ndarray, r: float) -> DCFModel:
     num = (1 - r) * model.num + r * (model.label[..., None] * np.conj(x))
     den = (1 - r) * model.den + r * (x.real**2 + x.imag**2).sum(axis=2)
     return DCFModel(num=num, den=den, label=model.label, window=model.window, grid=model.grid, pad=model.pad)
 
 
+def learn_at_peak(model: DCFModel, det: DCFDetection, p: DCFParams) -> DCFModel:
+    """``model`` updated with the window centred on ``det``'s peak, made by shifting the
+    searched window's spectrum (a phase ramp, sub-cell) instead of sampling the frame again:
+    half the stage's cost. The wrapped-around border is where the cosine window is near zero
+    for the few-cell shifts of one frame; a scale other than 1 or a missing spectrum samples
+    again (``learn``) -- the caller passes the frame for that."""
+    assert det.xf is not None
+    gh, gw = model.window.shape
+    u = np.fft.rfftfreq(gw)[None, :]
+    v = np.fft.fftfreq(gh)[:, None]
+    ramp = np.exp(2j * np.pi * (u * det.offset[0] + v * det.offset[1]))
+    return _update(model, det.xf * ramp[..., None], p.learning_rate)
+
+
+def _spectrum(model: DCFModel, feats: np.ndarray) -> np.ndarray:
+    # Real input: the half spectrum (rfft) is all there is, at half the cost.
+    return np.fft.rfft2(feats * model.window[..., None], axes=(0, 1))
+
+
+def _response_f(model: DCFModel, z: np.ndarray, lam: float) -> np.ndarray:
+    return np.fft.irfft2((model.num * z).sum(axis=2) / (model.den + lam), s=model.window.shape)
+
+
 def response(model: DCFModel, feats: np.ndarray, lam: float) -> np.ndarray:
     """(gh, gw) float64 correlation response; cell (0, 0) = no displacement."""
-    z = np.fft.fft2(feats * model.window[..., None], axes=(0, 1))
-    return np.real(np.fft.ifft2((model.num * z).sum(axis=2) / (model.den + lam)))
+    return _response_f(model, _spectrum(model, feats), lam)
 
 
 def psr(resp: np.ndarray, exclude: int) -> float:
@@ -174,14 +212,16 @@ def psr(resp: np.ndarray, exclude: int) -> float:
     ``(2 * exclude + 1)``-cell square around the peak (circularly)."""
     gh, gw = resp.shape
     iy, ix = np.unravel_index(int(np.argmax(resp)), resp.shape)
-    mask = np.ones_like(resp, bool)
-    ys = (np.arange(iy - exclude, iy + exclude + 1)) % gh
-    xs = (np.arange(ix - exclude, ix + exclude + 1)) % gw
-    mask[np.ix_(ys, xs)] = False
-    side = resp[mask]
-    if side.size < 2:
+    ys = np.unique(np.arange(iy - exclude, iy + exclude + 1) % gh)
+    xs = np.unique(np.arange(ix - exclude, ix + exclude + 1) % gw)
+    sq = resp[np.ix_(ys, xs)]
+    n = resp.size - sq.size
+    if n < 2:
         return 0.0
-    return float((resp[iy, ix] - side.mean()) / (side.std() + 1e-9))
+    # The sidelobe's moments from the whole map's minus the square's (no mask to build).
+    m1 = (float(resp.sum()) - float(sq.sum())) / n
+    m2 = (float((resp * resp).sum()) - float((sq * sq).sum())) / n
+    return float((resp[iy, ix] - m1) / (math.sqrt(max(m2 - m1 * m1, 0.0)) + 1e-9))
 
 
 def _subpixel(resp: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
@@ -204,17 +244,18 @@ def detect(model: DCFModel, frame: np.ndarray, centre: tuple[float, float], size
     best peak (a scale other than 1 pays ``scale_penalty``) gives the centre and the scale.
     """
     gw, gh = model.grid
-    best: tuple[float, np.ndarray, float] | None = None
+    best: tuple[float, np.ndarray, float, np.ndarray] | None = None
     half = p.scales // 2
     for k in range(-half, half + 1):
         s = p.scale_step**k
         sz = (size[0] * s, size[1] * s)
-        r = response(model, _sample(frame, centre, sz, model.grid, model.pad, p), p.lam)
+        z = _spectrum(model, _sample(frame, centre, sz, model.grid, model.pad, p))
+        r = _response_f(model, z, p.lam)
         v = float(r.max()) * (1.0 if k == 0 else p.scale_penalty)
         if best is None or v > best[0]:
-            best = (v, r, s)
+            best = (v, r, s, z)
     assert best is not None
-    _, r, s = best
+    _, r, s, z = best
     iy, ix = np.unravel_index(int(np.argmax(r)), r.shape)
     fx, fy = _subpixel(r, int(iy), int(ix))
     cx_cells = (ix if ix <= gw // 2 else ix - gw) + fx
@@ -222,4 +263,7 @@ def detect(model: DCFModel, frame: np.ndarray, centre: tuple[float, float], size
     px = size[0] * s * model.pad[0] / gw  # px per cell
     py = size[1] * s * model.pad[1] / gh
     excl = max(1, int(round(0.1 * max(gw, gh))))
-    return DCFDetection(centre=(centre[0] + cx_cells * px, centre[1] + cy_cells * py), psr=psr(r, excl), peak=float(r.max()), scale=s)
+    return DCFDetection(
+        centre=(centre[0] + cx_cells * px, centre[1] + cy_cells * py), psr=psr(r, excl), peak=float(r.max()), scale=s,
+        xf=z if s == 1.0 else None, offset=(float(cx_cells), float(cy_cells)),
+    )

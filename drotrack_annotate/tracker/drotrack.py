@@ -22,6 +22,12 @@ starts from the box's recent motion (``flow.velocity_rate``) or the camera's
 NCC peak when its colour matches (``refine``, ``uncertain``); a frame whose flow holds is never
 ``lost`` for low confidence alone (``confidence.keep_uncertain``); Median Flow on a grid
 (``flow.grid``, off) and the corners' x/y spread as the aspect (``scaling.aspect``, off).
+A correlation filter (``dcf``, :mod:`~drotrack_annotate.tracker.dcf`) runs beside LK as a
+tracker of its own, from its own last peak: its peak takes the box when LK loses every point
+(``dcf.take_psr``) or when LK is down to fewer than ``dcf.override_points`` points, the two
+disagree by more than ``dcf.disagree`` box sides and the filter is sure (``dcf.override_psr``);
+then the filter's PSR replaces the flow's term in the
+confidence, and new corners are selected around the box.
 
 Lost target: ``status = LOST`` and ``box = None`` (no guess). While lost, each new frame is
 searched (``recovery``: NCC template matching of the first-frame and a recent confident
@@ -267,9 +273,12 @@ class DroTrack:
         (cx, cy), rdiag = corrected_centre(pts, offsets, self._h, self._h_ref, p.correction.enabled)
         tm["correction"] = (time.perf_counter() - t) * _ms
         overridden = False
-        if ddet is not None and p.dcf.override_psr > 0 and ddet.psr >= p.dcf.override_psr:
-            # LK holds, but on something the filter does not see as the target (a look-alike
-            # took the points, the corners slid onto the background): a sure filter wins.
+        weak = p.dcf.override_points == 0 or fdiag.survived < p.dcf.override_points
+        if ddet is not None and p.dcf.override_psr > 0 and ddet.psr >= p.dcf.override_psr and weak:
+            # LK barely holds, on something the filter does not see as the target (a look-alike
+            # took the points, the corners slid onto the background): a sure filter wins. With
+            # most of its points LK is trusted: on truck4_1 and Gull2 the filter overruling a
+            # full set of points was wrong more often than right (benchmarks/FAILURES.md).
             dx, dy = ddet.centre[0] * self.s - cx, ddet.centre[1] * self.s - cy
             if math.hypot(dx, dy) > p.dcf.disagree * math.sqrt(self._w * self._h):
                 cx, cy = ddet.centre[0] * self.s, ddet.centre[1] * self.s
@@ -503,6 +512,11 @@ class DroTrack:
         s = self.s
         if det is not None and det.psr >= dp.learn_psr:
             self._dcf_c = (det.centre[0] * s, det.centre[1] * s)
+            if det.xf is not None:
+                t = time.perf_counter()
+                self._dcf = dcf_mod.learn_at_peak(self._dcf, det, dp)
+                tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
+                return
         else:
             self._dcf_c = (self._cx, self._cy)
             if conf < dp.learn_confidence:
