@@ -463,6 +463,7 @@ class DCFParams:
     take_psr: float = 6.0  # LK lost its points: the filter's peak takes the box at this PSR
     override_psr: float = 8.0  # LK holds but disagrees: the filter wins at this PSR (0 = never)
     disagree: float = 0.5  # box sides (sqrt of its area) between the two centres to disagree
+    peak_ratio: float = 0.5  # ... and only when the response's peak reaches this share of its recent level
     override_points: int = 4  # ... and only when fewer than this many LK points survive (half of corners.n_points; 0 = however many)
     recover_psr: float = 0.0  # lost: the filter's peak near the last box resumes the track (0 = never)
     confidence_weight: float = 0.0  # weight of the PSR term in the confidence (0 = not used)
@@ -488,6 +489,7 @@ class DCFParams:
         _check(_in(self.take_psr, 0.0, 100.0), "dcf.take_psr", self.take_psr, "in [0, 100]")
         _check(_in(self.override_psr, 0.0, 100.0), "dcf.override_psr", self.override_psr, "in [0, 100] (0 = never)")
         _check(_in(self.disagree, 0.0, 10.0), "dcf.disagree", self.disagree, "in [0, 10]")
+        _check(_in(self.peak_ratio, 0.0, 1.0), "dcf.peak_ratio", self.peak_ratio, "in [0, 1]")
         _check(_int_ge(self.override_points, 0), "dcf.override_points", self.override_points, "an integer >= 0")
         _check(_in(self.recover_psr, 0.0, 100.0), "dcf.recover_psr", self.recover_psr, "in [0, 100] (0 = never)")
         _check(_in(self.confidence_weight, 0.0, 1.0), "dcf.confidence_weight", self.confidence_weight, "in [0, 1]")

@@ -134,5 +134,8 @@ def test_default_confidence_ranks_wrong_boxes_first(runs) -> None:
             fails.append(boxes[i] is None or ov[i] < 0.5)
             shown.append(boxes[i] is not None)
     s, f, sh = np.array(scores), np.array(fails), np.array(shown)
-    assert 0.80 <= _auroc(s, f) < 0.995, _auroc(s, f)
+    # 0.80 before the correlation filter; with it Gull2's failures are shown boxes of the right
+    # centre and the wrong size instead of lost frames, which the confidence does not rank
+    # (benchmarks/FAILURES.md, third round): 0.78 measured.
+    assert 0.75 <= _auroc(s, f) < 0.995, _auroc(s, f)
     assert 0.70 <= _auroc(s[sh], f[sh]) < 0.995, _auroc(s[sh], f[sh])

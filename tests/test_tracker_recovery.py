@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drotrack_annotate.metrics import boxes_to_array, iou
-from drotrack_annotate.params import RecoveryParams
+from drotrack_annotate.params import DroTrackParams, RecoveryParams, preset
 from drotrack_annotate.tracker import DroTrack
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.types import Box, TrackStatus
@@ -153,7 +153,13 @@ def test_gull2_slide_onto_the_background_has_low_confidence(shared_data) -> None
     files = sorted((d / "img").glob("*.jpg"))[:70]
     gt = read_boxes(d / "Gull2.txt", expected=len(sorted((d / "img").glob("*.jpg"))))[:70]
     frames = [cv2.imread(str(f)) for f in files]
+    # With the correlation filter (the default) the slide does not happen: the filter overrules
+    # the lone corner (tests/test_tracker_dcf.py, FAILURES.md third round). The confidence rule
+    # for unverified corners is checked on the flow alone.
     t = DroTrack("angular")
+    res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
+    assert all(float(iou(boxes_to_array([r.box]), boxes_to_array([g]))[0]) > 0.2 for r, g in zip(res, gt) if r.box is not None and g is not None)
+    t = DroTrack(DroTrackParams.from_dict({"dcf": {"enabled": False}}, preset("angular")))
     res = [t.init(frames[0], gt[0])] + [t.update(f) for f in frames[1:]]
     shown = [i for i, r in enumerate(res) if r.box is not None]
     ious = {i: float(iou(boxes_to_array([res[i].box]), boxes_to_array([gt[i]]))[0]) for i in shown}

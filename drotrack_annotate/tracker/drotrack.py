@@ -175,6 +175,7 @@ class DroTrack:
         # The correlation filter learns the reviewer's box from scratch (full-res coordinates).
         self._dcf = dcf_mod.init_model(frame, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.dcf) if self.params.dcf.enabled else None
         self._dcf_c = (self._cx, self._cy)  # where the filter itself tracks the target (work res)
+        self._dcf_peak = float("nan")  # the response peak's recent level (EMA over learnt frames)
         self._frame_psr = float("nan")
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
@@ -251,7 +252,7 @@ class DroTrack:
             mf = median_flow(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow.grid, p.flow, win)
         tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
         ddet = self._dcf_detect(frame, tm)
-        if not good.any() and ddet is not None and ddet.psr >= p.dcf.take_psr:
+        if not good.any() and self._dcf_sure(ddet, p.dcf.take_psr):
             # LK lost every point (a target faster than its window, blur): the filter is sure.
             return self._dcf_step(frame, ddet, fdiag, cdiag, tm, t_start)
         if not good.any() and mf is not None:
@@ -274,7 +275,7 @@ class DroTrack:
         tm["correction"] = (time.perf_counter() - t) * _ms
         overridden = False
         weak = p.dcf.override_points == 0 or fdiag.survived < p.dcf.override_points
-        if ddet is not None and p.dcf.override_psr > 0 and ddet.psr >= p.dcf.override_psr and weak:
+        if ddet is not None and p.dcf.override_psr > 0 and weak and self._dcf_sure(ddet, p.dcf.override_psr):
             # LK barely holds, on something the filter does not see as the target (a look-alike
             # took the points, the corners slid onto the background): a sure filter wins. With
             # most of its points LK is trusted: on truck4_1 and Gull2 the filter overruling a
@@ -512,6 +513,7 @@ class DroTrack:
         s = self.s
         if det is not None and det.psr >= dp.learn_psr:
             self._dcf_c = (det.centre[0] * s, det.centre[1] * s)
+            self._dcf_peak = det.peak if not math.isfinite(self._dcf_peak) else 0.9 * self._dcf_peak + 0.1 * det.peak
             if det.xf is not None:
                 t = time.perf_counter()
                 self._dcf = dcf_mod.learn_at_peak(self._dcf, det, dp)
@@ -524,6 +526,14 @@ class DroTrack:
         t = time.perf_counter()
         self._dcf = dcf_mod.learn(self._dcf, frame, (self._dcf_c[0] / s, self._dcf_c[1] / s), (self._w / s, self._h / s), dp)
         tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
+
+    def _dcf_sure(self, det: dcf_mod.DCFDetection | None, min_psr: float) -> bool:
+        """The filter's peak is clear (PSR) and as strong as it has recently been: when the
+        target vanishes, a window that is mostly background still gives a clear peak on the
+        background it learnt (PSR 13 on a static field), but at a quarter of the usual height."""
+        if det is None or det.psr < min_psr:
+            return False
+        return not math.isfinite(self._dcf_peak) or det.peak >= self.params.dcf.peak_ratio * self._dcf_peak
 
     def _psr_conf(self, psr: float) -> float:
         """The PSR mapped linearly onto [0, 1] between ``dcf.psr_low`` and ``dcf.psr_high``."""
