@@ -282,6 +282,12 @@ PROBE_JS = """
 """
 
 
+#: The page script's connection check before this change (an XPath over the whole DOM every
+#: 250 ms), re-created in the page for the "before" rows.
+OLD_POLL_JS = ("window.__oldPoll = setInterval(() => document.evaluate("
+               "\"//*[normalize-space(text())='Connecting...']\", document, null, 9, null), 250)")
+
+
 def _steps(page, n: int, stamps: tuple[list[float], list[float], list[float]]) -> list[tuple]:
     """``n`` ArrowRight steps; per step the segments (ms) between the five stamps."""
     cb_at, sent_at, wire_at = stamps
@@ -307,8 +313,28 @@ def _steps(page, n: int, stamps: tuple[list[float], list[float], list[float]]) -
     return rows
 
 
+def _playback(app, page, seconds: float = 4.0) -> float:
+    """Distinct frames shown per second (frame-sized texture uploads in the page) while the
+    UI plays at 30 fps."""
+    view = app.views()[0]
+    app.goto(view, 0)
+    page.wait_for_timeout(400)
+    view.w.fps.value = 30
+    page.evaluate("window.__uploads = []")
+    t0 = 1000 * time.time()
+    view.w.play.value = True
+    page.wait_for_timeout(int(1000 * seconds))
+    view.w.play.value = False
+    t1 = 1000 * time.time()
+    ups = page.evaluate("window.__uploads")
+    page.wait_for_timeout(400)
+    return len([t for t in ups if t0 < t <= t1]) / ((t1 - t0) / 1000)
+
+
 def step_breakdown(seq: Path, steps: int) -> None:
-    """Where a step's time goes: key -> server -> JPEG queued -> texture uploaded."""
+    """Where a step's time goes: key -> server -> JPEG queued -> texture uploaded, for the
+    UI as it is ("after") and as it was ("before": the panels updated with every step, and
+    the page's old connection poll), interleaved in one run."""
     from playwright.sync_api import sync_playwright
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_ui_"))
@@ -318,7 +344,7 @@ def step_breakdown(seq: Path, steps: int) -> None:
         app = ReviewApp(s, port=0, reviewer="bench").start()
         cb_at: list[float] = []
         sent_at: list[float] = []
-        real_step, real_send = app.step, app._send_background
+        real_step, real_send, real_refresh = app.step, app._send_background, app.refresh
         app.step = lambda v, d: (cb_at.append(1000 * time.time()), real_step(v, d))[1]
         app._send_background = lambda v, jpg: (sent_at.append(1000 * time.time()), real_send(v, jpg))
         # When viser's producer hands a frame-sized message to the socket (benchmark-only hook).
@@ -352,15 +378,25 @@ def step_breakdown(seq: Path, steps: int) -> None:
             canvas = page.locator("canvas").first.bounding_box()
             page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
             variants: dict[str, list] = {}
-            real_prefetch, real_panels = app._prefetch, app._update_panels
-            plan = [("default", real_prefetch, real_panels),
-                    ("prefetch off", lambda *a: None, real_panels),
-                    ("no panel updates (upper bound of deferring them)", real_prefetch, lambda *a: None)] * 2
-            for name, pre, panels in plan:  # interleaved: the machine's load drifts
-                app._prefetch, app._update_panels = pre, panels
+            playback: dict[str, list[float]] = {}
+
+            def before() -> None:
+                # Every step updated the panels with the frame, and the page polled the DOM.
+                app.refresh = lambda v, force_panels=False, defer_panels=False: real_refresh(v, force_panels)
+                page.evaluate(OLD_POLL_JS)
+
+            def after() -> None:
+                app.refresh = real_refresh
+                page.evaluate("clearInterval(window.__oldPoll)")
+
+            plan = [("after", after), ("before", before)] * 3
+            for name, setup in plan:  # interleaved: the machine's load drifts
+                setup()
+                page.wait_for_timeout(300)
                 variants.setdefault(name, []).extend(
                     _steps(page, steps // len(plan), (cb_at, sent_at, wire_at)))
-            app._prefetch, app._update_panels = real_prefetch, real_panels
+                playback.setdefault(name, []).append(_playback(app, page, 3.0))
+            after()
             # The client's own JPEG decode of one such frame, for the last segment's share.
             jpg = app._jpegs.get_or_make(app.views()[0].shown_key, lambda: b"")
             import base64
@@ -374,6 +410,11 @@ def step_breakdown(seq: Path, steps: int) -> None:
                   out.push(performance.now() - t); bmp.close();
                 }
                 return out; }""", base64.b64encode(jpg).decode())
+            old_poll = page.evaluate("""() => { const out = [];
+                for (let i = 0; i < 10; i++) { const t = performance.now();
+                  document.evaluate("//*[normalize-space(text())='Connecting...']", document, null, 9, null);
+                  out.push(performance.now() - t); }
+                return out; }""")
             b.close()
         app.stop()
         s.close()
@@ -390,7 +431,23 @@ def step_breakdown(seq: Path, steps: int) -> None:
             print("|---|---|---|---|---|---|")
             for i, name in enumerate(names):
                 print(row(name, [r[i] for r in rows]))
+        print()
+        print("| step, keydown -> upload | n | p50 | p95 | p50 ratio after/before |")
+        print("|---|---|---|---|---|")
+        med = {k: statistics.median([r[5] for r in v]) for k, v in variants.items()}
+        for vname, rows in variants.items():
+            xs = [r[5] for r in rows]
+            print(f"| {vname} | {len(xs)} | {statistics.median(xs):.0f} ms | {pct(xs, 95):.0f} ms | "
+                  f"{med['after'] / med[vname]:.2f} |")
+        print()
+        for vname, xs in playback.items():
+            print(f"playback at 30 fps, {vname}: {statistics.median(xs):.1f} distinct frames shown/s "
+                  f"(runs: {' '.join(f'{x:.1f}' for x in xs)})")
+        print()
+        print("| page-side cost | n | median | p95 | max | unit |")
+        print("|---|---|---|---|---|---|")
         print(row("client: createImageBitmap of one frame JPEG", dec))
+        print(row("client: the old connection poll (XPath over the DOM), every 250 ms", old_poll))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

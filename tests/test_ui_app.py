@@ -176,7 +176,9 @@ def test_slider_step_correct_mark_undo_redo(app, session, seq_dir):
         assert view.frame == 7
         wait_for(lambda: view.shown_key[0] == 7, what="frame 7 shown")
         app.step(view, +1)
-        assert view.frame == 8 and view.w.slider.value == 8
+        assert view.frame == 8
+        # The frame goes first; the slider follows once the stepping pauses (PANEL_IDLE_S).
+        wait_for(lambda: view.w.slider.value == 8, what="the slider follows the step")
         drag(c, app, seq.boxes[8])
         wait_for(lambda: session.label(tid, 8).source is BoxSource.CORRECTED, what="correction")
         assert session.keyframes(tid) == [0, 8]
@@ -596,7 +598,8 @@ def test_undo_of_an_edit_on_another_frame_shows_it(app, session, seq_dir):
         app.goto(view, 20)
         app.undo(view)
         assert session.label(tid, 8).source is BoxSource.NONE
-        assert view.frame == 8 and view.w.slider.value == 8
+        assert view.frame == 8
+        wait_for(lambda: view.w.slider.value == 8, what="the slider follows the undo's frame")
         assert any(t == "Undone" and "frame 8" in b for t, b in toasts), toasts
         app.goto(view, 30)
         app.redo(view)

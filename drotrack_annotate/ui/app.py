@@ -76,6 +76,12 @@ def engine_choices() -> list[str]:
 MAX_FPS = 120.0
 TICK_S = 1 / 60  # ticker period when idle: edits from others, tracking display
 PLAY_TICK_S = 1 / 120  # ticker period while a client plays (frame times within 8 ms)
+# Stepping shows the frame first; the panel (status, slider, box fields, queue, diagnostics,
+# plot) follows once the reviewer pauses this long, or at least this often while they keep
+# stepping. Each panel update is React work on the page's main thread, which the next
+# frame's decode and texture upload wait for (bench_ui.py --breakdown measures it).
+PANEL_IDLE_S = 0.25
+PANEL_MAX_STALE_S = 0.6
 TRACK_DISPLAY_HZ = 5.0  # how often a tracking client's view follows the newest proposal (the browser repaints cost CPU the tracker needs)
 _NAME_RE = re.compile(r"^[\w.@+\- ]{1,64}$")
 
@@ -226,6 +232,8 @@ class ClientView:
     plot_key: tuple | None = None
     plot_sent: float = 0.0
     panel_key: tuple | None = None
+    panels_due: float | None = None  # monotonic time the deferred panel update is due
+    panels_late: float | None = None  # ...and the latest it may wait while stepping goes on
     w: _Widgets = field(default_factory=_Widgets)
     lock: threading.RLock = field(default_factory=threading.RLock)
     render_lock: threading.Lock = field(default_factory=threading.Lock)
@@ -633,6 +641,8 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
 
         @w.slider.on_update
         def _(_ev: Any) -> None:
+            if w.slider.value == view.frame:
+                return  # the app moved it to the frame shown (also from inside a refresh)
             self._guard(view, lambda: self.goto(view, _int_in(w.slider.value, 0, self.n - 1, "frame")))
 
         @w.play.on_update
@@ -766,9 +776,8 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
                 # The reviewer moved away: stop dragging their view along with the tracker.
                 view.follow_tracking = False
             view.frame = frame
-        if view.w.slider is not None and view.w.slider.value != frame:
-            view.w.slider.value = frame  # its on_update sees the same frame: no loop
-        self.refresh(view)
+        # The frame first; the slider and the other panels follow (see PANEL_IDLE_S).
+        self.refresh(view, defer_panels=True)
 
     def step(self, view: ClientView, delta: int) -> None:
         with view.lock:
@@ -883,8 +892,9 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
             key, lambda: render_jpeg(self._frame_bgr(frame), ov, lb, self.jpeg_quality)
         )
 
-    def refresh(self, view: ClientView, force_panels: bool = False) -> bool:
-        """Send the client its current frame if what it should see changed. True if sent."""
+    def refresh(self, view: ClientView, force_panels: bool = False, defer_panels: bool = False) -> bool:
+        """Send the client its current frame if what it should see changed. True if sent.
+        ``defer_panels`` (navigation): the panels follow when the reviewer pauses."""
         with view.render_lock:
             with view.lock:
                 frame, tid, run_id = view.frame, view.track_id, view.run_id
@@ -898,8 +908,17 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
                 sent = True
             panel_key = (frame, lab, run_id, tid, self._version(frame))
             if sent or force_panels or panel_key != view.panel_key:
-                view.panel_key = panel_key
-                self._update_panels(view, lab, diag, run_id)
+                if defer_panels and not force_panels:
+                    now = time.monotonic()
+                    with view.lock:
+                        view.panels_due = now + PANEL_IDLE_S
+                        if view.panels_late is None:
+                            view.panels_late = now + PANEL_MAX_STALE_S
+                else:
+                    with view.lock:
+                        view.panels_due = view.panels_late = None
+                    view.panel_key = panel_key
+                    self._update_panels(view, lab, diag, run_id)
         if sent and not view.follow_tracking:
             # Stepping and playback go forward: have the next frame ready. (Not while following
             # the tracker: the next display is frames away, and the CPU is the tracker's.)
@@ -967,6 +986,8 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
         if w.status is None:
             return
         w.status.content = self._status_md(view, lab)
+        if w.slider is not None and w.slider.value != view.frame:
+            w.slider.value = view.frame  # its on_update sees the frame shown: nothing to do
         if view.playing:
             # Playback: only the status line per frame; the fields and the diagnostics table
             # are a dozen messages the browser would redraw 30 times a second for nothing.
@@ -1074,11 +1095,19 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
                 if w.slider is not None:
                     w.slider.value = job.latest
                 self.refresh(view)
+        due, late = view.panels_due, view.panels_late
+        if due is not None and late is not None and (now >= due or now >= late):
+            self._catch_up_panels(view)
         if view.seen_change != self._change_count():
             self.refresh(view)  # someone (another reviewer, a run ending) changed the session
             if not view.playing:
                 self._show_queue(view)  # the queue changed with it
         self._refresh_plot(view, now)
+
+    def _catch_up_panels(self, view: ClientView) -> None:
+        """The deferred panel update of a navigation: slider, status, fields, queue, plot."""
+        self.refresh(view, force_panels=True)
+        view.plot_sent = 0.0  # the plot's marker follows now, not on the next 1 s tick
 
     # -- drawing -----------------------------------------------------------------------------
     def _on_rect(self, ev: viser.SceneRectSelectEvent) -> None:

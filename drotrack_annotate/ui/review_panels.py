@@ -153,8 +153,8 @@ class ReviewPanels:
         return img
 
     def _refresh_plot(self, view: ClientView, now: float) -> None:
-        if view.w.plot is None:
-            return
+        if view.w.plot is None or view.panels_due is not None:
+            return  # none while the reviewer steps: it follows with the other panels
         key = (view.frame, view.track_id, self._change_count())
         if key == view.plot_key or now - view.plot_sent < 1.0 / PLOT_HZ:
             return

@@ -66,21 +66,25 @@ PAGE_SCRIPT = (
     "u.searchParams.set('websocket',w.href);history.replaceState(history.state,'',u.href);"
     "}catch(e){}})();</script>"
     # viser's client reconnects by itself but says so only in a small "Connecting..." line of
-    # its panel (its websocket lives in a web worker, out of the page's reach). The script
-    # watches for that line: while it shows, after the first connection, a red banner says so
-    # and keys are stopped with a message instead of vanishing unsent.
+    # its panel. Its websocket lives in a web worker that posts {type: "connected"} and
+    # {type: "closed"} to the page: the script listens to the worker (it wraps the page's
+    # Worker constructor before viser's bundle runs). While closed, after the first
+    # connection, a red banner says so and keys are stopped with a message instead of
+    # vanishing unsent. (It used to poll the DOM for that line with an XPath every 250 ms:
+    # 40 ms of the page's main thread each time, a sixth of it, which every frame waited on.)
     "<script>(function(){var up=false,ever=false,b=null;"
     "function say(t){if(!b){b=document.createElement('div');b.id='drotrack-offline';"
     "b.setAttribute('role','alert');b.style.cssText='position:fixed;top:0;left:0;right:0;"
     "z-index:2147483647;padding:10px 16px;background:#b00020;color:#fff;font:600 16px sans-serif;"
     "text-align:center;pointer-events:none';document.body.appendChild(b);}"
     "b.textContent=t;b.style.display=t?'block':'none';}"
-    "function poll(){var c=document.evaluate(\"//*[normalize-space(text())='Connecting...']\","
-    "document,null,9,null).singleNodeValue!==null;var ready=!!document.querySelector('canvas');"
-    "if(!c&&ready){if(!up){up=true;ever=true;say('');}}"
-    "else if(c&&ever&&up){up=false;say('Disconnected from the review server: reconnecting\u2026 "
-    "Keys and drags do nothing until it is back.');}}"
-    "setInterval(poll,250);"
+    "var W=window.Worker;if(W){var P=function(u,o){var w=new W(u,o);"
+    "w.addEventListener('message',function(e){var t=e.data&&e.data.type;"
+    "if(t==='connected'){up=true;ever=true;if(b)say('');}"
+    "else if(t==='closed'&&ever&&up){up=false;say('Disconnected from the review server: "
+    "reconnecting\u2026 Keys and drags do nothing until it is back.');}});return w;};"
+    "P.prototype=W.prototype;window.Worker=P;}"
+    "window.__drotrackConnected=function(){return up;};"
     "window.addEventListener('keydown',function(e){if(ever&&!up){e.preventDefault();"
     "e.stopImmediatePropagation();say('Not connected: \u201c'+e.key+'\u201d was not sent. "
     "Reconnecting\u2026');}},true);"
