@@ -14,10 +14,11 @@ from typing import TYPE_CHECKING
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.types import Box, FrameLabel, FrameState
+from drotrack_annotate.ui.state import run_id_of
 from drotrack_annotate.ui.tracking import keyframes_around
 
 if TYPE_CHECKING:
-    from drotrack_annotate.ui.app import ClientView
+    from drotrack_annotate.ui.state import ClientView
 
 
 class LabellingActions:
@@ -97,9 +98,7 @@ class LabellingActions:
         """The box the label's run, else the newest run that has one, proposed for ``frame``."""
         runs = [lab.run_id] if lab.run_id else []
         with contextlib.suppress(Exception):
-            from drotrack_annotate.ui.app import _run_id  # app imports this module first
-
-            runs += [_run_id(r) for r in reversed(list(self.session.runs()))]
+            runs += [run_id_of(r) for r in reversed(list(self.session.runs()))]
         for rid in runs:
             box = self._run_box(rid, frame)
             if box is not None:

@@ -1,4 +1,5 @@
-"""The review panels: the queue that leads (Q / Shift+Q), the confidence plot, the timeline.
+"""The review panels: the status line and the fields that follow the frame, the queue that
+leads (Q / Shift+Q), the confidence plot, the timeline.
 
 A mixin of :class:`~drotrack_annotate.ui.app.ReviewApp`; the strip itself is the pure
 :func:`~drotrack_annotate.ui.timeline.timeline_strip`.
@@ -11,11 +12,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drotrack_annotate.errors import DroTrackError, InputError
-from drotrack_annotate.types import BoxSource, FrameState
+from drotrack_annotate.types import BoxSource, FrameLabel, FrameState
+from drotrack_annotate.ui.diag import diagnostics_markdown
 from drotrack_annotate.ui.timeline import timeline_strip
 
 if TYPE_CHECKING:
-    from drotrack_annotate.ui.app import ClientView
+    from drotrack_annotate.ui.state import ClientView
 
 QUEUE_N = 500  # queue entries the UI walks (worst first); the plot marks them too
 PLOT_HZ = 1.0  # how often the whole-video plot is re-sent while things change
@@ -23,7 +25,45 @@ OFF = -1.0  # plot value for "no point": below the plot's fixed y range [0, 1.2]
 
 
 class ReviewPanels:
-    """The queue, plot and timeline of one tab (a ReviewApp part)."""
+    """The status, fields, queue, plot and timeline of one tab (a ReviewApp part)."""
+
+    def _status_md(self, view: ClientView, lab: FrameLabel | None = None) -> str:
+        with view.lock:
+            frame, tid, who = view.frame, view.track_id, view.reviewer
+        obj = "no object yet — drag a box on the frame" if tid is None else f"object {tid}"
+        line = f"**Frame {frame}** (0–{self.n - 1}) · {obj} · reviewer `{who}`"
+        if view.zoom > 1.0:
+            line += f" · zoom {view.zoom:g}x" + (" · follow" if view.follow else "")
+        if lab is not None and tid is not None:
+            src = lab.source.value
+            conf = f" · confidence {lab.confidence:.2f}" if lab.confidence is not None else ""
+            by = f" by `{lab.reviewer}`" if lab.reviewer and lab.source.is_reviewed else ""
+            line += f"\n\n{src}{by} · {lab.state.value}{conf}"
+        return line
+
+    def _update_panels(self, view: ClientView, lab: FrameLabel, diag: Any, run_id: str | None) -> None:
+        w = view.w
+        if w.status is None:
+            return
+        w.status.content = self._status_md(view, lab)
+        if w.slider is not None and w.slider.value != view.frame:
+            w.slider.value = view.frame  # its on_update sees the frame shown: nothing to do
+        if view.playing:
+            # Playback: only the status line per frame; the fields and the diagnostics table
+            # are a dozen messages the browser would redraw 30 times a second for nothing.
+            view.panel_key = None  # so they are brought up to date when playback stops
+            return
+        # The fields show this frame's box; on a frame without one they are zero (they never
+        # show another frame's box; type a box there and Apply to draw it).
+        values = lab.box.as_tuple() if lab.box is not None else (0.0, 0.0, 0.0, 0.0)
+        for k, v in zip(("x", "y", "w", "h"), values):
+            if k in w.box:  # absent while _build_gui is still adding a new client's widgets
+                w.box[k].value = round(float(v), 2)
+        if w.diag is not None:
+            w.diag.content = diagnostics_markdown(diag, run_id or lab.run_id)
+        self._show_queue(view)
+        if w.jump is not None and w.jump.value != view.frame:
+            w.jump.value = view.frame
 
     def _queue(self, tid: int | None) -> tuple[Any, ...]:
         """The track's review queue, worst first, as the session ranks it; cached until the

@@ -15,7 +15,33 @@ from drotrack_annotate.errors import InputError
 from drotrack_annotate.types import FrameLabel
 
 if TYPE_CHECKING:
-    from drotrack_annotate.ui.app import ClientView
+    from drotrack_annotate.ui.state import ClientView
+
+
+#: The DroTrack variants that take the "half size" and "no relative correction" options.
+VARIANTS = ("full", "angular", "fcm")
+
+
+def engine_choices() -> list[str]:
+    """The engines the Preset list offers: the presets that can run here (NanoTrack's only when
+    its model files are found), default first, without the -hs / -norc spellings (checkboxes)."""
+    from drotrack_annotate.tracker.engines import available_presets
+
+    return [p for p in available_presets() if not p.endswith(("-hs", "-norc"))]
+
+
+def preset_name(variant: str, half: bool, norc: bool = False) -> str:
+    """The preset name for a UI choice (``full-norc-hs`` style); the other engines (``paper-*``,
+    ``nano``, ``hybrid``) take neither option."""
+    from drotrack_annotate.tracker.engines import all_presets
+
+    if variant not in VARIANTS:
+        if variant in all_presets() and not variant.endswith(("-hs", "-norc")):
+            if half or norc:
+                raise InputError(f"'Half size' and 'No relative correction' apply to {', '.join(VARIANTS)}, not {variant}")
+            return variant
+        raise InputError(f"unknown tracker variant or engine {variant!r}; valid: {', '.join(engine_choices())}")
+    return variant + ("-norc" if norc else "") + ("-hs" if half else "")
 
 
 @dataclass
@@ -55,7 +81,6 @@ class TrackingActions:
     """Starting, following and reporting tracking runs (a ReviewApp part)."""
 
     def _preset(self, view: ClientView) -> str:
-        from drotrack_annotate.ui.app import preset_name  # app imports this module first
         w = view.w
         if w.variant is None:
             return preset_name(self.default_variant, False)

@@ -1,4 +1,5 @@
-"""The viewport of a tab: zoom, pan, follow the box, the panel hidden.
+"""The viewport of a tab: zoom, pan, follow the box, the panel hidden, and a drag on the frame
+turned into a box (drawn, or an existing box's edge or corner moved).
 
 A mixin of :class:`~drotrack_annotate.ui.app.ReviewApp` (it uses its session, views and
 refresh). The screen<->image mapping itself is the pure :func:`~drotrack_annotate.ui.layout.view_window`.
@@ -6,16 +7,17 @@ refresh). The screen<->image mapping itself is the pure :func:`~drotrack_annotat
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.types import FrameLabel
 
-from drotrack_annotate.ui.layout import Letterbox, ViewWindow, view_window
+from drotrack_annotate.ui.layout import Letterbox, ViewWindow, edit_from_drag, letterbox, rect_to_box, view_window
 
 if TYPE_CHECKING:
-    from drotrack_annotate.ui.app import ClientView
+    from drotrack_annotate.ui.state import ClientView
 
+EDIT_TOL_PX = 8  # screen pixels: a drag starting this close to a box corner or edge resizes it
 FOLLOW_ZOOM = 3.0  # F at zoom 1 zooms to this (following the whole frame would show nothing)
 
 
@@ -81,3 +83,47 @@ class ViewportActions:
                 view.zoom = FOLLOW_ZOOM
         # Said in the status line ("zoom 3x · follow"), not a toast over the frame being drawn on.
         self.refresh(view, force_panels=True)
+
+    # -- drawing on the frame -----------------------------------------------------------------
+    def _on_rect(self, ev: Any) -> None:
+        """A rectangle dragged on a tab's frame (viser's ``SceneRectSelectEvent``)."""
+        with self._views_lock:
+            view = self._views.get(ev.client_id)
+        if view is None:
+            return
+
+        def act() -> None:
+            with view.lock:
+                aspect = view.aspect
+            # Map through the picture on screen (its zoom and centre), not a recomputed one.
+            shown = self._current_window(view)
+            lb = shown if shown is not None else letterbox(self.width, self.height, aspect, self.max_width)
+            cam = view.client.camera if view.client is not None else None
+            canvas = (int(cam.image_width), int(cam.image_height)) if cam is not None else None
+            box = rect_to_box(lb, tuple(ev.screen_min), tuple(ev.screen_max), canvas_px=canvas)
+            if box is None:
+                return  # a click, or a drag in the letterbox bars: not a box, and no nagging
+            job = self.job()
+            with view.lock:
+                moving = view.playing or (view.follow_tracking and job is not None and not job.finished)
+                if moving:
+                    # The event comes when the drag ends: the frames went by under it, so the
+                    # box belongs to none of them. Hold the frame still for the next drag.
+                    view.playing = False
+                    view.follow_tracking = False
+                frame = view.frame
+            if moving:
+                if view.w.play is not None and view.w.play.value:
+                    view.w.play.value = False
+                self.refresh(view, force_panels=True)
+                raise InputError(f"the video moved while you drew: stopped on frame {frame}; drag the box again")
+            # A drag that starts on the box's corner or edge resizes it (edit in place).
+            cur = self._label(view.track_id, frame).box if view.track_id is not None else None
+            if cur is not None and canvas is not None and canvas[0] > 0:
+                w_img = shown.w if shown is not None else float(lb.pad_w)  # image px across the canvas
+                edited = edit_from_drag(cur, box, EDIT_TOL_PX * w_img / canvas[0])
+                if edited is not None:
+                    box = edited.clipped(self.width, self.height)
+            self.draw_box(view, box)
+
+        self._guard(view, act)

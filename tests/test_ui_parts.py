@@ -1,0 +1,165 @@
+"""The review UI's parts on their own: the player's clock, when the panels follow a step, how
+wide a frame is sent, the command table's wiring, the values a client sends; and, with a real
+server and a scripted client, that a step sends the frame without the panels and the panels
+follow from the ticker.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from types import SimpleNamespace
+
+import pytest
+
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.session import Session
+from drotrack_annotate.types import FrameState
+from drotrack_annotate.ui.app import ReviewApp
+from drotrack_annotate.ui.controls import COMMANDS, ControlPanel, parse_track
+from drotrack_annotate.ui.display import PANEL_IDLE_S, PANEL_MAX_STALE_S, panels_due, send_width
+from drotrack_annotate.ui.player import play_advance
+from drotrack_annotate.ui.state import ClientView, int_in, run_id_of
+from uikit import FakeClient, make_ui_session, token_query, wait_for
+
+
+# -- player --------------------------------------------------------------------------------
+def test_playback_waits_for_the_next_frame_time():
+    assert play_advance(10.0 + 0.02, 10.0, 30.0) == (0, 10.0)
+
+
+def test_playback_steps_one_frame_on_time_and_keeps_the_clock_exact():
+    n, last = play_advance(10.0 + 1 / 30 + 0.001, 10.0, 30.0)
+    assert n == 1 and last == pytest.approx(10.0 + 1 / 30)
+
+
+def test_late_playback_catches_up_by_whole_frames():
+    n, last = play_advance(10.0 + 2.5 / 30, 10.0, 30.0)
+    assert n == 2 and last == pytest.approx(10.0 + 2 / 30)
+
+
+def test_playback_far_behind_restarts_its_clock_instead_of_racing():
+    n, last = play_advance(12.0, 10.0, 30.0)
+    assert n == 60 and last == 12.0
+
+
+# -- the frame first, the panels when the reviewer pauses -------------------------------------
+def test_no_panel_update_is_due_without_a_step():
+    assert not panels_due(5.0, None, None)
+
+
+def test_the_panels_follow_a_pause():
+    due, late = 1.0 + PANEL_IDLE_S, 1.0 + PANEL_MAX_STALE_S
+    assert not panels_due(1.0 + PANEL_IDLE_S / 2, due, late)
+    assert panels_due(due, due, late)
+
+
+def test_stepping_on_does_not_hold_the_panels_back_for_ever():
+    # Every step pushes ``due`` on; ``late`` (set by the first step) still fires.
+    late = 1.0 + PANEL_MAX_STALE_S
+    now = late + 0.01
+    assert panels_due(now, now + PANEL_IDLE_S, late)
+
+
+@pytest.mark.parametrize("cap, canvas, want", [(None, 0, None), (None, 956, 956), (800, 956, 800),
+                                               (2000, 956, 956), (640, 0, 640)])
+def test_a_frame_is_sent_no_wider_than_the_canvas_or_the_cap(cap, canvas, want):
+    assert send_width(cap, canvas) == want
+
+
+# -- the command table ------------------------------------------------------------------------
+class _Recorder:
+    """Stands in for the app: every method call is recorded as (name, args)."""
+
+    n = 50
+
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+
+    def __getattr__(self, name):
+        return lambda *a: self.calls.append((name, a))
+
+
+def test_every_command_has_one_key_and_does_what_its_label_says():
+    keys = [(h.lower(), m) for _l, h, m, _k in COMMANDS]
+    assert len(keys) == len(set(keys)), "two commands share a key"
+    rec = _Recorder()
+    view = SimpleNamespace(w=SimpleNamespace(play=SimpleNamespace(value=False)))
+    actions = ControlPanel._actions(rec, view)
+    assert set(actions) == {label for label, *_ in COMMANDS}
+    want = {
+        "Next frame": ("step", (view, 1)), "Previous frame": ("step", (view, -1)),
+        "Last frame": ("goto", (view, 49)), "Mark absent": ("mark", (view, FrameState.ABSENT)),
+        "Previous in review queue": ("next_in_queue", (view, -1)),
+        "Nudge box up 10 px": ("nudge", (view, 0, -10)), "Pan left": ("pan", (view, -1, 0)),
+        "Fit the frame": ("zoom", (view, 0.0)), "Cancel tracking": ("cancel_tracking", ()),
+    }
+    for label, call in want.items():
+        rec.calls.clear()
+        actions[label]()
+        assert rec.calls == [call], label
+    actions["Play / pause"]()
+    assert view.w.play.value is True
+
+
+@pytest.mark.parametrize("bad", ["", "object", "object -1", "object 1x", "none", "object 1234567890"])
+def test_an_object_entry_that_is_not_one_is_refused(bad):
+    with pytest.raises(InputError, match="unknown object"):
+        parse_track(bad)
+
+
+def test_object_entries_and_run_ids():
+    assert parse_track("object 12") == 12
+    assert run_id_of(SimpleNamespace(run_id="r-3")) == "r-3" and run_id_of("r-4") == "r-4"
+
+
+@pytest.mark.parametrize("bad", [True, None, "3", math.nan, math.inf, -1, 11, 10.6])
+def test_client_numbers_outside_the_range_or_not_numbers_are_refused(bad):
+    with pytest.raises(InputError, match="frame"):
+        int_in(bad, 0, 10, "frame")
+
+
+def test_client_numbers_are_rounded_into_range():
+    assert int_in(3.4, 0, 10, "frame") == 3 and int_in(10.4, 0, 10, "frame") == 10
+
+
+def test_a_view_starts_fitted_on_frame_0_with_nothing_pending():
+    v = ClientView(client=None, reviewer="r")
+    assert (v.frame, v.zoom, v.panels_due, v.shown_key) == (0, 1.0, None, None)
+
+
+# -- a real server: the step sends the frame, the ticker the panels -----------------------------
+def test_a_step_sends_the_frame_and_the_panels_follow_from_the_ticker(tmp_path):
+    root = tmp_path / "p.session"
+    make_ui_session(root, n=12)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0, reviewer="pat").start()
+    c = FakeClient(app.port, query=token_query(app))
+    try:
+        view = wait_for(lambda: next((v for v in app.views() if v.shown_count), None), what="first frame")
+        wait_for(lambda: view.panels_due is None, what="the first panels")
+        calls: list[tuple[int, bool]] = []
+        real = app._update_panels
+        stepper = threading.get_ident()
+
+        def spy(v, lab, diag, run_id):
+            calls.append((lab.frame, threading.get_ident() == stepper))
+            real(v, lab, diag, run_id)
+
+        app._update_panels = spy
+        sent = view.shown_count
+        app.step(view, +1)
+        # The frame went out in the step itself; its panels did not.
+        assert view.shown_count == sent + 1 and view.shown_key[0] == 1
+        assert (1, True) not in calls
+        wait_for(lambda: (1, False) in calls, what="the ticker brings the panels up to date")
+        wait_for(lambda: view.w.slider.value == 1 and "**Frame 1**" in view.w.status.content,
+                 what="slider and status on the new frame")
+        # An action updates them at once (in the caller), not after a pause.
+        calls.clear()
+        app.new_track(view)
+        assert (1, True) in calls
+    finally:
+        c.close()
+        app.stop()
+        s.close()
