@@ -536,6 +536,53 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
     assert outside == []
 
 
+def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(browser, tmp_path):
+    """viser reports no wheel events, but its camera dollies on the wheel and the app sees
+    the camera (public API): wheel up zooms in (onto the box from the fitted view), wheel
+    down back to the fitted frame and no further; a key's zoom moves the camera, so the
+    wheel goes on from it, and 0 brings both back."""
+    root = tmp_path / "w.session"
+    seq = make_ui_session(root, n=12)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
+        page.mouse.wheel(0, -300)
+        wait_for(lambda: view.zoom > 1.05 and view.shown_key[3].zoom == pytest.approx(view.zoom),
+                 what="wheel up zooms the picture in")
+        b0 = seq.boxes[0]
+        assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
+        z = view.zoom
+        page.mouse.wheel(0, -300)
+        wait_for(lambda: view.zoom > z * 1.05, what="more wheel, more zoom")
+        for _ in range(4):  # far past the fitted view: it stops there
+            page.mouse.wheel(0, 1500)
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="wheel down fits")
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)  # keys to the canvas
+        page.keyboard.press("=")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), what="= zooms in")
+        page.wait_for_timeout(300)  # the camera's echo of the key's move must not undo it
+        assert view.zoom == pytest.approx(1.5)
+        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
+        page.mouse.wheel(0, -300)
+        wait_for(lambda: view.zoom > 1.55, what="the wheel goes on from the key's zoom")
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        page.keyboard.press("0")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
+        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
+        page.mouse.wheel(0, -300)
+        wait_for(lambda: 1.05 < view.zoom < 1.5, what="after 0 the wheel starts from the fitted view")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
 def test_edit_in_place_drag_a_corner_or_an_edge_and_nudge_with_ctrl_arrows(browser, tmp_path):
     root = tmp_path / "e.session"
     make_ui_session(root, n=6)

@@ -163,3 +163,19 @@ def test_a_step_sends_the_frame_and_the_panels_follow_from_the_ticker(tmp_path):
         c.close()
         app.stop()
         s.close()
+
+
+# -- the wheel, through the camera's orbit distance ----------------------------------------------
+@pytest.mark.parametrize("d, want", [(5.0, 1.0), (2.5, 2.0), (6.0, 1.0), (5.0 / (1 + 1e-9), 1.0),
+                                     (0.01, 16.0), (0.0, 1.0), (math.inf, 1.0)])
+def test_the_cameras_distance_reads_as_a_zoom_from_fit_to_16x(d, want):
+    from drotrack_annotate.ui.viewport import zoom_of_orbit
+
+    assert zoom_of_orbit(5.0, d) == pytest.approx(want)
+
+
+@pytest.mark.parametrize("zoom", [1.0, 1.5, 3.0, 16.0])
+def test_a_keys_zoom_puts_the_camera_where_the_wheel_reads_the_same_zoom(zoom):
+    from drotrack_annotate.ui.viewport import orbit_for_zoom, zoom_of_orbit
+
+    assert zoom_of_orbit(5.2, orbit_for_zoom(5.2, zoom)) == pytest.approx(zoom)

@@ -150,6 +150,7 @@ class ServerLifecycle:
         # Build the whole GUI before the view is visible to the ticker and the other threads:
         # a half-built view has handles missing.
         self._build_gui(view)
+        self._wheel_setup(view)
         with self._views_lock:
             self._views[client.client_id] = view
 
@@ -160,6 +161,7 @@ class ServerLifecycle:
                 with view.lock:
                     view.aspect = aspect
                 self._guard(view, lambda: self.refresh(view))
+            self._guard(view, lambda: self._on_camera_zoom(view, cam))
 
         # A resize (the panel docking) may have come while the GUI was being built, before the
         # callback above existed: read the camera again now that any later change reaches it.

@@ -7,7 +7,12 @@ refresh). The screen<->image mapping itself is the pure :func:`~drotrack_annotat
 
 from __future__ import annotations
 
+import contextlib
+import math
+import time
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.types import FrameLabel
@@ -19,6 +24,24 @@ if TYPE_CHECKING:
 
 EDIT_TOL_PX = 8  # screen pixels: a drag starting this close to a box corner or edge resizes it
 FOLLOW_ZOOM = 3.0  # F at zoom 1 zooms to this (following the whole frame would show nothing)
+MAX_ZOOM = 16.0
+WHEEL_EPS = 1e-3  # zoom changes smaller than this are the camera echoing our own move
+CAMERA_ECHO_S = 1.0  # after moving a tab's camera, its older camera messages are ignored this long
+
+
+def zoom_of_orbit(orbit0: float, distance: float) -> float:
+    """The zoom a camera at ``distance`` from its orbit centre means, when ``orbit0`` is the
+    distance of the fitted view (zoom 1). viser reports no wheel events, but its camera
+    dollies on the wheel and the app sees the camera: the wheel zooms through this."""
+    if not (orbit0 > 0 and distance > 0) or not math.isfinite(orbit0 / distance):
+        return 1.0
+    z = orbit0 / distance
+    return 1.0 if z < 1.0 + WHEEL_EPS else min(z, MAX_ZOOM)  # the fitted view is exactly 1
+
+
+def orbit_for_zoom(orbit0: float, zoom: float) -> float:
+    """The camera distance that :func:`zoom_of_orbit` reads as ``zoom``."""
+    return orbit0 / min(max(zoom, 1.0), MAX_ZOOM)
 
 
 class ViewportActions:
@@ -35,8 +58,10 @@ class ViewportActions:
         key = view.shown_key
         return key[3] if key is not None and len(key) > 3 else None
 
-    def zoom(self, view: ClientView, factor: float) -> None:
-        """Zoom by ``factor`` about the middle of the view (0: fit the whole frame)."""
+    def zoom(self, view: ClientView, factor: float, from_wheel: bool = False) -> None:
+        """Zoom by ``factor`` about the middle of the view (0: fit the whole frame). A key's
+        zoom moves the camera to match (so the wheel goes on from it); the wheel's came from
+        the camera."""
         win = self._current_window(view)
         with view.lock:
             if factor <= 0:
@@ -49,8 +74,62 @@ class ViewportActions:
                                    else (self.width / 2, self.height / 2))
                 elif win is not None:
                     view.centre = (win.x0 + win.w / 2, win.y0 + win.h / 2)
-                view.zoom = min(max(view.zoom * factor, 1.0), 16.0)
-        self.refresh(view, force_panels=True)
+                view.zoom = min(max(view.zoom * factor, 1.0), MAX_ZOOM)
+        if from_wheel:
+            self.refresh(view, defer_panels=True)  # a notch is several camera messages
+        else:
+            self._camera_to_zoom(view)
+            self.refresh(view, force_panels=True)
+
+    # -- the mouse wheel, through the camera's orbit distance ---------------------------------
+    def _orbit(self, cam: Any) -> float:
+        return float(np.linalg.norm(np.asarray(cam.position, float) - np.asarray(cam.look_at, float)))
+
+    def _wheel_setup(self, view: ClientView) -> None:
+        """Take the tab's camera distance as zoom 1 and bound the dolly to zoom 1..MAX_ZOOM
+        (so wheeling out past the fitted view does not bank notches)."""
+        cam = view.client.camera if view.client is not None else None
+        d0 = self._orbit(cam) if cam is not None else 0.0
+        if not d0 > 0:
+            return
+        with view.lock:
+            view.orbit0 = d0
+        with contextlib.suppress(Exception):  # bounds are a nicety; zoom_of_orbit clamps anyway
+            cam.max_orbit_distance = d0 * 1.0001
+            cam.min_orbit_distance = orbit_for_zoom(d0, MAX_ZOOM) * 0.9999
+
+    def _on_camera_zoom(self, view: ClientView, cam: Any) -> None:
+        """A camera message: the wheel (or our own move echoed back) may have changed the zoom."""
+        d = self._orbit(cam)
+        with view.lock:
+            d0, zoom, pending = view.orbit0, view.zoom, view.camera_pending
+            if pending is not None:
+                target, until = pending
+                if abs(d - target) > WHEEL_EPS * target and time.monotonic() < until:
+                    return  # sent before our move reached the browser: not the wheel
+                view.camera_pending = None
+        if d0 is None:
+            return
+        want = zoom_of_orbit(d0, d)
+        if abs(want - zoom) > WHEEL_EPS * zoom:
+            self.zoom(view, 0.0 if want == 1.0 else want / zoom, from_wheel=True)
+
+    def _camera_to_zoom(self, view: ClientView) -> None:
+        """Move the tab's camera to the distance that reads as its zoom (keys, 0, F)."""
+        cam = view.client.camera if view.client is not None else None
+        with view.lock:
+            d0, zoom = view.orbit0, view.zoom
+        if cam is None or d0 is None:
+            return
+        look = np.asarray(cam.look_at, float)
+        off = np.asarray(cam.position, float) - look
+        d = float(np.linalg.norm(off))
+        if d > 0 and abs(d - orbit_for_zoom(d0, zoom)) > WHEEL_EPS * d:
+            with view.lock:
+                view.camera_pending = (orbit_for_zoom(d0, zoom), time.monotonic() + CAMERA_ECHO_S)
+            with view.client.atomic():
+                cam.position = look + off * (orbit_for_zoom(d0, zoom) / d)
+                cam.look_at = look  # viser moves look_at with the position: put it back
 
     def pan(self, view: ClientView, dx: int, dy: int) -> None:
         """Move a zoomed view by a quarter of its size (stops following)."""
@@ -81,6 +160,7 @@ class ViewportActions:
             view.follow = not view.follow
             if view.follow and view.zoom == 1.0:
                 view.zoom = FOLLOW_ZOOM
+        self._camera_to_zoom(view)
         # Said in the status line ("zoom 3x · follow"), not a toast over the frame being drawn on.
         self.refresh(view, force_panels=True)
 
