@@ -261,6 +261,15 @@ PROBE_JS = """
   const cib = window.createImageBitmap;
   if (cib) window.createImageBitmap = function (o, ...a) { if (o && o.size > 20000) window.__decodes.push(now()); return cib.call(window, o, ...a); };
   window.addEventListener('keydown', () => window.__keys.push(now()), true);
+  const shown = () => {
+    window.__uploads.push(now());
+    if (window.__onUpload && window.__keys.length) {
+      const f = window.__onUpload; window.__onUpload = null; f();
+    }
+  };
+  // The page script's <img> frame (viser_compat.PAGE_SCRIPT) calls this in the animation
+  // frame that paints it; once it has, WebGL uploads are viser's hidden canvas, not the screen.
+  window.__drotrackOnFrame = () => { window.__overlay = true; shown(); };
   for (const C of [window.WebGLRenderingContext, window.WebGL2RenderingContext]) {
     if (!C) continue;
     for (const name of ['texImage2D', 'texSubImage2D']) {
@@ -268,12 +277,7 @@ PROBE_JS = """
       C.prototype[name] = function (...a) {
         const src = a.find(x => x && typeof x === 'object' && 'width' in x);
         const w = src ? src.width : (typeof a[3] === 'number' ? a[3] : 0);
-        if (w >= 400) {
-          window.__uploads.push(now());
-          if (window.__onUpload && window.__keys.length) {
-            const f = window.__onUpload; window.__onUpload = null; f();
-          }
-        }
+        if (w >= 400 && !window.__overlay) shown();
         return orig.apply(this, a);
       };
     }
@@ -316,7 +320,7 @@ def _steps(page, n: int, stamps: tuple[list[float], list[float], list[float]]) -
 def _playback(app, page, seconds: float = 4.0) -> float:
     """Distinct frames shown per second (frame-sized texture uploads in the page) while the
     UI plays at 30 fps."""
-    view = app.views()[0]
+    view = app.views()[-1]
     app.goto(view, 0)
     page.wait_for_timeout(400)
     view.w.fps.value = 30
@@ -367,38 +371,50 @@ def step_breakdown(seq: Path, steps: int) -> None:
             b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
                                   args=["--headless", "--no-sandbox", "--disable-gpu",
                                         "--disable-background-networking"])
-            page = b.new_page(viewport={"width": 1280, "height": 720})
-            page.add_init_script(PROBE_JS)
-            page.goto(app.url)
-            page.wait_for_selector("canvas")
-            while not app.views() or app.views()[0].shown_key is None:
-                time.sleep(0.05)
-            page.bring_to_front()
-            page.wait_for_timeout(1500)  # the docked panel settles the canvas size
-            canvas = page.locator("canvas").first.bounding_box()
-            page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
             variants: dict[str, list] = {}
             playback: dict[str, list[float]] = {}
 
-            def before() -> None:
-                # Every step updated the panels with the frame, and the page polled the DOM.
-                app.refresh = lambda v, force_panels=False, defer_panels=False: real_refresh(v, force_panels)
-                page.evaluate(OLD_POLL_JS)
-
-            def after() -> None:
-                app.refresh = real_refresh
-                page.evaluate("clearInterval(window.__oldPoll)")
-
-            plan = [("after", after), ("before", before)] * 3
-            for name, setup in plan:  # interleaved: the machine's load drifts
-                setup()
+            def open_tab(before: bool):
+                """A fresh tab in front. ``before``: the UI as it was: viser's WebGL canvas
+                shows the frame, the panels update with every step, the page polls its DOM."""
+                page = b.new_page(viewport={"width": 1280, "height": 720})
+                if before:
+                    page.add_init_script("window.drotrackFrameOverlay = false;")
+                page.add_init_script(PROBE_JS)
+                page.goto(app.url)
+                page.wait_for_selector("canvas")
+                wait = time.monotonic() + 30
+                while time.monotonic() < wait and not any(v.shown_key for v in app.views()):
+                    time.sleep(0.05)
+                page.bring_to_front()
+                page.wait_for_timeout(1500)  # the docked panel settles the canvas size
+                canvas = page.locator("canvas").first.bounding_box()
+                page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+                if before:
+                    app.refresh = lambda v, force_panels=False, defer_panels=False: real_refresh(v, force_panels)
+                    page.evaluate(OLD_POLL_JS)
+                else:
+                    app.refresh = real_refresh
                 page.wait_for_timeout(300)
+                return page
+
+            plan = ["after", "before"] * 3
+            per = steps // len(plan)
+            for k, name in enumerate(plan):  # interleaved: the machine's load drifts
+                page = open_tab(name == "before")
+                # Each round on frames not visited yet (first visits: decode, draw, encode).
+                app.goto(app.views()[-1], k * (per + 2))
+                page.wait_for_timeout(400)
                 variants.setdefault(name, []).extend(
-                    _steps(page, steps // len(plan), (cb_at, sent_at, wire_at)))
+                    _steps(page, per, (cb_at, sent_at, wire_at)))
                 playback.setdefault(name, []).append(_playback(app, page, 3.0))
-            after()
+                if name == "after":
+                    assert page.evaluate("window.__overlay === true"), "the page script's frame never showed"
+                page.close()
+                app.refresh = real_refresh
+            page = open_tab(False)
             # The client's own JPEG decode of one such frame, for the last segment's share.
-            jpg = app._jpegs.get_or_make(app.views()[0].shown_key, lambda: b"")
+            jpg = app._jpegs.get_or_make(app.views()[-1].shown_key, lambda: b"")
             import base64
 
             dec = page.evaluate("""async (b64) => {

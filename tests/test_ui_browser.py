@@ -50,8 +50,10 @@ def on_disk(root: Path) -> Session:
     return Session.open(root, read_only=True)
 
 
-def open_page(browser, app: ReviewApp, outside: list[str]):
+def open_page(browser, app: ReviewApp, outside: list[str], init_script: str | None = None):
     page = browser.new_page(viewport={"width": 1280, "height": 720})
+    if init_script:
+        page.add_init_script(init_script)
     base = f"127.0.0.1:{app.port}"
     page.on("request", lambda r: outside.append(r.url) if base not in r.url
             and not r.url.startswith(("data:", "blob:")) else None)
@@ -697,7 +699,7 @@ def test_the_timeline_shows_states_and_a_click_on_it_seeks(browser, tmp_path):
         page, view, canvas = open_page(browser, app, outside)
         strip = view.w.timeline.image
         assert strip.shape[1] == 600 and tuple(strip[-1, 0]) == COLOURS["corrected"]
-        img = page.locator("img[src^='blob:']").first
+        img = page.locator("img[src^='blob:']:not(#drotrack-frame)").first  # not the frame's own img
         img.wait_for(timeout=15000)
         img.scroll_into_view_if_needed()
         wait_for(lambda: (img.bounding_box() or {}).get("y", -1) >= 0, what="the strip in view")
@@ -709,6 +711,48 @@ def test_the_timeline_shows_states_and_a_click_on_it_seeks(browser, tmp_path):
         app.accept(view)
         wait_for(lambda: tuple(view.w.timeline.image[-1, 20 * 20 + 5]) == COLOURS["accepted"], timeout=15,
                  what="the strip follows the edit")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+@pytest.mark.parametrize("overlay", [True, False])
+def test_the_frame_is_an_image_over_the_hidden_webgl_canvas_and_each_step_replaces_it(browser, tmp_path, overlay):
+    """The page script shows each frame JPEG as an <img> covering viser's canvas exactly (the
+    canvas hidden: no software-WebGL readback per frame); a step shows the next frame, with
+    the box where the picture says. Off (window.drotrackFrameOverlay = false), viser's own
+    WebGL background shows the same. Fails if viser stops handing the page its JPEG."""
+    root = tmp_path / "o.session"
+    seq = make_ui_session(root, n=6)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    for f in (0, 1):
+        s.set_box(tid, f, seq.boxes[f], "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside,
+                                       None if overlay else "window.drotrackFrameOverlay = false;")
+        frame_img = page.locator("#drotrack-frame")
+        if overlay:
+            frame_img.wait_for(state="attached", timeout=15000)
+            r = frame_img.bounding_box()
+            assert (r["x"], r["y"], r["width"], r["height"]) == pytest.approx(
+                (canvas["x"], canvas["y"], canvas["width"], canvas["height"]), abs=0.5)
+            assert page.evaluate("[...document.querySelectorAll('canvas')].some("
+                                 "c => c.style.visibility === 'hidden')")
+        else:
+            assert frame_img.count() == 0
+        wait_for(lambda: box_drawn_at(page, app, canvas, seq.boxes[0]), timeout=15, what="frame 0's box")
+        src0 = frame_img.get_attribute("src") if overlay else None
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 1, what="the step")
+        wait_for(lambda: box_drawn_at(page, app, canvas, seq.boxes[1]), timeout=15, what="frame 1's box on screen")
+        if overlay:
+            assert frame_img.get_attribute("src") != src0
         page.close()
     finally:
         app.stop()

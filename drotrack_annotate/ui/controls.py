@@ -256,7 +256,7 @@ class ControlPanel:
     def _panel_timeline_and_plot(self, view: ClientView) -> None:
         gui, w = view.client.gui, view.w
         w.timeline = gui.add_image(self._timeline(view.track_id), label="Timeline (click to seek)",
-                                   format="png")
+                                   format="png")  # PNG: the page script takes JPEG blobs for the frame
         w.plot = gui.add_uplot(
             *self._plot_args(view), title="confidence · keyframes · queue", aspect=2.2,
             scales={"x": {"time": False, "auto": True}, "y": {"auto": False, "range": (0.0, 1.2)}},

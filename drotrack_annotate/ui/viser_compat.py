@@ -95,7 +95,8 @@ PAGE_SCRIPT = (
     ".test(t.tagName))))return;e.preventDefault();e.stopImmediatePropagation();"
     "document.body.dispatchEvent(new KeyboardEvent('keydown',{key:z,code:z,altKey:true,shiftKey:true,"
     "bubbles:true}));},true);"
-    # A click on the confidence plot or the timeline strip (the UI's only blob: image) seeks:
+    # A click on the confidence plot or the timeline strip (the UI's only clickable blob:
+    # image; the frame's is pointer-events:none) seeks:
     # the frame under the pointer goes into "Jump to frame" and "Go to frame" is pressed
     # (viser reports no clicks on plots or images to the server).
     "document.addEventListener('click',function(e){var o=e.target&&e.target.closest&&"
@@ -109,6 +110,34 @@ PAGE_SCRIPT = (
     "var v=String(Math.max(0,Math.min(n,Math.round(f*n))));Object.getOwnPropertyDescriptor("
     "HTMLInputElement.prototype,'value').set.call(inp,v);inp.dispatchEvent(new Event('input',"
     "{bubbles:true}));setTimeout(function(){go.click();},50);},true);})();</script>"
+    # The frame as an <img> over viser's WebGL canvas. viser shows the background as a WebGL
+    # texture and then renders for 250 ms after every scene message; without a GPU (software
+    # WebGL) each such frame cost ~40 ms of the page's main thread (the compositor reads the
+    # canvas back), so a step waited 3-4 of them. The JPEG viser is handed (the one blob of type
+    # image/jpeg it makes: the UI's panel images are PNG) is decoded off the main thread and
+    # shown as an image stretched over the canvas exactly as viser stretches its background;
+    # the canvas is hidden once the first frame is shown (its pointer events belong to the
+    # element around it, so drawing, the wheel and rect-select work as before). A newer frame
+    # than the one on screen is shown as soon as it is decoded, so fast playback never starves.
+    # window.drotrackFrameOverlay = false (set before the page loads) turns it off;
+    # window.__drotrackOnFrame, if set, is called in the animation frame that paints a frame.
+    "<script>(function(){if(window.drotrackFrameOverlay===false)return;"
+    "var cob=URL.createObjectURL.bind(URL),rev=URL.revokeObjectURL.bind(URL),gls=new WeakSet(),"
+    "gl=null,img=null,seq=0,shown=0,cur=null,gc=HTMLCanvasElement.prototype.getContext;"
+    "HTMLCanvasElement.prototype.getContext=function(t,a){if(/webgl/.test(String(t)))gls.add(this);"
+    "return gc.apply(this,arguments);};"
+    "function place(url,my){if(my<=shown){rev(url);return;}"
+    "if(!gl||!gl.isConnected){gl=Array.prototype.find.call(document.querySelectorAll('canvas'),"
+    "function(c){return gls.has(c);})||null;if(img&&img.parentNode)img.parentNode.removeChild(img);img=null;}"
+    "if(!gl){rev(url);return;}"
+    "if(!img){img=document.createElement('img');img.id='drotrack-frame';img.alt='';img.draggable=false;"
+    "img.style.cssText='position:absolute;left:0;top:0;width:100%;height:100%;pointer-events:none;"
+    "user-select:none';gl.parentNode.insertBefore(img,gl.nextSibling);}"
+    "img.src=url;if(cur)rev(cur);cur=url;shown=my;gl.style.visibility='hidden';"
+    "requestAnimationFrame(function(){if(window.__drotrackOnFrame)window.__drotrackOnFrame();});}"
+    "URL.createObjectURL=function(o){var u=cob(o);"
+    "if(o instanceof Blob&&o.type==='image/jpeg'){var my=++seq,url=cob(o),im=new Image();im.src=url;"
+    "im.decode().then(function(){place(url,my);},function(){rev(url);});}return u;};})();</script>"
 ).encode()
 _PAGE_PATHS = ("/", "/index.html")
 
