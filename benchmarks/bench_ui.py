@@ -9,14 +9,43 @@ Measured from the browser's side of the websocket:
 - tracking: ``Track forward`` in the UI (live display) against ``Session.retrack`` alone.
 Also the server-side cost of one render (decode, draw, letterbox, JPEG q80).
 
-Step breakdown (``--breakdown``), the way the project measures it (../shared/notes/measuring.md): keydown in the
-page (capture listener) to the first frame-sized WebGL texture upload (``texImage2D`` /
-``texSubImage2D`` of a texture >= 400 px wide), with the tab in front. Both ends are stamped
-in the page and the server's points in Python, all on the system's wall clock (same machine):
+Step breakdown (``--breakdown``), the way the project measures it (../shared/notes/measuring.md):
+keydown in the page (capture listener) to the new frame on screen, with the tab in front: the
+animation frame that paints the page script's frame image (``window.__drotrackOnFrame``), or,
+with it off, the first frame-sized WebGL texture upload (``texImage2D`` / ``texSubImage2D`` of a
+texture >= 400 px wide). Both ends are stamped in the page and the server's points in Python,
+all on the system's wall clock (same machine):
   key -> server   : the browser sends the hotkey, viser dispatches it to a pool thread
   server render   : the callback until the JPEG is queued (decode + draw + encode, or a cache hit)
-  send -> upload  : viser's send window, the websocket, the client's JPEG decode, the upload
-Frames are stepped cold (first visits, prefetch on as in use) on a 1280x720 sequence.
+  send -> shown   : viser's send window, the websocket, the client's JPEG decode, the display
+"after" (the UI as it is) and "before" (as it was: viser's WebGL canvas shows the frame, the
+panels update with every step, the page polls its DOM) alternate in fresh tabs, 3 rounds each,
+each round on frames not visited yet (first visits, prefetch on as in use), on a 1280x720
+sequence; then playback at 30 fps: distinct frames shown per second against frames sent.
+
+Where the browser's time went before (Chromium devtools.timeline traces of ArrowRight steps on
+Gull2, headless, --disable-gpu: SwiftShader WebGL and the software compositor, 2 cores):
+- viser renders its scene for 250 ms after every scene message (its RENDER_SETTLE_MS), ~7-9
+  frames per step, and without a GPU each frame cost ~30-40 ms of the page's main thread,
+  nearly all of it GLES2::ReadPixels: the software compositor reads the WebGL canvas back from
+  SwiftShader every frame (the GPU process spent ~35 ms/frame on it). The main thread was ~98%
+  busy while stepping. A step's message waited for the frame in progress, was drained only at
+  the start of the next frame, decoded, installed, and uploaded in the frame after that: 3-4
+  frames, ~150-250 ms. (On software WebGL viser's adaptive DPR had also dropped the canvas to
+  75%: 717x540 for a 956x720 canvas, so the frame was shown blurred.)
+- The page script's connection check, an XPath over the whole DOM every 250 ms: ~40 ms each
+  (70 ms under load), a sixth of the main thread.
+- Panel updates sent with every step (status, slider, box fields, queue, diagnostics, plot):
+  React work on the main thread in front of the next frame; dropping them all took a step from
+  ~250 to ~160 ms in an A/B on the WebGL path.
+- Small: the JPEG decode (3-9 ms for q80, 43-67 KiB at the canvas's 956x720, off the main
+  thread), the texture upload, the server (0.1-0.3 ms for a prefetched frame, ~10-15 ms cold),
+  viser's send loop (1-5 ms). JPEG size and quality are not where the time goes, so the frame
+  stays q80 at the canvas's pixel width (which it already was).
+The cuts: the page script shows the JPEG as an <img> over viser's canvas and hides the canvas
+(no readback, decode off the main thread, a newer frame shown as soon as it is decoded);
+connection state from viser's websocket worker instead of the DOM poll; the panels follow a
+step when the reviewer pauses (0.25 s, at least every 0.6 s while stepping on).
 
 Usage (from the repository root):
     .venv/bin/python benchmarks/bench_ui.py [--steps 60] [--sequence /path/to/seq] [--preset full-hs]
@@ -110,6 +139,7 @@ def main() -> None:
                     (time.perf_counter(), len(payload))) if len(payload) > BIG else None)
 
             page.on("websocket", on_ws)
+            page.add_init_script(PROBE_JS)  # counts the frames shown (playback below)
             page.goto(app.url)
             page.wait_for_selector("canvas")
             while not app.views() or app.views()[0].shown_key is None:
@@ -193,12 +223,17 @@ def main() -> None:
             app.goto(view, 0)
             page.wait_for_timeout(300)
             arrivals.clear()
+            view.w.fps.value = 30
+            page.evaluate("window.__uploads = []")
+            w0 = 1000 * time.time()
             view.w.play.value = True
             t0 = time.perf_counter()
             page.wait_for_timeout(4000)
             view.w.play.value = False
             t1 = time.perf_counter()
+            w1 = 1000 * time.time()
             play_fps = len([t for t, _ in arrivals if t0 < t <= t1]) / (t1 - t0)
+            play_shown = len([t for t in page.evaluate("window.__uploads") if w0 < t <= w1]) / (t1 - t0)
 
             # Tracking forward in the UI (owner follows, throttled display) vs the library.
             # The first run in a process is cold (imports, caches): warm up first, then
@@ -243,7 +278,8 @@ def main() -> None:
         print(row("  of which jump received by the server -> frame sent (random frame)", jump_server))
         print()
         n = len(s)
-        print(f"playback: {play_fps:.1f} frames/s received (video {info.fps:g} fps)")
+        print(f"playback at 30 fps: {play_fps:.1f} frames/s received, {play_shown:.1f} distinct frames/s "
+              f"shown (video {info.fps:g} fps)")
         print(f"track forward ({app._preset(view)}, {n - 1} frames): UI {ui_s:.2f} s "
               f"({(n - 1) / ui_s:.1f} fps, {shown_during} frames shown live) vs library "
               f"{lib_s:.2f} s ({(n - 1) / lib_s:.1f} fps)")
@@ -317,22 +353,24 @@ def _steps(page, n: int, stamps: tuple[list[float], list[float], list[float]]) -
     return rows
 
 
-def _playback(app, page, seconds: float = 4.0) -> float:
-    """Distinct frames shown per second (frame-sized texture uploads in the page) while the
-    UI plays at 30 fps."""
+def _playback(app, page, seconds: float = 4.0) -> tuple[float, float]:
+    """Distinct frames shown per second in the page (the page script's image, or frame-sized
+    WebGL texture uploads) and frames the server sent per second, while the UI plays at 30 fps."""
     view = app.views()[-1]
     app.goto(view, 0)
     page.wait_for_timeout(400)
     view.w.fps.value = 30
     page.evaluate("window.__uploads = []")
     t0 = 1000 * time.time()
+    sent0 = view.shown_count
     view.w.play.value = True
     page.wait_for_timeout(int(1000 * seconds))
     view.w.play.value = False
     t1 = 1000 * time.time()
+    sent = view.shown_count - sent0
     ups = page.evaluate("window.__uploads")
     page.wait_for_timeout(400)
-    return len([t for t in ups if t0 < t <= t1]) / ((t1 - t0) / 1000)
+    return len([t for t in ups if t0 < t <= t1]) / ((t1 - t0) / 1000), sent / ((t1 - t0) / 1000)
 
 
 def step_breakdown(seq: Path, steps: int) -> None:
@@ -372,7 +410,7 @@ def step_breakdown(seq: Path, steps: int) -> None:
                                   args=["--headless", "--no-sandbox", "--disable-gpu",
                                         "--disable-background-networking"])
             variants: dict[str, list] = {}
-            playback: dict[str, list[float]] = {}
+            playback: dict[str, list[tuple[float, float]]] = {}
 
             def open_tab(before: bool):
                 """A fresh tab in front. ``before``: the UI as it was: viser's WebGL canvas
@@ -434,13 +472,13 @@ def step_breakdown(seq: Path, steps: int) -> None:
             b.close()
         app.stop()
         s.close()
-        print(f"\nstep = keydown -> frame texture uploaded, tab in front, JPEG {len(jpg) // 1024} KiB "
+        print(f"\nstep = keydown -> new frame on screen, tab in front, JPEG {len(jpg) // 1024} KiB "
               f"per frame, load average {os.getloadavg()[0]:.1f} at the end")
         names = ("key -> server callback", "server: callback -> JPEG queued",
                  "server: JPEG queued -> handed to the socket (viser's send loop)",
                  "socket -> page has the JPEG (ws, client worker, main thread)",
-                 "page has the JPEG -> texture uploaded (decode, next render)",
-                 "step: keydown -> upload")
+                 "page has the JPEG -> on screen (decode, display)",
+                 "step: keydown -> on screen")
         for vname, rows in variants.items():
             print(f"\n{vname}:\n")
             print("| segment | n | median | p95 | max | unit |")
@@ -448,7 +486,7 @@ def step_breakdown(seq: Path, steps: int) -> None:
             for i, name in enumerate(names):
                 print(row(name, [r[i] for r in rows]))
         print()
-        print("| step, keydown -> upload | n | p50 | p95 | p50 ratio after/before |")
+        print("| step, keydown -> new frame on screen | n | p50 | p95 | p50 ratio after/before |")
         print("|---|---|---|---|---|")
         med = {k: statistics.median([r[5] for r in v]) for k, v in variants.items()}
         for vname, rows in variants.items():
@@ -457,8 +495,9 @@ def step_breakdown(seq: Path, steps: int) -> None:
                   f"{med['after'] / med[vname]:.2f} |")
         print()
         for vname, xs in playback.items():
-            print(f"playback at 30 fps, {vname}: {statistics.median(xs):.1f} distinct frames shown/s "
-                  f"(runs: {' '.join(f'{x:.1f}' for x in xs)})")
+            print(f"playback at 30 fps, {vname}: {statistics.median(x for x, _ in xs):.1f} distinct "
+                  f"frames shown/s of {statistics.median(y for _, y in xs):.1f} sent/s (runs, shown/sent: "
+                  f"{' '.join(f'{x:.1f}/{y:.1f}' for x, y in xs)})")
         print()
         print("| page-side cost | n | median | p95 | max | unit |")
         print("|---|---|---|---|---|---|")

@@ -126,18 +126,20 @@ PAGE_SCRIPT = (
     "gl=null,img=null,seq=0,shown=0,cur=null,gc=HTMLCanvasElement.prototype.getContext;"
     "HTMLCanvasElement.prototype.getContext=function(t,a){if(/webgl/.test(String(t)))gls.add(this);"
     "return gc.apply(this,arguments);};"
-    "function place(url,my){if(my<=shown){rev(url);return;}"
+    # The decoded image element itself replaces the one on screen (no second decode).
+    "function place(im,url,my){if(my<=shown){rev(url);return;}"
     "if(!gl||!gl.isConnected){gl=Array.prototype.find.call(document.querySelectorAll('canvas'),"
-    "function(c){return gls.has(c);})||null;if(img&&img.parentNode)img.parentNode.removeChild(img);img=null;}"
+    "function(c){return gls.has(c);})||null;}"
     "if(!gl){rev(url);return;}"
-    "if(!img){img=document.createElement('img');img.id='drotrack-frame';img.alt='';img.draggable=false;"
-    "img.style.cssText='position:absolute;left:0;top:0;width:100%;height:100%;pointer-events:none;"
-    "user-select:none';gl.parentNode.insertBefore(img,gl.nextSibling);}"
-    "img.src=url;if(cur)rev(cur);cur=url;shown=my;gl.style.visibility='hidden';"
+    "im.id='drotrack-frame';im.alt='';im.draggable=false;"
+    "im.style.cssText='position:absolute;left:0;top:0;width:100%;height:100%;pointer-events:none;"
+    "user-select:none';gl.parentNode.insertBefore(im,gl.nextSibling);"
+    "if(img&&img.parentNode)img.parentNode.removeChild(img);img=im;"
+    "if(cur)rev(cur);cur=url;shown=my;gl.style.visibility='hidden';"
     "requestAnimationFrame(function(){if(window.__drotrackOnFrame)window.__drotrackOnFrame();});}"
     "URL.createObjectURL=function(o){var u=cob(o);"
     "if(o instanceof Blob&&o.type==='image/jpeg'){var my=++seq,url=cob(o),im=new Image();im.src=url;"
-    "im.decode().then(function(){place(url,my);},function(){rev(url);});}return u;};})();</script>"
+    "im.decode().then(function(){place(im,url,my);},function(){rev(url);});}return u;};})();</script>"
 ).encode()
 _PAGE_PATHS = ("/", "/index.html")
 
