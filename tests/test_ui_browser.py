@@ -647,11 +647,11 @@ def test_a_click_on_the_plot_seeks_and_the_marker_sits_at_the_frames_confidence(
         r = over.bounding_box()
         page.mouse.click(r["x"] + r["width"] * 20 / 29, r["y"] + r["height"] / 2)
         wait_for(lambda: view.frame == 20, timeout=15, what="the click on the plot to seek to frame 20")
-        view.plot_sent = 0.0
-        app._refresh_plot(view, 1e9)
+        # The plot follows the seek with the other panels (once the reviewer pauses).
+        marked = lambda: [i for i, v in enumerate(view.w.plot.data[-1]) if v >= 0]  # noqa: E731
+        wait_for(lambda: marked() == [20], what="the plot's marker on frame 20")
         cur = view.w.plot.data[-1]
         conf = s.label(tid, 20).confidence
-        assert [i for i, v in enumerate(cur) if v >= 0] == [20]
         assert cur[20] == pytest.approx(conf)
         page.close()
     finally:
