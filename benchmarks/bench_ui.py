@@ -141,7 +141,7 @@ def main() -> None:
             page.on("websocket", on_ws)
             page.add_init_script(PROBE_JS)  # counts the frames shown (playback below)
             page.goto(app.url)
-            page.wait_for_selector("canvas")
+            page.wait_for_selector("canvas", state="attached")
             while not app.views() or app.views()[0].shown_key is None:
                 time.sleep(0.05)
             view = app.views()[0]
@@ -419,8 +419,15 @@ def step_breakdown(seq: Path, steps: int) -> None:
                 if before:
                     page.add_init_script("window.drotrackFrameOverlay = false;")
                 page.add_init_script(PROBE_JS)
-                page.goto(app.url)
-                page.wait_for_selector("canvas")
+                for attempt in range(3):  # a page load on the loaded machine now and then stalls
+                    try:
+                        page.goto(app.url)
+                        page.wait_for_selector("canvas", state="attached", timeout=20000)
+                        break
+                    except Exception:
+                        if attempt == 2:
+                            raise
+                        print("  (the page did not load in 20 s: reloading it)")
                 wait = time.monotonic() + 30
                 while time.monotonic() < wait and not any(v.shown_key for v in app.views()):
                     time.sleep(0.05)

@@ -273,11 +273,11 @@ def test_chromium_pages_of_other_origins_and_rebinding_names_are_refused(served)
                 assert "viser" not in page.content().lower()
                 # The real page, as printed, still works in the same browser.
                 page.goto(app.url)
-                page.wait_for_selector("canvas")
+                page.wait_for_selector("canvas", state="attached")
                 wait_for(lambda: len(app.views()) > views_before, what="the real page to connect")
                 # It keeps the token for a bare reload in this tab (sessionStorage).
                 page.goto(f"http://127.0.0.1:{app.port}/")
-                page.wait_for_selector("canvas")
+                page.wait_for_selector("canvas", state="attached")
                 assert f"token%3D{app.token}" in page.url or f"token={app.token}" in page.url
             finally:
                 b.close()

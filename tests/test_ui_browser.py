@@ -59,7 +59,7 @@ def open_page(browser, app: ReviewApp, outside: list[str], init_script: str | No
             and not r.url.startswith(("data:", "blob:")) else None)
     before = {v.client.client_id for v in app.views()}
     page.goto(app.url)
-    page.wait_for_selector("canvas")
+    page.wait_for_selector("canvas", state="attached")
     view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
                     timeout=30, what="the browser to connect")
     # The docked panel resizes the canvas after the first camera message: wait until the
@@ -254,7 +254,7 @@ def test_each_tab_is_its_own_reviewer_and_a_reload_resumes_it(browser, tmp_path)
         who, tab = va.reviewer, va.tab
         before = {v.client.client_id for v in app.views()}
         pa.reload()
-        pa.wait_for_selector("canvas")
+        pa.wait_for_selector("canvas", state="attached")
         va2 = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
                        what="the reloaded tab")
         assert va2.tab == tab and va2.reviewer == who

@@ -54,7 +54,7 @@ class UI:
         self.page = browser.new_page(viewport={"width": 1280, "height": 720})
         before = {v.client.client_id for v in self.app.views()}
         self.page.goto(self.app.url)  # the app's own URL (it carries whatever the server needs)
-        self.page.wait_for_selector("canvas")
+        self.page.wait_for_selector("canvas", state="attached")
         self.view = wait_for(lambda: next((v for v in self.app.views() if v.client.client_id not in before), None),
                              what="the browser to connect")
         self.canvas = self.page.locator("canvas").first.bounding_box()
