@@ -155,10 +155,17 @@ def test_a_step_sends_the_frame_and_the_panels_follow_from_the_ticker(tmp_path):
         wait_for(lambda: (1, False) in calls, what="the ticker brings the panels up to date")
         wait_for(lambda: view.w.slider.value == 1 and "**Frame 1**" in view.w.status.content,
                  what="slider and status on the new frame")
+        # A number typed into "Jump to frame" after a step survives the panels catching up.
+        app.step(view, +1)
+        assert view.w.jump.value == 2  # written with the step itself
+        view.w.jump.value = 9  # as if typed
+        wait_for(lambda: view.panels_due is None and "**Frame 2**" in view.w.status.content,
+                 what="the panels caught up with the step")
+        assert view.w.jump.value == 9
         # An action updates them at once (in the caller), not after a pause.
         calls.clear()
         app.new_track(view)
-        assert (1, True) in calls
+        assert (2, True) in calls
     finally:
         c.close()
         app.stop()

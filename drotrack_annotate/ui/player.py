@@ -53,7 +53,10 @@ class Player:
                 # The reviewer moved away: stop dragging their view along with the tracker.
                 view.follow_tracking = False
             view.frame = frame
-        # The frame first; the slider and the other panels follow (see PANEL_IDLE_S).
+        # The frame first; the slider and the other panels follow (see PANEL_IDLE_S). The jump
+        # field now, so that a number typed after the step is not overwritten by them.
+        if not view.playing:
+            self._show_jump(view)
         self.refresh(view, defer_panels=True)
 
     def step(self, view: ClientView, delta: int) -> None:

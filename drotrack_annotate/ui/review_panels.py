@@ -62,8 +62,16 @@ class ReviewPanels:
         if w.diag is not None:
             w.diag.content = diagnostics_markdown(diag, run_id or lab.run_id)
         self._show_queue(view)
-        if w.jump is not None and w.jump.value != view.frame:
-            w.jump.value = view.frame
+        self._show_jump(view)
+
+    def _show_jump(self, view: ClientView) -> None:
+        """"Jump to frame" shows the current frame, written once per frame change: a later
+        (deferred) panel update must not overwrite a number the reviewer is typing."""
+        w = view.w
+        if w.jump is not None and view.jump_frame != view.frame:
+            view.jump_frame = view.frame
+            if w.jump.value != view.frame:
+                w.jump.value = view.frame
 
     def _queue(self, tid: int | None) -> tuple[Any, ...]:
         """The track's review queue, worst first, as the session ranks it; cached until the

@@ -75,6 +75,7 @@ class ClientView:
     plot_key: tuple | None = None
     plot_sent: float = 0.0
     panel_key: tuple | None = None
+    jump_frame: int = -1  # the frame last written into "Jump to frame"
     panels_due: float | None = None  # monotonic time the deferred panel update is due
     panels_late: float | None = None  # ...and the latest it may wait while stepping goes on
     w: _Widgets = field(default_factory=_Widgets)
