@@ -50,14 +50,16 @@ def on_disk(root: Path) -> Session:
     return Session.open(root, read_only=True)
 
 
-def open_page(browser, app: ReviewApp, outside: list[str]):
+def open_page(browser, app: ReviewApp, outside: list[str], init_script: str | None = None):
     page = browser.new_page(viewport={"width": 1280, "height": 720})
+    if init_script:
+        page.add_init_script(init_script)
     base = f"127.0.0.1:{app.port}"
     page.on("request", lambda r: outside.append(r.url) if base not in r.url
             and not r.url.startswith(("data:", "blob:")) else None)
     before = {v.client.client_id for v in app.views()}
     page.goto(app.url)
-    page.wait_for_selector("canvas")
+    page.wait_for_selector("canvas", state="attached")
     view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
                     timeout=30, what="the browser to connect")
     # The docked panel resizes the canvas after the first camera message: wait until the
@@ -252,7 +254,7 @@ def test_each_tab_is_its_own_reviewer_and_a_reload_resumes_it(browser, tmp_path)
         who, tab = va.reviewer, va.tab
         before = {v.client.client_id for v in app.views()}
         pa.reload()
-        pa.wait_for_selector("canvas")
+        pa.wait_for_selector("canvas", state="attached")
         va2 = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
                        what="the reloaded tab")
         assert va2.tab == tab and va2.reviewer == who
@@ -536,6 +538,53 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
     assert outside == []
 
 
+def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(browser, tmp_path):
+    """viser reports no wheel events, but its camera dollies on the wheel and the app sees
+    the camera (public API): wheel up zooms in (onto the box from the fitted view), wheel
+    down back to the fitted frame and no further; a key's zoom moves the camera, so the
+    wheel goes on from it, and 0 brings both back."""
+    root = tmp_path / "w.session"
+    seq = make_ui_session(root, n=12)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    s.set_box(tid, 0, seq.boxes[0], "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside)
+        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
+        page.mouse.wheel(0, -300)
+        wait_for(lambda: view.zoom > 1.05 and view.shown_key[3].zoom == pytest.approx(view.zoom),
+                 what="wheel up zooms the picture in")
+        b0 = seq.boxes[0]
+        assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
+        z = view.zoom
+        page.mouse.wheel(0, -300)
+        wait_for(lambda: view.zoom > z * 1.05, what="more wheel, more zoom")
+        for _ in range(4):  # far past the fitted view: it stops there
+            page.mouse.wheel(0, 1500)
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="wheel down fits")
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)  # keys to the canvas
+        page.keyboard.press("=")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), what="= zooms in")
+        page.wait_for_timeout(300)  # the camera's echo of the key's move must not undo it
+        assert view.zoom == pytest.approx(1.5)
+        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
+        page.mouse.wheel(0, -300)
+        wait_for(lambda: view.zoom > 1.55, what="the wheel goes on from the key's zoom")
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        page.keyboard.press("0")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
+        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
+        page.mouse.wheel(0, -300)
+        wait_for(lambda: 1.05 < view.zoom < 1.5, what="after 0 the wheel starts from the fitted view")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
 def test_edit_in_place_drag_a_corner_or_an_edge_and_nudge_with_ctrl_arrows(browser, tmp_path):
     root = tmp_path / "e.session"
     make_ui_session(root, n=6)
@@ -598,11 +647,11 @@ def test_a_click_on_the_plot_seeks_and_the_marker_sits_at_the_frames_confidence(
         r = over.bounding_box()
         page.mouse.click(r["x"] + r["width"] * 20 / 29, r["y"] + r["height"] / 2)
         wait_for(lambda: view.frame == 20, timeout=15, what="the click on the plot to seek to frame 20")
-        view.plot_sent = 0.0
-        app._refresh_plot(view, 1e9)
+        # The plot follows the seek with the other panels (once the reviewer pauses).
+        marked = lambda: [i for i, v in enumerate(view.w.plot.data[-1]) if v >= 0]  # noqa: E731
+        wait_for(lambda: marked() == [20], what="the plot's marker on frame 20")
         cur = view.w.plot.data[-1]
         conf = s.label(tid, 20).confidence
-        assert [i for i, v in enumerate(cur) if v >= 0] == [20]
         assert cur[20] == pytest.approx(conf)
         page.close()
     finally:
@@ -650,7 +699,7 @@ def test_the_timeline_shows_states_and_a_click_on_it_seeks(browser, tmp_path):
         page, view, canvas = open_page(browser, app, outside)
         strip = view.w.timeline.image
         assert strip.shape[1] == 600 and tuple(strip[-1, 0]) == COLOURS["corrected"]
-        img = page.locator("img[src^='blob:']").first
+        img = page.locator("img[src^='blob:']:not(#drotrack-frame)").first  # not the frame's own img
         img.wait_for(timeout=15000)
         img.scroll_into_view_if_needed()
         wait_for(lambda: (img.bounding_box() or {}).get("y", -1) >= 0, what="the strip in view")
@@ -662,6 +711,48 @@ def test_the_timeline_shows_states_and_a_click_on_it_seeks(browser, tmp_path):
         app.accept(view)
         wait_for(lambda: tuple(view.w.timeline.image[-1, 20 * 20 + 5]) == COLOURS["accepted"], timeout=15,
                  what="the strip follows the edit")
+        page.close()
+    finally:
+        app.stop()
+        s.close()
+    assert outside == []
+
+
+@pytest.mark.parametrize("overlay", [True, False])
+def test_the_frame_is_an_image_over_the_hidden_webgl_canvas_and_each_step_replaces_it(browser, tmp_path, overlay):
+    """The page script shows each frame JPEG as an <img> covering viser's canvas exactly (the
+    canvas hidden: no software-WebGL readback per frame); a step shows the next frame, with
+    the box where the picture says. Off (window.drotrackFrameOverlay = false), viser's own
+    WebGL background shows the same. Fails if viser stops handing the page its JPEG."""
+    root = tmp_path / "o.session"
+    seq = make_ui_session(root, n=6)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(label="object", reviewer="carol")
+    for f in (0, 1):
+        s.set_box(tid, f, seq.boxes[f], "carol")
+    app = ReviewApp(s, port=0, reviewer="carol").start()
+    outside: list[str] = []
+    try:
+        page, view, canvas = open_page(browser, app, outside,
+                                       None if overlay else "window.drotrackFrameOverlay = false;")
+        frame_img = page.locator("#drotrack-frame")
+        if overlay:
+            frame_img.wait_for(state="attached", timeout=15000)
+            r = frame_img.bounding_box()
+            assert (r["x"], r["y"], r["width"], r["height"]) == pytest.approx(
+                (canvas["x"], canvas["y"], canvas["width"], canvas["height"]), abs=0.5)
+            assert page.evaluate("[...document.querySelectorAll('canvas')].some("
+                                 "c => c.style.visibility === 'hidden')")
+        else:
+            assert frame_img.count() == 0
+        wait_for(lambda: box_drawn_at(page, app, canvas, seq.boxes[0]), timeout=15, what="frame 0's box")
+        src0 = frame_img.get_attribute("src") if overlay else None
+        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 1, what="the step")
+        wait_for(lambda: box_drawn_at(page, app, canvas, seq.boxes[1]), timeout=15, what="frame 1's box on screen")
+        if overlay:
+            assert frame_img.get_attribute("src") != src0
         page.close()
     finally:
         app.stop()

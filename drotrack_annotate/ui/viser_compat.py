@@ -66,21 +66,25 @@ PAGE_SCRIPT = (
     "u.searchParams.set('websocket',w.href);history.replaceState(history.state,'',u.href);"
     "}catch(e){}})();</script>"
     # viser's client reconnects by itself but says so only in a small "Connecting..." line of
-    # its panel (its websocket lives in a web worker, out of the page's reach). The script
-    # watches for that line: while it shows, after the first connection, a red banner says so
-    # and keys are stopped with a message instead of vanishing unsent.
+    # its panel. Its websocket lives in a web worker that posts {type: "connected"} and
+    # {type: "closed"} to the page: the script listens to the worker (it wraps the page's
+    # Worker constructor before viser's bundle runs). While closed, after the first
+    # connection, a red banner says so and keys are stopped with a message instead of
+    # vanishing unsent. (It used to poll the DOM for that line with an XPath every 250 ms:
+    # 40 ms of the page's main thread each time, a sixth of it, which every frame waited on.)
     "<script>(function(){var up=false,ever=false,b=null;"
     "function say(t){if(!b){b=document.createElement('div');b.id='drotrack-offline';"
     "b.setAttribute('role','alert');b.style.cssText='position:fixed;top:0;left:0;right:0;"
     "z-index:2147483647;padding:10px 16px;background:#b00020;color:#fff;font:600 16px sans-serif;"
     "text-align:center;pointer-events:none';document.body.appendChild(b);}"
     "b.textContent=t;b.style.display=t?'block':'none';}"
-    "function poll(){var c=document.evaluate(\"//*[normalize-space(text())='Connecting...']\","
-    "document,null,9,null).singleNodeValue!==null;var ready=!!document.querySelector('canvas');"
-    "if(!c&&ready){if(!up){up=true;ever=true;say('');}}"
-    "else if(c&&ever&&up){up=false;say('Disconnected from the review server: reconnecting\u2026 "
-    "Keys and drags do nothing until it is back.');}}"
-    "setInterval(poll,250);"
+    "var W=window.Worker;if(W){var P=function(u,o){var w=new W(u,o);"
+    "w.addEventListener('message',function(e){var t=e.data&&e.data.type;"
+    "if(t==='connected'){up=true;ever=true;if(b)say('');}"
+    "else if(t==='closed'&&ever&&up){up=false;say('Disconnected from the review server: "
+    "reconnecting\u2026 Keys and drags do nothing until it is back.');}});return w;};"
+    "P.prototype=W.prototype;window.Worker=P;}"
+    "window.__drotrackConnected=function(){return up;};"
     "window.addEventListener('keydown',function(e){if(ever&&!up){e.preventDefault();"
     "e.stopImmediatePropagation();say('Not connected: \u201c'+e.key+'\u201d was not sent. "
     "Reconnecting\u2026');}},true);"
@@ -91,7 +95,8 @@ PAGE_SCRIPT = (
     ".test(t.tagName))))return;e.preventDefault();e.stopImmediatePropagation();"
     "document.body.dispatchEvent(new KeyboardEvent('keydown',{key:z,code:z,altKey:true,shiftKey:true,"
     "bubbles:true}));},true);"
-    # A click on the confidence plot or the timeline strip (the UI's only blob: image) seeks:
+    # A click on the confidence plot or the timeline strip (the UI's only clickable blob:
+    # image; the frame's is pointer-events:none) seeks:
     # the frame under the pointer goes into "Jump to frame" and "Go to frame" is pressed
     # (viser reports no clicks on plots or images to the server).
     "document.addEventListener('click',function(e){var o=e.target&&e.target.closest&&"
@@ -105,6 +110,36 @@ PAGE_SCRIPT = (
     "var v=String(Math.max(0,Math.min(n,Math.round(f*n))));Object.getOwnPropertyDescriptor("
     "HTMLInputElement.prototype,'value').set.call(inp,v);inp.dispatchEvent(new Event('input',"
     "{bubbles:true}));setTimeout(function(){go.click();},50);},true);})();</script>"
+    # The frame as an <img> over viser's WebGL canvas. viser shows the background as a WebGL
+    # texture and then renders for 250 ms after every scene message; without a GPU (software
+    # WebGL) each such frame cost ~40 ms of the page's main thread (the compositor reads the
+    # canvas back), so a step waited 3-4 of them. The JPEG viser is handed (the one blob of type
+    # image/jpeg it makes: the UI's panel images are PNG) is decoded off the main thread and
+    # shown as an image stretched over the canvas exactly as viser stretches its background;
+    # the canvas is hidden once the first frame is shown (its pointer events belong to the
+    # element around it, so drawing, the wheel and rect-select work as before). A newer frame
+    # than the one on screen is shown as soon as it is decoded, so fast playback never starves.
+    # window.drotrackFrameOverlay = false (set before the page loads) turns it off;
+    # window.__drotrackOnFrame, if set, is called in the animation frame that paints a frame.
+    "<script>(function(){if(window.drotrackFrameOverlay===false)return;"
+    "var cob=URL.createObjectURL.bind(URL),rev=URL.revokeObjectURL.bind(URL),gls=new WeakSet(),"
+    "gl=null,img=null,seq=0,shown=0,cur=null,gc=HTMLCanvasElement.prototype.getContext;"
+    "HTMLCanvasElement.prototype.getContext=function(t,a){if(/webgl/.test(String(t)))gls.add(this);"
+    "return gc.apply(this,arguments);};"
+    # The decoded image element itself replaces the one on screen (no second decode).
+    "function place(im,url,my){if(my<=shown){rev(url);return;}"
+    "if(!gl||!gl.isConnected){gl=Array.prototype.find.call(document.querySelectorAll('canvas'),"
+    "function(c){return gls.has(c);})||null;}"
+    "if(!gl){rev(url);return;}"
+    "im.id='drotrack-frame';im.alt='';im.draggable=false;"
+    "im.style.cssText='position:absolute;left:0;top:0;width:100%;height:100%;pointer-events:none;"
+    "user-select:none';gl.parentNode.insertBefore(im,gl.nextSibling);"
+    "if(img&&img.parentNode)img.parentNode.removeChild(img);img=im;"
+    "if(cur)rev(cur);cur=url;shown=my;gl.style.visibility='hidden';"
+    "requestAnimationFrame(function(){if(window.__drotrackOnFrame)window.__drotrackOnFrame();});}"
+    "URL.createObjectURL=function(o){var u=cob(o);"
+    "if(o instanceof Blob&&o.type==='image/jpeg'){var my=++seq,url=cob(o),im=new Image();im.src=url;"
+    "im.decode().then(function(){place(im,url,my);},function(){rev(url);});}return u;};})();</script>"
 ).encode()
 _PAGE_PATHS = ("/", "/index.html")
 
