@@ -7,6 +7,7 @@ confidence AUROC (1 - confidence vs failure, over frames with a target, and amon
 a box is shown) and tracker fps (``update`` alone, decode excluded), with ratios to NanoTrack.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_quality.py -t full,angular,nano
+    ... -t hybrid,nano-engine,nano                     # the tool's NanoTrack engines beside cv2's
     ... -t full --set full:recovery.enabled=false        # one switch off (ablation)
     ... -t full --seqs Gull2,boat1 --no-effort --dump /tmp/q.json
     ... -t angular,full,nano --no-effort --repeat 3    # speed: the fastest of 3 runs each
@@ -119,6 +120,12 @@ def make(name: str, sets: dict[str, dict]):  # type: ignore[no-untyped-def]
         from drotrack_annotate.peers import make_nano
 
         return make_nano()
+    if name in ("hybrid", "nano-engine"):
+        # The tool's engines (tracker/engines.py); nano-engine: the `nano` preset (its own
+        # confidence), beside `nano`, the cv2.TrackerNano peer every fps ratio is against.
+        from drotrack_annotate.peers import DroTrackAdapter, find_nano_dir
+
+        return DroTrackAdapter(name.split("-")[0], nano_dir=find_nano_dir())
     base = name.split("+")[0]
     p = preset(base)
     if name in sets:

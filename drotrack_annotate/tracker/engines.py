@@ -5,8 +5,9 @@ An :class:`Engine` is what the frame loop, sessions, the UI and the bench drive:
 confidence, diagnostics with ``to_dict()``). :func:`make_engine` builds one from a preset:
 
 * every DroTrack preset of :func:`drotrack_annotate.params.preset_names` (``full``, ...);
-* ``nano``: NanoTrack v2 through ``cv2.TrackerNano`` (:mod:`.nano`; needs its ONNX files);
-* ``hybrid``: DroTrack on every frame, NanoTrack where DroTrack is unsure (:mod:`.hybrid`).
+* ``nano``: NanoTrack v2, its ONNX nets run by :mod:`.nanosearch` (:mod:`.nano`; needs its ONNX files);
+* ``hybrid``: DroTrack on every frame, NanoTrack's search where DroTrack is unsure or on a
+  schedule (:mod:`.hybrid`).
 
 :func:`available_presets` lists the presets whose requirements are present on this machine
 (what a UI should offer); :func:`require` checks one before any work starts.

@@ -6,26 +6,35 @@ The two ONNX files (:data:`NANO_FILES`) are looked up, never downloaded, in this
 ``~/Library/Application Support/...`` on macOS, ``%LOCALAPPDATA%\\...`` on Windows). Missing
 files raise :class:`NanoModelsMissing`, whose message says which files go where.
 
-Confidence is NanoTrack's own tracking score (the classification head's peak, in [0, 1]).
-It stays high on a look-alike (a second gull), so it predicts failure less well than
-DroTrack's: :mod:`.hybrid` pairs the two.
+The ``nano`` preset runs NanoTrack's nets through :mod:`.nanosearch` (cv2.TrackerNano's
+arithmetic, the same boxes; its score map open). Its confidence (:func:`nano_confidence`) is
+NanoTrack's score less the signs of a failure: a drop below the score's running level, a
+look-alike's peak in the map, a box whose colours are not the template's, a size jump.
+NanoTrack's own score stays near 1 on a look-alike (a second gull). ``cv2.TrackerNano``
+itself (:func:`nano_factory`, :class:`NanoStep`) is the peer the benchmarks time against.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
 from drotrack_annotate.errors import DroTrackError, InputError
+from drotrack_annotate.tracker.corners import color_hist, hist_similarity
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, TimingDiagnostics, _Diag
 from drotrack_annotate.types import Box, TrackStatus
+
+if TYPE_CHECKING:
+    from drotrack_annotate.tracker.nanosearch import NanoNets, NanoSearchParams
 
 NANO_FILES = ("nanotrack_backbone_sim.onnx", "nanotrack_head_sim.onnx")
 NANO_ENV = "DROTRACK_NANOTRACK_DIR"
@@ -105,6 +114,18 @@ def nano_factory(nano_dir: Path | str | None = None) -> Any:
     return factory
 
 
+def load_nets(nano_dir: Path | str | None = None, params: "NanoSearchParams | None" = None) -> "NanoNets":
+    """NanoTrack's two nets for :mod:`.nanosearch`, from the found models (checked here)."""
+    from drotrack_annotate.tracker.nanosearch import NanoNets
+
+    d = find_models(nano_dir)
+    _quiet_opencv()
+    try:
+        return NanoNets(d, NANO_FILES, params)
+    except cv2.error as e:
+        raise NanoModelsMissing(f"NanoTrack: cannot load the ONNX models in {d}: {str(e).strip().splitlines()[-1]}") from None
+
+
 def int_rect(box: Box) -> tuple[int, int, int, int]:
     """cv2's integer rectangle for a box (at least 1 px wide and high)."""
     return (int(round(box.x)), int(round(box.y)), max(1, int(round(box.w))), max(1, int(round(box.h))))
@@ -127,9 +148,13 @@ class NanoFrameDiagnostics(FrameDiagnostics):
     """FrameDiagnostics of a NanoTrack frame: only the sections that NanoTrack fills."""
 
     nano: NanoDiagnostics = field(default_factory=NanoDiagnostics)
+    nano_confidence: "NanoConfidence | None" = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"frame": self.frame, "engine": "nano", "nano": self.nano.to_dict(), "timing": self.timing.to_dict()}
+        out = {"frame": self.frame, "engine": "nano", "nano": self.nano.to_dict(), "timing": self.timing.to_dict()}
+        if self.nano_confidence is not None:
+            out["nano_confidence"] = self.nano_confidence.to_dict()
+        return out
 
 
 def status_of(score: float) -> TrackStatus:
@@ -188,27 +213,85 @@ def nano_box(d: NanoDiagnostics, width: int, height: int) -> Box | None:
     return None if b.is_empty() or min(b.w, b.h) < MIN_SIDE else b
 
 
+@dataclass(frozen=True)
+class NanoConfidence(_Diag):
+    """What the ``nano`` preset's confidence is made of (one frame)."""
+
+    score: float = float("nan")  # the chosen cell's score
+    level: float = float("nan")  # the running level of the score before this frame
+    second: float = float("nan")  # a look-alike's peak off the chosen box
+    hist: float = float("nan")  # colour histogram of the box against the template's
+    size_jump: float = 0.0  # |log| of the box's area change since the last frame
+
+
+def nano_confidence(score: float, level: float, second: float, hist: float, size_jump: float) -> float:
+    """A confidence that ranks NanoTrack's failures: its score, less a drop below its running
+    level (the target changed or was occluded), less a look-alike's pull, less a box whose
+    colours are not the template's (a second gull, the background), less a size jump.
+    NanoTrack's score alone stays near 1 on a look-alike."""
+    c = score - 1.5 * max(0.0, level - score)
+    c -= 0.5 * max(0.0, second - 0.5)
+    if math.isfinite(hist):
+        c -= 0.6 * max(0.0, 0.7 - hist)
+    c -= 0.8 * min(size_jump, 1.0)
+    return float(min(max(c, 0.0), 1.0))
+
+
 class NanoEngine:
-    """NanoTrack v2 behind the engine interface (:class:`~.engines.Engine`)."""
+    """NanoTrack v2 behind the engine interface (:class:`~.engines.Engine`).
+
+    It runs NanoTrack's nets through :mod:`.nanosearch` (``cv2.TrackerNano``'s arithmetic,
+    checked against it by tests/test_nanosearch.py) rather than through ``cv2.TrackerNano``
+    itself: the same boxes at the same cost, and its score map is open, so the confidence
+    (:func:`nano_confidence`) can use the map's look-alikes, and the box's colours."""
 
     name = "nano"
     cnn_available = False
     cnn_status = "n/a (NanoTrack)"
 
     def __init__(self, nano_dir: Path | str | None = None) -> None:
-        self._nano = NanoStep(nano_factory(nano_dir))
+        from drotrack_annotate.tracker.nanosearch import NanoTrackPy
+
+        self._nano = NanoTrackPy(load_nets(nano_dir))
         self._since = 0
+        self._level = 1.0
+        self._prev_area = 0.0
+        self._hist: np.ndarray | None = None
 
     def init(self, frame: np.ndarray, box: Box) -> FrameResult:
         ms = self._nano.init(frame, box)
-        self._since = 0
+        self._since, self._level, self._prev_area = 0, 1.0, max(box.area, 1.0)
+        self._hist = _box_hist(frame, box)
         diag = NanoFrameDiagnostics(0, timing=TimingDiagnostics(total=ms), nano=NanoDiagnostics(True, 1.0, True, list(box.as_tuple()), "", ms))
         return FrameResult(box, TrackStatus.TRACKING, 1.0, diag)
 
     def update(self, frame: np.ndarray) -> FrameResult:
         self._since += 1
-        d = self._nano.update(frame)
+        t0 = time.perf_counter()
+        r = self._nano.update(frame)
+        ib = self._nano.int_box()
+        d = NanoDiagnostics(True, r.pscore, True, list(ib.as_tuple()), "", 0.0)
         box = nano_box(d, frame.shape[1], frame.shape[0])
-        status = status_of(d.score) if box is not None else TrackStatus.LOST
-        diag = NanoFrameDiagnostics(self._since, timing=TimingDiagnostics(total=d.ms), nano=d)
-        return FrameResult(None if status is TrackStatus.LOST else box, status, d.score if box is not None else 0.0, diag)
+        hist = float("nan")
+        if box is not None and self._hist is not None:
+            cur = _box_hist(frame, box)
+            hist = hist_similarity(self._hist, cur) if cur is not None else float("nan")
+        jump = abs(math.log(max(ib.area, 1.0) / self._prev_area))
+        conf = nano_confidence(r.score, self._level, r.second, hist, jump) if box is not None else 0.0
+        cd = NanoConfidence(r.score, self._level, r.second, hist, jump)
+        self._level += 0.1 * (r.score - self._level)
+        self._prev_area = max(ib.area, 1.0)
+        status = (TrackStatus.UNCERTAIN if conf < UNCERTAIN_BELOW else TrackStatus.TRACKING) if box is not None else TrackStatus.LOST
+        ms = (time.perf_counter() - t0) * 1000.0
+        d = dataclasses.replace(d, ms=ms)
+        diag = NanoFrameDiagnostics(self._since, timing=TimingDiagnostics(total=ms), nano=d, nano_confidence=cd)
+        return FrameResult(None if status is TrackStatus.LOST else box, status, conf, diag)
+
+
+def _box_hist(frame: np.ndarray, box: Box) -> np.ndarray | None:
+    h, w = frame.shape[:2]
+    x0, y0 = max(0, int(box.x)), max(0, int(box.y))
+    x1, y1 = min(w, int(math.ceil(box.x2))), min(h, int(math.ceil(box.y2)))
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    return color_hist(frame[y0:y1, x0:x1], 8)

@@ -1,0 +1,150 @@
+"""The hybrid engine on real drone footage: NanoTrack's search consulted only on the frames its
+schedule names, re-finding the target DroTrack lost, and its verdicts in the confidence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from drotrack_annotate import boxio
+from drotrack_annotate.review_queue import box_iou
+from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult
+from drotrack_annotate.tracker.drotrack import DroTrack
+from drotrack_annotate.tracker.engines import engine_params
+from drotrack_annotate.tracker.hybrid import HybridEngine, HybridParams
+from drotrack_annotate.types import Box, TrackStatus
+
+
+def _clip(shared_data: Path, seq: str, n: int | None = None) -> tuple[list[np.ndarray], list[Box | None]]:
+    files = sorted((shared_data / seq / "img").glob("*.jpg"))
+    gt = boxio.read_boxes(shared_data / seq / f"{seq}.txt", expected=len(files))
+    files = files[:n] if n else files
+    return [cv2.imread(str(f)) for f in files], gt[: len(files)]
+
+
+class _Scripted:
+    """Stands in for the hybrid's DroTrack: the ground truth at a chosen status and confidence
+    per frame, or LOST; counts its (re-)initialisations."""
+
+    cnn_available = False
+    cnn_status = "off"
+
+    def __init__(self, gt: list[Box | None], unsure: set[int] = frozenset(), lost: set[int] = frozenset(),  # type: ignore[assignment]
+                 wrong: set[int] = frozenset()) -> None:  # type: ignore[assignment]
+        self.gt, self.unsure, self.lost, self.wrong, self.f, self.inits = gt, unsure, lost, wrong, 0, 0
+
+    def init(self, frame: np.ndarray, box: Box) -> FrameResult:
+        self.inits += 1
+        return FrameResult(box, TrackStatus.TRACKING, 1.0, FrameDiagnostics(self.f))
+
+    def update(self, frame: np.ndarray) -> FrameResult:
+        self.f += 1
+        g = self.gt[self.f]
+        assert g is not None
+        if self.f in self.lost:
+            return FrameResult(None, TrackStatus.LOST, 0.0, FrameDiagnostics(self.f))
+        if self.f in self.wrong:  # confidently on the background beside the target (in a 1280 px frame)
+            x = g.x - 1.3 * g.w if g.cx > 640 else g.x + 1.3 * g.w
+            return FrameResult(Box(x, g.y, g.w, g.h), TrackStatus.TRACKING, 0.9, FrameDiagnostics(self.f))
+        if self.f in self.unsure:
+            return FrameResult(g, TrackStatus.UNCERTAIN, 0.4, FrameDiagnostics(self.f))
+        return FrameResult(g, TrackStatus.TRACKING, 0.9, FrameDiagnostics(self.f))
+
+
+def _hybrid(nanotrack_dir: Path, scripted: _Scripted | None = None, **hp: object) -> HybridEngine:
+    eng = HybridEngine(engine_params("hybrid"), nano_dir=nanotrack_dir, hybrid=HybridParams(**hp))  # type: ignore[arg-type]
+    if scripted is not None:
+        eng._dt = scripted  # type: ignore[assignment]
+    calls: list[int] = []
+    search = eng._nets.search
+
+    def counted(*a, **k):  # type: ignore[no-untyped-def]
+        calls.append(eng._f)
+        return search(*a, **k)
+
+    eng._nets.search = counted  # type: ignore[method-assign]
+    eng.search_calls = calls  # type: ignore[attr-defined]
+    return eng
+
+
+def test_nano_runs_only_on_the_scheduled_frames(shared_data: Path, nanotrack_dir: Path) -> None:
+    """boat1, DroTrack confident but for frames 10-13: NanoTrack's nets run every 3rd frame,
+    every 2nd while DroTrack is unsure, and on no other frame."""
+    frames, gt = _clip(shared_data, "boat1", 25)
+    dt = _Scripted(gt, unsure={10, 11, 12, 13})
+    eng = _hybrid(nanotrack_dir, dt, check_every=3, unsure_every=2)
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    out = [eng.update(f) for f in frames[1:]]
+    expected = [3, 6, 9, 11, 13, 16, 19, 22]
+    assert eng.consulted_frames == expected and eng.search_calls == expected  # type: ignore[attr-defined]
+    assert [i for i, r in enumerate(out, 1) if r.diagnostics.hybrid.consulted] == expected  # type: ignore[attr-defined]
+    assert all(out[f - 1].diagnostics.hybrid.decision == "agree" for f in expected)  # type: ignore[attr-defined]
+    assert dt.inits == 1  # agreement re-initialises nothing
+    # Every output box is on the boat (DroTrack's centre, NanoTrack's size).
+    assert min(box_iou(r.box, g) for r, g in zip(out, gt[1:], strict=True)) >= 0.7  # type: ignore[arg-type]
+
+
+def test_hybrid_refinds_the_wakeboarder_drotrack_loses(shared_data: Path, nanotrack_dir: Path) -> None:
+    """wakeboard4: DroTrack alone loses the wakeboarder in the spray around frame 50 and never
+    finds them again; the hybrid, the same DroTrack inside, has them on most of those frames."""
+    frames, gt = _clip(shared_data, "wakeboard4")
+    alone = DroTrack(engine_params("hybrid"))
+    eng = _hybrid(nanotrack_dir)
+    alone.init(frames[0], gt[0])  # type: ignore[arg-type]
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    lost_alone, right = [], []
+    for i in range(1, len(frames)):
+        a, h = alone.update(frames[i]), eng.update(frames[i])
+        if gt[i] is not None and a.box is None:
+            lost_alone.append(i)
+            right.append(h.box is not None and box_iou(h.box, gt[i]) >= 0.5)  # type: ignore[arg-type]
+    assert len(lost_alone) >= 50
+    assert float(np.mean(right)) >= 0.75
+    # ... and NanoTrack's nets did not run on every frame.
+    assert len(eng.search_calls) < 0.75 * (len(frames) - 1)  # type: ignore[attr-defined]
+
+
+def test_a_lost_drotrack_is_redetected_over_a_widening_crop(shared_data: Path, nanotrack_dir: Path) -> None:
+    """DroTrack reports LOST on frames 8-14 of boat1: NanoTrack searches every one of them,
+    wider with every lost frame, returns the boat, and DroTrack is re-initialised on it."""
+    frames, gt = _clip(shared_data, "boat1", 18)
+    dt = _Scripted(gt, lost=set(range(8, 15)))
+    eng = _hybrid(nanotrack_dir, dt)
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    out = {i: eng.update(frames[i]) for i in range(1, 18)}
+    h = {i: r.diagnostics.hybrid for i, r in out.items()}  # type: ignore[attr-defined]
+    assert all(h[i].consulted and h[i].why == "drotrack lost" for i in range(8, 15))
+    assert all(out[i].box is not None and box_iou(out[i].box, gt[i]) >= 0.5 for i in range(8, 15))  # type: ignore[arg-type]
+    assert h[8].source == "nano" and dt.inits >= 2
+
+
+def test_disagreement_lowers_the_confidence_and_enters_the_queue(shared_data: Path, nanotrack_dir: Path) -> None:
+    """DroTrack confidently on the background at frames 9-11 of boat1: the check at frame 9
+    disagrees, the confidence falls well below DroTrack's 0.9, the frames after it are checked
+    too, and the queue names the disagreement."""
+    from drotrack_annotate.review_queue import diagnostic_signals
+
+    frames, gt = _clip(shared_data, "boat1", 16)
+    dt = _Scripted(gt, wrong={9, 10, 11})
+    eng = _hybrid(nanotrack_dir, dt, check_every=3)
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    out = {i: eng.update(frames[i]) for i in range(1, 16)}
+    h9 = out[9].diagnostics.hybrid  # type: ignore[attr-defined]
+    assert h9.consulted and h9.iou < 0.5
+    assert h9.decision in ("nano took over", "disagree: kept drotrack")
+    assert out[9].confidence < 0.9 * 0.7 or (h9.decision == "nano took over" and box_iou(out[9].box, gt[9]) >= 0.5)  # type: ignore[arg-type]
+    assert out[10].diagnostics.hybrid.consulted  # type: ignore[attr-defined]  # a follow-up
+    assert diagnostic_signals([out[9].diagnostics.to_dict()])["peer_iou"] < 0.5
+    # Agreeing checks keep a high confidence.
+    assert out[3].diagnostics.hybrid.decision == "agree" and out[3].confidence >= 0.8  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("bad", [{"check_every": -1}, {"unsure_every": 1.5}, {"agree_iou": 2.0}, {"max_reach": 0.5}])
+def test_bad_hybrid_params_are_refused(bad: dict) -> None:
+    from drotrack_annotate.errors import InputError
+
+    with pytest.raises(InputError, match="hybrid"):
+        HybridParams(**bad)
