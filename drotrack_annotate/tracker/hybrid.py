@@ -63,9 +63,11 @@ class HybridParams:
     # scale NanoTrack was trained at, and it finds less (tests/test_nanosearch.py).
     max_reach: float = 1.5
     redetect_window: float = 0.2  # Hanning window weight of a widened search (appearance first)
+    check_window: float = 0.455  # ... and of a verification at DroTrack's place (NanoTrack's own: 0.455)
+    colour_margin: float = 0.1  # NanoTrack's box may look this much less like the target than DroTrack's and still take over
 
     def __post_init__(self) -> None:
-        for name in ("consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window"):
+        for name in ("consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be in [0, 1]")
@@ -148,6 +150,8 @@ class HybridEngine:
         self._last: Box | None = None  # the last box the hybrid output
         self._size: tuple[float, float] = (1.0, 1.0)  # NanoTrack's own estimate of the target's size
         self._offset = (0.0, 0.0)  # NanoTrack's centre minus DroTrack's at the last agreement
+        self._size_at = 0  # the frame NanoTrack last measured the size on
+        self._vel = (0.0, 0.0)  # the output box's recent motion, px per frame
         self._since_check = 0
         self._follow = 0
         self._lost_for = 0  # consecutive frames without a box
@@ -171,7 +175,7 @@ class HybridEngine:
         self._ref = _box_hist(frame, box)
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
-        self._size, self._offset = (box.w, box.h), (0.0, 0.0)
+        self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
         h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms)
         return FrameResult(res.box, res.status, res.confidence, _with_hybrid(res.diagnostics, h, ms))
@@ -191,6 +195,19 @@ class HybridEngine:
             return "periodic check"
         return ""
 
+    def _moved(self, box: Box | None) -> None:
+        """Keep the last output box and its velocity (an EMA of the per-frame motion)."""
+        if box is not None and self._last is not None and self._lost_for == 0:
+            vx, vy = self._vel
+            self._vel = (0.5 * vx + 0.5 * (box.cx - self._last.cx), 0.5 * vy + 0.5 * (box.cy - self._last.cy))
+        if box is not None:
+            self._last = box
+
+    def _ref_sim(self, frame: np.ndarray, b: Box) -> float:
+        """Colour histogram of ``b`` against the reviewer's box (-1 when it cannot be told)."""
+        cur = _box_hist(frame, b) if self._ref is not None else None
+        return hist_similarity(self._ref, cur) if cur is not None and self._ref is not None else -1.0
+
     def _place(self, d: Box, width: int, height: int) -> Box | None:
         """DroTrack's box as the hybrid outputs it: DroTrack's centre (moved by the offset
         NanoTrack measured at the last agreement), NanoTrack's size. DroTrack's motion is
@@ -202,14 +219,18 @@ class HybridEngine:
     def _search(self, frame: np.ndarray, d: FrameResult) -> tuple[SearchResult, float]:
         hp = self.hp
         w, h = self._size
-        if d.box is not None:
-            cx, cy = d.box.cx + self._offset[0], d.box.cy + self._offset[1]
-            at, reach, wi = Box(cx - w / 2, cy - h / 2, w, h), 1.0, None
+        confident = d.box is not None and d.status is TrackStatus.TRACKING and d.confidence >= hp.consult_below
+        if confident:
+            cx, cy = d.box.cx + self._offset[0], d.box.cy + self._offset[1]  # type: ignore[union-attr]
+            at, reach, wi = Box(cx - w / 2, cy - h / 2, w, h), 1.0, hp.check_window
         else:
+            # DroTrack unsure or lost: its place lags a fast target (it restarts from rest);
+            # the hybrid's own last box moved on by its recent velocity leads it.
             last = self._last if self._last is not None else self._tmpl.box  # type: ignore[union-attr]
-            at = Box(last.cx - w / 2, last.cy - h / 2, w, h)
+            vx, vy = self._vel
+            at = Box(last.cx + vx - w / 2, last.cy + vy - h / 2, w, h)
             reach = min(hp.max_reach, 1.0 + hp.reach_step * self._lost_for)
-            wi = hp.redetect_window if reach > 1.0 else None
+            wi = hp.redetect_window if reach > 1.0 else hp.check_window
         assert self._tmpl is not None
         return self._nets.search(frame, self._tmpl, at.cx, at.cy, max(at.w, 1.0), max(at.h, 1.0), reach, wi), reach
 
@@ -225,7 +246,7 @@ class HybridEngine:
         if not why:
             self._since_check += 1
             conf = d.confidence * self._trust
-            self._last = placed if placed is not None else self._last
+            self._moved(placed)
             self._lost_for = 0 if placed is not None else self._lost_for + 1
             h = HybridDiagnostics(drotrack_confidence=d.confidence, drotrack_status=d.status.value,
                                   source="drotrack" if placed else "none", trust=self._trust)
@@ -270,28 +291,39 @@ class HybridEngine:
             self._follow = hp.follow_up
             # The disagreement itself lowers the confidence: one of the two is wrong.
             penalty = 1.0 - (hp.agree_iou - iou) / hp.agree_iou * 0.6
-            if ns >= need:
+            # The colours decide between two confident trackers: NanoTrack's box must look at
+            # least as much like the reviewer's box as DroTrack's does (a look-alike in the
+            # spray scores high in NanoTrack's map, not in the histogram).
+            looks = self._ref_sim(frame, nb) >= self._ref_sim(frame, placed) - hp.colour_margin
+            if ns >= need and looks:
                 box, source, reinit = nb, "nano", True
                 conf = ns * penalty
                 decision = "nano took over"
                 trust = penalty
             else:
                 conf = min(d.confidence, 1.0 - ns) * penalty
-                decision = "disagree: kept drotrack"
+                decision = "disagree: kept drotrack" if looks else "disagree: nano's box looks unlike the target"
                 trust = penalty * (1.0 - 0.5 * ns)
+        if source == "nano" and box is not None:
+            # NanoTrack moves the size lr of the way to its regression on every frame it
+            # tracks; searched every k-th frame, it moves as far as k such steps would.
+            k = max(1, self._f - self._size_at)
+            t = 1.0 - (1.0 - min(max(r.lr, 0.0), 1.0)) ** k
+            w0, h0 = self._size
+            self._size = (w0 + (r.regressed.w - w0) * t, h0 + (r.regressed.h - h0) * t)
+            self._size_at = self._f
+            box = in_frame(Box(box.cx - self._size[0] / 2, box.cy - self._size[1] / 2, *self._size), fw, fh) or box
         if reinit and box is not None:
             self._dt.init(frame, box)
             self._offset = (0.0, 0.0)
-        if source == "nano" and box is not None:
-            self._size = (box.w, box.h)
         self._trust = trust
         status = TrackStatus.LOST if box is None else (TrackStatus.UNCERTAIN if conf < 0.5 else TrackStatus.TRACKING)
         ref = float("nan")
         if box is not None and self._ref is not None:
             cur = _box_hist(frame, box)
             ref = hist_similarity(self._ref, cur) if cur is not None else float("nan")
+        self._moved(box)
         self._lost_for = 0 if box is not None else self._lost_for + 1
-        self._last = box if box is not None else self._last
         ms = (time.perf_counter() - t0) * 1000.0
         h = HybridDiagnostics(
             consulted=True, why=why, reach=reach, nano_score=r.score, nano_peak=r.peak, nano_second=r.second,

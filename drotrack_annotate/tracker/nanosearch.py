@@ -80,6 +80,7 @@ class SearchResult:
     second: float  # the best raw score off the chosen box: a look-alike
     sharpness: float  # peak minus the map's mean: a flat map has seen nothing
     scale: float  # full-res px per search-crop px (the crop's reach / 255)
+    lr: float  # how far ``box``'s size moved from the given size to ``regressed``'s
     ms: float
 
     @property
@@ -217,7 +218,7 @@ class NanoNets:
         return SearchResult(
             box=_box_c(rcx, rcy, nw, nh), regressed=_box_c(rcx, rcy, max(rw, 1e-3), max(rh, 1e-3)),
             score=s_best, pscore=float(pscore[best]), peak=float(score.max()), second=float(far.max()),
-            sharpness=float(score.max() - score.mean()), scale=1.0 / scale_z_eff, ms=ms,
+            sharpness=float(score.max() - score.mean()), scale=1.0 / scale_z_eff, lr=lr, ms=ms,
         )
 
 
