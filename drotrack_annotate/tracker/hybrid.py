@@ -41,7 +41,7 @@ from drotrack_annotate.review_queue import box_iou
 from drotrack_annotate.tracker.corners import color_hist, hist_similarity
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, _Diag
 from drotrack_annotate.tracker.drotrack import DroTrack
-from drotrack_annotate.tracker.nano import MIN_SIDE, load_nets
+from drotrack_annotate.tracker.nano import MIN_SIDE, load_nets, nano_confidence
 from drotrack_annotate.tracker.nanosearch import SearchResult, Template
 from drotrack_annotate.types import Box, TrackStatus
 
@@ -155,7 +155,8 @@ class HybridEngine:
         self._since_check = 0
         self._follow = 0
         self._lost_for = 0  # consecutive frames without a box
-        self._trust = 1.0
+        self._trust = 1.0  # the last check's verdict (the confidence of the frames after it)
+        self._level = 1.0  # NanoTrack's running score level
         self._ref: np.ndarray | None = None  # the initial box's colour histogram
         self.consulted_frames: list[int] = []  # frames (since init) NanoTrack was run on
         self._f = 0
@@ -175,6 +176,7 @@ class HybridEngine:
         self._ref = _box_hist(frame, box)
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
+        self._level = 1.0
         self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
         h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms)
@@ -245,13 +247,14 @@ class HybridEngine:
         placed = self._place(d.box, fw, fh) if d.box is not None else None
         if not why:
             self._since_check += 1
-            conf = d.confidence * self._trust
             self._moved(placed)
             self._lost_for = 0 if placed is not None else self._lost_for + 1
             h = HybridDiagnostics(drotrack_confidence=d.confidence, drotrack_status=d.status.value,
                                   source="drotrack" if placed else "none", trust=self._trust)
-            return FrameResult(placed, d.status if placed is not None else TrackStatus.LOST, conf if placed is not None else 0.0,
-                               _with_hybrid(d.diagnostics, h, 0.0))
+            if placed is None:
+                return FrameResult(None, TrackStatus.LOST, 0.0, _with_hybrid(d.diagnostics, h, 0.0))
+            status = TrackStatus.UNCERTAIN if self._trust < 0.5 else TrackStatus.TRACKING
+            return FrameResult(placed, status, self._trust, _with_hybrid(d.diagnostics, h, 0.0))
 
         t0 = time.perf_counter()
         self.consulted_frames.append(self._f)
@@ -262,48 +265,35 @@ class HybridEngine:
         self._follow = max(0, self._follow - 1)
         iou = box_iou(placed, nb) if placed is not None and nb is not None else float("nan")
 
-        box, status, conf, source, decision, reinit = placed, d.status, d.confidence, "drotrack", "", False
+        box, source, decision, reinit = placed, "drotrack", "", False
         if placed is None:
             if nb is not None and ns >= hp.lost_score:
                 box, source, reinit = nb, "nano", ns >= hp.takeover_score
-                conf = ns * 0.7  # DroTrack saw nothing there: a re-detection to confirm
                 decision = "nano re-detected" if reinit else "nano's box (drotrack lost)"
                 self._follow = hp.follow_up
             else:
                 decision, source = "both lost", "none"
-            trust = 1.0
         elif nb is None or d.box is None:
             decision = "nano gave no box"
-            trust = 0.8
-            conf = d.confidence * trust
         elif iou >= hp.agree_iou:
             decision = "agree"
             if ns >= hp.lost_score:
                 # NanoTrack's box, and its offset from DroTrack's carried to the next frames.
                 box, source = nb, "nano"
                 self._offset = (nb.cx - d.box.cx, nb.cy - d.box.cy)  # type: ignore[union-attr]
-            # Two trackers on the same box: trust in proportion to NanoTrack's score.
-            trust = 0.5 + 0.5 * ns
-            conf = max(d.confidence, ns) * (0.6 + 0.4 * iou) * trust
         else:
             unsure = d.status is not TrackStatus.TRACKING or d.confidence < hp.consult_below
             need = hp.takeover_score if unsure else hp.override_score
             self._follow = hp.follow_up
-            # The disagreement itself lowers the confidence: one of the two is wrong.
-            penalty = 1.0 - (hp.agree_iou - iou) / hp.agree_iou * 0.6
             # The colours decide between two confident trackers: NanoTrack's box must look at
             # least as much like the reviewer's box as DroTrack's does (a look-alike in the
             # spray scores high in NanoTrack's map, not in the histogram).
             looks = self._ref_sim(frame, nb) >= self._ref_sim(frame, placed) - hp.colour_margin
             if ns >= need and looks:
                 box, source, reinit = nb, "nano", True
-                conf = ns * penalty
                 decision = "nano took over"
-                trust = penalty
             else:
-                conf = min(d.confidence, 1.0 - ns) * penalty
                 decision = "disagree: kept drotrack" if looks else "disagree: nano's box looks unlike the target"
-                trust = penalty * (1.0 - 0.5 * ns)
         if source == "nano" and box is not None:
             # NanoTrack moves the size lr of the way to its regression on every frame it
             # tracks; searched every k-th frame, it moves as far as k such steps would.
@@ -316,18 +306,25 @@ class HybridEngine:
         if reinit and box is not None:
             self._dt.init(frame, box)
             self._offset = (0.0, 0.0)
-        self._trust = trust
-        status = TrackStatus.LOST if box is None else (TrackStatus.UNCERTAIN if conf < 0.5 else TrackStatus.TRACKING)
         ref = float("nan")
         if box is not None and self._ref is not None:
             cur = _box_hist(frame, box)
             ref = hist_similarity(self._ref, cur) if cur is not None else float("nan")
+        if box is not None:
+            # The verdict: NanoTrack's confidence in the box (its score against its running
+            # level, a look-alike, the colours against the reviewer's box), less where the
+            # two trackers disagree; carried to the unchecked frames until the next check.
+            v = nano_confidence(r.score, self._level, r.second, ref, 0.0)
+            self._trust = v * min(1.0, 0.5 + iou) if math.isfinite(iou) else v
+            self._level += 0.1 * (r.score - self._level)
+        conf = self._trust if box is not None else 0.0
+        status = TrackStatus.LOST if box is None else (TrackStatus.UNCERTAIN if conf < 0.5 else TrackStatus.TRACKING)
         self._moved(box)
         self._lost_for = 0 if box is not None else self._lost_for + 1
         ms = (time.perf_counter() - t0) * 1000.0
         h = HybridDiagnostics(
             consulted=True, why=why, reach=reach, nano_score=r.score, nano_peak=r.peak, nano_second=r.second,
             nano_box=list(r.box.as_tuple()), drotrack_confidence=d.confidence, drotrack_status=d.status.value, iou=iou,
-            source=source, decision=decision, reinit=reinit, trust=trust, ref_hist=ref, ms_nano=ms,
+            source=source, decision=decision, reinit=reinit, trust=self._trust, ref_hist=ref, ms_nano=ms,
         )
         return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms))
