@@ -70,23 +70,18 @@ def _hybrid(nanotrack_dir: Path, scripted: _Scripted | None = None, **hp: object
     return eng
 
 
-@pytest.mark.parametrize(("calm_after", "expected"), [
-    (1000, [3, 6, 9, 11, 13, 16, 19, 22]),  # never calm: every 3rd frame
-    (3, [3, 6, 9, 11, 13, 18, 23]),  # calm after three good verdicts: every 5th
-])
-def test_nano_runs_only_on_the_scheduled_frames(shared_data: Path, nanotrack_dir: Path, calm_after: int, expected: list[int]) -> None:
+def test_nano_runs_only_on_the_scheduled_frames(shared_data: Path, nanotrack_dir: Path) -> None:
     """boat1, DroTrack confident but for frames 10-13: NanoTrack's nets run every 3rd frame,
-    every 2nd while DroTrack is unsure, every 5th once the checks have been calm, and on no
-    other frame."""
+    every 2nd while DroTrack is unsure, and on no other frame."""
     frames, gt = _clip(shared_data, "boat1", 25)
     dt = _Scripted(gt, unsure={10, 11, 12, 13})
-    eng = _hybrid(nanotrack_dir, dt, check_every=3, unsure_every=2, calm_every=5, calm_after=calm_after)
+    eng = _hybrid(nanotrack_dir, dt, check_every=3, unsure_every=2)
     eng.init(frames[0], gt[0])  # type: ignore[arg-type]
     out = [eng.update(f) for f in frames[1:]]
+    expected = [3, 6, 9, 11, 13, 16, 19, 22]
     assert eng.consulted_frames == expected and eng.search_calls == expected  # type: ignore[attr-defined]
     assert [i for i, r in enumerate(out, 1) if r.diagnostics.hybrid.consulted] == expected  # type: ignore[attr-defined]
     assert all(out[f - 1].diagnostics.hybrid.decision == "agree" for f in expected)  # type: ignore[attr-defined]
-    assert all(out[f - 1].confidence >= 0.9 for f in expected)  # the verdicts that made it calm
     assert dt.inits == 1  # agreement re-initialises nothing
     # Every output box is on the boat (DroTrack's centre, NanoTrack's size).
     assert min(box_iou(r.box, g) for r, g in zip(out, gt[1:], strict=True)) >= 0.7  # type: ignore[arg-type]

@@ -7,8 +7,7 @@ at DroTrack's box? A search is made
 
 * on every frame where DroTrack is lost;
 * every ``unsure_every`` frames while DroTrack is uncertain or below ``consult_below``;
-* every ``check_every`` frames anyway (verification of a confident DroTrack), every
-  ``calm_every`` once ``calm_after`` checks in a row gave a verdict of 0.9 or more;
+* every ``check_every`` frames anyway (verification of a confident DroTrack);
 * on the ``follow_up`` frames after they disagreed or NanoTrack took over.
 
 The search is centred on DroTrack's box (or, DroTrack lost, on the last box the hybrid stood
@@ -54,10 +53,6 @@ class HybridParams:
     check_every: int = 3  # frames between verifications of a confident DroTrack (0 = never)
     consult_below: float = 0.6  # DroTrack confidence under which it counts as unsure ...
     unsure_every: int = 2  # ... and is verified every this many frames (a lost DroTrack: every frame)
-    # After calm_after checks in a row with a verdict >= 0.9, one check in calm_every frames
-    # (a third fewer searches on the six sequences, the same AUC); any lower verdict: check_every.
-    calm_every: int = 5
-    calm_after: int = 3
     follow_up: int = 2  # frames NanoTrack stays consulted after a disagreement or a takeover
     agree_iou: float = 0.5  # the two boxes agree at this IoU or more
     takeover_score: float = 0.6  # NanoTrack score needed to replace an unsure DroTrack's box
@@ -76,7 +71,7 @@ class HybridParams:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be in [0, 1]")
-        for name in ("check_every", "unsure_every", "calm_every", "calm_after", "follow_up"):
+        for name in ("check_every", "unsure_every", "follow_up"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
@@ -162,7 +157,6 @@ class HybridEngine:
         self._lost_for = 0  # consecutive frames without a box
         self._trust = 1.0  # the last check's verdict (the confidence of the frames after it)
         self._level = 1.0  # NanoTrack's running score level
-        self._calm = 0  # checks in a row with a verdict of 0.9 or more
         self._ref: np.ndarray | None = None  # the initial box's colour histogram
         self.consulted_frames: list[int] = []  # frames (since init) NanoTrack was run on
         self._f = 0
@@ -182,7 +176,7 @@ class HybridEngine:
         self._ref = _box_hist(frame, box)
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
-        self._level, self._calm = 1.0, 0
+        self._level = 1.0
         self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
         h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms)
@@ -199,10 +193,7 @@ class HybridEngine:
             return "drotrack uncertain"
         if d.confidence < hp.consult_below and due >= hp.unsure_every:
             return f"drotrack confidence {d.confidence:.2f}"
-        every = hp.check_every
-        if every and self._calm >= hp.calm_after:
-            every = max(every, hp.calm_every)
-        if every and due >= every:
+        if hp.check_every and due >= hp.check_every:
             return "periodic check"
         return ""
 
@@ -326,7 +317,6 @@ class HybridEngine:
             v = nano_confidence(r.score, self._level, r.second, ref, 0.0)
             self._trust = v * min(1.0, 0.5 + iou) if math.isfinite(iou) else v
             self._level += 0.1 * (r.score - self._level)
-        self._calm = self._calm + 1 if box is not None and self._trust >= 0.9 else 0
         conf = self._trust if box is not None else 0.0
         status = TrackStatus.LOST if box is None else (TrackStatus.UNCERTAIN if conf < 0.5 else TrackStatus.TRACKING)
         self._moved(box)
