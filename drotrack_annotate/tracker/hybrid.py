@@ -41,7 +41,7 @@ from drotrack_annotate.review_queue import box_iou
 from drotrack_annotate.tracker.corners import color_hist, hist_similarity
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, _Diag
 from drotrack_annotate.tracker.drotrack import DroTrack
-from drotrack_annotate.tracker.nano import MIN_SIDE, load_nets, nano_confidence
+from drotrack_annotate.tracker.nano import in_frame, load_nets, nano_confidence
 from drotrack_annotate.tracker.nanosearch import SearchResult, Template
 from drotrack_annotate.types import Box, TrackStatus
 
@@ -121,12 +121,6 @@ def _with_hybrid(d: FrameDiagnostics, h: HybridDiagnostics, extra_ms: float) -> 
     base = {f.name: getattr(d, f.name) for f in dataclasses.fields(FrameDiagnostics)}
     base["timing"] = dataclasses.replace(d.timing, total=d.timing.total + extra_ms)
     return HybridFrameDiagnostics(**base, hybrid=h)
-
-
-def in_frame(b: Box, width: int, height: int) -> Box | None:
-    """``b`` clipped to the frame; None once what is left is a sliver (``MIN_SIDE``)."""
-    c = b.clipped(width, height)
-    return None if c.is_empty() or min(c.w, c.h) < MIN_SIDE else c
 
 
 def search_confidence(r: SearchResult) -> float:

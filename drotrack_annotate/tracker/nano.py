@@ -11,7 +11,7 @@ arithmetic, the same boxes; its score map open). Its confidence (:func:`nano_con
 NanoTrack's score less the signs of a failure: a drop below the score's running level, a
 look-alike's peak in the map, a box whose colours are not the template's, a size jump.
 NanoTrack's own score stays near 1 on a look-alike (a second gull). ``cv2.TrackerNano``
-itself (:func:`nano_factory`, :class:`NanoStep`) is the peer the benchmarks time against.
+itself (:func:`nano_factory`) is the peer the benchmarks time against.
 """
 
 from __future__ import annotations
@@ -38,9 +38,9 @@ if TYPE_CHECKING:
 
 NANO_FILES = ("nanotrack_backbone_sim.onnx", "nanotrack_head_sim.onnx")
 NANO_ENV = "DROTRACK_NANOTRACK_DIR"
-#: Below this tracking score a NanoTrack box is reported UNCERTAIN; below LOST_BELOW, LOST.
+#: Below this confidence a NanoTrack box is reported UNCERTAIN (it never reports LOST: it
+#: always has a best cell; a box leaving the frame is the only lost frame).
 UNCERTAIN_BELOW = 0.5
-LOST_BELOW = 0.15
 
 
 class NanoModelsMissing(DroTrackError):
@@ -157,60 +157,21 @@ class NanoFrameDiagnostics(FrameDiagnostics):
         return out
 
 
-def status_of(score: float) -> TrackStatus:
-    if score < LOST_BELOW:
-        return TrackStatus.LOST
-    return TrackStatus.UNCERTAIN if score < UNCERTAIN_BELOW else TrackStatus.TRACKING
-
-
-class NanoStep:
-    """One NanoTrack instance, stepped by hand: what :class:`NanoEngine` and the hybrid share."""
-
-    def __init__(self, factory: Any) -> None:
-        self._factory = factory
-        self._t: Any = None
-
-    @property
-    def initialised(self) -> bool:
-        return self._t is not None
-
-    def init(self, frame: np.ndarray, box: Box) -> float:
-        """(Re-)initialise on ``box``; returns milliseconds. A fresh instance every time:
-        cv2 trackers keep state across init calls."""
-        t0 = time.perf_counter()
-        self._t = self._factory()
-        self._t.init(frame, int_rect(box))
-        return (time.perf_counter() - t0) * 1000.0
-
-    def update(self, frame: np.ndarray) -> NanoDiagnostics:
-        if self._t is None:
-            raise InputError("nano: update() before init()")
-        t0 = time.perf_counter()
-        try:
-            ok, rect = self._t.update(frame)
-            score = float(self._t.getTrackingScore())
-        except cv2.error as e:
-            # A tracker that throws (box left the frame, internal assertion) failed on this
-            # frame: lost, as the tracker would say, and the run goes on.
-            return NanoDiagnostics(True, 0.0, False, [], str(e).strip().splitlines()[-1], (time.perf_counter() - t0) * 1000.0)
-        ms = (time.perf_counter() - t0) * 1000.0
-        x, y, w, h = (float(v) for v in rect)
-        good = bool(ok) and all(np.isfinite((x, y, w, h))) and w > 0 and h > 0
-        return NanoDiagnostics(True, score if np.isfinite(score) else 0.0, good, [x, y, w, h] if good else [], "", ms)
-
-
 #: A box narrower than this (px) is no box: what is left of one leaving the frame, which no
 #: tracker can be initialised on (DroTrack refuses it; the hybrid re-initialises on NanoTrack's).
 MIN_SIDE = 2.0
 
 
+def in_frame(b: Box, width: int, height: int) -> Box | None:
+    """``b`` clipped to the frame; None once what is left is a sliver under ``MIN_SIDE``."""
+    c = b.clipped(width, height)
+    return None if c.is_empty() or min(c.w, c.h) < MIN_SIDE else c
+
+
 def nano_box(d: NanoDiagnostics, width: int, height: int) -> Box | None:
     """NanoTrack's box, clipped to the frame; None when it gave none, it left the frame, or
     what is left inside is a sliver under ``MIN_SIDE``."""
-    if not d.box:
-        return None
-    b = Box(*d.box).clipped(width, height)
-    return None if b.is_empty() or min(b.w, b.h) < MIN_SIDE else b
+    return in_frame(Box(*d.box), width, height) if d.box else None
 
 
 @dataclass(frozen=True)
