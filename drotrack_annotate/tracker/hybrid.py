@@ -38,10 +38,10 @@ import numpy as np
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.params import DroTrackParams
 from drotrack_annotate.review_queue import box_iou
-from drotrack_annotate.tracker.corners import color_hist, hist_similarity
+from drotrack_annotate.tracker.corners import hist_similarity
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, _Diag
 from drotrack_annotate.tracker.drotrack import DroTrack
-from drotrack_annotate.tracker.nano import in_frame, load_nets, nano_confidence
+from drotrack_annotate.tracker.nano import box_hist, in_frame, load_nets, nano_confidence
 from drotrack_annotate.tracker.nanosearch import SearchResult, Template
 from drotrack_annotate.types import Box, TrackStatus
 
@@ -108,15 +108,6 @@ class HybridFrameDiagnostics(FrameDiagnostics):
     hybrid: HybridDiagnostics = field(default_factory=HybridDiagnostics)
 
 
-def _box_hist(frame: np.ndarray, box: Box) -> np.ndarray | None:
-    h, w = frame.shape[:2]
-    x0, y0 = max(0, int(box.x)), max(0, int(box.y))
-    x1, y1 = min(w, int(np.ceil(box.x2))), min(h, int(np.ceil(box.y2)))
-    if x1 - x0 < 2 or y1 - y0 < 2:
-        return None
-    return color_hist(frame[y0:y1, x0:x1], 8)
-
-
 def _with_hybrid(d: FrameDiagnostics, h: HybridDiagnostics, extra_ms: float) -> HybridFrameDiagnostics:
     base = {f.name: getattr(d, f.name) for f in dataclasses.fields(FrameDiagnostics)}
     base["timing"] = dataclasses.replace(d.timing, total=d.timing.total + extra_ms)
@@ -167,7 +158,7 @@ class HybridEngine:
         res = self._dt.init(frame, box)
         t0 = time.perf_counter()
         self._tmpl = self._nets.template(frame, box)
-        self._ref = _box_hist(frame, box)
+        self._ref = box_hist(frame, box)
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
         self._level = 1.0
@@ -201,7 +192,7 @@ class HybridEngine:
 
     def _ref_sim(self, frame: np.ndarray, b: Box) -> float:
         """Colour histogram of ``b`` against the reviewer's box (-1 when it cannot be told)."""
-        cur = _box_hist(frame, b) if self._ref is not None else None
+        cur = box_hist(frame, b) if self._ref is not None else None
         return hist_similarity(self._ref, cur) if cur is not None and self._ref is not None else -1.0
 
     def _place(self, d: Box, width: int, height: int) -> Box | None:
@@ -302,7 +293,7 @@ class HybridEngine:
             self._offset = (0.0, 0.0)
         ref = float("nan")
         if box is not None and self._ref is not None:
-            cur = _box_hist(frame, box)
+            cur = box_hist(frame, box)
             ref = hist_similarity(self._ref, cur) if cur is not None else float("nan")
         if box is not None:
             # The verdict: NanoTrack's confidence in the box (its score against its running

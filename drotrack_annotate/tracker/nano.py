@@ -1,4 +1,4 @@
-"""NanoTrack v2 (OpenCV's ``cv2.TrackerNano``) as a tracking engine (preset ``nano``).
+"""NanoTrack v2 as a tracking engine (preset ``nano``), its model files and its confidence.
 
 The two ONNX files (:data:`NANO_FILES`) are looked up, never downloaded, in this order:
 ``--nano-models DIR`` (an argument), ``$DROTRACK_NANOTRACK_DIR``, then the user data folder
@@ -222,7 +222,7 @@ class NanoEngine:
     def init(self, frame: np.ndarray, box: Box) -> FrameResult:
         ms = self._nano.init(frame, box)
         self._since, self._level, self._prev_area = 0, 1.0, max(box.area, 1.0)
-        self._hist = _box_hist(frame, box)
+        self._hist = box_hist(frame, box)
         diag = NanoFrameDiagnostics(0, timing=TimingDiagnostics(total=ms), nano=NanoDiagnostics(True, 1.0, True, list(box.as_tuple()), "", ms))
         return FrameResult(box, TrackStatus.TRACKING, 1.0, diag)
 
@@ -235,7 +235,7 @@ class NanoEngine:
         box = nano_box(d, frame.shape[1], frame.shape[0])
         hist = float("nan")
         if box is not None and self._hist is not None:
-            cur = _box_hist(frame, box)
+            cur = box_hist(frame, box)
             hist = hist_similarity(self._hist, cur) if cur is not None else float("nan")
         jump = abs(math.log(max(ib.area, 1.0) / self._prev_area))
         conf = nano_confidence(r.score, self._level, r.second, hist, jump) if box is not None else 0.0
@@ -249,7 +249,8 @@ class NanoEngine:
         return FrameResult(None if status is TrackStatus.LOST else box, status, conf, diag)
 
 
-def _box_hist(frame: np.ndarray, box: Box) -> np.ndarray | None:
+def box_hist(frame: np.ndarray, box: Box) -> np.ndarray | None:
+    """The colour histogram of ``box`` in ``frame`` (None for a box under 2 px inside it)."""
     h, w = frame.shape[:2]
     x0, y0 = max(0, int(box.x)), max(0, int(box.y))
     x1, y1 = min(w, int(math.ceil(box.x2))), min(h, int(math.ceil(box.y2)))

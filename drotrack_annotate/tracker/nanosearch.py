@@ -14,13 +14,12 @@ without re-initialising it (which replaces the template with whatever box it is 
   raw peak, a distractor's peak, the map's sharpness), which the confidence of ``nano`` and
   ``hybrid`` is built from.
 
-:class:`NanoTrackPy` is ``cv2.TrackerNano`` rebuilt on these pieces. With
-``NanoSearchParams(opencv=True)`` it reproduces OpenCV's arithmetic (``tracker_nano.cpp``),
-quirks included: its scale penalty compares the predicted size with the target's *position*,
-its search crop is twice the exemplar's (an integer division), and its tracking score is the
-windowed, penalised score. ``tests/test_nanosearch.py`` checks its boxes against
-``cv2.TrackerNano`` on the real sequences. ``opencv=False`` is the pysot post-processing the
-net was trained with (scale penalty against the target's size, a 255/127 search crop).
+:class:`NanoTrackPy` is ``cv2.TrackerNano`` rebuilt on these pieces, with OpenCV 5's
+arithmetic: the exemplar side from the integer ``w + h``, a search crop 255/127 of it, the
+scale penalty against the target's size (OpenCV 4's source compared it with the target's
+*position*, and cropped twice the exemplar), the tracking score as the windowed, penalised
+score, the size clipped to [10, frame side]. One step equals cv2.TrackerNano's box and score
+on the real sequences (``tests/test_nanosearch.py``).
 """
 
 from __future__ import annotations
@@ -44,13 +43,12 @@ SCORE_SIZE = 16  # (255 - 127) / 16 + 8: the head's output map
 
 @dataclass(frozen=True)
 class NanoSearchParams:
-    """NanoTrack's post-processing constants (OpenCV's values) and which arithmetic to follow."""
+    """NanoTrack's post-processing constants (OpenCV's values)."""
 
     window_influence: float = 0.455  # weight of the Hanning window against the score
     penalty_k: float = 0.055  # scale / aspect change penalty
     lr: float = 0.37  # how fast the size follows the regression (times the cell's score)
     context: float = 0.5  # context around the box in the exemplar crop, in (w + h)
-    opencv: bool = True  # reproduce cv2.TrackerNano exactly (module docstring)
 
     def __post_init__(self) -> None:
         for name in ("window_influence", "penalty_k", "lr", "context"):
@@ -65,7 +63,6 @@ class Template:
 
     features: np.ndarray  # (1, 48, 8, 8) float32
     box: Box
-    hist: np.ndarray | None  # the box's colour histogram (colour agreement later)
 
 
 @dataclass(frozen=True)
@@ -131,9 +128,10 @@ def _recip_max(r: np.ndarray) -> np.ndarray:
     return np.maximum(r, 1.0 / r)
 
 
-def exemplar_side(w: float, h: float, context: float, opencv: bool) -> float:
-    """Side (px, full resolution) of the square the exemplar crop covers for a w x h target."""
-    s = (int(w + h) if opencv else (w + h)) * context
+def exemplar_side(w: float, h: float, context: float) -> float:
+    """Side (px, full resolution) of the square the exemplar crop covers for a w x h target
+    (TrackerNano's update: the context from the integer w + h)."""
+    s = int(w + h) * context
     return math.sqrt((w + s) * (h + s))
 
 
@@ -156,7 +154,7 @@ class NanoNets:
         crop = _crop(frame, cx, cy, int(side), EXEMPLAR)
         self.backbone.setInput(_blob(crop))
         feats = self.backbone.forward().copy()
-        return Template(feats, box, None)
+        return Template(feats, box)
 
     def features(self, frame: np.ndarray, cx: float, cy: float, side: int) -> np.ndarray:
         self.backbone.setInput(_blob(_crop(frame, cx, cy, side, INSTANCE)))
@@ -172,14 +170,10 @@ class NanoNets:
         """
         t0 = time.perf_counter()
         p = self.params
-        side = exemplar_side(w, h, p.context, p.opencv)
-        scale_z = EXEMPLAR / side  # crop px per full-res px at reach 1
-        if p.opencv:
-            crop_side = int(side * INSTANCE / EXEMPLAR * reach)
-            scale_z_eff = scale_z / reach
-        else:
-            crop_side = int(round(side * INSTANCE / EXEMPLAR * reach))
-            scale_z_eff = INSTANCE / max(crop_side, 1)
+        side = exemplar_side(w, h, p.context)
+        # Crop px per full-res px: cv2 takes 127 / side, not 255 / the crop it resized.
+        scale_z_eff = EXEMPLAR / side / reach
+        crop_side = int(side * INSTANCE / EXEMPLAR * reach)
         self.head.setInput(tmpl.features, "input1")
         self.head.setInput(self.features(frame, cx, cy, crop_side), "input2")
         cls, loc = self.head.forward(["output1", "output2"])
