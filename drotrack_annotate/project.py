@@ -509,6 +509,16 @@ class SessionRow:
     error: str = ""
 
 
+def session_row(name: str, status: str, s: Any, error: str = "") -> SessionRow:
+    """The counts of one open session (also a live one: the review UI's list)."""
+    summ = s.summary()
+    q = len(s.queue(None, n=None)) if summ["tracks"] else 0
+    # Proposals under imported ground truth count too: pre-labelling made them.
+    proposed = sum(s.proposal(t.track_id, f) is not None for t in s.tracks() for f in range(len(s)))
+    return SessionRow(name, status, summ["frames"], len(summ["tracks"]), proposed,
+                      sum(t["reviewed"] for t in summ["tracks"]), q, error)
+
+
 def session_rows(project: Path | str) -> list[SessionRow]:
     """Counts per session (opened read-only: works while jobs or reviewers use them)."""
     from drotrack_annotate.session import Session
@@ -521,14 +531,7 @@ def session_rows(project: Path | str) -> list[SessionRow]:
             rows.append(SessionRow(e.name, e.status, e.frames, error=e.error))
             continue
         with _named(e.name), Session.open(d, read_only=True, autosave_s=None) as s:
-            summ = s.summary()
-            q = len(s.queue(None, n=None)) if summ["tracks"] else 0
-            # Proposals under imported ground truth count too: pre-labelling made them.
-            proposed = sum(s.proposal(t.track_id, f) is not None for t in s.tracks() for f in range(len(s)))
-        rows.append(SessionRow(
-            e.name, e.status, summ["frames"], len(summ["tracks"]), proposed,
-            sum(t["reviewed"] for t in summ["tracks"]), q, e.error,
-        ))
+            rows.append(session_row(e.name, e.status, s, e.error))
     return rows
 
 

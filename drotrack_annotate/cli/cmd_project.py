@@ -204,10 +204,8 @@ def info_project(project: Path, as_json: bool) -> None:
 
 
 def review_pick(project: Path) -> Path:
-    """``review PROJECT``: print the sessions with their progress and queue, pick the next
-    one to review (:func:`project.next_to_review`) and return its folder. The UI serves one
-    session; to switch, stop it (Ctrl-C saves) and run ``review PROJECT`` again, or name the
-    session: ``review PROJECT/sessions/NAME``."""
+    """Print the sessions with their progress and queue, pick the next one to review
+    (:func:`project.next_to_review`) and return its folder."""
     rows = prj.session_rows(project)
     pick = prj.next_to_review(rows)
     for k, r in enumerate(rows, 1):
@@ -215,9 +213,50 @@ def review_pick(project: Path) -> Path:
         done = f"{r.reviewed or 0}/{frames} reviewed" if r.tracks is not None else r.status
         mark = ">" if r is pick else " "
         click.echo(f"{mark} {k:>3}. {r.name}: {done}, queue {'-' if r.queue is None else r.queue}")
-    click.echo(f"Opening {pick.name}; Ctrl-C saves it, then `drotrack-annotate review {project}` opens the next "
-               f"(or review {prj.session_path(project, '<name>')})")
+    click.echo(f"Opening {pick.name}; the panel's Project folder opens the others")
     return prj.session_path(project, pick.name)
+
+
+def project_token(project: Path) -> str:
+    """The project's review token (``PROJECT/.review-token``, made once): the printed URL then
+    stays valid whichever session the server shows, across restarts."""
+    from drotrack_annotate.ui.access import new_token, read_token, store_token
+
+    token = read_token(project)
+    if token is None:
+        token = new_token()
+        store_token(project, token)
+    return token
+
+
+def review_project(project: Path, serve: Callable[..., None], *, host: str, port: int, reviewer: str | None,
+                   token: str | None, no_token: bool) -> None:
+    """``review PROJECT``: serve the next session to review with the project's session list
+    in the UI (:mod:`drotrack_annotate.ui.project_panel`), which opens the others in place."""
+    from click.core import ParameterSource
+
+    from drotrack_annotate.session import Session
+
+    path = review_pick(project)
+    if token is None and not no_token:
+        token = project_token(project)
+    strict = click.get_current_context().get_parameter_source("port") is ParameterSource.COMMANDLINE
+
+    def attach(app: Any) -> Callable[[], None]:
+        from drotrack_annotate.ui.project_panel import ProjectPanel
+
+        def opened(where: Path, s: Any) -> None:
+            click.echo(f"Reviewing {where} ({len(s)} frames)")
+
+        return ProjectPanel(app, project, on_open=opened).attach().close
+
+    s = Session.open(path)
+    try:
+        serve(s, host=host, port=port, strict_port=strict, reviewer=reviewer, token=token, where=path,
+              no_token=no_token, attach=attach)
+    except BaseException:
+        s.close()  # idempotent: a session the panel replaced is closed already
+        raise
 
 
 def queue_project(project: Path, count: int, as_json: bool) -> None:

@@ -42,8 +42,10 @@ def find_sample(sample_dir: Path = SAMPLE_DIR) -> tuple[Path, Path]:
 
 
 def _serve(session: Any, *, host: str, port: int, strict_port: bool, reviewer: str | None,
-           token: str | None, where: Path, no_token: bool = False) -> None:
-    """Serve until Ctrl-C (or SIGTERM), then save and close the session."""
+           token: str | None, where: Path, no_token: bool = False,
+           attach: Any = None) -> None:
+    """Serve until Ctrl-C (or SIGTERM), then save and close the session (``attach(app)``:
+    before serving, e.g. review PROJECT's session list, which may replace the session)."""
     from drotrack_annotate.ui.app import ReviewApp, is_loopback
 
     if not is_loopback(host):
@@ -54,6 +56,7 @@ def _serve(session: Any, *, host: str, port: int, strict_port: bool, reviewer: s
         )
     app = ReviewApp(session, host=host, port=port, reviewer=reviewer, token=token,
                     no_token=no_token, strict_port=strict_port)
+    detach = attach(app) if attach is not None else None
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: Any) -> None:
@@ -77,11 +80,13 @@ def _serve(session: Any, *, host: str, port: int, strict_port: bool, reviewer: s
     finally:
         try:
             app.stop()
-            session.close()  # saves: journal folded into annotations.mcap
+            if detach is not None:
+                detach()
+            app.session.close()  # saves: journal folded into annotations.mcap
         finally:
             signal.signal(signal.SIGINT, old_int)
             signal.signal(signal.SIGTERM, old_term)
-    click.echo(f"Saved {where}")
+    click.echo(f"Saved {Path(app.session.root) if attach is not None else where}")
 
 
 def _open_session(path: Path) -> Any:
@@ -126,10 +131,11 @@ def review_cmd(session: Path, port: int, host: str, reviewer: str | None, token:
         raise InputError("give either --token or --no-token, not both")
     if no_token and not is_loopback(host):
         raise InputError(f"--no-token is only allowed on loopback; {host} needs the access token")
-    if is_project(session):  # a project: list its sessions, open the next to review
-        from drotrack_annotate.cli.cmd_project import review_pick
+    if is_project(session):  # a project: its session list in the UI, the next to review open
+        from drotrack_annotate.cli.cmd_project import review_project
 
-        session = review_pick(session)
+        return review_project(session, _serve, host=host, port=port, reviewer=reviewer, token=token,
+                              no_token=no_token)
     ctx = click.get_current_context()
     strict = ctx.get_parameter_source("port") is ParameterSource.COMMANDLINE
     s = _open_session(session)

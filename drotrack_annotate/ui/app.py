@@ -321,6 +321,8 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
         self._server: viser.ViserServer | None = None
         self._ticker: threading.Thread | None = None
         self._unsubscribe: Callable[[], None] | None = None
+        #: Called with each client's view after its GUI is built (review PROJECT's session list).
+        self.gui_hooks: list[Callable[[ClientView], None]] = []
 
     # -- lifecycle --------------------------------------------------------------------------
     def start(self) -> "ReviewApp":
@@ -388,7 +390,7 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
         ws = f"ws://{host}:{self.port}/?token={self.token}"
         return base + "?websocket=" + urllib.parse.quote(ws, safe="")
 
-    def stop(self) -> None:
+    def stop(self, keep_server: bool = False) -> None:
         """Cancel tracking, stop the server, unsubscribe, and join every thread that may be
         inside OpenCV (tracking, ticker, prefetch, callbacks in progress): an interpreter exiting
         under one aborts the process ("terminate called without an active exception") before
@@ -411,7 +413,7 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
         if self._unsubscribe is not None:
             self._unsubscribe()
             self._unsubscribe = None
-        if self._server is not None:
+        if self._server is not None and not keep_server:  # kept: another session replaces this one
             with contextlib.redirect_stdout(io.StringIO()):
                 self._server.stop()
             self._server = None
@@ -730,6 +732,8 @@ class ReviewApp(ViewportActions, LabellingActions, TrackingActions, ReviewPanels
             cmd = gui.add_command(label, hotkey=hotkey, modifier=modifier)  # type: ignore[arg-type]
             fn = actions[label]
             cmd.on_trigger(lambda _ev, fn=fn: self._guard(view, fn))
+        for hook in self.gui_hooks:
+            hook(view)
 
     def _guard(self, view: ClientView, fn: Callable[[], None]) -> None:
         """Run a UI action; a user-facing error becomes a toast on that client, not a crash."""
