@@ -25,6 +25,8 @@ from drotrack_annotate.errors import InputError
 PROGRESS_EVERY_S = 0.25
 #: Embedded Ray's object store: tasks return small values; do not take 30 % of a shared machine's RAM.
 OBJECT_STORE_BYTES = 256 * 1024 * 1024
+#: The address every port of an embedded Ray listens on.
+LOOPBACK = "127.0.0.1"
 
 
 @dataclass(frozen=True)
@@ -101,6 +103,19 @@ class _Progress:
         return n
 
 
+def _is_loopback_address(address: str) -> bool:
+    """``127.0.0.1:6379``, ``localhost:6379``, ``ray://127.0.0.1:10001``: a cluster on loopback."""
+    import ipaddress
+
+    host = address.split("://", 1)[-1].rpartition(":")[0].strip("[]")
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def check_reachable(address: str, timeout_s: float = 5.0) -> None:
     """Refuse an address nothing listens on, at once: Ray itself retries for minutes."""
     import socket
@@ -124,9 +139,11 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
     # Before Ray is imported: no usage-stats prompt or upload, no import-time warnings.
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     os.environ.setdefault("RAY_DISABLE_IMPORT_WARNING", "1")
-    if ray_address is None:
+    if ray_address is None or _is_loopback_address(ray_address):
         # An embedded Ray is one node: Ray's single-machine mode keeps its node address on
-        # loopback (otherwise it registers the machine's network address).
+        # loopback (otherwise it registers the machine's network address). A cluster on this
+        # machine's loopback (docs/SCALING.md) needs the same: Ray would rewrite 127.0.0.1 in
+        # the address to the machine's network address, where that cluster does not listen.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
@@ -139,7 +156,10 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
         if ray_address is not None:
             ray.init(address=ray_address, **kw)
         else:
-            ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES, **kw)
+            # Every port on loopback: Ray binds its gRPC servers to loopback only when the node's
+            # address is exactly 127.0.0.1 (single-machine mode keeps it so), else to all interfaces.
+            ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
+                     _node_ip_address=LOOPBACK, dashboard_host=LOOPBACK, **kw)
     except (ConnectionError, RuntimeError, ValueError) as e:
         where = f"the Ray cluster at {ray_address}" if ray_address else "an embedded Ray"
         raise InputError(f"cannot start {where}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None

@@ -8,6 +8,7 @@ generic (DTB70, GOT-10k) and by our own dataset reader otherwise.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -16,8 +17,11 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -159,6 +163,14 @@ def test_ingest_project_refuses_bad_input(tmp_path: Path) -> None:
     shutil.rmtree(tmp_path / "uav" / "data_seq" / "UAV123" / "bravo")
     r = run("ingest", tmp_path / "uav", "-o", tmp_path / "p3", "--project", "-q")
     assert r.exit_code != 0 and "bravo" in r.output and not (tmp_path / "p3").exists()
+    # A dataset's frame list (UAV123) is checked like a folder: a frame of another size fails
+    # that session, with the file named; the other session is ingested.
+    write_layout(tmp_path / "uav2", "uav123")
+    odd = sorted((tmp_path / "uav2" / "data_seq" / "UAV123" / "alpha").glob("*.jpg"))[2]
+    cv2.imwrite(str(odd), np.zeros((20, 30, 3), np.uint8))
+    r = run("ingest", tmp_path / "uav2", "-o", tmp_path / "p4", "--project", "-q")
+    assert r.exit_code != 0 and "mixed frame sizes" in r.output and odd.name in r.output, r.output
+    assert [e.status for e in read_manifest(tmp_path / "p4").sessions] == ["failed", "ingested"]
 
 
 # -- the serial workflow on one project -------------------------------------------------------
@@ -441,33 +453,106 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _sessions_pids(sids: set[int]) -> dict[int, str]:
+    """pid -> command of every process in the given sessions (the Ray processes a command
+    started: ``start_new_session`` puts them all in the session of its process)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            fields = stat[stat.rindex(")") + 2:].split()  # after "(comm) ": state ppid pgrp session
+            if int(fields[3]) in sids:
+                out[int(d.name)] = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")[:300]
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
+def _proc_addr(hexaddr: str) -> tuple[str, int]:
+    """/proc/net/tcp's ``0100007F:1F90`` as ("127.0.0.1", 8080) (tcp6: 4 little-endian words)."""
+    ip, port = hexaddr.split(":")
+    raw = bytes.fromhex(ip)
+    if len(raw) == 4:
+        return socket.inet_ntop(socket.AF_INET, raw[::-1]), int(port, 16)
+    return socket.inet_ntop(socket.AF_INET6, b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))), int(port, 16)
+
+
+def listening_sockets(pids: dict[int, str]) -> list[tuple[int, str, str, int]]:
+    """(pid, command, address, port) of every listening TCP socket the processes hold."""
+    listen: dict[str, tuple[str, int]] = {}
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with __import__("contextlib").suppress(FileNotFoundError):
+            for line in Path(table).read_text().splitlines()[1:]:
+                f = line.split()
+                if f[3] == "0A":  # TCP_LISTEN
+                    listen[f[9]] = _proc_addr(f[1])
+    out = []
+    for pid, cmd in pids.items():
+        try:
+            fds = list(Path(f"/proc/{pid}/fd").iterdir())
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            if target.startswith("socket:[") and target[8:-1] in listen:
+                out.append((pid, cmd, *listen[target[8:-1]]))
+    return out
+
+
+def _loopback(ip: str) -> bool:
+    a = __import__("ipaddress").ip_address(ip)
+    return a.is_loopback or bool(getattr(a, "ipv4_mapped", None) and a.ipv4_mapped.is_loopback)
+
+
+@dataclasses.dataclass(frozen=True)
+class RayCluster:
+    address: str
+    sids: frozenset[int]  # the sessions of its `ray start` processes (and of all they started)
+
+
 @pytest.fixture
-def ray_cluster() -> str:
-    """A head and a second node, separate ``ray start`` processes on this machine, loopback
-    addresses (127.0.0.2: Ray rewrites 127.0.0.1 to the machine's network address)."""
+def ray_cluster() -> "Iterator[RayCluster]":
+    """A head and a second node, separate ``ray start`` processes on this machine, every port
+    on loopback (the recipe of docs/SCALING.md): the head in Ray's single-machine mode on
+    127.0.0.1 (Ray binds its servers to loopback only for exactly that node address), the
+    second node joining ``LOCALHOST:PORT`` without --node-ip-address, so that it takes its
+    address from the route to the head: 127.0.0.1. (Multi-node mode rewrites the spellings
+    ``127.0.0.1`` and ``localhost`` to the machine's network address; not the upper-case one.)"""
     ray = Path(sys.executable).with_name("ray")
     port = _free_port()
     tmp = tempfile.mkdtemp(prefix="rayt", dir="/tmp")  # short: Ray's unix sockets live under it
-    common = ["--num-cpus=1", "--node-ip-address=127.0.0.2", f"--temp-dir={tmp}", "--object-store-memory=100000000",
-              "--disable-usage-stats", "--block"]
+    common = ["--num-cpus=1", f"--temp-dir={tmp}", "--object-store-memory=100000000", "--disable-usage-stats", "--block"]
     procs: list[subprocess.Popen] = []
     try:
-        for extra in (["--head", f"--port={port}", "--include-dashboard=false"], [f"--address=127.0.0.2:{port}"]):
+        for extra, single in ((["--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--include-dashboard=false"], "0"),
+                              ([f"--address=LOCALHOST:{port}"], "1")):
             p = subprocess.Popen([str(ray), "start", *extra, *common], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                 text=True, env=_env(), start_new_session=True)
+                                 text=True, env=_env(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=single), start_new_session=True)
             procs.append(p)
+            # A node that cannot reach the head retries for ever: give up after two minutes.
+            watchdog = threading.Timer(120, lambda pid=p.pid: os.killpg(pid, signal.SIGTERM))
+            watchdog.start()
+            lines = []
             for line in p.stdout:  # type: ignore[union-attr]
+                lines.append(line)
                 if "Ray runtime started" in line:
                     break
             else:
-                pytest.fail(f"ray start {extra[0]} exited: rc {p.wait()}")
-        address = f"127.0.0.2:{port}"
+                pytest.fail(f"ray start {extra[0]} exited: rc {p.wait()}: {''.join(lines[-5:])}")
+            watchdog.cancel()
+        address = f"127.0.0.1:{port}"
         code = ("import ray, sys, time\nray.init(address=sys.argv[1], logging_level='ERROR')\n"
                 "while sum(n['Alive'] for n in ray.nodes()) < 2: time.sleep(0.2)\n"
                 "print(sorted(n['NodeManagerAddress'] for n in ray.nodes() if n['Alive']))\n")
-        out = subprocess.run([sys.executable, "-c", code, address], capture_output=True, text=True, env=_env(), timeout=120)
-        assert out.stdout.strip() == "['127.0.0.2', '127.0.0.2']", out.stdout + out.stderr
-        yield address
+        out = subprocess.run([sys.executable, "-c", code, address], capture_output=True, text=True,
+                             env=_env(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0"), timeout=120)
+        assert out.stdout.strip() == "['127.0.0.1', '127.0.0.1']", out.stdout + out.stderr
+        yield RayCluster(address, frozenset(p.pid for p in procs))
     finally:
         for p in reversed(procs):  # only the processes this fixture started (their groups)
             with __import__("contextlib").suppress(ProcessLookupError):
@@ -481,13 +566,38 @@ def ray_cluster() -> str:
 
 
 @pytest.mark.slow
+def test_ray_cluster_and_embedded_ray_listen_on_loopback_only(ray_cluster: RayCluster) -> None:
+    # The test's cluster: every listening socket of every process of both nodes.
+    pids = _sessions_pids(set(ray_cluster.sids))
+    socks = listening_sockets(pids)
+    port = int(ray_cluster.address.rsplit(":", 1)[1])
+    assert any(p == port for _, _, _, p in socks), socks  # the head's GCS is among them: not vacuous
+    assert len({pid for pid, cmd, _, _ in socks if "raylet" in cmd}) == 2, socks  # both nodes
+    assert all(_loopback(ip) for _, _, ip, _ in socks), [s for s in socks if not _loopback(s[2])]
+    # Embedded Ray as `--workers 2` starts it, with a task run (a worker process up).
+    code = ("import sys\nfrom drotrack_annotate.parallel import start_ray\nray = start_ray(2, None)\n"
+            "ray.get(ray.remote(lambda: 1).remote())\nprint('up', flush=True)\nsys.stdin.readline()\nray.shutdown()\n")
+    p = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                         env=_env(), start_new_session=True)
+    try:
+        assert p.stdout.readline().strip() == "up"  # type: ignore[union-attr]
+        socks = listening_sockets(_sessions_pids({p.pid}))
+        assert any("gcs_server" in cmd for _, cmd, _, _ in socks) and any("raylet" in c for _, c, _, _ in socks), socks
+        assert any("ray::" in cmd for _, cmd, _, _ in socks), socks  # the worker's own server
+        assert all(_loopback(ip) for _, _, ip, _ in socks), [s for s in socks if not _loopback(s[2])]
+    finally:
+        p.communicate("\n", timeout=120)
+    assert p.returncode == 0
+
+
+@pytest.mark.slow
 def test_project_job_on_a_two_node_ray_cluster(dataset: Path, ingested: Path, tracked: Path, tmp_path: Path,
-                                               ray_cluster: str) -> None:
+                                               ray_cluster: RayCluster) -> None:
     p = tmp_path / "p"
-    cli("ingest", dataset, "-o", p, "--project", "--ray-address", ray_cluster, "-q")
+    cli("ingest", dataset, "-o", p, "--project", "--ray-address", ray_cluster.address, "-q")
     assert read_manifest(p).sessions == read_manifest(ingested).sessions
     (tmp_path / "boxes.txt").write_text("raw0 41,31,30,20\n")
-    r = cli("track", p, "--preset", PRESET, "--boxes", tmp_path / "boxes.txt", "--ray-address", ray_cluster, "--quiet")
+    r = cli("track", p, "--preset", PRESET, "--boxes", tmp_path / "boxes.txt", "--ray-address", ray_cluster.address, "--quiet")
     assert "4 of 4 sessions pre-labelled" in r.stdout
     assert proposals(p) == proposals(tracked)
 
