@@ -9,9 +9,11 @@ files are the same code. The pairs run serially or on Ray (:mod:`drotrack_annota
 
 from __future__ import annotations
 
+import atexit
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from drotrack_annotate.bench import BenchResult, Run, add_interpolation, run_effort, run_ope, summarise_tracker
 from drotrack_annotate.datasets import Sequence as DataSequence
@@ -41,23 +43,46 @@ def run_pair(tracker: str, seq: DataSequence, *, nano_dir: Path | str | None = N
     from drotrack_annotate.project import _set_threads
 
     _set_threads()
+    key = (tracker, str(nano_dir), str(contrib_python))
     try:
-        trk = make_tracker(tracker, nano_dir=nano_dir, contrib_python=contrib_python)
+        trk = _BUILT.get(key) or make_tracker(tracker, nano_dir=nano_dir, contrib_python=contrib_python)
     except TrackerUnavailable as e:
         return PairResult(tracker, seq.name, f"unavailable: {e}")
+    _BUILT.pop(key, None)  # in use; put back only when it finished cleanly
     try:
         run = run_ope(trk, seq, valid_only=valid_only)
         eff = run_effort(trk, seq) if effort else None
     except TrackerUnavailable as e:
+        trk.close()
         return PairResult(tracker, seq.name, f"failed: {seq.name}: {e}")
     except DroTrackError:
+        trk.close()
         raise  # bad input (missing frame, corrupt image): the user's to fix, one line
     except Exception as e:  # noqa: BLE001 - a crashing tracker is a result, reported as such
+        trk.close()  # as bench.bench does: a fresh tracker after a crash
         msg = str(e).splitlines()[0] if str(e) else ""
         return PairResult(tracker, seq.name, f"failed: {seq.name}: {type(e).__name__}: {msg}")
-    finally:
+    except BaseException:
         trk.close()
+        raise
+    _BUILT[key] = trk
     return PairResult(tracker, seq.name, "ok", run, eff)
+
+
+#: The trackers this process built, reused by its next pairs of the same tracker as
+#: :func:`bench.bench` reuses one per tracker over the sequences (``init`` starts afresh; the
+#: results are asserted equal): building one costs seconds (a CNN's weights, an OpenCV
+#: worker process for the contrib trackers), a pair of a short sequence not much more.
+_BUILT: dict[tuple[str, str, str], Any] = {}
+
+
+def close_built() -> None:
+    """Close the trackers this process keeps (end of a serial job; a Ray worker's at its exit)."""
+    while _BUILT:
+        _BUILT.popitem()[1].close()
+
+
+atexit.register(close_built)
 
 
 def merge_pairs(sequences: Sequence[DataSequence], trackers: Sequence[str], pairs: Sequence[PairResult],
@@ -100,5 +125,8 @@ def bench_parallel(sequences: Sequence[DataSequence], trackers: Sequence[str], *
         if progress is not None:
             progress(1)
 
-    run_tasks(tasks, on_result, workers=workers, ray_address=ray_address)
+    try:
+        run_tasks(tasks, on_result, workers=workers, ray_address=ray_address)
+    finally:
+        close_built()  # the ones this process built (serial, or the driver's share)
     return merge_pairs(sequences, names, pairs, effort)

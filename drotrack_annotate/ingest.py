@@ -126,7 +126,7 @@ def ingest(
                 cancel=cancel,
             )
             fsync_dir(tmp)
-            _place(tmp, session_dir)
+            place_session(tmp, session_dir)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -148,8 +148,9 @@ def check_gt_sizes(boxes: list[Box | None], width: int, height: int, where: str)
             )
 
 
-def _place(tmp: Path, session_dir: Path) -> None:
-    """Move the finished ``tmp`` folder to ``session_dir``, replacing an old one last."""
+def place_session(tmp: Path, session_dir: Path) -> None:
+    """Move the finished ``tmp`` folder to ``session_dir``, replacing an old one last (also
+    used by the project's ingest tasks)."""
     # mkdtemp makes 0700 folders; a session is an ordinary folder the user may share.
     with contextlib.suppress(OSError):
         os.chmod(tmp, 0o777 & ~_UMASK)

@@ -280,23 +280,18 @@ class Outcome:
 
 # -- ingest ---------------------------------------------------------------------------------
 def _open_clip(clip: Clip, fps: float | None) -> Any:
-    from drotrack_annotate.video import DEFAULT_FOLDER_FPS, FolderSource, image_size, open_source
+    from drotrack_annotate.video import FolderSource, open_source
 
     if clip.frame_paths is None:
         return open_source(clip.video if clip.video is not None else clip.folder, fps)  # type: ignore[arg-type]
     # A dataset's frame list (a UAV123 split, OTB's cut ranges): a FolderSource over those files.
-    src = FolderSource.__new__(FolderSource)
-    files = list(clip.frame_paths)
-    src.path, src.files, src.name = files[0].parent, files, clip.name
-    src.fps = float(fps) if fps is not None else DEFAULT_FOLDER_FPS
-    src.width, src.height = image_size(files[0])
-    return src
+    return FolderSource(clip.frame_paths[0].parent, fps, files=clip.frame_paths)
 
 
 def ingest_clip(clip: Clip, project: Path | str, *, quality: int = 90, fps: float | None = None,
                 resume: bool = False, progress: Progress | None = None) -> Outcome:
     """Ingest one clip into ``PROJECT/sessions/<name>`` (built aside, renamed in when complete)."""
-    from drotrack_annotate.ingest import _place
+    from drotrack_annotate.ingest import place_session
     from drotrack_annotate.store.frames import FRAMES_FILE, write_frames
 
     out = session_path(project, clip.name)
@@ -325,7 +320,7 @@ def ingest_clip(clip: Clip, project: Path | str, *, quality: int = 90, fps: floa
                                     height=src.height, source=clip.source, name=clip.name, gt=gt,
                                     gt_source=clip.gt_source, total=src.length_hint(), progress=step)
                 fsync_dir(tmp)
-                _place(tmp, out)
+                place_session(tmp, out)
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import re
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import cv2
@@ -207,9 +207,11 @@ def list_frame_files(folder: Path) -> list[Path]:
 class FolderSource(FrameSource):
     """A folder of numbered images. Sizes are checked for every file at open (headers only)."""
 
-    def __init__(self, folder: Path, fps: float | None = None, max_pixels: int | None = None) -> None:
+    def __init__(self, folder: Path, fps: float | None = None, max_pixels: int | None = None, *,
+                 files: Sequence[Path] | None = None) -> None:
+        """``files``: a dataset's own frame list in ``folder`` (a UAV123 split, OTB's cut range)."""
         self.path = folder
-        self.files = list_frame_files(folder)
+        self.files = list(files) if files is not None else list_frame_files(folder)
         if not self.files:
             raise SourceError(f"{folder}: no image frames (jpg/png/bmp/tif) in folder or its img/")
         # The sequence name: the folder, or its parent for OTB/DTB70's <seq>/img/.
