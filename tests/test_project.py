@@ -617,3 +617,38 @@ def test_review_project_opens_the_next_session_to_review(tracked: Path, tmp_path
             s.accept(it.track_id, it.frame, reviewer="t")
     rows = session_rows(p)
     assert rows[0].queue == 0 and next_to_review(rows).name == next(r.name for r in rows if r.queue)
+
+
+def test_bench_pairs_reuse_a_tracker_per_process_and_rebuild_after_a_crash(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A worker builds each tracker once for its pairs (as the serial bench does), a fresh one
+    after a crash, and closes what it kept at the end of the job."""
+    from collections import namedtuple
+
+    import drotrack_annotate.bench_parallel as bp
+
+    built: list = []
+    closed: list = []
+
+    class Fake:
+        def __init__(self, name: str) -> None:
+            self.name = name
+            built.append(self)
+
+        def close(self) -> None:
+            closed.append(self)
+
+    def ope(trk, seq, valid_only=False):  # noqa: ANN001, ANN202
+        if seq.name == "s2":
+            raise RuntimeError("boom")
+        return f"{trk.name}/{seq.name}"
+
+    monkeypatch.setattr(bp, "make_tracker", lambda name, **kw: Fake(name))
+    monkeypatch.setattr(bp, "run_ope", ope)
+    monkeypatch.setattr(bp, "_BUILT", {})
+    seq = namedtuple("seq", "name")
+    got = [bp.run_pair(t, seq(s), effort=False) for t, s in (("a", "s1"), ("b", "s1"), ("a", "s2"), ("a", "s3"), ("b", "s3"))]
+    assert [p.status for p in got] == ["ok", "ok", "failed: s2: RuntimeError: boom", "ok", "ok"]
+    assert [p.run for p in got if p.run] == ["a/s1", "b/s1", "a/s3", "b/s3"]
+    assert [t.name for t in built] == ["a", "b", "a"] and closed == [built[0]]  # a rebuilt after its crash
+    bp.close_built()
+    assert sorted(map(id, closed)) == sorted(map(id, built)) and not bp._BUILT
