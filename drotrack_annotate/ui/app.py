@@ -133,6 +133,8 @@ class ReviewApp(ServerLifecycle, ControlPanel, Player, FrameDisplay, ViewportAct
         self._server: viser.ViserServer | None = None
         self._ticker: threading.Thread | None = None
         self._unsubscribe: Callable[[], None] | None = None
+        #: Called with each client's view after its GUI is built (review PROJECT's session list).
+        self.gui_hooks: list[Callable[[ClientView], None]] = []
 
     def _build_gui(self, view: ClientView) -> None:
         """One tab's panel, top to bottom: each line builds and wires one group of controls
@@ -147,6 +149,8 @@ class ReviewApp(ServerLifecycle, ControlPanel, Player, FrameDisplay, ViewportAct
         self._panel_diagnostics(view)
         self._panel_help(view)
         self._bind_keys(view)
+        for hook in self.gui_hooks:  # e.g. review PROJECT's session list (ui/project_panel.py)
+            hook(view)
 
     def views(self) -> list[ClientView]:
         with self._views_lock:

@@ -102,7 +102,7 @@ class ServerLifecycle:
         ws = f"ws://{host}:{self.port}/?token={self.token}"
         return base + "?websocket=" + urllib.parse.quote(ws, safe="")
 
-    def stop(self) -> None:
+    def stop(self, keep_server: bool = False) -> None:
         """Cancel tracking, stop the server, unsubscribe, and join every thread that may be
         inside OpenCV (tracking, ticker, prefetch, callbacks in progress): an interpreter exiting
         under one aborts the process ("terminate called without an active exception") before
@@ -125,7 +125,7 @@ class ServerLifecycle:
         if self._unsubscribe is not None:
             self._unsubscribe()
             self._unsubscribe = None
-        if self._server is not None:
+        if self._server is not None and not keep_server:  # kept: another session replaces this one
             with contextlib.redirect_stdout(io.StringIO()):
                 self._server.stop()
             self._server = None
