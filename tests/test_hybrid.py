@@ -3,6 +3,7 @@ schedule names, re-finding the target DroTrack lost, and its verdicts in the con
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -13,6 +14,7 @@ from drotrack_annotate import boxio
 from drotrack_annotate.review_queue import box_iou
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult
 from drotrack_annotate.tracker.drotrack import DroTrack
+from drotrack_annotate.params import DroTrackParams
 from drotrack_annotate.tracker.engines import engine_params
 from drotrack_annotate.tracker.hybrid import HybridEngine, HybridParams
 from drotrack_annotate.types import Box, TrackStatus
@@ -54,8 +56,17 @@ class _Scripted:
         return FrameResult(g, TrackStatus.TRACKING, 0.9, FrameDiagnostics(self.f))
 
 
-def _hybrid(nanotrack_dir: Path, scripted: _Scripted | None = None, **hp: object) -> HybridEngine:
-    eng = HybridEngine(engine_params("hybrid"), nano_dir=nanotrack_dir, hybrid=HybridParams(**hp))  # type: ignore[arg-type]
+def _without_dcf() -> DroTrackParams:
+    """The hybrid's DroTrack without the correlation filter: the DroTrack that loses
+    wakeboard4's rider in the spray (with the filter it keeps them, and nothing is to re-find)."""
+    p = engine_params("hybrid")
+    assert p is not None
+    return dataclasses.replace(p, dcf=dataclasses.replace(p.dcf, enabled=False))
+
+
+def _hybrid(nanotrack_dir: Path, scripted: _Scripted | None = None, params: DroTrackParams | None = None,
+            **hp: object) -> HybridEngine:
+    eng = HybridEngine(params or engine_params("hybrid"), nano_dir=nanotrack_dir, hybrid=HybridParams(**hp))  # type: ignore[arg-type]
     if scripted is not None:
         eng._dt = scripted  # type: ignore[assignment]
     calls: list[int] = []
@@ -88,11 +99,12 @@ def test_nano_runs_only_on_the_scheduled_frames(shared_data: Path, nanotrack_dir
 
 
 def test_hybrid_refinds_the_wakeboarder_drotrack_loses(shared_data: Path, nanotrack_dir: Path) -> None:
-    """wakeboard4: DroTrack alone loses the wakeboarder in the spray around frame 50 and never
-    finds them again; the hybrid, the same DroTrack inside, has them on most of those frames."""
+    """wakeboard4: DroTrack alone (correlation filter off) loses the wakeboarder in the spray
+    around frame 50 and never finds them again; the hybrid, the same DroTrack inside, has them
+    on most of those frames."""
     frames, gt = _clip(shared_data, "wakeboard4")
-    alone = DroTrack(engine_params("hybrid"))
-    eng = _hybrid(nanotrack_dir)
+    alone = DroTrack(_without_dcf())
+    eng = _hybrid(nanotrack_dir, params=_without_dcf())
     alone.init(frames[0], gt[0])  # type: ignore[arg-type]
     eng.init(frames[0], gt[0])  # type: ignore[arg-type]
     lost_alone, right = [], []
