@@ -17,10 +17,14 @@ their frame count, so a video's ``len()`` is counted by decoding it (once, on fi
 from __future__ import annotations
 
 import math
+import os
 import re
 import threading
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -35,6 +39,8 @@ from drotrack_annotate.store.frames import (
     read_ahead,
 )
 from drotrack_annotate.types import SequenceInfo
+
+T = TypeVar("T")
 
 #: Frame rate assumed for image folders (UAV123, DTB70 and OTB are 30 fps) unless given.
 DEFAULT_FOLDER_FPS = 30.0
@@ -81,6 +87,43 @@ def _as_bgr8(img: np.ndarray) -> np.ndarray:
     if img.dtype != np.uint8:
         img = cv2.convertScaleAbs(img, alpha=255.0 / 65535.0)
     return img
+
+
+def decode_workers() -> int:
+    """Threads that decode frames ahead of the tracker: the cores this process may use, less
+    the one the tracker runs on, at most 4 (beyond that the one-core engine is the limit).
+
+    On a 2-core machine that is one thread: a second one measured slower there (it takes CPU
+    from the tracker; benchmarks/bench_track.py).
+    """
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(4, cores - 1))
+
+
+def decode_ahead(jobs: Iterable[Callable[[], T]], workers: int | None = None, depth: int = 8) -> Iterator[T]:
+    """The results of ``jobs`` in order, computed ahead on ``workers`` threads.
+
+    For frames that decode independently (image files, stored JPEGs): a 1280x720 JPEG takes
+    longer to decode than DroTrack takes to track it, so one decode thread would be the
+    limit. At most ``depth`` results are in flight or waiting (bounded memory). A job's
+    exception is raised when its turn comes, after every earlier result was yielded. When the
+    consumer stops (the end, ``close()``, Ctrl-C while waiting, garbage collection) the jobs
+    not started are cancelled and the threads joined before this returns.
+    """
+    ex = ThreadPoolExecutor(max_workers=workers or decode_workers(), thread_name_prefix="frame-decode")
+    pending: deque[Future[T]] = deque()
+    try:
+        for job in jobs:
+            pending.append(ex.submit(job))
+            if len(pending) >= max(1, depth):
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)  # the queued jobs never start; running ones end
 
 
 # --------------------------------------------------------------------------------------------
@@ -240,7 +283,10 @@ class FolderSource(FrameSource):
 
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
         stop = len(self) if stop is None else min(stop, len(self))
-        return read_ahead((i, self.frame(i)) for i in range(start, stop))
+        return decode_ahead(self._frame_job(i) for i in range(start, stop))
+
+    def _frame_job(self, i: int) -> Callable[[], tuple[int, np.ndarray]]:
+        return lambda: (i, self.frame(i))
 
     def iter_jpeg(self, quality: int = 90) -> Iterator[bytes]:
         def gen() -> Iterator[bytes]:

@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 import threading
+import time
 from pathlib import Path
 
 import click
@@ -14,12 +15,12 @@ import click
 from drotrack_annotate import boxio
 from drotrack_annotate.cli import cmd_project
 from drotrack_annotate.cli.app import main
-from drotrack_annotate.errors import InputError
+from drotrack_annotate.errors import InputError, SourceError
 from drotrack_annotate.fileio import check_output_path
 from drotrack_annotate.params import DEFAULT_PRESET, DroTrackParams
 from drotrack_annotate.testhooks import pause_point
 from drotrack_annotate.tracker.engines import all_presets, engine_params, make_engine, require
-from drotrack_annotate.tracker.run import RunStats, track_sequence
+from drotrack_annotate.tracker.run import LoopClock, RunStats, track_sequence
 from drotrack_annotate.types import Box, TrackStatus
 from drotrack_annotate.video import open_source
 
@@ -103,6 +104,7 @@ def track(
       drotrack-annotate track Gull2/img --box 666,12,29,24 --preset hybrid --nano-models models/ -o gull2.txt
       drotrack-annotate track uav123.project --workers 2   (every session, from its first ground-truth box)
     """
+    started = time.time()  # after the imports: what --json-stats reports as the command's start
     require(preset_name, nano_models)  # missing NanoTrack models: one line, before any work
     if cmd_project.is_project(source):
         if any(v is not None for v in (box_text, gt_file, params_file, weights, output, track_id, from_frame)):
@@ -125,6 +127,8 @@ def track(
     params = load_params(preset_name, params_file)
     box, start = initial_box(box_text, gt_file)
     check_output_path(output, force)
+    split: dict[str, float] = {}
+    t = time.perf_counter()
     with open_source(source) as src:
         n = len(src)
         if start >= n:
@@ -137,7 +141,10 @@ def track(
             raise InputError(f"initial box {given} (1-based): {e}") from None
         # The CLI reports the missing-weights warning itself, once, as a line like any other.
         logging.getLogger("drotrack_annotate").addHandler(logging.NullHandler())
+        split["open_s"] = time.perf_counter() - t
+        t = time.perf_counter()
         tracker = make_engine(preset_name, params=params, weights=weights, nano_dir=nano_models)
+        split["engine_load_s"] = time.perf_counter() - t
         if params is not None and params.fcm.enabled and not tracker.cnn_available:
             click.echo(f"warning: {tracker.cnn_status}", err=True)
         boxes: list[Box | None] = [None] * start
@@ -147,20 +154,32 @@ def track(
 
         bar = tqdm(total=n - start, unit="frame", disable=quiet or not sys.stderr.isatty(), file=sys.stderr)
         cancel = threading.Event()
+        clock = LoopClock()
 
         def progress(done: int, _total: int) -> None:
             bar.update(1)
             pause_point(done)
 
+        failed: SourceError | None = None
+        t = time.perf_counter()
         try:
-            for _i, res in track_sequence(src, box, preset_name, start, progress=progress, cancel=cancel, tracker=tracker):
+            for _i, res in track_sequence(src, box, preset_name, start, progress=progress, cancel=cancel, tracker=tracker, clock=clock):
                 boxes.append(res.box if res.status is not TrackStatus.LOST else None)
                 stats.add(res)
         except KeyboardInterrupt:
             interrupted = True
+        except SourceError as e:
+            if len(boxes) == start:
+                raise  # not one frame tracked: nothing to keep
+            failed = e  # a frame that cannot be decoded: keep the frames before it, as Ctrl-C does
         finally:
             bar.close()
+            split["loop_s"] = time.perf_counter() - t
+    t = time.perf_counter()
     boxio.write_boxes(output, boxes)
+    split["write_s"] = time.perf_counter() - t
+    if failed is not None:
+        raise SourceError(f"{failed}; wrote the {len(boxes)} frames done of {n} to {output}")
     s = stats.to_dict()
     lost = s["status"].get("lost", 0)
     if interrupted:
@@ -170,7 +189,11 @@ def track(
         speed = f"{s['tracker_fps']} fps" if s["tracker_fps"] is not None else "n/a fps (no frame after the first)"
         click.echo(f"tracked {len(boxes) - start} frames ({lost} lost) at {speed} -> {output}", err=True)
     if json_stats:
-        s.update(preset=preset_name, cnn=tracker.cnn_status if params is not None and params.fcm.enabled else "off", interrupted=interrupted, output=str(output))
+        # Wall time by part (the loop's share waiting for frames and in the engine, too);
+        # the start-up before the command is the caller's clock minus command_started_unix.
+        split.update(clock.to_dict())
+        s.update(preset=preset_name, cnn=tracker.cnn_status if params is not None and params.fcm.enabled else "off", interrupted=interrupted, output=str(output),
+                 split_s={k: round(v, 4) for k, v in sorted(split.items())}, command_started_unix=round(started, 4))
         click.echo(json.dumps(s, sort_keys=True))
     if interrupted:
         sys.exit(130)

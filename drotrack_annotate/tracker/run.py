@@ -33,14 +33,26 @@ class Frames(Protocol):
     def frame(self, i: int) -> np.ndarray: ...
 
 
+@dataclass
+class LoopClock:
+    """Where a frame loop's time went: blocked on the next decoded frame, and in the engine.
+
+    The caller's own share (writing, progress) is the loop's wall time minus these two.
+    """
+
+    frames_s: float = 0.0
+    engine_s: float = 0.0
+
+    def to_dict(self) -> dict[str, float]:
+        return {"frames_wait_s": round(self.frames_s, 4), "engine_s": round(self.engine_s, 4)}
+
+
 def _iter(source: Frames, indices: range) -> Iterator[tuple[int, np.ndarray]]:
     it = getattr(source, "iter_frames", None)
     if it is not None and indices.step == 1:
-        # Sequential sources decode ahead on a thread (video.FrameSource, FrameStore).
-        yield from it(indices.start, indices.stop)
-        return
-    for i in indices:
-        yield i, source.frame(i)
+        # Sequential sources decode ahead on threads (video.FrameSource, FrameStore).
+        return iter(it(indices.start, indices.stop))
+    return ((i, source.frame(i)) for i in indices)
 
 
 def track_sequence(
@@ -56,6 +68,7 @@ def track_sequence(
     reinit: Mapping[int, Box] | None = None,
     weights: str | Path | None = None,
     tracker: Engine | None = None,
+    clock: LoopClock | None = None,
 ) -> Iterator[tuple[int, FrameResult]]:
     """Initialise on frame ``start`` with ``init_box`` and track ``forward`` (to ``stop``,
     exclusive, default the end) or ``backward`` (down to ``stop``, inclusive, default 0).
@@ -63,7 +76,8 @@ def track_sequence(
     The first item is the init frame itself (its result carries ``init_box`` and the corner
     diagnostics). Frames in ``reinit`` (e.g. a reviewer's corrected keyframes) re-initialise
     the tracker on their box instead of tracking. ``cancel`` stops the loop between frames;
-    ``progress(done, total)`` is called after every frame.
+    ``progress(done, total)`` is called after every frame; ``clock`` accumulates the time
+    spent waiting for frames and in the engine.
     """
     n = len(source)
     if not 0 <= start < n:
@@ -80,18 +94,36 @@ def track_sequence(
         tracker = make_engine(params, weights=weights) if isinstance(params, str) else make_engine(params.name, params=params, weights=weights)
     total = len(indices)
     reinit = reinit or {}
-    for done, (i, frame) in enumerate(_iter(source, indices), start=1):
-        if cancel is not None and cancel.is_set():
-            return
-        if done == 1:
-            res = tracker.init(frame, init_box)
-        elif i in reinit:
-            res = tracker.init(frame, reinit[i])
-        else:
-            res = tracker.update(frame)
-        yield i, res
-        if progress is not None:
-            progress(done, total)
+    clock = clock if clock is not None else LoopClock()
+    frames = _iter(source, indices)
+    try:
+        for done in range(1, total + 1):
+            t0 = time.perf_counter()
+            item = next(frames, None)
+            t1 = time.perf_counter()
+            if item is None:
+                return
+            i, frame = item
+            if cancel is not None and cancel.is_set():
+                return
+            if done == 1:
+                res = tracker.init(frame, init_box)
+            elif i in reinit:
+                res = tracker.init(frame, reinit[i])
+            else:
+                res = tracker.update(frame)
+            clock.frames_s += t1 - t0
+            clock.engine_s += time.perf_counter() - t1
+            del frame, item  # the decoded frame is not held while the caller works on the result
+            yield i, res
+            if progress is not None:
+                progress(done, total)
+    finally:
+        # Stop and join the decode threads now (Ctrl-C, an error, an early break), not at
+        # garbage collection.
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
 
 
 _STAGES = [f for f in TimingDiagnostics.__dataclass_fields__ if f != "total"]
