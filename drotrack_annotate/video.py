@@ -107,23 +107,52 @@ def decode_ahead(jobs: Iterable[Callable[[], T]], workers: int | None = None, de
     """The results of ``jobs`` in order, computed ahead on ``workers`` threads.
 
     For frames that decode independently (image files, stored JPEGs): a 1280x720 JPEG takes
-    longer to decode than DroTrack takes to track it, so one decode thread would be the
-    limit. At most ``depth`` results are in flight or waiting (bounded memory). A job's
-    exception is raised when its turn comes, after every earlier result was yielded. When the
-    consumer stops (the end, ``close()``, Ctrl-C while waiting, garbage collection) the jobs
-    not started are cancelled and the threads joined before this returns.
+    longer to decode than DroTrack takes to track it, so decoding is the limit. When the next
+    result is not ready, the consumer's thread does not sit idle: it runs a job no worker has
+    started yet (that one, or a later one) itself, so on 2 cores one worker plus the tracker's
+    thread keep both cores busy without a third thread competing with the tracker.
+
+    At most ``depth`` results are in flight or waiting (bounded memory). A job's exception is
+    raised when its turn comes, after every earlier result was yielded. When the consumer
+    stops (the end, ``close()``, Ctrl-C, garbage collection) the jobs not started are
+    cancelled and the threads joined before this returns.
     """
     ex = ThreadPoolExecutor(max_workers=workers or decode_workers(), thread_name_prefix="frame-decode")
-    pending: deque[Future[T]] = deque()
+    window: deque[tuple[Callable[[], T], Future[T]]] = deque()
+    todo = iter(jobs)
     try:
-        for job in jobs:
-            pending.append(ex.submit(job))
-            if len(pending) >= max(1, depth):
-                yield pending.popleft().result()
-        while pending:
-            yield pending.popleft().result()
+        while True:
+            while len(window) < max(1, depth):
+                job = next(todo, None)
+                if job is None:
+                    break
+                window.append((job, ex.submit(job)))
+            if not window:
+                return
+            job, fut = window.popleft()
+            if fut.cancel():  # no worker has started it: run it here rather than wait for one
+                yield job()
+                continue
+            while not fut.done() and _run_one_here(window):
+                pass
+            yield fut.result()
     finally:
         ex.shutdown(wait=True, cancel_futures=True)  # the queued jobs never start; running ones end
+
+
+def _run_one_here(window: deque[tuple[Callable[[], T], Future[T]]]) -> bool:
+    """Run the first job of ``window`` that no worker has started, in this thread, keeping its
+    result (or error) in its place; False when every one has started."""
+    for k, (job, fut) in enumerate(window):
+        if fut.cancel():
+            done: Future[T] = Future()
+            try:
+                done.set_result(job())
+            except Exception as e:  # noqa: BLE001 - raised in order, when its turn comes
+                done.set_exception(e)
+            window[k] = (job, done)
+            return True
+    return False
 
 
 # --------------------------------------------------------------------------------------------

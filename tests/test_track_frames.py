@@ -195,6 +195,34 @@ def test_decode_ahead_early_stop_and_interrupt_join_the_threads() -> None:
     assert decode_threads() == []
 
 
+def test_decode_ahead_consumer_runs_a_later_job_instead_of_waiting() -> None:
+    # Job 0 runs on the one worker until job 1 has run: only the consumer's thread can run
+    # job 1 (the worker is busy), so this finishes only if the consumer helps instead of waiting.
+    started0, ran1 = threading.Event(), threading.Event()
+    where: dict[int, str] = {}
+
+    def job0() -> int:
+        where[0] = threading.current_thread().name
+        started0.set()
+        assert ran1.wait(120), "the consumer never ran job 1 while job 0 waited for it"
+        return 0
+
+    def job1() -> int:
+        where[1] = threading.current_thread().name
+        ran1.set()
+        return 1
+
+    def jobs():  # noqa: ANN202
+        yield job0
+        assert started0.wait(120)  # job 0 is on the worker before job 1 is queued
+        yield job1
+        yield lambda: 2
+
+    assert list(decode_ahead(jobs(), workers=1, depth=4)) == [0, 1, 2]
+    assert where[0].startswith("frame-decode") and where[1] == threading.current_thread().name
+    assert decode_threads() == []
+
+
 # --------------------------------------------------------------------------------------------
 # The CLI: a corrupt frame in the middle, Ctrl-C on a frame folder
 # --------------------------------------------------------------------------------------------
