@@ -147,9 +147,9 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         frame; ``on_proposal(frame, label)`` as each frame is proposed (a two-pass frame
         is reported again when blended). Returns the run id (see :meth:`runs`).
         """
-        from drotrack_annotate.store.frames import read_ahead
         from drotrack_annotate.store.runs import RunWriter, new_run_id
         from drotrack_annotate.tracker.engines import engine_params, make_engine
+        from drotrack_annotate.video import decode_frames_ahead
 
         if direction not in ("forward", "backward", "both", "between"):
             raise InputError(f"direction must be forward, backward, both or between, got {direction!r}")
@@ -207,7 +207,7 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
                 if cancel is not None and cancel.is_set():
                     break
                 tracker.init(self.frames.frame(p.init_frame), p.init_box)
-                frames_iter = read_ahead(((f, self.frames.frame(f)) for f in p.frames), 8)
+                frames_iter = decode_frames_ahead(self.frames.frame, p.frames)  # the tracker's thread helps when it would wait
                 try:
                     for since, (f, img) in enumerate(frames_iter, start=1):
                         if cancel is not None and cancel.is_set():

@@ -23,6 +23,7 @@ import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import TypeVar
 
@@ -138,6 +139,16 @@ def decode_ahead(jobs: Iterable[Callable[[], T]], workers: int | None = None, de
             yield fut.result()
     finally:
         ex.shutdown(wait=True, cancel_futures=True)  # the queued jobs never start; running ones end
+
+
+def decode_frames_ahead(frame: Callable[[int], np.ndarray], indices: Iterable[int], depth: int = 8) -> Iterator[tuple[int, np.ndarray]]:
+    """``(i, frame(i))`` for ``indices`` in order, decoded ahead (:func:`decode_ahead`);
+    ``frame`` must be safe to call from several threads (files, a FrameStore)."""
+    return decode_ahead((partial(_indexed, frame, i) for i in indices), depth=depth)
+
+
+def _indexed(frame: Callable[[int], np.ndarray], i: int) -> tuple[int, np.ndarray]:
+    return i, frame(i)
 
 
 def _run_one_here(window: deque[tuple[Callable[[], T], Future[T]]]) -> bool:
@@ -312,10 +323,7 @@ class FolderSource(FrameSource):
 
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
         stop = len(self) if stop is None else min(stop, len(self))
-        return decode_ahead(self._frame_job(i) for i in range(start, stop))
-
-    def _frame_job(self, i: int) -> Callable[[], tuple[int, np.ndarray]]:
-        return lambda: (i, self.frame(i))
+        return decode_frames_ahead(self.frame, range(start, stop))
 
     def iter_jpeg(self, quality: int = 90) -> Iterator[bytes]:
         def gen() -> Iterator[bytes]:
@@ -486,7 +494,10 @@ class SessionSource(FrameSource):
         return self.store.frame(i)
 
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
-        return self.store.iter_frames(start, stop)
+        stop = len(self) if stop is None else min(stop, len(self))
+        if not 0 <= start <= len(self):
+            raise FrameOutOfRange(f"{self.path}: start frame {start} out of range 0..{len(self)}")
+        return decode_frames_ahead(self.store.frame, range(start, stop))
 
     def iter_jpeg(self, quality: int = 90) -> Iterator[bytes]:
         return (self.store.jpeg(i) for i in range(len(self.store)))

@@ -121,6 +121,25 @@ def test_cli_default_preset_does_not_import_torch(synth_folder: tuple[Path, list
     assert len(boxio.read_boxes(tmp_path / "b.txt")) == 60
 
 
+def test_session_retrack_same_boxes_as_a_plain_loop(synth_folder: tuple[Path, list], tmp_path: Path) -> None:
+    # `track SESSION`: the stored JPEGs decoded ahead by the session's own loop.
+    from drotrack_annotate.ingest import ingest
+    from drotrack_annotate.session import Session
+
+    folder, gt = synth_folder
+    root = tmp_path / "s.session"
+    ingest(folder, root)
+    with Session.open(root, autosave_s=None) as s:
+        tid = s.add_track("car")
+        s.set_box(tid, 0, gt[0])
+        rid = s.retrack(tid, 0, preset="angular")
+        diags = s.run_data(rid).diagnostics
+    got = [(f, tuple(diags[f][0]["box"]) if diags[f][0]["box"] is not None else None, diags[f][0]["score"]) for f in sorted(diags)]
+    ref = [(i, b, c) for i, b, _st, c in results(PlainFrames(folder), gt[0])][1:]  # the init frame is a keyframe
+    assert [f for f, *_ in got] == list(range(1, 60))
+    assert got == ref
+
+
 def test_loop_clock_accounts_the_waits_and_the_engine(synth_folder: tuple[Path, list]) -> None:
     folder, gt = synth_folder
     clock = LoopClock()
