@@ -90,18 +90,25 @@ def _as_bgr8(img: np.ndarray) -> np.ndarray:
     return img
 
 
+def usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def decode_workers() -> int:
     """Threads that decode frames ahead of the tracker: the cores this process may use, less
-    the one the tracker runs on, at most 4 (beyond that the one-core engine is the limit).
+    the one the tracker runs on, at most 4 (beyond that the one-core engine is the limit)."""
+    return max(1, min(4, usable_cores() - 1))
 
-    On a 2-core machine that is one thread: a second one measured slower there (it takes CPU
-    from the tracker; benchmarks/bench_track.py).
-    """
+
+def spare_core() -> bool:
+    """Whether the machine has a core nobody uses (1-minute load average below cores - 1)."""
     try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    return max(1, min(4, cores - 1))
+        return os.getloadavg()[0] + 1.0 < usable_cores()
+    except OSError:
+        return False
 
 
 def decode_ahead(jobs: Iterable[Callable[[], T]], workers: int | None = None, depth: int = 8) -> Iterator[T]:
@@ -142,9 +149,18 @@ def decode_ahead(jobs: Iterable[Callable[[], T]], workers: int | None = None, de
 
 
 def decode_frames_ahead(frame: Callable[[int], np.ndarray], indices: Iterable[int], depth: int = 8) -> Iterator[tuple[int, np.ndarray]]:
-    """``(i, frame(i))`` for ``indices`` in order, decoded ahead (:func:`decode_ahead`);
-    ``frame`` must be safe to call from several threads (files, a FrameStore)."""
-    return decode_ahead((partial(_indexed, frame, i) for i in indices), depth=depth)
+    """``(i, frame(i))`` for ``indices`` in order, decoded ahead; ``frame`` must be safe to
+    call from several threads (files, a FrameStore).
+
+    With cores to spare, :func:`decode_ahead` (workers, and the tracker's thread helping).
+    On a 2-core machine that is already busy, one read-ahead thread: there the helping
+    measured 0.7 ms more CPU per frame (two decodes competing for the caches) and no faster
+    (benchmarks/bench_track.py), so the plain thread is kept.
+    """
+    jobs = (partial(_indexed, frame, i) for i in indices)
+    if decode_workers() == 1 and not spare_core():
+        return read_ahead((job() for job in jobs), depth)
+    return decode_ahead(jobs, depth=depth)
 
 
 def _indexed(frame: Callable[[int], np.ndarray], i: int) -> tuple[int, np.ndarray]:

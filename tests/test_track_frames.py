@@ -55,6 +55,22 @@ def decode_threads() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name.startswith("frame-decode")]
 
 
+#: How frames are decoded ahead, whatever the machine's load and cores: one read-ahead thread
+#: (a busy 2-core machine), one worker with the tracker's thread helping (2 idle cores),
+#: three workers (a bigger machine).
+DECODE_MODES = {"one-thread": (1, False), "helping": (1, True), "pool": (3, True)}
+
+
+@pytest.fixture(params=sorted(DECODE_MODES))
+def decode_mode(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    import drotrack_annotate.video as video
+
+    workers, spare = DECODE_MODES[request.param]
+    monkeypatch.setattr(video, "decode_workers", lambda: workers)
+    monkeypatch.setattr(video, "spare_core", lambda: spare)
+    return request.param
+
+
 @pytest.fixture(scope="module")
 def synth_folder(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
     seq = make_sequence(60, 640, 360, seed=3)
@@ -67,7 +83,7 @@ def synth_folder(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
 # The same boxes, bit for bit
 # --------------------------------------------------------------------------------------------
 @pytest.mark.skipif(not GULL2.is_dir(), reason="needs ../shared/data/Gull2")
-def test_real_sequence_same_boxes_as_a_plain_loop() -> None:
+def test_real_sequence_same_boxes_as_a_plain_loop(decode_mode: str) -> None:
     box = boxio.read_boxes(GULL2 / "Gull2.txt")[0]
     assert box is not None
     with open_source(GULL2 / "img") as src:
@@ -77,7 +93,7 @@ def test_real_sequence_same_boxes_as_a_plain_loop() -> None:
     assert got == ref  # boxes, statuses and confidences: exact floats
 
 
-def test_synthetic_sequence_same_boxes_as_a_plain_loop_from_a_later_frame(synth_folder: tuple[Path, list]) -> None:
+def test_synthetic_sequence_same_boxes_as_a_plain_loop_from_a_later_frame(synth_folder: tuple[Path, list], decode_mode: str) -> None:
     folder, gt = synth_folder
     with open_source(folder) as src:
         got = results(src, gt[5], start=5)
@@ -121,7 +137,7 @@ def test_cli_default_preset_does_not_import_torch(synth_folder: tuple[Path, list
     assert len(boxio.read_boxes(tmp_path / "b.txt")) == 60
 
 
-def test_session_retrack_same_boxes_as_a_plain_loop(synth_folder: tuple[Path, list], tmp_path: Path) -> None:
+def test_session_retrack_same_boxes_as_a_plain_loop(synth_folder: tuple[Path, list], tmp_path: Path, decode_mode: str) -> None:
     # `track SESSION`: the stored JPEGs decoded ahead by the session's own loop.
     from drotrack_annotate.ingest import ingest
     from drotrack_annotate.session import Session
