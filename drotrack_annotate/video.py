@@ -17,10 +17,15 @@ their frame count, so a video's ``len()`` is counted by decoding it (once, on fi
 from __future__ import annotations
 
 import math
+import os
 import re
 import threading
-from collections.abc import Iterator, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -35,6 +40,8 @@ from drotrack_annotate.store.frames import (
     read_ahead,
 )
 from drotrack_annotate.types import SequenceInfo
+
+T = TypeVar("T")
 
 #: Frame rate assumed for image folders (UAV123, DTB70 and OTB are 30 fps) unless given.
 DEFAULT_FOLDER_FPS = 30.0
@@ -81,6 +88,98 @@ def _as_bgr8(img: np.ndarray) -> np.ndarray:
     if img.dtype != np.uint8:
         img = cv2.convertScaleAbs(img, alpha=255.0 / 65535.0)
     return img
+
+
+def usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def decode_workers() -> int:
+    """Threads that decode frames ahead of the tracker: the cores this process may use, less
+    the one the tracker runs on, at most 4 (beyond that the one-core engine is the limit)."""
+    return max(1, min(4, usable_cores() - 1))
+
+
+def spare_core() -> bool:
+    """Whether the machine has a core nobody uses (1-minute load average below cores - 1)."""
+    try:
+        return os.getloadavg()[0] + 1.0 < usable_cores()
+    except OSError:
+        return False
+
+
+def decode_ahead(jobs: Iterable[Callable[[], T]], workers: int | None = None, depth: int = 8) -> Iterator[T]:
+    """The results of ``jobs`` in order, computed ahead on ``workers`` threads.
+
+    For frames that decode independently (image files, stored JPEGs): a 1280x720 JPEG takes
+    longer to decode than DroTrack takes to track it, so decoding is the limit. When the next
+    result is not ready, the consumer's thread does not sit idle: it runs a job no worker has
+    started yet (that one, or a later one) itself, so on 2 cores one worker plus the tracker's
+    thread keep both cores busy without a third thread competing with the tracker.
+
+    At most ``depth`` results are in flight or waiting (bounded memory). A job's exception is
+    raised when its turn comes, after every earlier result was yielded. When the consumer
+    stops (the end, ``close()``, Ctrl-C, garbage collection) the jobs not started are
+    cancelled and the threads joined before this returns.
+    """
+    ex = ThreadPoolExecutor(max_workers=workers or decode_workers(), thread_name_prefix="frame-decode")
+    window: deque[tuple[Callable[[], T], Future[T]]] = deque()
+    todo = iter(jobs)
+    try:
+        while True:
+            while len(window) < max(1, depth):
+                job = next(todo, None)
+                if job is None:
+                    break
+                window.append((job, ex.submit(job)))
+            if not window:
+                return
+            job, fut = window.popleft()
+            if fut.cancel():  # no worker has started it: run it here rather than wait for one
+                yield job()
+                continue
+            while not fut.done() and _run_one_here(window):
+                pass
+            yield fut.result()
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)  # the queued jobs never start; running ones end
+
+
+def decode_frames_ahead(frame: Callable[[int], np.ndarray], indices: Iterable[int], depth: int = 8) -> Iterator[tuple[int, np.ndarray]]:
+    """``(i, frame(i))`` for ``indices`` in order, decoded ahead; ``frame`` must be safe to
+    call from several threads (files, a FrameStore).
+
+    With cores to spare, :func:`decode_ahead` (workers, and the tracker's thread helping).
+    On a 2-core machine that is already busy, one read-ahead thread: there the helping
+    measured 0.7 ms more CPU per frame (two decodes competing for the caches) and no faster
+    (benchmarks/bench_track.py), so the plain thread is kept.
+    """
+    jobs = (partial(_indexed, frame, i) for i in indices)
+    if decode_workers() == 1 and not spare_core():
+        return read_ahead((job() for job in jobs), depth)
+    return decode_ahead(jobs, depth=depth)
+
+
+def _indexed(frame: Callable[[int], np.ndarray], i: int) -> tuple[int, np.ndarray]:
+    return i, frame(i)
+
+
+def _run_one_here(window: deque[tuple[Callable[[], T], Future[T]]]) -> bool:
+    """Run the first job of ``window`` that no worker has started, in this thread, keeping its
+    result (or error) in its place; False when every one has started."""
+    for k, (job, fut) in enumerate(window):
+        if fut.cancel():
+            done: Future[T] = Future()
+            try:
+                done.set_result(job())
+            except Exception as e:  # noqa: BLE001 - raised in order, when its turn comes
+                done.set_exception(e)
+            window[k] = (job, done)
+            return True
+    return False
 
 
 # --------------------------------------------------------------------------------------------
@@ -242,7 +341,7 @@ class FolderSource(FrameSource):
 
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
         stop = len(self) if stop is None else min(stop, len(self))
-        return read_ahead((i, self.frame(i)) for i in range(start, stop))
+        return decode_frames_ahead(self.frame, range(start, stop))
 
     def iter_jpeg(self, quality: int = 90) -> Iterator[bytes]:
         def gen() -> Iterator[bytes]:
@@ -413,7 +512,10 @@ class SessionSource(FrameSource):
         return self.store.frame(i)
 
     def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
-        return self.store.iter_frames(start, stop)
+        stop = len(self) if stop is None else min(stop, len(self))
+        if not 0 <= start <= len(self):
+            raise FrameOutOfRange(f"{self.path}: start frame {start} out of range 0..{len(self)}")
+        return decode_frames_ahead(self.store.frame, range(start, stop))
 
     def iter_jpeg(self, quality: int = 90) -> Iterator[bytes]:
         return (self.store.jpeg(i) for i in range(len(self.store)))
