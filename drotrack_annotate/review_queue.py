@@ -4,9 +4,13 @@ Pure functions over resolved labels and per-frame tracker figures, so the rankin
 testable without a session. Each signal adds to a frame's score and names itself in
 ``reasons`` so a reviewer sees *why* a frame is queued:
 
-* low tracker confidence, status uncertain / lost;
+* low tracker confidence, status uncertain / lost (a lost frame where the target is still
+  there is always a failure: it outranks every shown box's own signals);
 * a box that looks unlike the target (``diagnostics.confidence.hist``, the colour histogram
   against the template: drift onto background keeps a tracker's motion cues but not this);
+* a box too small for the target: the target's colour spills into the box's border ring
+  (``diagnostics.confidence.spill``, :mod:`~drotrack_annotate.tracker.extent`; the wrong-size
+  box with the right centre that no motion cue sees);
 * a small target (trackers fail most on boxes of a few pixels);
 * a large forward-backward LK error (``diagnostics.flow.fb_error``);
 * a second tracker that disagrees (``diagnostics.hybrid.iou``: NanoTrack in ``hybrid``);
@@ -45,6 +49,16 @@ INTERP_WEIGHT = 0.5
 #: Appearance: weight of (1 - histogram similarity of the box to the template); named below this.
 APPEARANCE_WEIGHT = 0.5
 LOW_APPEARANCE = 0.5
+#: Colour spill (ring over inside target likelihood; tracker/extent.py) from SPILL_LOW (a box that
+#: fits: ~0.3-0.6) to SPILL_HIGH (the target's colour as dense outside as inside) adds up to
+#: SPILL_WEIGHT. Tuned on the six shared sequences pooled (0.5-0.6 / 1.0-1.6 / 1.0-1.5 all within
+#: 0.01 AUROC).
+SPILL_LOW = 0.6
+SPILL_HIGH = 1.3
+SPILL_WEIGHT = 1.5
+UNCERTAIN_WEIGHT = 0.5
+#: A lost frame's own weight: above what a shown frame's signals add up to in practice.
+LOST_WEIGHT = 2.0
 #: Boxes with a side (sqrt of the area) under this many px add up to SMALL_WEIGHT.
 SMALL_SIDE = 24.0
 SMALL_WEIGHT = 0.3
@@ -112,6 +126,9 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
         h = _num(conf.get("hist")) if isinstance(conf, Mapping) and not other_box else None
         if h is not None:
             out["hist"] = min(out.get("hist", h), h)
+        sp = _num(conf.get("spill")) if isinstance(conf, Mapping) and not other_box else None
+        if sp is not None:
+            out["spill"] = max(out.get("spill", sp), sp)
         pi = _num(hyb.get("iou")) if isinstance(hyb, Mapping) and hyb.get("consulted") else None
         if pi is not None:
             out["peer_iou"] = min(out.get("peer_iou", pi), pi)
@@ -144,7 +161,8 @@ def signal_scores(
 
     ``labels``: one resolved label per frame (index = frame). ``extras``: per frame optional
     ``fb_error`` (px), ``hist`` (appearance similarity to the template, ``<= 1``), ``peer_iou``
-    (a second tracker's box against this one), ``peer_only`` (1: only the second tracker
+    (a second tracker's box against this one), ``spill`` (the target's colour in the box's
+    ring over inside it: a box too small), ``peer_only`` (1: only the second tracker
     found a box), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
     (0 next to an anchor keyframe, 1 half-way) and, for
     imported labels, ``prop_iou`` / ``prop_conf`` (overlap with the tracker's proposal under it
@@ -162,10 +180,10 @@ def signal_scores(
         score = 0.0
         reasons: list[str] = []
         if lab.status is TrackStatus.LOST:
-            score += 1.0
+            score += LOST_WEIGHT
             reasons.append("tracker lost the target")
         elif lab.status is TrackStatus.UNCERTAIN:
-            score += 0.5
+            score += UNCERTAIN_WEIGHT
             reasons.append("tracker uncertain")
         if lab.confidence is not None:
             score += 1.0 - lab.confidence
@@ -177,6 +195,11 @@ def signal_scores(
             score += APPEARANCE_WEIGHT * (1.0 - max(0.0, min(hist, 1.0)))
             if hist < LOW_APPEARANCE:
                 reasons.append(f"box looks unlike the target (appearance {hist:.2f})")
+        sp = ex.get("spill")
+        if sp is not None and lab.box is not None and sp > SPILL_LOW:
+            s_sp = SPILL_WEIGHT * min(1.0, (sp - SPILL_LOW) / (SPILL_HIGH - SPILL_LOW))
+            score += s_sp
+            reasons.append(f"target colour spills past the box: too small? (spill {sp:.2f})")
         if lab.box is not None:
             side = math.sqrt(max(lab.box.area, 0.0))
             if side < SMALL_SIDE:

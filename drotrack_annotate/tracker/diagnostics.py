@@ -123,6 +123,7 @@ class ConfidenceDiagnostics(_Diag):
     moved: bool = False  # the refinement moved the box to the templates' NCC peak
     psr: float = float("nan")  # the correlation filter's peak-to-sidelobe ratio (dcf on)
     dcf_moved: bool = False  # the correlation filter's peak took the box (dcf on)
+    spill: float = float("nan")  # target colour in the box's ring over inside it (extent.py): ~1+ = box too small
 
 
 @dataclass(frozen=True)

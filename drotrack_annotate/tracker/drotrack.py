@@ -68,6 +68,7 @@ from drotrack_annotate.tracker.diagnostics import (
     TimingDiagnostics,
 )
 from drotrack_annotate.tracker import dcf as dcf_mod
+from drotrack_annotate.tracker import extent as extent_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
 from drotrack_annotate.tracker.flow import camera_motion, median_flow, roi_around, track_points, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
@@ -177,6 +178,9 @@ class DroTrack:
         self._dcf_c = (self._cx, self._cy)  # where the filter itself tracks the target (work res)
         self._dcf_peak = float("nan")  # the response peak's recent level (EMA over learnt frames)
         self._frame_psr = float("nan")
+        # The target's colours against its surroundings, for the box-too-small signal (the queue's).
+        self._likelihood = extent_mod.target_likelihood(frame, box)
+        self._frame: np.ndarray | None = None
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
         # The reviewer's box is the truth: corners on it are the target's, passed or not.
@@ -210,6 +214,7 @@ class DroTrack:
             )
         self._count += 1
         self._frame_psr = float("nan")  # the filter's PSR on this frame, for every result path
+        self._frame = frame  # for the final box's colour spill (_result)
         if self._lost:
             return self._try_recover(frame, t_start)
         p = self.params
@@ -1059,6 +1064,10 @@ class DroTrack:
         tot = (time.perf_counter() - t_start) * _ms
         if kdiag is not None and math.isfinite(self._frame_psr) and not math.isfinite(kdiag.psr):
             kdiag = replace(kdiag, psr=self._frame_psr)
+        if kdiag is not None and box is not None and self._likelihood is not None and self._frame is not None:
+            t = time.perf_counter()
+            kdiag = replace(kdiag, spill=extent_mod.spill(self._frame, box, self._likelihood))
+            tm["confidence"] = tm.get("confidence", 0.0) + (time.perf_counter() - t) * _ms
         timing = TimingDiagnostics(**{k: v for k, v in tm.items() if k in _TIMING_FIELDS}, total=tot)
         d = FrameDiagnostics(frame=self._count, corners=cdiag, flow=fdiag, timing=timing, confidence=kdiag)
         extra = {}
