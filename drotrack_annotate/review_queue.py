@@ -51,11 +51,15 @@ APPEARANCE_WEIGHT = 0.5
 LOW_APPEARANCE = 0.5
 #: Colour spill (ring over inside target likelihood; tracker/extent.py) from SPILL_LOW (a box that
 #: fits: ~0.3-0.6) to SPILL_HIGH (the target's colour as dense outside as inside) adds up to
-#: SPILL_WEIGHT. Tuned on the six shared sequences pooled (0.5-0.6 / 1.0-1.6 / 1.0-1.5 all within
-#: 0.01 AUROC).
+#: SPILL_WEIGHT; the edge spill (gradient energy in the ring over inside) from EDGE_LOW (a box on
+#: its target: ~0.15-0.5) to EDGE_HIGH up to EDGE_WEIGHT. Tuned together on the six shared
+#: sequences pooled (neighbouring values within 0.01 AUROC: benchmarks/FAILURES.md).
 SPILL_LOW = 0.6
 SPILL_HIGH = 1.3
-SPILL_WEIGHT = 1.5
+SPILL_WEIGHT = 1.0
+EDGE_LOW = 0.3
+EDGE_HIGH = 1.0
+EDGE_WEIGHT = 2.0
 UNCERTAIN_WEIGHT = 0.5
 #: A lost frame's own weight: above what a shown frame's signals add up to in practice.
 LOST_WEIGHT = 2.0
@@ -126,9 +130,10 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
         h = _num(conf.get("hist")) if isinstance(conf, Mapping) and not other_box else None
         if h is not None:
             out["hist"] = min(out.get("hist", h), h)
-        sp = _num(conf.get("spill")) if isinstance(conf, Mapping) and not other_box else None
-        if sp is not None:
-            out["spill"] = max(out.get("spill", sp), sp)
+        for key in ("spill", "edges"):
+            v = _num(conf.get(key)) if isinstance(conf, Mapping) and not other_box else None
+            if v is not None:
+                out[key] = max(out.get(key, v), v)
         pi = _num(hyb.get("iou")) if isinstance(hyb, Mapping) and hyb.get("consulted") else None
         if pi is not None:
             out["peer_iou"] = min(out.get("peer_iou", pi), pi)
@@ -162,7 +167,8 @@ def signal_scores(
     ``labels``: one resolved label per frame (index = frame). ``extras``: per frame optional
     ``fb_error`` (px), ``hist`` (appearance similarity to the template, ``<= 1``), ``peer_iou``
     (a second tracker's box against this one), ``spill`` (the target's colour in the box's
-    ring over inside it: a box too small), ``peer_only`` (1: only the second tracker
+    ring over inside it: a box too small), ``edges`` (the same for gradient energy),
+    ``peer_only`` (1: only the second tracker
     found a box), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
     (0 next to an anchor keyframe, 1 half-way) and, for
     imported labels, ``prop_iou`` / ``prop_conf`` (overlap with the tracker's proposal under it
@@ -200,6 +206,12 @@ def signal_scores(
             s_sp = SPILL_WEIGHT * min(1.0, (sp - SPILL_LOW) / (SPILL_HIGH - SPILL_LOW))
             score += s_sp
             reasons.append(f"target colour spills past the box: too small? (spill {sp:.2f})")
+        ed = ex.get("edges")
+        if ed is not None and lab.box is not None and ed > EDGE_LOW:
+            s_ed = EDGE_WEIGHT * min(1.0, (ed - EDGE_LOW) / (EDGE_HIGH - EDGE_LOW))
+            score += s_ed
+            if s_ed >= 0.15:
+                reasons.append(f"edges around the box more than in it: too small or beside the target? ({ed:.2f})")
         if lab.box is not None:
             side = math.sqrt(max(lab.box.area, 0.0))
             if side < SMALL_SIDE:

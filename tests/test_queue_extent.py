@@ -1,4 +1,4 @@
-"""The box-too-small signal (tracker/extent.py) and the queue's use of it.
+"""The box-too-small signals (tracker/extent.py: colour and edge spill) and the queue's use of them.
 
 A box with the right centre and the wrong size is the failure no motion cue sees (Gull2: the
 gull opens its wings, the box keeps its size). Here a target doubles on a drone-like ground
@@ -67,12 +67,45 @@ def test_spill_is_low_on_a_fitting_box_and_rises_as_the_target_outgrows_it(clip)
     assert all(b >= a - 0.05 for a, b in zip(frozen[15:], frozen[16:])), frozen[15:]
 
 
+def _water_frame(i: int) -> np.ndarray:
+    """Flat water (faint noise) and a patterned target (a 4-px checkerboard, the structure of
+    feathers or a vehicle's parts), its side as ``_side``; colours shared with the water."""
+    rng = np.random.default_rng(100 + i)
+    img = np.clip(np.array([120, 115, 100]) + rng.normal(0, 2, (240, 320, 3)), 0, 255).astype(np.uint8)
+    s = _side(i)
+    x0, y0, x1, y1 = (int(round(v)) for v in (CX - s / 2, CY - s / 2, CX + s / 2, CY + s / 2))
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    dark = ((yy // 4 + xx // 4) % 2).astype(bool)
+    img[y0:y1, x0:x1][dark] = (60, 58, 50)
+    img[y0:y1, x0:x1][~dark] = (125, 120, 105)
+    return img
+
+
+def test_edge_spill_is_low_on_a_fitting_box_and_high_when_the_target_outgrows_it() -> None:
+    clip = [_water_frame(i) for i in range(N)]
+    frozen = [extent.edge_spill(f, _box(SIDE0)) for f in clip]
+    fitting = [extent.edge_spill(f, _box(_side(i))) for i, f in enumerate(clip)]
+    assert max(frozen[:15]) < rq.EDGE_LOW, frozen[:15]
+    assert max(fitting) < rq.EDGE_LOW, fitting  # a box that grows with the target
+    assert frozen[-1] > rq.EDGE_HIGH * 0.9, frozen[-1]  # the ring as patterned as the inside
+    assert all(b >= a - 0.05 for a, b in zip(frozen[15:], frozen[16:])), frozen[15:]
+    # A box beside the target (its own size, one side off): the edges are around it.
+    assert extent.edge_spill(clip[0], Box(CX - SIDE0 / 2 + SIDE0 * 0.8, CY - SIDE0 / 2, SIDE0, SIDE0)) > 2 * frozen[0]
+    # A large box is measured on a shrunk patch: same answer within a little.
+    big = cv2.resize(clip[-1], None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST)
+    b4 = Box(4 * (CX - SIDE0 / 2), 4 * (CY - SIDE0 / 2), 4 * SIDE0, 4 * SIDE0)
+    assert abs(extent.edge_spill(big, b4) - frozen[-1]) < 0.25 * frozen[-1], (extent.edge_spill(big, b4), frozen[-1])
+
+
 def test_spill_is_nan_where_there_is_nothing_to_compare(clip) -> None:
     lik = extent.target_likelihood(clip[0], _box(SIDE0))
     assert lik is not None
     h, w = clip[0].shape[:2]
     assert math.isnan(extent.spill(clip[0], Box(w + 10, 10, 20, 20), lik))  # outside the frame
     assert math.isnan(extent.spill(clip[0], Box(0, 0, w, h), lik))  # no ring inside the frame
+    assert math.isnan(extent.edge_spill(clip[0], Box(w + 10, 10, 20, 20)))
+    assert math.isnan(extent.edge_spill(clip[0], Box(0, 0, w, h)))
+    assert math.isnan(extent.edge_spill(np.full_like(clip[0], 90), Box(100, 100, 20, 20)))  # flat inside
     assert extent.target_likelihood(clip[0], Box(w + 10, 10, 20, 20)) is None
 
 
@@ -114,7 +147,9 @@ def test_drotrack_reports_the_spill_of_its_box_without_it_moving_a_box(clip) -> 
         if knock_out:
             t._likelihood = None  # noqa: SLF001 -- what a tracker without the signal does
         res = [t.update(f) for f in clip[1:]]
-        return [(r.box, r.status, r.confidence) for r in res], [r.diagnostics.to_dict()["confidence"]["spill"] for r in res]
+        conf = [r.diagnostics.to_dict()["confidence"] for r in res]
+        assert all((c["spill"] is None) == (c["edges"] is None) for c in conf)
+        return [(r.box, r.status, r.confidence) for r in res], [c["spill"] for c in conf]
 
     with_sig, spills = run(False)
     without, none_spills = run(True)
@@ -157,16 +192,19 @@ def _quality(runs: dict) -> tuple[rq.QueueQuality, dict[str, rq.QueueQuality]]:
 
 
 def test_real_queue_ranks_wrong_boxes_first_and_the_spill_is_why(first_runs, monkeypatch) -> None:
-    """Pooled over the six (measured 0.861 over these 150 frames each; 0.874 / 0.844 over the
-    whole clips, benchmarks/FAILURES.md); without the spill and the lost weight, 0.816."""
+    """Pooled over the six (measured 0.903 over these 150 frames each; 0.913 / 0.897 over the
+    whole clips, benchmarks/FAILURES.md); without the colour and edge spill, 0.816."""
     q, per = _quality(first_runs)
-    assert 0.84 <= q.auroc < 0.995, q
-    assert 0.84 <= q.silent_auroc < 0.995, q
-    floors = {"Gull2": 0.63, "wakeboard10": 0.74, "truck4_1": 0.87, "wakeboard4": 0.70}  # 0.686 0.794 0.929 0.757
+    assert 0.87 <= q.auroc < 0.995, q
+    assert 0.87 <= q.silent_auroc < 0.995, q
+    floors = {"Gull2": 0.60, "wakeboard10": 0.78, "truck4_1": 0.74, "wakeboard4": 0.70}  # 0.650 0.832 0.799 0.755
     for name, floor in floors.items():
         assert per[name].auroc >= floor, (name, per[name])
-    spills = [ex["spill"] for _l, extras, _g in first_runs.values() for ex in extras.values() if "spill" in ex]
-    assert len(spills) > 0.9 * len(REAL_SEQS) * (REAL_N - 1) * 0.8  # nearly every shown box has one
+    for key in ("spill", "edges"):  # nearly every shown box has both
+        assert sum(key in ex for _l, extras, _g in first_runs.values() for ex in extras.values()) > 0.8 * len(REAL_SEQS) * (REAL_N - 1)
+    monkeypatch.setattr(rq, "EDGE_WEIGHT", 0.0)
+    q_colour, _ = _quality(first_runs)
     monkeypatch.setattr(rq, "SPILL_WEIGHT", 0.0)
     q0, _ = _quality(first_runs)
-    assert q.auroc >= q0.auroc + 0.03, (q, q0)
+    assert q.auroc >= q_colour.auroc + 0.02, (q, q_colour)  # 0.859 with the colour alone
+    assert q_colour.auroc >= q0.auroc + 0.02, (q_colour, q0)

@@ -124,6 +124,7 @@ class ConfidenceDiagnostics(_Diag):
     psr: float = float("nan")  # the correlation filter's peak-to-sidelobe ratio (dcf on)
     dcf_moved: bool = False  # the correlation filter's peak took the box (dcf on)
     spill: float = float("nan")  # target colour in the box's ring over inside it (extent.py): ~1+ = box too small
+    edges: float = float("nan")  # gradient energy in the box's ring over inside it (extent.py): high = target past the box
 
 
 @dataclass(frozen=True)

@@ -1066,7 +1066,7 @@ class DroTrack:
             kdiag = replace(kdiag, psr=self._frame_psr)
         if kdiag is not None and box is not None and self._likelihood is not None and self._frame is not None:
             t = time.perf_counter()
-            kdiag = replace(kdiag, spill=extent_mod.spill(self._frame, box, self._likelihood))
+            kdiag = replace(kdiag, spill=extent_mod.spill(self._frame, box, self._likelihood), edges=extent_mod.edge_spill(self._frame, box))
             tm["confidence"] = tm.get("confidence", 0.0) + (time.perf_counter() - t) * _ms
         timing = TimingDiagnostics(**{k: v for k, v in tm.items() if k in _TIMING_FIELDS}, total=tot)
         d = FrameDiagnostics(frame=self._count, corners=cdiag, flow=fdiag, timing=timing, confidence=kdiag)

@@ -1,4 +1,4 @@
-"""Does the box cover the whole target? The target's colour spilling into the box's border.
+"""Does the box cover the whole target? The target's colour and edges spilling past the box.
 
 A box with the right centre and the wrong size is the failure no motion cue sees (Gull2: the
 gull opens its wings, the box keeps its size; the flow, the filter's PSR and the box's colour
@@ -7,6 +7,10 @@ target-coloured pixels, while outside a box that fits it holds background. The f
 box (the reviewer's) against its own ring gives a per-colour target likelihood
 (``P(target | colour)``, DAT's colour model); a frame's *spill* is the ring's mean likelihood
 over the box's. ~0.3-0.6 on a fitting box, ~1 and more where the target spills past it.
+The same for structure, whatever the colours (a grey gull over grey water): the *edge
+spill* is the mean gradient magnitude in a ring (``EDGE_RING_SCALE``) over that inside; a
+box on the target holds its edges (~0.15-0.5), a box that is too small or off it has them
+around it (~0.5-1.3).
 
 Diagnostics only: the spill never moves a box (the queue and the reviewer read it).
 """
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from drotrack_annotate.types import Box
@@ -24,6 +29,10 @@ from drotrack_annotate.types import Box
 BINS = 8
 #: The ring is the box scaled by this (about its centre) minus the box.
 RING_SCALE = 2.0
+#: The edge ring: the box scaled by this minus the box (tuned with the queue's weights).
+EDGE_RING_SCALE = 1.6
+#: Patches longer than this (px) are shrunk first: the ratio, not the detail, matters.
+EDGE_MAX_SIDE = 256
 #: At most about this many pixels are sampled (strided) from a large box and its ring.
 MAX_SAMPLES = 8192
 
@@ -74,3 +83,28 @@ def spill(frame: np.ndarray, box: Box, likelihood: np.ndarray) -> float:
     inner, ring = parts
     p_in = float(likelihood[inner].mean())
     return float(likelihood[ring].mean()) / p_in if p_in > 1e-3 else float("nan")
+
+
+def edge_spill(frame: np.ndarray, box: Box) -> float:
+    """Mean gradient magnitude (Sobel, grey) in ``box``'s ring over that inside it (NaN when
+    either is empty or the inside is flat)."""
+    fh, fw = frame.shape[:2]
+    pad_w, pad_h = (EDGE_RING_SCALE - 1) / 2 * box.w, (EDGE_RING_SCALE - 1) / 2 * box.h
+    x0, y0 = max(0, int(box.x - pad_w)), max(0, int(box.y - pad_h))
+    x1, y1 = min(fw, int(box.x2 + pad_w)), min(fh, int(box.y2 + pad_h))
+    if x1 - x0 < 3 or y1 - y0 < 3:
+        return float("nan")
+    grey = cv2.cvtColor(frame[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
+    scale = min(1.0, EDGE_MAX_SIDE / max(x1 - x0, y1 - y0))
+    if scale < 1.0:
+        grey = cv2.resize(grey, (max(3, round((x1 - x0) * scale)), max(3, round((y1 - y0) * scale))), interpolation=cv2.INTER_AREA)
+    g = grey.astype(np.float32)
+    mag = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1))
+    # Pixel centres back in frame coordinates (the shrunk grid spans the same rectangle).
+    ys = y0 + (np.arange(mag.shape[0])[:, None] + 0.5) * (y1 - y0) / mag.shape[0] - 0.5
+    xs = x0 + (np.arange(mag.shape[1])[None, :] + 0.5) * (x1 - x0) / mag.shape[1] - 0.5
+    inside = (xs >= box.x) & (xs < box.x2) & (ys >= box.y) & (ys < box.y2)
+    if not inside.any() or inside.all():
+        return float("nan")
+    m_in = float(mag[inside].mean())
+    return float(mag[~inside].mean()) / m_in if m_in > 1e-3 else float("nan")
