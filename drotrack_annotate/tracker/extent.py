@@ -32,7 +32,7 @@ RING_SCALE = 2.0
 #: The edge ring: the box scaled by this minus the box (tuned with the queue's weights).
 EDGE_RING_SCALE = 1.6
 #: Patches longer than this (px) are shrunk first: the ratio, not the detail, matters.
-EDGE_MAX_SIDE = 256
+EDGE_MAX_SIDE = 128
 #: At most about this many pixels are sampled (strided) from a large box and its ring.
 MAX_SAMPLES = 8192
 
