@@ -53,7 +53,8 @@ LOW_APPEARANCE = 0.5
 #: fits: ~0.3-0.6) to SPILL_HIGH (the target's colour as dense outside as inside) adds up to
 #: SPILL_WEIGHT; the edge spill (gradient energy in the ring over inside) from EDGE_LOW (a box on
 #: its target: ~0.15-0.5) to EDGE_HIGH up to EDGE_WEIGHT. Tuned together on the six shared
-#: sequences pooled (neighbouring values within 0.01 AUROC: benchmarks/FAILURES.md).
+#: sequences pooled, never per clip (angular, one forward run: AUROC 0.801 / 0.753 -> 0.913 /
+#: 0.898; edge 0.3-0.4 / 0.6-1.0 / 1.5-2.0 and spill weight 0.5-1.5 all within 0.015).
 SPILL_LOW = 0.6
 SPILL_HIGH = 1.3
 SPILL_WEIGHT = 1.0
