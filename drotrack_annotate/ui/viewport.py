@@ -26,7 +26,10 @@ EDIT_TOL_PX = 8  # screen pixels: a drag starting this close to a box corner or 
 FOLLOW_ZOOM = 3.0  # F at zoom 1 zooms to this (following the whole frame would show nothing)
 MAX_ZOOM = 16.0
 WHEEL_EPS = 1e-3  # zoom changes smaller than this are the camera echoing our own move
-CAMERA_ECHO_S = 1.0  # after moving a tab's camera, its older camera messages are ignored this long
+# After moving a tab's camera, its camera messages that do not show our move are ignored until
+# one does, or this long: on a loaded machine the echo of an earlier key's move can arrive more
+# than a second later and was read as the wheel undoing the newer zoom (a flaky browser test).
+CAMERA_ECHO_S = 5.0
 
 
 def zoom_of_orbit(orbit0: float, distance: float) -> float:
