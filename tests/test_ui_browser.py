@@ -3,6 +3,7 @@ undo — checking the session on disk after each step and the pixels on screen."
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import cv2
@@ -541,8 +542,8 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
 def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(browser, tmp_path):
     """viser reports no wheel events, but its camera dollies on the wheel and the app sees
     the camera (public API): wheel up zooms in (onto the box from the fitted view), wheel
-    down back to the fitted frame and no further; a key's zoom moves the camera, so the
-    wheel goes on from it, and 0 brings both back."""
+    down back to the fitted frame and no further; a key's zoom re-bases the wheel on the
+    camera where it is, so the wheel goes on from it, and 0 brings both back."""
     root = tmp_path / "w.session"
     seq = make_ui_session(root, n=12)
     s = Session.open(root, autosave_s=None)
@@ -564,10 +565,13 @@ def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(brows
         for _ in range(4):  # far past the fitted view: it stops there
             page.mouse.wheel(0, 1500)
         wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="wheel down fits")
+        # The reviewer stops wheeling (viser's camera glides on a little after the last notch:
+        # wait until no camera message came for half a second), then uses the keys.
+        wait_for(lambda: time.monotonic() - view.camera_seen > 0.5, what="the camera at rest")
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)  # keys to the canvas
         page.keyboard.press("=")
         wait_for(lambda: view.zoom == pytest.approx(1.5), what="= zooms in")
-        page.wait_for_timeout(300)  # the camera's echo of the key's move must not undo it
+        page.wait_for_timeout(300)  # the server moves no camera: nothing comes back to undo it
         assert view.zoom == pytest.approx(1.5)
         page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
         page.mouse.wheel(0, -300)

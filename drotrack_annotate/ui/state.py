@@ -68,8 +68,8 @@ class ClientView:
     queue_pos: int = -1  # index (worst first) of the queue entry Q went to last
     zoom: float = 1.0  # 1: the whole frame fits the canvas
     centre: tuple[float, float] | None = None  # image point in the middle of a zoomed view
-    orbit0: float | None = None  # the camera's orbit distance at zoom 1 (the wheel zooms through it)
-    camera_pending: tuple[float, float] | None = None  # (distance, until): our camera move in flight
+    orbit0: float | None = None  # the camera distance that reads as zoom 1 (the wheel zooms through it)
+    camera_seen: float = 0.0  # time.monotonic() of the tab's last camera message
     follow: bool = False  # keep the current box in the middle while stepping, playing, tracking
     panel_hidden: bool = False  # H: the panel minimised to a strip, the frame takes the window
     plot_key: tuple | None = None

@@ -7,7 +7,6 @@ refresh). The screen<->image mapping itself is the pure :func:`~drotrack_annotat
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from typing import TYPE_CHECKING, Any
@@ -26,10 +25,6 @@ EDIT_TOL_PX = 8  # screen pixels: a drag starting this close to a box corner or 
 FOLLOW_ZOOM = 3.0  # F at zoom 1 zooms to this (following the whole frame would show nothing)
 MAX_ZOOM = 16.0
 WHEEL_EPS = 1e-3  # zoom changes smaller than this are the camera echoing our own move
-# After moving a tab's camera, its camera messages that do not show our move are ignored until
-# one does, or this long: on a loaded machine the echo of an earlier key's move can arrive more
-# than a second later and was read as the wheel undoing the newer zoom (a flaky browser test).
-CAMERA_ECHO_S = 5.0
 
 
 def zoom_of_orbit(orbit0: float, distance: float) -> float:
@@ -63,8 +58,8 @@ class ViewportActions:
 
     def zoom(self, view: ClientView, factor: float, from_wheel: bool = False) -> None:
         """Zoom by ``factor`` about the middle of the view (0: fit the whole frame). A key's
-        zoom moves the camera to match (so the wheel goes on from it); the wheel's came from
-        the camera."""
+        zoom re-bases the wheel on the camera where it is (so the wheel goes on from the new
+        zoom); the wheel's came from the camera."""
         win = self._current_window(view)
         with view.lock:
             if factor <= 0:
@@ -81,7 +76,7 @@ class ViewportActions:
         if from_wheel:
             self.refresh(view, defer_panels=True)  # a notch is several camera messages
         else:
-            self._camera_to_zoom(view)
+            self._rebase_wheel(view)
             self.refresh(view, force_panels=True)
 
     # -- the mouse wheel, through the camera's orbit distance ---------------------------------
@@ -89,50 +84,38 @@ class ViewportActions:
         return float(np.linalg.norm(np.asarray(cam.position, float) - np.asarray(cam.look_at, float)))
 
     def _wheel_setup(self, view: ClientView) -> None:
-        """Take the tab's camera distance as zoom 1 and bound the dolly to zoom 1..MAX_ZOOM
-        (so wheeling out past the fitted view does not bank notches)."""
+        """Read the tab's camera distance as its current zoom (1 on a new tab)."""
+        self._rebase_wheel(view)
+
+    def _rebase_wheel(self, view: ClientView) -> None:
+        """Make the camera's distance, wherever it is now, read as the view's zoom (after a
+        key, 0 or F changed the zoom). The server never moves the camera: a move of ours would
+        come back as camera messages, and on a loaded machine an echo of an earlier move,
+        arriving late, read as the wheel undoing the newer zoom. Only ratios of the camera's
+        distance matter, so re-basing is enough for the wheel to go on from any zoom."""
         cam = view.client.camera if view.client is not None else None
-        d0 = self._orbit(cam) if cam is not None else 0.0
-        if not d0 > 0:
+        d = self._orbit(cam) if cam is not None else 0.0
+        if not d > 0:
             return
         with view.lock:
-            view.orbit0 = d0
-        with contextlib.suppress(Exception):  # bounds are a nicety; zoom_of_orbit clamps anyway
-            cam.max_orbit_distance = d0 * 1.0001
-            cam.min_orbit_distance = orbit_for_zoom(d0, MAX_ZOOM) * 0.9999
+            view.orbit0 = d * view.zoom
 
     def _on_camera_zoom(self, view: ClientView, cam: Any) -> None:
-        """A camera message: the wheel (or our own move echoed back) may have changed the zoom."""
+        """A camera message: the wheel (a dolly of viser's camera) may have changed the zoom."""
         d = self._orbit(cam)
         with view.lock:
-            d0, zoom, pending = view.orbit0, view.zoom, view.camera_pending
-            if pending is not None:
-                target, until = pending
-                if abs(d - target) > WHEEL_EPS * target and time.monotonic() < until:
-                    return  # sent before our move reached the browser: not the wheel
-                view.camera_pending = None
-        if d0 is None:
-            return
+            view.camera_seen = time.monotonic()
+            d0, zoom = view.orbit0, view.zoom
+            if d0 is None or not d > 0:
+                return
+            raw = d0 / d
+            if raw < 1.0 or raw > MAX_ZOOM:
+                # Past the fitted view or MAX_ZOOM: the camera went on, the zoom stops; notches
+                # beyond are not banked (the first notch back zooms at once).
+                view.orbit0 = d * min(max(raw, 1.0), MAX_ZOOM)
         want = zoom_of_orbit(d0, d)
         if abs(want - zoom) > WHEEL_EPS * zoom:
             self.zoom(view, 0.0 if want == 1.0 else want / zoom, from_wheel=True)
-
-    def _camera_to_zoom(self, view: ClientView) -> None:
-        """Move the tab's camera to the distance that reads as its zoom (keys, 0, F)."""
-        cam = view.client.camera if view.client is not None else None
-        with view.lock:
-            d0, zoom = view.orbit0, view.zoom
-        if cam is None or d0 is None:
-            return
-        look = np.asarray(cam.look_at, float)
-        off = np.asarray(cam.position, float) - look
-        d = float(np.linalg.norm(off))
-        if d > 0 and abs(d - orbit_for_zoom(d0, zoom)) > WHEEL_EPS * d:
-            with view.lock:
-                view.camera_pending = (orbit_for_zoom(d0, zoom), time.monotonic() + CAMERA_ECHO_S)
-            with view.client.atomic():
-                cam.position = look + off * (orbit_for_zoom(d0, zoom) / d)
-                cam.look_at = look  # viser moves look_at with the position: put it back
 
     def pan(self, view: ClientView, dx: int, dy: int) -> None:
         """Move a zoomed view by a quarter of its size (stops following)."""
@@ -163,7 +146,7 @@ class ViewportActions:
             view.follow = not view.follow
             if view.follow and view.zoom == 1.0:
                 view.zoom = FOLLOW_ZOOM
-        self._camera_to_zoom(view)
+        self._rebase_wheel(view)
         # Said in the status line ("zoom 3x · follow"), not a toast over the frame being drawn on.
         self.refresh(view, force_panels=True)
 
