@@ -32,6 +32,10 @@ _SERVER_ATTRS = frozenset({
     "host", "requested_port", "reviewer_given", "reviewer", "loopback", "token", "_store_token",
     "strict_port", "jpeg_quality", "max_width", "engines", "default_variant", "refusals", "_policy",
     "_tab_of_client", "_views", "_views_lock", "_busy", "_busy_cv", "_stop", "_server", "gui_hooks",
+    # The change counter keeps counting across a switch: what is keyed on it (the plot, the
+    # queue, the session list's follower) must never take the new session's first edits for
+    # changes it has already seen in the old one.
+    "_change_seq",
 })
 
 
@@ -80,6 +84,8 @@ def swap_session(app: Any, session: Any) -> Any:
     for k, v in vars(fresh).items():
         if k not in _SERVER_ATTRS:
             setattr(app, k, v)
+    with app._ver_lock:
+        app._change_seq += 1  # another session is a change
     tracks = app._tracks()
     for view in app.views():
         blank = ClientView(client=view.client, reviewer=view.reviewer)
