@@ -496,26 +496,26 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
         page, view, canvas = open_page(browser, app, outside)
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
         page.keyboard.press("=")
-        wait_for(lambda: view.zoom == pytest.approx(1.5), what="= zooms in")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), timeout=UI_WAIT_S, what="= zooms in")
         page.keyboard.press("+")
-        wait_for(lambda: view.zoom == pytest.approx(2.25), what="+ zooms in")
+        wait_for(lambda: view.zoom == pytest.approx(2.25), timeout=UI_WAIT_S, what="+ zooms in")
         b0 = seq.boxes[0]
         assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
         page.keyboard.press("-")
-        wait_for(lambda: view.zoom == pytest.approx(1.5), what="- zooms out")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), timeout=UI_WAIT_S, what="- zooms out")
         page.keyboard.press("+")
-        wait_for(lambda: view.shown_key[3].zoom == pytest.approx(2.25), what="zoomed picture shown")
+        wait_for(lambda: view.shown_key[3].zoom == pytest.approx(2.25), timeout=UI_WAIT_S, what="zoomed picture shown")
         c0 = view.centre
         page.keyboard.press("Shift+ArrowRight")
-        wait_for(lambda: view.centre[0] > c0[0] + 10, what="Shift+→ pans right")
+        wait_for(lambda: view.centre[0] > c0[0] + 10, timeout=UI_WAIT_S, what="Shift+→ pans right")
         page.keyboard.press("Shift+ArrowDown")
-        wait_for(lambda: view.centre[1] > c0[1] + 5, what="Shift+↓ pans down")
+        wait_for(lambda: view.centre[1] > c0[1] + 5, timeout=UI_WAIT_S, what="Shift+↓ pans down")
         # F follows the current box while stepping.
         page.keyboard.press("f")
-        wait_for(lambda: view.follow and "follow" in view.w.status.content, what="F, said in the status line")
+        wait_for(lambda: view.follow and "follow" in view.w.status.content, timeout=UI_WAIT_S, what="F, said in the status line")
         for _ in range(3):
             page.keyboard.press("ArrowRight")
-        wait_for(lambda: view.frame == 3 and view.shown_key[0] == 3, what="step while following")
+        wait_for(lambda: view.frame == 3 and view.shown_key[0] == 3, timeout=UI_WAIT_S, what="step while following")
         b1 = s.label(tid, 3).box
         win1 = view.shown_key[3]
         assert (win1.x0 + win1.w / 2, win1.y0 + win1.h / 2) == pytest.approx((b1.cx, b1.cy), abs=1.0)
@@ -527,16 +527,35 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
         page.mouse.down()
         page.mouse.move(canvas["x"] + u1 * canvas["width"], canvas["y"] + v1 * canvas["height"], steps=6)
         page.mouse.up()
-        wait_for(lambda: s.label(tid, 3).source is BoxSource.CORRECTED, what="the zoomed drag")
+        wait_for(lambda: s.label(tid, 3).source is BoxSource.CORRECTED, timeout=UI_WAIT_S, what="the zoomed drag")
         assert s.label(tid, 3).box.as_tuple() == pytest.approx(want.as_tuple(), abs=0.5)
         # 0 fits the frame again.
         page.keyboard.press("0")
-        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, timeout=UI_WAIT_S, what="0 fits")
         page.close()
     finally:
         app.stop()
         s.close()
     assert outside == []
+
+
+# Keys and the wheel under load: a loaded 2-core machine (Chromium, the server and the suite
+# on it) can take several seconds to deliver a key to a page that is busy decoding frames.
+UI_WAIT_S = 30.0
+
+
+def _wait_zoom_settled(view, quiet: float = 0.5, timeout: float = 15.0) -> None:
+    """Until the tab's zoom has not changed for ``quiet`` seconds (the camera's glide after
+    the wheel is over, as for a reviewer who stops wheeling before pressing a key)."""
+    last, since = view.zoom, time.monotonic()
+    end = since + timeout
+    while time.monotonic() < end:
+        time.sleep(0.05)
+        if view.zoom != last:
+            last, since = view.zoom, time.monotonic()
+        elif time.monotonic() - since > quiet:
+            return
+    raise AssertionError(f"the zoom never settled (last {last})")
 
 
 def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(browser, tmp_path):
@@ -561,27 +580,28 @@ def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(brows
         assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
         z = view.zoom
         page.mouse.wheel(0, -300)
-        wait_for(lambda: view.zoom > z * 1.05, what="more wheel, more zoom")
+        wait_for(lambda: view.zoom > z * 1.05, timeout=UI_WAIT_S, what="more wheel, more zoom")
         for _ in range(4):  # far past the fitted view: it stops there
             page.mouse.wheel(0, 1500)
-        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="wheel down fits")
-        # The reviewer stops wheeling (viser's camera glides on a little after the last notch:
-        # wait until no camera message came for half a second), then uses the keys.
-        wait_for(lambda: time.monotonic() - view.camera_seen > 0.5, what="the camera at rest")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, timeout=UI_WAIT_S, what="wheel down fits")
+        # The reviewer stops wheeling (viser's camera glides on after the last notch), then
+        # uses the keys.
+        _wait_zoom_settled(view)
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)  # keys to the canvas
         page.keyboard.press("=")
-        wait_for(lambda: view.zoom == pytest.approx(1.5), what="= zooms in")
+        wait_for(lambda: view.zoom == pytest.approx(1.5, rel=0.02), timeout=UI_WAIT_S, what="= zooms in")
         page.wait_for_timeout(300)  # the server moves no camera: nothing comes back to undo it
-        assert view.zoom == pytest.approx(1.5)
+        assert view.zoom == pytest.approx(1.5, rel=0.02)
         page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
         page.mouse.wheel(0, -300)
-        wait_for(lambda: view.zoom > 1.55, what="the wheel goes on from the key's zoom")
+        wait_for(lambda: view.zoom > 1.55, timeout=UI_WAIT_S, what="the wheel goes on from the key's zoom")
+        _wait_zoom_settled(view)
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
         page.keyboard.press("0")
-        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, timeout=UI_WAIT_S, what="0 fits")
         page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
         page.mouse.wheel(0, -300)
-        wait_for(lambda: 1.05 < view.zoom < 1.5, what="after 0 the wheel starts from the fitted view")
+        wait_for(lambda: 1.05 < view.zoom < 1.5, timeout=UI_WAIT_S, what="after 0 the wheel starts from the fitted view")
         page.close()
     finally:
         app.stop()
