@@ -761,7 +761,8 @@ def test_the_frame_is_an_image_over_the_hidden_webgl_canvas_and_each_step_replac
                                        None if overlay else "window.drotrackFrameOverlay = false;")
         frame_img = page.locator("#drotrack-frame")
         if overlay:
-            frame_img.wait_for(state="attached", timeout=15000)
+            # Attached before the first JPEG has decoded (no layout box yet): wait until shown.
+            frame_img.wait_for(state="visible", timeout=30000)
             r = frame_img.bounding_box()
             assert (r["x"], r["y"], r["width"], r["height"]) == pytest.approx(
                 (canvas["x"], canvas["y"], canvas["width"], canvas["height"]), abs=0.5)
