@@ -60,7 +60,7 @@ def test_track_from_gt_starts_at_its_first_valid_row(clip, tmp_path: Path) -> No
     g = tmp_path / "gt.txt"
     boxio.write_boxes(g, [None, None, None] + gt[3:])
     out = tmp_path / "b.txt"
-    res = run("track", img, "--gt", g, "--preset", "full-hs", "-o", out, "--quiet")
+    res = run("track", img, "--gt", g, "--preset", "full-hs", "-o", out, "-q")
     assert res.exit_code == 0, res.output
     lines = out.read_text().splitlines()
     assert len(lines) == N and lines[:3] == ["NaN,NaN,NaN,NaN"] * 3

@@ -65,7 +65,7 @@ def initial_box(box_text: str | None, gt_file: Path | None) -> tuple[Box, int]:
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), help="Box file to write: one 1-based x,y,w,h line per frame, NaN where lost (required unless SOURCE is a session).")
 @click.option("--force", is_flag=True, help="Overwrite the output file.")
 @click.option("--json-stats", is_flag=True, help="Print fps and per-stage timings as JSON at the end (stdout).")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 # Session mode (SOURCE is a session folder): the run is stored in the session.
 @click.option("--track", "track_id", type=int, help="Session: the track to (re)track (default: the only one, or a new one with --box/--gt).")
 @click.option("--from", "from_frame", type=click.IntRange(min=0), help="Session: 0-based frame to start from (default: every keyframe of the track).")
