@@ -32,6 +32,14 @@ class Box:
     h: float
 
     def __post_init__(self) -> None:
+        x, y, w, h = self.x, self.y, self.w, self.h
+        # The common case first (plain finite floats, as read back from a session: a 5,000-frame
+        # session builds tens of thousands of boxes on open); ``v - v`` is 0.0 only when finite.
+        if (type(x) is float and type(y) is float and type(w) is float and type(h) is float
+                and x - x == 0.0 and y - y == 0.0 and w - w == 0.0 and h - h == 0.0):
+            if w < 0 or h < 0:
+                raise InputError(f"box size must not be negative, got w={w:g} h={h:g}")
+            return
         for name in ("x", "y", "w", "h"):
             v = getattr(self, name)
             # numbers.Real admits numpy scalars (np.float32 is not a float subclass, and
