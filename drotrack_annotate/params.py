@@ -501,6 +501,65 @@ class DCFParams:
 
 
 @dataclass(frozen=True)
+class RecentreParams:
+    """Re-centring the box on the target's colours (not in the paper, :mod:`~drotrack_annotate.tracker.recentre`).
+
+    Every tracked frame, one mean-shift step on the reviewer's box's colour likelihood (target
+    against its surroundings) moves the box centre ``blend`` of the way to the centroid of its
+    target-coloured pixels (likelihood above ``base``); only while the box's mean likelihood
+    reaches ``min_likelihood`` (its colours tell the target from the background at all).
+    """
+
+    enabled: bool = False
+    blend: float = 0.5  # share of the way to the centroid per frame
+    base: float = 0.5  # likelihood that pulls nothing (as common around the target as on it)
+    min_likelihood: float = 0.0  # the box's mean likelihood needed to act
+    below_first: float = 1.0  # ... and act only when it has fallen below this share of the reviewer's box's (the target's colour leaving the box; 1 = always)
+    gate: bool = True  # act only while the box moves like the background around it (points on the background)
+    window: int = 20  # frames the box's motion is compared with the camera's ...
+    tol: float = 4.0  # ... and the px (work res) their summed difference stays within to count as background
+    count_shift: bool = False  # a re-centring step counts as the box's own motion (one step, then the window refills)
+    camera_side: int = 160  # the camera's motion is fitted on the ROI shrunk to this longer side (px; 0 = full size)
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "recentre.enabled", self.enabled, "true or false")
+        _check(_in(self.blend, 0.0, 1.0), "recentre.blend", self.blend, "in [0, 1]")
+        _check(_in(self.base, 0.0, 1.0), "recentre.base", self.base, "in [0, 1]")
+        _check(_in(self.min_likelihood, 0.0, 1.0), "recentre.min_likelihood", self.min_likelihood, "in [0, 1]")
+        _check(isinstance(self.gate, bool), "recentre.gate", self.gate, "true or false")
+        _check(_in(self.below_first, 0.0, 10.0), "recentre.below_first", self.below_first, "in [0, 10]")
+        _check(isinstance(self.count_shift, bool), "recentre.count_shift", self.count_shift, "true or false")
+        _check(_int_ge(self.window, 1) and self.window <= 100, "recentre.window", self.window, "an integer in [1, 100]")
+        _check(_in(self.tol, 0.0, 100.0), "recentre.tol", self.tol, "in [0, 100]")
+        _check(self.camera_side == 0 or (_int_ge(self.camera_side, 32) and self.camera_side <= 4096), "recentre.camera_side", self.camera_side, "0 or an integer in [32, 4096]")
+
+
+@dataclass(frozen=True)
+class BackgroundParams:
+    """Dropping the box's points that move like the background (not in the paper,
+    :func:`~drotrack_annotate.tracker.recentre.background_points`).
+
+    Every frame the background's similarity motion is fitted around the box (RANSAC over
+    corners outside it, :func:`~drotrack_annotate.tracker.flow.camera_transform`); each
+    tracked point's displacement minus that prediction is summed from its selection. After
+    ``min_age`` frames, points within ``tol`` px of the background are dropped when the box's
+    other points have moved ``target_motion`` px against it (a wake, spray, a road the box
+    overlaps), so the box follows the points that move like the target.
+    """
+
+    enabled: bool = False
+    min_age: int = 5
+    tol: float = 1.0
+    target_motion: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "background.enabled", self.enabled, "true or false")
+        _check(_int_ge(self.min_age, 1) and self.min_age <= 100, "background.min_age", self.min_age, "an integer in [1, 100]")
+        _check(_in(self.tol, 0.0, 100.0), "background.tol", self.tol, "in [0, 100]")
+        _check(_in(self.target_motion, 0.0, 1000.0), "background.target_motion", self.target_motion, "in [0, 1000]")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -516,6 +575,8 @@ class DroTrackParams:
     recovery: RecoveryParams = field(default_factory=RecoveryParams)
     refine: RefineParams = field(default_factory=RefineParams)
     dcf: DCFParams = field(default_factory=DCFParams)
+    recentre: RecentreParams = field(default_factory=RecentreParams)
+    background: BackgroundParams = field(default_factory=BackgroundParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -565,6 +626,8 @@ _GROUPS: dict[str, type] = {
     "recovery": RecoveryParams,
     "refine": RefineParams,
     "dcf": DCFParams,
+    "recentre": RecentreParams,
+    "background": BackgroundParams,
 }
 
 T = TypeVar("T")
@@ -620,6 +683,8 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         flow=dataclasses.replace(p.flow, velocity_rate=0.0, grid=0),
         refine=dataclasses.replace(p.refine, enabled=False),
         dcf=dataclasses.replace(p.dcf, enabled=False),
+        recentre=dataclasses.replace(p.recentre, enabled=False),
+        background=dataclasses.replace(p.background, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),

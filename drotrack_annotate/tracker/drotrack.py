@@ -69,8 +69,9 @@ from drotrack_annotate.tracker.diagnostics import (
 )
 from drotrack_annotate.tracker import dcf as dcf_mod
 from drotrack_annotate.tracker import extent as extent_mod
+from drotrack_annotate.tracker import recentre as recentre_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
-from drotrack_annotate.tracker.flow import camera_motion, median_flow, roi_around, track_points, window_for
+from drotrack_annotate.tracker.flow import camera_motion, camera_transform, median_flow, roi_around, track_points, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale, point_scale_xy
@@ -180,6 +181,9 @@ class DroTrack:
         self._frame_psr = float("nan")
         # The target's colours against its surroundings, for the box-too-small signal (the queue's).
         self._likelihood = extent_mod.target_likelihood(frame, box)
+        self._bg_lock = recentre_mod.BackgroundLock(self.params.recentre.window, self.params.recentre.tol)
+        first = recentre_mod.colour_shift(frame, self._likelihood, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.recentre.base) if self._likelihood is not None else None
+        self._lik0 = first.mean_likelihood if first is not None else 0.0
         self._frame: np.ndarray | None = None
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
@@ -269,6 +273,10 @@ class DroTrack:
                     return coasted
             return self._declare_lost(frame, fdiag, cdiag, "points lost (LK/forward-backward failed)", tm, t_start)
         good = _consistent(new, self._points - org, good, p.flow.fb_threshold * 3)
+        if p.background.enabled:
+            tb = time.perf_counter()
+            good = self._drop_background(new, good, cur_gray, (x0, y0))
+            tm["flow"] += (time.perf_counter() - tb) * _ms
         fdiag = replace(fdiag, survived=int(good.sum()))
         pts = new[good] + org
         fdiag = replace(fdiag, points=[[float(x) / self.s, float(y) / self.s] for x, y in pts[:32]])
@@ -314,6 +322,11 @@ class DroTrack:
         if p.scaling.enabled and ddet is not None and ddet.scale != 1.0:
             w, h = max(w * ddet.scale, self._min_size), max(h * ddet.scale, self._min_size)
         tm["scaling"] = (time.perf_counter() - t) * _ms
+        recentred = False
+        if p.recentre.enabled and not overridden and mf is None and self._likelihood is not None:
+            t = time.perf_counter()
+            cx, cy, recentred = self._recentre(frame, cur_gray, (x0, y0), cx, cy, w, h)
+            tm["correction"] += (time.perf_counter() - t) * _ms
 
         # -- flow confidence (before FCM: it decides whether FCM runs)
         t = time.perf_counter()
@@ -421,7 +434,7 @@ class DroTrack:
         if seg is not None:
             # The segment changed the size: measure later spreads against this frame.
             self._anchor_pts, self._anchor_h, self._anchor_aspect = self._points.copy(), h, w / h
-        if seg is not None or not p.correction.enabled:
+        if seg is not None or not p.correction.enabled or recentred:
             self._offsets = anchor_offsets(self._points, (cx, cy), h)
             self._h_ref = h
         else:
@@ -625,6 +638,55 @@ class DroTrack:
         k = min(m, max(1.0 / m, k))
         r = math.sqrt(k)
         return w * r, h / r
+
+    def _recentre(self, frame: np.ndarray, cur_gray: np.ndarray, org: tuple[int, int], cx: float, cy: float, w: float, h: float) -> tuple[float, float, bool]:
+        """The box centre moved ``recentre.blend`` of the way to its target-coloured pixels'
+        centroid (work res in and out; :mod:`~drotrack_annotate.tracker.recentre`), with
+        ``recentre.gate`` only while the box has moved like the background for a while."""
+        rp = self.params.recentre
+        s = self.s
+        nx, ny = cx, cy
+        if self._bg_lock.frame != self._count - 1:
+            self._bg_lock.reset()  # a jump, a coast or a loss since: the motion runs afresh
+        self._bg_lock.frame = self._count
+        if not rp.gate or self._bg_lock.locked:
+            sh = recentre_mod.colour_shift(frame, self._likelihood, (cx / s, cy / s), (w / s, h / s), rp.base)  # type: ignore[arg-type]
+            if sh is not None and sh.mean_likelihood >= rp.min_likelihood and (rp.below_first >= 1.0 or sh.mean_likelihood < rp.below_first * self._lik0):
+                nx, ny = cx + rp.blend * (sh.cx * s - cx), cy + rp.blend * (sh.cy * s - cy)
+        if rp.gate:
+            x0, y0 = org
+            cam = camera_motion(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), self.params.flow, max_side=rp.camera_side)
+            ex, ey = (nx, ny) if rp.count_shift else (cx, cy)
+            self._bg_lock.push(None if cam is None else (ex - self._cx - cam[0], ey - self._cy - cam[1]))
+        return nx, ny, (nx, ny) != (cx, cy)
+
+    def _drop_background(self, new: np.ndarray, good: np.ndarray, cur_gray: np.ndarray, org: tuple[int, int]) -> np.ndarray:
+        """``good`` less the points that have moved like the background since their selection
+        (``background``; ROI coordinates in; the sums are kept for the next frame's points)."""
+        bp = self.params.background
+        n = len(self._points)
+        if getattr(self, "_bg_next", None) is None or self._bg_frame != self._count - 1 or not np.array_equal(self._bg_next, self._points):
+            # New points (a selection, a replenish) or a gap: their sums start now.
+            self._bg_acc, self._bg_age = np.zeros((n, 2), np.float64), np.zeros(n, np.int32)
+        self._bg_frame = self._count
+        x0, y0 = org
+        old = self._points - np.array([x0, y0], np.float32)
+        m = camera_transform(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), self.params.flow)
+        if m is None:
+            # No background to compare with (sky, open water): nothing is judged, sums restart.
+            self._bg_acc, self._bg_age = np.zeros((n, 2), np.float64), np.zeros(n, np.int32)
+        else:
+            pred = old.astype(np.float64) @ m[:, :2].T + m[:, 2]
+            self._bg_acc = self._bg_acc + (new - pred)
+            self._bg_age = self._bg_age + 1
+        bg = recentre_mod.background_points(self._bg_acc, self._bg_age, bp.min_age, bp.tol, bp.target_motion) & good
+        keep = good & ~bg
+        if not keep.any():
+            keep = good
+        # The survivors' sums follow them (the caller keeps new[keep] as the next points).
+        self._bg_acc, self._bg_age = self._bg_acc[keep], self._bg_age[keep]
+        self._bg_next = (new[keep] + np.array([x0, y0], np.float32)).astype(np.float32)
+        return keep
 
     def _track_velocity(self, cx: float, cy: float) -> None:
         r = self.params.flow.velocity_rate

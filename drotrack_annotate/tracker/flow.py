@@ -167,16 +167,57 @@ def camera_motion(
     box: tuple[float, float, float, float],
     params: FlowParams,
     n: int = 40,
+    max_side: int = 0,
 ) -> tuple[float, float] | None:
     """The background's displacement (dx, dy) around ``box`` (ROI coordinates), or None.
 
-    Not in the paper: drone video is dominated by the camera's motion. Shi-Tomasi corners of
-    the ROI outside the box (grown by half its size) are tracked by LK and a similarity
-    transform is fitted with RANSAC (``cv2.estimateAffinePartial2D``); its displacement at
-    the box centre is the camera's there. None with fewer than 6 inliers.
+    Not in the paper: drone video is dominated by the camera's motion. The displacement of
+    :func:`camera_transform` at the box centre is the camera's there.
+    """
+    m = camera_transform(prev_gray, cur_gray, box, params, n, max_side)
+    if m is None:
+        return None
+    x, y, w, h = box
+    c = np.array([x + w / 2, y + h / 2, 1.0])
+    moved = m @ c
+    return float(moved[0] - c[0]), float(moved[1] - c[1])
+
+
+def camera_transform(
+    prev_gray: np.ndarray,
+    cur_gray: np.ndarray,
+    box: tuple[float, float, float, float],
+    params: FlowParams,
+    n: int = 40,
+    max_side: int = 0,
+) -> np.ndarray | None:
+    """The background's motion around ``box`` (ROI coordinates) as a 2x3 similarity, or None.
+
+    Shi-Tomasi corners of the ROI outside the box (grown by half its size) are tracked by LK
+    and a similarity transform is fitted with RANSAC (``cv2.estimateAffinePartial2D``). None
+    with fewer than 6 inliers. ``max_side`` > 0: the ROI is first shrunk so its longer side
+    is at most that (boat1's 521x411 ROI cost 8 ms a frame at full size); the transform comes
+    back in the ROI's own coordinates.
     """
     if prev_gray.size == 0 or prev_gray.shape != cur_gray.shape:
         return None
+    k = min(1.0, max_side / max(prev_gray.shape[:2])) if max_side > 0 else 1.0
+    if k < 1.0:
+        size = (max(8, round(prev_gray.shape[1] * k)), max(8, round(prev_gray.shape[0] * k)))
+        kx, ky = size[0] / prev_gray.shape[1], size[1] / prev_gray.shape[0]
+        small = camera_transform(
+            cv2.resize(prev_gray, size, interpolation=cv2.INTER_AREA),
+            cv2.resize(cur_gray, size, interpolation=cv2.INTER_AREA),
+            (box[0] * kx, box[1] * ky, box[2] * kx, box[3] * ky),
+            params,
+            n,
+        )
+        if small is None:
+            return None
+        # p_small = K p: M_small K p = A K p + t, so in ROI pixels A' = K^-1 A K, t' = K^-1 t.
+        kk = np.diag([kx, ky])
+        inv = np.diag([1 / kx, 1 / ky])
+        return np.hstack([inv @ small[:, :2] @ kk, (inv @ small[:, 2]).reshape(2, 1)])
     hh, ww = prev_gray.shape[:2]
     x, y, w, h = box
     mask = np.full((hh, ww), 255, np.uint8)
@@ -198,6 +239,4 @@ def camera_motion(
     m, inl = cv2.estimateAffinePartial2D(pts[ok], p1[ok], method=cv2.RANSAC, ransacReprojThreshold=1.5)
     if m is None or inl is None or int(inl.sum()) < 6:
         return None
-    c = np.array([x + w / 2, y + h / 2, 1.0])
-    moved = m @ c
-    return float(moved[0] - c[0]), float(moved[1] - c[1])
+    return m

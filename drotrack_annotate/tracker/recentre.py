@@ -1,0 +1,139 @@
+"""Keeping the box on the target's pixels, not on background it overlaps (not in the paper).
+
+DroTrack's corners are Shi-Tomasi corners near the box centre, and LK tracks them with a window
+of up to the box's smaller side. On a small target against structured background (truck4_1's
+11x8 px truck between palm trees, a rider in spray) the corners and their windows are mostly
+background: they track it perfectly (FB error 0.01 px) and the target slides out of the box.
+No motion or template cue of the box sees it (the template and the filter learnt the same
+background); what does is colour. The reviewer's box against its own surroundings gives a
+per-colour target likelihood ``P(target | colour)`` (DAT's colour model, built once by
+:func:`~drotrack_annotate.tracker.extent.target_likelihood`); inside the tracked box the pixels
+of the target's colours lie off-centre when the box slid. One mean-shift step moves the box's
+centre to their likelihood-weighted centroid (weights: likelihood above ``base``, so colours
+as common around the target as on it pull nothing).
+
+Measured offline on the six shared sequences (ground-truth boxes displaced by 0.3 box sides in
+a random direction, every 3rd frame): one step brings the centre error down on all six (0.30
+to 0.15-0.26 box sides, closer in 57-99 % of the frames); iterating to the mode does not (the
+colour mode of Gull2 and wakeboard4 sits 0.3 box sides off the centre). Hence one step, a
+share of the way (``blend``), and only while the box's colours are distinct from its
+surroundings.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drotrack_annotate.tracker.extent import _bin_index
+
+#: At most about this many pixels of the box are weighed (strided on a large box).
+MAX_SAMPLES = 4096
+
+
+@dataclass(frozen=True)
+class Shift:
+    """One mean-shift step: the target-coloured pixels' centroid and how much of the box they are."""
+
+    cx: float
+    cy: float
+    mass: float  # share of the box's pixels weighed, times their mean weight (0..1-base)
+    mean_likelihood: float  # the box's mean target likelihood
+
+
+def colour_shift(
+    frame: np.ndarray,
+    likelihood: np.ndarray,
+    centre: tuple[float, float],
+    size: tuple[float, float],
+    base: float,
+) -> Shift | None:
+    """The likelihood-weighted centroid of the box at ``centre`` (full-resolution pixels) on
+    ``frame``; None when the box is (nearly) outside the frame or holds no target colour."""
+    fh, fw = frame.shape[:2]
+    cx, cy = centre
+    w, h = size
+    x0, y0 = max(0, int(round(cx - w / 2))), max(0, int(round(cy - h / 2)))
+    x1, y1 = min(fw, int(round(cx + w / 2))), min(fh, int(round(cy + h / 2)))
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    step = max(1, int(math.sqrt((x1 - x0) * (y1 - y0) / MAX_SAMPLES)))
+    lik = likelihood[_bin_index(frame[y0:y1:step, x0:x1:step])]
+    wgt = np.clip(lik - base, 0.0, None)
+    total = float(wgt.sum())
+    if total <= 1e-6:
+        return None
+    ys = (y0 + np.arange(lik.shape[0]) * step + 0.5)[:, None]
+    xs = (x0 + np.arange(lik.shape[1]) * step + 0.5)[None, :]
+    return Shift(
+        cx=float((wgt * xs).sum() / total),
+        cy=float((wgt * ys).sum() / total),
+        mass=total / wgt.size,
+        mean_likelihood=float(lik.mean()),
+    )
+
+
+class BackgroundLock:
+    """Does the box move like the background around it? The box's displacement minus the
+    camera's at the box (:func:`~drotrack_annotate.tracker.flow.camera_motion`), summed over
+    the last ``window`` frames: a target moving 0.3 px/frame against the background is lost in
+    one frame's noise but is 3 px over ten; a box whose points are the background's stays
+    within ``tol`` px of it. A frame without a camera estimate (a sky, open water: too few
+    background corners) breaks the run: no lock is claimed on what was not measured.
+    """
+
+    def __init__(self, window: int, tol: float) -> None:
+        self.window = window
+        self.tol = tol
+        self.frame = 0  # the frame the last residual was pushed on (the caller's count)
+        self._res: list[tuple[float, float]] = []
+
+    def push(self, residual: tuple[float, float] | None) -> None:
+        if residual is None:
+            self._res = []
+            return
+        self._res.append(residual)
+        if len(self._res) > self.window:
+            del self._res[0]
+
+    def reset(self) -> None:
+        self._res = []
+
+    @property
+    def drift(self) -> float:
+        """|sum of the residuals| over the window (px), NaN until the window is full."""
+        if len(self._res) < self.window:
+            return float("nan")
+        return math.hypot(sum(r[0] for r in self._res), sum(r[1] for r in self._res))
+
+    @property
+    def locked(self) -> bool:
+        d = self.drift
+        return math.isfinite(d) and d <= self.tol
+
+
+def background_points(
+    acc: np.ndarray, age: np.ndarray, min_age: int, tol: float, target_motion: float
+) -> np.ndarray:
+    """Which tracked points move like the background: (N,) bool.
+
+    ``acc`` (N, 2) is each point's displacement minus the camera's prediction at it, summed
+    since the point was selected (``age`` frames, (N,)). A point is the background's when it
+    has been followed ``min_age`` frames, its sum stays within ``tol`` px, and the other
+    points of the box have moved against the background by ``target_motion`` px (median): a
+    box of points that all move like the background (a parked car, a target the camera
+    follows at rest) is left alone, only a box that holds both is cleaned.
+    """
+    n = len(acc)
+    bg = np.zeros(n, bool)
+    if n < 2:
+        return bg
+    mag = np.hypot(acc[:, 0], acc[:, 1])
+    judged = age >= min_age
+    cand = judged & (mag <= tol)
+    others = judged & ~cand
+    if not cand.any() or not others.any() or float(np.median(mag[others])) < target_motion:
+        return bg
+    return cand
