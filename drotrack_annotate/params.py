@@ -510,16 +510,23 @@ class RecentreParams:
     reaches ``min_likelihood`` (its colours tell the target from the background at all).
     """
 
-    enabled: bool = False
+    # On in every preset but paper-*: on the six real sequences it acts on truck4_1 only (the
+    # box on the road and the palm trees while the truck drives out: P@20 0.22 -> 0.56, AUC
+    # 0.06 -> 0.24) and leaves the other five bit for bit (the gate stays shut: the target moves
+    # against the background, or the background is sky or water): benchmarks/FAILURES.md.
+    enabled: bool = True
     blend: float = 0.5  # share of the way to the centroid per frame
     base: float = 0.5  # likelihood that pulls nothing (as common around the target as on it)
     min_likelihood: float = 0.0  # the box's mean likelihood needed to act
     below_first: float = 1.0  # ... and act only when it has fallen below this share of the reviewer's box's (the target's colour leaving the box; 1 = always)
     gate: bool = True  # act only while the box moves like the background around it (points on the background)
     window: int = 20  # frames the box's motion is compared with the camera's ...
-    tol: float = 4.0  # ... and the px (work res) their summed difference stays within to count as background
+    tol: float = 4.0  # ... and the px (full res) their summed difference stays within to count as background
+    # A ground moves as one: its corners fit one similarity to ~0.1 px (truck4_1's road: median
+    # inlier residual 0.09-0.13 px); water does not (wakeboard10's waves: 0.46-0.64), and a box
+    # "moving like" waves says nothing about the target.
+    rigid: float = 0.25  # px (full res): the background's median residual to its fit, at most, to be compared with
     count_shift: bool = False  # a re-centring step counts as the box's own motion (one step, then the window refills)
-    camera_side: int = 160  # the camera's motion is fitted on the ROI shrunk to this longer side (px; 0 = full size)
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "recentre.enabled", self.enabled, "true or false")
@@ -531,7 +538,7 @@ class RecentreParams:
         _check(isinstance(self.count_shift, bool), "recentre.count_shift", self.count_shift, "true or false")
         _check(_int_ge(self.window, 1) and self.window <= 100, "recentre.window", self.window, "an integer in [1, 100]")
         _check(_in(self.tol, 0.0, 100.0), "recentre.tol", self.tol, "in [0, 100]")
-        _check(self.camera_side == 0 or (_int_ge(self.camera_side, 32) and self.camera_side <= 4096), "recentre.camera_side", self.camera_side, "0 or an integer in [32, 4096]")
+        _check(_in(self.rigid, 0.0, 100.0), "recentre.rigid", self.rigid, "in [0, 100]")
 
 
 @dataclass(frozen=True)
@@ -670,7 +677,8 @@ def preset_names() -> list[str]:
 def paper_only(p: DroTrackParams) -> DroTrackParams:
     """``p`` with every departure from the paper that is a switch turned off.
 
-    Off: the LK velocity prior, Median Flow's grid, the correlation filter, the NCC refinement (and its coasting and
+    Off: the LK velocity prior, Median Flow's grid, the correlation filter, the colour re-centring
+    and the background-point test, the NCC refinement (and its coasting and
     confidence term), keeping low-confidence frames ``uncertain``, re-detection after a loss,
     the corners' spread in the scaling (angular scaling alone), and FCM's uncertainty trigger
     (it runs every 5 frames, as the authors' code does). Not switches, because the tracker

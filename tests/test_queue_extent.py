@@ -20,6 +20,7 @@ from drotrack_annotate import review_queue as rq
 from drotrack_annotate.bench import pooled_queue_quality
 from drotrack_annotate.boxio import read_boxes
 from drotrack_annotate.effort import first_run
+from drotrack_annotate.params import DroTrackParams, preset
 from drotrack_annotate.synth import make_small
 from drotrack_annotate.tracker import DroTrack
 from drotrack_annotate.tracker import extent
@@ -142,7 +143,8 @@ def test_drotrack_reports_the_spill_of_its_box_without_it_moving_a_box(clip) -> 
     """The tracker puts the final box's spill in every frame's diagnostics; the signal is the
     queue's, so the same run with it knocked out gives the same boxes."""
     def run(knock_out: bool) -> tuple[list, list[float]]:
-        t = DroTrack("angular")
+        # The re-centring (recentre.*) reads the same likelihood table and does move boxes.
+        t = DroTrack(DroTrackParams.from_dict({"recentre": {"enabled": False}}, preset("angular")))
         t.init(clip[0], _box(SIDE0))
         if knock_out:
             t._likelihood = None  # noqa: SLF001 -- what a tracker without the signal does

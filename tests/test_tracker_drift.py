@@ -194,3 +194,25 @@ def test_truck4_1_stays_on_the_truck(shared_data: Path) -> None:
     p_on, a_on = run(True)
     assert p_off < 0.5 and a_off < 0.15, (p_off, a_off)  # the premise: it slides
     assert p_on >= 0.75 and a_on >= 0.25, (p_on, a_on)
+
+
+def test_camera_tracker_follows_a_rigid_ground_and_refuses_one_that_does_not_move_as_one() -> None:
+    from drotrack_annotate.tracker.recentre import CameraTracker
+
+    rng = np.random.default_rng(2)
+    world = cv2.cvtColor(_ground(rng, 300, 300), cv2.COLOR_BGR2GRAY)
+    box = (140.0, 140.0, 20.0, 20.0)  # frame coordinates; the ROI is (100, 100)-(300, 300)
+    cam = CameraTracker(rigid=0.25)
+    for i in range(12):  # corners detected once, then followed (and re-detected at 10)
+        a = cv2.warpAffine(world, np.array([[1, 0, 1.5 * i], [0, 1, -0.5 * i]], np.float64), (300, 300))[100:300, 100:300]
+        b = cv2.warpAffine(world, np.array([[1, 0, 1.5 * (i + 1)], [0, 1, -0.5 * (i + 1)]], np.float64), (300, 300))[100:300, 100:300]
+        d = cam.step(a, b, (100, 100), box)
+        assert d is not None and abs(d[0] - 1.5) < 0.1 and abs(d[1] + 0.5) < 0.1, (i, d)
+    # Every corner moving on its own (waves): no camera to compare the box with.
+    jitter = CameraTracker(rigid=0.25)
+    a = world[100:300, 100:300]
+    flow = rng.normal(0, 1.2, (2, 200, 200)).astype(np.float32)
+    flow = cv2.GaussianBlur(flow.transpose(1, 2, 0), (0, 0), 3) * 3
+    gx, gy = np.meshgrid(np.arange(200, dtype=np.float32), np.arange(200, dtype=np.float32))
+    b = cv2.remap(a, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR)
+    assert jitter.step(a, b, (100, 100), box) is None

@@ -27,7 +27,9 @@ tracker of its own, from its own last peak: its peak takes the box when LK loses
 (``dcf.take_psr``) or when LK is down to fewer than ``dcf.override_points`` points, the two
 disagree by more than ``dcf.disagree`` box sides and the filter is sure (``dcf.override_psr``);
 then the filter's PSR replaces the flow's term in the
-confidence, and new corners are selected around the box.
+confidence, and new corners are selected around the box. While the box has moved like the
+background around it for ``recentre.window`` frames (its corners are the background's), it is
+moved toward its target-coloured pixels (``recentre``, :mod:`~drotrack_annotate.tracker.recentre`).
 
 Lost target: ``status = LOST`` and ``box = None`` (no guess). While lost, each new frame is
 searched (``recovery``: NCC template matching of the first-frame and a recent confident
@@ -181,7 +183,9 @@ class DroTrack:
         self._frame_psr = float("nan")
         # The target's colours against its surroundings, for the box-too-small signal (the queue's).
         self._likelihood = extent_mod.target_likelihood(frame, box)
-        self._bg_lock = recentre_mod.BackgroundLock(self.params.recentre.window, self.params.recentre.tol)
+        # Both tolerances are full-resolution pixels: a half-size preset halves every residual.
+        self._bg_lock = recentre_mod.BackgroundLock(self.params.recentre.window, self.params.recentre.tol * s)
+        self._cam_tracker = recentre_mod.CameraTracker(rigid=self.params.recentre.rigid * s)
         first = recentre_mod.colour_shift(frame, self._likelihood, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.recentre.base) if self._likelihood is not None else None
         self._lik0 = first.mean_likelihood if first is not None else 0.0
         self._frame: np.ndarray | None = None
@@ -648,14 +652,14 @@ class DroTrack:
         nx, ny = cx, cy
         if self._bg_lock.frame != self._count - 1:
             self._bg_lock.reset()  # a jump, a coast or a loss since: the motion runs afresh
+            self._cam_tracker.reset()
         self._bg_lock.frame = self._count
         if not rp.gate or self._bg_lock.locked:
             sh = recentre_mod.colour_shift(frame, self._likelihood, (cx / s, cy / s), (w / s, h / s), rp.base)  # type: ignore[arg-type]
             if sh is not None and sh.mean_likelihood >= rp.min_likelihood and (rp.below_first >= 1.0 or sh.mean_likelihood < rp.below_first * self._lik0):
                 nx, ny = cx + rp.blend * (sh.cx * s - cx), cy + rp.blend * (sh.cy * s - cy)
         if rp.gate:
-            x0, y0 = org
-            cam = camera_motion(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), self.params.flow, max_side=rp.camera_side)
+            cam = self._cam_tracker.step(self._prev_gray, cur_gray, org, (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h))
             ex, ey = (nx, ny) if rp.count_shift else (cx, cy)
             self._bg_lock.push(None if cam is None else (ex - self._cx - cam[0], ey - self._cy - cam[1]))
         return nx, ny, (nx, ny) != (cx, cy)
@@ -671,7 +675,7 @@ class DroTrack:
         self._bg_frame = self._count
         x0, y0 = org
         old = self._points - np.array([x0, y0], np.float32)
-        m = camera_transform(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), self.params.flow)
+        m = camera_transform(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), self.params.flow, max_side=128)
         if m is None:
             # No background to compare with (sky, open water): nothing is judged, sums restart.
             self._bg_acc, self._bg_age = np.zeros((n, 2), np.float64), np.zeros(n, np.int32)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from drotrack_annotate.tracker.extent import _bin_index
@@ -137,3 +138,74 @@ def background_points(
     if not cand.any() or not others.any() or float(np.median(mag[others])) < target_motion:
         return bg
     return cand
+
+
+class CameraTracker:
+    """The background's displacement at the box, frame to frame, cheaply: corners of the ROI
+    outside the box are detected every ``redetect`` frames (or when fewer than ``min_points``
+    are left) and otherwise only followed by one forward LK call; a RANSAC similarity over
+    them gives the camera's motion at the box centre, when the background moves as one
+    (the inliers' median residual within ``rigid`` px). Detecting every frame
+    (:func:`~drotrack_annotate.tracker.flow.camera_motion`) cost 0.4-1.9 ms a frame on the six
+    sequences, a fifth of the tracker's time; following costs a few LK points.
+    """
+
+    def __init__(self, n: int = 24, redetect: int = 10, min_points: int = 8, rigid: float = math.inf) -> None:
+        self.n, self.redetect, self.min_points, self.rigid = n, redetect, min_points, rigid
+        self._pts: np.ndarray | None = None  # (K, 1, 2) float32, frame (work-res) coordinates
+        self._age = 0
+
+    def reset(self) -> None:
+        self._pts = None
+
+    def step(
+        self, prev_gray: np.ndarray, cur_gray: np.ndarray, org: tuple[int, int], box: tuple[float, float, float, float]
+    ) -> tuple[float, float] | None:
+        """(dx, dy) of the background at the centre of ``box`` (x, y, w, h, frame coordinates)
+        between the two ROIs (the same frame region, origin ``org``), or None."""
+        if prev_gray.size == 0 or prev_gray.shape != cur_gray.shape:
+            self._pts = None
+            return None
+        hh, ww = prev_gray.shape[:2]
+        o = np.array(org, np.float32).reshape(1, 1, 2)
+        x, y, w, h = box
+        if self._pts is not None:
+            p = self._pts - o
+            inside = (p[:, 0, 0] >= 0) & (p[:, 0, 0] < ww) & (p[:, 0, 1] >= 0) & (p[:, 0, 1] < hh)
+            # A corner the box has moved over is no longer the background's.
+            bx, by = p[:, 0, 0] + org[0], p[:, 0, 1] + org[1]
+            clear = (bx < x - w / 2) | (bx > x + 1.5 * w) | (by < y - h / 2) | (by > y + 1.5 * h)
+            self._pts = self._pts[inside & clear]
+        if self._pts is None or len(self._pts) < self.min_points or self._age >= self.redetect:
+            mask = np.full((hh, ww), 255, np.uint8)
+            mx0, my0 = max(0, int(x - w / 2 - org[0])), max(0, int(y - h / 2 - org[1]))
+            mx1, my1 = min(ww, int(x + 1.5 * w - org[0]) + 1), min(hh, int(y + 1.5 * h - org[1]) + 1)
+            mask[my0:my1, mx0:mx1] = 0
+            found = cv2.goodFeaturesToTrack(prev_gray, maxCorners=self.n, qualityLevel=0.01, minDistance=6, blockSize=5, mask=mask)
+            self._pts = None if found is None else (found.astype(np.float32) + o)
+            self._age = 0
+        if self._pts is None or len(self._pts) < 6:
+            self._pts = None
+            return None
+        self._age += 1
+        p0 = (self._pts - o).astype(np.float32)
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, None, winSize=(11, 11), maxLevel=3,
+                                             criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
+        ok = st.reshape(-1) == 1
+        if ok.sum() < 6:
+            self._pts = None
+            return None
+        m, inl = cv2.estimateAffinePartial2D(p0[ok], p1[ok], method=cv2.RANSAC, ransacReprojThreshold=1.5)
+        if m is None or inl is None or int(inl.sum()) < 6:
+            self._pts = None
+            return None
+        # The followed corners move on with the frame (the RANSAC outliers are dropped).
+        keep = np.flatnonzero(ok)[inl.reshape(-1) == 1]
+        self._pts = (p1[keep] + o).astype(np.float32)
+        a, b = p0[keep].reshape(-1, 2), p1[keep].reshape(-1, 2)
+        if float(np.median(np.linalg.norm(a @ m[:, :2].T + m[:, 2] - b, axis=1))) > self.rigid:
+            # A background that does not move as one (waves, spray): no camera to compare with.
+            return None
+        c = np.array([x + w / 2 - org[0], y + h / 2 - org[1], 1.0])
+        moved = m @ c
+        return float(moved[0] - c[0]), float(moved[1] - c[1])
