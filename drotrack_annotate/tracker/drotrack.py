@@ -480,7 +480,9 @@ class DroTrack:
                 if box_crop.size:
                     self._recent_gray = cv2.cvtColor(box_crop, cv2.COLOR_BGR2GRAY)
         self._last_conf = conf
-        self._dcf_learn(frame, ddet, conf, tm)
+        # A re-centred box left the filter's own track on the background it was locked to: the
+        # filter is put back on the box (else it overrules the box back onto it, truck4_1 108).
+        self._dcf_learn(frame, None if recentred else ddet, conf, tm)
         t = time.perf_counter()
         self._store_prev(frame)
         tm["prepare"] += (time.perf_counter() - t) * _ms
