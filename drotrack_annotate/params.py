@@ -501,6 +501,48 @@ class DCFParams:
 
 
 @dataclass(frozen=True)
+class ReentryParams:
+    """A lost target's last box carried by the camera's motion (not in the paper,
+    :mod:`drotrack_annotate.tracker.reentry`): while lost, the recovery window is centred on the
+    last box moved by the whole frame's homography since the loss (LK on a ``grid``-point grid
+    of the frame shrunk to ``side`` px, a similarity fitted by RANSAC at ``ransac_px`` small px),
+    its size by the fit's zoom when ``scale``."""
+
+    enabled: bool = True
+    side: int = 128  # the frame's longer side for the global motion (px): 320 gave the same places at 4x the cost
+    grid: int = 8  # grid points on the shorter side (~100 points)
+    ransac_px: float = 1.0  # RANSAC reprojection threshold, px of the shrunk frame
+    min_inliers: int = 20
+    min_inlier_share: float = 0.3  # of the grid's points, or the frame's motion is not one similarity
+    # The lost box's size by the fit's zoom: off, it drifted (-1 % a frame on a pure pan of real
+    # footage, car14 305-360 seen through a moving view); the recovery searches three sizes anyway.
+    scale: bool = False
+    # LK lost every point and the box moved on by its recent motion would have less than this
+    # share inside the frame: the target left the view, and the frame is lost at once instead of
+    # the filter or the coasting taking whatever lies at the edge (which they did, confidently,
+    # for 8 frames on car14 seen through a panning view). 0 = off.
+    leave_below: float = 0.5
+    # A lost target's NCC candidate (>= recovery.min_ncc) is also taken when the correlation
+    # filter, searched around it, peaks on it at this PSR (dcf.override_psr's "sure") and at
+    # least verify_peak of its recent peak level (an empty field it learnt peaks at ~0.25; the
+    # re-entered real car at 0.44-0.56). 0 = off.
+    verify_psr: float = 8.0
+    verify_peak: float = 0.35
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "reentry.enabled", self.enabled, "true or false")
+        _check(_in(self.leave_below, 0.0, 1.0), "reentry.leave_below", self.leave_below, "in [0, 1]")
+        _check(_in(self.verify_psr, 0.0, 100.0), "reentry.verify_psr", self.verify_psr, "in [0, 100] (0 = off)")
+        _check(_in(self.verify_peak, 0.0, 1.0), "reentry.verify_peak", self.verify_peak, "in [0, 1]")
+        _check(isinstance(self.scale, bool), "reentry.scale", self.scale, "true or false")
+        _check(_int_ge(self.side, 64) and self.side <= 2048, "reentry.side", self.side, "an integer in [64, 2048]")
+        _check(_int_ge(self.grid, 4) and self.grid <= 64, "reentry.grid", self.grid, "an integer in [4, 64]")
+        _check(_in(self.ransac_px, 0.1, 20.0), "reentry.ransac_px", self.ransac_px, "in [0.1, 20]")
+        _check(_int_ge(self.min_inliers, 4), "reentry.min_inliers", self.min_inliers, "an integer >= 4")
+        _check(_in(self.min_inlier_share, 0.0, 1.0), "reentry.min_inlier_share", self.min_inlier_share, "in [0, 1]")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -516,6 +558,7 @@ class DroTrackParams:
     recovery: RecoveryParams = field(default_factory=RecoveryParams)
     refine: RefineParams = field(default_factory=RefineParams)
     dcf: DCFParams = field(default_factory=DCFParams)
+    reentry: ReentryParams = field(default_factory=ReentryParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -565,6 +608,7 @@ _GROUPS: dict[str, type] = {
     "recovery": RecoveryParams,
     "refine": RefineParams,
     "dcf": DCFParams,
+    "reentry": ReentryParams,
 }
 
 T = TypeVar("T")
@@ -620,6 +664,7 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         flow=dataclasses.replace(p.flow, velocity_rate=0.0, grid=0),
         refine=dataclasses.replace(p.refine, enabled=False),
         dcf=dataclasses.replace(p.dcf, enabled=False),
+        reentry=dataclasses.replace(p.reentry, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),

@@ -371,6 +371,75 @@ def make_small(n_frames: int = 64, seed: int = 0, stamp_index: bool = False) -> 
 
 
 # --------------------------------------------------------------------------------------------
+# A virtual camera over bigger frames: a target that leaves the view and comes back elsewhere
+# --------------------------------------------------------------------------------------------
+#: A target with less than this share of its box inside the view is absent (no box).
+VISIBLE_FRACTION = 0.5
+
+
+def pan_path(waypoints: Sequence[tuple[float, float]], frames_per_leg: Sequence[int]) -> list[tuple[int, int]]:
+    """Integer view offsets moving linearly from waypoint to waypoint (``frames_per_leg[k]``
+    frames from ``waypoints[k]`` to ``waypoints[k + 1]``, the last waypoint included once)."""
+    if len(frames_per_leg) != len(waypoints) - 1 or any(n < 1 for n in frames_per_leg):
+        raise InputError(f"pan_path: {len(waypoints)} waypoints need {len(waypoints) - 1} legs of >= 1 frame")
+    out: list[tuple[int, int]] = []
+    for (ax, ay), (bx, by), n in zip(waypoints, waypoints[1:], frames_per_leg):
+        out += [(round(ax + (bx - ax) * k / n), round(ay + (by - ay) * k / n)) for k in range(n)]
+    out.append((round(waypoints[-1][0]), round(waypoints[-1][1])))
+    return out
+
+
+def view_box(box: Box | None, offset: tuple[int, int], size: tuple[int, int]) -> Box | None:
+    """``box`` (frame px) seen through a ``size`` (w, h) view whose top-left is at ``offset``:
+    shifted and clipped to the view, or None when under ``VISIBLE_FRACTION`` of it is inside."""
+    if box is None:
+        return None
+    b = Box(box.x - offset[0], box.y - offset[1], box.w, box.h)
+    c = b.clipped(*size)
+    if c.is_empty() or c.w * c.h < VISIBLE_FRACTION * b.w * b.h:
+        return None
+    return c
+
+
+def crop_view(frame: np.ndarray, offset: tuple[int, int], size: tuple[int, int]) -> np.ndarray:
+    """The ``size`` (w, h) view of ``frame`` at ``offset`` (a copy; outside the frame: border replicated)."""
+    w, h = size
+    x, y = offset
+    fh, fw = frame.shape[:2]
+    a, b, c, d = max(0, x), max(0, y), min(fw, x + w), min(fh, y + h)
+    roi = frame[b:d, a:c]
+    if (a, b, c, d) != (x, y, x + w, y + h):
+        roi = cv2.copyMakeBorder(roi, b - y, y + h - d, a - x, x + w - c, cv2.BORDER_REPLICATE)
+    return np.ascontiguousarray(roi)
+
+
+def make_reentry(seed: int = 0) -> tuple[list[np.ndarray], list[Box | None]]:
+    """A 320x240 view panning over a textured ground where a 30x30 target stands: the view
+    moves off so the target leaves through the left edge (frame ~16), wanders for a while with
+    the target out of sight, and comes down from above so the target re-enters through the top
+    edge ~250 px right of where it left (frame ~44), then holds. Frames and exact boxes (None
+    while under half of the target is in view). The target is at the same place on the ground
+    throughout: only a tracker that moves its lost box with the camera looks there."""
+    rng = np.random.default_rng(seed)
+    ww, wh = 1400, 1000
+    ground = (_value_noise(rng, wh, ww, 24)[..., None] * np.array([90.0, 140.0, 110.0]) + 40).astype(np.float32)
+    ground += cv2.GaussianBlur(rng.normal(0, 1, (wh, ww)).astype(np.float32), (0, 0), 1.0)[..., None] * 12
+    ground = np.clip(ground, 0, 255).astype(np.uint8)
+    obj = cv2.GaussianBlur((rng.random((30, 30, 3)) * 255).astype(np.uint8), (0, 0), 2.0)
+    obj = cv2.normalize(obj, None, 0, 255, cv2.NORM_MINMAX)
+    obj[..., 2] = np.clip(obj[..., 2].astype(int) + 90, 0, 255).astype(np.uint8)  # reddish: its colour tells it apart
+    tx, ty = 600, 500
+    ground[ty : ty + 30, tx : tx + 30] = obj
+    box = Box(float(tx), float(ty), 30.0, 30.0)
+    view = (320, 240)
+    # Target in the view at (160, 120) first; view offsets = target - its place in the view.
+    path = pan_path([(tx - 145, ty - 105), (tx - 145, ty - 105), (tx + 40, ty - 105), (tx + 40, ty + 100),
+                     (tx - 250, ty + 100), (tx - 250, ty - 60), (tx - 250, ty - 60)], [6, 12, 10, 12, 16, 14])
+    frames = [crop_view(ground, o, view) for o in path]
+    return frames, [view_box(box, o, view) for o in path]
+
+
+# --------------------------------------------------------------------------------------------
 # Frame-index code strip (random-access tests)
 # --------------------------------------------------------------------------------------------
 INDEX_BITS = 16

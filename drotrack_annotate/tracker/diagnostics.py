@@ -138,6 +138,7 @@ class RecoveryDiagnostics(_Diag):
     candidates: list[list[float]] = field(default_factory=list)  # verified peaks [x, y, w, h], full-res px
     ncc: list[float] = field(default_factory=list)  # TM_CCOEFF_NORMED of each candidate
     hist: list[float] = field(default_factory=list)  # histogram correlation to the template, each
+    psr: list[float] = field(default_factory=list)  # the correlation filter's PSR around each checked (lost, reentry.verify_psr)
     cnn: list[float] = field(default_factory=list)  # CNN cosine similarity to the template, each (CNN on)
     need_hist: float = float("nan")  # the histogram correlation a candidate had to reach
     runner_up: float = float("nan")  # NCC of the second-best place (by shape, the best must beat it)

@@ -69,6 +69,7 @@ from drotrack_annotate.tracker.diagnostics import (
 )
 from drotrack_annotate.tracker import dcf as dcf_mod
 from drotrack_annotate.tracker import extent as extent_mod
+from drotrack_annotate.tracker import reentry as reentry_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
 from drotrack_annotate.tracker.flow import camera_motion, median_flow, roi_around, track_points, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
@@ -187,6 +188,7 @@ class DroTrack:
         self._unverified = False
         self._lost = False
         self._lost_frames = 0
+        self._carry: reentry_mod.Small | None = None
         self._since_search = 0
         self._count = 0
         self._since_fcm = 0
@@ -256,6 +258,8 @@ class DroTrack:
         if p.flow.grid > 0:
             mf = median_flow(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow.grid, p.flow, win)
         tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
+        if not good.any() and self._leaving():
+            return self._declare_lost(frame, fdiag, cdiag, "target left the frame (its motion took it out)", tm, t_start)
         ddet = self._dcf_detect(frame, tm)
         if not good.any() and self._dcf_sure(ddet, p.dcf.take_psr):
             # LK lost every point (a target faster than its window, blur): the filter is sure.
@@ -854,6 +858,7 @@ class DroTrack:
         # The last good box stays the place where recovery looks; the result carries no box.
         self._lost = True
         self._lost_frames = 0
+        self._carry = reentry_mod.shrink(frame, self.params.reentry) if self.params.reentry.enabled else None
         k = replace(kdiag, reason=reason) if kdiag is not None else ConfidenceDiagnostics(reason=reason)
         return self._result(None, TrackStatus.LOST, confidence, cdiag, fdiag, None, None, None, k, tm, t_start)
 
@@ -909,6 +914,9 @@ class DroTrack:
             for b in boxes
         ]
         ok = [so and hv >= need for so, hv in zip(shape_ok, hists)]
+        psrs: list[float] = []
+        if frames_lost > 0 and not any(ok):
+            psrs = self._dcf_confirm(frame, peaks, boxes, hists, ok)
         cnns: list[float] = []
         if any(ok) and self._extractor is not None and self._template_emb is not None:
             from drotrack_annotate.tracker.features import cosine_similarities
@@ -929,6 +937,7 @@ class DroTrack:
             candidates=[[v / s for v in b] for b in boxes],
             ncc=[c.ncc for c in cands],
             hist=hists,
+            psr=psrs,
             cnn=cnns,
             need_hist=need,
             runner_up=runner_up,
@@ -993,6 +1002,8 @@ class DroTrack:
         p = self.params
         self._lost_frames += 1
         tm: dict[str, float] = {}
+        if self._carry is not None:
+            self._carry_lost(frame, tm)
         vdiag = None
         rp = p.recovery
         # A long loss is searched every sparse_every frames only: the search is most of a lost
@@ -1038,6 +1049,11 @@ class DroTrack:
                 conf = float(min(p.confidence.uncertain_below, max(0.0, sim)))
                 kdiag = ConfidenceDiagnostics(cnn=sim, reason="recovered (CNN re-detection)")
                 return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
+        ww, wh = self._wsize
+        if not (0 <= self._cx < ww and 0 <= self._cy < wh):
+            # Carried out of the picture by the camera (reentry): nothing to check at the box.
+            kdiag = ConfidenceDiagnostics(reason="lost: out of view")
+            return self._result(None, TrackStatus.LOST, 0.0, CornerDiagnostics(), FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
         t = time.perf_counter()
         x, y, w, h = self._box_tuple()
         # The first-frame RT only: a recent appearance may have learnt the background.
@@ -1059,6 +1075,72 @@ class DroTrack:
         conf = float(min(p.confidence.uncertain_below, max(0.0, hist)))
         kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="recovered")
         return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
+
+    def _dcf_confirm(self, frame: np.ndarray, peaks: list, boxes: list[tuple[float, float, float, float]], hists: list[float], ok: list[bool]) -> list[float]:
+        """A second opinion on the NCC's candidates of a lost target (``reentry.verify_psr``): a
+        candidate wholly inside the frame, whose colour reaches ``confidence.recover_similarity``
+        (the floor without the surroundings' margin, which a small target's box, mostly
+        background, cannot pass) and around which the correlation filter peaks on it (within
+        half a box side) clearly and high enough against its recent level. Only a single such candidate is
+        marked in ``ok``: two that both pass are a look-alike and the target (or two
+        look-alikes), and the track stays lost. Returns the filter's PSR per candidate.
+
+        The grey NCC of a small template alone is not enough (its by-shape test wants an
+        unambiguous 0.8, which a target that turned a little never reaches), and neither is the
+        filter alone (a window of background it learnt can peak clearly); two appearance models
+        that agree on the place, with the colour, are."""
+        rp, ep = self.params.recovery, self.params.reentry
+        out: list[float] = []
+        if self._dcf is None or not ep.enabled or ep.verify_psr <= 0:
+            return out
+        s = self.s
+        level = self._dcf_peak if math.isfinite(self._dcf_peak) else 0.0
+        sure: list[int] = []
+        ww, wh = self._wsize
+        for i, (c, b, hv) in enumerate(zip(peaks, boxes, hists)):
+            inside = b[0] >= 0 and b[1] >= 0 and b[0] + b[2] <= ww and b[1] + b[3] <= wh
+            # At the frame's edge the filter's window is partly replicated border: no evidence.
+            if c.ncc < rp.min_ncc or hv < self.params.confidence.recover_similarity or not inside:
+                out.append(float("nan"))
+                continue
+            cx, cy = b[0] + b[2] / 2, b[1] + b[3] / 2
+            det = dcf_mod.detect(self._dcf, frame, (cx / s, cy / s), (b[2] / s, b[3] / s), self.params.dcf)
+            out.append(det.psr)
+            near = math.hypot(det.centre[0] * s - cx, det.centre[1] * s - cy) <= 0.5 * math.sqrt(b[2] * b[3])
+            if near and det.psr >= ep.verify_psr and det.peak >= ep.verify_peak * level:
+                sure.append(i)
+        if len(sure) == 1:
+            ok[sure[0]] = True
+        return out
+
+    def _leaving(self) -> bool:
+        """The box moved on by its recent motion is mostly outside the frame (``reentry.leave_below``)."""
+        rp = self.params.reentry
+        if not rp.enabled or rp.leave_below <= 0:
+            return False
+        x, y = self._cx + float(self._vel[0]) - self._w / 2, self._cy + float(self._vel[1]) - self._h / 2
+        ww, wh = self._wsize
+        inside = max(0.0, min(x + self._w, ww) - max(x, 0.0)) * max(0.0, min(y + self._h, wh) - max(y, 0.0))
+        return inside < rp.leave_below * self._w * self._h
+
+    def _carry_lost(self, frame: np.ndarray, tm: dict[str, float]) -> None:
+        """Move the lost target's last box with the camera (``reentry``): the recovery looks
+        where the target is on the ground now, not where it was in the picture."""
+        t = time.perf_counter()
+        rp = self.params.reentry
+        cur = reentry_mod.shrink(frame, rp)
+        hm = reentry_mod.camera_homography(self._carry, cur, rp)  # type: ignore[arg-type]
+        self._carry = cur
+        if hm is not None:
+            s = self.s
+            (cx, cy), k = reentry_mod.carry((self._cx / s, self._cy / s), (self._w / s, self._h / s), hm)
+            # A still camera's fit is a few hundredths of a pixel off identity: left alone, so a
+            # static scene's search stays exactly where the target was lost.
+            if math.hypot(cx - self._cx / s, cy - self._cy / s) >= 0.25:
+                self._cx, self._cy = cx * s, cy * s
+            if rp.scale and 0.5 < k < 2.0:
+                self._w, self._h = max(self._w * k, self._min_size), max(self._h * k, self._min_size)
+        tm["recovery"] = tm.get("recovery", 0.0) + (time.perf_counter() - t) * _ms
 
     def _result(self, box, status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag=None) -> FrameResult:  # type: ignore[no-untyped-def]
         tot = (time.perf_counter() - t_start) * _ms
