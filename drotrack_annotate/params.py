@@ -505,17 +505,18 @@ class ReentryParams:
     """A lost target's last box carried by the camera's motion (not in the paper,
     :mod:`drotrack_annotate.tracker.reentry`): while lost, the recovery window is centred on the
     last box moved by the whole frame's homography since the loss (LK on a ``grid``-point grid
-    of the frame shrunk to ``side`` px, a similarity fitted by RANSAC at ``ransac_px`` small px),
-    its size by the fit's zoom when ``scale``."""
+    of the frame shrunk to ``side`` px, a homography fitted by RANSAC at ``ransac_px`` small px),
+    its size by the homography's local scale when ``scale``."""
 
     enabled: bool = True
     side: int = 128  # the frame's longer side for the global motion (px): 320 gave the same places at 4x the cost
     grid: int = 8  # grid points on the shorter side (~100 points)
     ransac_px: float = 1.0  # RANSAC reprojection threshold, px of the shrunk frame
     min_inliers: int = 20
-    min_inlier_share: float = 0.3  # of the grid's points, or the frame's motion is not one similarity
-    # The lost box's size by the fit's zoom: off, it drifted (-1 % a frame on a pure pan of real
-    # footage, car14 305-360 seen through a moving view); the recovery searches three sizes anyway.
+    min_inlier_share: float = 0.3  # of the grid's points, or the frame's motion is not one homography
+    # The lost box's size by the homography's local area change: off, it drifted (-1 % a frame
+    # on a pure pan of real footage, car14 305-360 seen through a moving view); the recovery
+    # searches three sizes anyway.
     scale: bool = False
     # LK lost every point and the box moved on by its recent motion would have less than this
     # share inside the frame: the target left the view, and the frame is lost at once instead of

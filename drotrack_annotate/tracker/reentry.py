@@ -9,8 +9,7 @@ the last box carried by the frames' motion lands within ~50 px of it (the car dr
 meanwhile), where the still last box is 380 px off, far outside any search window that
 could still verify a candidate.
 
-The camera's motion between two frames is one similarity (shift, rotation, zoom) of the whole
-frame, downscaled (``ReentryParams.side`` px on its longer side): LK on a regular grid of
+The camera's motion between two frames is one homography of the whole frame, downscaled (``ReentryParams.side`` px on its longer side): LK on a regular grid of
 points (a drone's ground is textured nearly everywhere; a grid needs no corner detection),
 fitted with RANSAC.
 The target itself is a handful of the grid's points at most, so it never drives the fit.
@@ -49,7 +48,7 @@ def shrink(frame_bgr: np.ndarray, p: ReentryParams) -> Small:
 
 
 def camera_homography(prev: Small, cur: Small, p: ReentryParams) -> np.ndarray | None:
-    """The camera's motion as a 3x3 matrix (a similarity, full-resolution px) mapping ``prev``'s points onto ``cur``'s, or None
+    """The camera's motion as a 3x3 homography (full-resolution px) mapping ``prev``'s points onto ``cur``'s, or None
     when too few grid points track (a cut, a blank frame) or RANSAC keeps too few of them."""
     if prev.gray.shape != cur.gray.shape or prev.k != cur.k:
         return None
@@ -64,20 +63,21 @@ def camera_homography(prev: Small, cur: Small, p: ReentryParams) -> np.ndarray |
     ok = st.reshape(-1) == 1
     if int(ok.sum()) < p.min_inliers:
         return None
-    # A similarity (shift, rotation, zoom), not a full homography: the lost box is carried
-    # outside the frame too, where a homography's perspective terms, fitted on a 160-px frame,
-    # run off (on a pure pan of real footage it shrank the box 30 % in 37 frames).
-    m, inl = cv2.estimateAffinePartial2D(pts[ok], nxt[ok], method=cv2.RANSAC, ransacReprojThreshold=p.ransac_px)
-    if m is None or inl is None or int(inl.sum()) < max(p.min_inliers, p.min_inlier_share * len(pts)):
+    # A homography, not a similarity: a drone tilting as it turns (car14 271-298) moves the
+    # ground in perspective, and the similarity put the re-entered car 110 px off where the
+    # homography is 30 px off. Its area change is no size estimate, though (see carry()).
+    hm, inl = cv2.findHomography(pts[ok], nxt[ok], cv2.RANSAC, p.ransac_px)
+    if hm is None or inl is None or int(inl.sum()) < max(p.min_inliers, p.min_inlier_share * len(pts)):
         return None
-    hm = np.vstack([m, [0.0, 0.0, 1.0]])
     s = np.diag([prev.k, prev.k, 1.0])
     return np.linalg.inv(s) @ hm @ s
 
 
 def carry(centre: tuple[float, float], size: tuple[float, float], hm: np.ndarray) -> tuple[tuple[float, float], float]:
     """``centre`` (full-res px) moved by ``hm`` and the local scale there (the square root of the
-    homography's area change at that point: a zoom of the camera grows the target with it)."""
+    homography's area change at that point: a zoom of the camera grows the target with it).
+    Fitted on a small frame and compounded over many frames, the scale drifts (-1 % a frame on
+    a pure pan of real footage): ``ReentryParams.scale`` is off."""
     x, y = centre
     q = hm @ np.array([x, y, 1.0])
     if abs(q[2]) < 1e-9:
