@@ -1009,7 +1009,12 @@ class DroTrack:
         # A long loss is searched every sparse_every frames only: the search is most of a lost
         # frame's cost, and a target found one or two frames later costs the reviewer nothing.
         due = self._lost_frames <= rp.sparse_after or (self._lost_frames - rp.sparse_after) % rp.sparse_every == 0
-        if rp.enabled and due:
+        ww, wh = self._wsize
+        # Carried out of the picture (reentry), the target is not in it: a search of the window's
+        # part inside the frame only finds look-alikes (car14, re-tracked from a 30x9 sliver at
+        # the top edge: the road beside it, 20 frames before the car came back).
+        out_of_view = self._carry is not None and not (0 <= self._cx < ww and 0 <= self._cy < wh)
+        if rp.enabled and due and not out_of_view:
             t = time.perf_counter()
             vdiag, found = self._search(frame, self._lost_frames, "lost")
             if found is not None:
@@ -1049,7 +1054,6 @@ class DroTrack:
                 conf = float(min(p.confidence.uncertain_below, max(0.0, sim)))
                 kdiag = ConfidenceDiagnostics(cnn=sim, reason="recovered (CNN re-detection)")
                 return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
-        ww, wh = self._wsize
         if not (0 <= self._cx < ww and 0 <= self._cy < wh):
             # Carried out of the picture by the camera (reentry): nothing to check at the box.
             kdiag = ConfidenceDiagnostics(reason="lost: out of view")
