@@ -85,8 +85,12 @@ def test_target_that_left_the_view_is_found_where_it_comes_back(preset_name: str
     assert all(_iou(res[i].box, gt[i]) > 0.7 for i in range(absent[0]) if gt[i].w > 25)
     found = next((i for i in range(absent[-1] + 1, len(gt)) if res[i].box is not None), None)
     assert found is not None and found <= back + 3, (found, back)
-    assert all(_iou(res[i].box, gt[i]) > 0.6 for i in range(found, len(gt))), [(i, res[i].box, gt[i]) for i in range(found, len(gt))]
-    assert res[found].diagnostics.recovery.accepted
+    # On the target from then on (centre within a third of its size); re-initialised on a target
+    # cut by the frame's edge, the box may sit a few pixels off it.
+    err = [_centre_error(res[i].box, gt[i]) / 30 for i in range(found, len(gt))]
+    assert max(err) < 0.34 and min(_iou(res[i].box, gt[i]) for i in range(found, len(gt))) > 0.4, err
+    # Re-found by the recovery (the search, or the check at the carried box), reported uncertain.
+    assert res[found].status is TrackStatus.UNCERTAIN and res[found].diagnostics.corners.reason.startswith("recover")
     # Where it came back is ~250 px from where it left: outside any window around the last box.
     left = res[absent[0] - 1].box
     assert left is not None and abs(gt[back].x - left.x) > 200

@@ -259,6 +259,9 @@ class DroTrack:
             mf = median_flow(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow.grid, p.flow, win)
         tm["flow"] = (time.perf_counter() - t) * _ms - tm["corners"]
         if not good.any() and self._leaving():
+            # Lost where its motion took it (outside), so that neither the check at the last box
+            # nor the search takes the sliver of it, or the background, left at the edge.
+            self._cx, self._cy = self._cx + float(self._vel[0]), self._cy + float(self._vel[1])
             return self._declare_lost(frame, fdiag, cdiag, "target left the frame (its motion took it out)", tm, t_start)
         ddet = self._dcf_detect(frame, tm)
         if not good.any() and self._dcf_sure(ddet, p.dcf.take_psr):
@@ -365,6 +368,8 @@ class DroTrack:
         # -- out of the frame?
         ww, wh = self._wsize
         if not (0 <= cx < ww and 0 <= cy < wh):
+            if p.reentry.enabled:
+                self._cx, self._cy = cx, cy  # lost outside, where it went (see _leaving)
             return self._declare_lost(frame, fdiag, cdiag, "target left the frame", tm, t_start)
 
         # -- confidence from the box's appearance
@@ -863,7 +868,7 @@ class DroTrack:
         return self._result(None, TrackStatus.LOST, confidence, cdiag, fdiag, None, None, None, k, tm, t_start)
 
     def _search(
-        self, frame: np.ndarray, frames_lost: int, reason: str, need_extra: float = -1.0
+        self, frame: np.ndarray, frames_lost: int, reason: str, need_extra: float = -1.0, strict: bool = False
     ) -> tuple[RecoveryDiagnostics, tuple[float, tuple[float, float, float, float]] | None]:
         """Template matching in the widening window, then the appearance tests on the peaks.
 
@@ -871,7 +876,7 @@ class DroTrack:
         first-frame RT reaches ``max(recover_similarity, surroundings + recover_margin,
         need_extra)`` (a look-alike of another colour fails here) and, with the CNN on, its
         cosine similarity reaches ``fcm.min_similarity``. When colour cannot pass (the
-        surroundings term > 1), only the best peak may, with NCC >= ``strict_ncc`` and
+        surroundings term > 1, or ``strict``), only the best peak may, with NCC >= ``strict_ncc`` and
         ``peak_margin`` above the runner-up (the CNN test still applies; the histogram one
         only as ``need_extra``). Returns the diagnostics and (hist, work-res box) of the best
         passing candidate by NCC, or None.
@@ -914,9 +919,14 @@ class DroTrack:
             for b in boxes
         ]
         ok = [so and hv >= need for so, hv in zip(shape_ok, hists)]
+        if strict and not by_shape:
+            # The target out of view (``strict``): colour by a margin more, or the shape test too.
+            unique = [i == 0 and c.ncc >= rp.strict_ncc and c.ncc >= runner_up + rp.peak_margin for i, c in enumerate(peaks)]
+            ok = [o and (hv >= need + p.confidence.recover_margin or u) for o, hv, u in zip(ok, hists, unique)]
         psrs: list[float] = []
         if frames_lost > 0 and not any(ok):
-            psrs = self._dcf_confirm(frame, peaks, boxes, hists, ok)
+            floor = p.confidence.recover_similarity + (p.confidence.recover_margin if strict else 0.0)
+            psrs = self._dcf_confirm(frame, peaks, boxes, hists, ok, floor)
         cnns: list[float] = []
         if any(ok) and self._extractor is not None and self._template_emb is not None:
             from drotrack_annotate.tracker.features import cosine_similarities
@@ -1010,13 +1020,14 @@ class DroTrack:
         # frame's cost, and a target found one or two frames later costs the reviewer nothing.
         due = self._lost_frames <= rp.sparse_after or (self._lost_frames - rp.sparse_after) % rp.sparse_every == 0
         ww, wh = self._wsize
-        # Carried out of the picture (reentry), the target is not in it: a search of the window's
-        # part inside the frame only finds look-alikes (car14, re-tracked from a 30x9 sliver at
-        # the top edge: the road beside it, 20 frames before the car came back).
+        # Carried out of the picture (reentry), the target can only come back in at the edge; the
+        # window's part inside the frame is searched, but a candidate's colour needs a margin more
+        # (or the shape test on top): by colour alone (0.71 for 0.65) it took the road beside
+        # car14's last sliver at the top edge, 20 frames before the car came back.
         out_of_view = self._carry is not None and not (0 <= self._cx < ww and 0 <= self._cy < wh)
-        if rp.enabled and due and not out_of_view:
+        if rp.enabled and due:
             t = time.perf_counter()
-            vdiag, found = self._search(frame, self._lost_frames, "lost")
+            vdiag, found = self._search(frame, self._lost_frames, "lost (out of view)" if out_of_view else "lost", strict=out_of_view)
             if found is not None:
                 hist, (bx, by, bw, bh) = found
                 cdiag = self._reinit_at(frame, bx, by, bw, bh, "recover: template matched in the search window")
@@ -1080,11 +1091,11 @@ class DroTrack:
         kdiag = ConfidenceDiagnostics(hist=max(0.0, hist), reason="recovered")
         return self._result(self._box_out(), TrackStatus.UNCERTAIN, conf, cdiag, FlowDiagnostics(), None, None, None, kdiag, tm, t_start, vdiag)
 
-    def _dcf_confirm(self, frame: np.ndarray, peaks: list, boxes: list[tuple[float, float, float, float]], hists: list[float], ok: list[bool]) -> list[float]:
+    def _dcf_confirm(self, frame: np.ndarray, peaks: list, boxes: list[tuple[float, float, float, float]], hists: list[float], ok: list[bool], floor: float) -> list[float]:
         """A second opinion on the NCC's candidates of a lost target (``reentry.verify_psr``): a
-        candidate wholly inside the frame, whose colour reaches ``confidence.recover_similarity``
-        (the floor without the surroundings' margin, which a small target's box, mostly
-        background, cannot pass) and around which the correlation filter peaks on it (within
+        candidate wholly inside the frame, whose colour reaches ``floor`` (``confidence.
+        recover_similarity``, the floor without the surroundings' margin, which a small target's
+        box, mostly background, cannot pass; a margin more while out of view) and around which the correlation filter peaks on it (within
         half a box side) clearly and high enough against its recent level. Only a single such candidate is
         marked in ``ok``: two that both pass are a look-alike and the target (or two
         look-alikes), and the track stays lost. Returns the filter's PSR per candidate.
@@ -1104,7 +1115,7 @@ class DroTrack:
         for i, (c, b, hv) in enumerate(zip(peaks, boxes, hists)):
             inside = b[0] >= 0 and b[1] >= 0 and b[0] + b[2] <= ww and b[1] + b[3] <= wh
             # At the frame's edge the filter's window is partly replicated border: no evidence.
-            if c.ncc < rp.min_ncc or hv < self.params.confidence.recover_similarity or not inside:
+            if c.ncc < rp.min_ncc or hv < floor or not inside:
                 out.append(float("nan"))
                 continue
             cx, cy = b[0] + b[2] / 2, b[1] + b[3] / 2
