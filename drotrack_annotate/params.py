@@ -526,15 +526,21 @@ class ReentryParams:
     # A lost target's NCC candidate (>= recovery.min_ncc) is also taken when the correlation
     # filter, searched around it, peaks on it at this PSR (dcf.override_psr's "sure") and at
     # least verify_peak of its recent peak level (an empty field it learnt peaks at ~0.25; the
-    # re-entered real car at 0.44-0.56). 0 = off.
+    # re-entered real car at 0.44-0.56), its colour (best of first-frame / recent) reaches
+    # verify_hist, and no other candidate passes too. 0 = off. verify_hist sits between what
+    # was measured, on thin evidence: false candidates on car14 (road beside or above the car)
+    # reached PSR 8.1-8.4 at colour 0.48-0.62, the re-entered targets in panned views of car14
+    # and wakeboard10 PSR 9.5-12 at 0.73-0.99 (benchmarks/FAILURES.md, fourth round: redetect).
     verify_psr: float = 8.0
     verify_peak: float = 0.35
+    verify_hist: float = 0.7
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "reentry.enabled", self.enabled, "true or false")
         _check(_in(self.leave_below, 0.0, 1.0), "reentry.leave_below", self.leave_below, "in [0, 1]")
         _check(_in(self.verify_psr, 0.0, 100.0), "reentry.verify_psr", self.verify_psr, "in [0, 100] (0 = off)")
         _check(_in(self.verify_peak, 0.0, 1.0), "reentry.verify_peak", self.verify_peak, "in [0, 1]")
+        _check(_in(self.verify_hist, -1.0, 1.0), "reentry.verify_hist", self.verify_hist, "in [-1, 1]")
         _check(isinstance(self.scale, bool), "reentry.scale", self.scale, "true or false")
         _check(_int_ge(self.side, 64) and self.side <= 2048, "reentry.side", self.side, "an integer in [64, 2048]")
         _check(_int_ge(self.grid, 4) and self.grid <= 64, "reentry.grid", self.grid, "an integer in [4, 64]")

@@ -925,7 +925,7 @@ class DroTrack:
             ok = [o and (hv >= need + p.confidence.recover_margin or u) for o, hv, u in zip(ok, hists, unique)]
         psrs: list[float] = []
         if frames_lost > 0 and not any(ok):
-            floor = p.confidence.recover_similarity + (p.confidence.recover_margin if strict else 0.0)
+            floor = p.reentry.verify_hist + (p.confidence.recover_margin if strict else 0.0)
             psrs = self._dcf_confirm(frame, peaks, boxes, hists, ok, floor)
         cnns: list[float] = []
         if any(ok) and self._extractor is not None and self._template_emb is not None:
@@ -1093,9 +1093,9 @@ class DroTrack:
 
     def _dcf_confirm(self, frame: np.ndarray, peaks: list, boxes: list[tuple[float, float, float, float]], hists: list[float], ok: list[bool], floor: float) -> list[float]:
         """A second opinion on the NCC's candidates of a lost target (``reentry.verify_psr``): a
-        candidate wholly inside the frame, whose colour reaches ``floor`` (``confidence.
-        recover_similarity``, the floor without the surroundings' margin, which a small target's
-        box, mostly background, cannot pass; a margin more while out of view) and around which the correlation filter peaks on it (within
+        candidate wholly inside the frame, whose colour reaches ``floor`` (``reentry.verify_hist``,
+        without the surroundings' margin, which a small target's box, mostly background, cannot
+        pass; ``confidence.recover_margin`` more while out of view) and around which the correlation filter peaks on it (within
         half a box side) clearly and high enough against its recent level. Only a single such candidate is
         marked in ``ok``: two that both pass are a look-alike and the target (or two
         look-alikes), and the track stays lost. Returns the filter's PSR per candidate.
