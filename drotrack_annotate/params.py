@@ -502,11 +502,13 @@ class DCFParams:
 
 @dataclass(frozen=True)
 class ReentryParams:
-    """A lost target's last box carried by the camera's motion (not in the paper,
-    :mod:`drotrack_annotate.tracker.reentry`): while lost, the recovery window is centred on the
-    last box moved by the whole frame's homography since the loss (LK on a ``grid``-point grid
-    of the frame shrunk to ``side`` px, a homography fitted by RANSAC at ``ransac_px`` small px),
-    its size by the homography's local scale when ``scale``."""
+    """Losing a target that leaves the view and finding it where it comes back (not in the
+    paper, :mod:`drotrack_annotate.tracker.reentry`): while lost, the recovery window is centred
+    on the last box moved by the whole frame's homography since the loss (LK on a ``grid``-point
+    grid of the frame shrunk to ``side`` px, RANSAC at ``ransac_px`` small px), its size by the
+    homography's local scale when ``scale``; a target whose motion takes it out is lost at once
+    (``leave_below``); while the carried box is out of the picture a candidate needs more colour;
+    the correlation filter can confirm a lost target's NCC candidate (``verify_*``)."""
 
     enabled: bool = True
     side: int = 128  # the frame's longer side for the global motion (px): 320 gave the same places at 4x the cost
@@ -659,7 +661,8 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
     """``p`` with every departure from the paper that is a switch turned off.
 
     Off: the LK velocity prior, Median Flow's grid, the correlation filter, the NCC refinement (and its coasting and
-    confidence term), keeping low-confidence frames ``uncertain``, re-detection after a loss,
+    confidence term), keeping low-confidence frames ``uncertain``, re-detection after a loss (and
+    its camera-carried re-entry),
     the corners' spread in the scaling (angular scaling alone), and FCM's uncertainty trigger
     (it runs every 5 frames, as the authors' code does). Not switches, because the tracker
     would follow garbage without them: LK's status and forward-backward check, the bounded
