@@ -10,7 +10,7 @@ Preset names: the variant (``angular``, ``fcm``, ``full``), then ``-norc`` (no o
 relative correction), then ``-hs`` (work on half-size frames, report full-size boxes), e.g.
 ``angular``, ``angular-hs``, ``full-norc``, ``fcm-norc-hs``. These carry this tool's departures
 from the paper (each a switch in its group: ``flow.velocity_rate``, ``flow.grid``,
-``refine.*``, ``confidence.keep_uncertain``, ``recovery.enabled``, ``scaling.point_weight``,
+``refine.*``, ``confidence.keep_uncertain``, ``recovery.enabled``, ``reentry.*``, ``scaling.point_weight``,
 FCM's uncertainty trigger); ``paper-angular``, ``paper-fcm``, ``paper-full`` are the same
 variants with every one of them off (:func:`paper_only`).
 """
