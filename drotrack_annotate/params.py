@@ -10,7 +10,7 @@ Preset names: the variant (``angular``, ``fcm``, ``full``), then ``-norc`` (no o
 relative correction), then ``-hs`` (work on half-size frames, report full-size boxes), e.g.
 ``angular``, ``angular-hs``, ``full-norc``, ``fcm-norc-hs``. These carry this tool's departures
 from the paper (each a switch in its group: ``flow.velocity_rate``, ``flow.grid``,
-``refine.*``, ``confidence.keep_uncertain``, ``recovery.enabled``, ``scaling.point_weight``,
+``refine.*``, ``confidence.keep_uncertain``, ``recovery.enabled``, ``reentry.*``, ``scaling.point_weight``,
 FCM's uncertainty trigger); ``paper-angular``, ``paper-fcm``, ``paper-full`` are the same
 variants with every one of them off (:func:`paper_only`).
 """
@@ -564,6 +564,54 @@ class BackgroundParams:
         _check(_int_ge(self.min_age, 1) and self.min_age <= 100, "background.min_age", self.min_age, "an integer in [1, 100]")
         _check(_in(self.tol, 0.0, 100.0), "background.tol", self.tol, "in [0, 100]")
         _check(_in(self.target_motion, 0.0, 1000.0), "background.target_motion", self.target_motion, "in [0, 1000]")
+class ReentryParams:
+    """Losing a target that leaves the view and finding it where it comes back (not in the
+    paper, :mod:`drotrack_annotate.tracker.reentry`): while lost, the recovery window is centred
+    on the last box moved by the whole frame's homography since the loss (LK on a ``grid``-point
+    grid of the frame shrunk to ``side`` px, RANSAC at ``ransac_px`` small px), its size by the
+    homography's local scale when ``scale``; a target whose motion takes it out is lost at once
+    (``leave_below``); while the carried box is out of the picture a candidate needs more colour;
+    the correlation filter can confirm a lost target's NCC candidate (``verify_*``)."""
+
+    enabled: bool = True
+    side: int = 128  # the frame's longer side for the global motion (px): 320 gave the same places at 4x the cost
+    grid: int = 8  # grid points on the shorter side (~100 points)
+    ransac_px: float = 1.0  # RANSAC reprojection threshold, px of the shrunk frame
+    min_inliers: int = 20
+    min_inlier_share: float = 0.3  # of the grid's points, or the frame's motion is not one homography
+    # The lost box's size by the homography's local area change: off, it drifted (-1 % a frame
+    # on a pure pan of real footage, car14 305-360 seen through a moving view); the recovery
+    # searches three sizes anyway.
+    scale: bool = False
+    # LK lost every point and the box moved on by its recent motion would have less than this
+    # share inside the frame: the target left the view, and the frame is lost at once instead of
+    # the filter or the coasting taking whatever lies at the edge (which they did, confidently,
+    # for 8 frames on car14 seen through a panning view). 0 = off.
+    leave_below: float = 0.5
+    # A lost target's NCC candidate (>= recovery.min_ncc) is also taken when the correlation
+    # filter, searched around it, peaks on it at this PSR (dcf.override_psr's "sure") and at
+    # least verify_peak of its recent peak level (an empty field it learnt peaks at ~0.25; the
+    # re-entered real car at 0.44-0.56), its colour (best of first-frame / recent) reaches
+    # verify_hist, and no other candidate passes too. 0 = off. verify_hist sits between what
+    # was measured, on thin evidence: false candidates on car14 (road beside or above the car)
+    # reached PSR 8.1-8.4 at colour 0.48-0.62, the re-entered targets in panned views of car14
+    # and wakeboard10 PSR 9.5-12 at 0.73-0.99 (benchmarks/FAILURES.md, fourth round: redetect).
+    verify_psr: float = 8.0
+    verify_peak: float = 0.35
+    verify_hist: float = 0.7
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "reentry.enabled", self.enabled, "true or false")
+        _check(_in(self.leave_below, 0.0, 1.0), "reentry.leave_below", self.leave_below, "in [0, 1]")
+        _check(_in(self.verify_psr, 0.0, 100.0), "reentry.verify_psr", self.verify_psr, "in [0, 100] (0 = off)")
+        _check(_in(self.verify_peak, 0.0, 1.0), "reentry.verify_peak", self.verify_peak, "in [0, 1]")
+        _check(_in(self.verify_hist, -1.0, 1.0), "reentry.verify_hist", self.verify_hist, "in [-1, 1]")
+        _check(isinstance(self.scale, bool), "reentry.scale", self.scale, "true or false")
+        _check(_int_ge(self.side, 64) and self.side <= 2048, "reentry.side", self.side, "an integer in [64, 2048]")
+        _check(_int_ge(self.grid, 4) and self.grid <= 64, "reentry.grid", self.grid, "an integer in [4, 64]")
+        _check(_in(self.ransac_px, 0.1, 20.0), "reentry.ransac_px", self.ransac_px, "in [0.1, 20]")
+        _check(_int_ge(self.min_inliers, 4), "reentry.min_inliers", self.min_inliers, "an integer >= 4")
+        _check(_in(self.min_inlier_share, 0.0, 1.0), "reentry.min_inlier_share", self.min_inlier_share, "in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -584,6 +632,7 @@ class DroTrackParams:
     dcf: DCFParams = field(default_factory=DCFParams)
     recentre: RecentreParams = field(default_factory=RecentreParams)
     background: BackgroundParams = field(default_factory=BackgroundParams)
+    reentry: ReentryParams = field(default_factory=ReentryParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -635,6 +684,7 @@ _GROUPS: dict[str, type] = {
     "dcf": DCFParams,
     "recentre": RecentreParams,
     "background": BackgroundParams,
+    "reentry": ReentryParams,
 }
 
 T = TypeVar("T")
@@ -680,6 +730,9 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
     Off: the LK velocity prior, Median Flow's grid, the correlation filter, the colour re-centring
     and the background-point test, the NCC refinement (and its coasting and
     confidence term), keeping low-confidence frames ``uncertain``, re-detection after a loss,
+    Off: the LK velocity prior, Median Flow's grid, the correlation filter, the NCC refinement (and its coasting and
+    confidence term), keeping low-confidence frames ``uncertain``, re-detection after a loss (and
+    its camera-carried re-entry),
     the corners' spread in the scaling (angular scaling alone), and FCM's uncertainty trigger
     (it runs every 5 frames, as the authors' code does). Not switches, because the tracker
     would follow garbage without them: LK's status and forward-backward check, the bounded
@@ -693,6 +746,7 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         dcf=dataclasses.replace(p.dcf, enabled=False),
         recentre=dataclasses.replace(p.recentre, enabled=False),
         background=dataclasses.replace(p.background, enabled=False),
+        reentry=dataclasses.replace(p.reentry, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),
