@@ -247,6 +247,41 @@ class ScalingParams:
 
 
 @dataclass(frozen=True)
+class ExtentParams:
+    """The box's width and height pulled toward the target's extent on a foreground map (not
+    in the paper, :func:`drotrack_annotate.tracker.extent.fit_extent`): each axis on its own, by
+    ``rate`` (geometric) a frame, at most ``max_step``, only when the map's contrast reaches
+    ``min_contrast`` and the extent is within ``max_ratio`` of the box."""
+
+    enabled: bool = False
+    # "edges" (gradient magnitude), "colour" (the first box's colour likelihood), "both" (their
+    # mean), or "auto": on each reviewer's box, whichever of edges and colour comes closest to it
+    cue: str = "edges"
+    tolerance: float = 1.4  # a cue whose fit on the reviewer's frame is further than this factor from the box is not used
+    padding: float = 2.5  # the measuring window / the box, per axis
+    max_side: int = 64  # the window is shrunk to this many px on its longer side
+    every: int = 1  # measured on every n-th frame (its cost), the pull applied on those
+    rate: float = 0.08
+    min_contrast: float = 0.3
+    max_ratio: float = 1.4
+    steady: float = 1.1  # ... or max_ratio squared when it is within this factor of the previous frame's fit
+    max_step: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "extent.enabled", self.enabled, "true or false")
+        _check(self.cue in ("auto", "edges", "colour", "both"), "extent.cue", self.cue, '"auto", "edges", "colour" or "both"')
+        _check(_in(self.tolerance, 1.0, 10.0), "extent.tolerance", self.tolerance, "in [1, 10]")
+        _check(_in(self.padding, 1.6, 8.0), "extent.padding", self.padding, "in [1.6, 8]")
+        _check(_int_ge(self.max_side, 16) and self.max_side <= 512, "extent.max_side", self.max_side, "an integer in [16, 512]")
+        _check(_int_ge(self.every, 1), "extent.every", self.every, "an integer >= 1")
+        _check(_in(self.rate, 0.0, 1.0), "extent.rate", self.rate, "in [0, 1]")
+        _check(_in(self.min_contrast, -10.0, 1.0), "extent.min_contrast", self.min_contrast, "in [-10, 1]")
+        _check(_in(self.max_ratio, 1.0, 10.0), "extent.max_ratio", self.max_ratio, "in [1, 10]")
+        _check(_in(self.max_step, 0.0, 1.0), "extent.max_step", self.max_step, "in [0, 1]")
+        _check(_in(self.steady, 1.0, 10.0), "extent.steady", self.steady, "in [1, 10] (1 = never)")
+
+
+@dataclass(frozen=True)
 class ConfidenceParams:
     """How confidence and status are derived from the stages' signals."""
 
@@ -516,6 +551,7 @@ class DroTrackParams:
     recovery: RecoveryParams = field(default_factory=RecoveryParams)
     refine: RefineParams = field(default_factory=RefineParams)
     dcf: DCFParams = field(default_factory=DCFParams)
+    extent: ExtentParams = field(default_factory=ExtentParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -565,6 +601,7 @@ _GROUPS: dict[str, type] = {
     "recovery": RecoveryParams,
     "refine": RefineParams,
     "dcf": DCFParams,
+    "extent": ExtentParams,
 }
 
 T = TypeVar("T")
@@ -620,6 +657,7 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         flow=dataclasses.replace(p.flow, velocity_rate=0.0, grid=0),
         refine=dataclasses.replace(p.refine, enabled=False),
         dcf=dataclasses.replace(p.dcf, enabled=False),
+        extent=dataclasses.replace(p.extent, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),

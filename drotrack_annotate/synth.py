@@ -365,6 +365,39 @@ def _visible_fraction(corners: np.ndarray, m: np.ndarray, trees: list[_Tree], wi
     return float(np.count_nonzero(car & ~tree)) / n
 
 
+def make_turning(n_frames: int = 60, width: int = 320, height: int = 240, seed: int = 0, *, target_length: float = 40.0) -> SyntheticSequence:
+    """A car that turns a quarter circle, from driving up the image (its box portrait) to
+    driving right (landscape), as UAV123's car14 does: the box's aspect changes 1:2 -> 2:1
+    while its area stays. The camera follows the car loosely, at a fixed height and angle;
+    no look-alike, no tree. Exact ground truth as :func:`make_sequence`'s."""
+    if n_frames < 2:
+        raise InputError(f"n_frames must be >= 2, got {n_frames}")
+    rng = np.random.default_rng(seed)
+    L, Wc = float(target_length), 0.48 * float(target_length)
+    radius = 3.0 * L
+    margin = 0.9 * max(width, height)
+    ww = wh = int(2 * margin + 2 * radius)
+    ox, oy = margin + 2 * radius, margin + 2 * radius  # the arc's centre: the car starts below-left of it
+    angles = np.linspace(math.pi, 1.5 * math.pi, 64)
+    arc = np.stack([ox + radius * np.cos(angles), oy + radius * np.sin(angles)], axis=1)
+    world = _make_world(rng, wh, ww, [arc], 2.4 * Wc * 1.3)
+    ph = rng.uniform(0, 2 * math.pi, 2)
+    poses, cars, boxes = [], [], []
+    for i in range(n_frames):
+        f = i / (n_frames - 1)
+        a = math.pi + 0.5 * math.pi * (0.5 - 0.5 * math.cos(math.pi * f))  # eases in and out of the turn
+        x, y = ox + radius * math.cos(a), oy + radius * math.sin(a)
+        target = _car_corners(x, y, a + 0.5 * math.pi, L, Wc)  # heading: the arc's tangent
+        pose = _Pose(x + 0.05 * width * math.sin(2 * math.pi * f + ph[0]), y + 0.05 * height * math.sin(2 * math.pi * f + ph[1]), 0.0, 1.0)
+        box = _bounds(_apply(pose.matrix(width, height), target), width, height)
+        if box is None:  # cannot happen with the follow camera; keep the guarantee explicit
+            raise AssertionError(f"synthetic target left the frame at {i}")
+        poses.append(pose)
+        cars.append((target, target + 10 * ww))  # the look-alike far outside the world: never drawn
+        boxes.append(box)
+    return SyntheticSequence(width, height, 30.0, seed, boxes, [False] * n_frames, [1.0] * n_frames, [None] * n_frames, False, world, poses, cars, [])
+
+
 def make_small(n_frames: int = 64, seed: int = 0, stamp_index: bool = False) -> SyntheticSequence:
     """The fast variant for tests: 320x240."""
     return make_sequence(n_frames, 320, 240, seed, stamp_index=stamp_index)

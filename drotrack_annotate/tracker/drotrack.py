@@ -176,10 +176,14 @@ class DroTrack:
         # The correlation filter learns the reviewer's box from scratch (full-res coordinates).
         self._dcf = dcf_mod.init_model(frame, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.dcf) if self.params.dcf.enabled else None
         self._dcf_c = (self._cx, self._cy)  # where the filter itself tracks the target (work res)
+        self._shape = (1.0, 1.0)  # the extent's accumulated (x, y) change of the box (``extent``)
         self._dcf_peak = float("nan")  # the response peak's recent level (EMA over learnt frames)
         self._frame_psr = float("nan")
         # The target's colours against its surroundings, for the box-too-small signal (the queue's).
         self._likelihood = extent_mod.target_likelihood(frame, box)
+        ep = self.params.extent
+        self._extent_prev: tuple[float, float] | None = None  # the last fit's size, for ``extent.steady``
+        self._extent_cal = extent_mod.calibrate(frame, box, self._likelihood, ("edges", "colour") if ep.cue == "auto" else (ep.cue,), ep.padding, ep.max_side, ep.tolerance, ep.min_contrast) if ep.enabled else None
         self._frame: np.ndarray | None = None
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
@@ -309,10 +313,19 @@ class DroTrack:
             cx, cy = self._cx + mf[0], self._cy + mf[1]
             pf = mf[2]
         (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
+        ext_k = (1.0, 1.0)
         if p.scaling.enabled and p.scaling.aspect and mf is None:
             w, h = self._aspect_step(anchors, pts, w, h)
         if p.scaling.enabled and ddet is not None and ddet.scale != 1.0:
             w, h = max(w * ddet.scale, self._min_size), max(h * ddet.scale, self._min_size)
+        if p.scaling.enabled and self._extent_cal is not None and not overridden and mf is None and self._count % p.extent.every == 0:
+            # Width and height toward the target's measured extent; the corners' anchor size
+            # moves with the height so their spread ratio does not undo it next frame.
+            ep, s, cal = p.extent, self.s, self._extent_cal
+            fit = extent_mod.fit_extent(frame, (cx / s, cy / s), (w / s, h / s), self._likelihood, cal.cue, ep.padding, ep.max_side)
+            kx, ky = extent_mod.pull((w / s, h / s), fit, ep.rate, ep.min_contrast, ep.max_ratio, ep.max_step, self._extent_prev, ep.steady)
+            self._extent_prev = None if fit is None or fit.touches else fit.size
+            w, h, ext_k = max(w * kx, self._min_size), max(h * ky, self._min_size), (kx, ky)
         tm["scaling"] = (time.perf_counter() - t) * _ms
 
         # -- flow confidence (before FCM: it decides whether FCM runs)
@@ -417,7 +430,8 @@ class DroTrack:
         self._track_velocity(cx, cy)
         self._cx, self._cy, self._w, self._h = cx, cy, w, h
         self._points = pts.astype(np.float32)
-        self._anchor_pts = anchors
+        self._anchor_pts, self._anchor_h = anchors, self._anchor_h * ext_k[1]
+        self._shape = (self._shape[0] * ext_k[0], self._shape[1] * ext_k[1])
         if seg is not None:
             # The segment changed the size: measure later spreads against this frame.
             self._anchor_pts, self._anchor_h, self._anchor_aspect = self._points.copy(), h, w / h
@@ -425,7 +439,7 @@ class DroTrack:
             self._offsets = anchor_offsets(self._points, (cx, cy), h)
             self._h_ref = h
         else:
-            self._offsets = offsets
+            self._offsets = offsets / ext_k[1]  # the extent's change is the target's shape, not its distance: corners keep their px offsets
         if moved or overridden:
             # The flow's corners were not on the target (or the target outran them): new ones
             # around the refined box.
@@ -503,7 +517,7 @@ class DroTrack:
             # drift does not carry it along; the box's recent motion predicts both.
             vx, vy = (float(self._vel[0]), float(self._vel[1])) if self.params.flow.velocity_rate > 0 else (0.0, 0.0)
             centre = (self._dcf_c[0] + vx, self._dcf_c[1] + vy)
-        det = dcf_mod.detect(self._dcf, frame, (centre[0] / s, centre[1] / s), (self._w / s, self._h / s), self.params.dcf)
+        det = dcf_mod.detect(self._dcf, frame, (centre[0] / s, centre[1] / s), self._dcf_size(), self.params.dcf)
         self._frame_psr = det.psr
         tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
         return det
@@ -529,8 +543,13 @@ class DroTrack:
             if conf < dp.learn_confidence:
                 return
         t = time.perf_counter()
-        self._dcf = dcf_mod.learn(self._dcf, frame, (self._dcf_c[0] / s, self._dcf_c[1] / s), (self._w / s, self._h / s), dp)
+        self._dcf = dcf_mod.learn(self._dcf, frame, (self._dcf_c[0] / s, self._dcf_c[1] / s), self._dcf_size(), dp)
         tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
+
+    def _dcf_size(self) -> tuple[float, float]:
+        """The filter's window scale (full res): the box without the extent's changes, which are
+        the target's shape (wings opening), not its distance (``extent``)."""
+        return (self._w / self._shape[0] / self.s, self._h / self._shape[1] / self.s)
 
     def _dcf_sure(self, det: dcf_mod.DCFDetection | None, min_psr: float) -> bool:
         """The filter's peak is clear (PSR) and as strong as it has recently been: when the

@@ -18,6 +18,7 @@ Diagnostics only: the spill never moves a box (the queue and the reviewer read i
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -108,3 +109,154 @@ def edge_spill(frame: np.ndarray, box: Box) -> float:
         return float("nan")
     m_in = float(mag[inside].mean())
     return float(mag[~inside].mean()) / m_in if m_in > 1e-3 else float("nan")
+
+
+# --------------------------------------------------------------------------- the box's extent
+# Not in the paper, and unlike the spill above it moves the box (``params.ExtentParams``): the
+# target's extent measured on a foreground map around the box pulls the box's width and height
+# toward it, each on its own axis (a car turning from portrait to landscape, a gull opening its
+# wings), a little every frame and only where the map separates the target from its
+# surroundings.
+
+
+@dataclass(frozen=True)
+class ExtentFit:
+    """The target's extent measured around a box (full-resolution px)."""
+
+    size: tuple[float, float]  # (w, h) of the segment(s) under the box
+    contrast: float  # (foreground level in the box - the surroundings') / the box's: ~1 clean, <= 0 none
+    touches: bool  # the segment reaches the window's border (it is the background's, not the target's)
+
+
+def _window(frame: np.ndarray, centre: tuple[float, float], wsize: tuple[float, float], max_side: int) -> tuple[np.ndarray, tuple[float, float], tuple[float, float]]:
+    """The ``wsize`` window around ``centre`` (border replicated), shrunk so its longer side is
+    at most ``max_side`` px; returns it, its origin (full-res px) and its scale (px per px)."""
+    x0, y0 = int(round(centre[0] - wsize[0] / 2)), int(round(centre[1] - wsize[1] / 2))
+    x1, y1 = x0 + max(2, int(round(wsize[0]))), y0 + max(2, int(round(wsize[1])))
+    fh, fw = frame.shape[:2]
+    a, b, c, d = max(0, x0), max(0, y0), min(fw, x1), min(fh, y1)
+    if c <= a or d <= b:
+        return frame[0:0, 0:0], (x0, y0), (1.0, 1.0)
+    k = min(1.0, max_side / max(x1 - x0, y1 - y0))
+    # A large window is strided to about twice the output first, the border added after:
+    # INTER_AREA or a border over a large crop cost more than all the rest.
+    step = max(1, int(1.0 / k / 2))
+    roi = frame[b:d:step, a:c:step]
+    if (a, b, c, d) != (x0, y0, x1, y1):
+        t, l = -(-(b - y0) // step), -(-(a - x0) // step)
+        bot = max(0, -(-(y1 - y0) // step) - t - roi.shape[0])
+        rt = max(0, -(-(x1 - x0) // step) - l - roi.shape[1])
+        roi = cv2.copyMakeBorder(roi, t, bot, l, rt, cv2.BORDER_REPLICATE)
+    if k < 1.0:
+        roi = cv2.resize(roi, (max(4, round((x1 - x0) * k)), max(4, round((y1 - y0) * k))), interpolation=cv2.INTER_AREA)
+    return roi, (float(x0), float(y0)), (roi.shape[1] / (x1 - x0), roi.shape[0] / (y1 - y0))
+
+
+def foreground(roi: np.ndarray, likelihood: np.ndarray | None, cue: str) -> np.ndarray:
+    """(h, w) float32 foreground evidence of a BGR patch: the gradient magnitude ("edges"),
+    the target's colour likelihood ("colour"), or their mean with the edges scaled to [0, 1]
+    ("both"; edges alone without a likelihood)."""
+    edges = None
+    if cue in ("edges", "both") or likelihood is None:
+        g = cv2.cvtColor(roi, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        edges = cv2.GaussianBlur(np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)), (3, 3), 0)
+        if cue == "edges" or likelihood is None:
+            return edges
+    assert likelihood is not None
+    col = likelihood[_bin_index(roi)].astype(np.float32)
+    if edges is None:
+        return col
+    return 0.5 * (col + np.minimum(1.0, edges / (float(np.percentile(edges, 95)) + 1e-3)))
+
+
+def _upper_quartile(v: np.ndarray) -> float:
+    # np.partition, not np.percentile: the same order statistic at a third of the cost here.
+    k = (3 * (v.size - 1)) // 4
+    return float(np.partition(v, k)[k])
+
+
+def fit_extent(frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float], likelihood: np.ndarray | None, cue: str, padding: float, max_side: int) -> ExtentFit | None:
+    """The extent of the foreground segments under the box ``size`` at ``centre`` (full res).
+
+    The window is ``padding`` times the box; the threshold is halfway between the box's and
+    the surroundings' (outside 1.5 boxes) upper-quartile foreground; the segments (8-connected)
+    holding at least 2 % of the box's pixels give the extent (their union's bounds). None when
+    the window is empty or nothing is found."""
+    w, h = max(size[0], 1.0), max(size[1], 1.0)
+    roi, (x0, y0), (sx, sy) = _window(frame, centre, (w * padding, h * padding), max_side)
+    if roi.shape[0] < 4 or roi.shape[1] < 4:
+        return None
+    f = foreground(roi, likelihood, cue)
+    gh, gw = f.shape
+    cx, cy, bw, bh = (centre[0] - x0) * sx, (centre[1] - y0) * sy, w * sx, h * sy
+    xs, ys = np.arange(gw) + 0.5, np.arange(gh) + 0.5
+    inside = (np.abs(xs - cx) <= bw / 2)[None, :] & (np.abs(ys - cy) <= bh / 2)[:, None]
+    outer = ~((np.abs(xs - cx) <= 0.75 * bw)[None, :] & (np.abs(ys - cy) <= 0.75 * bh)[:, None])
+    n_in = int(inside.sum())
+    if n_in < 4 or outer.sum() < 4:
+        return None
+    fg, bg = _upper_quartile(f[inside]), _upper_quartile(f[outer])
+    contrast = (fg - bg) / fg if fg > 1e-6 else 0.0
+    mask = (f > 0.5 * (fg + bg)).astype(np.uint8)
+    n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    under = np.bincount(lab[inside], minlength=n)
+    keep = np.flatnonzero(under >= max(1.0, 0.02 * n_in))
+    keep = keep[keep > 0]
+    if keep.size == 0:
+        return None
+    xa, ya = st[keep, 0].min(), st[keep, 1].min()
+    xb, yb = (st[keep, 0] + st[keep, 2]).max(), (st[keep, 1] + st[keep, 3]).max()
+    touches = bool(xa <= 0 or ya <= 0 or xb >= gw or yb >= gh)
+    return ExtentFit(size=(float(xb - xa) / sx, float(yb - ya) / sy), contrast=contrast, touches=touches)
+
+
+@dataclass(frozen=True)
+class ExtentCalibration:
+    """Which cue measures this target, and how its extent relates to the reviewer's box."""
+
+    cue: str
+    bias: tuple[float, float]  # the fit's (w, h) over the reviewer's box's on the frame it was drawn
+
+
+def calibrate(frame: np.ndarray, box: Box, likelihood: np.ndarray | None, cues: tuple[str, ...], padding: float, max_side: int, tolerance: float, min_contrast: float) -> ExtentCalibration | None:
+    """The cue whose fit on the reviewer's own frame comes closest to the reviewer's box, with
+    that fit's ratio to it (a shadow, a wake the segment includes); None when no cue's fit is
+    within ``tolerance`` (a factor) on both axes, clear of the window's border and at
+    ``min_contrast``: the map does
+    not show this target's extent, and the box is left to the other stages."""
+    best: tuple[float, ExtentCalibration] | None = None
+    centre = (box.x + box.w / 2, box.y + box.h / 2)
+    for cue in cues:
+        if cue != "edges" and likelihood is None:
+            continue
+        fit = fit_extent(frame, centre, (box.w, box.h), likelihood, cue, padding, max_side)
+        if fit is None or fit.touches or not fit.contrast >= min_contrast:
+            continue
+        bias = (fit.size[0] / box.w, fit.size[1] / box.h)
+        errs = [abs(math.log(max(b, 1e-6))) for b in bias]
+        if max(errs) <= math.log(tolerance) and (best is None or sum(errs) < best[0]):
+            best = (sum(errs), ExtentCalibration(cue=cue, bias=bias))
+    return None if best is None else best[1]
+
+
+def pull(size: tuple[float, float], fit: ExtentFit | None, rate: float, min_contrast: float, max_ratio: float, max_step: float, previous: tuple[float, float] | None = None, steady: float = 1.0) -> tuple[float, float]:
+    """Per-axis factors (kx, ky) that move ``size`` a ``rate`` share (geometrically) toward the
+    fit, each at most ``max_step``; (1, 1) when the fit is missing, unclear (contrast below
+    ``min_contrast``), reaches the window's border, or is further than ``max_ratio`` from the
+    box on an axis (a neighbour or the background merged into the segment: a jump). A fit
+    within ``steady`` of the ``previous`` frame's on both axes is a steady change the box lags
+    behind (a car turning faster than ``rate`` follows) and may be up to ``max_ratio`` squared
+    from the box."""
+    if fit is None or fit.touches or not fit.contrast >= min_contrast:
+        return 1.0, 1.0
+    held = previous is not None and all(abs(math.log(max(g, 1e-6) / max(q, 1e-6))) <= math.log(max(steady, 1.0)) for g, q in zip(fit.size, previous))
+    bound = max_ratio**2 if held else max_ratio
+    out = []
+    for cur, got in zip(size, fit.size):
+        r = got / max(cur, 1e-6)
+        if not (1.0 / bound <= r <= bound):
+            return 1.0, 1.0
+        out.append(min(1.0 + max_step, max(1.0 / (1.0 + max_step), r**rate)))
+    return out[0], out[1]
