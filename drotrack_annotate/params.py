@@ -253,21 +253,26 @@ class ExtentParams:
     ``rate`` (geometric) a frame, at most ``max_step``, only when the map's contrast reaches
     ``min_contrast`` and the extent is within ``max_ratio`` of the box."""
 
-    enabled: bool = False
+    # On in every preset but paper-*: on the six real sequences AUC 0.452 -> 0.479 pooled (Gull2's
+    # wings, wakeboard10's rider, car14's turn; boat1 unchanged; truck4_1's and wakeboard4's
+    # boxes are refused by the reviewer's-box check, so the stage never acts there).
+    enabled: bool = True
     # "edges" (gradient magnitude), "colour" (the first box's colour likelihood), "both" (their
     # mean), or "auto": on each reviewer's box, whichever of edges and colour comes closest to it
-    cue: str = "edges"
+    cue: str = "auto"
     tolerance: float = 1.4  # a cue whose fit on the reviewer's frame is further than this factor from the box is not used
     padding: float = 2.5  # the measuring window / the box, per axis
     max_side: int = 64  # the window is shrunk to this many px on its longer side
-    every: int = 1  # measured on every n-th frame (its cost), the pull applied on those
-    rate: float = 0.08
+    every: int = 2  # measured on every n-th frame (half the cost of every frame, the same boxes within noise) ...
+    rate: float = 0.15  # ... and pulled this share of the way there (geometric) on those
     min_contrast: float = 0.3
     max_ratio: float = 1.4
     steady: float = 1.1  # ... or max_ratio squared when it is within this factor of the previous frame's fit
     max_step: float = 0.05
+    median_of: int = 1  # the measurement is the per-axis median of the last this many fits (a flap is one frame's)
 
     def __post_init__(self) -> None:
+        _check(_int_ge(self.median_of, 1), "extent.median_of", self.median_of, "an integer >= 1")
         _check(isinstance(self.enabled, bool), "extent.enabled", self.enabled, "true or false")
         _check(self.cue in ("auto", "edges", "colour", "both"), "extent.cue", self.cue, '"auto", "edges", "colour" or "both"')
         _check(_in(self.tolerance, 1.0, 10.0), "extent.tolerance", self.tolerance, "in [1, 10]")

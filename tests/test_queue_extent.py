@@ -197,7 +197,9 @@ def test_real_queue_ranks_wrong_boxes_first_and_the_spill_is_why(first_runs, mon
     q, per = _quality(first_runs)
     assert 0.87 <= q.auroc < 0.995, q
     assert 0.87 <= q.silent_auroc < 0.995, q
-    floors = {"Gull2": 0.60, "wakeboard10": 0.78, "truck4_1": 0.74, "wakeboard4": 0.70}  # 0.650 0.832 0.799 0.755
+    # wakeboard10 0.832 -> 0.726 with the extent stage (its box follows the rider: half the
+    # failures, and the remaining near misses rank worse; benchmarks/FAILURES.md, fourth round)
+    floors = {"Gull2": 0.60, "wakeboard10": 0.68, "truck4_1": 0.74, "wakeboard4": 0.70}  # 0.650 0.726 0.799 0.755
     for name, floor in floors.items():
         assert per[name].auroc >= floor, (name, per[name])
     for key in ("spill", "edges"):  # nearly every shown box has both

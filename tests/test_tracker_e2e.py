@@ -248,10 +248,13 @@ REAL = {
     # With the filter the track stays on the gull (P@20 0.21 -> 0.88) and Gull2's failures are
     # no longer lost frames but boxes of the right centre and the wrong size (the wings), which
     # the confidence does not rank (AUROC 0.56, measured): benchmarks/FAILURES.md, third round.
-    ("Gull2", "angular"): (0.88, 0.44, 0.50),
+    # With the extent stage the box grows with the wings and follows wakeboard10's rider (AUC
+    # 0.448 -> 0.474, 0.535 -> 0.574); the confidence ranks the remaining failures worse (Gull2
+    # 0.56 -> 0.36, wakeboard10 0.80 -> 0.65, measured): benchmarks/FAILURES.md, fourth round.
+    ("Gull2", "angular"): (0.86, 0.47, 0.30),
     ("Gull2", "angular-nodcf"): (0.21, 0.12, 0.75),
-    ("wakeboard10", "angular"): (1.00, 0.53, 0.75),
-    ("wakeboard10", "angular-hs"): (1.00, 0.53, 0.75),
+    ("wakeboard10", "angular"): (1.00, 0.57, 0.60),
+    ("wakeboard10", "angular-hs"): (1.00, 0.57, 0.60),
 }
 
 

@@ -152,3 +152,29 @@ def test_gull2_box_grows_with_the_wings(shared_data: Path) -> None:
         got[name] = float(ov[24:48].mean())
     assert got["off"] < 0.65, got  # the premise: without it the box stays small
     assert got["on"] > got["off"] + 0.15, got
+
+
+def test_one_frame_s_flap_does_not_move_the_measurement() -> None:
+    """The measurement is the median of the last fits: a single tall segment (a wing's
+    up-stroke) does not count, a change that lasts does; touching fits enter nothing."""
+    recent: tuple[tuple[float, float], ...] = ()
+    for size in [(40.0, 30.0)] * 4:
+        _, recent = extent.smoothed(recent, extent.ExtentFit(size, 0.8, False), 5)
+    flap, recent = extent.smoothed(recent, extent.ExtentFit((40.0, 60.0), 0.8, False), 5)
+    assert flap is not None and flap.size == (40.0, 30.0)
+    touching = extent.ExtentFit((90.0, 90.0), 0.8, True)
+    assert extent.smoothed(recent, touching, 5) == (touching, recent)
+    for _ in range(3):
+        last, recent = extent.smoothed(recent, extent.ExtentFit((40.0, 20.0), 0.8, False), 5)
+    assert last is not None and last.size == (40.0, 20.0)
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [("cue", "sobel"), ("padding", 1.0), ("max_side", 8), ("every", 0), ("rate", 1.5), ("max_ratio", 0.5), ("steady", 0.9), ("median_of", 0), ("tolerance", 0.5), ("enabled", "yes")],
+)
+def test_bad_extent_parameters_are_refused_by_name(field: str, value: object) -> None:
+    from drotrack_annotate.errors import InputError
+
+    with pytest.raises(InputError, match=f"extent.{field}"):
+        DroTrackParams.from_dict({"extent": {field: value}})

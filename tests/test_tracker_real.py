@@ -29,15 +29,15 @@ PINS: dict[tuple[str, str], tuple[float, float, float]] = {
     ("Gull2", "paper-angular"): (0.320, 0.217, 0.685),
     ("Gull2", "paper-fcm"): (0.320, 0.183, 0.685),
     ("Gull2", "paper-full"): (0.320, 0.220, 0.685),
-    ("Gull2", "angular"): (1.000, 0.516, 0.000),  # 0.340, 0.207, 0.523 with dcf.enabled off
+    ("Gull2", "angular"): (0.987, 0.573, 0.000),  # 0.340, 0.207, 0.523 with dcf.enabled off
     ("wakeboard10", "paper-angular"): (1.000, 0.352, 0.000),
     ("wakeboard10", "paper-fcm"): (1.000, 0.350, 0.000),
     ("wakeboard10", "paper-full"): (1.000, 0.352, 0.000),
-    ("wakeboard10", "angular"): (1.000, 0.539, 0.000),
+    ("wakeboard10", "angular"): (1.000, 0.575, 0.000),
     ("boat1", "paper-angular"): (0.233, 0.592, 0.000),
     ("boat1", "paper-fcm"): (0.167, 0.481, 0.000),
     ("boat1", "paper-full"): (0.247, 0.626, 0.000),
-    ("boat1", "angular"): (0.887, 0.734, 0.000),
+    ("boat1", "angular"): (0.880, 0.736, 0.000),
     ("truck4_1", "paper-angular"): (0.280, 0.064, 0.000),
     ("truck4_1", "paper-fcm"): (0.280, 0.064, 0.000),
     ("truck4_1", "paper-full"): (0.280, 0.064, 0.000),
@@ -45,7 +45,7 @@ PINS: dict[tuple[str, str], tuple[float, float, float]] = {
     ("car14", "paper-angular"): (1.000, 0.742, 0.000),
     ("car14", "paper-fcm"): (1.000, 0.688, 0.000),
     ("car14", "paper-full"): (1.000, 0.742, 0.000),
-    ("car14", "angular"): (1.000, 0.727, 0.000),
+    ("car14", "angular"): (1.000, 0.846, 0.000),  # 0.727 with extent.enabled off (the box had shrunk below the car; its edges hold it)
     ("wakeboard4", "paper-angular"): (0.007, 0.006, 1.000),
     ("wakeboard4", "paper-fcm"): (0.007, 0.006, 1.000),
     ("wakeboard4", "paper-full"): (0.007, 0.006, 1.000),
@@ -137,5 +137,8 @@ def test_default_confidence_ranks_wrong_boxes_first(runs) -> None:
     # 0.80 before the correlation filter; with it Gull2's failures are shown boxes of the right
     # centre and the wrong size instead of lost frames, which the confidence does not rank
     # (benchmarks/FAILURES.md, third round): 0.78 measured.
-    assert 0.75 <= _auroc(s, f) < 0.995, _auroc(s, f)
+    # 0.72 with the extent stage (the boxes grown with Gull2's wings hold more sky than the
+    # first-frame template: lower colour similarity on right boxes; benchmarks/FAILURES.md,
+    # fourth round).
+    assert 0.68 <= _auroc(s, f) < 0.995, _auroc(s, f)
     assert 0.70 <= _auroc(s[sh], f[sh]) < 0.995, _auroc(s[sh], f[sh])

@@ -183,6 +183,7 @@ class DroTrack:
         self._likelihood = extent_mod.target_likelihood(frame, box)
         ep = self.params.extent
         self._extent_prev: tuple[float, float] | None = None  # the last fit's size, for ``extent.steady``
+        self._extent_recent: tuple[tuple[float, float], ...] = ()  # the last fits' sizes, for ``extent.median_of``
         self._extent_cal = extent_mod.calibrate(frame, box, self._likelihood, ("edges", "colour") if ep.cue == "auto" else (ep.cue,), ep.padding, ep.max_side, ep.tolerance, ep.min_contrast) if ep.enabled else None
         self._frame: np.ndarray | None = None
         self._min_size = self.params.scaling.min_size * s
@@ -322,7 +323,8 @@ class DroTrack:
             # Width and height toward the target's measured extent; the corners' anchor size
             # moves with the height so their spread ratio does not undo it next frame.
             ep, s, cal = p.extent, self.s, self._extent_cal
-            fit = extent_mod.fit_extent(frame, (cx / s, cy / s), (w / s, h / s), self._likelihood, cal.cue, ep.padding, ep.max_side)
+            fit = extent_mod.fit_extent(frame, (cx / s, cy / s), (w / s, h / s), cal.likelihood, cal.cue, ep.padding, ep.max_side)
+            fit, self._extent_recent = extent_mod.smoothed(self._extent_recent, fit, ep.median_of)
             kx, ky = extent_mod.pull((w / s, h / s), fit, ep.rate, ep.min_contrast, ep.max_ratio, ep.max_step, self._extent_prev, ep.steady)
             self._extent_prev = None if fit is None or fit.touches else fit.size
             w, h, ext_k = max(w * kx, self._min_size), max(h * ky, self._min_size), (kx, ky)

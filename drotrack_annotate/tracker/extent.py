@@ -18,7 +18,7 @@ Diagnostics only: the spill never moves a box (the queue and the reviewer read i
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -218,6 +218,7 @@ class ExtentCalibration:
 
     cue: str
     bias: tuple[float, float]  # the fit's (w, h) over the reviewer's box's on the frame it was drawn
+    likelihood: np.ndarray | None = field(default=None, repr=False, compare=False)  # the colour cue's table
 
 
 def calibrate(frame: np.ndarray, box: Box, likelihood: np.ndarray | None, cues: tuple[str, ...], padding: float, max_side: int, tolerance: float, min_contrast: float) -> ExtentCalibration | None:
@@ -237,7 +238,7 @@ def calibrate(frame: np.ndarray, box: Box, likelihood: np.ndarray | None, cues: 
         bias = (fit.size[0] / box.w, fit.size[1] / box.h)
         errs = [abs(math.log(max(b, 1e-6))) for b in bias]
         if max(errs) <= math.log(tolerance) and (best is None or sum(errs) < best[0]):
-            best = (sum(errs), ExtentCalibration(cue=cue, bias=bias))
+            best = (sum(errs), ExtentCalibration(cue=cue, bias=bias, likelihood=None if cue == "edges" else likelihood))
     return None if best is None else best[1]
 
 
@@ -260,3 +261,14 @@ def pull(size: tuple[float, float], fit: ExtentFit | None, rate: float, min_cont
             return 1.0, 1.0
         out.append(min(1.0 + max_step, max(1.0 / (1.0 + max_step), r**rate)))
     return out[0], out[1]
+
+
+def smoothed(recent: tuple[tuple[float, float], ...], fit: ExtentFit | None, n: int) -> tuple[ExtentFit | None, tuple[tuple[float, float], ...]]:
+    """``fit`` with its size replaced by the per-axis median of the last ``n`` usable fits (a
+    flap of the wings is one frame's, a real change lasts), and the updated history; a fit
+    that touches the border or is missing enters nothing."""
+    if fit is None or fit.touches or n <= 1:
+        return fit, recent
+    recent = (recent + (fit.size,))[-n:]
+    med = np.median(np.array(recent), axis=0)
+    return ExtentFit(size=(float(med[0]), float(med[1])), contrast=fit.contrast, touches=False), recent
