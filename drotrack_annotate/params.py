@@ -604,6 +604,9 @@ class BackgroundParams:
         _check(_int_ge(self.min_age, 1) and self.min_age <= 100, "background.min_age", self.min_age, "an integer in [1, 100]")
         _check(_in(self.tol, 0.0, 100.0), "background.tol", self.tol, "in [0, 100]")
         _check(_in(self.target_motion, 0.0, 1000.0), "background.target_motion", self.target_motion, "in [0, 1000]")
+
+
+@dataclass(frozen=True)
 class ReentryParams:
     """Losing a target that leaves the view and finding it where it comes back (not in the
     paper, :mod:`drotrack_annotate.tracker.reentry`): while lost, the recovery window is centred
