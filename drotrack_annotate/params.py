@@ -511,8 +511,8 @@ class RecentreParams:
     """
 
     # On in every preset but paper-*: on the six real sequences it acts on truck4_1 only (the
-    # box on the road and the palm trees while the truck drives out: P@20 0.22 -> 0.56, AUC
-    # 0.06 -> 0.24) and leaves the other five bit for bit (the gate stays shut: the target moves
+    # box on the road and the palm trees while the truck drives out: P@20 0.22 -> 0.72, AUC
+    # 0.06 -> 0.28) and leaves the other five bit for bit (the gate stays shut: the target moves
     # against the background, or the background is sky or water): benchmarks/FAILURES.md.
     enabled: bool = True
     blend: float = 0.5  # share of the way to the centroid per frame

@@ -150,19 +150,35 @@ class CameraTracker:
     sequences, a fifth of the tracker's time; following costs a few LK points.
     """
 
+    #: Corners are detected on the ROI shrunk to this longer side (their positions need no
+    #: precision: LK follows whatever texture they sit on); boat1's 521x411 ROI cost 8 ms.
+    DETECT_SIDE = 128
+    #: After a frame without a camera (no corners, no fit, a background that is not rigid),
+    #: this many frames are skipped: the box's comparison restarts anyway, and water or sky
+    #: would otherwise pay a detection every frame.
+    COOLDOWN = 5
+
     def __init__(self, n: int = 24, redetect: int = 10, min_points: int = 8, rigid: float = math.inf) -> None:
         self.n, self.redetect, self.min_points, self.rigid = n, redetect, min_points, rigid
         self._pts: np.ndarray | None = None  # (K, 1, 2) float32, frame (work-res) coordinates
         self._age = 0
+        self._cooldown = 0
 
     def reset(self) -> None:
         self._pts = None
+
+    def _fail(self) -> None:
+        self._pts = None
+        self._cooldown = self.COOLDOWN
 
     def step(
         self, prev_gray: np.ndarray, cur_gray: np.ndarray, org: tuple[int, int], box: tuple[float, float, float, float]
     ) -> tuple[float, float] | None:
         """(dx, dy) of the background at the centre of ``box`` (x, y, w, h, frame coordinates)
         between the two ROIs (the same frame region, origin ``org``), or None."""
+        if self._cooldown > 0:
+            self._cooldown -= 1
+            return None
         if prev_gray.size == 0 or prev_gray.shape != cur_gray.shape:
             self._pts = None
             return None
@@ -181,11 +197,20 @@ class CameraTracker:
             mx0, my0 = max(0, int(x - w / 2 - org[0])), max(0, int(y - h / 2 - org[1]))
             mx1, my1 = min(ww, int(x + 1.5 * w - org[0]) + 1), min(hh, int(y + 1.5 * h - org[1]) + 1)
             mask[my0:my1, mx0:mx1] = 0
-            found = cv2.goodFeaturesToTrack(prev_gray, maxCorners=self.n, qualityLevel=0.01, minDistance=6, blockSize=5, mask=mask)
+            k = min(1.0, self.DETECT_SIDE / max(hh, ww))
+            if k < 1.0:
+                size = (max(8, round(ww * k)), max(8, round(hh * k)))
+                img = cv2.resize(prev_gray, size, interpolation=cv2.INTER_AREA)
+                mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+            else:
+                img = prev_gray
+            found = cv2.goodFeaturesToTrack(img, maxCorners=self.n, qualityLevel=0.01, minDistance=6, blockSize=5, mask=mask)
+            if found is not None and k < 1.0:
+                found = found * np.array([ww / img.shape[1], hh / img.shape[0]], np.float32).reshape(1, 1, 2)
             self._pts = None if found is None else (found.astype(np.float32) + o)
             self._age = 0
         if self._pts is None or len(self._pts) < 6:
-            self._pts = None
+            self._fail()
             return None
         self._age += 1
         p0 = (self._pts - o).astype(np.float32)
@@ -193,11 +218,11 @@ class CameraTracker:
                                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
         ok = st.reshape(-1) == 1
         if ok.sum() < 6:
-            self._pts = None
+            self._fail()
             return None
         m, inl = cv2.estimateAffinePartial2D(p0[ok], p1[ok], method=cv2.RANSAC, ransacReprojThreshold=1.5)
         if m is None or inl is None or int(inl.sum()) < 6:
-            self._pts = None
+            self._fail()
             return None
         # The followed corners move on with the frame (the RANSAC outliers are dropped).
         keep = np.flatnonzero(ok)[inl.reshape(-1) == 1]
@@ -205,6 +230,7 @@ class CameraTracker:
         a, b = p0[keep].reshape(-1, 2), p1[keep].reshape(-1, 2)
         if float(np.median(np.linalg.norm(a @ m[:, :2].T + m[:, 2] - b, axis=1))) > self.rigid:
             # A background that does not move as one (waves, spray): no camera to compare with.
+            self._fail()
             return None
         c = np.array([x + w / 2 - org[0], y + h / 2 - org[1], 1.0])
         moved = m @ c
