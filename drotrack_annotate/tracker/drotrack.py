@@ -1095,10 +1095,11 @@ class DroTrack:
         """A second opinion on the NCC's candidates of a lost target (``reentry.verify_psr``): a
         candidate wholly inside the frame, whose colour reaches ``floor`` (``reentry.verify_hist``,
         without the surroundings' margin, which a small target's box, mostly background, cannot
-        pass; ``confidence.recover_margin`` more while out of view) and around which the correlation filter peaks on it (within
-        half a box side) clearly and high enough against its recent level. Only a single such candidate is
-        marked in ``ok``: two that both pass are a look-alike and the target (or two
-        look-alikes), and the track stays lost. Returns the filter's PSR per candidate.
+        pass; ``confidence.recover_margin`` more while out of view) and around which the
+        correlation filter peaks on it (within half a box side), clearly and high enough against
+        its recent level. Only a single such candidate is marked in ``ok``: two that both pass
+        are a look-alike and the target (or two look-alikes), and the track stays lost. Returns
+        the filter's PSR per candidate (NaN where it was not checked).
 
         The grey NCC of a small template alone is not enough (its by-shape test wants an
         unambiguous 0.8, which a target that turned a little never reaches), and neither is the
