@@ -21,7 +21,9 @@ starts from the box's recent motion (``flow.velocity_rate``) or the camera's
 (``flow.camera_motion``, off); when LK loses every point the track coasts to the templates'
 NCC peak when its colour matches (``refine``, ``uncertain``); a frame whose flow holds is never
 ``lost`` for low confidence alone (``confidence.keep_uncertain``); Median Flow on a grid
-(``flow.grid``, off) and the corners' x/y spread as the aspect (``scaling.aspect``, off).
+(``flow.grid``, off) and the corners' x/y spread as the aspect (``scaling.aspect``, off); the
+box's width and height pulled toward the target's extent on a foreground map (``extent``,
+:mod:`~drotrack_annotate.tracker.extent`).
 A correlation filter (``dcf``, :mod:`~drotrack_annotate.tracker.dcf`) runs beside LK as a
 tracker of its own, from its own last peak: its peak takes the box when LK loses every point
 (``dcf.take_psr``) or when LK is down to fewer than ``dcf.override_points`` points, the two

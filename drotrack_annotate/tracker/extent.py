@@ -12,7 +12,9 @@ spill* is the mean gradient magnitude in a ring (``EDGE_RING_SCALE``) over that 
 box on the target holds its edges (~0.15-0.5), a box that is too small or off it has them
 around it (~0.5-1.3).
 
-Diagnostics only: the spill never moves a box (the queue and the reviewer read it).
+The spill is diagnostics only: it never moves a box (the queue and the reviewer read it).
+The extent stage further down (``fit_extent``, ``pull``, ``calibrate``; ``params.ExtentParams``)
+does: it measures the target's extent on a foreground map and moves the box's sides toward it.
 """
 
 from __future__ import annotations
