@@ -613,8 +613,14 @@ def test_review_project_opens_the_next_session_to_review(tracked: Path, tmp_path
     assert review_pick(p) == session_path(p, "seq0")
     # Once seq0's queued frames are accepted, the next session with a queue comes first.
     with Session.open(session_path(p, "seq0"), autosave_s=None) as s:
-        for it in s.queue(None, n=None):
-            s.accept(it.track_id, it.frame, reviewer="t")
+        # Accepted frames become keyframes, which can queue the frames between them (a proposal
+        # that disagrees with the interpolation): the reviewer goes on until nothing is left.
+        for _ in range(5):
+            items = s.queue(None, n=None)
+            if not items:
+                break
+            for it in items:
+                s.accept(it.track_id, it.frame, reviewer="t")
     rows = session_rows(p)
     assert rows[0].queue == 0 and next_to_review(rows).name == next(r.name for r in rows if r.queue)
 
