@@ -35,6 +35,40 @@ def nanotrack_dir() -> Path:
     return d
 
 
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+@pytest.fixture(scope="module")
+def browser():  # type: ignore[no-untyped-def]
+    """A real headless Chromium (Debian's), one per test module."""
+    if not CHROMIUM.exists():
+        pytest.skip(f"needs {CHROMIUM}")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                              args=["--headless", "--no-sandbox", "--disable-gpu",
+                                    "--disable-background-networking"])
+        yield b
+        b.close()
+
+
+# --------------------------------------------------------------------------------------------
+# One rerun for the tests that drive a real headless Chromium, and only for them: on a loaded
+# 2-core machine the OS can starve Chromium's renderer for longer than any wait we would call a
+# hang. The tests wait on what the page shows, not on time, so a failure is first a defect to
+# fix; the rerun is a safety net on top. A test that fails twice fails the run, and every rerun
+# is listed with its first failure's traceback (`-rsR`, --rerun-show-tracebacks) in CI's log.
+BROWSER_RERUNS = 1
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not config.pluginmanager.hasplugin("rerunfailures"):
+        return
+    for item in items:
+        if item.get_closest_marker("browser") or "browser" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.flaky(reruns=BROWSER_RERUNS))
+
+
 # --------------------------------------------------------------------------------------------
 # CI says what it did not test. `.ci/run` installs or provides everything the suite needs
 # (Chromium, npm's @mcap/core, .venv-contrib, ../shared) and sets DROTRACK_CI_NO_SKIP=1: there

@@ -29,7 +29,7 @@ from drotrack_annotate.ui.access import (
     tab_id,
 )
 from drotrack_annotate.ui.app import ReviewApp
-from uikit import FakeClient, make_ui_session, token_query, wait_for
+from uikit import UI_WAIT_MS, FakeClient, make_ui_session, token_query, wait_for
 
 CHROMIUM = Path("/usr/bin/chromium")
 TOKEN = "T" * 24
@@ -263,7 +263,7 @@ def test_chromium_pages_of_other_origins_and_rebinding_names_are_refused(served)
             try:
                 page = b.new_page()
                 page.goto(f"http://localhost:{evil.server_address[1]}/evil.html")
-                page.wait_for_function("window.result.closed && window.result.fetched !== null", timeout=15000)
+                page.wait_for_function("window.result.closed && window.result.fetched !== null", timeout=UI_WAIT_MS)
                 res = page.evaluate("window.result")
                 assert res["opened"] is False and not res.get("messages"), res
                 assert res["fetched"] == "blocked", res  # no CORS header: the page reads nothing

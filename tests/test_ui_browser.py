@@ -3,6 +3,7 @@ undo — checking the session on disk after each step and the pixels on screen."
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -14,25 +15,14 @@ from drotrack_annotate.session import Session
 from drotrack_annotate.types import Box, BoxSource, FrameState
 from drotrack_annotate.ui.app import ReviewApp
 from drotrack_annotate.ui.layout import image_to_screen, letterbox
-from uikit import make_ui_session, wait_for
+from conftest import CHROMIUM
+from uikit import JOB_WAIT_S, UI_WAIT_MS, UI_WAIT_S, make_ui_session, open_page, wait_for, wait_page_ready
 
-CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium"),
 ]
 MAGENTA = np.array((255, 0, 255))  # corrected box, RGB
-
-
-@pytest.fixture(scope="module")
-def browser():
-    sync_api = pytest.importorskip("playwright.sync_api")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                              args=["--headless", "--no-sandbox", "--disable-gpu",
-                                    "--disable-background-networking"])
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
@@ -49,34 +39,6 @@ def served(tmp_path_factory):
 def on_disk(root: Path) -> Session:
     """The session as a second process would see it now: annotations + journal replayed."""
     return Session.open(root, read_only=True)
-
-
-def open_page(browser, app: ReviewApp, outside: list[str], init_script: str | None = None):
-    page = browser.new_page(viewport={"width": 1280, "height": 720})
-    if init_script:
-        page.add_init_script(init_script)
-    base = f"127.0.0.1:{app.port}"
-    page.on("request", lambda r: outside.append(r.url) if base not in r.url
-            and not r.url.startswith(("data:", "blob:")) else None)
-    before = {v.client.client_id for v in app.views()}
-    page.goto(app.url)
-    page.wait_for_selector("canvas", state="attached")
-    view = wait_for(lambda: next((v for v in app.views() if v.client.client_id not in before), None),
-                    timeout=30, what="the browser to connect")
-    # The docked panel resizes the canvas after the first camera message: wait until the
-    # letterbox in use matches the canvas the page shows now (measured again on every poll).
-    def settled():
-        box = page.locator("canvas").first.bounding_box()
-        ok = (box is not None and view.shown_key is not None and view.aspect is not None
-              and abs(view.aspect - box["width"] / box["height"]) < 0.01)
-        return box if ok else None
-
-    try:
-        box = wait_for(settled, timeout=30, what="layout to settle")
-    except AssertionError:
-        raise AssertionError(f"layout never settled: canvas {page.locator('canvas').first.bounding_box()}, "
-                             f"view aspect {view.aspect}, shown {view.shown_key and view.shown_key[2]}") from None
-    return page, view, box
 
 
 def to_page(app: ReviewApp, canvas: dict, x: float, y: float) -> tuple[float, float]:
@@ -151,7 +113,7 @@ def test_review_end_to_end(browser, served):
 
     # 2. Track forward (button): proposals for every later frame, on disk.
     page.get_by_role("button", name="Track forward").click()
-    wait_for(lambda: app.job() is not None and app.job().finished, timeout=60, what="tracking")
+    wait_for(lambda: app.job() is not None and app.job().finished, timeout=JOB_WAIT_S, what="tracking")
     assert app.job().error is None
     d = on_disk(root)
     assert all(d.label(tid, f).source is BoxSource.PROPOSAL for f in range(1, 40))
@@ -177,7 +139,7 @@ def test_review_end_to_end(browser, served):
     # 5. Re-track from here (button): frames after 10 re-proposed by a new run, on disk.
     first_run = s.label(tid, 20).run_id
     page.get_by_role("button", name="Re-track from here").click()
-    wait_for(lambda: app.job().from_frame == 10 and app.job().finished, timeout=60, what="re-track")
+    wait_for(lambda: app.job().from_frame == 10 and app.job().finished, timeout=JOB_WAIT_S, what="re-track")
     d = on_disk(root)
     assert d.label(tid, 20).run_id not in (None, first_run)
     assert d.label(tid, 5).run_id == first_run
@@ -228,8 +190,8 @@ def test_two_browsers_see_each_others_corrections(browser, served):
         wait_for(lambda: s.label(tid, 39).source is BoxSource.CORRECTED, what="a's correction")
         got = s.label(tid, 39).box
         assert got.as_tuple() == pytest.approx(new.as_tuple(), abs=1.0)
-        # b sees it on its screen within a second or two (polled pixels, no sleeps).
-        wait_for(lambda: box_drawn_at(pb, app, cb, got), timeout=2.0, what="b sees a's box")
+        # b sees it on its screen (polled pixels, no sleeps).
+        wait_for(lambda: box_drawn_at(pb, app, cb, got), what="b sees a's box")
     finally:
         pa.close()
         pb.close()
@@ -344,8 +306,8 @@ def test_x_then_p_or_o_brings_the_box_back_and_r_says_it_accepts(browser, tmp_pa
         page.keyboard.press("ArrowRight")
         wait_for(lambda: view.frame == 6, what="frame 6")
         page.keyboard.press("r")
-        page.get_by_text("re-track's start box").first.wait_for(timeout=15000)
-        wait_for(lambda: app.job() is not None and app.job().finished, timeout=60, what="re-track")
+        page.get_by_text("re-track's start box").first.wait_for(timeout=UI_WAIT_MS)
+        wait_for(lambda: app.job() is not None and app.job().finished, timeout=JOB_WAIT_S, what="re-track")
         assert s.label(tid, 6).source is BoxSource.ACCEPTED and s.label(tid, 10).run_id != run
         # The reviewer field: the header names the new reviewer at once.
         view.w.reviewer.value = "dora"  # as typed: on_update runs as for the browser's message
@@ -372,17 +334,42 @@ def test_a_tab_says_when_it_is_disconnected_refuses_keys_and_reconnects_by_itsel
     banner = page.locator("#drotrack-offline")
     try:
         app.stop()
-        banner.wait_for(state="visible", timeout=15000)
+        banner.wait_for(state="visible", timeout=UI_WAIT_MS)
         assert "Disconnected" in banner.inner_text()
         page.keyboard.press("ArrowRight")
         page.wait_for_function("document.getElementById('drotrack-offline').textContent.includes('was not sent')",
-                               timeout=15000)
-        app = ReviewApp(s, port=port).start()
-        view2 = wait_for(lambda: next(iter(app.views()), None), timeout=30, what="the tab to reconnect")
-        banner.wait_for(state="hidden", timeout=15000)
-        assert view2.reviewer == who and view2.tab == view.tab
+                               timeout=UI_WAIT_MS)
+        # Restarted, with the tab's GUI held back on the server: the websocket is open, but
+        # the page cannot act yet (viser binds the keys again only when it applies the
+        # server's replay), so the banner stays and a key is refused, not lost.
+        app = ReviewApp(s, port=port)
+        held, release, build = threading.Event(), threading.Event(), app._build_gui
+
+        def build_held(v):  # type: ignore[no-untyped-def]
+            held.set()
+            release.wait(UI_WAIT_S)
+            build(v)
+
+        app._build_gui = build_held  # type: ignore[method-assign]
+        app.start()
+        try:
+            wait_for(held.is_set, what="the tab to reconnect")
+            assert page.evaluate("window.__drotrackConnected()") and banner.is_visible()
+            page.keyboard.press("End")
+            page.wait_for_function("document.getElementById('drotrack-offline').textContent"
+                                   ".includes('\u201cEnd\u201d was not sent')", timeout=UI_WAIT_MS)
+        finally:
+            release.set()
+        # Back once the page has applied the GUI and shown the frame; the banner goes then.
+        wait_page_ready(page)
+        assert banner.is_hidden()
+        # The tab's view now (newest first: a superseded connection may not be gone yet).
+        mine = [v for v in app.views() if v.tab == view.tab]
+        assert mine, [(v.tab, v.reviewer) for v in app.views()]
+        view2 = max(mine, key=lambda v: v.client.client_id)
+        assert view2.reviewer == who
         page.keyboard.press("ArrowRight")
-        wait_for(lambda: view2.frame == 1, what="keys work again")
+        wait_for(lambda: view2.frame == 1, what="keys work again (and End never reached it)")
         page.close()
     finally:
         app.stop()
@@ -446,8 +433,8 @@ def test_b_retracks_both_ways_between_the_keyframes_around_the_frame(browser, tm
             page.keyboard.press("ArrowRight")
         wait_for(lambda: view.frame == 8, what="frame 8")
         page.keyboard.press("b")
-        page.get_by_text("frames 3–13 between keyframes 2 and 14").first.wait_for(timeout=15000)
-        wait_for(lambda: app.job() is not None and app.job().finished, timeout=120, what="the run")
+        page.get_by_text("frames 3–13 between keyframes 2 and 14").first.wait_for(timeout=UI_WAIT_MS)
+        wait_for(lambda: app.job() is not None and app.job().finished, timeout=JOB_WAIT_S, what="the run")
         job = app.job()
         assert job.error is None and not job.cancel.is_set()
         info = next(r for r in s.runs(tid) if r.run_id == job.run_id)
@@ -470,7 +457,7 @@ def test_b_retracks_both_ways_between_the_keyframes_around_the_frame(browser, tm
             page.keyboard.press("ArrowRight")
         wait_for(lambda: view.frame == 16, what="frame 16")
         page.keyboard.press("b")
-        page.get_by_text("no keyframe after frame 16").first.wait_for(timeout=15000)
+        page.get_by_text("no keyframe after frame 16").first.wait_for(timeout=UI_WAIT_MS)
         assert app.job() is job and len(s.runs(tid)) == 3
         page.close()
     finally:
@@ -496,26 +483,26 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
         page, view, canvas = open_page(browser, app, outside)
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
         page.keyboard.press("=")
-        wait_for(lambda: view.zoom == pytest.approx(1.5), timeout=UI_WAIT_S, what="= zooms in")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), what="= zooms in")
         page.keyboard.press("+")
-        wait_for(lambda: view.zoom == pytest.approx(2.25), timeout=UI_WAIT_S, what="+ zooms in")
+        wait_for(lambda: view.zoom == pytest.approx(2.25), what="+ zooms in")
         b0 = seq.boxes[0]
         assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
         page.keyboard.press("-")
-        wait_for(lambda: view.zoom == pytest.approx(1.5), timeout=UI_WAIT_S, what="- zooms out")
+        wait_for(lambda: view.zoom == pytest.approx(1.5), what="- zooms out")
         page.keyboard.press("+")
-        wait_for(lambda: view.shown_key[3].zoom == pytest.approx(2.25), timeout=UI_WAIT_S, what="zoomed picture shown")
+        wait_for(lambda: view.shown_key[3].zoom == pytest.approx(2.25), what="zoomed picture shown")
         c0 = view.centre
         page.keyboard.press("Shift+ArrowRight")
-        wait_for(lambda: view.centre[0] > c0[0] + 10, timeout=UI_WAIT_S, what="Shift+→ pans right")
+        wait_for(lambda: view.centre[0] > c0[0] + 10, what="Shift+→ pans right")
         page.keyboard.press("Shift+ArrowDown")
-        wait_for(lambda: view.centre[1] > c0[1] + 5, timeout=UI_WAIT_S, what="Shift+↓ pans down")
+        wait_for(lambda: view.centre[1] > c0[1] + 5, what="Shift+↓ pans down")
         # F follows the current box while stepping.
         page.keyboard.press("f")
-        wait_for(lambda: view.follow and "follow" in view.w.status.content, timeout=UI_WAIT_S, what="F, said in the status line")
+        wait_for(lambda: view.follow and "follow" in view.w.status.content, what="F, said in the status line")
         for _ in range(3):
             page.keyboard.press("ArrowRight")
-        wait_for(lambda: view.frame == 3 and view.shown_key[0] == 3, timeout=UI_WAIT_S, what="step while following")
+        wait_for(lambda: view.frame == 3 and view.shown_key[0] == 3, what="step while following")
         b1 = s.label(tid, 3).box
         win1 = view.shown_key[3]
         assert (win1.x0 + win1.w / 2, win1.y0 + win1.h / 2) == pytest.approx((b1.cx, b1.cy), abs=1.0)
@@ -527,11 +514,11 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
         page.mouse.down()
         page.mouse.move(canvas["x"] + u1 * canvas["width"], canvas["y"] + v1 * canvas["height"], steps=6)
         page.mouse.up()
-        wait_for(lambda: s.label(tid, 3).source is BoxSource.CORRECTED, timeout=UI_WAIT_S, what="the zoomed drag")
+        wait_for(lambda: s.label(tid, 3).source is BoxSource.CORRECTED, what="the zoomed drag")
         assert s.label(tid, 3).box.as_tuple() == pytest.approx(want.as_tuple(), abs=0.5)
         # 0 fits the frame again.
         page.keyboard.press("0")
-        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, timeout=UI_WAIT_S, what="0 fits")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
         page.close()
     finally:
         app.stop()
@@ -539,12 +526,7 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
     assert outside == []
 
 
-# Keys and the wheel under load: a loaded 2-core machine (Chromium, the server and the suite
-# on it) can take several seconds to deliver a key to a page that is busy decoding frames.
-UI_WAIT_S = 30.0
-
-
-def _wait_zoom_settled(view, quiet: float = 0.5, timeout: float = 15.0) -> None:
+def _wait_zoom_settled(view, quiet: float = 0.5, timeout: float = UI_WAIT_S) -> None:
     """Until the tab's zoom has not changed for ``quiet`` seconds (the camera's glide after
     the wheel is over, as for a reviewer who stops wheeling before pressing a key)."""
     last, since = view.zoom, time.monotonic()
@@ -580,28 +562,28 @@ def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(brows
         assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
         z = view.zoom
         page.mouse.wheel(0, -300)
-        wait_for(lambda: view.zoom > z * 1.05, timeout=UI_WAIT_S, what="more wheel, more zoom")
+        wait_for(lambda: view.zoom > z * 1.05, what="more wheel, more zoom")
         for _ in range(4):  # far past the fitted view: it stops there
             page.mouse.wheel(0, 1500)
-        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, timeout=UI_WAIT_S, what="wheel down fits")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="wheel down fits")
         # The reviewer stops wheeling (viser's camera glides on after the last notch), then
         # uses the keys.
         _wait_zoom_settled(view)
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)  # keys to the canvas
         page.keyboard.press("=")
-        wait_for(lambda: view.zoom == pytest.approx(1.5, rel=0.02), timeout=UI_WAIT_S, what="= zooms in")
+        wait_for(lambda: view.zoom == pytest.approx(1.5, rel=0.02), what="= zooms in")
         page.wait_for_timeout(300)  # the server moves no camera: nothing comes back to undo it
         assert view.zoom == pytest.approx(1.5, rel=0.02)
         page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
         page.mouse.wheel(0, -300)
-        wait_for(lambda: view.zoom > 1.55, timeout=UI_WAIT_S, what="the wheel goes on from the key's zoom")
+        wait_for(lambda: view.zoom > 1.55, what="the wheel goes on from the key's zoom")
         _wait_zoom_settled(view)
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
         page.keyboard.press("0")
-        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, timeout=UI_WAIT_S, what="0 fits")
+        wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
         page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
         page.mouse.wheel(0, -300)
-        wait_for(lambda: 1.05 < view.zoom < 1.5, timeout=UI_WAIT_S, what="after 0 the wheel starts from the fitted view")
+        wait_for(lambda: 1.05 < view.zoom < 1.5, what="after 0 the wheel starts from the fitted view")
         page.close()
     finally:
         app.stop()
@@ -665,12 +647,12 @@ def test_a_click_on_the_plot_seeks_and_the_marker_sits_at_the_frames_confidence(
     try:
         page, view, canvas = open_page(browser, app, outside)
         over = page.locator(".u-over").first
-        over.wait_for(timeout=15000)
+        over.wait_for(timeout=UI_WAIT_MS)
         over.scroll_into_view_if_needed()  # the plot sits below the buttons in the panel
         wait_for(lambda: (over.bounding_box() or {}).get("y", -1) >= 0, what="the plot in view")
         r = over.bounding_box()
         page.mouse.click(r["x"] + r["width"] * 20 / 29, r["y"] + r["height"] / 2)
-        wait_for(lambda: view.frame == 20, timeout=15, what="the click on the plot to seek to frame 20")
+        wait_for(lambda: view.frame == 20, what="the click on the plot to seek to frame 20")
         # The plot follows the seek with the other panels (once the reviewer pauses).
         marked = lambda: [i for i, v in enumerate(view.w.plot.data[-1]) if v >= 0]  # noqa: E731
         wait_for(lambda: marked() == [20], what="the plot's marker on frame 20")
@@ -698,7 +680,7 @@ def test_h_hides_the_panel_so_the_frame_takes_the_window_and_brings_it_back(brow
         page.keyboard.press("h")
         wait_for(lambda: width() > w0 + 100, what="the canvas widening")
         wait_for(lambda: abs(view.aspect - width() / page.locator("canvas").first.bounding_box()["height"]) < 0.01,
-                 timeout=30, what="the frame re-letterboxed to the wider canvas")
+                 what="the frame re-letterboxed to the wider canvas")
         page.keyboard.press("h")
         wait_for(lambda: abs(width() - w0) < 2, what="the panel back")
         page.close()
@@ -724,16 +706,16 @@ def test_the_timeline_shows_states_and_a_click_on_it_seeks(browser, tmp_path):
         strip = view.w.timeline.image
         assert strip.shape[1] == 600 and tuple(strip[-1, 0]) == COLOURS["corrected"]
         img = page.locator("img[src^='blob:']:not(#drotrack-frame)").first  # not the frame's own img
-        img.wait_for(timeout=15000)
+        img.wait_for(timeout=UI_WAIT_MS)
         img.scroll_into_view_if_needed()
         wait_for(lambda: (img.bounding_box() or {}).get("y", -1) >= 0, what="the strip in view")
         r = img.bounding_box()
         page.mouse.click(r["x"] + r["width"] * 15.5 / 30, r["y"] + r["height"] / 2)
-        wait_for(lambda: view.frame in (15, 16), timeout=15, what="the click on the timeline to seek")
+        wait_for(lambda: view.frame in (15, 16), what="the click on the timeline to seek")
         # An edit shows on the strip (through the plot's throttle).
         app.goto(view, 20)
         app.accept(view)
-        wait_for(lambda: tuple(view.w.timeline.image[-1, 20 * 20 + 5]) == COLOURS["accepted"], timeout=15,
+        wait_for(lambda: tuple(view.w.timeline.image[-1, 20 * 20 + 5]) == COLOURS["accepted"],
                  what="the strip follows the edit")
         page.close()
     finally:
@@ -762,7 +744,7 @@ def test_the_frame_is_an_image_over_the_hidden_webgl_canvas_and_each_step_replac
         frame_img = page.locator("#drotrack-frame")
         if overlay:
             # Attached before the first JPEG has decoded (no layout box yet): wait until shown.
-            frame_img.wait_for(state="visible", timeout=30000)
+            frame_img.wait_for(state="visible", timeout=UI_WAIT_MS)
             r = frame_img.bounding_box()
             assert (r["x"], r["y"], r["width"], r["height"]) == pytest.approx(
                 (canvas["x"], canvas["y"], canvas["width"], canvas["height"]), abs=0.5)
@@ -770,12 +752,12 @@ def test_the_frame_is_an_image_over_the_hidden_webgl_canvas_and_each_step_replac
                                  "c => c.style.visibility === 'hidden')")
         else:
             assert frame_img.count() == 0
-        wait_for(lambda: box_drawn_at(page, app, canvas, seq.boxes[0]), timeout=15, what="frame 0's box")
+        wait_for(lambda: box_drawn_at(page, app, canvas, seq.boxes[0]), what="frame 0's box")
         src0 = frame_img.get_attribute("src") if overlay else None
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
         page.keyboard.press("ArrowRight")
         wait_for(lambda: view.frame == 1, what="the step")
-        wait_for(lambda: box_drawn_at(page, app, canvas, seq.boxes[1]), timeout=15, what="frame 1's box on screen")
+        wait_for(lambda: box_drawn_at(page, app, canvas, seq.boxes[1]), what="frame 1's box on screen")
         if overlay:
             assert frame_img.get_attribute("src") != src0
         page.close()

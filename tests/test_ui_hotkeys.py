@@ -21,26 +21,15 @@ from drotrack_annotate.session import Session
 from drotrack_annotate.types import Box, BoxSource, FrameState
 from drotrack_annotate.ui.app import ReviewApp
 from drotrack_annotate.ui.layout import image_to_screen, letterbox
-from uikit import make_ui_session, wait_for
+from conftest import CHROMIUM
+from uikit import JOB_WAIT_S, UI_WAIT_MS, make_ui_session, open_page, wait_for
 
-CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium"),
 ]
 N = 40
 REVIEWER = "dana"
-TRACK_TIMEOUT = 180.0  # a hang, not a speed: 40 small frames track in seconds
-
-
-@pytest.fixture(scope="module")
-def browser():
-    sync_api = pytest.importorskip("playwright.sync_api")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                              args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
-        yield b
-        b.close()
 
 
 class UI:
@@ -51,15 +40,8 @@ class UI:
         self.seq = make_ui_session(root, n=N)
         self.s = Session.open(root, autosave_s=None)
         self.app = ReviewApp(self.s, port=0, reviewer=REVIEWER).start()
-        self.page = browser.new_page(viewport={"width": 1280, "height": 720})
-        before = {v.client.client_id for v in self.app.views()}
-        self.page.goto(self.app.url)  # the app's own URL (it carries whatever the server needs)
-        self.page.wait_for_selector("canvas", state="attached")
-        self.view = wait_for(lambda: next((v for v in self.app.views() if v.client.client_id not in before), None),
-                             what="the browser to connect")
-        self.canvas = self.page.locator("canvas").first.bounding_box()
-        wait_for(lambda: self.view.shown_key is not None
-                 and abs(self.view.aspect - self.canvas["width"] / self.canvas["height"]) < 0.01, what="layout to settle")
+        # The app's own URL (it carries whatever the server needs), once the tab can act.
+        self.page, self.view, self.canvas = open_page(browser, self.app, [])
 
     @property
     def tid(self) -> int:
@@ -94,7 +76,7 @@ class UI:
 
     def finished_job(self, from_frame: int):  # type: ignore[no-untyped-def]
         job = wait_for(lambda: (j := self.app.job()) is not None and j.from_frame == from_frame and j.finished and j,
-                       timeout=TRACK_TIMEOUT, what=f"the tracking job from frame {from_frame} to end")
+                       timeout=JOB_WAIT_S, what=f"the tracking job from frame {from_frame} to end")
         assert job.error is None, job.error
         return job
 
@@ -139,14 +121,14 @@ def test_esc_cancels_a_running_track(ui: UI, monkeypatch: pytest.MonkeyPatch) ->
     def gated(i: int):  # type: ignore[no-untyped-def]
         if i == hold_at and threading.current_thread().name in tracking_threads and not release.is_set():
             reached.set()
-            release.wait(TRACK_TIMEOUT)
+            release.wait(JOB_WAIT_S)
         return plain(i)
 
     monkeypatch.setattr(ui.s.frames, "frame", gated)
     previous = ui.s.label(ui.tid, 30).run_id
     ui.goto(0)
     ui.press("T")
-    wait_for(reached.is_set, timeout=TRACK_TIMEOUT, what="the run to reach frame 12")
+    wait_for(reached.is_set, timeout=JOB_WAIT_S, what="the run to reach frame 12")
     job = ui.app.job()
     assert not job.finished
     ui.page.keyboard.press("Escape")
@@ -240,7 +222,7 @@ def test_c_asks_for_the_corrected_box_and_changes_nothing(ui: UI) -> None:
     ui.goto(10)
     edits = len(ui.s.history())
     ui.press("C")
-    ui.page.get_by_text("Drag the corrected box").first.wait_for(timeout=30_000)
+    ui.page.get_by_text("Drag the corrected box").first.wait_for(timeout=UI_WAIT_MS)
     assert len(ui.s.history()) == edits and ui.s.label(ui.tid, 10).source is BoxSource.PROPOSAL
 
 

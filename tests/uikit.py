@@ -1,4 +1,5 @@
-"""Helpers for the review-UI tests: a small real session, and a scripted viser client.
+"""Helpers for the review-UI tests: a small real session, a scripted viser client, a real
+tab opened until it can act, and how long a test waits for the UI.
 
 The session is written through the same frames writer ``ingest`` uses, from the synthetic
 generator (exact ground truth; ``stamp_index`` draws each frame's index as a binary strip so
@@ -38,7 +39,25 @@ def make_ui_session(root: Path, n: int = 40, width: int = 640, height: int = 360
     return seq
 
 
-def wait_for(pred: Callable[[], Any], timeout: float = 10.0, what: str = "condition") -> Any:
+#: How long a test waits for the UI to do or show something: a hang, not a speed. A loaded
+#: 2-core machine (headless Chromium, the server and the suite on it) can take several seconds
+#: to deliver a key to a page, to apply the server's messages or to paint a frame.
+UI_WAIT_S = 30.0
+UI_WAIT_MS = int(UI_WAIT_S * 1000)  # Playwright's unit
+#: How long a test waits for a tracking job on a small synthetic clip (seconds unloaded).
+JOB_WAIT_S = 180.0
+#: True once the page can act: it has applied the server's GUI (its hotkeys are bound) and shown
+#: a frame since its latest (re)connect (ui/viser_compat.py PAGE_SCRIPT). Keys pressed before
+#: are refused with a message, or (on the first load) do nothing.
+PAGE_READY_JS = "window.__drotrackReady && window.__drotrackReady()"
+
+
+def wait_page_ready(page: Any) -> None:
+    """Until the tab can act (:data:`PAGE_READY_JS`): keys and drags after it reach the server."""
+    page.wait_for_function(PAGE_READY_JS, timeout=UI_WAIT_MS)
+
+
+def wait_for(pred: Callable[[], Any], timeout: float = UI_WAIT_S, what: str = "condition") -> Any:
     """Poll ``pred`` until truthy (returns its value); fail the test with ``what`` on timeout."""
     end = time.monotonic() + timeout
     while True:
@@ -48,6 +67,44 @@ def wait_for(pred: Callable[[], Any], timeout: float = 10.0, what: str = "condit
         if time.monotonic() > end:
             raise AssertionError(f"timed out after {timeout:g}s waiting for {what}")
         time.sleep(0.02)
+
+
+def open_page(browser: Any, app: Any, outside: list[str], init_script: str | None = None,
+              width: int = 1280, height: int = 720) -> tuple[Any, Any, dict[str, float]]:
+    """A new tab on ``app`` (a started ReviewApp), once it can act: ``(page, its ClientView,
+    the canvas's bounding box)``. Every request that leaves the server goes into ``outside``."""
+    page = browser.new_page(viewport={"width": width, "height": height})
+    if init_script:
+        page.add_init_script(init_script)
+    base = f"127.0.0.1:{app.port}"
+    page.on("request", lambda r: outside.append(r.url) if base not in r.url
+            and not r.url.startswith(("data:", "blob:")) else None)
+    before = {v.client.client_id for v in app.views()}
+
+    def mine() -> Any:  # the newest: a connection the page superseded may not be gone yet
+        new = [v for v in app.views() if v.client.client_id not in before]
+        return max(new, key=lambda v: v.client.client_id) if new else None
+
+    page.goto(app.url)
+    page.wait_for_selector("canvas", state="attached")
+    wait_for(mine, what="the browser to connect")
+    wait_page_ready(page)  # its keys bound and a frame shown: keys and drags from here on count
+    view = mine()
+
+    # The docked panel resizes the canvas after the first camera message: wait until the
+    # letterbox in use matches the canvas the page shows now (measured again on every poll).
+    def settled() -> Any:
+        box = page.locator("canvas").first.bounding_box()
+        ok = (box is not None and view.shown_key is not None and view.aspect is not None
+              and abs(view.aspect - box["width"] / box["height"]) < 0.01)
+        return box if ok else None
+
+    try:
+        box = wait_for(settled, what="layout to settle")
+    except AssertionError:
+        raise AssertionError(f"layout never settled: canvas {page.locator('canvas').first.bounding_box()}, "
+                             f"view aspect {view.aspect}, shown {view.shown_key and view.shown_key[2]}") from None
+    return page, view, box
 
 
 def token_of(url: str) -> str | None:
@@ -82,7 +139,7 @@ class FakeClient:
         self._ready = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
-        if not self._ready.wait(10):
+        if not self._ready.wait(UI_WAIT_S):
             raise AssertionError("fake client could not connect")
 
     def _run(self) -> None:

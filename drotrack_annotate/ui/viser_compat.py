@@ -72,7 +72,14 @@ PAGE_SCRIPT = (
     # connection, a red banner says so and keys are stopped with a message instead of
     # vanishing unsent. (It used to poll the DOM for that line with an XPath every 250 ms:
     # 40 ms of the page's main thread each time, a sixth of it, which every frame waited on.)
-    "<script>(function(){var up=false,ever=false,b=null;"
+    # An open websocket is not yet a page that can act: on "connected" viser wipes its GUI and
+    # its hotkeys and binds them again only when it applies the server's replay, in a later
+    # render frame (a key pressed in between did nothing; under load that took seconds). The
+    # server sends the tab's frame after its whole GUI, and viser applies messages in order,
+    # so the page is ready (``ready``; window.__drotrackReady()) one animation frame after the
+    # first frame JPEG of the connection reaches the page (React has bound the keys by then):
+    # until then the banner stays up and keys are refused with the message.
+    "<script>(function(){var up=false,ready=false,ever=false,gen=0,b=null;"
     "function say(t){if(!b){b=document.createElement('div');b.id='drotrack-offline';"
     "b.setAttribute('role','alert');b.style.cssText='position:fixed;top:0;left:0;right:0;"
     "z-index:2147483647;padding:10px 16px;background:#b00020;color:#fff;font:600 16px sans-serif;"
@@ -80,12 +87,15 @@ PAGE_SCRIPT = (
     "b.textContent=t;b.style.display=t?'block':'none';}"
     "var W=window.Worker;if(W){var P=function(u,o){var w=new W(u,o);"
     "w.addEventListener('message',function(e){var t=e.data&&e.data.type;"
-    "if(t==='connected'){up=true;ever=true;if(b)say('');}"
-    "else if(t==='closed'&&ever&&up){up=false;say('Disconnected from the review server: "
-    "reconnecting\u2026 Keys and drags do nothing until it is back.');}});return w;};"
+    "if(t==='connected'){up=true;ready=false;gen++;}"
+    "else if(t==='closed'){var was=up;up=false;ready=false;if(ever&&was)say('Disconnected from the review "
+    "server: reconnecting\u2026 Keys and drags do nothing until it is back.');}});return w;};"
     "P.prototype=W.prototype;window.Worker=P;}"
-    "window.__drotrackConnected=function(){return up;};"
-    "window.addEventListener('keydown',function(e){if(ever&&!up){e.preventDefault();"
+    "var cob=URL.createObjectURL;URL.createObjectURL=function(o){if(up&&!ready&&o instanceof Blob&&"
+    "o.type==='image/jpeg'){var g=gen;requestAnimationFrame(function(){if(up&&!ready&&g===gen){"
+    "ready=true;ever=true;if(b)say('');}});}return cob.apply(URL,arguments);};"
+    "window.__drotrackConnected=function(){return up;};window.__drotrackReady=function(){return ready;};"
+    "window.addEventListener('keydown',function(e){if(ever&&!ready){e.preventDefault();"
     "e.stopImmediatePropagation();say('Not connected: \u201c'+e.key+'\u201d was not sent. "
     "Reconnecting\u2026');}},true);"
     # viser binds only letters, digits and named keys: + = - become Alt+Shift+Up/Down (the
