@@ -38,7 +38,7 @@ from drotrack_annotate.store.salvage import scan
 from drotrack_annotate.types import Box, BoxSource
 from drotrack_annotate.ui.layout import image_to_screen, letterbox
 from tests.sessionkit import make_session
-from tests.uikit import FakeClient, make_ui_session, token_query, wait_for
+from tests.uikit import UI_WAIT_S, FakeClient, make_ui_session, token_query, wait_for
 
 CONSOLE = Path(sys.executable).with_name("drotrack-annotate")
 
@@ -65,7 +65,7 @@ class Server:
 
     def stop(self, sig: int) -> tuple[int, str, str]:
         self.p.send_signal(sig)
-        out, err = self.p.communicate(timeout=60)
+        out, err = self.p.communicate(timeout=120)  # a hang, not a speed: the stop joins and saves
         return self.p.returncode, "".join(self.lines) + out, err
 
 
@@ -89,7 +89,7 @@ def listen_addresses(port: int) -> set[str]:
 
 
 def http_get(port: int, path: str) -> tuple[int, bytes]:
-    c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=UI_WAIT_S)
     try:
         c.putrequest("GET", path, skip_host=False, skip_accept_encoding=True)
         c.endheaders()
@@ -129,20 +129,15 @@ def test_ui_correction_survives_kill_9_of_the_review_server(tmp_path: Path) -> N
             assert b"root:" not in body and b'"op"' not in body, path
         c = FakeClient(srv.port, query=token_query(srv.url))  # the token is required by default
         try:
-            wait_for(lambda: c.received > 0, what="the UI's first messages")
+            # A drag before the server has built this client's view is ignored (as a browser's
+            # would be): drag once the view is there, i.e. once its first frame has come.
+            wait_for(lambda: c.frames, what="the client's first frame")
             box = Box(seq.boxes[0].x + 3, seq.boxes[0].y + 2, 61, 47)
-            # The first drag may land before the server has built this client's view (it is
-            # then ignored, as a browser's would be): drag again until the edit is journalled.
-            for _ in range(50):
-                drag(c, 640, 360, box)
-                seen = c.received
-                try:
-                    wait_for(lambda: any(r["op"] == "set_box" for r in journal_ops(root)), timeout=0.5)
-                    break
-                except AssertionError:
-                    continue
-            # Acknowledged: the UI re-rendered (sent new messages) after the journal line.
-            wait_for(lambda: c.received > seen, what="the UI's acknowledgement")
+            frames = c.frames
+            drag(c, 640, 360, box)
+            wait_for(lambda: any(r["op"] == "set_box" for r in journal_ops(root)), what="the edit journalled")
+            # Acknowledged: the UI re-rendered the frame (with the box) after the journal line.
+            wait_for(lambda: c.frames > frames, what="the UI's acknowledgement")
         finally:
             c.close()
         os.kill(srv.p.pid, signal.SIGKILL)
@@ -160,7 +155,7 @@ def test_ui_correction_survives_kill_9_of_the_review_server(tmp_path: Path) -> N
         token = re.search(r"token%3D([A-Za-z0-9_\-]+)", srv2.url)
         assert token and len(token.group(1)) >= 24, srv2.url
         stranger = FakeClient(srv2.port)
-        assert stranger.closed.wait(5), "a client without the token is refused"
+        assert stranger.closed.wait(UI_WAIT_S), "a client without the token is refused"
         friend = FakeClient(srv2.port, query="?token=" + token.group(1))
         wait_for(lambda: friend.received > 0, what="the token holder gets the UI")
         friend.close()

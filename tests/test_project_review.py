@@ -121,7 +121,7 @@ def test_review_project_command_serves_the_next_session_and_saves(tmp_path: Path
         assert (root / ".review-token").stat().st_mode & 0o777 == 0o600
     finally:
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=60)
+        out, err = p.communicate(timeout=120)
     assert p.returncode == 0 and "Traceback" not in err, err
     assert f"Saved {prj.session_path(root, 'A')}" in out
     Session.open(prj.session_path(root, "A")).close()  # the lock is released

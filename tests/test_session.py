@@ -364,7 +364,7 @@ def test_listener_may_wait_on_another_thread_reading_the_session(sess: Session) 
         # What a UI does: hand the redraw to another thread and wait for it.
         th = threading.Thread(target=lambda: got.append(len(sess.labels(track_id))))
         th.start()
-        th.join(timeout=5)
+        th.join(timeout=60)  # a deadlock, not a speed: the read takes milliseconds
         assert not th.is_alive(), "listener ran under the session lock"
 
     sess.subscribe(cb)

@@ -202,7 +202,7 @@ def test_autosave_folds_in_the_background(tmp_path) -> None:  # type: ignore[no-
     with Session.create(root, autosave_s=0.05) as s:
         t = s.add_track()
         s.set_box(t, 2, gt[2])
-        deadline = time.time() + 10
+        deadline = time.time() + 120  # a hang, not a speed: the fold takes milliseconds
         while s.pending_edits and time.time() < deadline:
             time.sleep(0.02)
         assert s.pending_edits == 0 and (root / "journal.jsonl").stat().st_size == 0

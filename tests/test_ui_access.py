@@ -29,7 +29,7 @@ from drotrack_annotate.ui.access import (
     tab_id,
 )
 from drotrack_annotate.ui.app import ReviewApp
-from uikit import UI_WAIT_MS, FakeClient, make_ui_session, token_query, wait_for
+from uikit import UI_WAIT_MS, UI_WAIT_S, FakeClient, make_ui_session, token_query, wait_for
 
 CHROMIUM = Path("/usr/bin/chromium")
 TOKEN = "T" * 24
@@ -122,7 +122,7 @@ def served(tmp_path_factory):
 
 def raw_handshake(port: int, path: str, headers: dict[str, str]) -> bytes:
     """Send a websocket upgrade by hand; return every byte the server sent until it closed."""
-    sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+    sock = socket.create_connection(("127.0.0.1", port), timeout=UI_WAIT_S)
     try:
         lines = [f"GET {path} HTTP/1.1", "Upgrade: websocket", "Connection: Upgrade",
                  "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==", "Sec-WebSocket-Version: 13",
@@ -166,7 +166,7 @@ def test_raw_clients_are_refused_before_viser_sends_a_byte(served):
     # (Without Accept-Encoding too, as curl asks: that once failed the handshake, HTTP 500.)
     for host, status, plain in ((good, 200, False), (good, 200, True), ("localhost", 200, False),
                                 ("rebind.evil.example", 403, False)):
-        c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        c = http.client.HTTPConnection("127.0.0.1", port, timeout=UI_WAIT_S)
         c.putrequest("GET", "/", skip_host=True, skip_accept_encoding=plain)
         c.putheader("Host", host)
         c.endheaders()
@@ -184,7 +184,7 @@ def test_websocket_clients_with_bad_origin_host_or_token_get_nothing(served):
     for kw in ({"query": ""}, {"query": "?token=" + "y" * 30},
                {"query": q, "headers": {"Origin": "http://evil.example"}}):
         c = FakeClient(app.port, **kw)
-        assert c.closed.wait(10) and c.refused == 403 and c.received == 0, kw
+        assert c.closed.wait(UI_WAIT_S) and c.refused == 403 and c.received == 0, kw
     c = FakeClient(app.port, query=q, headers={"Origin": f"http://127.0.0.1:{app.port}"})
     try:
         wait_for(lambda: c.received > 0, what="the UI for the right origin and token")
@@ -209,7 +209,7 @@ def test_another_port_is_another_origin_for_viser_clients(served):
     try:
         assert app2.token is None and "token" not in app2.url
         c = FakeClient(app2.port, headers={"Origin": f"http://127.0.0.1:{served.port}"})
-        assert c.closed.wait(10) and c.refused == 403
+        assert c.closed.wait(UI_WAIT_S) and c.refused == 403
         ok = FakeClient(app2.port)
         wait_for(lambda: ok.received > 0, what="a client without a token, on loopback")
         ok.close()

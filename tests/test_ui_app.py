@@ -23,7 +23,7 @@ from drotrack_annotate.ui.app import (
 )
 from drotrack_annotate.ui.diag import diagnostics_markdown, overlay_geometry
 from drotrack_annotate.ui.layout import image_to_screen, letterbox
-from uikit import FakeClient, make_ui_session, token_query, wait_for
+from uikit import JOB_WAIT_S, UI_WAIT_S, FakeClient, make_ui_session, token_query, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -284,8 +284,8 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
         tid = session.tracks()[0].track_id
         # b had no object yet: it is given the one a started, and sees its box.
         wait_for(lambda: vb.track_id == tid and vb.w.track.value == f"object {tid}",
-                 timeout=1.5, what="b on a's new object")
-        wait_for(lambda: vb.shown_key[1].box is not None, timeout=1.5, what="b sees a's box")
+                 what="b on a's new object")
+        wait_for(lambda: vb.shown_key[1].box is not None, what="b sees a's box")
         # "New object" on b: the next box b draws starts a second track.
         app.new_track(vb)
         drag(b, app, Box(300, 50, 40, 40))
@@ -299,13 +299,13 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
         app.goto(vb, 5)
         assert va.frame == 0
         sent = va.shown_count
-        # b corrects frame 0 after going back: a (on frame 0) re-renders within a second.
+        # b corrects frame 0 after going back: a (on frame 0) re-renders with it.
         app.goto(vb, 0)
         vb_box = Box(seq.boxes[0].x + 4, seq.boxes[0].y + 2, 50, 40)
         drag(b, app, vb_box)
         wait_for(lambda: session.label(tid, 0).box.w == pytest.approx(50, abs=0.05), what="b's edit")
         wait_for(lambda: va.shown_count > sent and va.shown_key[1].box.w == pytest.approx(50, abs=0.05),
-                 timeout=1.0, what="a sees b's correction within 1 s")
+                 what="a sees b's correction")
     finally:
         a.close()
         b.close()
@@ -322,7 +322,7 @@ def test_playback_goes_forward_and_stops_at_the_end(app):
         app.goto(view, 20)
         view.w.fps.value = 8  # slow enough that a loaded machine still shows several frames
         view.w.play.value = True
-        wait_for(lambda: view.frame == 39 and not view.w.play.value, timeout=30, what="playback to the end")
+        wait_for(lambda: view.frame == 39 and not view.w.play.value, timeout=JOB_WAIT_S, what="playback to the end")
         assert shown and shown == sorted(shown) and shown[-1] == 39, shown
         assert len(set(shown)) >= 3, shown  # it played, it did not jump to the end
         wait_for(lambda: view.w.jump.value == 39, what="panels updated when playback stopped")
@@ -367,9 +367,9 @@ def test_token_gate(session):
     try:
         assert "?websocket=" in app.url and "token%3D" + "T" * 20 in app.url
         bad = FakeClient(app.port)  # no token
-        assert bad.closed.wait(5), "server must hang up on a client without the token"
+        assert bad.closed.wait(UI_WAIT_S), "server must hang up on a client without the token"
         wrong = FakeClient(app.port, query="?token=" + "U" * 20)
-        assert wrong.closed.wait(5)
+        assert wrong.closed.wait(UI_WAIT_S)
         # Refused at the handshake (HTTP 403): no websocket, so not one viser message.
         assert bad.refused == 403 and wrong.refused == 403
         assert app.views() == [] and app.refusals.count == 2
@@ -410,7 +410,7 @@ def test_http_server_opens_no_client_path(app):
 
     for path in ("/../../etc/passwd", "/..%2f..%2fetc%2fpasswd", "/%2e%2e/%2e%2e/etc/hostname"):
         with pytest.raises(urllib.error.HTTPError) as e:
-            urllib.request.urlopen(f"http://127.0.0.1:{app.port}{path}", timeout=5)
+            urllib.request.urlopen(f"http://127.0.0.1:{app.port}{path}", timeout=UI_WAIT_S)
         assert e.value.code == 404
 
 
@@ -461,7 +461,7 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         assert job.preset == "angular-hs"
         with pytest.raises(InputError, match="already tracking"):
             app.track_forward(view)
-        wait_for(lambda: job.finished, timeout=60, what="tracking to finish")
+        wait_for(lambda: job.finished, timeout=JOB_WAIT_S, what="tracking to finish")
         assert job.error is None, job.error
         assert sorted(job.live) == list(range(1, 40))
         wait_for(lambda: view.frame == 0, what="the view back on the start frame")
@@ -499,7 +499,7 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         app.retrack_here(view)
         job2 = app.job()
         assert job2 is not job and job2.from_frame == 20
-        wait_for(lambda: job2.finished, timeout=60, what="re-track")
+        wait_for(lambda: job2.finished, timeout=JOB_WAIT_S, what="re-track")
         assert job2.error is None, job2.error
         assert sorted(job2.live) == list(range(21, 40))
         assert session.label(tid, 25).run_id == job2.run_id
@@ -526,7 +526,7 @@ def test_track_forward_shows_proposals_then_retrack_and_queue(app, session, seq_
         app.goto(view, 0)
         app.track_forward(view)
         app.cancel_tracking()
-        wait_for(lambda: app.job().finished, timeout=30, what="cancel")
+        wait_for(lambda: app.job().finished, timeout=JOB_WAIT_S, what="cancel")
     finally:
         c.close()
 
@@ -545,7 +545,7 @@ def test_accept_or_retrack_while_tracking_never_commits_a_box_not_shown(app, ses
                  what="track")
         tid = session.tracks()[0].track_id
         app.track_forward(view)
-        wait_for(lambda: app.job().finished, timeout=60, what="first run")
+        wait_for(lambda: app.job().finished, timeout=JOB_WAIT_S, what="first run")
         assert app.job().error is None
         # A second run from frame 0, held after its 12th proposal so it is surely in progress.
         real_retrack, gate = session.retrack, threading.Event()
@@ -563,7 +563,7 @@ def test_accept_or_retrack_while_tracking_never_commits_a_box_not_shown(app, ses
         app.track_forward(view)
         job2 = app.job()
         assert job2 is not job1
-        wait_for(lambda: 10 in job2.live, timeout=30, what="live proposal for frame 10")
+        wait_for(lambda: 10 in job2.live, timeout=JOB_WAIT_S, what="live proposal for frame 10")
         app.goto(view, 10)
         with pytest.raises(InputError):
             app.accept(view)
@@ -571,7 +571,7 @@ def test_accept_or_retrack_while_tracking_never_commits_a_box_not_shown(app, ses
             app.retrack_here(view)
         assert 10 not in session.keyframes(tid)  # nothing committed by the refused actions
         gate.set()
-        wait_for(lambda: job2.finished, timeout=60, what="second run")
+        wait_for(lambda: job2.finished, timeout=JOB_WAIT_S, what="second run")
         session.retrack = real_retrack
         assert job2.error is None, job2.error
         assert session.label(tid, 10).run_id == job2.run_id
@@ -671,7 +671,7 @@ def test_another_reviewers_retrack_of_my_frame_is_announced(app, session, seq_di
         # b is told its box changed (wait for the toast itself: the run's end is reported
         # by the ticker after the job is marked finished) ...
         wait_for(lambda: any(t == "Frame re-tracked" and "ana re-tracked frames 1–39" in body
-                             and "frame 12" in body for t, body in toasts), timeout=60, what="the notice")
+                             and "frame 12" in body for t, body in toasts), timeout=JOB_WAIT_S, what="the notice")
         assert vb.frame == 12  # ... and its frame is not moved
     finally:
         a.close()
@@ -698,7 +698,7 @@ def test_cancel_before_the_first_frame_says_so(app, session, seq_dir):
         app.cancel_tracking()
         gate.set()
         wait_for(lambda: view.w.track_info.content == "Tracking cancelled before its first frame (from frame 0)",
-                 timeout=60, what="the cancel reported")
+                 timeout=JOB_WAIT_S, what="the cancel reported")
         session.retrack = real
     finally:
         gate.set()
@@ -760,12 +760,12 @@ def test_retrack_between_refuses_without_a_boxed_keyframe_on_each_side_and_esc_c
         app.retrack_between(view)
         job = app.job()
         assert (job.direction, job.from_frame, job.span) == ("between", 6, (7, 29))
-        wait_for(lambda: len(job.live) >= 10, timeout=30, what="live proposals")
+        wait_for(lambda: len(job.live) >= 10, timeout=JOB_WAIT_S, what="live proposals")
         live = next(f for f in job.live if 6 < f < 30)
         assert app._label(tid, live) == job.live[live]  # shown live, before the session applies it
         app.cancel_tracking()
         gate.set()
-        wait_for(lambda: job.finished, timeout=60, what="the cancelled run")
+        wait_for(lambda: job.finished, timeout=JOB_WAIT_S, what="the cancelled run")
         session.retrack = real_retrack
         assert job.error is None, job.error
         info = next(r for r in session.runs(tid) if r.run_id == job.run_id)

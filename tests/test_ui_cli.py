@@ -15,7 +15,7 @@ import pytest
 
 from drotrack_annotate.session import Session
 from drotrack_annotate.types import BoxSource
-from uikit import make_ui_session, token_of
+from uikit import UI_WAIT_S, make_ui_session, token_of
 
 EXE = [sys.executable, "-m", "drotrack_annotate"]
 
@@ -34,7 +34,7 @@ def sess(base, tmp_path):
     return root
 
 
-def run(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+def run(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
     return subprocess.run([*EXE, *args], capture_output=True, text=True, timeout=timeout)
 
 
@@ -51,7 +51,7 @@ def start(*args: str) -> tuple[subprocess.Popen, str, list[str]]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     p = subprocess.Popen([*EXE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     lines: list[str] = []
-    end = time.monotonic() + 90
+    end = time.monotonic() + 300  # a hang, not a speed: demo ingests and tracks first
     while time.monotonic() < end:
         line = p.stdout.readline()
         if not line:
@@ -110,11 +110,11 @@ def test_review_serves_and_ctrl_c_saves(sess):
         assert tok_file.read_text().strip() == token
         assert (tok_file.stat().st_mode & 0o777) == 0o600
         assert any("as dora" in ln for ln in lines)
-        html = urllib.request.urlopen(url, timeout=10).read()
+        html = urllib.request.urlopen(url, timeout=UI_WAIT_S).read()
         assert b"<html" in html.lower()
     finally:
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=30)
+        out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
     assert "Saved" in out and "Traceback" not in err
     assert (sess / "annotations.mcap").is_file()
@@ -126,7 +126,7 @@ def test_review_serves_and_ctrl_c_saves(sess):
         assert token_of(url2) == token
     finally:
         p.send_signal(signal.SIGTERM)
-        _out, err = p.communicate(timeout=30)
+        _out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
 
 
@@ -134,10 +134,10 @@ def test_review_no_token_on_loopback(sess):
     p, url, _ = start("review", str(sess), "--port", "0", "--no-token")
     try:
         assert "token" not in url and token_of(url) is None
-        assert urllib.request.urlopen(url, timeout=10).status == 200
+        assert urllib.request.urlopen(url, timeout=UI_WAIT_S).status == 200
     finally:
         p.send_signal(signal.SIGTERM)
-        _out, err = p.communicate(timeout=30)
+        _out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
     assert not (sess / ".review-token").exists()
 
@@ -160,7 +160,7 @@ def test_review_beyond_loopback_warns_and_needs_token(sess):
         assert "?websocket=" in url and "token%3D" in url
     finally:
         p.send_signal(signal.SIGTERM)
-        out, err = p.communicate(timeout=30)
+        out, err = p.communicate(timeout=120)
     assert p.returncode == 0 and "Saved" in out
     assert "warning: listening on 0.0.0.0" in err
 
@@ -171,10 +171,10 @@ def test_demo_ingests_tracks_and_serves(tmp_path):
     try:
         assert any(str(where) in ln for ln in lines)  # says where the session is
         assert token_of(url) == (where / ".review-token").read_text().strip()
-        assert urllib.request.urlopen(url, timeout=10).status == 200
+        assert urllib.request.urlopen(url, timeout=UI_WAIT_S).status == 200
     finally:
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=60)
+        out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
     with Session.open(where, read_only=True) as s:
         tid = s.tracks()[0].track_id

@@ -23,6 +23,7 @@ import cv2
 import msgspec
 import viser
 import websockets
+import zstandard
 from viser import _messages
 
 from drotrack_annotate.store.frames import write_frames
@@ -134,6 +135,12 @@ class FakeClient:
         self.closed = threading.Event()
         self.refused: int | None = None
         self.received = 0
+        #: message type -> count; ``frames``: the frame images among them. The server sends a
+        #: tab its frame after its whole GUI, so a frame means the server has built its view.
+        self.types: dict[str, int] = {}
+        self.frames = 0
+        self._lock = threading.Lock()
+        self._zstd = zstandard.ZstdDecompressor()
         self._loop = asyncio.new_event_loop()
         self._ws: Any = None
         self._ready = threading.Event()
@@ -154,8 +161,9 @@ class FakeClient:
                 self._ws = ws
                 await self._send(self.camera_message())
                 self._ready.set()
-                async for _msg in ws:
+                async for msg in ws:
                     self.received += 1
+                    self._note(msg)
         except websockets.InvalidStatus as e:  # refused by the access gate
             self.refused = e.response.status_code
         except Exception:  # closed by the server
@@ -163,6 +171,27 @@ class FakeClient:
         finally:
             self._ready.set()
             self.closed.set()
+
+    def _note(self, raw: Any) -> None:
+        """Count the message types in one websocket frame (viser's wire format: raw and
+        compressed msgpack sizes, zstd msgpack of ``{"messages": [...]}``, binary buffers)."""
+        if not isinstance(raw, bytes) or len(raw) < 16:
+            return
+        size, packed = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
+        body = self._zstd.decompress(raw[16:16 + packed], max_output_size=size)
+        for m in msgspec.msgpack.decode(body).get("messages", ()):
+            if not isinstance(m, dict):
+                continue
+            t = m.get("type")
+            with self._lock:
+                self.types[t] = self.types.get(t, 0) + 1
+                # viser's own replay clears the background (no image): not a frame.
+                self.frames += int(t == "BackgroundImageMessage" and m.get("rgb_data") is not None)
+
+    def seen(self, message_type: str) -> int:
+        """How many messages of ``message_type`` came."""
+        with self._lock:
+            return self.types.get(message_type, 0)
 
     def camera_message(self) -> _messages.ViewerCameraMessage:
         return _messages.ViewerCameraMessage(
