@@ -25,9 +25,9 @@ pytestmark = [
 MAGENTA = np.array((255, 0, 255))  # corrected box, RGB
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory):
-    root = tmp_path_factory.mktemp("uib") / "b.session"
+@pytest.fixture()
+def served(tmp_path):  # per test: a rerun starts from a fresh server and session
+    root = tmp_path / "b.session"
     seq = make_ui_session(root, n=40)
     s = Session.open(root, autosave_s=None)
     app = ReviewApp(s, port=0, reviewer="carol").start()
