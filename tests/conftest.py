@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import settings
@@ -36,20 +38,69 @@ def nanotrack_dir() -> Path:
 
 
 CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+
+class Chromium:
+    """The browser tests' headless Chromium (Debian's): ``new_page`` opens a tab in a context of
+    its own, as Playwright's ``Browser.new_page`` does. Launched on first use; after a test that
+    failed it is closed, so a rerun (or the next test) never inherits a wedged browser."""
+
+    def __init__(self, playwright: Any) -> None:
+        self._pw = playwright
+        self._b: Any = None
+
+    @property
+    def contexts(self) -> list[Any]:
+        return list(self._b.contexts) if self._b is not None and self._b.is_connected() else []
+
+    def new_page(self, **kw: Any) -> Any:
+        if self._b is None or not self._b.is_connected():
+            self._b = self._pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        return self._b.new_page(**kw)
+
+    def close(self) -> None:
+        if self._b is not None:
+            with contextlib.suppress(Exception):
+                self._b.close()
+        self._b = None
 
 
 @pytest.fixture(scope="module")
 def browser():  # type: ignore[no-untyped-def]
-    """A real headless Chromium (Debian's), one per test module."""
+    """A real headless Chromium, one per test module (see :class:`Chromium`)."""
     if not CHROMIUM.exists():
         pytest.skip(f"needs {CHROMIUM}")
     sync_api = pytest.importorskip("playwright.sync_api")
     with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                              args=["--headless", "--no-sandbox", "--disable-gpu",
-                                    "--disable-background-networking"])
+        b = Chromium(p)
         yield b
         b.close()
+
+
+@pytest.fixture(autouse=True)
+def _close_the_tests_tabs(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
+    """Every tab a browser test opened is closed when it ends, passed or failed: a tab left
+    open keeps rendering (software WebGL) and retrying its websocket, and on a 2-core machine
+    the next tests' tabs starve behind it (one failure then became seven). A failed test also
+    takes the browser down with it (see :class:`Chromium`), unless the module's own fixtures
+    hold a tab in it."""
+    if "browser" not in request.fixturenames:
+        yield
+        return
+    b = request.getfixturevalue("browser")
+    before = set(getattr(b, "contexts", ()))  # a module's own tabs (opened by its fixtures) stay
+    yield
+    if not isinstance(b, Chromium):
+        return
+    rep = getattr(request.node, "rep_call", None)
+    if rep is not None and rep.failed and not before:
+        b.close()
+        return
+    for ctx in b.contexts:
+        if ctx not in before:
+            with contextlib.suppress(Exception):
+                ctx.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -95,7 +146,10 @@ def _fail_skip(report: pytest.TestReport | pytest.CollectReport) -> None:
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):  # type: ignore[no-untyped-def]
     outcome = yield
-    _fail_skip(outcome.get_result())
+    report = outcome.get_result()
+    _fail_skip(report)
+    if report.when == "call":
+        item.rep_call = report  # type: ignore[attr-defined]  # for _close_the_tests_tabs
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -262,6 +262,8 @@ def test_chromium_pages_of_other_origins_and_rebinding_names_are_refused(served)
                       "--host-resolver-rules=MAP rebind.evil.example 127.0.0.1"])
             try:
                 page = b.new_page()
+                page.set_default_timeout(UI_WAIT_MS)
+                page.set_default_navigation_timeout(UI_WAIT_MS)
                 page.goto(f"http://localhost:{evil.server_address[1]}/evil.html")
                 page.wait_for_function("window.result.closed && window.result.fetched !== null", timeout=UI_WAIT_MS)
                 res = page.evaluate("window.result")

@@ -42,8 +42,9 @@ def make_ui_session(root: Path, n: int = 40, width: int = 640, height: int = 360
 
 #: How long a test waits for the UI to do or show something: a hang, not a speed. A loaded
 #: 2-core machine (headless Chromium, the server and the suite on it) can take several seconds
-#: to deliver a key to a page, to apply the server's messages or to paint a frame.
-UI_WAIT_S = 30.0
+#: to deliver a key to a page, to apply the server's messages or to paint a frame, and more
+#: than 30 s to load the page (seen at load 20-30).
+UI_WAIT_S = 60.0
 UI_WAIT_MS = int(UI_WAIT_S * 1000)  # Playwright's unit
 #: How long a test waits for a tracking job on a small synthetic clip (seconds unloaded).
 JOB_WAIT_S = 180.0
@@ -75,6 +76,8 @@ def open_page(browser: Any, app: Any, outside: list[str], init_script: str | Non
     """A new tab on ``app`` (a started ReviewApp), once it can act: ``(page, its ClientView,
     the canvas's bounding box)``. Every request that leaves the server goes into ``outside``."""
     page = browser.new_page(viewport={"width": width, "height": height})
+    page.set_default_timeout(UI_WAIT_MS)
+    page.set_default_navigation_timeout(UI_WAIT_MS)
     if init_script:
         page.add_init_script(init_script)
     base = f"127.0.0.1:{app.port}"
