@@ -18,7 +18,7 @@ from drotrack_annotate.session import Session
 from drotrack_annotate.types import BoxSource
 from drotrack_annotate.ui.app import ReviewApp
 from drotrack_annotate.ui.project_panel import ProjectPanel, panel_markdown, swap_session
-from uikit import FakeClient, make_ui_session, token_of, token_query, wait_for
+from uikit import UI_WAIT_MS, FakeClient, make_ui_session, token_of, token_query, wait_for
 
 CHROMIUM = Path("/usr/bin/chromium")
 
@@ -55,7 +55,7 @@ def test_switching_keeps_edits_and_releases_the_lock(tmp_path: Path) -> None:
     client = None
     try:
         client = FakeClient(app.port, query=token_query(app))
-        view = wait_for(lambda: next(iter(app.views()), None), timeout=30, what="the client")
+        view = wait_for(lambda: next(iter(app.views()), None), what="the client")
         app.draw_box(view, seqs["A"].boxes[0])
         tid = s.tracks()[0].track_id
         # A second writer on B: the switch is refused and A stays open, unchanged.
@@ -153,12 +153,12 @@ def test_review_project_moves_between_sessions_in_the_browser(browser, tmp_path:
     page = None
     try:
         page, view, canvas = open_page(browser, app, [])
-        page.get_by_text("2 sessions · 0 of 50 frames reviewed").wait_for(timeout=30_000)
+        page.get_by_text("2 sessions · 0 of 50 frames reviewed").wait_for(timeout=UI_WAIT_MS)
 
         # Label in A: the object's box on frame 0 (a reviewed keyframe); the list follows.
         drag_box(page, app, canvas, seqs["A"].boxes[0])
         wait_for(lambda: s.tracks(), what="the box in A")
-        page.get_by_text("2 sessions · 1 of 50 frames reviewed").wait_for(timeout=30_000)
+        page.get_by_text("2 sessions · 1 of 50 frames reviewed").wait_for(timeout=UI_WAIT_MS)
         tid_a = s.tracks()[0].track_id
 
         def choose(name: str) -> None:
@@ -169,16 +169,16 @@ def test_review_project_moves_between_sessions_in_the_browser(browser, tmp_path:
                      timeout=60, what=f"session {name} opened")
             # The tab shows the new session's frame 0 (the canvas keeps its size).
             wait_for(lambda: view.shown_key is not None and view.shown_key[2].image_w == app.width,
-                     timeout=30, what=f"{name}'s frame on screen")
+                     what=f"{name}'s frame on screen")
 
         # Switch to B: A is saved and its lock released; label B.
         choose("B")
         with Session.open(prj.session_path(root, "A"), autosave_s=None) as a:  # the lock is free
             assert a.label(tid_a, 0).source is BoxSource.CORRECTED
-        page.locator("td strong").get_by_text("B", exact=True).wait_for(timeout=30_000)  # marked open
+        page.locator("td strong").get_by_text("B", exact=True).wait_for(timeout=UI_WAIT_MS)  # marked open
         drag_box(page, app, canvas, seqs["B"].boxes[0])
         wait_for(lambda: app.session.tracks(), what="the box in B")
-        page.get_by_text("2 sessions · 2 of 50 frames reviewed").wait_for(timeout=30_000)
+        page.get_by_text("2 sessions · 2 of 50 frames reviewed").wait_for(timeout=UI_WAIT_MS)
         tid_b = app.session.tracks()[0].track_id
 
         # And back to A: its box is there in the UI's session; B's is on disk.
