@@ -63,10 +63,16 @@ def test_kill_9_loses_no_acknowledged_edit(tmp_path: Path, autosave_s: float) ->
         seqs = [e.seq for e in s.history()]
         assert seqs == list(range(1, len(seqs) + 1))  # no edit applied twice, none skipped
         assert len(hist) >= last_k + 1
-        # The last acknowledged box is on its frame unless a later (unacknowledged) edit of the
-        # same loop rewrote it, which happens only 40 edits later.
-        lab = s.label(t, last_frame)
-        assert lab.source is BoxSource.CORRECTED and lab.box == Box(1 + last_k % 50, 2, 10, 10)
+        # The last acknowledged edit is in the history as made, and its box is on its frame
+        # unless a later (unacknowledged) edit of the loop rewrote that frame: the editor runs
+        # on while this process reads its acks, and on a loaded machine it can be 40 edits
+        # (one lap of the frames) ahead by the time the kill lands.
+        acked = [e for e in hist if e.seq == last_seq]
+        assert len(acked) == 1 and acked[0].frames == (last_frame,)
+        assert acked[0].changes[0].after.box == Box(1 + last_k % 50, 2, 10, 10)
+        if not [e for e in hist if e.frames == (last_frame,) and e.seq > last_seq]:
+            lab = s.label(t, last_frame)
+            assert lab.source is BoxSource.CORRECTED and lab.box == Box(1 + last_k % 50, 2, 10, 10)
         # Every frame edited holds the value of its newest edit in the history.
         for f in range(40):
             newest = [e for e in hist if e.frames == (f,)][-1]
