@@ -138,9 +138,8 @@ class FakeClient:
         self.closed = threading.Event()
         self.refused: int | None = None
         self.received = 0
-        #: message type -> count; ``frames``: the frame images among them. The server sends a
-        #: tab its frame after its whole GUI, so a frame means the server has built its view.
-        self.types: dict[str, int] = {}
+        #: Frame images received. The server sends a tab its frame after its whole GUI, so a
+        #: frame means the server has built this client's view.
         self.frames = 0
         self._lock = threading.Lock()
         self._zstd = zstandard.ZstdDecompressor()
@@ -176,25 +175,20 @@ class FakeClient:
             self.closed.set()
 
     def _note(self, raw: Any) -> None:
-        """Count the message types in one websocket frame (viser's wire format: raw and
-        compressed msgpack sizes, zstd msgpack of ``{"messages": [...]}``, binary buffers)."""
-        if not isinstance(raw, bytes) or len(raw) < 16:
+        """Count the frame images in one websocket frame (viser's wire format: raw and
+        compressed msgpack sizes, zstd msgpack of ``{"messages": [...]}``, binary buffers).
+        Never raises: a frame it cannot read is not counted (a wait on ``frames`` then says so)."""
+        try:
+            size, packed = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
+            body = self._zstd.decompress(raw[16:16 + packed], max_output_size=size)
+            messages = msgspec.msgpack.decode(body).get("messages", ())
+        except Exception:
             return
-        size, packed = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
-        body = self._zstd.decompress(raw[16:16 + packed], max_output_size=size)
-        for m in msgspec.msgpack.decode(body).get("messages", ()):
-            if not isinstance(m, dict):
-                continue
-            t = m.get("type")
-            with self._lock:
-                self.types[t] = self.types.get(t, 0) + 1
-                # viser's own replay clears the background (no image): not a frame.
-                self.frames += int(t == "BackgroundImageMessage" and m.get("rgb_data") is not None)
-
-    def seen(self, message_type: str) -> int:
-        """How many messages of ``message_type`` came."""
+        # viser's own replay clears the background (no image): not a frame.
+        n = sum(1 for m in messages if isinstance(m, dict) and m.get("type") == "BackgroundImageMessage"
+                and m.get("rgb_data") is not None)
         with self._lock:
-            return self.types.get(message_type, 0)
+            self.frames += n
 
     def camera_message(self) -> _messages.ViewerCameraMessage:
         return _messages.ViewerCameraMessage(
