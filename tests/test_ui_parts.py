@@ -186,3 +186,34 @@ def test_a_keys_zoom_puts_the_camera_where_the_wheel_reads_the_same_zoom(zoom):
     from drotrack_annotate.ui.viewport import orbit_for_zoom, zoom_of_orbit
 
     assert zoom_of_orbit(5.2, orbit_for_zoom(5.2, zoom)) == pytest.approx(zoom)
+
+
+def test_a_second_zoom_or_a_pan_before_the_first_zooms_picture_is_shown_keeps_the_box_in_view(tmp_path):
+    """Under load a key can come before the picture of the previous one is on screen: zoom and
+    pan go on from the view the reviewer asked for, not from the older picture still shown."""
+    from drotrack_annotate.types import Box
+
+    root = tmp_path / "z.session"
+    make_ui_session(root, n=4)
+    s = Session.open(root, autosave_s=None)
+    tid = s.add_track(reviewer="pat")
+    box = Box(100, 60, 40, 30)  # far from the frame's centre (320, 180)
+    s.set_box(tid, 0, box, "pat")
+    app = ReviewApp(s, port=0, reviewer="pat").start()
+    c = FakeClient(app.port, query=token_query(app))
+    try:
+        view = wait_for(lambda: next((v for v in app.views() if v.shown_count), None), what="first frame")
+        fitted = view.shown_key
+        app.zoom(view, 1.5)
+        assert view.centre == (box.cx, box.cy)
+        view.shown_key = fitted  # the 1.5x picture not on screen yet
+        app.zoom(view, 1.5)
+        assert view.zoom == pytest.approx(2.25) and view.centre == (box.cx, box.cy)
+        zoomed = view.shown_key[3]
+        view.shown_key = fitted
+        app.pan(view, +1, 0)  # a quarter of the 2.25x view, from where it is
+        assert view.centre == pytest.approx((box.cx + zoomed.w / 4, box.cy))
+    finally:
+        c.close()
+        app.stop()
+        s.close()

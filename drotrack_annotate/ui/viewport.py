@@ -70,7 +70,9 @@ class ViewportActions:
                     lab = self._label(view.track_id, view.frame)
                     view.centre = ((lab.box.cx, lab.box.cy) if lab.box is not None
                                    else (self.width / 2, self.height / 2))
-                elif win is not None:
+                elif win is not None and abs(win.zoom - view.zoom) < 1e-9:
+                    # About the middle of the picture shown; one for an earlier zoom still on
+                    # screen (a second key before its render, under load) says nothing of it.
                     view.centre = (win.x0 + win.w / 2, win.y0 + win.h / 2)
                 view.zoom = min(max(view.zoom * factor, 1.0), MAX_ZOOM)
         if from_wheel:
@@ -123,8 +125,12 @@ class ViewportActions:
         with view.lock:
             if view.zoom == 1.0 or win is None:
                 raise InputError("zoom in first (+ or =) to pan")
-            cx, cy = win.x0 + win.w / 2, win.y0 + win.h / 2
-            view.centre = (cx + dx * win.w / 4, cy + dy * win.h / 4)
+            stale = win.zoom / view.zoom  # != 1: the picture shown is one for an earlier zoom
+            if abs(stale - 1.0) < 1e-9 or view.centre is None:
+                cx, cy = win.x0 + win.w / 2, win.y0 + win.h / 2
+            else:
+                cx, cy = view.centre
+            view.centre = (cx + dx * win.w * stale / 4, cy + dy * win.h * stale / 4)
             view.follow = False
         self.refresh(view, force_panels=True)
 
