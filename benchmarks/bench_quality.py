@@ -11,6 +11,12 @@ a box is shown) and tracker fps (``update`` alone, decode excluded), with ratios
     ... -t full --set full:recovery.enabled=false        # one switch off (ablation)
     ... -t full --seqs Gull2,boat1 --no-effort --dump /tmp/q.json
     ... -t angular,full,nano --no-effort --repeat 3    # speed: the fastest of 3 runs each
+    ... -t hybrid,nano --set hybrid:check_every=5 --set hybrid:dcf.enabled=false
+                                                       # hybrid: HybridParams fields, else its DroTrack's
+
+``cpu x`` is the same ratio as ``x nano`` from process CPU time (all threads), which a loaded
+machine disturbs less than the wall clock; ``nets%`` the share of frames the hybrid ran
+NanoTrack's nets on.
 
 Frames are decoded once into ``$TMPDIR/drotrack-frames/<seq>.npy`` and memory-mapped on later
 runs (decode is ~10 s for the six; a cached run starts at once).
@@ -19,6 +25,7 @@ runs (decode is ~10 s for the six; a cached run starts at once).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -115,11 +122,27 @@ class Drot:
         return r.box
 
 
+def _hybrid_with(over: dict):  # type: ignore[no-untyped-def]
+    """``hybrid`` with overrides: HybridParams' fields, the rest for its DroTrack."""
+    from drotrack_annotate.peers import DroTrackAdapter, find_nano_dir
+    from drotrack_annotate.tracker.engines import engine_params
+    from drotrack_annotate.tracker.hybrid import HybridEngine, HybridParams
+
+    names = {f.name for f in dataclasses.fields(HybridParams)}
+    hp = HybridParams(**{k: v for k, v in over.items() if k in names})
+    dp = DroTrackParams.from_dict({k: v for k, v in over.items() if k not in names}, engine_params("hybrid"))
+    a = DroTrackAdapter("hybrid", nano_dir=find_nano_dir())
+    a._t = HybridEngine(dp, nano_dir=find_nano_dir(), hybrid=hp)
+    return a
+
+
 def make(name: str, sets: dict[str, dict]):  # type: ignore[no-untyped-def]
     if name == "nano":
         from drotrack_annotate.peers import make_nano
 
         return make_nano()
+    if name.split("+")[0] == "hybrid" and name in sets:
+        return _hybrid_with(sets[name])
     if name in ("hybrid", "nano-engine"):
         # The tool's engines (tracker/engines.py); nano-engine: the `nano` preset (its own
         # confidence), beside `nano`, the cv2.TrackerNano peer every fps ratio is against.
@@ -138,15 +161,20 @@ def run_ope(trk, frames: np.ndarray, gt: list[Box | None]) -> dict:  # type: ign
     preds: list[Box | None] = [gt[0]]
     conf = [np.nan]
     times: list[float] = []
+    cpu = 0.0
     trk.init(np.ascontiguousarray(frames[0]), gt[0])
     for i in range(1, n):
         f = np.ascontiguousarray(frames[i])
+        c0 = time.process_time()
         b = trk.update(f)
+        cpu += time.process_time() - c0
         times.append(trk.last_time)
         preds.append(b)
         c = trk.last_confidence
         conf.append(np.nan if c is None else c)
-    return {"preds": preds, "conf": np.array(conf, float), "times": times}
+    eng = getattr(trk, "_t", None)
+    nets = len(eng.consulted_frames) if hasattr(eng, "consulted_frames") else -1
+    return {"preds": preds, "conf": np.array(conf, float), "times": times, "cpu": cpu, "nets": nets}
 
 
 def seq_metrics(r: dict, gt: list[Box | None]) -> dict:
@@ -209,9 +237,12 @@ def main() -> None:
                 again = run_ope(make(n, sets), frames, gt)
                 if sum(again["times"]) < sum(r["times"]):
                     r["times"] = again["times"]
+                r["cpu"] = min(r["cpu"], again["cpu"])
             met = seq_metrics(r, gt)
             met["fps"] = len(r["times"]) / max(sum(r["times"]), 1e-9)
             met["time"] = sum(r["times"])
+            met["cpu"] = r["cpu"]
+            met["nets"] = r["nets"]
             met["updates"] = len(r["times"])
             met["frames"] = len(gt)
             met["corr"] = effort(make(n, sets), frames, gt) if not a.no_effort else -1
@@ -219,7 +250,7 @@ def main() -> None:
             res[n][s] = met
         del frames
 
-    hdr = f"{'seq':12s} {'tracker':22s} {'P@20':>6s} {'AUC':>6s} {'lost%':>6s} {'c/100':>6s} {'AUROC':>6s} {'AUR-sh':>6s} {'fps':>7s} {'x nano':>6s}"
+    hdr = f"{'seq':12s} {'tracker':22s} {'P@20':>6s} {'AUC':>6s} {'lost%':>6s} {'c/100':>6s} {'AUROC':>6s} {'AUR-sh':>6s} {'fps':>7s} {'x nano':>6s} {'cpu x':>6s} {'nets%':>5s}"
     print(hdr)
     for s in seqs + ["POOLED"]:
         for n in names:
@@ -236,6 +267,8 @@ def main() -> None:
                 lost = sum(r["lost_n"] for r in rs) / max(sum(r["target"] for r in rs), 1)
                 corr = 100 * sum(r["corr"] for r in rs) / frames_n
                 fps = sum(r["updates"] for r in rs) / sum(r["time"] for r in rs)
+                cpu = sum(r["cpu"] for r in rs) / sum(r["updates"] for r in rs)
+                nets = sum(r["nets"] for r in rs) / sum(r["updates"] for r in rs) if all(r["nets"] >= 0 for r in rs) else -1.0
                 if np.isfinite(c[m]).all():
                     au = auroc(1 - c[m], fail[m])
                     ms = m & shown
@@ -246,15 +279,21 @@ def main() -> None:
                 r = res[n][s]
                 p20, auc_, lost, fps, au, aus = r["p20"], r["auc"], r["lost"], r["fps"], r["auroc"], r["auroc_shown"]
                 corr = 100 * r["corr"] / r["frames"]
-            nano_fps = None
+                cpu = r["cpu"] / r["updates"]
+                nets = r["nets"] / r["updates"] if r["nets"] >= 0 else -1.0
+            nano_fps = nano_cpu = None
             if "nano" in res and s in res["nano"]:
                 nano_fps = res["nano"][s]["fps"]
+                nano_cpu = res["nano"][s]["cpu"] / res["nano"][s]["updates"]
             elif "nano" in res and s == "POOLED":
                 rs = [res["nano"][q] for q in seqs]
                 nano_fps = sum(r["updates"] for r in rs) / sum(r["time"] for r in rs)
+                nano_cpu = sum(r["cpu"] for r in rs) / sum(r["updates"] for r in rs)
             ratio = f"{fps / nano_fps:6.2f}" if nano_fps else "     -"
+            cratio = f"{nano_cpu / cpu:6.2f}" if nano_cpu and cpu > 0 else "     -"
+            ns = f"{100 * nets:5.1f}" if nets >= 0 else "    -"
             cs = f"{corr:6.2f}" if corr >= 0 else "     -"
-            print(f"{s:12s} {n:22s} {p20:6.3f} {auc_:6.3f} {100 * lost:6.1f} {cs} {au:6.3f} {aus:6.3f} {fps:7.1f} {ratio}")
+            print(f"{s:12s} {n:22s} {p20:6.3f} {auc_:6.3f} {100 * lost:6.1f} {cs} {au:6.3f} {aus:6.3f} {fps:7.1f} {ratio} {cratio} {ns}")
         print()
     if a.dump:
         out = {n: {s: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()} for s, d in res[n].items()} for n in names}

@@ -160,3 +160,30 @@ def test_bad_hybrid_params_are_refused(bad: dict) -> None:
 
     with pytest.raises(InputError, match="hybrid"):
         HybridParams(**bad)
+
+
+def _gull2_with_a_right_but_unsure_drotrack(nanotrack_dir: Path, shared_data: Path, **hp: object) -> tuple[dict, list[Box | None]]:
+    frames, gt = _clip(shared_data, "Gull2", 62)
+    # DroTrack on the gull but uncertain from frame 13 on, as the real one is there.
+    dt = _Scripted(gt, unsure=set(range(13, 62)))
+    eng = _hybrid(nanotrack_dir, dt, **hp)
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    return {i: eng.update(frames[i]) for i in range(1, 62)}, gt
+
+
+def test_nanotrack_jumping_to_the_second_gull_is_refused(shared_data: Path, nanotrack_dir: Path) -> None:
+    """Gull2, frames 44-55: NanoTrack's best cell jumps from the gull to the second gull
+    beside it (a target side and more from where the box was heading) while DroTrack keeps
+    moving smoothly on the gull. The hybrid keeps DroTrack's box and lowers the confidence;
+    with the guard off NanoTrack takes over and the box leaves the gull."""
+    out, gt = _gull2_with_a_right_but_unsure_drotrack(nanotrack_dir, shared_data)
+    refused = [i for i, r in out.items() if "look-alike" in r.diagnostics.hybrid.decision]  # type: ignore[attr-defined]
+    assert refused and min(refused) >= 40
+    on_gull = [box_iou(out[i].box, gt[i]) >= 0.5 for i in range(40, 62)]  # type: ignore[arg-type]
+    assert all(on_gull)
+    assert max(out[i].confidence for i in refused) < 0.5
+    assert all(out[i].status is TrackStatus.UNCERTAIN for i in refused)
+
+    off, _ = _gull2_with_a_right_but_unsure_drotrack(nanotrack_dir, shared_data, max_jump=0.0)
+    assert any(r.diagnostics.hybrid.decision == "nano took over" for r in off.values())  # type: ignore[attr-defined]
+    assert sum(box_iou(off[i].box, gt[i]) < 0.5 for i in range(40, 62)) >= 10  # type: ignore[arg-type]

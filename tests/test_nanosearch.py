@@ -132,3 +132,18 @@ def test_nano_preset_confidence_ranks_the_lost_gull(shared_data: Path, nanotrack
     conf_a, fail_a = np.array(conf), np.array(fail)
     assert 5 <= fail_a.sum() <= len(fail_a) - 5
     assert float(np.median(conf_a[fail_a])) < float(np.median(conf_a[~fail_a])) - 0.2
+
+
+def test_the_blob_is_cv2_dnn_blob_from_image() -> None:
+    """The crop's blob, made in numpy for speed, is cv2.dnn's (RGB planes, float32) to the bit,
+    odd sizes and a non-contiguous crop included."""
+    from drotrack_annotate.tracker.nanosearch import _blob
+
+    rng = np.random.default_rng(7)
+    for shape in ((255, 255, 3), (127, 127, 3), (31, 17, 3)):
+        crop = rng.integers(0, 256, shape, dtype=np.uint8)
+        ref = cv2.dnn.blobFromImage(crop, 1.0, swapRB=True)
+        mine = _blob(crop)
+        assert mine.dtype == ref.dtype and mine.shape == ref.shape and np.array_equal(mine, ref)
+    view = rng.integers(0, 256, (300, 300, 3), dtype=np.uint8)[10:265:1, 20:275]
+    assert np.array_equal(_blob(view), cv2.dnn.blobFromImage(np.ascontiguousarray(view), 1.0, swapRB=True))

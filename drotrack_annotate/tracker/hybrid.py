@@ -65,16 +65,30 @@ class HybridParams:
     redetect_window: float = 0.2  # Hanning window weight of a widened search (appearance first)
     check_window: float = 0.455  # ... and of a verification at DroTrack's place (NanoTrack's own: 0.455)
     colour_margin: float = 0.1  # NanoTrack's box may look this much less like the target than DroTrack's and still take over
+    # A confident DroTrack is verified less often on a large target: a pixel of drift costs a
+    # box of side s about 2/s of IoU, so the frames between checks grow with the side (one
+    # more per ``check_px`` px of side, from ``check_every`` up to ``check_max``; 0 = off).
+    check_px: float = 0.0
+    check_max: int = 8
+    # NanoTrack's box that jumped this many target sides from where the hybrid's box was
+    # heading, while DroTrack's moved on smoothly (under ``smooth_jump``), is a look-alike it
+    # jumped to: DroTrack's box is kept, the confidence falls (0 = off).
+    max_jump: float = 1.0
+    smooth_jump: float = 0.3
 
     def __post_init__(self) -> None:
         for name in ("consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be in [0, 1]")
-        for name in ("check_every", "unsure_every", "follow_up"):
+        for name in ("check_every", "unsure_every", "follow_up", "check_max"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
+        for name in ("check_px", "max_jump", "smooth_jump"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1000.0:
+                raise InputError(f"parameter hybrid.{name}={v!r}: must be a number in [0, 1000]")
         if not 0.0 <= self.reach_step <= 10.0 or not 1.0 <= self.max_reach <= 10.0:
             raise InputError(f"parameter hybrid.reach_step/max_reach={self.reach_step!r}/{self.max_reach!r}: need 0..10 and 1..10")
 
@@ -90,6 +104,11 @@ class HybridDiagnostics(_Diag):
     nano_peak: float = float("nan")  # the score map's maximum
     nano_second: float = float("nan")  # the best score away from the chosen cell (a look-alike)
     nano_box: list[float] = field(default_factory=list)
+    drotrack_box: list[float] = field(default_factory=list)  # DroTrack's own box (before the hybrid placed it)
+    # How far NanoTrack's / DroTrack's box lies from where the hybrid's last box was heading
+    # (its centre moved on by its velocity), in target sides (sqrt of the area): a jump.
+    nano_jump: float = float("nan")
+    drotrack_jump: float = float("nan")
     drotrack_confidence: float = float("nan")
     drotrack_status: str = ""
     iou: float = float("nan")  # DroTrack's box vs NanoTrack's (NaN when either has none)
@@ -143,6 +162,8 @@ class HybridEngine:
         self._trust = 1.0  # the last check's verdict (the confidence of the frames after it)
         self._level = 1.0  # NanoTrack's running score level
         self._ref: np.ndarray | None = None  # the initial box's colour histogram
+        self._decoy: Box | None = None  # where NanoTrack last jumped to a look-alike ...
+        self._decoy_at = 0  # ... and on which frame
         self.consulted_frames: list[int] = []  # frames (since init) NanoTrack was run on
         self._f = 0
 
@@ -162,6 +183,7 @@ class HybridEngine:
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
         self._level = 1.0
+        self._decoy, self._decoy_at = None, 0
         self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
         h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms)
@@ -178,9 +200,17 @@ class HybridEngine:
             return "drotrack uncertain"
         if d.confidence < hp.consult_below and due >= hp.unsure_every:
             return f"drotrack confidence {d.confidence:.2f}"
-        if hp.check_every and due >= hp.check_every:
+        if hp.check_every and due >= self._check_interval():
             return "periodic check"
         return ""
+
+    def _check_interval(self) -> int:
+        """Frames between verifications of a confident DroTrack (grows with the target's side)."""
+        hp = self.hp
+        if not hp.check_px:
+            return hp.check_every
+        side = math.sqrt(max(self._size[0] * self._size[1], 1.0))
+        return max(hp.check_every, min(hp.check_max, int(side / hp.check_px)))
 
     def _moved(self, box: Box | None) -> None:
         """Keep the last output box and its velocity (an EMA of the per-frame motion)."""
@@ -189,6 +219,15 @@ class HybridEngine:
             self._vel = (0.5 * vx + 0.5 * (box.cx - self._last.cx), 0.5 * vy + 0.5 * (box.cy - self._last.cy))
         if box is not None:
             self._last = box
+
+    def _jump(self, b: Box | None) -> float:
+        """How far ``b``'s centre is from the last output box moved on by its velocity, in
+        target sides (NaN without both)."""
+        if b is None or self._last is None:
+            return float("nan")
+        vx, vy = self._vel
+        side = math.sqrt(max(self._size[0] * self._size[1], 1.0))
+        return math.hypot(b.cx - (self._last.cx + vx), b.cy - (self._last.cy + vy)) / side
 
     def _ref_sim(self, frame: np.ndarray, b: Box) -> float:
         """Colour histogram of ``b`` against the reviewer's box (-1 when it cannot be told)."""
@@ -249,6 +288,7 @@ class HybridEngine:
         self._since_check = 0
         self._follow = max(0, self._follow - 1)
         iou = box_iou(placed, nb) if placed is not None and nb is not None else float("nan")
+        nano_jump, dt_jump = self._jump(nb), self._jump(placed)
 
         box, source, decision, reinit = placed, "drotrack", "", False
         if placed is None:
@@ -274,7 +314,14 @@ class HybridEngine:
             # least as much like the reviewer's box as DroTrack's does (a look-alike in the
             # spray scores high in NanoTrack's map, not in the histogram).
             looks = self._ref_sim(frame, nb) >= self._ref_sim(frame, placed) - hp.colour_margin
-            if ns >= need and looks:
+            jumped = bool(hp.max_jump) and nano_jump > hp.max_jump and dt_jump < hp.smooth_jump
+            # ... and once it has, its box on that look-alike stays refused while seen there.
+            on_decoy = (self._decoy is not None and self._f - self._decoy_at <= hp.follow_up + 1
+                        and box_iou(nb, self._decoy) >= 0.3)
+            if jumped or on_decoy:
+                decision = "disagree: nano jumped to a look-alike, kept drotrack"
+                self._decoy, self._decoy_at = nb, self._f
+            elif ns >= need and looks:
                 box, source, reinit = nb, "nano", True
                 decision = "nano took over"
             else:
@@ -309,7 +356,8 @@ class HybridEngine:
         ms = (time.perf_counter() - t0) * 1000.0
         h = HybridDiagnostics(
             consulted=True, why=why, reach=reach, nano_score=r.score, nano_peak=r.peak, nano_second=r.second,
-            nano_box=list(r.box.as_tuple()), drotrack_confidence=d.confidence, drotrack_status=d.status.value, iou=iou,
+            nano_box=list(r.box.as_tuple()), drotrack_box=list(d.box.as_tuple()) if d.box is not None else [],
+            nano_jump=nano_jump, drotrack_jump=dt_jump, drotrack_confidence=d.confidence, drotrack_status=d.status.value, iou=iou,
             source=source, decision=decision, reinit=reinit, trust=self._trust, ref_hist=ref, ms_nano=ms,
         )
         return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms))
