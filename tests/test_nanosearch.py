@@ -147,3 +147,25 @@ def test_the_blob_is_cv2_dnn_blob_from_image() -> None:
         assert mine.dtype == ref.dtype and mine.shape == ref.shape and np.array_equal(mine, ref)
     view = rng.integers(0, 256, (300, 300, 3), dtype=np.uint8)[10:265:1, 20:275]
     assert np.array_equal(_blob(view), cv2.dnn.blobFromImage(np.ascontiguousarray(view), 1.0, swapRB=True))
+
+
+def test_a_crop_past_the_frame_is_padded_with_the_frames_mean_colour() -> None:
+    """The search crop past the frame's edges: the frame's pixels where it overlaps, the frame's
+    mean colour (rounded) elsewhere, exactly as a crop built by hand; wholly outside, all mean."""
+    from drotrack_annotate.tracker.nanosearch import _crop
+
+    rng = np.random.default_rng(3)
+    frame = rng.integers(0, 256, (72, 128, 3), dtype=np.uint8)
+    mean = np.array(cv2.mean(frame)[:3]).round().astype(np.uint8)
+    for cx, cy, side in ((5.0, 5.0, 40), (120.0, 70.0, 61), (64.0, 36.0, 200), (64.0, 36.0, 30), (-500.0, 10.0, 20)):
+        c = (side + 1) // 2
+        x0, y0 = int(cx) - c, int(cy) - c
+        ref = np.empty((side, side, 3), np.uint8)
+        ref[:] = mean
+        for yy in range(side):
+            for xx in range(side):
+                fy, fx = y0 + yy, x0 + xx
+                if 0 <= fy < 72 and 0 <= fx < 128:
+                    ref[yy, xx] = frame[fy, fx]
+        assert np.array_equal(_crop(frame, cx, cy, side, side), ref), (cx, cy, side)
+        assert np.array_equal(_crop(frame, cx, cy, side, 17), cv2.resize(ref, (17, 17))), (cx, cy, side)

@@ -103,15 +103,19 @@ def _crop(frame: np.ndarray, cx: float, cy: float, original: int, size: int) -> 
     x0, y0 = int(cx) - c, int(cy) - c
     x1, y1 = x0 + original, y0 + original
     if x0 >= 0 and y0 >= 0 and x1 <= w and y1 <= h:
-        patch = frame[y0:y1, x0:x1]
+        return cv2.resize(frame[y0:y1, x0:x1], (size, size))
+    # The mean of the whole frame only where padding is needed: same pixels, less work.
+    mean = np.array(cv2.mean(frame)[: frame.shape[2]])
+    value = [float(v) for v in (mean.round() if frame.dtype == np.uint8 else mean)]
+    sx0, sy0, sx1, sy1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+    if sx0 < sx1 and sy0 < sy1:
+        # copyMakeBorder, not a filled array and a copy: a large target's crop (boat1's, 937 px
+        # square, most of it past the frame) costs 0.5 ms instead of 4.3.
+        patch = cv2.copyMakeBorder(frame[sy0:sy1, sx0:sx1], sy0 - y0, y1 - sy1, sx0 - x0, x1 - sx1,
+                                   cv2.BORDER_CONSTANT, value=value)
     else:
-        # The mean of the whole frame only where padding is needed: same pixels, less work.
-        mean = cv2.mean(frame)
         patch = np.empty((original, original, frame.shape[2]), frame.dtype)
-        patch[:] = np.array(mean[: frame.shape[2]]).round().astype(frame.dtype) if frame.dtype == np.uint8 else mean[: frame.shape[2]]
-        sx0, sy0, sx1, sy1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
-        if sx0 < sx1 and sy0 < sy1:
-            patch[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = frame[sy0:sy1, sx0:sx1]
+        patch[:] = np.array(value, dtype=frame.dtype)
     return cv2.resize(patch, (size, size))
 
 
