@@ -65,27 +65,25 @@ class HybridParams:
     redetect_window: float = 0.2  # Hanning window weight of a widened search (appearance first)
     check_window: float = 0.455  # ... and of a verification at DroTrack's place (NanoTrack's own: 0.455)
     colour_margin: float = 0.1  # NanoTrack's box may look this much less like the target than DroTrack's and still take over
-    # A confident DroTrack is verified less often on a large target: a pixel of drift costs a
-    # box of side s about 2/s of IoU, so the frames between checks grow with the side (one
-    # more per ``check_px`` px of side, from ``check_every`` up to ``check_max``; 0 = off).
-    check_px: float = 0.0
-    check_max: int = 8
     # NanoTrack's box that jumped this many target sides from where the hybrid's box was
     # heading, while DroTrack's moved on smoothly (under ``smooth_jump``), is a look-alike it
     # jumped to: DroTrack's box is kept, the confidence falls (0 = off).
     max_jump: float = 1.0
     smooth_jump: float = 0.3
+    # ... and only where the score map has shown a look-alike (a second peak this high) on one
+    # of the last three consultations, this one included (0 = whatever the map showed).
+    lookalike_peak: float = 0.7
 
     def __post_init__(self) -> None:
-        for name in ("consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
+        for name in ("lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be in [0, 1]")
-        for name in ("check_every", "unsure_every", "follow_up", "check_max"):
+        for name in ("check_every", "unsure_every", "follow_up"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
-        for name in ("check_px", "max_jump", "smooth_jump"):
+        for name in ("max_jump", "smooth_jump"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1000.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be a number in [0, 1000]")
@@ -164,6 +162,7 @@ class HybridEngine:
         self._ref: np.ndarray | None = None  # the initial box's colour histogram
         self._decoy: Box | None = None  # where NanoTrack last jumped to a look-alike ...
         self._decoy_at = 0  # ... and on which frame
+        self._seconds: list[float] = []  # the score map's look-alike peak on the last consultations
         self.consulted_frames: list[int] = []  # frames (since init) NanoTrack was run on
         self._f = 0
 
@@ -183,7 +182,7 @@ class HybridEngine:
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
         self._level = 1.0
-        self._decoy, self._decoy_at = None, 0
+        self._decoy, self._decoy_at, self._seconds = None, 0, []
         self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
         h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms)
@@ -200,17 +199,9 @@ class HybridEngine:
             return "drotrack uncertain"
         if d.confidence < hp.consult_below and due >= hp.unsure_every:
             return f"drotrack confidence {d.confidence:.2f}"
-        if hp.check_every and due >= self._check_interval():
+        if hp.check_every and due >= hp.check_every:
             return "periodic check"
         return ""
-
-    def _check_interval(self) -> int:
-        """Frames between verifications of a confident DroTrack (grows with the target's side)."""
-        hp = self.hp
-        if not hp.check_px:
-            return hp.check_every
-        side = math.sqrt(max(self._size[0] * self._size[1], 1.0))
-        return max(hp.check_every, min(hp.check_max, int(side / hp.check_px)))
 
     def _moved(self, box: Box | None) -> None:
         """Keep the last output box and its velocity (an EMA of the per-frame motion)."""
@@ -289,6 +280,7 @@ class HybridEngine:
         self._follow = max(0, self._follow - 1)
         iou = box_iou(placed, nb) if placed is not None and nb is not None else float("nan")
         nano_jump, dt_jump = self._jump(nb), self._jump(placed)
+        self._seconds = [*self._seconds[-2:], r.second]
 
         box, source, decision, reinit = placed, "drotrack", "", False
         if placed is None:
@@ -314,7 +306,8 @@ class HybridEngine:
             # least as much like the reviewer's box as DroTrack's does (a look-alike in the
             # spray scores high in NanoTrack's map, not in the histogram).
             looks = self._ref_sim(frame, nb) >= self._ref_sim(frame, placed) - hp.colour_margin
-            jumped = bool(hp.max_jump) and nano_jump > hp.max_jump and dt_jump < hp.smooth_jump
+            jumped = (bool(hp.max_jump) and nano_jump > hp.max_jump and dt_jump < hp.smooth_jump
+                      and max(self._seconds) >= hp.lookalike_peak)
             # ... and once it has, its box on that look-alike stays refused while seen there.
             on_decoy = (self._decoy is not None and self._f - self._decoy_at <= hp.follow_up + 1
                         and box_iou(nb, self._decoy) >= 0.3)
