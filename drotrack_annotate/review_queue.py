@@ -133,6 +133,9 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
             out["hist"] = min(out.get("hist", h), h)
         for key in ("spill", "edges"):
             v = _num(conf.get(key)) if isinstance(conf, Mapping) and not other_box else None
+            # hybrid measured them on the box it output (DroTrack's are about DroTrack's box).
+            hv = _num(hyb.get(key)) if isinstance(hyb, Mapping) else None
+            v = hv if hv is not None else v
             if v is not None:
                 out[key] = max(out.get(key, v), v)
         pi = _num(hyb.get("iou")) if isinstance(hyb, Mapping) and hyb.get("consulted") else None

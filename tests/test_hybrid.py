@@ -4,6 +4,7 @@ schedule names, re-finding the target DroTrack lost, and its verdicts in the con
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import cv2
@@ -187,3 +188,30 @@ def test_nanotrack_jumping_to_the_second_gull_is_refused(shared_data: Path, nano
     off, _ = _gull2_with_a_right_but_unsure_drotrack(nanotrack_dir, shared_data, max_jump=0.0)
     assert any(r.diagnostics.hybrid.decision == "nano took over" for r in off.values())  # type: ignore[attr-defined]
     assert sum(box_iou(off[i].box, gt[i]) < 0.5 for i in range(40, 62)) >= 10  # type: ignore[arg-type]
+
+
+def test_the_spill_and_edge_signals_are_measured_on_the_box_the_hybrid_outputs(shared_data: Path, nanotrack_dir: Path) -> None:
+    """boat1: every frame's hybrid section carries the spill/edge signals of the output box (the
+    box the reviewer sees: DroTrack's centre, NanoTrack's size), and the queue reads those, not
+    the ones DroTrack measured on its own box."""
+    from drotrack_annotate.review_queue import diagnostic_signals
+    from drotrack_annotate.tracker import extent
+
+    frames, gt = _clip(shared_data, "boat1", 10)
+    eng = _hybrid(nanotrack_dir, _Scripted(gt))
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    lik = extent.target_likelihood(frames[0], gt[0])  # type: ignore[arg-type]
+    assert lik is not None
+    for i in range(1, 10):
+        r = eng.update(frames[i])
+        h = r.diagnostics.hybrid  # type: ignore[attr-defined]
+        assert r.box is not None
+        assert h.spill == pytest.approx(extent.spill(frames[i], r.box, lik))
+        assert h.edges == pytest.approx(extent.edge_spill(frames[i], r.box))
+        d = r.diagnostics.to_dict()
+        d["confidence"] = {"spill": h.spill + 5.0, "edges": h.edges + 5.0}  # DroTrack's, on another box
+        sig = diagnostic_signals([d])
+        assert sig["spill"] == pytest.approx(h.spill, abs=1e-3) and sig["edges"] == pytest.approx(h.edges, abs=1e-3)
+    off = _hybrid(nanotrack_dir, _Scripted(gt), output_extent=False)
+    off.init(frames[0], gt[0])  # type: ignore[arg-type]
+    assert math.isnan(off.update(frames[1]).diagnostics.hybrid.spill)  # type: ignore[attr-defined]

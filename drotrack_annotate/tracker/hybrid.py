@@ -39,6 +39,7 @@ from drotrack_annotate.errors import InputError
 from drotrack_annotate.params import DroTrackParams
 from drotrack_annotate.review_queue import box_iou
 from drotrack_annotate.tracker.corners import hist_similarity
+from drotrack_annotate.tracker import extent
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, _Diag
 from drotrack_annotate.tracker.drotrack import DroTrack
 from drotrack_annotate.tracker.nano import box_hist, in_frame, load_nets, nano_confidence
@@ -73,6 +74,10 @@ class HybridParams:
     # ... and only where the score map has shown a look-alike (a second peak this high) on one
     # of the last three consultations, this one included (0 = whatever the map showed).
     lookalike_peak: float = 0.7
+    # The spill/edge signals (tracker/extent.py: the target past the box) measured on the box
+    # the hybrid outputs, for the queue: DroTrack's own are about DroTrack's box, whose size
+    # the hybrid replaces by NanoTrack's.
+    output_extent: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
@@ -117,6 +122,10 @@ class HybridDiagnostics(_Diag):
     # Colour histogram of the output box against the *initial* box's (the reviewer's): it
     # survives DroTrack's re-initialisations, which re-make DroTrack's own template.
     ref_hist: float = float("nan")
+    # The target's colour / edges in the output box's ring over inside it (extent.py): ~1 and
+    # more where the target spills past the box (NaN when not measured).
+    spill: float = float("nan")
+    edges: float = float("nan")
     ms_nano: float = 0.0
 
 
@@ -160,6 +169,7 @@ class HybridEngine:
         self._trust = 1.0  # the last check's verdict (the confidence of the frames after it)
         self._level = 1.0  # NanoTrack's running score level
         self._ref: np.ndarray | None = None  # the initial box's colour histogram
+        self._lik: np.ndarray | None = None  # the initial box's target likelihood per colour (extent.py)
         self._decoy: Box | None = None  # where NanoTrack last jumped to a look-alike ...
         self._decoy_at = 0  # ... and on which frame
         self._seconds: list[float] = []  # the score map's look-alike peak on the last consultations
@@ -179,6 +189,7 @@ class HybridEngine:
         t0 = time.perf_counter()
         self._tmpl = self._nets.template(frame, box)
         self._ref = box_hist(frame, box)
+        self._lik = extent.target_likelihood(frame, box) if self.hp.output_extent else None
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
         self._level = 1.0
@@ -210,6 +221,13 @@ class HybridEngine:
             self._vel = (0.5 * vx + 0.5 * (box.cx - self._last.cx), 0.5 * vy + 0.5 * (box.cy - self._last.cy))
         if box is not None:
             self._last = box
+
+    def _extent(self, frame: np.ndarray, h: HybridDiagnostics, b: Box | None) -> HybridDiagnostics:
+        """``h`` with the spill/edge signals of the output box ``b`` (when on)."""
+        if b is None or not self.hp.output_extent:
+            return h
+        sp = extent.spill(frame, b, self._lik) if self._lik is not None else float("nan")
+        return dataclasses.replace(h, spill=sp, edges=extent.edge_spill(frame, b))
 
     def _jump(self, b: Box | None) -> float:
         """How far ``b``'s centre is from the last output box moved on by its velocity, in
@@ -266,6 +284,7 @@ class HybridEngine:
             self._lost_for = 0 if placed is not None else self._lost_for + 1
             h = HybridDiagnostics(drotrack_confidence=d.confidence, drotrack_status=d.status.value,
                                   source="drotrack" if placed else "none", trust=self._trust)
+            h = self._extent(frame, h, placed)
             if placed is None:
                 return FrameResult(None, TrackStatus.LOST, 0.0, _with_hybrid(d.diagnostics, h, 0.0))
             status = TrackStatus.UNCERTAIN if self._trust < 0.5 else TrackStatus.TRACKING
@@ -353,4 +372,5 @@ class HybridEngine:
             nano_jump=nano_jump, drotrack_jump=dt_jump, drotrack_confidence=d.confidence, drotrack_status=d.status.value, iou=iou,
             source=source, decision=decision, reinit=reinit, trust=self._trust, ref_hist=ref, ms_nano=ms,
         )
+        h = self._extent(frame, h, box)
         return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms))
