@@ -19,10 +19,14 @@ Where the two agree (IoU >= ``agree_iou``) the output is DroTrack's box and the 
 rises with NanoTrack's score. Where they disagree the confidence falls with the disagreement
 (a reviewer should look), and NanoTrack's box is taken, DroTrack re-initialised on it, when
 NanoTrack's score is at least ``takeover_score`` (``override_score`` against a confident
-DroTrack). The verdict of the last consultation carries over to the frames until the next
+DroTrack). A NanoTrack box that jumped more than ``max_jump`` target sides from where the
+hybrid's box was heading, while DroTrack's moved on smoothly and the score map has shown a
+look-alike, is the look-alike (Gull2's second gull): DroTrack's box is kept, and so is it while
+NanoTrack keeps finding that look-alike. The verdict of the last consultation carries over to the frames until the next
 (``trust``), so a clip's unverified frames after a doubtful check rank above those after a
 clean one. Every frame's diagnostics carry a ``hybrid`` section (consulted, why, NanoTrack's
-score, peak and distractor, the IoU, which box was output and why) that the review queue reads.
+score, peak and distractor, the IoU, which box was output and why, the target's colour and
+edges spilling past the output box) that the review queue reads.
 """
 
 from __future__ import annotations
@@ -222,12 +226,14 @@ class HybridEngine:
         if box is not None:
             self._last = box
 
-    def _extent(self, frame: np.ndarray, h: HybridDiagnostics, b: Box | None) -> HybridDiagnostics:
-        """``h`` with the spill/edge signals of the output box ``b`` (when on)."""
+    def _extent(self, frame: np.ndarray, h: HybridDiagnostics, b: Box | None) -> tuple[HybridDiagnostics, float]:
+        """``h`` with the spill/edge signals of the output box ``b`` (when on), and the ms spent."""
         if b is None or not self.hp.output_extent:
-            return h
+            return h, 0.0
+        t0 = time.perf_counter()
         sp = extent.spill(frame, b, self._lik) if self._lik is not None else float("nan")
-        return dataclasses.replace(h, spill=sp, edges=extent.edge_spill(frame, b))
+        h = dataclasses.replace(h, spill=sp, edges=extent.edge_spill(frame, b))
+        return h, (time.perf_counter() - t0) * 1000.0
 
     def _jump(self, b: Box | None) -> float:
         """How far ``b``'s centre is from the last output box moved on by its velocity, in
@@ -284,11 +290,11 @@ class HybridEngine:
             self._lost_for = 0 if placed is not None else self._lost_for + 1
             h = HybridDiagnostics(drotrack_confidence=d.confidence, drotrack_status=d.status.value,
                                   source="drotrack" if placed else "none", trust=self._trust)
-            h = self._extent(frame, h, placed)
+            h, ms = self._extent(frame, h, placed)
             if placed is None:
-                return FrameResult(None, TrackStatus.LOST, 0.0, _with_hybrid(d.diagnostics, h, 0.0))
+                return FrameResult(None, TrackStatus.LOST, 0.0, _with_hybrid(d.diagnostics, h, ms))
             status = TrackStatus.UNCERTAIN if self._trust < 0.5 else TrackStatus.TRACKING
-            return FrameResult(placed, status, self._trust, _with_hybrid(d.diagnostics, h, 0.0))
+            return FrameResult(placed, status, self._trust, _with_hybrid(d.diagnostics, h, ms))
 
         t0 = time.perf_counter()
         self.consulted_frames.append(self._f)
@@ -372,5 +378,5 @@ class HybridEngine:
             nano_jump=nano_jump, drotrack_jump=dt_jump, drotrack_confidence=d.confidence, drotrack_status=d.status.value, iou=iou,
             source=source, decision=decision, reinit=reinit, trust=self._trust, ref_hist=ref, ms_nano=ms,
         )
-        h = self._extent(frame, h, box)
-        return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms))
+        h, ms_ext = self._extent(frame, h, box)
+        return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms + ms_ext))
