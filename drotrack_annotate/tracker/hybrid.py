@@ -22,9 +22,9 @@ NanoTrack's score is at least ``takeover_score`` (``override_score`` against a c
 DroTrack). A NanoTrack box that jumped more than ``max_jump`` target sides from where the
 hybrid's box was heading, while DroTrack's moved on smoothly and the score map has shown a
 look-alike, is the look-alike (Gull2's second gull): DroTrack's box is kept, and so is it while
-NanoTrack keeps finding that look-alike. The verdict of the last consultation carries over to the frames until the next
-(``trust``), so a clip's unverified frames after a doubtful check rank above those after a
-clean one. Every frame's diagnostics carry a ``hybrid`` section (consulted, why, NanoTrack's
+NanoTrack keeps finding that look-alike. The verdict of the last consultation carries over
+to the frames until the next (``trust``), so a clip's unverified frames after a doubtful
+check rank above those after a clean one. Every frame's diagnostics carry a ``hybrid`` section (consulted, why, NanoTrack's
 score, peak and distractor, the IoU, which box was output and why, the target's colour and
 edges spilling past the output box) that the review queue reads.
 """
