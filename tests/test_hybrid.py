@@ -155,7 +155,8 @@ def test_disagreement_lowers_the_confidence_and_enters_the_queue(shared_data: Pa
     assert out[3].diagnostics.hybrid.decision == "agree" and out[3].confidence >= 0.8  # type: ignore[attr-defined]
 
 
-@pytest.mark.parametrize("bad", [{"check_every": -1}, {"unsure_every": 1.5}, {"agree_iou": 2.0}, {"max_reach": 0.5}])
+@pytest.mark.parametrize("bad", [{"check_every": -1}, {"unsure_every": 1.5}, {"agree_iou": 2.0}, {"max_reach": 0.5},
+                                 {"max_jump": -1.0}, {"lookalike_peak": 1.5}, {"output_extent": "yes"}])
 def test_bad_hybrid_params_are_refused(bad: dict) -> None:
     from drotrack_annotate.errors import InputError
 

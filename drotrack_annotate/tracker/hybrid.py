@@ -92,6 +92,8 @@ class HybridParams:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
+        if not isinstance(self.output_extent, bool):
+            raise InputError(f"parameter hybrid.output_extent={self.output_extent!r}: must be true or false")
         for name in ("max_jump", "smooth_jump"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1000.0:
