@@ -19,10 +19,14 @@ Where the two agree (IoU >= ``agree_iou``) the output is DroTrack's box and the 
 rises with NanoTrack's score. Where they disagree the confidence falls with the disagreement
 (a reviewer should look), and NanoTrack's box is taken, DroTrack re-initialised on it, when
 NanoTrack's score is at least ``takeover_score`` (``override_score`` against a confident
-DroTrack). The verdict of the last consultation carries over to the frames until the next
-(``trust``), so a clip's unverified frames after a doubtful check rank above those after a
-clean one. Every frame's diagnostics carry a ``hybrid`` section (consulted, why, NanoTrack's
-score, peak and distractor, the IoU, which box was output and why) that the review queue reads.
+DroTrack). A NanoTrack box that jumped more than ``max_jump`` target sides from where the
+hybrid's box was heading, while DroTrack's moved on smoothly and the score map has shown a
+look-alike, is the look-alike (Gull2's second gull): DroTrack's box is kept, and so is it while
+NanoTrack keeps finding that look-alike. The verdict of the last consultation carries over
+to the frames until the next (``trust``), so a clip's unverified frames after a doubtful
+check rank above those after a clean one. Every frame's diagnostics carry a ``hybrid`` section (consulted, why, NanoTrack's
+score, peak and distractor, the IoU, which box was output and why, the target's colour and
+edges spilling past the output box) that the review queue reads.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from drotrack_annotate.errors import InputError
 from drotrack_annotate.params import DroTrackParams
 from drotrack_annotate.review_queue import box_iou
 from drotrack_annotate.tracker.corners import hist_similarity
+from drotrack_annotate.tracker import extent
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, _Diag
 from drotrack_annotate.tracker.drotrack import DroTrack
 from drotrack_annotate.tracker.nano import box_hist, in_frame, load_nets, nano_confidence
@@ -65,9 +70,21 @@ class HybridParams:
     redetect_window: float = 0.2  # Hanning window weight of a widened search (appearance first)
     check_window: float = 0.455  # ... and of a verification at DroTrack's place (NanoTrack's own: 0.455)
     colour_margin: float = 0.1  # NanoTrack's box may look this much less like the target than DroTrack's and still take over
+    # NanoTrack's box that jumped this many target sides from where the hybrid's box was
+    # heading, while DroTrack's moved on smoothly (under ``smooth_jump``), is a look-alike it
+    # jumped to: DroTrack's box is kept, the confidence falls (0 = off).
+    max_jump: float = 1.0
+    smooth_jump: float = 0.3
+    # ... and only where the score map has shown a look-alike (a second peak this high) on one
+    # of the last three consultations, this one included (0 = whatever the map showed).
+    lookalike_peak: float = 0.7
+    # The spill/edge signals (tracker/extent.py: the target past the box) measured on the box
+    # the hybrid outputs, for the queue: DroTrack's own are about DroTrack's box, whose size
+    # the hybrid replaces by NanoTrack's.
+    output_extent: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
+        for name in ("lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be in [0, 1]")
@@ -75,6 +92,12 @@ class HybridParams:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
+        if not isinstance(self.output_extent, bool):
+            raise InputError(f"parameter hybrid.output_extent={self.output_extent!r}: must be true or false")
+        for name in ("max_jump", "smooth_jump"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1000.0:
+                raise InputError(f"parameter hybrid.{name}={v!r}: must be a number in [0, 1000]")
         if not 0.0 <= self.reach_step <= 10.0 or not 1.0 <= self.max_reach <= 10.0:
             raise InputError(f"parameter hybrid.reach_step/max_reach={self.reach_step!r}/{self.max_reach!r}: need 0..10 and 1..10")
 
@@ -90,6 +113,11 @@ class HybridDiagnostics(_Diag):
     nano_peak: float = float("nan")  # the score map's maximum
     nano_second: float = float("nan")  # the best score away from the chosen cell (a look-alike)
     nano_box: list[float] = field(default_factory=list)
+    drotrack_box: list[float] = field(default_factory=list)  # DroTrack's own box (before the hybrid placed it)
+    # How far NanoTrack's / DroTrack's box lies from where the hybrid's last box was heading
+    # (its centre moved on by its velocity), in target sides (sqrt of the area): a jump.
+    nano_jump: float = float("nan")
+    drotrack_jump: float = float("nan")
     drotrack_confidence: float = float("nan")
     drotrack_status: str = ""
     iou: float = float("nan")  # DroTrack's box vs NanoTrack's (NaN when either has none)
@@ -100,6 +128,10 @@ class HybridDiagnostics(_Diag):
     # Colour histogram of the output box against the *initial* box's (the reviewer's): it
     # survives DroTrack's re-initialisations, which re-make DroTrack's own template.
     ref_hist: float = float("nan")
+    # The target's colour / edges in the output box's ring over inside it (extent.py): ~1 and
+    # more where the target spills past the box (NaN when not measured).
+    spill: float = float("nan")
+    edges: float = float("nan")
     ms_nano: float = 0.0
 
 
@@ -143,6 +175,10 @@ class HybridEngine:
         self._trust = 1.0  # the last check's verdict (the confidence of the frames after it)
         self._level = 1.0  # NanoTrack's running score level
         self._ref: np.ndarray | None = None  # the initial box's colour histogram
+        self._lik: np.ndarray | None = None  # the initial box's target likelihood per colour (extent.py)
+        self._decoy: Box | None = None  # where NanoTrack last jumped to a look-alike ...
+        self._decoy_at = 0  # ... and on which frame
+        self._seconds: list[float] = []  # the score map's look-alike peak on the last consultations
         self.consulted_frames: list[int] = []  # frames (since init) NanoTrack was run on
         self._f = 0
 
@@ -159,9 +195,11 @@ class HybridEngine:
         t0 = time.perf_counter()
         self._tmpl = self._nets.template(frame, box)
         self._ref = box_hist(frame, box)
+        self._lik = extent.target_likelihood(frame, box) if self.hp.output_extent else None
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
         self._level = 1.0
+        self._decoy, self._decoy_at, self._seconds = None, 0, []
         self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
         h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms)
@@ -189,6 +227,24 @@ class HybridEngine:
             self._vel = (0.5 * vx + 0.5 * (box.cx - self._last.cx), 0.5 * vy + 0.5 * (box.cy - self._last.cy))
         if box is not None:
             self._last = box
+
+    def _extent(self, frame: np.ndarray, h: HybridDiagnostics, b: Box | None) -> tuple[HybridDiagnostics, float]:
+        """``h`` with the spill/edge signals of the output box ``b`` (when on), and the ms spent."""
+        if b is None or not self.hp.output_extent:
+            return h, 0.0
+        t0 = time.perf_counter()
+        sp = extent.spill(frame, b, self._lik) if self._lik is not None else float("nan")
+        h = dataclasses.replace(h, spill=sp, edges=extent.edge_spill(frame, b))
+        return h, (time.perf_counter() - t0) * 1000.0
+
+    def _jump(self, b: Box | None) -> float:
+        """How far ``b``'s centre is from the last output box moved on by its velocity, in
+        target sides (NaN without both)."""
+        if b is None or self._last is None:
+            return float("nan")
+        vx, vy = self._vel
+        side = math.sqrt(max(self._size[0] * self._size[1], 1.0))
+        return math.hypot(b.cx - (self._last.cx + vx), b.cy - (self._last.cy + vy)) / side
 
     def _ref_sim(self, frame: np.ndarray, b: Box) -> float:
         """Colour histogram of ``b`` against the reviewer's box (-1 when it cannot be told)."""
@@ -236,10 +292,11 @@ class HybridEngine:
             self._lost_for = 0 if placed is not None else self._lost_for + 1
             h = HybridDiagnostics(drotrack_confidence=d.confidence, drotrack_status=d.status.value,
                                   source="drotrack" if placed else "none", trust=self._trust)
+            h, ms = self._extent(frame, h, placed)
             if placed is None:
-                return FrameResult(None, TrackStatus.LOST, 0.0, _with_hybrid(d.diagnostics, h, 0.0))
+                return FrameResult(None, TrackStatus.LOST, 0.0, _with_hybrid(d.diagnostics, h, ms))
             status = TrackStatus.UNCERTAIN if self._trust < 0.5 else TrackStatus.TRACKING
-            return FrameResult(placed, status, self._trust, _with_hybrid(d.diagnostics, h, 0.0))
+            return FrameResult(placed, status, self._trust, _with_hybrid(d.diagnostics, h, ms))
 
         t0 = time.perf_counter()
         self.consulted_frames.append(self._f)
@@ -249,6 +306,8 @@ class HybridEngine:
         self._since_check = 0
         self._follow = max(0, self._follow - 1)
         iou = box_iou(placed, nb) if placed is not None and nb is not None else float("nan")
+        nano_jump, dt_jump = self._jump(nb), self._jump(placed)
+        self._seconds = [*self._seconds[-2:], r.second]
 
         box, source, decision, reinit = placed, "drotrack", "", False
         if placed is None:
@@ -274,7 +333,15 @@ class HybridEngine:
             # least as much like the reviewer's box as DroTrack's does (a look-alike in the
             # spray scores high in NanoTrack's map, not in the histogram).
             looks = self._ref_sim(frame, nb) >= self._ref_sim(frame, placed) - hp.colour_margin
-            if ns >= need and looks:
+            jumped = (bool(hp.max_jump) and nano_jump > hp.max_jump and dt_jump < hp.smooth_jump
+                      and max(self._seconds) >= hp.lookalike_peak)
+            # ... and once it has, its box on that look-alike stays refused while seen there.
+            on_decoy = (self._decoy is not None and self._f - self._decoy_at <= hp.follow_up + 1
+                        and box_iou(nb, self._decoy) >= 0.3)
+            if jumped or on_decoy:
+                decision = "disagree: nano jumped to a look-alike, kept drotrack"
+                self._decoy, self._decoy_at = nb, self._f
+            elif ns >= need and looks:
                 box, source, reinit = nb, "nano", True
                 decision = "nano took over"
             else:
@@ -309,7 +376,9 @@ class HybridEngine:
         ms = (time.perf_counter() - t0) * 1000.0
         h = HybridDiagnostics(
             consulted=True, why=why, reach=reach, nano_score=r.score, nano_peak=r.peak, nano_second=r.second,
-            nano_box=list(r.box.as_tuple()), drotrack_confidence=d.confidence, drotrack_status=d.status.value, iou=iou,
+            nano_box=list(r.box.as_tuple()), drotrack_box=list(d.box.as_tuple()) if d.box is not None else [],
+            nano_jump=nano_jump, drotrack_jump=dt_jump, drotrack_confidence=d.confidence, drotrack_status=d.status.value, iou=iou,
             source=source, decision=decision, reinit=reinit, trust=self._trust, ref_hist=ref, ms_nano=ms,
         )
-        return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms))
+        h, ms_ext = self._extent(frame, h, box)
+        return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms + ms_ext))
