@@ -1,43 +1,120 @@
-"""Scaling of project jobs: ``track PROJECT`` and ``bench`` with 1 vs N workers.
+"""Scaling of project jobs: ``ingest --project``, ``track PROJECT`` and ``bench`` with 1 vs N workers.
 
-On the six real sequences of ``../shared/data`` (1,564 frames of 1280x720 JPEG), in one run:
+On the six real sequences of ``../shared/data`` (1,564 frames of 1280x720 JPEG), each job is
+the real command as a user runs it (``python -m drotrack_annotate ...`` in a fresh process,
+so every mode pays its own imports, Ray's start and shutdown), with 1 and then N workers,
+alternated ``--repeat`` times (a shared machine's load drifts within minutes):
 
-* ``ingest --project``: serial, then N workers (embedded Ray);
-* ``track PROJECT`` (pre-labelling from the imported first boxes): serial in-process, then N
-  workers, each on its own copy of the ingested project;
-* ``bench``: the existing serial ``bench.bench`` (one tracker object per tracker, reused over
-  the sequences), the pair tasks mapped serially, then N workers.
+* ``ingest SOURCE -o P --project [--workers N]``
+* ``track P [--workers N]`` (pre-labelling from the imported first boxes, ``--preset``), each
+  on its own copy of one ingested project;
+* ``bench DATA -t TRACKERS [--workers N]`` (1 worker: the serial ``bench.bench``; N: the
+  (tracker, sequence) pairs as tasks).
 
-``--repeat R`` alternates serial and parallel R times (the load of a shared machine drifts
-within minutes). Each row gives the wall time of the job (what the user waits for, Ray's start included), the
-part spent starting Ray, frames per second and the speed-up over the serial row. The
-parallel results are checked equal to the serial ones (proposals / boxes), so a faster wrong
-answer cannot pass. The machine is shared: the table header prints the load average; compare
-ratios from one run only.
+Each command runs in its own session (``setsid``; its autogroup gets this script's nice
+value): with the kernel's autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``)
+a session shares the CPUs with the other sessions of the machine as one unit, so both modes
+get the same treatment (and on a loaded machine N workers get no more CPU than 1), and the CPU
+seconds of every process in it (the command, Ray's processes, its workers) are summed from
+``/proc``. Each row: the wall time, the CPU seconds of the job's processes, the load during
+it (1-minute load average at the start and end; the mean number of runnable threads on the
+machine, ours included), and the N-worker row's speed-up over the 1-worker row of the same
+repeat. The N-worker results are checked equal to the serial ones (proposals; bench boxes
+and figures), so a faster wrong answer cannot pass.
 
 Usage (from the repository root):
-    .venv/bin/python benchmarks/bench_project.py [--workers 2] [--trackers drotrack-full,drotrack-angular]
+    .venv/bin/python benchmarks/bench_project.py [--workers 2] [--jobs track,bench] [--repeat 3]
+        [--preset angular] [--trackers drotrack-full,drotrack-angular] [--wait-idle 1.5]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
+import threading
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from drotrack_annotate import project as prj  # noqa: E402
-from drotrack_annotate.bench import bench  # noqa: E402
-from drotrack_annotate.bench_parallel import bench_parallel  # noqa: E402
-from drotrack_annotate.datasets import load_dataset  # noqa: E402
-from drotrack_annotate.parallel import JobStats, Task, run_tasks  # noqa: E402
+from drotrack_annotate.params import DEFAULT_PRESET  # noqa: E402
+from drotrack_annotate.parallel import run_tasks  # noqa: E402
+
+HZ = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass(frozen=True)
+class Row:
+    job: str
+    workers: int
+    rep: int
+    wall: float
+    cpu: float
+    load0: float
+    load1: float
+    runnable: float
+
+
+class _Sampler(threading.Thread):
+    """CPU seconds of every process of one session (the max seen per pid: a process that
+    exits between two looks loses at most one interval), and the machine's runnable threads."""
+
+    def __init__(self, sid: int) -> None:
+        super().__init__(daemon=True)
+        self.sid, self.cpu, self.runnable, self.stop = sid, {}, [], threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            self.look()
+            self.stop.wait(0.2)
+
+    def look(self) -> None:
+        with open("/proc/loadavg") as f:
+            self.runnable.append(int(f.read().split()[3].split("/")[0]))
+        for d in os.listdir("/proc"):
+            if not d.isdigit():
+                continue
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    st = f.read()
+            except OSError:
+                continue
+            fields = st[st.rindex(")") + 2:].split()
+            if int(fields[3]) == self.sid:
+                self.cpu[d] = max(self.cpu.get(d, 0.0), (int(fields[11]) + int(fields[12])) / HZ)
+
+
+def _cli(args: list[str]) -> tuple[float, float, float]:
+    """Run the command in a session of its own; (wall s, CPU s of its processes, runnable)."""
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
+    t0 = time.perf_counter()
+    p = subprocess.Popen([sys.executable, "-m", "drotrack_annotate", *args], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True)
+    # A new session is a new autogroup, whose weight ignores the process's nice value: give
+    # it ours, so that `nice -n 10 bench_project.py` stays polite on a shared machine.
+    try:
+        Path(f"/proc/{p.pid}/autogroup").write_text(str(os.nice(0)))
+    except OSError:
+        pass
+    s = _Sampler(p.pid)
+    s.start()
+    out, _ = p.communicate()
+    wall = time.perf_counter() - t0
+    s.stop.set()
+    s.join()
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(args)} failed (rc {p.returncode}):\n{out[-3000:]}")
+    return wall, sum(s.cpu.values()), sum(s.runnable) / max(1, len(s.runnable))
 
 
 def _proposals(project: Path) -> dict[str, list]:
@@ -46,116 +123,107 @@ def _proposals(project: Path) -> dict[str, list]:
     out = {}
     for e in prj.read_manifest(project).sessions:
         with Session.open(prj.session_path(project, e.name), read_only=True, autosave_s=None) as s:
-            out[e.name] = [(f, None if p.box is None else p.box.as_tuple(), p.confidence)
+            out[e.name] = [(t.track_id, f, None if p.box is None else p.box.as_tuple(), p.confidence, p.status.value)
                            for t in s.tracks() for f in range(len(s)) if (p := s.proposal(t.track_id, f)) is not None]
     return out
 
 
-def _timed(fn, *args, progress=None, **kw):  # noqa: ANN001, ANN002, ANN003, ANN202
-    """The task, and the CPU seconds its process spent on it (threads included): on a shared
-    machine the wall time says how much CPU the scheduler gave, the CPU time what the work costs.
-    (Defined in __main__, so Ray ships it to the workers by value.)"""
-    import resource
-
-    r0 = resource.getrusage(resource.RUSAGE_SELF)
-    out = fn(*args, progress=progress, **kw)
-    r1 = resource.getrusage(resource.RUSAGE_SELF)
-    return out, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+def _bench_figures(out: Path) -> tuple[dict, dict]:
+    """The bench's per-frame boxes (results/*.txt) and its figures without times."""
+    files = {str(q.relative_to(out)): q.read_bytes() for q in sorted((out / "results").rglob("*.txt"))}
+    j = json.loads((out / "results.json").read_text())
+    strip = {k: {m: v for m, v in x.items() if "fps" not in m and "time" not in m and m != "stage_ms"}
+             for k, x in j["per_sequence"].items()}
+    return files, {"per_sequence": strip, "effort": j.get("effort"), "status": j.get("status")}
 
 
-def _job(tasks: list, workers: int) -> tuple[float, JobStats, list, float]:
-    """Run the tasks; returns wall s, the job's stats, the results and the tasks' CPU s."""
-    results: list = []
-    timed = [Task(t.key, _timed, (t.fn, *t.args), t.kwargs, t.weight) for t in tasks]
-    t0 = time.perf_counter()
-    stats = run_tasks(timed, lambda t, r, e: results.append((t.key, r, e)), workers=workers)
-    wall = time.perf_counter() - t0
-    bad = [(k, e or r[0].error) for k, r, e in results if e or not r[0].ok]
-    if bad:
-        raise SystemExit(f"job failed: {bad}")
-    return wall, stats, [r[0] for _, r, _ in results], sum(r[1] for _, r, _ in results)
+def _wait_idle(limit: float | None, most_s: float) -> None:
+    if limit is None:
+        return
+    t0 = time.monotonic()
+    while os.getloadavg()[0] > limit and time.monotonic() - t0 < most_s:
+        time.sleep(5)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--preset", default="full")
+    ap.add_argument("--preset", default=DEFAULT_PRESET, help="track's preset (default: track's own default)")
     ap.add_argument("--trackers", default="drotrack-full,drotrack-angular")
     ap.add_argument("--no-effort", action="store_true", help="bench: OPE only")
     ap.add_argument("--jobs", default="ingest,track,bench", help="which jobs to measure")
     ap.add_argument("--repeat", type=int, default=1,
-                    help="serial and parallel alternated this many times (a shared machine's load drifts)")
+                    help="1 and N workers alternated this many times (a shared machine's load drifts)")
+    ap.add_argument("--wait-idle", type=float, default=None, metavar="LOAD",
+                    help="before each pair of runs, wait (at most --wait-max s) for the 1-minute load to fall to LOAD")
+    ap.add_argument("--wait-max", type=float, default=600.0)
     args = ap.parse_args()
     n = args.workers
-    jobs = set(args.jobs.split(","))
-    rows: list[tuple[str, str, float, float, float | None, float, float]] = []  # job, mode, wall, start, cpu, units, base
+    jobs = [j for j in ("ingest", "track", "bench") if j in args.jobs.split(",")]
+    rows: list[Row] = []
     tmp = Path(tempfile.mkdtemp(prefix="bench_project-"))
-    mode = lambda w, what="": ("serial" if w == 1 else f"{w} workers") if not what else (  # noqa: E731
-        f"{what}, serial" if w == 1 else f"{what}, {w} workers")
     try:
         clips = prj.discover(args.data)
         frames = sum(c.frames_hint or 0 for c in clips)
-        trackers = [t for t in args.trackers.split(",") if t]
         base = tmp / "base"
         m = prj.new_project(base, args.data, clips, False)
         prj.write_manifest(base, m)
-        _job(prj.ingest_tasks(base, clips, m), 1)
-        m = prj.Manifest(m.name, m.source, m.created,
-                         tuple(replace(e, status=prj.INGESTED) for e in m.sessions))
-        prj.write_manifest(base, m)
-        seqs = load_dataset(args.data)
+        run_tasks(prj.ingest_tasks(base, clips, m), lambda t, r, e: None, workers=1)
+        prj.write_manifest(base, replace(m, sessions=tuple(replace(e, status=prj.INGESTED) for e in m.sessions)))
         nano = REPO.parent / "shared" / "models" / "nanotrackv2"
-        kw = {"nano_dir": nano if nano.is_dir() else None, "effort": not args.no_effort}
-        ref = None
+        bench_args = ["bench", str(args.data), "-t", args.trackers, "--quiet", "--force",
+                      *(["--nano-models", str(nano)] if nano.is_dir() else []), *(["--no-effort"] if args.no_effort else [])]
         for rep in range(args.repeat):
-            if "ingest" in jobs:
-                walls = {}
+            for job in jobs:
+                _wait_idle(args.wait_idle, args.wait_max)
+                got = {}
                 for w in (1, n):
-                    p = tmp / f"ingest{rep}-{w}"
-                    m2 = prj.new_project(p, args.data, clips, False)
-                    prj.write_manifest(p, m2)
-                    walls[w], st, _, cpu = _job(prj.ingest_tasks(p, clips, m2), w)
-                    rows.append(("ingest", mode(w), walls[w], st.start_s, cpu, frames, walls[1]))
+                    wk = [] if w == 1 else ["--workers", str(w)]
+                    p = tmp / f"{job}{rep}-{w}"
+                    if job == "ingest":
+                        cmd = ["ingest", str(args.data), "-o", str(p), "--project", "-q", *wk]
+                    elif job == "track":
+                        shutil.copytree(base, p)
+                        cmd = ["track", str(p), "--preset", args.preset, "--quiet", *wk]
+                    else:
+                        cmd = [*bench_args, "-o", str(p), *wk]
+                    load0 = os.getloadavg()[0]
+                    wall, cpu, runnable = _cli(cmd)
+                    rows.append(Row(job, w, rep, wall, cpu, load0, os.getloadavg()[0], runnable))
+                    if job == "track":
+                        got[w] = _proposals(p)
+                    elif job == "bench":
+                        got[w] = _bench_figures(p)
+                    else:
+                        got[w] = prj.read_manifest(p).sessions
                     shutil.rmtree(p)
-            if "track" in jobs:
-                got, walls = {}, {}
-                for w in (1, n):
-                    p = tmp / f"track{rep}-{w}"
-                    shutil.copytree(base, p)
-                    walls[w], st, _, cpu = _job(prj.track_tasks(p, prj.read_manifest(p), preset=args.preset), w)
-                    rows.append((f"track ({args.preset})", mode(w), walls[w], st.start_s, cpu, frames, walls[1]))
-                    got[w] = _proposals(p)
-                    shutil.rmtree(p)
-                assert got[1] == got[n], "parallel track differs from the serial one"
-            if "bench" in jobs:
-                bench_frames = frames * len(trackers)
-                t0 = time.perf_counter()
-                ref = bench(seqs, trackers, **kw)
-                b0 = time.perf_counter() - t0
-                rows.append(("bench", "bench.bench (serial)", b0, 0.0, None, bench_frames, b0))
-                for w in (1, n) if rep == 0 else (n,):
-                    t0 = time.perf_counter()
-                    res = bench_parallel(seqs, trackers, workers=w, **kw)
-                    wall = time.perf_counter() - t0
-                    rows.append(("bench", mode(w, "pairs"), wall, 0.0, None, bench_frames, b0))
-                    for key, r in ref.runs.items():
-                        assert res.runs[key].boxes == r.boxes, f"bench pair {key} differs from the serial bench"
-                    assert {k: v.to_dict() for k, v in res.effort.items()} == {k: v.to_dict() for k, v in ref.effort.items()}
+                assert got[1] == got[n], f"{job} with {n} workers differs from the serial {job}"
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    load = os.getloadavg()
-    print(f"Project jobs on {len(clips)} sequences, {frames} frames ({args.data}); {os.cpu_count()} cores, "
-          f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} at the end")
-    print(f"bench trackers: {', '.join(trackers)}{'' if not args.no_effort else ' (OPE only)'}; "
-          "bench fps = tracker-frames (OPE) per second of wall time")
+    _report(rows, args, len(clips), frames, n)
+
+
+def _report(rows: list[Row], args: argparse.Namespace, clips: int, frames: int, n: int) -> None:
+    trackers = args.trackers.split(",")
+    units = {"ingest": frames, "track": frames, "bench": frames * len(trackers)}
+    label = {"ingest": "ingest --project", "track": f"track PROJECT ({args.preset})",
+             "bench": f"bench ({len(trackers)} trackers{', OPE only' if args.no_effort else ''})"}
+    print(f"Project jobs on {clips} sequences, {frames} frames ({args.data}); {os.cpu_count()} cores; "
+          f"the real commands, each in its own session; bench trackers: {args.trackers}")
     print()
-    print("| job | mode | wall s | of which Ray start s | task CPU s | frames/s (wall) | frames per CPU s | speed-up (wall) |")
-    print("|---|---|---|---|---|---|---|---|")
-    for job, mode, wall, start, cpu, units, b in rows:
-        per_cpu = f"{units / cpu:.1f}" if cpu else "n/a"
-        cpu_s = f"{cpu:.1f}" if cpu is not None else "n/a"
-        print(f"| {job} | {mode} | {wall:.1f} | {start:.1f} | {cpu_s} | {units / wall:.1f} | {per_cpu} | {b / wall:.2f}x |")
+    print("| job | rep | workers | wall s | CPU s (all its processes) | frames/s | load 1-min start → end | runnable threads (mean) | speed-up |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    base = {(r.job, r.rep): r.wall for r in rows if r.workers == 1}
+    for r in rows:
+        sp = base[(r.job, r.rep)] / r.wall
+        print(f"| {label[r.job]} | {r.rep + 1} | {r.workers} | {r.wall:.1f} | {r.cpu:.1f} | {units[r.job] / r.wall:.1f} | "
+              f"{r.load0:.1f} → {r.load1:.1f} | {r.runnable:.1f} | {sp:.2f}x |")
+    print()
+    for job in dict.fromkeys(r.job for r in rows):
+        sps = [base[(r.job, r.rep)] / r.wall for r in rows if r.job == job and r.workers == n]
+        gm = math.exp(sum(math.log(x) for x in sps) / len(sps))
+        print(f"{label[job]}: {n} workers vs 1: {', '.join(f'{x:.2f}x' for x in sps)} (geometric mean {gm:.2f}x)")
 
 
 if __name__ == "__main__":

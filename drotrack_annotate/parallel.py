@@ -1,19 +1,27 @@
-"""Run a job's independent tasks serially in-process, or as Ray tasks (embedded or a cluster).
+"""Run a job's independent tasks serially in-process, or with Ray (embedded or a cluster).
 
 A task is a picklable module-level function called as ``fn(*args, progress=..., **kwargs)``;
-``progress(k)`` says that ``k`` more units (frames) are done. The same function runs in both
-modes, so results do not depend on where it ran; only the order in which ``on_result`` sees
+``progress(k)`` says that ``k`` more units (frames) are done. The same function runs in every
+mode, so results do not depend on where it ran; only the order in which ``on_result`` sees
 them does (completion order).
 
+``--workers N`` on this machine: this process is one of the N workers and starts on the job
+at once; an embedded Ray of ``N - 1`` CPUs starts beside it (in a thread) and its workers
+claim tasks from the same queue when they are up, so Ray's start-up (seconds) overlaps the
+work instead of preceding it. With ``--ray-address`` every task runs on the cluster.
+
 Ray is imported only here, and only when a job asks for more than one worker or a cluster:
-the single-session commands never load it. Embedded Ray is started quietly on loopback with
-``num_cpus=workers`` (no dashboard, no usage stats) and shut down at the end of the job.
+the single-session commands never load it. Embedded Ray is started quietly on loopback
+(no dashboard, no usage stats) and shut down at the end of the job.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import queue as _q
+import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -45,48 +53,270 @@ OnResult = Callable[[Task, Any, str | None], None]  # (task, result, error) -- e
 
 @dataclass(frozen=True)
 class JobStats:
-    """Where a job's time went: starting/connecting Ray, and running the tasks."""
+    """Where a job's time went. ``start_s``: until Ray was up (embedded: overlapped with the
+    work, 0 if it never came up); ``run_s``: the job (embedded: all of it; cluster: after
+    connecting). ``on_driver`` / ``on_ray``: the tasks each lane ran."""
 
     workers: int
     start_s: float
     run_s: float
+    on_driver: int = 0
+    on_ray: int = 0
 
 
-def run_tasks(tasks: Sequence[Task], on_result: OnResult, *, workers: int = 1, ray_address: str | None = None,
-              progress: Callable[[int], None] | None = None) -> JobStats:
+def run_tasks(tasks: Sequence[Task], on_result: OnResult, *, workers: int | None = 1, ray_address: str | None = None,
+              progress: Callable[[int], None] | None = None,
+              warn: Callable[[str], None] | None = None) -> JobStats:
     """Run every task once; ``on_result`` is called in the caller's thread as each finishes.
 
-    ``workers == 1`` without ``ray_address`` runs in this process, in order. Otherwise at most
-    ``workers`` tasks run at once as Ray tasks of one CPU each (``workers`` None with a cluster:
-    as many as it has CPUs).
+    ``workers == 1`` without ``ray_address`` runs in this process, in order. ``workers = N > 1``
+    without an address: this process works through the tasks at once while an embedded Ray of
+    ``N - 1`` CPUs starts beside it, whose workers take tasks from the same queue as soon as
+    they are up (:func:`_run_embedded`). With ``ray_address``: at most ``workers`` tasks at once
+    as Ray tasks of one CPU each on that cluster (``workers`` None: as many as it has CPUs).
+    ``warn`` gets one line when an embedded Ray cannot start (the job then finishes here).
     """
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
-    if workers == 1 and ray_address is None:
+    if (workers or 1) == 1 and ray_address is None:
         t0 = time.perf_counter()
         for t in tasks:
             on_result(t, t.fn(*t.args, progress=progress, **t.kwargs), None)
-        return JobStats(1, 0.0, time.perf_counter() - t0)
-    return _run_ray(tasks, on_result, workers, ray_address, progress)
+        return JobStats(1, 0.0, time.perf_counter() - t0, on_driver=len(tasks))
+    if ray_address is None:
+        return _run_embedded(tasks, on_result, workers, progress, warn or _stderr)  # type: ignore[arg-type]
+    return _run_cluster(tasks, on_result, workers, ray_address, progress)
 
 
-def _call(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any], reporter: Any) -> Any:
-    """The body of every Ray task: the task with a throttled progress line to the driver."""
+def _stderr(line: str) -> None:
+    print(f"warning: {line}", file=sys.stderr, flush=True)
+
+
+class _Queue:
+    """The job's tasks, longest first (the last worker to finish idles least), claimed one at
+    a time by whichever lane is free: this process or a Ray worker."""
+
+    def __init__(self, tasks: Sequence[Task]) -> None:
+        self._todo = sorted(tasks, key=lambda t: -t.weight)
+        self._lock = threading.Lock()
+
+    def claim(self) -> Task | None:
+        with self._lock:
+            return self._todo.pop(0) if self._todo else None
+
+
+class _RayLane(threading.Thread):
+    """Starts (or connects to) Ray and keeps ``slots`` tasks of the queue in flight on it.
+
+    ``live``: the workers report progress while a task runs, through a small actor (one more
+    worker process: worth it on a cluster, not in an embedded Ray where this process's own
+    lane moves the bar); otherwise a task's frames are counted when it ends.
+
+    Everything it learns goes to ``out`` for the caller's thread: ``("up", s)``, ``("progress",
+    k)``, ``("result", task, value, error)``, ``("failed", line)`` (Ray did not start),
+    ``("raise", exc)`` (a bug in a task) and last ``("done", None)``. ``stop`` ends it early
+    (after Ray's start if that is under way: a half-started Ray would leave processes behind).
+    """
+
+    def __init__(self, queue: _Queue, out: "_q.SimpleQueue[tuple[Any, ...]]", slots: int | None,
+                 ray_address: str | None, stop: threading.Event, with_progress: bool, live: bool) -> None:
+        # Not a daemon: an exit in the middle of Ray's start would leave its agents running.
+        super().__init__(name="drotrack-ray-lane")
+        self.queue, self.out, self.slots, self.address, self.stop = queue, out, slots, ray_address, stop
+        self.with_progress, self.live = with_progress, live and with_progress
+        self.t0 = time.perf_counter()
+
+    def run(self) -> None:
+        try:
+            ray = start_ray(self.slots, self.address)
+        except InputError as e:
+            self.out.put(("failed", str(e)))
+            self.out.put(("done", None))
+            return
+        except BaseException as e:  # noqa: BLE001 - handed to the caller's thread
+            self.out.put(("raise", e))
+            self.out.put(("done", None))
+            return
+        try:
+            self.out.put(("up", time.perf_counter() - self.t0))
+            self._work(ray)
+        except BaseException as e:  # noqa: BLE001
+            self.out.put(("raise", e))
+        finally:
+            try:
+                ray.shutdown()
+            finally:
+                self.out.put(("done", None))
+
+    def _work(self, ray: Any) -> None:
+        slots = self.slots or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self.out.put(("slots", slots))
+        reporter = ray.remote(num_cpus=0)(_Progress).remote() if self.live else None
+        remote = ray.remote(num_cpus=1, max_retries=0)(_call)
+        pending: dict[Any, Task] = {}
+        last_poll = 0.0
+        while not self.stop.is_set():
+            while len(pending) < slots and (t := self.queue.claim()) is not None:
+                pending[remote.remote(t.fn, t.args, t.kwargs, reporter)] = t
+            if not pending:
+                break
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=PROGRESS_EVERY_S)
+            if self.live and (ready or time.monotonic() - last_poll >= PROGRESS_EVERY_S):
+                self._poll(ray, reporter)
+                last_poll = time.monotonic()
+            for ref in ready:
+                t = pending.pop(ref)
+                try:
+                    result, unreported = ray.get(ref)
+                except ray.exceptions.RayTaskError as e:
+                    self.out.put(("raise", e.as_instanceof_cause()))  # a bug in the task: its own traceback
+                    return
+                except ray.exceptions.RayError as e:  # the worker or its node died
+                    self.out.put(("result", t, None, f"worker lost ({type(e).__name__})"))
+                    continue
+                if unreported and self.with_progress:
+                    self.out.put(("progress", unreported))
+                self.out.put(("result", t, result, None))
+        if self.live:
+            self._poll(ray, reporter)
+
+    def _poll(self, ray: Any, reporter: Any) -> None:
+        n = ray.get(reporter.take.remote())
+        if n:
+            self.out.put(("progress", n))
+
+
+class _Driver:
+    """The caller's side of a job with a Ray lane: hands the lane's messages to ``on_result``
+    and ``progress`` in the caller's thread."""
+
+    def __init__(self, lane: _RayLane, on_result: OnResult, progress: Callable[[int], None] | None,
+                 warn: Callable[[str], None]) -> None:
+        self.lane, self.on_result, self.progress, self.warn = lane, on_result, progress, warn
+        self.done = False
+        self.up_s = 0.0
+        self.slots = 0
+        self.on_ray = 0
+
+    def handle(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if kind == "progress" and self.progress is not None:
+            self.progress(item[1])
+        elif kind == "result":
+            self.on_ray += 1
+            self.on_result(item[1], item[2], item[3])
+        elif kind == "up":
+            self.up_s = item[1]
+        elif kind == "slots":
+            self.slots = item[1]
+        elif kind == "failed":
+            self.warn(f"{item[1]}; the job goes on in this process alone")
+        elif kind == "raise":
+            raise item[1]
+        elif kind == "done":
+            self.done = True
+
+    def drain(self) -> None:
+        """What the lane has sent so far (non-blocking)."""
+        while True:
+            try:
+                item = self.lane.out.get_nowait()
+            except _q.Empty:
+                return
+            self.handle(item)
+
+    def wait_lane(self) -> None:
+        """Until the lane is done (in short waits, so that Ctrl-C gets through)."""
+        while not self.done:
+            try:
+                self.handle(self.lane.out.get(timeout=PROGRESS_EVERY_S))
+            except _q.Empty:
+                continue
+
+
+def _run_embedded(tasks: Sequence[Task], on_result: OnResult, workers: int,
+                  progress: Callable[[int], None] | None, warn: Callable[[str], None]) -> JobStats:
+    """This process and an embedded Ray of ``workers - 1`` CPUs work through one queue.
+
+    Ray takes seconds to start (its processes, then each worker's imports of torch and the
+    tracker); a small job used to wait for all of it before its first frame. Now this process
+    starts on the longest task at once, Ray's workers claim the next tasks as they come up,
+    and a job that ends before Ray is up has lost nothing but Ray's start-up CPU. Every task
+    runs the same function with the same one-thread settings in either lane, so the results
+    do not depend on which lane ran it.
+    """
+    _require_ray()
+    t0 = time.perf_counter()
+    queue = _Queue(tasks)
+    stop = threading.Event()
+    lane = _RayLane(queue, _q.SimpleQueue(), workers - 1, None, stop, progress is not None, live=False)
+    driver = _Driver(lane, on_result, progress, warn)
+
+    def local_progress(k: int) -> None:
+        if progress is not None:
+            progress(k)
+        driver.drain()  # the lane's results, between this process's frames
+
+    on_driver = 0
+    lane.start()
+    try:
+        while (t := queue.claim()) is not None:
+            result = t.fn(*t.args, progress=local_progress, **t.kwargs)
+            on_driver += 1
+            on_result(t, result, None)
+            driver.drain()
+        driver.wait_lane()
+    finally:
+        stop.set()
+        lane.join()
+    return JobStats(workers, driver.up_s, time.perf_counter() - t0, on_driver=on_driver, on_ray=driver.on_ray)
+
+
+def _run_cluster(tasks: Sequence[Task], on_result: OnResult, workers: int | None, ray_address: str,
+                 progress: Callable[[int], None] | None) -> JobStats:
+    """Every task on the cluster at ``ray_address`` (this process only submits and collects:
+    it may be a login node that should not compute)."""
+    t0 = time.perf_counter()
+    stop = threading.Event()
+    lane = _RayLane(_Queue(tasks), _q.SimpleQueue(), workers, ray_address, stop, progress is not None, live=True)
+    driver = _Driver(lane, on_result, progress, _stderr)
+    failed: list[str] = []
+    driver.warn = failed.append
+    lane.start()
+    try:
+        driver.wait_lane()
+    finally:
+        stop.set()
+        lane.join()
+    if failed:
+        raise InputError(failed[0])
+    return JobStats(driver.slots, driver.up_s, time.perf_counter() - t0 - driver.up_s, on_ray=driver.on_ray)
+
+
+def _require_ray() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:
+        raise InputError("--workers / --ray-address need Ray: pip install 'ray==2.61.0'")
+
+
+def _call(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any], reporter: Any) -> tuple[Any, int]:
+    """The body of every Ray task: the task with a throttled progress line to the driver.
+
+    Returns the task's value and the units not yet reported: they travel with the result, so
+    the driver's count is exact (a last fire-and-forget report could reach the actor after
+    the driver's last look at it)."""
     pending = [0]
     last = [time.monotonic()]
 
     def progress(k: int) -> None:
         pending[0] += k
         now = time.monotonic()
-        if now - last[0] >= PROGRESS_EVERY_S:
+        if reporter is not None and now - last[0] >= PROGRESS_EVERY_S:
             reporter.add.remote(pending[0])  # fire and forget: never wait on the driver
             pending[0], last[0] = 0, now
 
-    try:
-        return fn(*args, progress=progress, **kwargs)
-    finally:
-        if pending[0]:
-            reporter.add.remote(pending[0])
+    return fn(*args, progress=progress, **kwargs), pending[0]
 
 
 class _Progress:
@@ -164,46 +394,3 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
         where = f"the Ray cluster at {ray_address}" if ray_address else "an embedded Ray"
         raise InputError(f"cannot start {where}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     return ray
-
-
-def _run_ray(tasks: Sequence[Task], on_result: OnResult, workers: int | None, ray_address: str | None,
-             progress: Callable[[int], None] | None) -> JobStats:
-    t0 = time.perf_counter()
-    ray = start_ray(workers, ray_address)
-    t1 = time.perf_counter()
-    try:
-        limit = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        reporter = ray.remote(num_cpus=0)(_Progress).remote()
-        remote = ray.remote(num_cpus=1, max_retries=0)(_call)
-        queue = sorted(tasks, key=lambda t: -t.weight)  # longest first: the last worker idles least
-        pending: dict[Any, Task] = {}
-        last_poll = 0.0
-
-        def poll() -> None:
-            if progress is not None:
-                n = ray.get(reporter.take.remote())
-                if n:
-                    progress(n)
-
-        while queue or pending:
-            while queue and len(pending) < limit:
-                t = queue.pop(0)
-                pending[remote.remote(t.fn, t.args, t.kwargs, reporter)] = t
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=PROGRESS_EVERY_S)
-            if time.monotonic() - last_poll >= PROGRESS_EVERY_S or ready:
-                poll()
-                last_poll = time.monotonic()
-            for ref in ready:
-                t = pending.pop(ref)
-                try:
-                    result = ray.get(ref)
-                except ray.exceptions.RayTaskError as e:
-                    raise e.as_instanceof_cause() from None  # a bug in the task: its own traceback
-                except ray.exceptions.RayError as e:  # the worker or its node died
-                    on_result(t, None, f"worker lost ({type(e).__name__})")
-                    continue
-                on_result(t, result, None)
-        poll()
-        return JobStats(limit, t1 - t0, time.perf_counter() - t1)
-    finally:
-        ray.shutdown()

@@ -27,8 +27,9 @@ def _job_options(f: Callable[..., Any]) -> Callable[..., Any]:
     f = click.option("--resume", is_flag=True, help="Project: skip the sessions a previous (killed) run finished.")(f)
     f = click.option("--ray-address", metavar="ADDR", default=None, help=_RAY_HELP)(f)
     f = click.option("--workers", "-j", type=click.IntRange(min=1), default=None,
-                     help="Project: sessions processed in parallel, as Ray tasks (default 1: in this process; "
-                          "with --ray-address: the cluster's CPUs).")(f)
+                     help="Project: sessions processed in parallel: this process and N-1 Ray workers of an embedded "
+                          "Ray (default 1: in this process alone); with --ray-address: Ray tasks on the cluster "
+                          "(default: as many as its CPUs).")(f)
     return f
 
 
@@ -50,7 +51,8 @@ def track_options(f: Callable[..., Any]) -> Callable[..., Any]:
 def bench_options(f: Callable[..., Any]) -> Callable[..., Any]:
     f = click.option("--ray-address", metavar="ADDR", default=None, help=_RAY_HELP)(f)
     return click.option("--workers", "-j", type=click.IntRange(min=1), default=None,
-                        help="(tracker, sequence) pairs run in parallel as Ray tasks (default 1: in this process).")(f)
+                        help="(tracker, sequence) pairs run in parallel: this process and N-1 Ray workers of an "
+                             "embedded Ray (default 1: in this process alone), or Ray tasks on --ray-address.")(f)
 
 
 def _workers(workers: int | None, ray_address: str | None) -> int | None:

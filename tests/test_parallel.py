@@ -1,0 +1,150 @@
+"""parallel.run_tasks: the embedded mode's two lanes (this process starts at once, Ray's
+workers join when up), what a failed Ray start or a failing task does, the serial mode.
+
+The project jobs on top (bit-identical results on every worker count, a real two-node
+cluster) are in test_project.py.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from drotrack_annotate import parallel
+from drotrack_annotate.errors import InputError
+from drotrack_annotate.parallel import Task, run_tasks
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _square(x: int, progress=None) -> int:  # noqa: ANN001
+    if progress is not None:
+        progress(x)
+    return x * x
+
+
+def _fails(x: int, progress=None) -> int:  # noqa: ANN001
+    raise ValueError(f"bug in task {x}")
+
+
+def _no_ray(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Ray's start fails at once (no Ray process is started); returns the warnings seen."""
+    def start_ray(workers: int | None, address: str | None) -> None:
+        raise InputError("cannot start an embedded Ray: no space left on device")
+
+    monkeypatch.setattr(parallel, "start_ray", start_ray)
+    return []
+
+
+def test_serial_mode_runs_in_order_in_this_thread() -> None:
+    seen: list[tuple[str, int, int]] = []
+    done: list[int] = []
+    tasks = [Task(f"t{i}", _square, (i,), weight=i) for i in range(5)]
+    stats = run_tasks(tasks, lambda t, r, e: seen.append((t.key, r, threading.get_ident())), workers=1,
+                      progress=done.append)
+    assert [(k, r) for k, r, _ in seen] == [(f"t{i}", i * i) for i in range(5)]
+    assert {tid for *_, tid in seen} == {threading.get_ident()}
+    assert sum(done) == 10 and stats.on_driver == 5 and stats.on_ray == 0
+
+
+def test_embedded_mode_finishes_the_job_here_when_ray_cannot_start(monkeypatch: pytest.MonkeyPatch) -> None:
+    _no_ray(monkeypatch)
+    warned: list[str] = []
+    seen: list[tuple[str, int | None, str | None, int]] = []
+    tasks = [Task(f"t{i}", _square, (i,), weight=i) for i in range(6)]
+    stats = run_tasks(tasks, lambda t, r, e: seen.append((t.key, r, e, threading.get_ident())), workers=2,
+                      warn=warned.append)
+    # Every task once, longest first, in the caller's thread; one warning line, nothing lost.
+    assert [k for k, *_ in seen] == [f"t{i}" for i in reversed(range(6))]
+    assert all(r == int(k[1:]) ** 2 and e is None for k, r, e, _ in seen)
+    assert {tid for *_, tid in seen} == {threading.get_ident()}
+    assert len(warned) == 1 and "no space left on device" in warned[0] and "this process alone" in warned[0]
+    assert (stats.on_driver, stats.on_ray, stats.start_s) == (6, 0, 0.0)
+    assert not [t for t in threading.enumerate() if t.name == "drotrack-ray-lane"]
+
+
+def test_embedded_mode_a_failing_task_stops_the_job_with_its_own_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    _no_ray(monkeypatch)
+    tasks = [Task("ok", _square, (1,), weight=1), Task("bad", _fails, (2,), weight=2)]
+    with pytest.raises(ValueError, match="bug in task 2"):
+        run_tasks(tasks, lambda t, r, e: None, workers=2, warn=lambda line: None)
+    assert not [t for t in threading.enumerate() if t.name == "drotrack-ray-lane"]  # joined, not left running
+
+
+def test_cluster_mode_refuses_an_address_nothing_listens_on() -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(InputError, match="nothing answers there"):
+        run_tasks([Task("t", _square, (1,))], lambda t, r, e: None, ray_address=f"127.0.0.1:{port}", workers=None)
+
+
+# A job in a fresh interpreter (Ray is started there, not in pytest's process). The driver's
+# first task waits until a task has run in another process: it passes only if Ray's worker
+# joined the job while this process was working on it. Task functions live in __main__, so
+# Ray ships them to the worker by value.
+_LANES = r"""
+import json, os, sys, threading, time
+from pathlib import Path
+from drotrack_annotate.parallel import Task, run_tasks
+
+GATE = Path(sys.argv[1])
+DRIVER = os.getpid()
+
+def work(key, progress=None):
+    (GATE / f"{key}.{os.getpid()}").write_text("")
+    if os.getpid() == DRIVER:
+        deadline = time.monotonic() + 300
+        while not any(int(p.suffix[1:]) != DRIVER for p in GATE.iterdir()):
+            if time.monotonic() > deadline:
+                raise TimeoutError("no task ran on a Ray worker within 300 s")
+            time.sleep(0.05)
+    if progress is not None:
+        progress(10)
+    return os.getpid()
+
+seen, frames, main = [], [0], threading.get_ident()
+
+def on_result(t, r, e):
+    assert threading.get_ident() == main, "on_result outside the caller's thread"
+    seen.append((t.key, r, e))
+
+def progress(k):
+    assert threading.get_ident() == main, "progress outside the caller's thread"
+    frames[0] += k
+
+tasks = [Task(f"t{i}", work, (f"t{i}",), weight=10 - i) for i in range(6)]
+st = run_tasks(tasks, on_result, workers=2, progress=progress)
+print(json.dumps({"driver": DRIVER, "seen": seen, "frames": frames[0], "on_driver": st.on_driver,
+                  "on_ray": st.on_ray, "start_s": st.start_s, "run_s": st.run_s}))
+"""
+
+
+@pytest.mark.slow
+def test_embedded_mode_works_here_at_once_and_ray_workers_join(tmp_path: Path) -> None:
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
+    p = subprocess.run([sys.executable, "-c", _LANES, str(tmp_path)], capture_output=True, text=True,
+                       timeout=600, env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    keys = sorted(k for k, _, _ in out["seen"])
+    assert keys == [f"t{i}" for i in range(6)]  # every task exactly once
+    assert all(e is None for _, _, e in out["seen"])
+    pids = {r for _, r, _ in out["seen"]}
+    assert out["driver"] in pids and len(pids) == 2, pids  # this process and one Ray worker (2 - 1 CPUs)
+    ran = sorted(q.name for q in tmp_path.iterdir())
+    assert len(ran) == 6, ran  # no task ran twice (in both lanes)
+    assert out["on_driver"] + out["on_ray"] == 6 and out["on_driver"] >= 1 and out["on_ray"] >= 1
+    # The first task (the longest) is the driver's, started before Ray was up.
+    assert (tmp_path / f"t0.{out['driver']}").exists()
+    assert out["frames"] == 60  # the workers' progress reached the caller too
+    assert 0 < out["start_s"] < out["run_s"]
