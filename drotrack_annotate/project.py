@@ -376,12 +376,22 @@ def _parse(text: str, where: str) -> Box:
 
 def _set_threads() -> None:
     """One core per task, serial or on Ray: the same arithmetic (torch's reductions depend on
-    its thread count) and workers that do not fight over cores."""
-    import cv2
-    import torch
+    its thread count) and workers that do not fight over cores.
 
-    torch.set_num_threads(1)
+    torch is not imported for it: only presets with a CNN stage need torch (angular, the
+    default, does not), and its import is 1.7 CPU-seconds per process here, a fifth of a
+    six-sequence job. torch takes its thread count from ``OMP_NUM_THREADS`` when it is
+    imported later (tests/test_parallel.py checks it)."""
+    import sys
+
+    import cv2
+
     cv2.setNumThreads(1)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+    else:
+        os.environ["OMP_NUM_THREADS"] = "1"
 
 
 def _done(s: Any, track_id: int, start: int, preset: str) -> bool:

@@ -148,3 +148,20 @@ def test_embedded_mode_works_here_at_once_and_ray_workers_join(tmp_path: Path) -
     assert (tmp_path / f"t0.{out['driver']}").exists()
     assert out["frames"] == 60  # the workers' progress reached the caller too
     assert 0 < out["start_s"] < out["run_s"]
+
+
+def test_task_thread_settings_reach_a_torch_imported_later() -> None:
+    # A task's one-thread setting must hold for torch whether it was imported before (full
+    # preset in a warm process) or only later by the tracker (it is not imported for it).
+    code = ("import sys\nfrom drotrack_annotate.project import _set_threads\n"
+            "pre = sys.argv[1] == 'pre'\n"
+            "if pre:\n    import torch\n"
+            "_set_threads()\nassert pre or 'torch' not in sys.modules\n"
+            "import torch, cv2\nprint(torch.get_num_threads(), cv2.getNumThreads())\n")
+    env = dict(os.environ)
+    env.pop("OMP_NUM_THREADS", None)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
+    for when in ("pre", "post"):
+        p = subprocess.run([sys.executable, "-c", code, when], capture_output=True, text=True, timeout=300, env=env)
+        assert p.returncode == 0, p.stderr
+        assert p.stdout.split() == ["1", "1"], (when, p.stdout)
