@@ -17,6 +17,7 @@ the single-session commands never load it. Embedded Ray is started quietly on lo
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import queue as _q
@@ -33,6 +34,8 @@ from drotrack_annotate.errors import InputError
 PROGRESS_EVERY_S = 0.25
 #: Embedded Ray's object store: tasks return small values; do not take 30 % of a shared machine's RAM.
 OBJECT_STORE_BYTES = 256 * 1024 * 1024
+#: How much nicer than the driver an embedded Ray's processes (its workers included) run.
+RAY_NICE = 10
 #: The address every port of an embedded Ray listens on.
 LOOPBACK = "127.0.0.1"
 
@@ -127,6 +130,8 @@ class _RayLane(threading.Thread):
         self.t0 = time.perf_counter()
 
     def run(self) -> None:
+        if self.address is None:
+            _lower_priority()  # every process of the embedded Ray is started from this thread
         try:
             ray = start_ray(self.slots, self.address)
         except InputError as e:
@@ -291,6 +296,18 @@ def _run_cluster(tasks: Sequence[Task], on_result: OnResult, workers: int | None
     if failed:
         raise InputError(failed[0])
     return JobStats(driver.slots, driver.up_s, time.perf_counter() - t0 - driver.up_s, on_ray=driver.on_ray)
+
+
+def _lower_priority() -> None:
+    """This thread, and every process it starts, at ``RAY_NICE`` above the driver.
+
+    The driver's own lane does the job's first seconds alone and must not lose its CPU to
+    Ray's start (a dozen Python processes importing Ray): on a busy machine that start used
+    to make a 2-worker job slower than the serial one. With free cores the workers get whole
+    cores anyway. (Linux: nice is per thread and a child inherits its parent thread's.)"""
+    with contextlib.suppress(OSError, AttributeError):
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + RAY_NICE))
 
 
 def _require_ray() -> None:

@@ -107,11 +107,19 @@ def work(key, progress=None):
             if time.monotonic() > deadline:
                 raise TimeoutError("no task ran on a Ray worker within 300 s")
             time.sleep(0.05)
+        for d in Path("/proc").iterdir():  # the niceness of the Ray processes this one started
+            try:
+                st = (d / "stat").read_text()
+            except (OSError, ValueError):
+                continue
+            f = st[st.rindex(")") + 2:].split()
+            if d.name.isdigit() and int(f[1]) == DRIVER and st[st.index("(") + 1:st.rindex(")")] in ("gcs_server", "raylet"):
+                NICE[st[st.index("(") + 1:st.rindex(")")]] = int(f[16])
     if progress is not None:
         progress(10)
     return os.getpid()
 
-seen, frames, main = [], [0], threading.get_ident()
+seen, frames, main, NICE = [], [0], threading.get_ident(), {}
 
 def on_result(t, r, e):
     assert threading.get_ident() == main, "on_result outside the caller's thread"
@@ -124,7 +132,8 @@ def progress(k):
 tasks = [Task(f"t{i}", work, (f"t{i}",), weight=10 - i) for i in range(6)]
 st = run_tasks(tasks, on_result, workers=2, progress=progress)
 print(json.dumps({"driver": DRIVER, "seen": seen, "frames": frames[0], "on_driver": st.on_driver,
-                  "on_ray": st.on_ray, "start_s": st.start_s, "run_s": st.run_s}))
+                  "on_ray": st.on_ray, "start_s": st.start_s, "run_s": st.run_s, "nice": NICE,
+                  "driver_nice": os.nice(0)}))
 """
 
 
@@ -148,6 +157,9 @@ def test_embedded_mode_works_here_at_once_and_ray_workers_join(tmp_path: Path) -
     assert (tmp_path / f"t0.{out['driver']}").exists()
     assert out["frames"] == 60  # the workers' progress reached the caller too
     assert 0 < out["start_s"] < out["run_s"]
+    # Ray's start does not take the driver's CPU: its processes run nicer than the driver.
+    assert set(out["nice"]) == {"gcs_server", "raylet"}, out["nice"]
+    assert all(v >= min(19, out["driver_nice"] + parallel.RAY_NICE) for v in out["nice"].values()), out
 
 
 def test_task_thread_settings_reach_a_torch_imported_later() -> None:
