@@ -215,7 +215,7 @@ class _Driver:
         elif kind == "slots":
             self.slots = item[1]
         elif kind == "failed":
-            self.warn(f"{item[1]}; the job goes on in this process alone")
+            self.warn(item[1])
         elif kind == "raise":
             raise item[1]
         elif kind == "done":
@@ -245,8 +245,9 @@ def _run_embedded(tasks: Sequence[Task], on_result: OnResult, workers: int,
 
     Ray takes seconds to start (its processes, then each worker's imports of torch and the
     tracker); a small job used to wait for all of it before its first frame. Now this process
-    starts on the longest task at once, Ray's workers claim the next tasks as they come up,
-    and a job that ends before Ray is up has lost nothing but Ray's start-up CPU. Every task
+    starts on the longest task at once and Ray's workers claim the next tasks as they come up.
+    A job that ends before Ray is up still waits for its start to finish and shuts it down
+    (a Ray stopped half-started would leave processes behind or abort this one). Every task
     runs the same function with the same one-thread settings in either lane, so the results
     do not depend on which lane ran it.
     """
@@ -255,7 +256,7 @@ def _run_embedded(tasks: Sequence[Task], on_result: OnResult, workers: int,
     queue = _Queue(tasks)
     stop = threading.Event()
     lane = _RayLane(queue, _q.SimpleQueue(), workers - 1, None, stop, progress is not None, live=False)
-    driver = _Driver(lane, on_result, progress, warn)
+    driver = _Driver(lane, on_result, progress, lambda line: warn(f"{line}; the job goes on in this process alone"))
 
     def local_progress(k: int) -> None:
         if progress is not None:

@@ -83,8 +83,9 @@ def test_cluster_mode_refuses_an_address_nothing_listens_on() -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    with pytest.raises(InputError, match="nothing answers there"):
+    with pytest.raises(InputError, match="nothing answers there") as e:
         run_tasks([Task("t", _square, (1,))], lambda t, r, e: None, ray_address=f"127.0.0.1:{port}", workers=None)
+    assert "alone" not in str(e.value)  # a cluster job does not fall back to this process
 
 
 # A job in a fresh interpreter (Ray is started there, not in pytest's process). The driver's
