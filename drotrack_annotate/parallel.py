@@ -135,6 +135,10 @@ class _RayLane(threading.Thread):
         try:
             ray = start_ray(self.slots, self.address)
         except InputError as e:
+            ray = sys.modules.get("ray")
+            if ray is not None:  # what a start that failed half-way did start
+                with contextlib.suppress(Exception):
+                    ray.shutdown()
             self.out.put(("failed", str(e)))
             self.out.put(("done", None))
             return
@@ -408,7 +412,9 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
             # address is exactly 127.0.0.1 (single-machine mode keeps it so), else to all interfaces.
             ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
                      _node_ip_address=LOOPBACK, dashboard_host=LOOPBACK, **kw)
-    except (ConnectionError, RuntimeError, ValueError) as e:
+    except Exception as e:  # noqa: BLE001 - Ray raises bare Exception too ("node timed out during startup")
+        # Not starting or reaching Ray is never a bug in the tasks: one line, and an embedded
+        # job goes on in this process (on a machine at load 25 Ray's start timed out here).
         where = f"the Ray cluster at {ray_address}" if ray_address else "an embedded Ray"
         raise InputError(f"cannot start {where}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     return ray

@@ -69,6 +69,24 @@ def test_embedded_mode_finishes_the_job_here_when_ray_cannot_start(monkeypatch: 
     assert not [t for t in threading.enumerate() if t.name == "drotrack-ray-lane"]
 
 
+def test_a_ray_that_times_out_starting_is_a_warning_and_the_job_finishes_here(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Ray raises a bare Exception when its node does not come up in time (seen at load 25).
+    ray = pytest.importorskip("ray")
+
+    def init(*args: object, **kwargs: object) -> None:
+        raise Exception("The current node timed out during startup. This could happen because ...")
+
+    monkeypatch.setattr(ray, "init", init)
+    with pytest.raises(InputError, match="cannot start an embedded Ray: The current node timed out during startup"):
+        parallel.start_ray(1, None)
+    warned: list[str] = []
+    seen: list[str] = []
+    stats = run_tasks([Task(f"t{i}", _square, (i,)) for i in range(3)], lambda t, r, e: seen.append(t.key),
+                      workers=2, warn=warned.append)
+    assert sorted(seen) == ["t0", "t1", "t2"] and stats.on_driver == 3
+    assert len(warned) == 1 and "timed out during startup" in warned[0]
+
+
 def test_embedded_mode_a_failing_task_stops_the_job_with_its_own_error(monkeypatch: pytest.MonkeyPatch) -> None:
     _no_ray(monkeypatch)
     tasks = [Task("ok", _square, (1,), weight=1), Task("bad", _fails, (2,), weight=2)]
