@@ -71,7 +71,12 @@ def engine_params(name: str) -> DroTrackParams | None:
     if name == "nano":
         return None
     if name == "hybrid":
-        return dataclasses.replace(preset(HYBRID_DROTRACK), name="hybrid")
+        p = preset(HYBRID_DROTRACK)
+        # The extent stage stays out of the hybrid's DroTrack: where NanoTrack is consulted its
+        # box has the better size, and DroTrack's pulled size cost car14 its re-entry takeover
+        # (AUC 0.676 -> 0.463) and Gull2 three corrections (2.95 -> 3.38 /100) in the merged
+        # run (benchmarks/FAILURES.md, "after the merge").
+        return dataclasses.replace(p, name="hybrid", extent=dataclasses.replace(p.extent, enabled=False))
     return preset(name)
 
 
