@@ -130,7 +130,10 @@ def test_a_target_driving_out_of_the_view_is_lost_at_once(shared_data) -> None:
     v = res[found].diagnostics.recovery
     assert v.accepted and any(np.isfinite(v.psr)) and max(x for x in v.psr if np.isfinite(x)) >= ReentryParams().verify_psr
     off = _run(OFF, frames, gt)
-    assert sum(off[i].box is not None for i in absent) >= 3  # without it: boxes on the road at the edge
+    # Without it: a box on the road at the edge (one coasting frame now that the extent shrinks
+    # the box to the car and LK gives up; eight before it) and the car never found again.
+    assert any(off[i].box is not None for i in absent)
+    assert all(off[i].box is None for i in range(absent[-1] + 1, len(gt)))
 
 
 def test_paper_presets_and_params() -> None:

@@ -954,6 +954,12 @@ class DroTrack:
         # The last good box stays the place where recovery looks; the result carries no box.
         self._lost = True
         self._lost_frames = 0
+        # The recovery matches the template and the filter, which know the target at its
+        # distance, not the extent's shape changes (``extent``: 0.95 on car14 put the re-entered
+        # car below the search's peaks): the lost box is the size without them, and the fits
+        # before the loss do not carry over to the re-found target.
+        self._w, self._h = self._w / self._shape[0], self._h / self._shape[1]
+        self._shape, self._extent_prev, self._extent_recent = (1.0, 1.0), None, ()
         self._carry = reentry_mod.shrink(frame, self.params.reentry) if self.params.reentry.enabled else None
         k = replace(kdiag, reason=reason) if kdiag is not None else ConfidenceDiagnostics(reason=reason)
         return self._result(None, TrackStatus.LOST, confidence, cdiag, fdiag, None, None, None, k, tm, t_start)
