@@ -217,3 +217,32 @@ def test_a_second_zoom_or_a_pan_before_the_first_zooms_picture_is_shown_keeps_th
         c.close()
         app.stop()
         s.close()
+
+
+def test_the_panels_slider_write_never_navigates_or_deadlocks_when_the_frame_moved_meanwhile(tmp_path):
+    """Another thread's goto can land between a refresh composing frame N and its panels
+    writing the slider: the slider's on_update then saw the slider != view.frame and went back
+    to N, re-entering refresh under its own render_lock (the review server hung)."""
+    root = tmp_path / "d.session"
+    make_ui_session(root, n=12)
+    s = Session.open(root, autosave_s=None)
+    app = ReviewApp(s, port=0, reviewer="pat").start()
+    c = FakeClient(app.port, query=token_query(app))
+    try:
+        view = wait_for(lambda: next((v for v in app.views() if v.shown_count), None), what="first frame")
+        # Another thread's goto lands while the panels write the slider (a callback that runs
+        # first in the same write, as viser runs them in order, in the writer's thread).
+        cbs = view.w.slider._impl.update_cb
+        cbs.insert(0, lambda _ev: setattr(view, "frame", 9))
+        with view.lock:
+            view.frame = 4
+        done = threading.Thread(target=lambda: app.refresh(view, force_panels=True), daemon=True)
+        done.start()
+        done.join(60)
+        assert not done.is_alive(), "refresh deadlocked on its own render_lock"
+        cbs.pop(0)
+        assert view.frame == 9 and view.shown_key[0] == 4  # the panels' write did not navigate
+    finally:
+        c.close()
+        app.stop()
+        s.close()

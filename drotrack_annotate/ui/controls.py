@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.types import FrameState
+from drotrack_annotate.ui.display import IN_PANEL_UPDATE
 from drotrack_annotate.ui.player import MAX_FPS
 from drotrack_annotate.ui.state import int_in, run_id_of, validate_reviewer
 
@@ -156,7 +157,7 @@ class ControlPanel:
 
         @w.slider.on_update
         def _(_ev: Any) -> None:
-            if w.slider.value == view.frame:
+            if w.slider.value == view.frame or getattr(IN_PANEL_UPDATE, "view", None) is view:
                 return  # the app moved it to the frame shown (also from inside a refresh)
             self._guard(view, lambda: self.goto(view, int_in(w.slider.value, 0, self.n - 1, "frame")))
 

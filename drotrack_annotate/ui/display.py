@@ -8,6 +8,7 @@ A part of :class:`~drotrack_annotate.ui.app.ReviewApp`. The drawing and encoding
 
 from __future__ import annotations
 
+import threading
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -43,6 +44,10 @@ def send_width(max_width: int | None, canvas_w: int) -> int | None:
     None when neither is known."""
     caps = [c for c in (max_width, canvas_w) if c]
     return min(caps) if caps else None
+
+
+#: The view whose panels this thread is updating inside ``refresh`` (see there).
+IN_PANEL_UPDATE = threading.local()
 
 
 class FrameDisplay:
@@ -165,7 +170,13 @@ class FrameDisplay:
                     with view.lock:
                         view.panels_due = view.panels_late = None
                     view.panel_key = panel_key
-                    self._update_panels(view, lab, diag, run_id)
+                    # The panels' own slider write (the frame shown) must not navigate: its
+                    # on_update runs here, under render_lock, and a goto would wait on it.
+                    IN_PANEL_UPDATE.view = view
+                    try:
+                        self._update_panels(view, lab, diag, run_id)
+                    finally:
+                        IN_PANEL_UPDATE.view = None
         if sent and not view.follow_tracking:
             # Stepping and playback go forward: have the next frame ready. (Not while following
             # the tracker: the next display is frames away, and the CPU is the tracker's.)
