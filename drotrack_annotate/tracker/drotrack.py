@@ -190,7 +190,9 @@ class DroTrack:
         # Both tolerances are full-resolution pixels: a half-size preset halves every residual.
         self._bg_lock = recentre_mod.BackgroundLock(self.params.recentre.window, self.params.recentre.tol * s)
         self._cam_tracker = recentre_mod.CameraTracker(rigid=self.params.recentre.rigid * s)
-        first = recentre_mod.colour_shift(frame, self._likelihood, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.recentre.base) if self._likelihood is not None else None
+        # The reviewer's box's own target-colour level, which recentre.below_first compares with
+        # (only computed when the stage is on: it is off by default, and this runs on every re-init).
+        first = recentre_mod.colour_shift(frame, self._likelihood, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.recentre.base) if self.params.recentre.enabled and self._likelihood is not None else None
         self._lik0 = first.mean_likelihood if first is not None else 0.0
         ep = self.params.extent
         self._extent_prev: tuple[float, float] | None = None  # the last fit's size, for ``extent.steady``
