@@ -23,6 +23,7 @@ value and :func:`learn` returns a new one.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -32,6 +33,17 @@ import numpy as np
 from drotrack_annotate.params import DCFParams
 
 _BINS = 9  # unsigned gradient orientations, as in HOG
+#: An angle in [0, 2 pi] times _BINS / pi falls in [0, 18]: its unsigned orientation bin.
+_MOD_BINS = np.arange(2 * _BINS + 1, dtype=np.intp) % _BINS
+
+
+@functools.lru_cache(maxsize=64)
+def _cell_offsets(hh: int, ww: int, cell: int, gw: int) -> np.ndarray:
+    """(hh, ww) intp: each pixel's cell index times _BINS (the grid is fixed per model, so
+    this is built once, not on every frame). Read-only: callers add to a copy."""
+    out = ((np.arange(hh) // cell)[:, None] * gw + (np.arange(ww) // cell)[None, :]) * _BINS
+    out.setflags(write=False)
+    return out
 
 
 @dataclass(frozen=True)
@@ -121,14 +133,17 @@ def features(img: np.ndarray, grid: tuple[int, int], color: bool) -> np.ndarray:
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=1)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=1)
     mag, ang = cv2.cartToPolar(gx, gy)
-    b = (ang * (_BINS / math.pi)).astype(np.int32) % _BINS  # unsigned: opposite gradients alike
-    # One bincount over (cell, orientation) pools every channel at once.
-    cells = (np.arange(hh) // cell)[:, None] * gw + (np.arange(ww) // cell)[None, :]
-    hog = np.bincount((cells * _BINS + b).ravel(), weights=mag.ravel(), minlength=gh * gw * _BINS)
+    # One bincount over (cell, orientation) pools every channel at once; the orientation is
+    # folded to unsigned (opposite gradients alike) by a table instead of a modulo.
+    b = _MOD_BINS.take((ang * (_BINS / math.pi)).astype(np.int32))
+    b += _cell_offsets(hh, ww, cell, gw)
+    hog = np.bincount(b.ravel(), weights=mag.ravel(), minlength=gh * gw * _BINS)
     hog = hog.reshape(gh, gw, _BINS).astype(np.float32) * (1.0 / (cell * cell))
     energy = cv2.blur((hog * hog).sum(axis=2), (3, 3), borderType=cv2.BORDER_REFLECT)
     hog = np.minimum(hog / np.sqrt(energy + 1e-4)[..., None], 0.4)  # clipped as HOG's 0.2 of a 4-cell block
-    mean = gray.reshape(gh, cell, gw, cell).mean(axis=(1, 3))
+    # Each cell's mean: INTER_AREA at an integer factor is the same sums (checked bit for bit
+    # against ``reshape(gh, cell, gw, cell).mean(axis=(1, 3))``) at a ninth of numpy's cost.
+    mean = cv2.resize(gray, (gw, gh), interpolation=cv2.INTER_AREA)
     chans = [hog, (mean - 0.5)[..., None]]
     if color:
         lab = cv2.cvtColor(img, cv2.COLOR_BGR2Lab).astype(np.float32).reshape(gh, cell, gw, cell, 3).mean(axis=(1, 3))
@@ -174,8 +189,11 @@ def learn(model: DCFModel, frame: np.ndarray, centre: tuple[float, float], size:
 
 
 def _update(model: DCFModel, x: np.ndarray, r: float) -> DCFModel:
-    num = (1 - r) * model.num + r * (model.label[..., None] * np.conj(x))
-    den = (1 - r) * model.den + r * (x.real**2 + x.imag**2).sum(axis=2)
+    # The numerator in place on a fresh array: the same operations, fewer (large) temporaries.
+    num = model.label[..., None] * np.conj(x)
+    num *= r
+    num += (1 - r) * model.num
+    den = (1 - r) * model.den + r * (x.real**2 + x.imag**2).sum(axis=2)  # its dtype follows x's
     return DCFModel(num=num, den=den, label=model.label, window=model.window, grid=model.grid, pad=model.pad)
 
 
@@ -212,8 +230,8 @@ def psr(resp: np.ndarray, exclude: int) -> float:
     ``(2 * exclude + 1)``-cell square around the peak (circularly)."""
     gh, gw = resp.shape
     iy, ix = np.unravel_index(int(np.argmax(resp)), resp.shape)
-    ys = np.unique(np.arange(iy - exclude, iy + exclude + 1) % gh)
-    xs = np.unique(np.arange(ix - exclude, ix + exclude + 1) % gw)
+    ys = sorted({(iy + k) % gh for k in range(-exclude, exclude + 1)})
+    xs = sorted({(ix + k) % gw for k in range(-exclude, exclude + 1)})
     sq = resp[np.ix_(ys, xs)]
     n = resp.size - sq.size
     if n < 2:
