@@ -20,6 +20,28 @@ from drotrack_annotate.params import FlowParams
 from drotrack_annotate.tracker.diagnostics import FlowDiagnostics
 
 
+def median(values: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """``np.median(values, axis)`` for the few points a frame tracks, bit for bit, at a fraction
+    of its overhead (np.median's machinery costs ~10 us a call, and a frame makes about eight):
+    the middle of a sort, the two middles' mean (summed in the array's dtype, then halved, as
+    np.mean does) for an even count, NaN where NaN is present. ``axis`` None: the flattened
+    array. Returns a numpy scalar or array of ``values``' dtype, as np.median does."""
+    a = np.sort(values, axis=axis)  # flattened when axis is None; NaNs sort last
+    a = np.moveaxis(a, axis, 0) if axis not in (None, 0) else a
+    n = a.shape[0]
+    if n == 0:
+        return np.median(values, axis=axis)  # its NaN and warning for an empty input
+    k = n // 2
+    m = a[k] if n % 2 else (a[k - 1] + a[k]) / 2
+    if a.dtype.kind in "fc":
+        nan = np.isnan(a[-1])
+        if np.ndim(m) == 0:
+            return a[-1] if nan else m
+        if nan.any():
+            m = np.where(nan, a[-1], m)
+    return m
+
+
 def roi_around(
     box: tuple[float, float, float, float], frame_w: int, frame_h: int, params: FlowParams
 ) -> tuple[int, int, int, int]:
@@ -95,10 +117,10 @@ def track_points(
         tracked=n,
         survived=int(good.sum()),
         status_ok=int(ok.sum()),
-        fb_error=float(np.median(fb[ok])) if ok.any() else float("nan"),
-        lk_error=float(np.median(err[ok])) if ok.any() else float("nan"),
-        dx=float(np.median(d[:, 0])) if len(d) else float("nan"),
-        dy=float(np.median(d[:, 1])) if len(d) else float("nan"),
+        fb_error=float(median(fb[ok])) if ok.any() else float("nan"),
+        lk_error=float(median(err[ok])) if ok.any() else float("nan"),
+        dx=float(median(d[:, 0])) if len(d) else float("nan"),
+        dy=float(median(d[:, 1])) if len(d) else float("nan"),
     )
 
 
@@ -146,18 +168,18 @@ def median_flow(
     ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1) & np.isfinite(fb)
     if ok.sum() < 4:
         return None
-    med = float(np.median(fb[ok]))
+    med = float(median(fb[ok]))
     good = ok & (fb <= med) & (fb < params.fb_threshold * 2)
     if good.sum() < 4:
         return None
     d = p1[good] - pts[good]
-    dx, dy = float(np.median(d[:, 0])), float(np.median(d[:, 1]))
+    dx, dy = float(median(d[:, 0])), float(median(d[:, 1]))
     a, b = pts[good], p1[good]
     i, j = np.triu_indices(len(a), 1)
     d0 = np.linalg.norm(a[i] - a[j], axis=1)
     d1 = np.linalg.norm(b[i] - b[j], axis=1)
     keep = d0 > 1.0
-    scale = float(np.median(d1[keep] / d0[keep])) if keep.any() else 1.0
+    scale = float(median(d1[keep] / d0[keep])) if keep.any() else 1.0
     return dx, dy, scale, int(good.sum()), med
 
 

@@ -40,12 +40,14 @@ uses the corners' ratio whenever two or more survive and the angular factor othe
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 
 from drotrack_annotate.params import ScalingParams
 from drotrack_annotate.tracker.diagnostics import ScalingDiagnostics
+from drotrack_annotate.tracker.flow import median
 
 HALF_PI = math.pi / 2.0
 
@@ -77,13 +79,19 @@ def point_scale(old: np.ndarray, new: np.ndarray, min_dist: float = 3.0) -> floa
     n = len(old)
     if n < 2:
         return float("nan")
-    i, j = np.triu_indices(n, 1)
+    i, j = _pairs(n)
     d0 = np.linalg.norm(old[i] - old[j], axis=1)
     d1 = np.linalg.norm(new[i] - new[j], axis=1)
     ok = d0 >= min_dist
     if ok.sum() < 1:
         return float("nan")
-    return float(np.median(d1[ok] / d0[ok]))
+    return float(median(d1[ok] / d0[ok]))
+
+
+@functools.lru_cache(maxsize=128)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    # np.triu_indices costs more than the rest of point_scale; n is the few tracked corners.
+    return np.triu_indices(n, 1)
 
 
 def point_scale_xy(old: np.ndarray, new: np.ndarray, min_dist: float = 3.0) -> tuple[float, float]:
