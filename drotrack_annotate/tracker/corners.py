@@ -34,7 +34,8 @@ def color_hist(patch_bgr: np.ndarray, bins: int) -> np.ndarray:
 
 def hist_similarity(a: np.ndarray, b: np.ndarray) -> float:
     """Histogram correlation (Eq. 1, ``HISTCMP_CORREL``) in [-1, 1]; 0 when one is flat."""
-    v = float(cv2.compareHist(a.astype(np.float32), b.astype(np.float32), cv2.HISTCMP_CORREL))
+    # asarray: no copy of a float32 histogram (astype copied both on every call).
+    v = float(cv2.compareHist(np.asarray(a, np.float32), np.asarray(b, np.float32), cv2.HISTCMP_CORREL))
     # compareHist gives 1.0 for two constant histograms and may give nan-ish for flat ones.
     return v if math.isfinite(v) else 0.0
 
