@@ -76,7 +76,7 @@ from drotrack_annotate.tracker import extent as extent_mod
 from drotrack_annotate.tracker import recentre as recentre_mod
 from drotrack_annotate.tracker import reentry as reentry_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
-from drotrack_annotate.tracker.flow import camera_motion, camera_transform, median, median_flow, roi_around, track_points, window_for
+from drotrack_annotate.tracker.flow import camera_transform, median, median_flow, roi_around, track_points, track_points_with, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale, point_scale_xy
@@ -251,16 +251,42 @@ class DroTrack:
         win = window_for(self._w, self._h, p.flow)
         vel = (float(self._vel[0]), float(self._vel[1])) if p.flow.velocity_rate > 0 else None
         self._cam = None
+        # One estimate of the camera's motion a frame (a 2x3 similarity, ROI coordinates), for
+        # every stage that needs it: the flow's prediction, the re-centring's gate, the
+        # background-point filter (the lost target's carry runs only while lost, without LK).
+        self._frame_cam: np.ndarray | None = None
+        self._frame_cam_done = False
+        prev_box = (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h)
+        cam_pts = None
         if p.flow.camera_motion:
             # The camera's motion at the box now, plus the target's own recent motion on top of
             # the camera's: a jerk of the drone moves the prediction with it.
             tcm = time.perf_counter()
-            self._cam = camera_motion(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), p.flow)
-            if self._cam is not None:
+            roi_box = (prev_box[0] - x0, prev_box[1] - y0, self._w, self._h)
+            self._frame_cam, self._frame_cam_done = camera_transform(self._prev_gray, cur_gray, roi_box, p.flow), True
+            if self._frame_cam is not None:
+                self._cam = recentre_mod.displacement(self._frame_cam, roi_box, (0, 0))  # flow.camera_motion's figure
                 rel = self._rel_vel if p.flow.velocity_rate > 0 else np.zeros(2)
                 vel = (self._cam[0] + float(rel[0]), self._cam[1] + float(rel[1]))
             tm["camera"] = (time.perf_counter() - tcm) * _ms
-        new, good, fdiag = track_points(self._prev_gray, cur_gray, self._points - org, p.flow, win, vel)
+        elif p.recentre.enabled and p.recentre.gate and self._likelihood is not None:
+            # The re-centring's followed background corners ride along the target's LK call
+            # (its pyramids), instead of a call of their own every frame.
+            tcm = time.perf_counter()
+            if self._bg_lock.frame != self._count - 1:
+                self._cam_tracker.reset()  # a jump, a coast or a loss since: the motion runs afresh
+            cam_pts = self._cam_tracker.prepare(self._prev_gray, cur_gray, (x0, y0), prev_box)
+            self._frame_cam_done = cam_pts is None
+            tm["camera"] = (time.perf_counter() - tcm) * _ms
+        new, good, fdiag, cam_new, cam_st = track_points_with(self._prev_gray, cur_gray, self._points - org, cam_pts, p.flow, win, vel)
+        if cam_pts is not None:
+            tcm = time.perf_counter()
+            if cam_new is not None and cam_st is not None:
+                self._frame_cam = self._cam_tracker.finish(cam_pts, cam_new, cam_st, (x0, y0))
+            else:
+                self._cam_tracker.reset()
+            self._frame_cam_done = True
+            tm["camera"] += (time.perf_counter() - tcm) * _ms
         cdiag = CornerDiagnostics()
         tm["corners"] = 0.0
         if not good.any():
@@ -687,15 +713,15 @@ class DroTrack:
         s = self.s
         nx, ny = cx, cy
         if self._bg_lock.frame != self._count - 1:
-            self._bg_lock.reset()  # a jump, a coast or a loss since: the motion runs afresh
-            self._cam_tracker.reset()
+            self._bg_lock.reset()  # a jump, a coast or a loss since: the motion runs afresh (the camera's points were reset in update)
         self._bg_lock.frame = self._count
         if not rp.gate or self._bg_lock.locked:
             sh = recentre_mod.colour_shift(frame, self._likelihood, (cx / s, cy / s), (w / s, h / s), rp.base)  # type: ignore[arg-type]
             if sh is not None and sh.mean_likelihood >= rp.min_likelihood and (rp.below_first >= 1.0 or sh.mean_likelihood < rp.below_first * self._lik0):
                 nx, ny = cx + rp.blend * (sh.cx * s - cx), cy + rp.blend * (sh.cy * s - cy)
         if rp.gate:
-            cam = self._cam_tracker.step(self._prev_gray, cur_gray, org, (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h))
+            # This frame's camera estimate (update: the corners followed along the target's LK).
+            cam = None if self._frame_cam is None else recentre_mod.displacement(self._frame_cam, (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h), org)
             ex, ey = (nx, ny) if rp.count_shift else (cx, cy)
             self._bg_lock.push(None if cam is None else (ex - self._cx - cam[0], ey - self._cy - cam[1]))
         return nx, ny, (nx, ny) != (cx, cy)
@@ -711,7 +737,11 @@ class DroTrack:
         self._bg_frame = self._count
         x0, y0 = org
         old = self._points - np.array([x0, y0], np.float32)
-        m = camera_transform(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), self.params.flow, max_side=128)
+        if self._frame_cam_done:
+            m = self._frame_cam  # this frame's estimate, made for the flow's prediction or the re-centring
+        else:
+            m = camera_transform(self._prev_gray, cur_gray, (self._cx - self._w / 2 - x0, self._cy - self._h / 2 - y0, self._w, self._h), self.params.flow, max_side=128)
+            self._frame_cam, self._frame_cam_done = m, True
         if m is None:
             # No background to compare with (sky, open water): nothing is judged, sums restart.
             self._bg_acc, self._bg_age = np.zeros((n, 2), np.float64), np.zeros(n, np.int32)

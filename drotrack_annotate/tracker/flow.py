@@ -88,10 +88,33 @@ def track_points(
     Returns ``(new_points (N, 2) float32, good (N,) bool, diagnostics)``; ``new_points`` of
     bad points are meaningless.
     """
+    new, good, diag, _, _ = track_points_with(prev_gray, cur_gray, points, None, params, win, guess)
+    return new, good, diag
+
+
+def track_points_with(
+    prev_gray: np.ndarray,
+    cur_gray: np.ndarray,
+    points: np.ndarray,
+    extra: np.ndarray | None,
+    params: FlowParams,
+    win: int | None = None,
+    guess: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, FlowDiagnostics, np.ndarray | None, np.ndarray | None]:
+    """:func:`track_points`, and ``extra`` (M, 2) points (the background's, for the camera's
+    motion) in the same forward LK call: LK's cost is mostly building the two pyramids, so a
+    second estimator's points cost little here and a whole call of their own. Each point is
+    tracked on its own, so the target's results are those of :func:`track_points` whatever
+    ``extra`` holds; the extra points start where they are (no ``guess``) and get no backward
+    check. Returns track_points' three values, then the extra points' (M, 1, 2) float32 new
+    positions and (M,) status (None without ``extra``)."""
     n = len(points)
+    m = 0 if extra is None else len(extra)
     if n == 0 or prev_gray.size == 0 or prev_gray.shape != cur_gray.shape:
-        return np.zeros((n, 2), np.float32), np.zeros(n, bool), FlowDiagnostics(tracked=n)
+        fail = np.zeros((m, 1), np.uint8) if m else None
+        return np.zeros((n, 2), np.float32), np.zeros(n, bool), FlowDiagnostics(tracked=n), (None if not m else extra.reshape(-1, 1, 2).astype(np.float32)), fail
     p0 = points.reshape(-1, 1, 2).astype(np.float32)
+    e0 = extra.reshape(-1, 1, 2).astype(np.float32) if m else None
     lk = dict(
         winSize=(win or params.win_size, win or params.win_size),
         maxLevel=params.max_level,
@@ -100,10 +123,16 @@ def track_points(
     )
     if guess is not None and (guess[0] or guess[1]):
         init = (p0 + np.array(guess, np.float32).reshape(1, 1, 2)).astype(np.float32)
-        p1, st1, err1 = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, init, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        if m:
+            init = np.concatenate([init, e0])
+        p1, st1, err1 = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0 if not m else np.concatenate([p0, e0]), init, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        e1, est = (p1[n:], st1[n:]) if m else (None, None)
+        p1, st1, err1 = p1[:n], st1[:n], err1[:n]
         p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur_gray, prev_gray, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
     else:
-        p1, st1, err1 = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, None, **lk)
+        p1, st1, err1 = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0 if not m else np.concatenate([p0, e0]), None, **lk)
+        e1, est = (p1[n:], st1[n:]) if m else (None, None)
+        p1, st1, err1 = p1[:n], st1[:n], err1[:n]
         p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur_gray, prev_gray, p1, None, **lk)
     p1 = p1.reshape(-1, 2)
     fb = np.linalg.norm(p0r.reshape(-1, 2) - points.reshape(-1, 2), axis=1)
@@ -121,7 +150,7 @@ def track_points(
         lk_error=float(median(err[ok])) if ok.any() else float("nan"),
         dx=float(median(d[:, 0])) if len(d) else float("nan"),
         dy=float(median(d[:, 1])) if len(d) else float("nan"),
-    )
+    ), e1, est
 
 
 def grid_points(box: tuple[float, float, float, float], n: int, inset: float = 0.1) -> np.ndarray:

@@ -175,7 +175,23 @@ class CameraTracker:
         self, prev_gray: np.ndarray, cur_gray: np.ndarray, org: tuple[int, int], box: tuple[float, float, float, float]
     ) -> tuple[float, float] | None:
         """(dx, dy) of the background at the centre of ``box`` (x, y, w, h, frame coordinates)
-        between the two ROIs (the same frame region, origin ``org``), or None."""
+        between the two ROIs (the same frame region, origin ``org``), or None. Its own LK call;
+        the tracker instead has :meth:`prepare`'s points ride along the target's (one pyramid)."""
+        p0 = self.prepare(prev_gray, cur_gray, org, box)
+        if p0 is None:
+            return None
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, None, winSize=(11, 11), maxLevel=3,
+                                             criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
+        m = self.finish(p0, p1, st, org)
+        return None if m is None else displacement(m, box, org)
+
+    def prepare(
+        self, prev_gray: np.ndarray, cur_gray: np.ndarray, org: tuple[int, int], box: tuple[float, float, float, float]
+    ) -> np.ndarray | None:
+        """The background points to follow from ``prev_gray`` into ``cur_gray`` (ROIs of the same
+        frame region, origin ``org``; ``box`` x, y, w, h in frame coordinates): (K, 1, 2) float32
+        in ROI coordinates, or None (cooling down, nothing to follow). Pass their LK result to
+        :meth:`finish`."""
         if self._cooldown > 0:
             self._cooldown -= 1
             return None
@@ -213,9 +229,14 @@ class CameraTracker:
             self._fail()
             return None
         self._age += 1
-        p0 = (self._pts - o).astype(np.float32)
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_gray, cur_gray, p0, None, winSize=(11, 11), maxLevel=3,
-                                             criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
+        return (self._pts - o).astype(np.float32)
+
+    def finish(self, p0: np.ndarray, p1: np.ndarray, st: np.ndarray, org: tuple[int, int]) -> np.ndarray | None:
+        """The camera's motion as a 2x3 similarity (ROI coordinates, prev -> cur) from
+        :meth:`prepare`'s points ``p0`` and where LK took them (``p1``, status ``st``), or None
+        when too few track, RANSAC keeps too few or the background does not move as one."""
+        o = np.array(org, np.float32).reshape(1, 1, 2)
+        p0, p1 = p0.reshape(-1, 1, 2), p1.reshape(-1, 1, 2)
         ok = st.reshape(-1) == 1
         if ok.sum() < 6:
             self._fail()
@@ -232,6 +253,13 @@ class CameraTracker:
             # A background that does not move as one (waves, spray): no camera to compare with.
             self._fail()
             return None
-        c = np.array([x + w / 2 - org[0], y + h / 2 - org[1], 1.0])
-        moved = m @ c
-        return float(moved[0] - c[0]), float(moved[1] - c[1])
+        return m
+
+
+def displacement(m: np.ndarray, box: tuple[float, float, float, float], org: tuple[int, int]) -> tuple[float, float]:
+    """(dx, dy) that the 2x3 ROI-coordinate motion ``m`` gives the centre of ``box`` (x, y, w,
+    h, frame coordinates; the ROI's origin ``org``)."""
+    x, y, w, h = box
+    c = np.array([x + w / 2 - org[0], y + h / 2 - org[1], 1.0])
+    moved = m @ c
+    return float(moved[0] - c[0]), float(moved[1] - c[1])
