@@ -56,9 +56,10 @@ def _box_and_ring(frame: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray] 
         return None
     step = max(1, int(math.sqrt((x1 - x0) * (y1 - y0) / MAX_SAMPLES)))
     big = frame[y0:y1:step, x0:x1:step]
-    ys = np.arange(y0, y1, step)[:, None]
-    xs = np.arange(x0, x1, step)[None, :]
-    inside = (xs >= box.x) & (xs < box.x2) & (ys >= box.y) & (ys < box.y2)
+    ys = np.arange(y0, y1, step)
+    xs = np.arange(x0, x1, step)
+    # The row and column tests once each, then one outer AND (not four full-size comparisons).
+    inside = ((ys >= box.y) & (ys < box.y2))[:, None] & ((xs >= box.x) & (xs < box.x2))[None, :]
     idx = _bin_index(big)
     if not inside.any() or inside.all():
         return None
@@ -104,9 +105,9 @@ def edge_spill(frame: np.ndarray, box: Box) -> float:
     g = grey.astype(np.float32)
     mag = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1))
     # Pixel centres back in frame coordinates (the shrunk grid spans the same rectangle).
-    ys = y0 + (np.arange(mag.shape[0])[:, None] + 0.5) * (y1 - y0) / mag.shape[0] - 0.5
-    xs = x0 + (np.arange(mag.shape[1])[None, :] + 0.5) * (x1 - x0) / mag.shape[1] - 0.5
-    inside = (xs >= box.x) & (xs < box.x2) & (ys >= box.y) & (ys < box.y2)
+    ys = y0 + (np.arange(mag.shape[0]) + 0.5) * (y1 - y0) / mag.shape[0] - 0.5
+    xs = x0 + (np.arange(mag.shape[1]) + 0.5) * (x1 - x0) / mag.shape[1] - 0.5
+    inside = ((ys >= box.y) & (ys < box.y2))[:, None] & ((xs >= box.x) & (xs < box.x2))[None, :]
     if not inside.any() or inside.all():
         return float("nan")
     m_in = float(mag[inside].mean())
