@@ -280,3 +280,30 @@ def test_real_sequences_pinned(shared_data: Path, name: str, preset: str) -> Non
     bad = ious < 0.5
     if bad.any() and (~bad).any():
         assert auroc_of_failure(conf[1:], bad[1:]) >= floor
+
+
+def test_the_frame_loop_runs_drotrack_on_one_opencv_thread_and_restores_the_count(clip) -> None:
+    """DroTrack's small images gain nothing from OpenCV's thread pool and pay CPU for it: the
+    loop takes one thread while it runs (also two loops at once), gives the count back when
+    the last one ends, and the boxes are those of the tracker run outside the loop."""
+    frames, boxes = clip
+
+    class Frames(list):
+        def frame(self, i: int) -> np.ndarray:
+            return self[i]
+
+    src = Frames(frames[:12])
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        a = track_sequence(src, boxes[0], "angular")
+        b = track_sequence(src, boxes[0], "angular")
+        next(a), next(b)
+        assert cv2.getNumThreads() == 1
+        got_a = [r.box for _, r in a]
+        assert cv2.getNumThreads() == 1  # b still runs
+        list(b)
+        assert cv2.getNumThreads() == 2
+        assert got_a == [r.box for r in run("angular", frames[:12], boxes[0])[1:]]
+    finally:
+        cv2.setNumThreads(before)

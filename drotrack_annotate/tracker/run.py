@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import cv2
 import numpy as np
 
 from drotrack_annotate.errors import InputError
@@ -96,6 +97,7 @@ def track_sequence(
     reinit = reinit or {}
     clock = clock if clock is not None else LoopClock()
     frames = _iter(source, indices)
+    threads = _one_opencv_thread(tracker)
     try:
         for done in range(1, total + 1):
             t0 = time.perf_counter()
@@ -124,6 +126,39 @@ def track_sequence(
         close = getattr(frames, "close", None)
         if close is not None:
             close()
+        if threads:
+            _restore_opencv_threads()
+
+
+def _one_opencv_thread(tracker: object) -> bool:
+    """Run a DroTrack engine with one OpenCV thread while a loop runs (the count is the
+    process's: the first loop in saves it, the last one out restores it); True when taken.
+    Its images are small (ROIs, 96-px filter windows, 128-px shrunk frames), where OpenCV's
+    thread pool costs CPU and saves nothing: 7 % of the tracker's CPU time on the six real
+    sequences, boxes bit for bit the same (benchmarks/FAILURES.md, "Fifth round: speed"), and
+    the decode-ahead threads keep the other cores busy. NanoTrack's network (``nano``,
+    ``hybrid``) keeps OpenCV's threads; a project's tasks already run on one thread each."""
+    from drotrack_annotate.tracker.drotrack import DroTrack
+
+    if not isinstance(tracker, DroTrack):
+        return False
+    with _threads_lock:
+        if _threads["loops"] == 0:
+            _threads["saved"] = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _threads["loops"] += 1
+    return True
+
+
+def _restore_opencv_threads() -> None:
+    with _threads_lock:
+        _threads["loops"] -= 1
+        if _threads["loops"] == 0:
+            cv2.setNumThreads(_threads["saved"])
+
+
+_threads_lock = threading.Lock()
+_threads = {"loops": 0, "saved": 0}
 
 
 _STAGES = [f for f in TimingDiagnostics.__dataclass_fields__ if f != "total"]
