@@ -662,6 +662,29 @@ class ReentryParams:
 
 
 @dataclass(frozen=True)
+class HoldParams:
+    """A tiny box's size held near the reviewer's while its corners are not the target's (not
+    in the paper). When the reviewer's box is at most ``tiny`` minimal LK windows
+    (``flow.win_min``) on its smaller side and no foreground map reproduces it (``extent``'s
+    check on the reviewer's box: it is mostly background, a truck of 11x8 px between palm
+    trees), the corners' LK windows are mostly the background's and their spread ratio, over
+    pairs a few px apart, measures the background's texture sliding, not the target's size:
+    the size then changes at most ``max_step`` a frame (``scaling.max_step`` otherwise)."""
+
+    # On in every preset but paper-*: on the six real sequences it acts on truck4_1 alone
+    # (corrections 16 -> 11), the other five bit for bit; benchmarks/FAILURES.md, fifth round:
+    # quality.
+    enabled: bool = True
+    tiny: float = 2.0  # the reviewer's box's smaller side, in minimal LK windows, at most
+    max_step: float = 0.01  # the size's change a frame, at most, on such a track
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "hold.enabled", self.enabled, "true or false")
+        _check(_in(self.tiny, 0.0, 100.0), "hold.tiny", self.tiny, "in [0, 100]")
+        _check(_in(self.max_step, 0.0, 1.0), "hold.max_step", self.max_step, "in [0, 1]")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -681,6 +704,7 @@ class DroTrackParams:
     background: BackgroundParams = field(default_factory=BackgroundParams)
     reentry: ReentryParams = field(default_factory=ReentryParams)
     extent: ExtentParams = field(default_factory=ExtentParams)
+    hold: HoldParams = field(default_factory=HoldParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -734,6 +758,7 @@ _GROUPS: dict[str, type] = {
     "background": BackgroundParams,
     "reentry": ReentryParams,
     "extent": ExtentParams,
+    "hold": HoldParams,
 }
 
 T = TypeVar("T")
@@ -797,6 +822,7 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         background=dataclasses.replace(p.background, enabled=False),
         reentry=dataclasses.replace(p.reentry, enabled=False),
         extent=dataclasses.replace(p.extent, enabled=False),
+        hold=dataclasses.replace(p.hold, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),

@@ -58,7 +58,7 @@ import cv2
 import numpy as np
 
 from drotrack_annotate.errors import InputError
-from drotrack_annotate.params import DroTrackParams, preset
+from drotrack_annotate.params import DroTrackParams, ScalingParams, preset
 from drotrack_annotate.tracker import corners as corners_mod
 from drotrack_annotate.tracker.correction import anchor_offsets, corrected_centre
 from drotrack_annotate.tracker.diagnostics import (
@@ -198,6 +198,7 @@ class DroTrack:
         self._extent_prev: tuple[float, float] | None = None  # the last fit's size, for ``extent.steady``
         self._extent_recent: tuple[tuple[float, float], ...] = ()  # the last fits' sizes, for ``extent.median_of``
         self._extent_cal = extent_mod.calibrate(frame, box, self._likelihood, ("edges", "colour") if ep.cue == "auto" else (ep.cue,), ep.padding, ep.max_side, ep.tolerance, ep.min_contrast) if ep.enabled else None
+        self._scaling = self._scaling_for(frame, box)
         self._frame: np.ndarray | None = None
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
@@ -336,7 +337,7 @@ class DroTrack:
             # the grid does not drift with a few corners that slid off the target.
             cx, cy = self._cx + mf[0], self._cy + mf[1]
             pf = mf[2]
-        (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
+        (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, self._scaling, self._min_size, pf)
         ext_k = (1.0, 1.0)
         if p.scaling.enabled and p.scaling.aspect and mf is None:
             w, h = self._aspect_step(anchors, pts, w, h)
@@ -539,6 +540,20 @@ class DroTrack:
         return self._result(self._box_out(), status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag)
 
     # ------------------------------------------------------------------ helpers
+    def _scaling_for(self, frame: np.ndarray, box: Box) -> ScalingParams:
+        """The scaling's parameters for this track (``hold``): a slower size change when the
+        reviewer's box is tiny (its smaller side within ``hold.tiny`` minimal LK windows) and no
+        foreground map reproduces it; then the corners' windows are mostly the background's."""
+        p = self.params
+        hp = p.hold
+        if not hp.enabled or min(box.w, box.h) * self.s > hp.tiny * p.flow.win_min:
+            return p.scaling
+        cal = self._extent_cal
+        if not p.extent.enabled:
+            ep = p.extent
+            cal = extent_mod.calibrate(frame, box, self._likelihood, ("edges", "colour"), ep.padding, ep.max_side, ep.tolerance, ep.min_contrast)
+        return p.scaling if cal is not None else replace(p.scaling, max_step=min(p.scaling.max_step, hp.max_step))
+
     def _dcf_detect(self, frame: np.ndarray, tm: dict[str, float], centre: tuple[float, float] | None = None) -> dcf_mod.DCFDetection | None:
         """The correlation filter's peak around ``centre`` (work res; default: the box moved by
         its recent motion), or None when the stage is off."""
