@@ -685,6 +685,28 @@ class HoldParams:
 
 
 @dataclass(frozen=True)
+class FreshParams:
+    """The correlation filter may overrule LK whatever its points on the first ``frames``
+    frames after an init (not in the paper). ``dcf.override_points`` trusts LK while it holds
+    most of its points (a long-tracked set is right more often than the filter); corners
+    selected on the reviewer's box have no such record yet: on a look-alike that overlaps the
+    target they follow it at full strength (Gull2: a correction at frame 50 as the second gull
+    crosses, 4 of 4 points on it by 52, the filter learnt on the reviewer's box 3 px from the
+    gull at PSR 13-23). The override's other gates (``dcf.disagree``, ``dcf.override_psr``,
+    the peak's level) still apply."""
+
+    # On in every preset but paper-*: on the six real sequences it acts on Gull2 alone
+    # (corrections 10 -> 9), the other five bit for bit; 2-5 frames give the same, 10 worse
+    # (benchmarks/FAILURES.md, fifth round: quality).
+    enabled: bool = True
+    frames: int = 3
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "fresh.enabled", self.enabled, "true or false")
+        _check(_int_ge(self.frames, 0) and self.frames <= 1000, "fresh.frames", self.frames, "an integer in [0, 1000]")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -705,6 +727,7 @@ class DroTrackParams:
     reentry: ReentryParams = field(default_factory=ReentryParams)
     extent: ExtentParams = field(default_factory=ExtentParams)
     hold: HoldParams = field(default_factory=HoldParams)
+    fresh: FreshParams = field(default_factory=FreshParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -759,6 +782,7 @@ _GROUPS: dict[str, type] = {
     "reentry": ReentryParams,
     "extent": ExtentParams,
     "hold": HoldParams,
+    "fresh": FreshParams,
 }
 
 T = TypeVar("T")
@@ -823,6 +847,7 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         reentry=dataclasses.replace(p.reentry, enabled=False),
         extent=dataclasses.replace(p.extent, enabled=False),
         hold=dataclasses.replace(p.hold, enabled=False),
+        fresh=dataclasses.replace(p.fresh, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),

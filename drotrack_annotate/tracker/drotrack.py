@@ -309,6 +309,9 @@ class DroTrack:
         tm["correction"] = (time.perf_counter() - t) * _ms
         overridden = False
         weak = p.dcf.override_points == 0 or fdiag.survived < p.dcf.override_points
+        # Corners selected on the reviewer's box have no track record yet (on an overlapping
+        # look-alike they follow it: Gull2 50-52); the filter just learnt the reviewer's box.
+        weak = weak or (p.fresh.enabled and self._count <= p.fresh.frames)
         if ddet is not None and p.dcf.override_psr > 0 and weak and self._dcf_sure(ddet, p.dcf.override_psr):
             # LK barely holds, on something the filter does not see as the target (a look-alike
             # took the points, the corners slid onto the background): a sure filter wins. With
