@@ -571,6 +571,7 @@ class RecentreParams:
     # "moving like" waves says nothing about the target.
     rigid: float = 0.25  # px (full res): the background's median residual to its fit, at most, to be compared with
     count_shift: bool = False  # a re-centring step counts as the box's own motion (one step, then the window refills)
+    reach: float = 1.5  # the target-coloured pixels' centroid is taken over the box grown by this factor (the target has partly left the box by the time the lock fills)
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "recentre.enabled", self.enabled, "true or false")
@@ -583,6 +584,7 @@ class RecentreParams:
         _check(_int_ge(self.window, 1) and self.window <= 100, "recentre.window", self.window, "an integer in [1, 100]")
         _check(_in(self.tol, 0.0, 100.0), "recentre.tol", self.tol, "in [0, 100]")
         _check(_in(self.rigid, 0.0, 100.0), "recentre.rigid", self.rigid, "in [0, 100]")
+        _check(_in(self.reach, 1.0, 4.0), "recentre.reach", self.reach, "in [1, 4]")
 
 
 @dataclass(frozen=True)

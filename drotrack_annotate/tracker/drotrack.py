@@ -709,7 +709,9 @@ class DroTrack:
             self._cam_tracker.reset()
         self._bg_lock.frame = self._count
         if not rp.gate or self._bg_lock.locked:
-            sh = recentre_mod.colour_shift(frame, self._likelihood, (cx / s, cy / s), (w / s, h / s), rp.base)  # type: ignore[arg-type]
+            # Measured over the box grown by ``reach``: by the time the lock has filled, the
+            # target has partly left the box it slid off (truck4_1: 6 px of a 12-px box).
+            sh = recentre_mod.colour_shift(frame, self._likelihood, (cx / s, cy / s), (rp.reach * w / s, rp.reach * h / s), rp.base)  # type: ignore[arg-type]
             if sh is not None and sh.mean_likelihood >= rp.min_likelihood and (rp.below_first >= 1.0 or sh.mean_likelihood < rp.below_first * self._lik0):
                 nx, ny = cx + rp.blend * (sh.cx * s - cx), cy + rp.blend * (sh.cy * s - cy)
         if rp.gate:
