@@ -550,15 +550,15 @@ class RecentreParams:
     reaches ``min_likelihood`` (its colours tell the target from the background at all).
     """
 
-    # Off by default (on: ``{"recentre": {"enabled": true}}``). On the six real sequences it
-    # acts on truck4_1 only (the box on the road and the palm trees while the truck drives out:
-    # P@20 0.22 -> 0.72, AUC 0.06 -> 0.28) and leaves the other five bit for bit, but it saves
-    # no correction there (8.29 /100 either way), it costs a fifth of the tracker's CPU time on
-    # every clip (its camera follow runs while the gate is shut; 2.0x -> 1.6x NanoTrack's fps
-    # in the merged run), and its gate would also open on a target that is slow against the
-    # ground (a parked car, a walker), where the colour centroid is 0.15-0.3 box sides off:
-    # benchmarks/FAILURES.md, fourth round: drift and "after the merge".
-    enabled: bool = False
+    # On in every preset but paper-* (off: ``{"recentre": {"enabled": false}}``). On the six real
+    # sequences it acts on truck4_1 only (the box on the road and the palm trees while the truck
+    # drives out: OPE P@20 0.22 -> 1.00, AUC 0.05 -> 0.29 with ``reach`` and ``hold``) and leaves
+    # the other five bit for bit; it saves no correction (``hold`` does: 16 -> 11), costs ~10 %
+    # of the tracker's CPU time (its camera follow runs while the gate is shut), and its gate
+    # would also open on a target that is slow against the ground (a parked car, a walker),
+    # where the colour centroid is 0.15-0.3 box sides off: benchmarks/FAILURES.md, fourth round
+    # (drift, "after the merge") and fifth round (quality).
+    enabled: bool = True
     blend: float = 0.5  # share of the way to the centroid per frame
     base: float = 0.5  # likelihood that pulls nothing (as common around the target as on it)
     min_likelihood: float = 0.0  # the box's mean likelihood needed to act

@@ -41,9 +41,9 @@ PINS: dict[tuple[str, str], tuple[float, float, float]] = {
     ("truck4_1", "paper-angular"): (0.280, 0.064, 0.000),
     ("truck4_1", "paper-fcm"): (0.280, 0.064, 0.000),
     ("truck4_1", "paper-full"): (0.280, 0.064, 0.000),
-    # 0.927, 0.359, 0.000 with recentre.enabled on (off by default): off, the box stays on the
-    # road and the palm trees while the truck drives out (benchmarks/FAILURES.md, fourth round: drift).
-    ("truck4_1", "angular"): (0.287, 0.072, 0.000),
+    # 0.287, 0.069, 0.000 with recentre.enabled off: the box stays on the road and the palm
+    # trees while the truck drives out (benchmarks/FAILURES.md, fourth round: drift; fifth: quality).
+    ("truck4_1", "angular"): (1.000, 0.339, 0.000),
     ("car14", "paper-angular"): (1.000, 0.742, 0.000),
     ("car14", "paper-fcm"): (1.000, 0.688, 0.000),
     ("car14", "paper-full"): (1.000, 0.742, 0.000),
