@@ -553,7 +553,7 @@ class RecentreParams:
     # On in every preset but paper-* (off: ``{"recentre": {"enabled": false}}``). On the six real
     # sequences it acts on truck4_1 only (the box on the road and the palm trees while the truck
     # drives out: OPE P@20 0.22 -> 1.00, AUC 0.05 -> 0.29 with ``reach`` and ``hold``) and leaves
-    # the other five bit for bit; it saves no correction (``hold`` does: 16 -> 11), costs ~10 %
+    # the other five bit for bit; it saves no correction (``hold`` does: 16 -> 11), costs 11-16 %
     # of the tracker's CPU time (its camera follow runs while the gate is shut), and its gate
     # would also open on a target that is slow against the ground (a parked car, a walker),
     # where the colour centroid is 0.15-0.3 box sides off: benchmarks/FAILURES.md, fourth round
