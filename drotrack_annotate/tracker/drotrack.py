@@ -191,8 +191,9 @@ class DroTrack:
         self._bg_lock = recentre_mod.BackgroundLock(self.params.recentre.window, self.params.recentre.tol * s)
         self._cam_tracker = recentre_mod.CameraTracker(rigid=self.params.recentre.rigid * s)
         # The reviewer's box's own target-colour level, which recentre.below_first compares with
-        # (only computed when the stage is on: it is off by default, and this runs on every re-init).
-        first = recentre_mod.colour_shift(frame, self._likelihood, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.recentre.base) if self.params.recentre.enabled and self._likelihood is not None else None
+        # (only computed when that gate is used: it is off by default, and this runs on every re-init).
+        rc = self.params.recentre
+        first = recentre_mod.colour_shift(frame, self._likelihood, (box.x + box.w / 2, box.y + box.h / 2), (rc.reach * box.w, rc.reach * box.h), rc.base) if rc.enabled and rc.below_first < 1.0 and self._likelihood is not None else None
         self._lik0 = first.mean_likelihood if first is not None else 0.0
         ep = self.params.extent
         self._extent_prev: tuple[float, float] | None = None  # the last fit's size, for ``extent.steady``
