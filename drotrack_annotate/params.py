@@ -550,15 +550,15 @@ class RecentreParams:
     reaches ``min_likelihood`` (its colours tell the target from the background at all).
     """
 
-    # Off by default (on: ``{"recentre": {"enabled": true}}``). On the six real sequences it
-    # acts on truck4_1 only (the box on the road and the palm trees while the truck drives out:
-    # P@20 0.22 -> 0.72, AUC 0.06 -> 0.28) and leaves the other five bit for bit, but it saves
-    # no correction there (8.29 /100 either way), it costs a fifth of the tracker's CPU time on
-    # every clip (its camera follow runs while the gate is shut; 2.0x -> 1.6x NanoTrack's fps
-    # in the merged run), and its gate would also open on a target that is slow against the
-    # ground (a parked car, a walker), where the colour centroid is 0.15-0.3 box sides off:
-    # benchmarks/FAILURES.md, fourth round: drift and "after the merge".
-    enabled: bool = False
+    # On in every preset but paper-* (off: ``{"recentre": {"enabled": false}}``). On the six real
+    # sequences it acts on truck4_1 only (the box on the road and the palm trees while the truck
+    # drives out: OPE P@20 0.22 -> 1.00, AUC 0.05 -> 0.29 with ``reach`` and ``hold``) and leaves
+    # the other five bit for bit; it saves no correction (``hold`` does: 16 -> 11), costs 11-16 %
+    # of the tracker's CPU time (its camera follow runs while the gate is shut), and its gate
+    # would also open on a target that is slow against the ground (a parked car, a walker),
+    # where the colour centroid is 0.15-0.3 box sides off: benchmarks/FAILURES.md, fourth round
+    # (drift, "after the merge") and fifth round (quality).
+    enabled: bool = True
     blend: float = 0.5  # share of the way to the centroid per frame
     base: float = 0.5  # likelihood that pulls nothing (as common around the target as on it)
     min_likelihood: float = 0.0  # the box's mean likelihood needed to act
@@ -571,6 +571,7 @@ class RecentreParams:
     # "moving like" waves says nothing about the target.
     rigid: float = 0.25  # px (full res): the background's median residual to its fit, at most, to be compared with
     count_shift: bool = False  # a re-centring step counts as the box's own motion (one step, then the window refills)
+    reach: float = 1.5  # the target-coloured pixels' centroid is taken over the box grown by this factor (the target has partly left the box by the time the lock fills)
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "recentre.enabled", self.enabled, "true or false")
@@ -583,6 +584,7 @@ class RecentreParams:
         _check(_int_ge(self.window, 1) and self.window <= 100, "recentre.window", self.window, "an integer in [1, 100]")
         _check(_in(self.tol, 0.0, 100.0), "recentre.tol", self.tol, "in [0, 100]")
         _check(_in(self.rigid, 0.0, 100.0), "recentre.rigid", self.rigid, "in [0, 100]")
+        _check(_in(self.reach, 1.0, 4.0), "recentre.reach", self.reach, "in [1, 4]")
 
 
 @dataclass(frozen=True)
@@ -662,6 +664,51 @@ class ReentryParams:
 
 
 @dataclass(frozen=True)
+class HoldParams:
+    """A tiny box's size held near the reviewer's while its corners are not the target's (not
+    in the paper). When the reviewer's box is at most ``tiny`` minimal LK windows
+    (``flow.win_min``) on its smaller side and no foreground map reproduces it (``extent``'s
+    check on the reviewer's box: it is mostly background, a truck of 11x8 px between palm
+    trees), the corners' LK windows are mostly the background's and their spread ratio, over
+    pairs a few px apart, measures the background's texture sliding, not the target's size:
+    the size then changes at most ``max_step`` a frame (``scaling.max_step`` otherwise)."""
+
+    # On in every preset but paper-*: on the six real sequences it acts on truck4_1 alone
+    # (corrections 16 -> 11), the other five bit for bit; benchmarks/FAILURES.md, fifth round:
+    # quality.
+    enabled: bool = True
+    tiny: float = 2.0  # the reviewer's box's smaller side, in minimal LK windows, at most
+    max_step: float = 0.01  # the size's change a frame, at most, on such a track
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "hold.enabled", self.enabled, "true or false")
+        _check(_in(self.tiny, 0.0, 100.0), "hold.tiny", self.tiny, "in [0, 100]")
+        _check(_in(self.max_step, 0.0, 1.0), "hold.max_step", self.max_step, "in [0, 1]")
+
+
+@dataclass(frozen=True)
+class FreshParams:
+    """The correlation filter may overrule LK whatever its points on the first ``frames``
+    frames after an init (not in the paper). ``dcf.override_points`` trusts LK while it holds
+    most of its points (a long-tracked set is right more often than the filter); corners
+    selected on the reviewer's box have no such record yet: on a look-alike that overlaps the
+    target they follow it at full strength (Gull2: a correction at frame 50 as the second gull
+    crosses, 4 of 4 points on it by 52, the filter learnt on the reviewer's box 3 px from the
+    gull at PSR 13-23). The override's other gates (``dcf.disagree``, ``dcf.override_psr``,
+    the peak's level) still apply."""
+
+    # On in every preset but paper-*: on the six real sequences it acts on Gull2 alone
+    # (corrections 10 -> 9), the other five bit for bit; 2-5 frames give the same, 10 worse
+    # (benchmarks/FAILURES.md, fifth round: quality).
+    enabled: bool = True
+    frames: int = 3
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "fresh.enabled", self.enabled, "true or false")
+        _check(_int_ge(self.frames, 0) and self.frames <= 1000, "fresh.frames", self.frames, "an integer in [0, 1000]")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -681,6 +728,8 @@ class DroTrackParams:
     background: BackgroundParams = field(default_factory=BackgroundParams)
     reentry: ReentryParams = field(default_factory=ReentryParams)
     extent: ExtentParams = field(default_factory=ExtentParams)
+    hold: HoldParams = field(default_factory=HoldParams)
+    fresh: FreshParams = field(default_factory=FreshParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -734,6 +783,8 @@ _GROUPS: dict[str, type] = {
     "background": BackgroundParams,
     "reentry": ReentryParams,
     "extent": ExtentParams,
+    "hold": HoldParams,
+    "fresh": FreshParams,
 }
 
 T = TypeVar("T")
@@ -797,6 +848,8 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         background=dataclasses.replace(p.background, enabled=False),
         reentry=dataclasses.replace(p.reentry, enabled=False),
         extent=dataclasses.replace(p.extent, enabled=False),
+        hold=dataclasses.replace(p.hold, enabled=False),
+        fresh=dataclasses.replace(p.fresh, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),

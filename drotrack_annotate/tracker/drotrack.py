@@ -58,7 +58,7 @@ import cv2
 import numpy as np
 
 from drotrack_annotate.errors import InputError
-from drotrack_annotate.params import DroTrackParams, preset
+from drotrack_annotate.params import DroTrackParams, ScalingParams, preset
 from drotrack_annotate.tracker import corners as corners_mod
 from drotrack_annotate.tracker.correction import anchor_offsets, corrected_centre
 from drotrack_annotate.tracker.diagnostics import (
@@ -191,13 +191,15 @@ class DroTrack:
         self._bg_lock = recentre_mod.BackgroundLock(self.params.recentre.window, self.params.recentre.tol * s)
         self._cam_tracker = recentre_mod.CameraTracker(rigid=self.params.recentre.rigid * s)
         # The reviewer's box's own target-colour level, which recentre.below_first compares with
-        # (only computed when the stage is on: it is off by default, and this runs on every re-init).
-        first = recentre_mod.colour_shift(frame, self._likelihood, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.recentre.base) if self.params.recentre.enabled and self._likelihood is not None else None
+        # (only computed when that gate is used: it is off by default, and this runs on every re-init).
+        rc = self.params.recentre
+        first = recentre_mod.colour_shift(frame, self._likelihood, (box.x + box.w / 2, box.y + box.h / 2), (rc.reach * box.w, rc.reach * box.h), rc.base) if rc.enabled and rc.below_first < 1.0 and self._likelihood is not None else None
         self._lik0 = first.mean_likelihood if first is not None else 0.0
         ep = self.params.extent
         self._extent_prev: tuple[float, float] | None = None  # the last fit's size, for ``extent.steady``
         self._extent_recent: tuple[tuple[float, float], ...] = ()  # the last fits' sizes, for ``extent.median_of``
         self._extent_cal = extent_mod.calibrate(frame, box, self._likelihood, ("edges", "colour") if ep.cue == "auto" else (ep.cue,), ep.padding, ep.max_side, ep.tolerance, ep.min_contrast) if ep.enabled else None
+        self._scaling = self._scaling_for(frame, box)
         self._frame: np.ndarray | None = None
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
@@ -334,6 +336,9 @@ class DroTrack:
         tm["correction"] = (time.perf_counter() - t) * _ms
         overridden = False
         weak = p.dcf.override_points == 0 or fdiag.survived < p.dcf.override_points
+        # Corners selected on the reviewer's box have no track record yet (on an overlapping
+        # look-alike they follow it: Gull2 50-52); the filter just learnt the reviewer's box.
+        weak = weak or (p.fresh.enabled and self._count <= p.fresh.frames)
         if ddet is not None and p.dcf.override_psr > 0 and weak and self._dcf_sure(ddet, p.dcf.override_psr):
             # LK barely holds, on something the filter does not see as the target (a look-alike
             # took the points, the corners slid onto the background): a sure filter wins. With
@@ -362,7 +367,7 @@ class DroTrack:
             # the grid does not drift with a few corners that slid off the target.
             cx, cy = self._cx + mf[0], self._cy + mf[1]
             pf = mf[2]
-        (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, p.scaling, self._min_size, pf)
+        (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, self._scaling, self._min_size, pf)
         ext_k = (1.0, 1.0)
         if p.scaling.enabled and p.scaling.aspect and mf is None:
             w, h = self._aspect_step(anchors, pts, w, h)
@@ -565,6 +570,20 @@ class DroTrack:
         return self._result(self._box_out(), status, conf, cdiag, fdiag, rdiag, mdiag, sdiag, kdiag, tm, t_start, vdiag)
 
     # ------------------------------------------------------------------ helpers
+    def _scaling_for(self, frame: np.ndarray, box: Box) -> ScalingParams:
+        """The scaling's parameters for this track (``hold``): a slower size change when the
+        reviewer's box is tiny (its smaller side within ``hold.tiny`` minimal LK windows) and no
+        foreground map reproduces it; then the corners' windows are mostly the background's."""
+        p = self.params
+        hp = p.hold
+        if not hp.enabled or min(box.w, box.h) * self.s > hp.tiny * p.flow.win_min:
+            return p.scaling
+        cal = self._extent_cal
+        if not p.extent.enabled:
+            ep = p.extent
+            cal = extent_mod.calibrate(frame, box, self._likelihood, ("edges", "colour"), ep.padding, ep.max_side, ep.tolerance, ep.min_contrast)
+        return p.scaling if cal is not None else replace(p.scaling, max_step=min(p.scaling.max_step, hp.max_step))
+
     def _dcf_detect(self, frame: np.ndarray, tm: dict[str, float], centre: tuple[float, float] | None = None) -> dcf_mod.DCFDetection | None:
         """The correlation filter's peak around ``centre`` (work res; default: the box moved by
         its recent motion), or None when the stage is off."""
@@ -716,7 +735,9 @@ class DroTrack:
             self._bg_lock.reset()  # a jump, a coast or a loss since: the motion runs afresh (the camera's points were reset in update)
         self._bg_lock.frame = self._count
         if not rp.gate or self._bg_lock.locked:
-            sh = recentre_mod.colour_shift(frame, self._likelihood, (cx / s, cy / s), (w / s, h / s), rp.base)  # type: ignore[arg-type]
+            # Measured over the box grown by ``reach``: by the time the lock has filled, the
+            # target has partly left the box it slid off (truck4_1: 6 px of a 12-px box).
+            sh = recentre_mod.colour_shift(frame, self._likelihood, (cx / s, cy / s), (rp.reach * w / s, rp.reach * h / s), rp.base)  # type: ignore[arg-type]
             if sh is not None and sh.mean_likelihood >= rp.min_likelihood and (rp.below_first >= 1.0 or sh.mean_likelihood < rp.below_first * self._lik0):
                 nx, ny = cx + rp.blend * (sh.cx * s - cx), cy + rp.blend * (sh.cy * s - cy)
         if rp.gate:
