@@ -156,7 +156,8 @@ def test_disagreement_lowers_the_confidence_and_enters_the_queue(shared_data: Pa
 
 
 @pytest.mark.parametrize("bad", [{"check_every": -1}, {"unsure_every": 1.5}, {"agree_iou": 2.0}, {"max_reach": 0.5},
-                                 {"max_jump": -1.0}, {"lookalike_peak": 1.5}, {"output_extent": "yes"}])
+                                 {"max_jump": -1.0}, {"lookalike_peak": 1.5}, {"output_extent": "yes"}, {"check_cells": 8},
+                                 {"check_cells": 17}])
 def test_bad_hybrid_params_are_refused(bad: dict) -> None:
     from drotrack_annotate.errors import InputError
 
@@ -216,3 +217,37 @@ def test_the_spill_and_edge_signals_are_measured_on_the_box_the_hybrid_outputs(s
     off = _hybrid(nanotrack_dir, _Scripted(gt), output_extent=False)
     off.init(frames[0], gt[0])  # type: ignore[arg-type]
     assert math.isnan(off.update(frames[1]).diagnostics.hybrid.spill)  # type: ignore[attr-defined]
+
+
+def test_a_confident_drotrack_is_checked_on_the_smaller_map_a_lost_one_on_the_full(shared_data: Path, nanotrack_dir: Path) -> None:
+    """boat1, DroTrack confident but lost on frames 8-10: the periodic checks search a 12x12
+    map (the cheaper 191 px crop), the re-detections of the lost frames the full 16x16 one;
+    the checks on the small map still agree with DroTrack's right box."""
+    frames, gt = _clip(shared_data, "boat1", 16)
+    dt = _Scripted(gt, lost={8, 9, 10})
+    eng = _hybrid(nanotrack_dir, dt)
+    cells: dict[int, int] = {}
+    search = eng._nets.search
+
+    def recorded(*a, **k):  # type: ignore[no-untyped-def]
+        r = search(*a, **k)
+        cells[eng._f] = a[8] if len(a) > 8 else k.get("cells", 16)
+        return r
+
+    eng._nets.search = recorded  # type: ignore[method-assign]
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    out = {i: eng.update(frames[i]) for i in range(1, 16)}
+    h = {i: r.diagnostics.hybrid for i, r in out.items()}  # type: ignore[attr-defined]
+    assert [cells[i] for i in (3, 6)] == [12, 12] and all(h[i].decision == "agree" for i in (3, 6))
+    assert all(cells[i] == 16 and h[i].why == "drotrack lost" for i in (8, 9, 10))
+    assert all(box_iou(out[i].box, gt[i]) >= 0.7 for i in range(1, 16))  # type: ignore[arg-type]
+    # A target under check_cells_from px a side (truck4_1's 11x8 px truck) is checked on the full map.
+    tframes, tgt = _clip(shared_data, "truck4_1", 7)
+    tiny = _hybrid(nanotrack_dir, _Scripted(tgt))
+    tcells: list[int] = []
+    tsearch = tiny._nets.search
+    tiny._nets.search = lambda *a, **k: (tcells.append(a[8]), tsearch(*a, **k))[1]  # type: ignore[method-assign]
+    tiny.init(tframes[0], tgt[0])  # type: ignore[arg-type]
+    for f in tframes[1:]:
+        tiny.update(f)
+    assert tiny.consulted_frames == [3, 6] and tcells == [16, 16]

@@ -3,6 +3,7 @@ sequences, and its search where cv2's cannot go: any centre, a fixed template, a
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -169,3 +170,73 @@ def test_a_crop_past_the_frame_is_padded_with_the_frames_mean_colour() -> None:
                     ref[yy, xx] = frame[fy, fx]
         assert np.array_equal(_crop(frame, cx, cy, side, side), ref), (cx, cy, side)
         assert np.array_equal(_crop(frame, cx, cy, side, 17), cv2.resize(ref, (17, 17))), (cx, cy, side)
+
+
+@pytest.mark.parametrize("seq", ["car14", "boat1", "wakeboard10"])
+def test_a_smaller_search_map_finds_the_target_at_the_same_scale(shared_data: Path, nets, seq: str) -> None:  # type: ignore[no-untyped-def]
+    """The head rewritten for a 12x12 map (a 191 px crop, the same px scale as the 255 px one)
+    finds the target from the previous frame's box as the full 16x16 search does, on real
+    frames; its map is 12x12 (the grid and window sized to it), not the file's 16x16."""
+    n = len(list((shared_data / seq / "img").glob("*.jpg")))
+    idx = list(range(1, n, max(1, n // 12)))
+    frames, gt = _frames(shared_data, seq, sorted({0, *idx, *(i - 1 for i in idx)}))
+    tmpl = nets.template(frames[0], gt[0])
+    full, small = [], []
+    for i in idx:
+        p, g = gt[i - 1], gt[i]
+        if p is None or g is None:
+            continue
+        a = nets.search(frames[i], tmpl, p.cx, p.cy, p.w, p.h)
+        b = nets.search(frames[i], tmpl, p.cx, p.cy, p.w, p.h, cells=12)
+        assert b.scale == pytest.approx(a.scale)  # the same px per crop px
+        full.append(box_iou(a.box, g))
+        small.append(box_iou(b.box, g))
+    assert len(small) >= 8
+    assert float(np.mean(small)) >= float(np.mean(full)) - 0.05 and float(np.mean(np.array(small) >= 0.5)) >= 0.9
+    head = nets.head_of(12)
+    assert head is not None and nets._windows[12].shape == (12, 12)
+
+
+def test_the_rewritten_head_is_the_files_head_on_a_full_map(nanotrack_dir: Path, nets) -> None:  # type: ignore[no-untyped-def]
+    """Only the map's shape constant is rewritten: at 16 cells the rewritten head's outputs are
+    the file's; a 12-cell head takes a 12x12 feature map and gives a 12x12 map."""
+    from drotrack_annotate.tracker.nanosearch import head_for
+
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(1, 48, 8, 8)).astype(np.float32)
+    x = rng.normal(size=(1, 48, 16, 16)).astype(np.float32)
+    outs = []
+    for net in (nets.head, head_for(nanotrack_dir / "nanotrack_head_sim.onnx", 16)):
+        net.setInput(z, "input1")
+        net.setInput(x, "input2")
+        outs.append([o.copy() for o in net.forward(["output1", "output2"])])
+    assert all(np.array_equal(a, b) for a, b in zip(*outs, strict=True))
+    h12 = head_for(nanotrack_dir / "nanotrack_head_sim.onnx", 12)
+    h12.setInput(z, "input1")
+    h12.setInput(x[:, :, 2:14, 2:14].copy(), "input2")
+    cls, loc = h12.forward(["output1", "output2"])
+    assert cls.shape == (1, 2, 12, 12) and loc.shape == (1, 4, 12, 12)
+
+
+def test_a_head_file_without_the_map_shape_falls_back_to_the_full_map(tmp_path: Path, nanotrack_dir: Path) -> None:
+    """Another export of the head (the shape constant not found once) is refused by head_for,
+    and a search asked for 12 cells then runs the full 16x16 map instead of failing."""
+    from drotrack_annotate.tracker.nanosearch import _MAP_SHAPE, head_for
+
+    raw = (nanotrack_dir / "nanotrack_head_sim.onnx").read_bytes()
+    # The same weights with the constant's 16s written as 17s: no [1, -1, 16, 16] left.
+    other = raw.replace(_MAP_SHAPE, np.array([1, -1, 17, 17], "<i8").tobytes())
+    d = tmp_path / "models"
+    d.mkdir()
+    (d / "nanotrack_head_sim.onnx").write_bytes(other)
+    (d / "nanotrack_backbone_sim.onnx").write_bytes((nanotrack_dir / "nanotrack_backbone_sim.onnx").read_bytes())
+    with pytest.raises(ValueError, match="found 0 times"):
+        head_for(d / "nanotrack_head_sim.onnx", 12)
+    nets = load_nets(nanotrack_dir)
+    nets._head_path = d / "nanotrack_head_sim.onnx"
+    seq = make_sequence(30, 640, 360, seed=3, occlusion=False, distractor=False)
+    tmpl = nets.template(seq.frame(0), seq.boxes[0])
+    g = seq.boxes[10]
+    r = nets.search(seq.frame(10), tmpl, g.cx, g.cy, g.w, g.h, cells=12)
+    assert nets.head_of(12) is None
+    assert r == dataclasses.replace(nets.search(seq.frame(10), tmpl, g.cx, g.cy, g.w, g.h), ms=r.ms)

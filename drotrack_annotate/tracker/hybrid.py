@@ -13,7 +13,9 @@ at DroTrack's box? A search is made
 The search is centred on DroTrack's box (or, DroTrack lost, on the last box the hybrid stood
 by, over a crop that widens by ``reach_step`` per lost frame up to ``max_reach``: re-detection)
 with the template fixed, so a gap of frames between two consultations costs nothing and
-NanoTrack never drifts on its own. On the frames in between NanoTrack is not run at all.
+NanoTrack never drifts on its own. A confident DroTrack's box (of ``check_cells_from`` px or
+more) is verified on a smaller search map (``check_cells``: a 191 px crop instead of 255, at
+the same scale, about 0.55x the nets' cost; :func:`.nanosearch.head_for`). On the frames in between NanoTrack is not run at all.
 
 Where the two agree (IoU >= ``agree_iou``) the output is DroTrack's box and the confidence
 rises with NanoTrack's score. Where they disagree the confidence falls with the disagreement
@@ -47,7 +49,7 @@ from drotrack_annotate.tracker import extent
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, _Diag
 from drotrack_annotate.tracker.drotrack import DroTrack
 from drotrack_annotate.tracker.nano import box_hist, in_frame, load_nets, nano_confidence
-from drotrack_annotate.tracker.nanosearch import SearchResult, Template
+from drotrack_annotate.tracker.nanosearch import SCORE_SIZE, SearchResult, Template
 from drotrack_annotate.types import Box, TrackStatus
 
 
@@ -82,6 +84,15 @@ class HybridParams:
     # the hybrid outputs, for the queue: DroTrack's own are about DroTrack's box, whose size
     # the hybrid replaces by NanoTrack's.
     output_extent: bool = True
+    # A confident DroTrack is verified on a smaller search (a check_cells x check_cells score
+    # map of NanoTrack's 16, the crop 127 + 16 px per cell beyond 8, at the same scale: 191 px
+    # for 12): the target is expected near its centre, and the backbone's cost falls with the
+    # crop's area (nanosearch.head_for). Re-detection always searches the full map.
+    check_cells: int = 12
+    # ... for a target of this side (px, sqrt of the area) or more: a smaller one's exemplar is
+    # mostly context, and on the smaller map its checks came to agree with a DroTrack drifting
+    # off it by a few px (truck4_1's 11x8 px truck: AUC 0.55 -> 0.04); the full map holds it.
+    check_cells_from: float = 24.0
 
     def __post_init__(self) -> None:
         for name in ("lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
@@ -92,9 +103,11 @@ class HybridParams:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
+        if not isinstance(self.check_cells, int) or isinstance(self.check_cells, bool) or not 9 <= self.check_cells <= 16:
+            raise InputError(f"parameter hybrid.check_cells={self.check_cells!r}: must be an integer in [9, 16]")
         if not isinstance(self.output_extent, bool):
             raise InputError(f"parameter hybrid.output_extent={self.output_extent!r}: must be true or false")
-        for name in ("max_jump", "smooth_jump"):
+        for name in ("max_jump", "smooth_jump", "check_cells_from"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1000.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be a number in [0, 1000]")
@@ -265,7 +278,9 @@ class HybridEngine:
         confident = d.box is not None and d.status is TrackStatus.TRACKING and d.confidence >= hp.consult_below
         if confident:
             cx, cy = d.box.cx + self._offset[0], d.box.cy + self._offset[1]  # type: ignore[union-attr]
+            large = math.sqrt(max(w * h, 0.0)) >= hp.check_cells_from
             at, reach, wi = Box(cx - w / 2, cy - h / 2, w, h), 1.0, hp.check_window
+            cells = hp.check_cells if large else SCORE_SIZE
         else:
             # DroTrack unsure or lost: its place lags a fast target (it restarts from rest);
             # the hybrid's own last box moved on by its recent velocity leads it.
@@ -274,8 +289,9 @@ class HybridEngine:
             at = Box(last.cx + vx - w / 2, last.cy + vy - h / 2, w, h)
             reach = min(hp.max_reach, 1.0 + hp.reach_step * self._lost_for)
             wi = hp.redetect_window if reach > 1.0 else hp.check_window
+            cells = SCORE_SIZE
         assert self._tmpl is not None
-        return self._nets.search(frame, self._tmpl, at.cx, at.cy, max(at.w, 1.0), max(at.h, 1.0), reach, wi), reach
+        return self._nets.search(frame, self._tmpl, at.cx, at.cy, max(at.w, 1.0), max(at.h, 1.0), reach, wi, cells), reach
 
     def update(self, frame: np.ndarray) -> FrameResult:
         if self._tmpl is None:
@@ -283,9 +299,9 @@ class HybridEngine:
         hp = self.hp
         self._f += 1
         d = self._dt.update(frame)
-        why = self._why(d)
         fh, fw = frame.shape[:2]
         placed = self._place(d.box, fw, fh) if d.box is not None else None
+        why = self._why(d)
         if not why:
             self._since_check += 1
             self._moved(placed)

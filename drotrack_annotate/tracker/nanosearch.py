@@ -86,12 +86,40 @@ class SearchResult:
         return self.score - self.second
 
 
-def hanning_window() -> np.ndarray:
+def hanning_window(cells: int = SCORE_SIZE) -> np.ndarray:
     # cv2.createHanningWindow: sqrt of the outer product (TrackerNano's window).
-    return cv2.createHanningWindow((SCORE_SIZE, SCORE_SIZE), cv2.CV_32F)
+    return cv2.createHanningWindow((cells, cells), cv2.CV_32F)
 
 
-_GRID = (np.arange(SCORE_SIZE, dtype=np.float32) - SCORE_SIZE // 2) * STRIDE + INSTANCE // 2
+def instance_side(cells: int) -> int:
+    """The search crop's side (px) whose features give a ``cells`` x ``cells`` score map
+    (255 for NanoTrack's 16: the exemplar's 127 plus a 16 px stride per cell beyond 8)."""
+    return EXEMPLAR + (cells - 8) * STRIDE
+
+
+def _grid(cells: int) -> np.ndarray:
+    return (np.arange(cells, dtype=np.float32) - cells // 2) * STRIDE + instance_side(cells) // 2
+
+
+_GRID = _grid(SCORE_SIZE)
+
+#: The head's last reshape of the pixel-wise correlation, ``[1, -1, 16, 16]`` as int64: the
+#: only place its graph fixes the score map's size (the correlation itself takes any size).
+_MAP_SHAPE = np.array([1, -1, SCORE_SIZE, SCORE_SIZE], "<i8").tobytes()
+
+
+def head_for(path: Path, cells: int) -> "cv2.dnn.Net":
+    """NanoTrack's head for a ``cells`` x ``cells`` search feature map: the ONNX file's map
+    shape constant rewritten in memory (same weights; ``cells`` = 16 is the file as it is).
+    Raises ValueError when the file does not hold that constant exactly once per branch."""
+    raw = path.read_bytes()
+    if cells == SCORE_SIZE:
+        return cv2.dnn.readNetFromONNX(np.frombuffer(raw, np.uint8))
+    n = raw.count(_MAP_SHAPE)
+    if n != 1:  # one initializer, shared by the cls and reg branches
+        raise ValueError(f"{path.name}: the score map shape constant found {n} times, expected once")
+    patched = raw.replace(_MAP_SHAPE, np.array([1, -1, cells, cells], "<i8").tobytes())
+    return cv2.dnn.readNetFromONNX(np.frombuffer(patched, np.uint8))
 
 
 def _crop(frame: np.ndarray, cx: float, cy: float, original: int, size: int) -> np.ndarray:
@@ -147,8 +175,26 @@ class NanoNets:
     def __init__(self, models_dir: Path, files: tuple[str, str], params: NanoSearchParams | None = None) -> None:
         self.backbone = cv2.dnn.readNet(str(models_dir / files[0]))
         self.head = cv2.dnn.readNet(str(models_dir / files[1]))
+        self._head_path = models_dir / files[1]
+        self._heads: dict[int, "cv2.dnn.Net | None"] = {SCORE_SIZE: self.head}
         self.params = params or NanoSearchParams()
         self.window = hanning_window()
+        self._windows = {SCORE_SIZE: self.window}
+
+    def head_of(self, cells: int) -> "cv2.dnn.Net | None":
+        """The head for a ``cells`` x ``cells`` map (built once; None where this model file
+        cannot be rewritten for it, and the full map is used)."""
+        if cells not in self._heads:
+            try:
+                self._heads[cells] = head_for(self._head_path, cells)
+            except (ValueError, cv2.error):
+                self._heads[cells] = None
+            # The full map's window cut to the centre (not a window over the fewer cells: that
+            # would pull harder toward the centre per px, and the check would follow the
+            # tracker it is there to check; truck4_1 drifted off the truck so).
+            k = (SCORE_SIZE - cells) // 2
+            self._windows[cells] = np.ascontiguousarray(self.window[k:k + cells, k:k + cells])
+        return self._heads[cells]
 
     def template(self, frame: np.ndarray, box: Box) -> Template:
         """Encode ``box`` of ``frame`` as the exemplar (TrackerNano's init)."""
@@ -162,34 +208,42 @@ class NanoNets:
         feats = self.backbone.forward().copy()
         return Template(feats, box)
 
-    def features(self, frame: np.ndarray, cx: float, cy: float, side: int) -> np.ndarray:
-        self.backbone.setInput(_blob(_crop(frame, cx, cy, side, INSTANCE)))
+    def features(self, frame: np.ndarray, cx: float, cy: float, side: int, size: int = INSTANCE) -> np.ndarray:
+        self.backbone.setInput(_blob(_crop(frame, cx, cy, side, size)))
         return self.backbone.forward()
 
     def search(self, frame: np.ndarray, tmpl: Template, cx: float, cy: float, w: float, h: float,
-               reach: float = 1.0, window_influence: float | None = None) -> SearchResult:
+               reach: float = 1.0, window_influence: float | None = None, cells: int = SCORE_SIZE) -> SearchResult:
         """Search for ``tmpl`` around ``(cx, cy)`` for a target of about ``w`` x ``h``.
 
         ``reach`` > 1 widens the search crop by that factor (re-detection: the target then
         appears smaller in the crop, and the scale penalty expects it so). ``window_influence``
         replaces the Hanning window's weight (lower: trust the appearance over the motion prior).
+        ``cells`` < 16 searches a smaller crop at the same scale (a ``cells`` x ``cells`` map,
+        ``instance_side(cells)`` px: 159 for 10): the backbone's cost falls with the crop's
+        area, for a check where the target is expected near the centre.
         """
         t0 = time.perf_counter()
         p = self.params
+        head = self.head_of(cells) if cells != SCORE_SIZE else self.head
+        if head is None:
+            cells, head = SCORE_SIZE, self.head
+        inst = instance_side(cells)
         side = exemplar_side(w, h, p.context)
         # Crop px per full-res px: cv2 takes 127 / side, not 255 / the crop it resized.
         scale_z_eff = EXEMPLAR / side / reach
-        crop_side = int(side * INSTANCE / EXEMPLAR * reach)
-        self.head.setInput(tmpl.features, "input1")
-        self.head.setInput(self.features(frame, cx, cy, crop_side), "input2")
-        cls, loc = self.head.forward(["output1", "output2"])
-        cls = cls.reshape(2, SCORE_SIZE, SCORE_SIZE)
-        loc = loc.reshape(4, SCORE_SIZE, SCORE_SIZE)
+        crop_side = int(side * inst / EXEMPLAR * reach)
+        head.setInput(tmpl.features, "input1")
+        head.setInput(self.features(frame, cx, cy, crop_side, inst), "input2")
+        cls, loc = head.forward(["output1", "output2"])
+        cls = cls.reshape(2, cells, cells)
+        loc = loc.reshape(4, cells, cells)
         m = np.maximum(cls[0], cls[1])
         e0, e1 = np.exp(cls[0] - m), np.exp(cls[1] - m)
         score = e1 / (e0 + e1)
-        gx = _GRID[None, :]
-        gy = _GRID[:, None]
+        grid = _GRID if cells == SCORE_SIZE else _grid(cells)
+        gx = grid[None, :]
+        gy = grid[:, None]
         x1, y1, x2, y2 = gx - loc[0], gy - loc[1], gx + loc[2], gy + loc[3]
         pw, ph = x2 - x1, y2 - y1
         tw, th = w * scale_z_eff, h * scale_z_eff
@@ -200,13 +254,13 @@ class NanoNets:
             penalty = np.exp(-(rc * sc - 1.0) * p.penalty_k)
         penalty = np.nan_to_num(penalty, nan=0.0, posinf=0.0, neginf=0.0)
         wi = p.window_influence if window_influence is None else window_influence
-        pscore = penalty * score * (1.0 - wi) + self.window * wi
+        pscore = penalty * score * (1.0 - wi) + self._windows[cells] * wi
         best = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
         bx1, by1, bx2, by2 = (float(a[best]) for a in (x1, y1, x2, y2))
         s_best = float(score[best])
         lr = float(penalty[best]) * s_best * p.lr
-        rcx = cx + ((bx1 + bx2) / 2 - INSTANCE // 2) / scale_z_eff
-        rcy = cy + ((by1 + by2) / 2 - INSTANCE // 2) / scale_z_eff
+        rcx = cx + ((bx1 + bx2) / 2 - inst // 2) / scale_z_eff
+        rcy = cy + ((by1 + by2) / 2 - inst // 2) / scale_z_eff
         rw, rh = (bx2 - bx1) / scale_z_eff, (by2 - by1) / scale_z_eff
         nw, nh = rw * lr + (1 - lr) * w, rh * lr + (1 - lr) * h
         # The best raw score away from the chosen cell (a look-alike), and the map's contrast.
