@@ -176,7 +176,7 @@ def test_a_crop_past_the_frame_is_padded_with_the_frames_mean_colour() -> None:
 def test_a_smaller_search_map_finds_the_target_at_the_same_scale(shared_data: Path, nets, seq: str) -> None:  # type: ignore[no-untyped-def]
     """The head rewritten for a 12x12 map (a 191 px crop, the same px scale as the 255 px one)
     finds the target from the previous frame's box as the full 16x16 search does, on real
-    frames; its map is 12x12 (the grid and window sized to it), not the file's 16x16."""
+    frames."""
     n = len(list((shared_data / seq / "img").glob("*.jpg")))
     idx = list(range(1, n, max(1, n // 12)))
     frames, gt = _frames(shared_data, seq, sorted({0, *idx, *(i - 1 for i in idx)}))
@@ -193,8 +193,8 @@ def test_a_smaller_search_map_finds_the_target_at_the_same_scale(shared_data: Pa
         small.append(box_iou(b.box, g))
     assert len(small) >= 8
     assert float(np.mean(small)) >= float(np.mean(full)) - 0.05 and float(np.mean(np.array(small) >= 0.5)) >= 0.9
-    head = nets.head_of(12)
-    assert head is not None and nets._windows[12].shape == (12, 12)
+    # Its map is the full map's inner 12x12 cells: their window is the full window's centre.
+    assert nets.head_of(12) is not None and np.array_equal(nets._windows[12], nets.window[2:14, 2:14])
 
 
 def test_the_rewritten_head_is_the_files_head_on_a_full_map(nanotrack_dir: Path, nets) -> None:  # type: ignore[no-untyped-def]

@@ -13,9 +13,10 @@ at DroTrack's box? A search is made
 The search is centred on DroTrack's box (or, DroTrack lost, on the last box the hybrid stood
 by, over a crop that widens by ``reach_step`` per lost frame up to ``max_reach``: re-detection)
 with the template fixed, so a gap of frames between two consultations costs nothing and
-NanoTrack never drifts on its own. A confident DroTrack's box (of ``check_cells_from`` px or
-more) is verified on a smaller search map (``check_cells``: a 191 px crop instead of 255, at
-the same scale, about 0.55x the nets' cost; :func:`.nanosearch.head_for`). On the frames in between NanoTrack is not run at all.
+NanoTrack never drifts on its own. On the frames in between NanoTrack is not run at all. A
+confident DroTrack's box (of ``check_cells_from`` px a side or more) is verified on a smaller
+search (``check_cells``: a 191 px crop instead of 255 at the same scale, a 12x12 score map,
+about 0.55x the nets' cost; :func:`.nanosearch.head_for`).
 
 Where the two agree (IoU >= ``agree_iou``) the output is DroTrack's box and the confidence
 rises with NanoTrack's score. Where they disagree the confidence falls with the disagreement
@@ -299,9 +300,9 @@ class HybridEngine:
         hp = self.hp
         self._f += 1
         d = self._dt.update(frame)
+        why = self._why(d)
         fh, fw = frame.shape[:2]
         placed = self._place(d.box, fw, fh) if d.box is not None else None
-        why = self._why(d)
         if not why:
             self._since_check += 1
             self._moved(placed)

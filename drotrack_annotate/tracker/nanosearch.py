@@ -86,9 +86,9 @@ class SearchResult:
         return self.score - self.second
 
 
-def hanning_window(cells: int = SCORE_SIZE) -> np.ndarray:
+def hanning_window() -> np.ndarray:
     # cv2.createHanningWindow: sqrt of the outer product (TrackerNano's window).
-    return cv2.createHanningWindow((cells, cells), cv2.CV_32F)
+    return cv2.createHanningWindow((SCORE_SIZE, SCORE_SIZE), cv2.CV_32F)
 
 
 def instance_side(cells: int) -> int:
@@ -111,7 +111,7 @@ _MAP_SHAPE = np.array([1, -1, SCORE_SIZE, SCORE_SIZE], "<i8").tobytes()
 def head_for(path: Path, cells: int) -> "cv2.dnn.Net":
     """NanoTrack's head for a ``cells`` x ``cells`` search feature map: the ONNX file's map
     shape constant rewritten in memory (same weights; ``cells`` = 16 is the file as it is).
-    Raises ValueError when the file does not hold that constant exactly once per branch."""
+    Raises ValueError when the file does not hold that constant exactly once."""
     raw = path.read_bytes()
     if cells == SCORE_SIZE:
         return cv2.dnn.readNetFromONNX(np.frombuffer(raw, np.uint8))
@@ -180,6 +180,7 @@ class NanoNets:
         self.params = params or NanoSearchParams()
         self.window = hanning_window()
         self._windows = {SCORE_SIZE: self.window}
+        self._grids = {SCORE_SIZE: _GRID}
 
     def head_of(self, cells: int) -> "cv2.dnn.Net | None":
         """The head for a ``cells`` x ``cells`` map (built once; None where this model file
@@ -189,11 +190,12 @@ class NanoNets:
                 self._heads[cells] = head_for(self._head_path, cells)
             except (ValueError, cv2.error):
                 self._heads[cells] = None
-            # The full map's window cut to the centre (not a window over the fewer cells: that
-            # would pull harder toward the centre per px, and the check would follow the
-            # tracker it is there to check; truck4_1 drifted off the truck so).
+            # The smaller map is the full map's inner cells (its crop the full crop's centre, at
+            # the same scale): the full map's window cut to them keeps the motion prior per px
+            # (a window over the fewer cells would pull harder toward the centre).
             k = (SCORE_SIZE - cells) // 2
             self._windows[cells] = np.ascontiguousarray(self.window[k:k + cells, k:k + cells])
+            self._grids[cells] = _grid(cells)
         return self._heads[cells]
 
     def template(self, frame: np.ndarray, box: Box) -> Template:
@@ -241,7 +243,7 @@ class NanoNets:
         m = np.maximum(cls[0], cls[1])
         e0, e1 = np.exp(cls[0] - m), np.exp(cls[1] - m)
         score = e1 / (e0 + e1)
-        grid = _GRID if cells == SCORE_SIZE else _grid(cells)
+        grid = self._grids[cells]
         gx = grid[None, :]
         gy = grid[:, None]
         x1, y1, x2, y2 = gx - loc[0], gy - loc[1], gx + loc[2], gy + loc[3]
