@@ -59,6 +59,7 @@ import shutil
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -387,8 +388,10 @@ def step_breakdown(seq: Path, steps: int) -> None:
         cb_at: list[float] = []
         sent_at: list[float] = []
         real_step, real_send, real_refresh = app.step, app._send_background, app.refresh
+        front: list = [None]  # the measured tab's view (another tab's sends are not its)
         app.step = lambda v, d: (cb_at.append(1000 * time.time()), real_step(v, d))[1]
-        app._send_background = lambda v, jpg: (sent_at.append(1000 * time.time()), real_send(v, jpg))
+        app._send_background = lambda v, jpg: (
+            sent_at.append(1000 * time.time()) if v is front[0] else None, real_send(v, jpg))
         # When viser's producer hands a frame-sized message to the socket (benchmark-only hook).
         import websockets.asyncio.server as wss
 
@@ -411,6 +414,33 @@ def step_breakdown(seq: Path, steps: int) -> None:
                                         "--disable-background-networking"])
             variants: dict[str, list] = {}
             playback: dict[str, list[tuple[float, float]]] = {}
+
+            def other_tab(kind: str):
+                """A second tab on the same session, opened first and left behind the measured
+                one, that plays at 30 fps or steps 10 times a second (from the server side, as
+                its keys would) until the returned event is set."""
+                page = open_tab(False)
+                view = app.views()[-1]
+                stop = threading.Event()
+
+                def busy() -> None:
+                    while not stop.wait(0.1):
+                        try:
+                            if kind == "playing":
+                                if not view.playing:
+                                    real_goto(view, 0)
+                                    view.w.fps.value = 30
+                                    view.w.play.value = True
+                            else:
+                                real_goto(view, 0) if view.frame >= len(s) - 1 else real_step(view, 1)
+                        except Exception:  # the tab closing at the end of the round
+                            return
+
+                t = threading.Thread(target=busy, daemon=True)
+                t.start()
+                return page, view, stop, t
+
+            real_goto = app.goto
 
             def open_tab(before: bool):
                 """A fresh tab in front. ``before``: the UI as it was: viser's WebGL canvas
@@ -436,26 +466,36 @@ def step_breakdown(seq: Path, steps: int) -> None:
                 canvas = page.locator("canvas").first.bounding_box()
                 page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
                 if before:
-                    app.refresh = lambda v, force_panels=False, defer_panels=False: real_refresh(v, force_panels)
+                    app.refresh = lambda v, force_panels=False, defer_panels=False, play=False: real_refresh(
+                        v, force_panels, play=play)
                     page.evaluate(OLD_POLL_JS)
                 else:
                     app.refresh = real_refresh
                 page.wait_for_timeout(300)
                 return page
 
-            plan = ["after", "before"] * 3
+            plan = ["after", "before", "after, other tab playing", "after, other tab stepping"] * 3
             per = steps // len(plan)
+            loads = []
             for k, name in enumerate(plan):  # interleaved: the machine's load drifts
+                other = other_tab(name.rsplit(" ", 1)[-1]) if "other tab" in name else None
                 page = open_tab(name == "before")
+                front[0] = app.views()[-1]
                 # Each round on frames not visited yet (first visits: decode, draw, encode).
-                app.goto(app.views()[-1], k * (per + 2))
+                app.goto(app.views()[-1], (k * (per + 2)) % (len(s) - per - 2))
                 page.wait_for_timeout(400)
                 variants.setdefault(name, []).extend(
                     _steps(page, per, (cb_at, sent_at, wire_at)))
                 playback.setdefault(name, []).append(_playback(app, page, 3.0))
+                loads.append(os.getloadavg()[0])
                 if name == "after":
                     assert page.evaluate("window.__overlay === true"), "the page script's frame never showed"
                 page.close()
+                if other is not None:
+                    other[2].set()
+                    other[3].join(5)
+                    other[1].playing = False
+                    other[0].close()
                 app.refresh = real_refresh
             page = open_tab(False)
             # The client's own JPEG decode of one such frame, for the last segment's share.
@@ -480,13 +520,16 @@ def step_breakdown(seq: Path, steps: int) -> None:
         app.stop()
         s.close()
         print(f"\nstep = keydown -> new frame on screen, tab in front, JPEG {len(jpg) // 1024} KiB "
-              f"per frame, load average {os.getloadavg()[0]:.1f} at the end")
+              f"per frame, load average {min(loads):.1f}-{max(loads):.1f} over the rounds "
+              f"({os.getloadavg()[0]:.1f} at the end)")
         names = ("key -> server callback", "server: callback -> JPEG queued",
                  "server: JPEG queued -> handed to the socket (viser's send loop)",
                  "socket -> page has the JPEG (ws, client worker, main thread)",
                  "page has the JPEG -> on screen (decode, display)",
                  "step: keydown -> on screen")
         for vname, rows in variants.items():
+            if "other tab" in vname:
+                continue  # the other tab's frames share the socket stamps: only the total counts
             print(f"\n{vname}:\n")
             print("| segment | n | median | p95 | max | unit |")
             print("|---|---|---|---|---|---|")

@@ -16,7 +16,16 @@ from drotrack_annotate.types import Box, BoxSource, FrameState
 from drotrack_annotate.ui.app import ReviewApp
 from drotrack_annotate.ui.layout import image_to_screen, letterbox
 from conftest import CHROMIUM
-from uikit import JOB_WAIT_S, UI_WAIT_MS, UI_WAIT_S, make_ui_session, open_page, wait_for, wait_page_ready
+from uikit import (
+    JOB_WAIT_S,
+    PAGE_READY_JS,
+    UI_WAIT_MS,
+    UI_WAIT_S,
+    make_ui_session,
+    open_page,
+    wait_for,
+    wait_page_ready,
+)
 
 pytestmark = [
     pytest.mark.browser,
@@ -526,25 +535,13 @@ def test_zoom_pan_follow_keys_and_drawing_while_zoomed(browser, tmp_path):
     assert outside == []
 
 
-def _wait_zoom_settled(view, quiet: float = 0.5, timeout: float = UI_WAIT_S) -> None:
-    """Until the tab's zoom has not changed for ``quiet`` seconds (the camera's glide after
-    the wheel is over, as for a reviewer who stops wheeling before pressing a key)."""
-    last, since = view.zoom, time.monotonic()
-    end = since + timeout
-    while time.monotonic() < end:
-        time.sleep(0.05)
-        if view.zoom != last:
-            last, since = view.zoom, time.monotonic()
-        elif time.monotonic() - since > quiet:
-            return
-    raise AssertionError(f"the zoom never settled (last {last})")
+def test_the_mouse_wheel_zooms_at_the_cursor_and_keys_and_wheel_agree(browser, tmp_path):
+    """viser sends no wheel events, but the page script catches the wheel over the frame and
+    sends it with the cursor's place through the tab's hidden field: the image point under
+    the cursor stays under it (zooming in and out, at any zoom), the wheel stops at the
+    fitted frame, and keys and wheel go on from each other's zoom."""
+    from drotrack_annotate.ui.layout import screen_to_image
 
-
-def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(browser, tmp_path):
-    """viser reports no wheel events, but its camera dollies on the wheel and the app sees
-    the camera (public API): wheel up zooms in (onto the box from the fitted view), wheel
-    down back to the fitted frame and no further; a key's zoom re-bases the wheel on the
-    camera where it is, so the wheel goes on from it, and 0 brings both back."""
     root = tmp_path / "w.session"
     seq = make_ui_session(root, n=12)
     s = Session.open(root, autosave_s=None)
@@ -554,41 +551,113 @@ def test_the_mouse_wheel_zooms_through_the_camera_and_keys_and_wheel_agree(brows
     outside: list[str] = []
     try:
         page, view, canvas = open_page(browser, app, outside)
-        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
-        page.mouse.wheel(0, -300)
-        wait_for(lambda: view.zoom > 1.05 and view.shown_key[3].zoom == pytest.approx(view.zoom),
-                 what="wheel up zooms the picture in")
-        b0 = seq.boxes[0]
-        assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # onto the box
-        z = view.zoom
-        page.mouse.wheel(0, -300)
-        wait_for(lambda: view.zoom > z * 1.05, what="more wheel, more zoom")
-        for _ in range(4):  # far past the fitted view: it stops there
-            page.mouse.wheel(0, 1500)
+
+        def wheel_at(x: float, y: float, dy: float) -> tuple[float, float, tuple[float, float]]:
+            """Wheel at page point (x, y): the cursor's (u, v) on the frame and the image point
+            under it in the picture on screen before the wheel (the frame's image covers the canvas)."""
+            r = canvas
+            u, v = (x - r["x"]) / r["width"], (y - r["y"]) / r["height"]
+            before = screen_to_image(view.shown_key[3], u, v)
+            page.mouse.move(x, y)
+            page.mouse.wheel(0, dy)
+            return u, v, before
+
+        def settled(z0: float, grew: bool) -> bool:
+            z = view.zoom
+            return ((z > z0 * 1.05) if grew else (z < z0 / 1.05)) and \
+                view.shown_key[3].zoom == pytest.approx(z)
+
+        # From the fitted view, at a point well away from the box and the middle.
+        p0 = (150.0, 260.0)
+        x, y = to_page(app, canvas, *p0)
+        u, v, before = wheel_at(x, y, -300)
+        assert before == pytest.approx(p0, abs=1.0)
+        wait_for(lambda: settled(1.0, True), what="wheel up zooms in")
+        assert screen_to_image(view.shown_key[3], u, v) == pytest.approx(before, abs=0.5)
+        # Zoomed in, at another point, further in, then out again: the point stays put.
+        for dy, grew in ((-400, True), (250, False)):
+            z = view.zoom
+            u, v, before = wheel_at(canvas["x"] + 0.7 * canvas["width"], canvas["y"] + 0.35 * canvas["height"], dy)
+            wait_for(lambda: settled(z, grew), what=f"wheel {dy} zooms {'in' if grew else 'out'}")
+            assert screen_to_image(view.shown_key[3], u, v) == pytest.approx(before, abs=0.5)
+        # viser's camera never saw the wheel (the page script took it): no camera zoom echo.
+        assert view.zoom == pytest.approx(view.shown_key[3].zoom)
+        for _ in range(3):  # far past the fitted view: it stops there
+            page.mouse.wheel(0, 3000)
         wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="wheel down fits")
-        # The reviewer stops wheeling (viser's camera glides on after the last notch), then
-        # uses the keys.
-        _wait_zoom_settled(view)
+        # Keys and wheel go on from each other.
         page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)  # keys to the canvas
         page.keyboard.press("=")
         wait_for(lambda: view.zoom == pytest.approx(1.5, rel=0.02), what="= zooms in")
-        page.wait_for_timeout(300)  # the server moves no camera: nothing comes back to undo it
-        assert view.zoom == pytest.approx(1.5, rel=0.02)
-        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
-        page.mouse.wheel(0, -300)
-        wait_for(lambda: view.zoom > 1.55, what="the wheel goes on from the key's zoom")
-        _wait_zoom_settled(view)
-        page.mouse.click(canvas["x"] + 5, canvas["y"] + canvas["height"] - 5)
+        b0 = seq.boxes[0]
+        assert view.centre == pytest.approx((b0.cx, b0.cy), abs=1.0)  # a key zooms onto the box
+        wait_for(lambda: view.shown_key[3].zoom == pytest.approx(1.5, rel=0.02), what="= on screen")
+        u, v, before = wheel_at(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2, -300)
+        wait_for(lambda: settled(1.5, True), what="the wheel goes on from the key's zoom")
+        assert screen_to_image(view.shown_key[3], u, v) == pytest.approx(before, abs=0.5)
+        z = view.zoom
+        page.keyboard.press("=")
+        wait_for(lambda: view.zoom == pytest.approx(z * 1.5, rel=0.02), what="= goes on from the wheel's zoom")
         page.keyboard.press("0")
         wait_for(lambda: view.zoom == 1.0 and view.shown_key[3].zoom == 1.0, what="0 fits")
-        page.mouse.move(canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2)
-        page.mouse.wheel(0, -300)
-        wait_for(lambda: 1.05 < view.zoom < 1.5, what="after 0 the wheel starts from the fitted view")
         page.close()
     finally:
         app.stop()
         s.close()
     assert outside == []
+
+
+def test_a_key_right_after_a_project_session_switch_is_refused_until_its_frame_is_shown(browser, tmp_path):
+    """``review PROJECT`` opening another session rebuilds each tab's GUI (viser unbinds the
+    keys until it has applied the new one): with the new GUI held back on the server, the page
+    is not ready and a key is refused with the message, not lost; once the new session's frame
+    is shown the keys work, on the new session."""
+    from drotrack_annotate import project as prj
+    from drotrack_annotate.ui.project_panel import ProjectPanel
+    from test_project_review import make_project
+
+    root = tmp_path / "p"
+    make_project(root)
+    s = Session.open(prj.session_path(root, "A"), autosave_s=None)
+    app = ReviewApp(s, port=0, reviewer="dana")
+    panel = ProjectPanel(app, root).attach()
+    app.start()
+    page = None
+    held, release, build = threading.Event(), threading.Event(), app._build_gui
+
+    def build_held(v):  # type: ignore[no-untyped-def]
+        if panel.opened == 0 and Path(app.session.root).name == "B":  # the switch's rebuild
+            held.set()
+            release.wait(UI_WAIT_S)
+        build(v)
+
+    try:
+        page, view, canvas = open_page(browser, app, [])
+        app._build_gui = build_held  # type: ignore[method-assign]
+        page.keyboard.press("ArrowRight")
+        wait_for(lambda: view.frame == 1, what="a key before the switch works")
+        try:
+            panel.request(view, "B")
+            wait_for(held.is_set, what="the switch to rebuild the tab's GUI")
+            page.wait_for_function("!(" + PAGE_READY_JS + ")", timeout=UI_WAIT_MS)
+            page.keyboard.press("End")
+            page.wait_for_function("document.getElementById('drotrack-offline').textContent"
+                                   ".includes('\u201cEnd\u201d was not sent')", timeout=UI_WAIT_MS)
+        finally:
+            release.set()
+        wait_for(lambda: panel.opened == 1, what="B opened")
+        wait_page_ready(page)
+        assert page.locator("#drotrack-offline").is_hidden()
+        assert view.frame == 0 and app.n == 20  # B, on its first frame: the End was not sent
+        page.keyboard.press("End")
+        wait_for(lambda: view.frame == 19 and view.shown_key[0] == 19, what="End works in B")
+    finally:
+        release.set()
+        if page is not None:
+            page.close()
+        app.stop()
+        panel.close()
+        app.session.close()
 
 
 def test_edit_in_place_drag_a_corner_or_an_edge_and_nudge_with_ctrl_arrows(browser, tmp_path):

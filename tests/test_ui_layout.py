@@ -290,3 +290,64 @@ def test_edit_from_drag_resizes_by_corner_or_edge_and_otherwise_draws_anew():
     # the opposite one: a new box, not a resize.
     assert edit_from_drag(b, Box.from_xyxy(103, 102, 148, 139), 4) is None
     assert edit_from_drag(b, Box.from_xyxy(100, 110, 152, 141), 4) is None
+
+
+# -- zoom at the cursor ------------------------------------------------------------------------
+@pytest.mark.parametrize("zoom0, centre0, u, v, zoom1", [
+    (1.0, None, 0.25, 0.7, 2.0),          # from the fitted view, left of the middle
+    (2.0, (300.0, 200.0), 0.8, 0.2, 3.5),  # zoomed, further in
+    (4.0, (320.0, 180.0), 0.4, 0.6, 2.5),  # zooming out keeps the point too
+])
+def test_zoom_about_keeps_the_image_point_under_the_cursor(zoom0, centre0, u, v, zoom1):
+    from drotrack_annotate.ui.layout import screen_to_image, view_window, zoom_about
+    lb = letterbox(640, 360, 956 / 720)
+    win0 = view_window(lb, zoom0, centre0)
+    before = screen_to_image(win0, u, v)
+    win1 = view_window(lb, zoom1, zoom_about(win0, u, v, zoom1, lb.pad_w))
+    assert win1.zoom == zoom1
+    assert screen_to_image(win1, u, v) == pytest.approx(before, abs=1e-9)
+
+
+def test_zoom_about_at_the_frame_edge_keeps_the_frame_in_view_and_refuses_nan():
+    from drotrack_annotate.ui.layout import view_window, zoom_about
+    lb = letterbox(640, 360, 16 / 9)
+    win = view_window(lb, 1.0)
+    c = zoom_about(win, 0.0, 0.0, 8.0, lb.pad_w)  # the very corner
+    w8 = view_window(lb, 8.0, c)
+    assert w8.x0 + w8.w / 2 >= 0.0 and w8.y0 + w8.h / 2 >= 0.0  # the centre stays on the frame
+    with pytest.raises(InputError):
+        zoom_about(win, float("nan"), 0.5, 2.0, lb.pad_w)
+
+
+def test_a_draft_is_the_same_view_at_half_the_pixels_and_looks_like_the_full_one():
+    """Playback's draft (the frame decoded at half size, half the output pixels) maps the
+    screen exactly as the full picture and shows the same image and box, only coarser."""
+    from drotrack_annotate.ui.layout import draft_window, screen_to_image, view_window
+    from drotrack_annotate.ui.render import render_draft, render_jpeg
+    rng = np.random.default_rng(0)
+    frame = cv2.GaussianBlur(rng.integers(0, 255, (360, 640, 3), dtype=np.uint8), (0, 0), 6)
+    half = cv2.resize(frame, (320, 180), interpolation=cv2.INTER_AREA)
+    lb = letterbox(640, 360, 956 / 720, 956)
+    ov = Overlay(box=Box(200, 100, 40, 30), source=BoxSource.CORRECTED)
+    for win in (view_window(lb), view_window(lb, 3.0, (220.0, 115.0))):
+        d = draft_window(win)
+        assert (d.out_w, d.out_h) == (win.out_w // 2, win.out_h // 2)
+        for u, v in ((0.1, 0.2), (0.7, 0.9)):
+            assert screen_to_image(d, u, v) == pytest.approx(screen_to_image(win, u, v))
+        full = cv2.imdecode(np.frombuffer(render_jpeg(frame, ov, lb if win.zoom == 1 else win), np.uint8), 1)
+        drf = cv2.imdecode(np.frombuffer(render_draft(half, ov, d), np.uint8), 1)
+        assert drf.shape[:2] == (d.out_h, d.out_w)
+        small = cv2.resize(full, (d.out_w, d.out_h), interpolation=cv2.INTER_AREA)
+        diff = np.abs(small.astype(int) - drf.astype(int)).mean(axis=2)
+        assert np.median(diff) < 6, np.median(diff)  # same picture, same place
+        # The box outline is where the full picture has it (magenta): the same middle, the
+        # same size but for the outline drawn just outside it (a few screen pixels).
+        def magenta(img):
+            m = (img[..., 2] > 180) & (img[..., 0] > 180) & (img[..., 1] < 90)
+            m[: img.shape[0] // 8] = False  # the caption (top right) is in the box's colour
+            ys, xs = np.nonzero(m)
+            return np.array([xs.min() + xs.max(), ys.min() + ys.max()]) / 2, np.array(
+                [xs.max() - xs.min(), ys.max() - ys.min()], float)
+        (cd, sd), (cf, sf) = magenta(drf), magenta(small)
+        assert cd == pytest.approx(cf, abs=1.0)
+        assert sd == pytest.approx(sf, abs=6.0)  # the outline keeps its gap in screen pixels

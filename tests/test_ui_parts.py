@@ -246,3 +246,22 @@ def test_the_panels_slider_write_never_navigates_or_deadlocks_when_the_frame_mov
         c.close()
         app.stop()
         s.close()
+
+
+# -- playback that skips rather than queues ----------------------------------------------------
+def test_playback_renders_ahead_where_its_clock_will_be():
+    from drotrack_annotate.ui.display import play_targets
+    assert play_targets(10, 100, None, 30.0) == [11, 12, 13]  # unknown cost: the next frames
+    assert play_targets(10, 100, 0.010, 30.0) == [11, 12, 13]  # fast: every frame
+    # 100 ms a render at 30 fps: the clock is 3 frames on when it is done: render there.
+    assert play_targets(10, 100, 0.100, 30.0) == [13, 14, 15]
+    assert play_targets(98, 100, 0.100, 30.0) == [100]  # never past the last frame
+    assert play_targets(100, 100, 0.01, 30.0) == [100]
+
+
+def test_playback_draws_drafts_only_when_full_frames_take_too_long():
+    from drotrack_annotate.ui.display import DRAFT_SHARE, use_draft
+    assert not use_draft(None, 30.0)
+    assert not use_draft(0.9 * DRAFT_SHARE / 30, 30.0)
+    assert use_draft(1.1 * DRAFT_SHARE / 30, 30.0)
+    assert not use_draft(1.1 * DRAFT_SHARE / 30, 10.0)  # the same machine keeps up at 10 fps

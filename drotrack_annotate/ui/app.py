@@ -113,13 +113,17 @@ class ReviewApp(ServerLifecycle, ControlPanel, Player, FrameDisplay, ViewportAct
         self._change_seq = 0  # bumped on every session change (the plot's cache key)
         self._ver_lock = threading.Lock()
         self._frames: LruCache[int, np.ndarray] = LruCache(48)
+        self._frames_half: LruCache[int, np.ndarray] = LruCache(16)  # playback's draft frames
         self._jpegs: LruCache[tuple, bytes] = LruCache(96)
+        #: Seconds one render takes (moving average), full (False) and draft (True): playback
+        #: renders ahead by that much and draws drafts when full frames take too long.
+        self._render_s: dict[bool, float | None] = {False: None, True: None}
         self._diag_cache: LruCache[tuple, Any] = LruCache(256)
         self._job: _Job | None = None
-        # One prefetch worker renders the frame a client will most likely ask for next; a new
-        # request replaces the pending one.
+        # One prefetch worker renders the frames each tab will most likely show next (the next
+        # step; playback's next frames); a tab's new request replaces its pending one.
         self._prefetch_cv = threading.Condition()
-        self._prefetch_req: tuple[ClientView, int] | None = None
+        self._prefetch_req: dict[int, tuple[ClientView, list[int], bool, bool]] = {}
         self._prefetcher: threading.Thread | None = None
         # Callbacks in progress (viser's pool threads): stop() waits for them, so no thread is
         # inside OpenCV when the interpreter exits.
@@ -149,6 +153,7 @@ class ReviewApp(ServerLifecycle, ControlPanel, Player, FrameDisplay, ViewportAct
         self._panel_diagnostics(view)
         self._panel_help(view)
         self._bind_keys(view)
+        self._page_channel(view)  # the page script's wheel and visibility (ui/viewport.py)
         for hook in self.gui_hooks:  # e.g. review PROJECT's session list (ui/project_panel.py)
             hook(view)
 

@@ -166,6 +166,7 @@ class ControlPanel:
             with view.lock:
                 view.playing = bool(w.play.value)
                 view.last_play_step = time.monotonic()
+                view.play_pos = view.frame
             if not view.playing:
                 self._guard(view, lambda: self.refresh(view, force_panels=True))
 

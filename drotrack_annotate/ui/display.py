@@ -8,6 +8,7 @@ A part of :class:`~drotrack_annotate.ui.app.ReviewApp`. The drawing and encoding
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import TYPE_CHECKING, Any
@@ -18,8 +19,8 @@ from drotrack_annotate.errors import DroTrackError, InputError
 from drotrack_annotate.types import Box, BoxSource, FrameLabel, FrameState
 from drotrack_annotate.ui import viser_compat
 from drotrack_annotate.ui.diag import overlay_geometry
-from drotrack_annotate.ui.layout import Letterbox, letterbox
-from drotrack_annotate.ui.render import Overlay, render_jpeg
+from drotrack_annotate.ui.layout import Letterbox, ViewWindow, draft_window, letterbox
+from drotrack_annotate.ui.render import Overlay, render_draft, render_jpeg
 
 if TYPE_CHECKING:
     from drotrack_annotate.ui.state import ClientView
@@ -30,12 +31,33 @@ if TYPE_CHECKING:
 # frame's decode and texture upload wait for (bench_ui.py --breakdown measures it).
 PANEL_IDLE_S = 0.25
 PANEL_MAX_STALE_S = 0.6
+#: Playback draws half-size frames (decoded at half size: a third of the cost) once a full
+#: frame's render takes more than this share of the frame interval (a loaded machine).
+DRAFT_SHARE = 0.5
+#: Playback looks back this many frames from the clock's for one that is already rendered.
+PLAY_LOOKBACK = 12
+#: Frames rendered ahead of playback's clock per request (the first lands where the clock will
+#: be when it is done: playback skips the frames the machine cannot render, never queues them).
+PLAY_AHEAD = 3
 
 
 def panels_due(now: float, due: float | None, late: float | None) -> bool:
     """Whether a deferred panel update (due at ``due`` after the last step, at the latest at
     ``late`` after the first) should go out at ``now``."""
     return due is not None and late is not None and (now >= due or now >= late)
+
+
+def play_targets(pos: int, last: int, render_s: float | None, fps: float) -> list[int]:
+    """The frames to render ahead of playback at frame ``pos``: the first is where the clock
+    will be when one render (``render_s``, None: unknown) is done, then the next ones; never
+    past ``last``. A slow machine thus shows every k-th frame on time instead of a backlog."""
+    lead = max(1, math.ceil((render_s or 0.0) * fps))
+    return sorted({min(pos + lead + i, last) for i in range(PLAY_AHEAD)} - {pos} or {last})
+
+
+def use_draft(full_render_s: float | None, fps: float) -> bool:
+    """Whether playback at ``fps`` draws half-size frames: the full ones take too long."""
+    return full_render_s is not None and full_render_s > DRAFT_SHARE / fps
 
 
 def send_width(max_width: int | None, canvas_w: int) -> int | None:
@@ -55,6 +77,9 @@ class FrameDisplay:
 
     def _frame_bgr(self, i: int) -> np.ndarray:
         return self._frames.get_or_make(i, lambda: self.session.frames.frame(i))
+
+    def _frame_half(self, i: int) -> np.ndarray:
+        return self._frames_half.get_or_make(i, lambda: self.session.frames.frame(i, half=True))
 
     def _label(self, tid: int | None, frame: int) -> FrameLabel:
         if tid is None:
@@ -120,8 +145,10 @@ class FrameDisplay:
                 return None
         return None
 
-    def _compose(self, view: ClientView, frame: int) -> tuple[tuple, Overlay, Letterbox, FrameLabel, Any]:
-        """What ``view`` should see on ``frame``: the render key and its parts."""
+    def _compose(self, view: ClientView, frame: int, draft: bool = False
+                 ) -> tuple[tuple, Overlay, Letterbox | ViewWindow, FrameLabel, Any]:
+        """What ``view`` should see on ``frame``: the render key and its parts. ``draft``:
+        the half-size picture playback shows on a loaded machine (same view, fewer pixels)."""
         with view.lock:
             tid, run_id, aspect = view.track_id, view.run_id, view.aspect
         if tid is not None and tid not in self._tracks():
@@ -136,22 +163,67 @@ class FrameDisplay:
         lb = letterbox(self.width, self.height, aspect,
                        send_width(self.max_width, int(getattr(cam, "image_width", 0) or 0)))
         win = self._window(view, lb, lab)
-        return (frame, ov, lb, win), ov, (win if win.zoom > 1 else lb), lab, diag
+        if draft:
+            win = draft_window(win)
+            return (frame, ov, lb, win, True), ov, win, lab, diag
+        return (frame, ov, lb, win, False), ov, (win if win.zoom > 1 else lb), lab, diag
 
-    def _jpeg(self, key: tuple, ov: Overlay, lb: Letterbox) -> bytes:
-        frame = key[0]
-        return self._jpegs.get_or_make(
-            key, lambda: render_jpeg(self._frame_bgr(frame), ov, lb, self.jpeg_quality)
-        )
+    def _jpeg(self, key: tuple, ov: Overlay, lb: Letterbox | ViewWindow) -> bytes:
+        frame, draft = key[0], key[4]
 
-    def refresh(self, view: ClientView, force_panels: bool = False, defer_panels: bool = False) -> bool:
+        def make() -> bytes:
+            t0 = time.perf_counter()
+            if draft:
+                assert isinstance(lb, ViewWindow)
+                jpg = render_draft(self._frame_half(frame), ov, lb, self.jpeg_quality)
+            else:
+                jpg = render_jpeg(self._frame_bgr(frame), ov, lb, self.jpeg_quality)
+            dt = time.perf_counter() - t0
+            old = self._render_s.get(draft)
+            self._render_s[draft] = dt if old is None else 0.7 * old + 0.3 * dt
+            return jpg
+
+        return self._jpegs.get_or_make(key, make)
+
+    def _ready_play_frame(self, view: ClientView, cur: int, pos: int) -> tuple | None:
+        """The newest frame in ``(cur, pos]`` whose picture is already rendered (full or
+        draft), with its compose result, or None: playback never waits for a render."""
+        for f in range(pos, max(cur, pos - PLAY_LOOKBACK), -1):
+            for draft in (False, True):
+                got = self._compose(view, f, draft)
+                if self._jpegs.peek(got[0]) is not None:
+                    return (f, *got)
+        return None
+
+    def _play_ahead(self, view: ClientView, fps: float) -> None:
+        """Have the frames playback will reach next rendered in the background."""
+        with view.lock:
+            pos = view.play_pos
+        draft = use_draft(self._render_s.get(False), fps)
+        targets = play_targets(pos, self.n - 1, self._render_s.get(draft), fps)
+        self._prefetch(view, targets, draft=draft, playing=True)
+
+    def refresh(self, view: ClientView, force_panels: bool = False, defer_panels: bool = False,
+                play: bool = False) -> bool:
         """Send the client its current frame if what it should see changed. True if sent.
-        ``defer_panels`` (navigation): the panels follow when the reviewer pauses."""
+        ``defer_panels`` (navigation): the panels follow when the reviewer pauses. ``play``:
+        go to the newest frame up to playback's clock that is already rendered, if any."""
         with view.render_lock:
             with view.lock:
                 frame, tid, run_id = view.frame, view.track_id, view.run_id
+                pos = view.play_pos
                 view.seen_change = self._change_count()
-            key, ov, lb, lab, diag = self._compose(view, frame)
+            if play:
+                ready = self._ready_play_frame(view, frame, pos)
+                if ready is None:
+                    return False
+                frame, key, ov, lb, lab, diag = ready
+                with view.lock:
+                    if not view.playing:
+                        return False  # stopped meanwhile: the stop shows its own frame
+                    view.frame = frame
+            else:
+                key, ov, lb, lab, diag = self._compose(view, frame)
             sent = False
             if key != view.shown_key:
                 self._send_background(view, self._jpeg(key, ov, lb))
@@ -177,31 +249,51 @@ class FrameDisplay:
                         self._update_panels(view, lab, diag, run_id)
                     finally:
                         IN_PANEL_UPDATE.view = None
-        if sent and not view.follow_tracking:
-            # Stepping and playback go forward: have the next frame ready. (Not while following
-            # the tracker: the next display is frames away, and the CPU is the tracker's.)
-            self._prefetch(view, frame + 1)
+        if sent and not play and not view.follow_tracking:
+            # Stepping goes forward: have the next frame ready. (Not while following the
+            # tracker: the next display is frames away, and the CPU is the tracker's.)
+            self._prefetch(view, [frame + 1])
         return sent
 
-    def _prefetch(self, view: ClientView, frame: int) -> None:
-        """Render the next frame in the background: the next step is then a cache hit."""
-        if not 0 <= frame < self.n or self._stop.is_set():
+    def _prefetch(self, view: ClientView, frames: list[int], draft: bool = False,
+                  playing: bool = False) -> None:
+        """Render ``frames`` for ``view`` in the background (replacing its earlier request):
+        the next step, or playback's next frames, are then cache hits. A step's request is
+        served before any tab's playback (the reviewer waits on it; playback skips)."""
+        frames = [f for f in frames if 0 <= f < self.n]
+        if not frames or self._stop.is_set():
             return
         with self._prefetch_cv:
-            self._prefetch_req = (view, frame)
+            self._prefetch_req[id(view)] = (view, frames, draft, playing)
             self._prefetch_cv.notify()
+
+    def _next_prefetch(self) -> tuple[ClientView, int, bool] | None:
+        """The next render to do (under ``_prefetch_cv``): steps first, then playback, one
+        frame per tab in turn."""
+        reqs = self._prefetch_req
+        for want_playing in (False, True):
+            for k in list(reqs):
+                view, frames, draft, playing = reqs[k]
+                if playing != want_playing:
+                    continue
+                del reqs[k]
+                if len(frames) > 1:
+                    reqs[k] = (view, frames[1:], draft, playing)  # behind the other tabs' turns
+                return view, frames[0], draft
+        return None
 
     def _prefetch_loop(self) -> None:
         while True:
             with self._prefetch_cv:
-                self._prefetch_cv.wait_for(lambda: self._prefetch_req is not None or self._stop.is_set())
+                self._prefetch_cv.wait_for(lambda: bool(self._prefetch_req) or self._stop.is_set())
                 if self._stop.is_set():
                     return
-                assert self._prefetch_req is not None
-                view, frame = self._prefetch_req
-                self._prefetch_req = None
+                job = self._next_prefetch()
+            if job is None:
+                continue
+            view, frame, draft = job
             try:
-                key, ov, lb, _lab, _diag = self._compose(view, frame)
+                key, ov, lb, _lab, _diag = self._compose(view, frame, draft)
                 self._jpeg(key, ov, lb)
             except Exception:  # a prefetch is only a guess; the real step reports errors
                 pass

@@ -9,6 +9,7 @@ unit-tested because a one-pixel error here is a one-pixel error in every label.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -129,6 +130,28 @@ def view_window(lb: Letterbox, zoom: float = 1.0, centre: tuple[float, float] | 
     cx = min(max(cx, 0.0), float(lb.image_w))
     cy = min(max(cy, 0.0), float(lb.image_h))
     return ViewWindow(lb.image_w, lb.image_h, cx - w / 2, cy - h / 2, w, h, out_w, out_h, z)
+
+
+def draft_window(win: ViewWindow) -> ViewWindow:
+    """The same view at half the output pixels (playback on a machine that cannot render full
+    frames in time): the image region and so every screen<->image mapping are unchanged."""
+    return dataclasses.replace(win, out_w=max(1, win.out_w // 2), out_h=max(1, win.out_h // 2))
+
+
+def zoom_about(win: ViewWindow, u: float, v: float, zoom: float, pad_w: float) -> tuple[float, float]:
+    """The centre of the view at ``zoom`` that keeps the image point under normalised screen
+    point ``(u, v)`` of ``win`` (the picture on screen) under the same screen point: zoom at
+    the cursor. ``pad_w`` is the fitted view's width in image pixels (``Letterbox.pad_w``).
+    Through :func:`screen_to_image`, the mapping drawing uses; :func:`view_window` may still
+    move the centre to keep the frame in view."""
+    for c in (u, v, zoom, pad_w):
+        if not math.isfinite(c):
+            raise InputError(f"zoom point must be finite numbers, got {(u, v, zoom, pad_w)!r}")
+    z = min(max(zoom, 1.0), MAX_ZOOM)
+    x, y = screen_to_image(win, u, v)
+    w = pad_w / z
+    h = w * win.h / win.w
+    return (x + (0.5 - u) * w, y + (0.5 - v) * h)
 
 
 def _window(lb: Letterbox | ViewWindow) -> tuple[float, float, float, float]:

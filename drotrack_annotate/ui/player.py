@@ -52,7 +52,7 @@ class Player:
             if frame != view.frame:
                 # The reviewer moved away: stop dragging their view along with the tracker.
                 view.follow_tracking = False
-            view.frame = frame
+            view.frame = view.play_pos = frame
         # The frame first; the slider and the other panels follow (see PANEL_IDLE_S). The jump
         # field now, so that a number typed after the step is not overwritten by them.
         if not view.playing:
@@ -112,15 +112,24 @@ class Player:
             fps = float(w.fps.value) if isinstance(w.fps.value, (int, float)) else self.fps
             fps = min(max(fps, 1.0), MAX_FPS) if math.isfinite(fps) else self.fps
             n_steps, view.last_play_step = play_advance(now, view.last_play_step, fps)
-            if n_steps:
-                nxt = view.frame + n_steps
-                if nxt >= self.n:
-                    nxt = self.n - 1
-                    with view.lock:
-                        view.playing = False
-                self.goto(view, nxt)
-                if not view.playing and w.play is not None and w.play.value:
-                    w.play.value = False  # its on_update brings the panels up to date
+            with view.lock:
+                if n_steps:
+                    view.play_pos = min(view.play_pos + n_steps, self.n - 1)
+                    view.follow_tracking = False
+                hidden = view.page_hidden
+                if hidden:
+                    view.frame = view.play_pos  # a tab in the background is drawn when it is back
+            if not hidden:
+                # The clock moves on; the picture shown is the newest one rendered up to it
+                # (the prefetch worker renders ahead, off this thread, so no tab's tick waits
+                # on a render, and a slow machine skips frames rather than falling behind).
+                self.refresh(view, defer_panels=True, play=True)
+                self._play_ahead(view, fps)
+            with view.lock:
+                if view.frame >= self.n - 1:
+                    view.playing = False
+            if not view.playing and w.play is not None and w.play.value:
+                w.play.value = False  # its on_update brings the panels up to date
         if show_job and job is not None:
             if w.progress is not None and not job.finished:
                 w.progress.visible = True

@@ -165,11 +165,21 @@ def _map_box(b: Box | None, s: float, x0: float, y0: float) -> Box | None:
     return Box((b.x - x0) * s, (b.y - y0) * s, b.w * s, b.h * s)
 
 
-def render_zoomed(frame_bgr: np.ndarray, ov: Overlay, win: ViewWindow) -> np.ndarray:
+def render_draft(half_bgr: np.ndarray, ov: Overlay, win: ViewWindow, quality: int = 80) -> bytes:
+    """The JPEG of ``win`` (any zoom, usually a :func:`~drotrack_annotate.ui.layout.draft_window`)
+    made from the frame decoded at half size (``FrameStore.frame(i, half=True)``): playback's
+    frames when full ones cannot be rendered in time (decoding at half size is 3x cheaper).
+    ``ov`` and ``win`` stay in full-frame pixels."""
+    return encode_jpeg(render_zoomed(half_bgr, ov, win, src_scale=0.5), quality)
+
+
+def render_zoomed(frame_bgr: np.ndarray, ov: Overlay, win: ViewWindow, src_scale: float = 1.0) -> np.ndarray:
     """The window ``win`` of the frame, magnified to ``win.out_w`` x ``win.out_h``, with the
-    overlay drawn afterwards in screen pixels (outlines stay thin at any zoom)."""
+    overlay drawn afterwards in screen pixels (outlines stay thin at any zoom). ``frame_bgr``
+    is the frame scaled by ``src_scale`` (0.5: decoded at half size)."""
     s = win.scale
-    m = np.array([[s, 0.0, -win.x0 * s], [0.0, s, -win.y0 * s]], np.float64)
+    k = s / src_scale  # output pixels per pixel of frame_bgr
+    m = np.array([[k, 0.0, -win.x0 * s], [0.0, k, -win.y0 * s]], np.float64)
     # Nearest above 3x: a zoomed-in reviewer wants to see the pixels, not a blur of them.
     interp = cv2.INTER_NEAREST if s >= 3 else cv2.INTER_LINEAR
     img = cv2.warpAffine(frame_bgr, m, (win.out_w, win.out_h), flags=interp,
@@ -179,7 +189,8 @@ def render_zoomed(frame_bgr: np.ndarray, ov: Overlay, win: ViewWindow) -> np.nda
         box=_map_box(ov.box, s, win.x0, win.y0), source=ov.source, state=ov.state,
         confidence=ov.confidence, status=ov.status, corners=mp(ov.corners),
         search_area=_map_box(ov.search_area, s, win.x0, win.y0), segment=mp(ov.segment),
-        ghost=_map_box(ov.ghost, s, win.x0, win.y0), caption=f"{ov.caption}  zoom {win.zoom:g}x",
+        ghost=_map_box(ov.ghost, s, win.x0, win.y0),
+        caption=f"{ov.caption}  zoom {win.zoom:g}x" if win.zoom > 1 else ov.caption,
     )
     return draw_overlay(img, mapped)
 
@@ -224,6 +235,11 @@ class LruCache(Generic[K, V]):
             with self._lock:
                 self._pending.pop(key, None)
             pending.set()
+
+    def peek(self, key: K) -> V | None:
+        """The cached value or None, never making it (the player asks what is ready)."""
+        with self._lock:
+            return self._d.get(key)
 
     def discard_where(self, pred: Callable[[K], bool]) -> None:
         with self._lock:

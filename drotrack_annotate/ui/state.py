@@ -45,6 +45,7 @@ class _Widgets:
     timeline: Any = None
     diag: Any = None
     queue: Any = None
+    page: Any = None  # the hidden text field the page script sends its events through
 
 
 @dataclass
@@ -60,6 +61,7 @@ class ClientView:
     aspect: float | None = None
     playing: bool = False
     last_play_step: float = 0.0
+    play_pos: int = 0  # the frame playback's clock is at (the frame shown may lag: frames skip)
     follow_tracking: bool = False
     new_object: bool = False  # "New object" pressed: the next box starts a track
     shown_key: tuple | None = None
@@ -72,6 +74,7 @@ class ClientView:
     camera_seen: float = 0.0  # time.monotonic() of the tab's last camera message
     follow: bool = False  # keep the current box in the middle while stepping, playing, tracking
     panel_hidden: bool = False  # H: the panel minimised to a strip, the frame takes the window
+    page_hidden: bool = False  # the page says the tab is in the background (playback draws nothing)
     plot_key: tuple | None = None
     plot_sent: float = 0.0
     panel_key: tuple | None = None

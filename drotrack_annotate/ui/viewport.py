@@ -16,7 +16,15 @@ import numpy as np
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.types import FrameLabel
 
-from drotrack_annotate.ui.layout import Letterbox, ViewWindow, edit_from_drag, letterbox, rect_to_box, view_window
+from drotrack_annotate.ui.layout import (
+    Letterbox,
+    ViewWindow,
+    edit_from_drag,
+    letterbox,
+    rect_to_box,
+    view_window,
+    zoom_about,
+)
 
 if TYPE_CHECKING:
     from drotrack_annotate.ui.state import ClientView
@@ -25,6 +33,31 @@ EDIT_TOL_PX = 8  # screen pixels: a drag starting this close to a box corner or 
 FOLLOW_ZOOM = 3.0  # F at zoom 1 zooms to this (following the whole frame would show nothing)
 MAX_ZOOM = 16.0
 WHEEL_EPS = 1e-3  # zoom changes smaller than this are the camera echoing our own move
+#: The hidden text field of every tab that the page script sends its events through
+#: (viser_compat.PAGE_SCRIPT finds it by this label).
+PAGE_CHANNEL = "drotrack-page"
+#: Wheel pixels (deltaY) per doubling of the zoom: a mouse notch (100 px) zooms 1.15x.
+WHEEL_PX_PER_DOUBLING = 500.0
+MAX_WHEEL_PX = 4000.0  # one message's wheel travel is clipped to this (a client-sent value)
+
+
+def parse_page_event(value: object) -> tuple | None:
+    """A page-script event, as sent through :data:`PAGE_CHANNEL`: ``("wheel", u, v, dy)``
+    (the cursor in 0..1 of the frame, the wheel's deltaY in pixels) or ``("hidden", bool)``;
+    None for anything else (a client-sent string: never trusted, never an error shown)."""
+    if not isinstance(value, str) or len(value) > 200:
+        return None
+    parts = value.split()
+    try:
+        if len(parts) == 5 and parts[0] == "wheel":
+            u, v, dy = (float(x) for x in parts[1:4])
+            if all(math.isfinite(c) for c in (u, v, dy)) and 0 <= u <= 1 and 0 <= v <= 1:
+                return ("wheel", u, v, min(max(dy, -MAX_WHEEL_PX), MAX_WHEEL_PX))
+        elif len(parts) == 3 and parts[0] == "hidden" and parts[1] in ("0", "1"):
+            return ("hidden", parts[1] == "1")
+    except ValueError:
+        return None
+    return None
 
 
 def zoom_of_orbit(orbit0: float, distance: float) -> float:
@@ -118,6 +151,42 @@ class ViewportActions:
         want = zoom_of_orbit(d0, d)
         if abs(want - zoom) > WHEEL_EPS * zoom:
             self.zoom(view, 0.0 if want == 1.0 else want / zoom, from_wheel=True)
+
+    def zoom_at(self, view: ClientView, u: float, v: float, factor: float) -> None:
+        """Zoom by ``factor`` keeping the image point under screen point ``(u, v)`` of the
+        picture on screen where it is (the wheel at the cursor). While following, the view
+        stays on the box (only the zoom changes)."""
+        win, key = self._current_window(view), view.shown_key
+        if win is None or key is None or not isinstance(key[2], Letterbox):
+            return
+        with view.lock:
+            z = min(max(view.zoom * factor, 1.0), MAX_ZOOM)
+            if z <= 1.0 + WHEEL_EPS:
+                view.zoom, view.centre = 1.0, None
+            else:
+                view.centre = zoom_about(win, u, v, z, key[2].pad_w)
+                view.zoom = z
+        self._rebase_wheel(view)  # the camera fallback goes on from here too
+        self.refresh(view, defer_panels=True)
+
+    def _page_channel(self, view: ClientView) -> None:
+        """The tab's hidden field for the page script's events (the wheel, its visibility)."""
+        h = view.client.gui.add_text(PAGE_CHANNEL, "", visible=False)
+        view.w.page = h
+
+        @h.on_update
+        def _(_ev: Any) -> None:
+            ev = parse_page_event(h.value)
+            if ev is None:
+                return
+            if ev[0] == "wheel":
+                _, u, v, dy = ev
+                self._guard(view, lambda: self.zoom_at(view, u, v, 2.0 ** (-dy / WHEEL_PX_PER_DOUBLING)))
+            else:
+                with view.lock:
+                    was, view.page_hidden = view.page_hidden, ev[1]
+                if was and not ev[1]:
+                    self._guard(view, lambda: self.refresh(view, force_panels=True))
 
     def pan(self, view: ClientView, dx: int, dy: int) -> None:
         """Move a zoomed view by a quarter of its size (stops following)."""

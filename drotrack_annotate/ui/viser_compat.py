@@ -78,8 +78,42 @@ PAGE_SCRIPT = (
     # server sends the tab's frame after its whole GUI, and viser applies messages in order,
     # so the page is ready (``ready``; window.__drotrackReady()) one animation frame after the
     # first frame JPEG of the connection reaches the page (React has bound the keys by then):
-    # until then the banner stays up and keys are refused with the message.
-    "<script>(function(){var up=false,ready=false,ever=false,gen=0,b=null;"
+    # until then the banner stays up and keys are refused with the message. viser's GUI reset
+    # (``review PROJECT`` opening another session in the same tabs) unbinds the keys the same
+    # way: it clears readiness until a frame sent after it is shown. The script reads the
+    # worker's message batches for that ({type: "message_batch", messages}): a reset, each
+    # frame JPEG's size in order (so that a frame sent before the reset but shown after it does
+    # not count), and the uuid of the hidden text field "drotrack-page", its channel back to
+    # the server: it posts {type: "send", message: GuiUpdateMessage} to the worker, as viser's
+    # own inputs do, for the wheel over the frame (``wheel U V DY SEQ``: the cursor in 0..1 of
+    # the frame's element, the accumulated deltaY in pixels, once per animation frame; viser's
+    # camera then does not see it) and the tab's visibility (``hidden 0|1 SEQ``). Once the page
+    # is ready, frame JPEGs are taken out of the batch before viser sees them and shown by the
+    # frame script below: viser then never re-renders its WebGL scene for a frame (250 ms of
+    # software-WebGL renders after each, in the GPU process every tab of the browser shares:
+    # with a second tab playing, the tab in front showed 0.3 of the 20 frames a second it got).
+    "<script>(function(){var up=false,ready=false,ever=false,gen=0,b=null,vw=null,jq=[],puid=null,"
+    "pseq=0,wq=null,seen=new WeakSet();"
+    "function post(v){if(vw&&puid)vw.postMessage({type:'send',message:{type:'GuiUpdateMessage',"
+    "uuid:puid,updates:{value:v+' '+(++pseq)}}});}"
+    "function batch(ms){for(var i=0;i<ms.length;i++){var m=ms[i];if(!m)continue;var t=m.type;"
+    "if(t==='RemoveCommandMessage'||(t==='GuiRemoveMessage'&&puid&&m.uuid===puid)){"
+    "if(t==='GuiRemoveMessage')puid=null;if(up){ready=false;gen++;}}"
+    "else if(t==='GuiTextMessage'&&m.props&&m.props.label==='drotrack-page'){puid=m.uuid;"
+    "post('hidden '+(document.hidden?1:0));}"
+    "else if(t==='BackgroundImageMessage'&&m.format==='jpeg'&&m.rgb_data){"
+    "if(ready&&window.__drotrackFrame){ms.splice(i,1);i--;"
+    "window.__drotrackFrame(new Blob([m.rgb_data],{type:'image/jpeg'}));}"
+    "else{jq.push([m.rgb_data.byteLength,gen]);if(jq.length>256)jq.shift();}}}}"
+    "document.addEventListener('visibilitychange',function(){post('hidden '+(document.hidden?1:0));});"
+    "window.addEventListener('wheel',function(e){var im=document.getElementById('drotrack-frame');"
+    "if(!puid||!vw||!ready||!im||!im.parentNode||!im.parentNode.contains(e.target))return;"
+    "var r=im.getBoundingClientRect();if(!(r.width>0&&r.height>0))return;"
+    "e.preventDefault();e.stopImmediatePropagation();"
+    "if(!wq){wq={d:0};requestAnimationFrame(function(){var q=wq;wq=null;"
+    "post('wheel '+q.u.toFixed(5)+' '+q.v.toFixed(5)+' '+q.d.toFixed(1));});}"
+    "wq.d+=e.deltaY*(e.deltaMode===1?40:e.deltaMode===2?800:1);"
+    "wq.u=(e.clientX-r.left)/r.width;wq.v=(e.clientY-r.top)/r.height;},{capture:true,passive:false});"
     "function say(t){if(!b){b=document.createElement('div');b.id='drotrack-offline';"
     "b.setAttribute('role','alert');b.style.cssText='position:fixed;top:0;left:0;right:0;"
     "z-index:2147483647;padding:10px 16px;background:#b00020;color:#fff;font:600 16px sans-serif;"
@@ -87,16 +121,20 @@ PAGE_SCRIPT = (
     "b.textContent=t;b.style.display=t?'block':'none';}"
     "var W=window.Worker;if(W){var P=function(u,o){var w=new W(u,o);"
     "w.addEventListener('message',function(e){var t=e.data&&e.data.type;"
-    "if(t==='connected'){up=true;ready=false;gen++;}"
+    "if(t==='message_batch'&&e.data.messages){vw=w;batch(e.data.messages);}"
+    "else if(t==='connected'){up=true;ready=false;gen++;jq=[];vw=w;}"
     "else if(t==='closed'){var was=up;up=false;ready=false;if(ever&&was)say('Disconnected from the review "
     "server: reconnecting\u2026 Keys and drags do nothing until it is back.');}});return w;};"
     "P.prototype=W.prototype;window.Worker=P;}"
     "var cob=URL.createObjectURL;URL.createObjectURL=function(o){if(up&&!ready&&o instanceof Blob&&"
-    "o.type==='image/jpeg'){var g=gen;requestAnimationFrame(function(){if(up&&!ready&&g===gen){"
+    "o.type==='image/jpeg'&&!seen.has(o)){seen.add(o);var g=gen,mine=!jq.length;while(jq.length){var q=jq.shift();"
+    "if(q[0]===o.size){mine=q[1]===gen;break;}}"
+    "if(mine)requestAnimationFrame(function(){if(up&&!ready&&g===gen){"
     "ready=true;ever=true;if(b)say('');}});}return cob.apply(URL,arguments);};"
     "window.__drotrackConnected=function(){return up;};window.__drotrackReady=function(){return ready;};"
     "window.addEventListener('keydown',function(e){if(ever&&!ready){e.preventDefault();"
-    "e.stopImmediatePropagation();say('Not connected: \u201c'+e.key+'\u201d was not sent. "
+    "e.stopImmediatePropagation();say(up?'Loading: \u201c'+e.key+'\u201d was not sent; "
+    "press it again once the frame is shown.':'Not connected: \u201c'+e.key+'\u201d was not sent. "
     "Reconnecting\u2026');}},true);"
     # viser binds only letters, digits and named keys: + = - become Alt+Shift+Up/Down (the
     # app's zoom commands), except while typing in a field.
@@ -129,7 +167,8 @@ PAGE_SCRIPT = (
     # the canvas is hidden once the first frame is shown (its pointer events belong to the
     # element around it, so drawing, the wheel and rect-select work as before). A newer frame
     # than the one on screen is shown as soon as it is decoded, so fast playback never starves.
-    # window.drotrackFrameOverlay = false (set before the page loads) turns it off;
+    # window.drotrackFrameOverlay = false (set before the page loads) turns it off (and frames
+    # then go to viser's canvas as they come);
     # window.__drotrackOnFrame, if set, is called in the animation frame that paints a frame.
     "<script>(function(){if(window.drotrackFrameOverlay===false)return;"
     "var cob=URL.createObjectURL.bind(URL),rev=URL.revokeObjectURL.bind(URL),gls=new WeakSet(),"
@@ -147,9 +186,10 @@ PAGE_SCRIPT = (
     "if(img&&img.parentNode)img.parentNode.removeChild(img);img=im;"
     "if(cur)rev(cur);cur=url;shown=my;gl.style.visibility='hidden';"
     "requestAnimationFrame(function(){if(window.__drotrackOnFrame)window.__drotrackOnFrame();});}"
+    "function show(o){var my=++seq,url=cob(o),im=new Image();im.src=url;"
+    "im.decode().then(function(){place(im,url,my);},function(){rev(url);});}window.__drotrackFrame=show;"
     "URL.createObjectURL=function(o){var u=cob(o);"
-    "if(o instanceof Blob&&o.type==='image/jpeg'){var my=++seq,url=cob(o),im=new Image();im.src=url;"
-    "im.decode().then(function(){place(im,url,my);},function(){rev(url);});}return u;};})();</script>"
+    "if(o instanceof Blob&&o.type==='image/jpeg')show(o);return u;};})();</script>"
 ).encode()
 _PAGE_PATHS = ("/", "/index.html")
 
