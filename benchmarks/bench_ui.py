@@ -47,6 +47,20 @@ The cuts: the page script shows the JPEG as an <img> over viser's canvas and hid
 connection state from viser's websocket worker instead of the DOM poll; the panels follow a
 step when the reviewer pauses (0.25 s, at least every 0.6 s while stepping on).
 
+Other tabs: "after, other tab playing / stepping" opens a second tab on the same session first
+(headless Chromium keeps every page visible: document.hidden is false in both, as for two
+windows side by side), which plays at 30 fps or steps 10 times a second (the latter from the
+server side, as its keys would), and measures the tab opened after it, in front. The other
+tab's frames share the socket stamps, so only the server's segments and the total are split.
+Where the time went with the second tab playing (load 10-15): the tab in front showed 0.3 of
+the 20 frames a second it received, and stepped at 258 / 524 ms. viser re-rendered its hidden
+WebGL scene for 250 ms after every frame message in both tabs, in software, in the GPU process
+both tabs share; and the server rendered playback on its ticker thread, one tab after the
+other. The cuts: once a page is ready its frame JPEGs never reach viser's scene (the page
+script shows them), playback renders ahead on two workers off the ticker (steps' prefetch
+first) and skips the frames it cannot draw in time, drafts (half size) when full frames take
+too long or while a reviewer acts in another tab.
+
 Usage (from the repository root):
     .venv/bin/python benchmarks/bench_ui.py [--steps 60] [--sequence /path/to/seq] [--preset full-hs]
 """
@@ -528,11 +542,16 @@ def step_breakdown(seq: Path, steps: int) -> None:
                  "page has the JPEG -> on screen (decode, display)",
                  "step: keydown -> on screen")
         for vname, rows in variants.items():
-            if "other tab" in vname:
-                continue  # the other tab's frames share the socket stamps: only the total counts
             print(f"\n{vname}:\n")
             print("| segment | n | median | p95 | max | unit |")
             print("|---|---|---|---|---|---|")
+            if "other tab" in vname:
+                # The other tab's frames share the socket stamps: the server's part, then the rest.
+                for i in (0, 1):
+                    print(row(names[i], [r[i] for r in rows]))
+                print(row("JPEG queued -> on screen (send loop, ws, page)", [r[5] - r[0] - r[1] for r in rows]))
+                print(row(names[5], [r[5] for r in rows]))
+                continue
             for i, name in enumerate(names):
                 print(row(name, [r[i] for r in rows]))
         print()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 from pathlib import Path
 
 import cv2
@@ -306,6 +307,47 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
         wait_for(lambda: session.label(tid, 0).box.w == pytest.approx(50, abs=0.05), what="b's edit")
         wait_for(lambda: va.shown_count > sent and va.shown_key[1].box.w == pytest.approx(50, abs=0.05),
                  what="a sees b's correction")
+    finally:
+        a.close()
+        b.close()
+
+
+def test_playback_yields_to_a_reviewer_in_another_tab_and_draws_nothing_in_the_background(app):
+    """While a reviewer acts in tab a, tab b's playback shows half-size drafts (a's steps must
+    not wait on b's frames); a tab the page reports hidden is not drawn while it plays, and
+    shows its frame when it is back."""
+    a, va = connect(app)
+    b, vb = connect(app)
+    try:
+        app._guard(va, lambda: app.step(va, 1))  # a reviewer's action, through the UI's guard
+        assert va.last_input > 0 and va.frame == 1
+        va.last_input = time.monotonic() + 3600  # ...and they keep acting (a loaded machine is not a clock)
+        app.goto(vb, 20)
+        vb.w.fps.value = 30
+        vb.w.play.value = True
+        n = vb.shown_count
+        # The first frame may be the full one the step to 20 prefetched (a free cache hit).
+        wait_for(lambda: vb.shown_count > n, timeout=JOB_WAIT_S, what="b plays")
+        for _ in range(3):
+            n = vb.shown_count
+            wait_for(lambda: vb.shown_count > n, timeout=JOB_WAIT_S, what="b plays on")
+            assert vb.shown_key[4] is True, vb.shown_key[2:]  # a draft
+        vb.w.play.value = False
+        wait_for(lambda: vb.shown_key[4] is False, what="the full frame once b stops")
+        va.last_input = 0.0
+        # Hidden: the clock runs, nothing is drawn; back: the frame it is on.
+        app.goto(vb, 0)
+        wait_for(lambda: vb.shown_key[0] == 0, what="b on frame 0")
+        vb.w.page.value = "hidden 1 1"  # as the page script sends it
+        assert vb.page_hidden
+        sent = vb.shown_count
+        vb.w.fps.value = 8
+        vb.w.play.value = True
+        wait_for(lambda: vb.frame >= 4, timeout=JOB_WAIT_S, what="b's clock to run while hidden")
+        assert vb.shown_count == sent and vb.shown_key[0] == 0
+        vb.w.page.value = "hidden 0 2"
+        wait_for(lambda: vb.shown_count > sent and vb.shown_key[0] >= 4, what="b drawn when it is back")
+        vb.w.play.value = False
     finally:
         a.close()
         b.close()

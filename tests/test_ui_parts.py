@@ -265,3 +265,21 @@ def test_playback_draws_drafts_only_when_full_frames_take_too_long():
     assert not use_draft(0.9 * DRAFT_SHARE / 30, 30.0)
     assert use_draft(1.1 * DRAFT_SHARE / 30, 30.0)
     assert not use_draft(1.1 * DRAFT_SHARE / 30, 10.0)  # the same machine keeps up at 10 fps
+    # Two tabs playing on one worker: each render has half the time.
+    assert use_draft(0.6 * DRAFT_SHARE / 30, 30.0, share=2.0)
+    assert not use_draft(0.6 * DRAFT_SHARE / 30, 30.0, share=1.0)
+
+
+# -- the page script's events (client-sent strings) ---------------------------------------------
+@pytest.mark.parametrize("raw, want", [
+    ("wheel 0.25 0.75 -300.0 7", ("wheel", 0.25, 0.75, -300.0)),
+    ("wheel 0 1 1e9 8", ("wheel", 0.0, 1.0, 4000.0)),  # clipped
+    ("hidden 1 9", ("hidden", True)),
+    ("hidden 0 10", ("hidden", False)),
+    ("wheel 1.5 0.5 10 1", None), ("wheel nan 0.5 10 1", None), ("wheel 0.5 0.5 inf 1", None),
+    ("wheel 0.5 0.5 1", None), ("hidden yes 1", None), ("zoom 1 2 3 4", None), ("", None),
+    (7, None), ("wheel " + "1" * 300, None), ("wheel a b c d", None),
+])
+def test_page_events_are_parsed_and_anything_else_is_ignored(raw, want):
+    from drotrack_annotate.ui.viewport import parse_page_event
+    assert parse_page_event(raw) == want

@@ -59,6 +59,26 @@ def test_private_attributes_relied_on_exist():
         server.stop()
 
 
+def test_the_messages_the_page_script_reads_and_sends_keep_their_names_and_fields():
+    """The page script (viser_compat.PAGE_SCRIPT) reads viser's message batches in the page by
+    type name and field, and sends GuiUpdateMessage itself: a rename fails here (the browser
+    tests of the wheel and of a project switch fail too)."""
+    params = lambda cls: set(inspect.signature(cls).parameters)  # noqa: E731
+    assert {"uuid", "updates"} <= params(_messages.GuiUpdateMessage)
+    assert {"uuid", "value", "props"} <= params(_messages.GuiTextMessage)
+    assert "label" in params(_messages.GuiTextProps)
+    assert "uuid" in params(_messages.GuiRemoveMessage)
+    assert _messages.RemoveCommandMessage.__name__ == "RemoveCommandMessage"
+    # gui.reset() (a project switch) unbinds the keys by removing the commands one by one.
+    assert "_command_handle_from_uuid" in inspect.getsource(viser._gui_api.GuiApi.reset)
+    # A value update of an invisible input still reaches its on_update (no visibility check).
+    src = inspect.getsource(viser._gui_api.GuiApi._handle_gui_updates)
+    assert "visible" not in src and "current_value != prop_value" in src
+    for name in ("message_batch", "'send'", "drotrack-page", "RemoveCommandMessage", "GuiRemoveMessage",
+                 "GuiTextMessage", "BackgroundImageMessage"):
+        assert name.encode() in viser_compat.PAGE_SCRIPT, name
+
+
 @pytest.fixture()
 def app(tmp_path):
     root = tmp_path / "c.session"

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -118,6 +119,7 @@ class ReviewApp(ServerLifecycle, ControlPanel, Player, FrameDisplay, ViewportAct
         #: Seconds one render takes (moving average), full (False) and draft (True): playback
         #: renders ahead by that much and draws drafts when full frames take too long.
         self._render_s: dict[bool, float | None] = {False: None, True: None}
+        self._renders = 0  # renders made so far (playback looks for a new frame only after one)
         self._diag_cache: LruCache[tuple, Any] = LruCache(256)
         self._job: _Job | None = None
         # One prefetch worker renders the frames each tab will most likely show next (the next
@@ -195,6 +197,7 @@ class ReviewApp(ServerLifecycle, ControlPanel, Player, FrameDisplay, ViewportAct
     # -- every action runs through the guard ------------------------------------------------
     def _guard(self, view: ClientView, fn: Callable[[], None]) -> None:
         """Run a UI action; a user-facing error becomes a toast on that client, not a crash."""
+        view.last_input = time.monotonic()  # playback elsewhere yields to this tab (display.py)
         with self._working() as live:
             if live:
                 self._guard_inner(view, fn)

@@ -36,6 +36,14 @@ PANEL_MAX_STALE_S = 0.6
 DRAFT_SHARE = 0.5
 #: Playback looks back this many frames from the clock's for one that is already rendered.
 PLAY_LOOKBACK = 12
+#: A tab's playback draws drafts while a reviewer has acted in another tab this recently: their
+#: steps must not wait on this tab's frames (on the server, and in the browser they share).
+OTHER_TAB_ACTIVE_S = 1.5
+#: ...and shows at most this many frames a second (the clock keeps the video's speed).
+YIELD_FPS = 12.0
+#: Render workers (frames ahead for steps and playback). Decoding, drawing and encoding run in
+#: OpenCV without the GIL, so two tabs playing use both cores of a small machine.
+PREFETCH_WORKERS = 2
 #: Frames rendered ahead of playback's clock per request (the first lands where the clock will
 #: be when it is done: playback skips the frames the machine cannot render, never queues them).
 PLAY_AHEAD = 3
@@ -55,9 +63,10 @@ def play_targets(pos: int, last: int, render_s: float | None, fps: float) -> lis
     return sorted({min(pos + lead + i, last) for i in range(PLAY_AHEAD)} - {pos} or {last})
 
 
-def use_draft(full_render_s: float | None, fps: float) -> bool:
-    """Whether playback at ``fps`` draws half-size frames: the full ones take too long."""
-    return full_render_s is not None and full_render_s > DRAFT_SHARE / fps
+def use_draft(full_render_s: float | None, fps: float, share: float = 1.0) -> bool:
+    """Whether playback at ``fps`` draws half-size frames: the full ones take too long.
+    ``share``: renders per frame time each render worker has to make (tabs playing / workers)."""
+    return full_render_s is not None and full_render_s * share > DRAFT_SHARE / fps
 
 
 def send_width(max_width: int | None, canvas_w: int) -> int | None:
@@ -181,6 +190,7 @@ class FrameDisplay:
             dt = time.perf_counter() - t0
             old = self._render_s.get(draft)
             self._render_s[draft] = dt if old is None else 0.7 * old + 0.3 * dt
+            self._renders += 1
             return jpg
 
         return self._jpegs.get_or_make(key, make)
@@ -195,12 +205,23 @@ class FrameDisplay:
                     return (f, *got)
         return None
 
+    def _yielding(self, view: ClientView) -> bool:
+        """Whether a reviewer acted in another tab just now (``view``'s playback yields)."""
+        now = time.monotonic()
+        return any(v is not view and now - v.last_input < OTHER_TAB_ACTIVE_S for v in self.views())
+
     def _play_ahead(self, view: ClientView, fps: float) -> None:
         """Have the frames playback will reach next rendered in the background."""
         with view.lock:
             pos = view.play_pos
-        draft = use_draft(self._render_s.get(False), fps)
-        targets = play_targets(pos, self.n - 1, self._render_s.get(draft), fps)
+        views = self.views()
+        yielding = self._yielding(view)
+        share = max(1, sum(1 for v in views if v.playing)) / PREFETCH_WORKERS
+        draft = yielding or use_draft(self._render_s.get(False), fps, share)
+        render_s = self._render_s.get(draft)
+        if yielding:
+            render_s = max(render_s or 0.0, 1.0 / YIELD_FPS)
+        targets = play_targets(pos, self.n - 1, render_s, fps)
         self._prefetch(view, targets, draft=draft, playing=True)
 
     def refresh(self, view: ClientView, force_panels: bool = False, defer_panels: bool = False,
@@ -214,6 +235,12 @@ class FrameDisplay:
                 pos = view.play_pos
                 view.seen_change = self._change_count()
             if play:
+                if time.monotonic() - view.play_shown_at < 1.0 / YIELD_FPS and self._yielding(view):
+                    return False
+                seen = (frame, pos, self._renders)
+                if view.play_checked == seen:
+                    return False  # nothing new rendered and the clock has not moved
+                view.play_checked = seen
                 ready = self._ready_play_frame(view, frame, pos)
                 if ready is None:
                     return False
@@ -222,10 +249,12 @@ class FrameDisplay:
                     if not view.playing:
                         return False  # stopped meanwhile: the stop shows its own frame
                     view.frame = frame
+                view.play_shown_at = time.monotonic()
             else:
                 key, ov, lb, lab, diag = self._compose(view, frame)
             sent = False
-            if key != view.shown_key:
+            # A tab in the background that plays is drawn when it is back (as video players do).
+            if key != view.shown_key and not (view.page_hidden and view.playing):
                 self._send_background(view, self._jpeg(key, ov, lb))
                 view.shown_key = key
                 view.shown_count += 1
@@ -283,6 +312,16 @@ class FrameDisplay:
         return None
 
     def _prefetch_loop(self) -> None:
+        """The render workers (this thread and PREFETCH_WORKERS - 1 more, joined on stop)."""
+        more = [threading.Thread(target=self._prefetch_work, name="review-prefetch", daemon=True)
+                for _ in range(PREFETCH_WORKERS - 1)]
+        for t in more:
+            t.start()
+        self._prefetch_work()
+        for t in more:
+            t.join(timeout=10)
+
+    def _prefetch_work(self) -> None:
         while True:
             with self._prefetch_cv:
                 self._prefetch_cv.wait_for(lambda: bool(self._prefetch_req) or self._stop.is_set())

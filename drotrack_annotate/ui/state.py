@@ -61,6 +61,9 @@ class ClientView:
     aspect: float | None = None
     playing: bool = False
     last_play_step: float = 0.0
+    play_checked: tuple | None = None  # (clock frame, renders) when playback last looked for a frame
+    play_shown_at: float = 0.0  # time.monotonic() playback last showed a frame
+    last_input: float = 0.0  # time.monotonic() of the reviewer's last action in this tab
     play_pos: int = 0  # the frame playback's clock is at (the frame shown may lag: frames skip)
     follow_tracking: bool = False
     new_object: bool = False  # "New object" pressed: the next box starts a track
