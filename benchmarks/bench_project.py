@@ -56,6 +56,7 @@ HZ = os.sysconf("SC_CLK_TCK")
 class Row:
     job: str
     workers: int
+    one_core: bool
     rep: int
     wall: float
     cpu: float
@@ -93,13 +94,17 @@ class _Sampler(threading.Thread):
                 self.cpu[d] = max(self.cpu.get(d, 0.0), (int(fields[11]) + int(fields[12])) / HZ)
 
 
-def _cli(args: list[str]) -> tuple[float, float, float]:
-    """Run the command in a session of its own; (wall s, CPU s of its processes, runnable)."""
+def _cli(args: list[str], one_core: bool = False) -> tuple[float, float, float]:
+    """Run the command in a session of its own; (wall s, CPU s of its processes, runnable).
+    ``one_core``: on the first usable core only (the serial command's own read-ahead thread
+    included), the baseline a per-core scaling figure needs."""
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
     t0 = time.perf_counter()
+    cores = {min(os.sched_getaffinity(0))} if one_core else None
     p = subprocess.Popen([sys.executable, "-m", "drotrack_annotate", *args], stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True)
+                         stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True,
+                         preexec_fn=(lambda: os.sched_setaffinity(0, cores)) if cores else None)
     # A new session is a new autogroup, whose weight ignores the process's nice value: give
     # it ours, so that `nice -n 10 bench_project.py` stays polite on a shared machine.
     try:
@@ -158,6 +163,8 @@ def main() -> None:
     ap.add_argument("--wait-idle", type=float, default=None, metavar="LOAD",
                     help="before each pair of runs, wait (at most --wait-max s) for the 1-minute load to fall to LOAD")
     ap.add_argument("--wait-max", type=float, default=600.0)
+    ap.add_argument("--no-one-core", action="store_true",
+                    help="skip the 1-worker run restricted to one core (the per-core scaling baseline)")
     args = ap.parse_args()
     n = args.workers
     jobs = [j for j in ("ingest", "track", "bench") if j in args.jobs.split(",")]
@@ -178,9 +185,11 @@ def main() -> None:
             for job in jobs:
                 _wait_idle(args.wait_idle, args.wait_max)
                 got = {}
-                for w in (1, n):
+                for w, one in ((1, False), (1, True), (n, False)):
+                    if one and args.no_one_core:
+                        continue
                     wk = [] if w == 1 else ["--workers", str(w)]
-                    p = tmp / f"{job}{rep}-{w}"
+                    p = tmp / f"{job}{rep}-{w}{'c' if one else ''}"
                     if job == "ingest":
                         cmd = ["ingest", str(args.data), "-o", str(p), "--project", "-q", *wk]
                     elif job == "track":
@@ -189,16 +198,17 @@ def main() -> None:
                     else:
                         cmd = [*bench_args, "-o", str(p), *wk]
                     load0 = os.getloadavg()[0]
-                    wall, cpu, runnable = _cli(cmd)
-                    rows.append(Row(job, w, rep, wall, cpu, load0, os.getloadavg()[0], runnable))
+                    wall, cpu, runnable = _cli(cmd, one)
+                    rows.append(Row(job, w, one, rep, wall, cpu, load0, os.getloadavg()[0], runnable))
                     if job == "track":
-                        got[w] = _proposals(p)
+                        got[(w, one)] = _proposals(p)
                     elif job == "bench":
-                        got[w] = _bench_figures(p)
+                        got[(w, one)] = _bench_figures(p)
                     else:
-                        got[w] = prj.read_manifest(p).sessions
+                        got[(w, one)] = prj.read_manifest(p).sessions
                     shutil.rmtree(p)
-                assert got[1] == got[n], f"{job} with {n} workers differs from the serial {job}"
+                for k, v in got.items():
+                    assert v == got[(1, False)], f"{job} with {k[0]} worker(s){' on one core' if k[1] else ''} differs from the serial {job}"
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     _report(rows, args, len(clips), frames, n)
@@ -211,19 +221,42 @@ def _report(rows: list[Row], args: argparse.Namespace, clips: int, frames: int, 
              "bench": f"bench ({len(trackers)} trackers{', OPE only' if args.no_effort else ''})"}
     print(f"Project jobs on {clips} sequences, {frames} frames ({args.data}); {os.cpu_count()} cores; "
           f"the real commands, each in its own session; bench trackers: {args.trackers}")
+    print("workers '1 (1 core)': the serial command on one core (sched_setaffinity), its read-ahead thread included")
     print()
-    print("| job | rep | workers | wall s | CPU s (all its processes) | frames/s | load 1-min start → end | runnable threads (mean) | speed-up |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    base = {(r.job, r.rep): r.wall for r in rows if r.workers == 1}
+    print("| job | rep | workers | wall s | CPU s (all its processes) | CPU s / wall s | frames/s | load 1-min start → end "
+          "| runnable threads (mean) | speed-up vs 1 | vs 1 (1 core) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    base = {(r.job, r.rep): r for r in rows if r.workers == 1 and not r.one_core}
+    core = {(r.job, r.rep): r for r in rows if r.workers == 1 and r.one_core}
     for r in rows:
-        sp = base[(r.job, r.rep)] / r.wall
-        print(f"| {label[r.job]} | {r.rep + 1} | {r.workers} | {r.wall:.1f} | {r.cpu:.1f} | {units[r.job] / r.wall:.1f} | "
-              f"{r.load0:.1f} → {r.load1:.1f} | {r.runnable:.1f} | {sp:.2f}x |")
+        c = core.get((r.job, r.rep))
+        vs_core = f"{c.wall / r.wall:.2f}x" if c is not None else "–"
+        print(f"| {label[r.job]} | {r.rep + 1} | {r.workers}{' (1 core)' if r.one_core else ''} | {r.wall:.1f} | "
+              f"{r.cpu:.1f} | {r.cpu / r.wall:.2f} | {units[r.job] / r.wall:.1f} | {r.load0:.1f} → {r.load1:.1f} | "
+              f"{r.runnable:.1f} | {base[(r.job, r.rep)].wall / r.wall:.2f}x | {vs_core} |")
     print()
+
+    def gm(xs: list[float]) -> float:
+        return math.exp(sum(math.log(x) for x in xs) / len(xs))
+
     for job in dict.fromkeys(r.job for r in rows):
-        sps = [base[(r.job, r.rep)] / r.wall for r in rows if r.job == job and r.workers == n]
-        gm = math.exp(sum(math.log(x) for x in sps) / len(sps))
-        print(f"{label[job]}: {n} workers vs 1: {', '.join(f'{x:.2f}x' for x in sps)} (geometric mean {gm:.2f}x)")
+        par = [r for r in rows if r.job == job and r.workers == n]
+        sps = [base[(r.job, r.rep)].wall / r.wall for r in par]
+        line = f"{label[job]}: {n} workers vs 1: {', '.join(f'{x:.2f}x' for x in sps)} (geometric mean {gm(sps):.2f}x)"
+        if all((r.job, r.rep) in core for r in par):
+            spc = [core[(r.job, r.rep)].wall / r.wall for r in par]
+            line += f"; vs 1 on one core: {', '.join(f'{x:.2f}x' for x in spc)} (geometric mean {gm(spc):.2f}x)"
+        print(line)
+        # On N idle cores a job takes at least its CPU / N: the speed-up the extra CPU of the
+        # N-worker job (Ray, a second process's imports) still allows, whatever the load.
+        c1 = gm([base[(r.job, r.rep)].cpu for r in par])
+        cn = gm([r.cpu for r in par])
+        cc = [core[(r.job, r.rep)].cpu for r in par if (r.job, r.rep) in core]
+        bound = f"  CPU s: 1 worker {c1:.1f}, {n} workers {cn:.1f} (+{cn - c1:.1f}): on {n} idle cores at most " \
+                f"{n * c1 / cn:.2f}x a one-core run of the serial command"
+        if cc:
+            bound += f" ({n * gm(cc) / cn:.2f}x from the one-core runs' CPU)"
+        print(bound)
 
 
 if __name__ == "__main__":

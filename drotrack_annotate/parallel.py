@@ -24,7 +24,7 @@ import queue as _q
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -267,14 +267,17 @@ def _run_embedded(tasks: Sequence[Task], on_result: OnResult, workers: int,
             progress(k)
         driver.drain()  # the lane's results, between this process's frames
 
+    from drotrack_annotate.video import one_core
+
     on_driver = 0
     lane.start()
     try:
-        while (t := queue.claim()) is not None:
-            result = t.fn(*t.args, progress=local_progress, **t.kwargs)
-            on_driver += 1
-            on_result(t, result, None)
-            driver.drain()
+        with one_core():  # this lane is one of the N cores: Ray's start gets the other
+            while (t := queue.claim()) is not None:
+                result = t.fn(*t.args, progress=local_progress, **t.kwargs)
+                on_driver += 1
+                on_result(t, result, None)
+                driver.drain()
         driver.wait_lane()
     finally:
         stop.set()
@@ -338,7 +341,10 @@ def _call(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any],
             reporter.add.remote(pending[0])  # fire and forget: never wait on the driver
             pending[0], last[0] = 0, now
 
-    return fn(*args, progress=progress, **kwargs), pending[0]
+    from drotrack_annotate.video import one_core
+
+    with one_core():  # a task has one CPU of Ray's: no decode thread beside it
+        return fn(*args, progress=progress, **kwargs), pending[0]
 
 
 class _Progress:
@@ -410,11 +416,49 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
         else:
             # Every port on loopback: Ray binds its gRPC servers to loopback only when the node's
             # address is exactly 127.0.0.1 (single-machine mode keeps it so), else to all interfaces.
-            ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
-                     _node_ip_address=LOOPBACK, dashboard_host=LOOPBACK, **kw)
+            with _lean_node():
+                ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
+                         _node_ip_address=LOOPBACK, dashboard_host=LOOPBACK,
+                         _system_config={"enable_metrics_collection": False}, **kw)
     except Exception as e:  # noqa: BLE001 - Ray raises bare Exception too ("node timed out during startup")
         # Not starting or reaching Ray is never a bug in the tasks: one line, and an embedded
         # job goes on in this process (on a machine at load 25 Ray's start timed out here).
         where = f"the Ray cluster at {ray_address}" if ray_address else "an embedded Ray"
         raise InputError(f"cannot start {where}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     return ray
+
+
+@contextlib.contextmanager
+def _lean_node() -> Iterator[None]:
+    """An embedded Ray without the head processes a one-job local Ray does not use.
+
+    ``ray.init`` always starts the autoscaler monitor (nothing to scale on one machine), the
+    log monitor (it forwards workers' output to the driver: ``log_to_driver`` is off) and the
+    API server (the dashboard's state and job endpoints; ``include_dashboard=False`` only
+    trims it): three Python processes importing Ray, 1.2 of the 3.2 CPU-seconds an embedded
+    start cost here, and a second of the shutdown (docs/SCALING.md). Ray's ``init`` has no
+    option for them, so its head node class is swapped, for this one call, for a subclass that
+    skips them. The GCS, raylet, its two agents and the workers are Ray's own."""
+    from ray._private import node as ray_node
+
+    base = ray_node.Node
+
+    class LeanNode(base):  # type: ignore[misc, valid-type]
+        def start_monitor(self) -> None:
+            pass
+
+        def start_log_monitor(self) -> None:
+            pass
+
+        def start_api_server(self, **_kw: Any) -> None:
+            self._webui_url = None
+
+    with _NODE_CLASS_LOCK:
+        ray_node.Node = LeanNode
+        try:
+            yield
+        finally:
+            ray_node.Node = base
+
+
+_NODE_CLASS_LOCK = threading.Lock()

@@ -16,6 +16,7 @@ their frame count, so a video's ``len()`` is counted by decoding it (once, on fi
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -157,10 +158,29 @@ def decode_frames_ahead(frame: Callable[[int], np.ndarray], indices: Iterable[in
     measured 0.7 ms more CPU per frame (two decodes competing for the caches) and no faster
     (benchmarks/bench_track.py), so the plain thread is kept.
     """
+    if _ONE_CORE:
+        return (_indexed(frame, i) for i in indices)
     jobs = (partial(_indexed, frame, i) for i in indices)
     if decode_workers() == 1 and not spare_core():
         return read_ahead((job() for job in jobs), depth)
     return decode_ahead(jobs, depth=depth)
+
+
+#: Inside :func:`one_core`: frames are decoded in the consumer's thread (see there).
+_ONE_CORE = False
+
+
+@contextlib.contextmanager
+def one_core() -> Iterator[None]:
+    """Decode in the caller's thread while inside: a lane of a parallel job is one core
+    (``--workers N`` runs N lanes on N cores), and a decode thread would take CPU from the
+    other lanes and from Ray's start instead of from an idle core. Same frames either way."""
+    global _ONE_CORE
+    was, _ONE_CORE = _ONE_CORE, True
+    try:
+        yield
+    finally:
+        _ONE_CORE = was
 
 
 def _indexed(frame: Callable[[int], np.ndarray], i: int) -> tuple[int, np.ndarray]:
