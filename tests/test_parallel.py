@@ -119,7 +119,8 @@ GATE = Path(sys.argv[1])
 DRIVER = os.getpid()
 
 def work(key, progress=None):
-    (GATE / f"{key}.{os.getpid()}").write_text("")
+    from drotrack_annotate import video
+    (GATE / f"{key}.{os.getpid()}").write_text(str(video._ONE_CORE))  # each lane decodes in its own thread
     if os.getpid() == DRIVER:
         deadline = time.monotonic() + 300
         while not any(int(p.suffix[1:]) != DRIVER for p in GATE.iterdir()):
@@ -134,11 +135,14 @@ def work(key, progress=None):
             f = st[st.rindex(")") + 2:].split()
             if d.name.isdigit() and int(f[1]) == DRIVER and st[st.index("(") + 1:st.rindex(")")] in ("gcs_server", "raylet"):
                 NICE[st[st.index("(") + 1:st.rindex(")")]] = int(f[16])
+            if d.name.isdigit() and int(f[1]) == DRIVER:
+                with open(d / "cmdline") as c:
+                    CHILDREN.append(c.read().replace("\0", " "))
     if progress is not None:
         progress(10)
     return os.getpid()
 
-seen, frames, main, NICE = [], [0], threading.get_ident(), {}
+seen, frames, main, NICE, CHILDREN = [], [0], threading.get_ident(), {}, []
 
 def on_result(t, r, e):
     assert threading.get_ident() == main, "on_result outside the caller's thread"
@@ -152,7 +156,7 @@ tasks = [Task(f"t{i}", work, (f"t{i}",), weight=10 - i) for i in range(6)]
 st = run_tasks(tasks, on_result, workers=2, progress=progress)
 print(json.dumps({"driver": DRIVER, "seen": seen, "frames": frames[0], "on_driver": st.on_driver,
                   "on_ray": st.on_ray, "start_s": st.start_s, "run_s": st.run_s, "nice": NICE,
-                  "driver_nice": os.nice(0)}))
+                  "driver_nice": os.nice(0), "children": CHILDREN}))
 """
 
 
@@ -171,6 +175,7 @@ def test_embedded_mode_works_here_at_once_and_ray_workers_join(tmp_path: Path) -
     assert out["driver"] in pids and len(pids) == 2, pids  # this process and one Ray worker (2 - 1 CPUs)
     ran = sorted(q.name for q in tmp_path.iterdir())
     assert len(ran) == 6, ran  # no task ran twice (in both lanes)
+    assert {q.read_text() for q in tmp_path.iterdir()} == {"True"}  # no decode thread in either lane
     assert out["on_driver"] + out["on_ray"] == 6 and out["on_driver"] >= 1 and out["on_ray"] >= 1
     # The first task (the longest) is the driver's, started before Ray was up.
     assert (tmp_path / f"t0.{out['driver']}").exists()
@@ -179,6 +184,11 @@ def test_embedded_mode_works_here_at_once_and_ray_workers_join(tmp_path: Path) -
     # Ray's start does not take the driver's CPU: its processes run nicer than the driver.
     assert set(out["nice"]) == {"gcs_server", "raylet"}, out["nice"]
     assert all(v >= min(19, out["driver_nice"] + parallel.RAY_NICE) for v in out["nice"].values()), out
+    # A lean head: the GCS and raylet, none of the autoscaler monitor, log monitor or API server.
+    started = " | ".join(out["children"])
+    assert "gcs_server" in started and "raylet" in started, started
+    for skipped in ("autoscaler/_private/monitor.py", "log_monitor.py", "dashboard/dashboard.py"):
+        assert skipped not in started, (skipped, started)
 
 
 def test_task_thread_settings_reach_a_torch_imported_later() -> None:
@@ -196,3 +206,23 @@ def test_task_thread_settings_reach_a_torch_imported_later() -> None:
         p = subprocess.run([sys.executable, "-c", code, when], capture_output=True, text=True, timeout=300, env=env)
         assert p.returncode == 0, p.stderr
         assert p.stdout.split() == ["1", "1"], (when, p.stdout)
+
+
+def test_a_lane_decodes_its_frames_in_its_own_thread_and_the_frames_are_the_same() -> None:
+    # A lane of a parallel job is one core: no decode thread beside it (it would take CPU from
+    # the other lane), and the same frames as the serial path's read-ahead.
+    import numpy as np
+
+    from drotrack_annotate.video import decode_frames_ahead, one_core
+
+    def frame(i: int) -> np.ndarray:
+        threads.add(threading.get_ident())
+        return np.full((4, 4, 3), i, np.uint8)
+
+    threads: set[int] = set()
+    with one_core():
+        inline = [(i, f.copy()) for i, f in decode_frames_ahead(frame, range(20))]
+    assert threads == {threading.get_ident()}
+    ahead = [(i, f.copy()) for i, f in decode_frames_ahead(frame, range(20))]
+    assert [i for i, _ in inline] == [i for i, _ in ahead] == list(range(20))
+    assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(inline, ahead, strict=True))
