@@ -323,9 +323,8 @@ class DroTrack:
             tb = time.perf_counter()
             good = self._drop_background(new, good, cur_gray, (x0, y0))
             tm["flow"] += (time.perf_counter() - tb) * _ms
-        fdiag = replace(fdiag, survived=int(good.sum()))
         pts = new[good] + org
-        fdiag = replace(fdiag, points=[[float(x) / self.s, float(y) / self.s] for x, y in pts[:32]])
+        fdiag = replace(fdiag, survived=int(good.sum()), points=[[float(x) / self.s, float(y) / self.s] for x, y in pts[:32]])
         offsets = self._offsets[good]
 
         # -- stage 3: relative correction
@@ -1296,7 +1295,6 @@ class DroTrack:
             kdiag = replace(kdiag, spill=extent_mod.spill(self._frame, box, self._likelihood), edges=extent_mod.edge_spill(self._frame, box))
             tm["confidence"] = tm.get("confidence", 0.0) + (time.perf_counter() - t) * _ms
         timing = TimingDiagnostics(**{k: v for k, v in tm.items() if k in _TIMING_FIELDS}, total=tot)
-        d = FrameDiagnostics(frame=self._count, corners=cdiag, flow=fdiag, timing=timing, confidence=kdiag)
         extra = {}
         if rdiag is not None:
             extra["correction"] = rdiag
@@ -1306,8 +1304,8 @@ class DroTrack:
             extra["scaling"] = sdiag
         if vdiag is not None:
             extra["recovery"] = vdiag
-        if extra:
-            d = replace(d, **extra)
+        # Built once with every part (a replace() afterwards built it twice, every frame).
+        d = FrameDiagnostics(frame=self._count, corners=cdiag, flow=fdiag, timing=timing, confidence=kdiag, **extra)
         return FrameResult(box=box, status=status, confidence=float(conf), diagnostics=d)
 
 
