@@ -362,3 +362,61 @@ def test_a_target_whose_colour_changes_stays_uncertain_with_its_box() -> None:
     assert kept.confidence < 0.05 and kept.status is TrackStatus.UNCERTAIN
     assert kept.box is not None and kept.box.x == pytest.approx(86.0, abs=2.0)
     assert out[False][2].status is TrackStatus.LOST and out[False][2].box is None
+
+
+# -- the fast paths of the fifth round: the same values as the slow ones -------------------------
+def test_flow_median_is_numpy_s_median_bit_for_bit() -> None:
+    """flow.median replaces np.median on the per-frame few-point medians; a value that differed
+    in the last bit would move boxes, so it must equal np.median exactly (dtype, ties, NaN)."""
+    import warnings
+
+    from drotrack_annotate.tracker.flow import median
+
+    rng = np.random.default_rng(7)
+    for t in range(4000):
+        n = int(rng.integers(1, 30))
+        dt = (np.float32, np.float64)[t % 2]
+        v = rng.normal(size=(n, 2)).astype(dt) if t % 3 == 0 else (rng.integers(-3, 4, n) * 0.1).astype(dt)
+        if t % 7 == 0:
+            v.reshape(-1)[rng.integers(0, v.size)] = (np.nan, np.inf, -np.inf)[t % 3]
+        for axis in (None, 0):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                want, got = np.median(v, axis=axis), median(v, axis=axis)
+            assert np.asarray(got).dtype == np.asarray(want).dtype
+            assert np.array_equal(got, want, equal_nan=True), (v, axis, want, got)
+
+
+def test_extra_points_in_the_target_s_lk_call_leave_its_results_unchanged() -> None:
+    """The re-centring's background corners ride along the target's forward LK call
+    (flow.track_points_with): the target's points come out exactly as alone, and the extra
+    points follow the background's shift."""
+    from drotrack_annotate.tracker.flow import track_points_with
+
+    rng = np.random.default_rng(3)
+    world = cv2.GaussianBlur(rng.integers(0, 255, (260, 260), np.uint8), (0, 0), 1.5)
+    prev = world[20:220, 20:220].copy()
+    cur = world[22:222, 19:219].copy()  # the scene moves by (+1, -2)
+    target = np.array([[100.0, 100.0], [110.0, 95.0], [90.0, 108.0]], np.float32)
+    extra = np.array([[30.0, 30.0], [170.0, 40.0], [40.0, 160.0], [160.0, 165.0]], np.float32)
+    p = FlowParams()
+    for guess in (None, (1.0, -2.0)):
+        alone = track_points(prev, cur, target, p, 15, guess)
+        new, good, diag, e1, est = track_points_with(prev, cur, target, extra, p, 15, guess)
+        assert np.array_equal(new, alone[0]) and np.array_equal(good, alone[1]) and repr(diag) == repr(alone[2])
+        assert est is not None and e1 is not None and (est.reshape(-1) == 1).all()
+        np.testing.assert_allclose(e1.reshape(-1, 2) - extra, [[1.0, -2.0]] * 4, atol=0.1)
+
+
+def test_dcf_features_cell_means_equal_numpy_s_reshape_mean() -> None:
+    """dcf.features takes each cell's mean grey by INTER_AREA at the integer cell factor, which
+    must stay numpy's reshape-mean bit for bit (the filter's responses, hence boxes, depend on it)."""
+    from drotrack_annotate.tracker import dcf
+
+    rng = np.random.default_rng(5)
+    for gw, gh in ((24, 21), (12, 24), (4, 4), (17, 9)):
+        img = rng.integers(0, 256, (gh * 4, gw * 4, 3), np.uint8)
+        f = dcf.features(img, (gw, gh), False)
+        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1.0 / 255.0)
+        assert np.array_equal(f[..., 9], grey.reshape(gh, 4, gw, 4).mean(axis=(1, 3)) - 0.5)
+        assert f.shape == (gh, gw, 10) and f.dtype == np.float32
