@@ -59,7 +59,8 @@ both tabs share; and the server rendered playback on its ticker thread, one tab 
 other. The cuts: once a page is ready its frame JPEGs never reach viser's scene (the page
 script shows them), playback renders ahead on two workers off the ticker (steps' prefetch
 first) and skips the frames it cannot draw in time, drafts (half size) when full frames take
-too long or while a reviewer acts in another tab.
+too long, when it keeps skipping frames, or while a reviewer acts in another tab (then also
+at most 12 frames a second).
 
 Usage (from the repository root):
     .venv/bin/python benchmarks/bench_ui.py [--steps 60] [--sequence /path/to/seq] [--preset full-hs]

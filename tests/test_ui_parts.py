@@ -283,3 +283,16 @@ def test_playback_draws_drafts_only_when_full_frames_take_too_long():
 def test_page_events_are_parsed_and_anything_else_is_ignored(raw, want):
     from drotrack_annotate.ui.viewport import parse_page_event
     assert parse_page_event(raw) == want
+
+
+def test_playback_that_keeps_skipping_frames_is_told_apart_from_a_stray_skip():
+    from drotrack_annotate.ui.display import DRAFT_SKIPPED, skipped_share
+    avg = 0.0
+    avg = skipped_share(avg, True)  # one frame skipped once (a hiccup)
+    assert avg < DRAFT_SKIPPED
+    for _ in range(5):
+        avg = skipped_share(avg, False)
+    for _ in range(2):  # every other frame skipped: the machine cannot keep up
+        avg = skipped_share(avg, True)
+        avg = skipped_share(avg, False)
+    assert avg > DRAFT_SKIPPED

@@ -167,6 +167,7 @@ class ControlPanel:
                 view.playing = bool(w.play.value)
                 view.last_play_step = time.monotonic()
                 view.play_pos = view.frame
+                view.play_skipped, view.play_draft = 0.0, False  # a new run measures afresh
             if not view.playing:
                 self._guard(view, lambda: self.refresh(view, force_panels=True))
 

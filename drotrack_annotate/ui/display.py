@@ -34,6 +34,10 @@ PANEL_MAX_STALE_S = 0.6
 #: Playback draws half-size frames (decoded at half size: a third of the cost) once a full
 #: frame's render takes more than this share of the frame interval (a loaded machine).
 DRAFT_SHARE = 0.5
+#: Playback switches to drafts for the rest of the run once this share of its frames were
+#: skipped (moving average): the machine as a whole (server and browser) cannot keep up, even
+#: when one render alone fits the frame time.
+DRAFT_SKIPPED = 0.25
 #: Playback looks back this many frames from the clock's for one that is already rendered.
 PLAY_LOOKBACK = 12
 #: A tab's playback draws drafts while a reviewer has acted in another tab this recently: their
@@ -61,6 +65,12 @@ def play_targets(pos: int, last: int, render_s: float | None, fps: float) -> lis
     past ``last``. A slow machine thus shows every k-th frame on time instead of a backlog."""
     lead = max(1, math.ceil((render_s or 0.0) * fps))
     return sorted({min(pos + lead + i, last) for i in range(PLAY_AHEAD)} - {pos} or {last})
+
+
+def skipped_share(avg: float, skipped: bool) -> float:
+    """The moving average of skipped frames after one more frame shown (``skipped``: the
+    frame shown was not the one after the previous)."""
+    return 0.8 * avg + 0.2 * float(skipped)
 
 
 def use_draft(full_render_s: float | None, fps: float, share: float = 1.0) -> bool:
@@ -217,7 +227,9 @@ class FrameDisplay:
         views = self.views()
         yielding = self._yielding(view)
         share = max(1, sum(1 for v in views if v.playing)) / PREFETCH_WORKERS
-        draft = yielding or use_draft(self._render_s.get(False), fps, share)
+        if view.play_skipped > DRAFT_SKIPPED:
+            view.play_draft = True  # for the rest of this run: no flicker between the two
+        draft = yielding or view.play_draft or use_draft(self._render_s.get(False), fps, share)
         render_s = self._render_s.get(draft)
         if yielding:
             render_s = max(render_s or 0.0, 1.0 / YIELD_FPS)
@@ -235,7 +247,8 @@ class FrameDisplay:
                 pos = view.play_pos
                 view.seen_change = self._change_count()
             if play:
-                if time.monotonic() - view.play_shown_at < 1.0 / YIELD_FPS and self._yielding(view):
+                yielding = self._yielding(view)
+                if yielding and time.monotonic() - view.play_shown_at < 1.0 / YIELD_FPS:
                     return False
                 seen = (frame, pos, self._renders)
                 if view.play_checked == seen:
@@ -248,8 +261,10 @@ class FrameDisplay:
                 with view.lock:
                     if not view.playing:
                         return False  # stopped meanwhile: the stop shows its own frame
+                    skipped = frame > view.frame + 1 and not yielding  # yielding skips on purpose
                     view.frame = frame
                 view.play_shown_at = time.monotonic()
+                view.play_skipped = skipped_share(view.play_skipped, skipped)
             else:
                 key, ov, lb, lab, diag = self._compose(view, frame)
             sent = False

@@ -62,6 +62,8 @@ class ClientView:
     playing: bool = False
     last_play_step: float = 0.0
     play_checked: tuple | None = None  # (clock frame, renders) when playback last looked for a frame
+    play_skipped: float = 0.0  # moving average of the frames playback skipped (a slow machine)
+    play_draft: bool = False  # this run of playback draws drafts (it skipped too many frames)
     play_shown_at: float = 0.0  # time.monotonic() playback last showed a frame
     last_input: float = 0.0  # time.monotonic() of the reviewer's last action in this tab
     play_pos: int = 0  # the frame playback's clock is at (the frame shown may lag: frames skip)
