@@ -312,6 +312,25 @@ def test_two_clients_see_each_others_edits(app, session, seq_dir):
         b.close()
 
 
+def test_a_camera_message_never_takes_back_a_keys_zoom(app):
+    """A key's zoom re-bases the wheel (the camera's distance) in the same step: the tab's next
+    camera message (viser sends them on clicks and resizes too) reads as that zoom, and one read
+    before the key (handled after it) is dropped instead of zooming back. Under load in a real
+    browser the second happened: + then = did nothing now and then."""
+    c, view = connect(app)
+    try:
+        app.zoom(view, 1.5)
+        assert view.zoom == pytest.approx(1.5)
+        app.zoom(view, 1 / 1.5, from_wheel=True, expect=1.0)  # a camera message read at zoom 1
+        assert view.zoom == pytest.approx(1.5)
+        seen = view.camera_seen
+        c.send(c.camera_message())  # the camera where it was: no wheel
+        wait_for(lambda: view.camera_seen > seen, what="the camera message")
+        assert view.zoom == pytest.approx(1.5)
+    finally:
+        c.close()
+
+
 def test_playback_yields_to_a_reviewer_in_another_tab_and_draws_nothing_in_the_background(app):
     """While a reviewer acts in tab a, tab b's playback shows half-size drafts (a's steps must
     not wait on b's frames); a tab the page reports hidden is not drawn while it plays, and

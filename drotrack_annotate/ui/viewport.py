@@ -89,12 +89,18 @@ class ViewportActions:
         key = view.shown_key
         return key[3] if key is not None and len(key) > 3 else None
 
-    def zoom(self, view: ClientView, factor: float, from_wheel: bool = False) -> None:
+    def zoom(self, view: ClientView, factor: float, from_wheel: bool = False,
+             expect: float | None = None) -> None:
         """Zoom by ``factor`` about the middle of the view (0: fit the whole frame). A key's
         zoom re-bases the wheel on the camera where it is (so the wheel goes on from the new
-        zoom); the wheel's came from the camera."""
+        zoom), in the same step as it changes the zoom: a camera message in between would read
+        the new zoom against the old base, as a wheel back to the old zoom. The wheel's came
+        from the camera, read at zoom ``expect``: if a key changed it meanwhile, it is stale."""
         win = self._current_window(view)
+        d = 0.0 if from_wheel else self._camera_distance(view)
         with view.lock:
+            if from_wheel and expect is not None and view.zoom != expect:
+                return  # a key zoomed (and re-based the wheel) since this camera message was read
             if factor <= 0:
                 view.zoom, view.centre = 1.0, None
             else:
@@ -108,10 +114,11 @@ class ViewportActions:
                     # screen (a second key before its render, under load) says nothing of it.
                     view.centre = (win.x0 + win.w / 2, win.y0 + win.h / 2)
                 view.zoom = min(max(view.zoom * factor, 1.0), MAX_ZOOM)
+            if d > 0:
+                view.orbit0 = d * view.zoom
         if from_wheel:
             self.refresh(view, defer_panels=True)  # a notch is several camera messages
         else:
-            self._rebase_wheel(view)
             self.refresh(view, force_panels=True)
 
     # -- the mouse wheel, through the camera's orbit distance ---------------------------------
@@ -128,12 +135,17 @@ class ViewportActions:
         come back as camera messages, and on a loaded machine an echo of an earlier move,
         arriving late, read as the wheel undoing the newer zoom. Only ratios of the camera's
         distance matter, so re-basing is enough for the wheel to go on from any zoom."""
-        cam = view.client.camera if view.client is not None else None
-        d = self._orbit(cam) if cam is not None else 0.0
+        d = self._camera_distance(view)
         if not d > 0:
             return
         with view.lock:
             view.orbit0 = d * view.zoom
+
+    def _camera_distance(self, view: ClientView) -> float:
+        """The tab's camera distance from its orbit centre now (0 when unknown)."""
+        cam = view.client.camera if view.client is not None else None
+        d = self._orbit(cam) if cam is not None else 0.0
+        return d if d > 0 else 0.0
 
     def _on_camera_zoom(self, view: ClientView, cam: Any) -> None:
         """A camera message: the wheel (a dolly of viser's camera) may have changed the zoom."""
@@ -150,7 +162,7 @@ class ViewportActions:
                 view.orbit0 = d * min(max(raw, 1.0), MAX_ZOOM)
         want = zoom_of_orbit(d0, d)
         if abs(want - zoom) > WHEEL_EPS * zoom:
-            self.zoom(view, 0.0 if want == 1.0 else want / zoom, from_wheel=True)
+            self.zoom(view, 0.0 if want == 1.0 else want / zoom, from_wheel=True, expect=zoom)
 
     def zoom_at(self, view: ClientView, u: float, v: float, factor: float) -> None:
         """Zoom by ``factor`` keeping the image point under screen point ``(u, v)`` of the
@@ -159,6 +171,7 @@ class ViewportActions:
         win, key = self._current_window(view), view.shown_key
         if win is None or key is None or not isinstance(key[2], Letterbox):
             return
+        d = self._camera_distance(view)
         with view.lock:
             z = min(max(view.zoom * factor, 1.0), MAX_ZOOM)
             if z <= 1.0 + WHEEL_EPS:
@@ -166,7 +179,8 @@ class ViewportActions:
             else:
                 view.centre = zoom_about(win, u, v, z, key[2].pad_w)
                 view.zoom = z
-        self._rebase_wheel(view)  # the camera fallback goes on from here too
+            if d > 0:
+                view.orbit0 = d * view.zoom  # the camera fallback goes on from here too (see zoom)
         self.refresh(view, defer_panels=True)
 
     def _page_channel(self, view: ClientView) -> None:
@@ -217,11 +231,13 @@ class ViewportActions:
                 panel.expand()
 
     def toggle_follow(self, view: ClientView) -> None:
+        d = self._camera_distance(view)
         with view.lock:
             view.follow = not view.follow
             if view.follow and view.zoom == 1.0:
                 view.zoom = FOLLOW_ZOOM
-        self._rebase_wheel(view)
+            if d > 0:
+                view.orbit0 = d * view.zoom  # with the zoom, as in zoom()
         # Said in the status line ("zoom 3x · follow"), not a toast over the frame being drawn on.
         self.refresh(view, force_panels=True)
 
