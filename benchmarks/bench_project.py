@@ -200,6 +200,7 @@ def main() -> None:
                     load0 = os.getloadavg()[0]
                     wall, cpu, runnable = _cli(cmd, one)
                     rows.append(Row(job, w, one, rep, wall, cpu, load0, os.getloadavg()[0], runnable))
+                    print(f"# {rows[-1]}", file=sys.stderr, flush=True)  # what a killed run still shows
                     if job == "track":
                         got[(w, one)] = _proposals(p)
                     elif job == "bench":
