@@ -15,7 +15,7 @@ from drotrack_annotate import boxio
 from drotrack_annotate.review_queue import box_iou
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult
 from drotrack_annotate.tracker.drotrack import DroTrack
-from drotrack_annotate.params import DroTrackParams
+from drotrack_annotate.params import DroTrackParams, preset
 from drotrack_annotate.tracker.engines import engine_params
 from drotrack_annotate.tracker.hybrid import HybridEngine, HybridParams
 from drotrack_annotate.types import Box, TrackStatus
@@ -251,3 +251,15 @@ def test_a_confident_drotrack_is_checked_on_the_smaller_map_a_lost_one_on_the_fu
     for f in tframes[1:]:
         tiny.update(f)
     assert tiny.consulted_frames == [3, 6] and tcells == [16, 16]
+
+
+def test_hybrid_drotrack_leaves_out_the_stages_that_cost_it() -> None:
+    """The hybrid's DroTrack is `angular` without the extent stage and the re-centring (each
+    measured worse or no better inside the hybrid, at a CPU cost): a change to either default
+    must not slip into the hybrid unmeasured."""
+    p = engine_params("hybrid")
+    assert p is not None and p.name == "hybrid"
+    assert preset("angular").extent.enabled and preset("angular").recentre.enabled
+    assert not p.extent.enabled and not p.recentre.enabled
+    base = preset("angular")
+    assert dataclasses.replace(p, name=base.name, extent=base.extent, recentre=base.recentre) == base

@@ -76,7 +76,16 @@ def engine_params(name: str) -> DroTrackParams | None:
         # box has the better size, and DroTrack's pulled size cost car14 its re-entry takeover
         # (AUC 0.676 -> 0.463) and Gull2 three corrections (2.95 -> 3.38 /100) in the merged
         # run (benchmarks/FAILURES.md, "after the merge").
-        return dataclasses.replace(p, name="hybrid", extent=dataclasses.replace(p.extent, enabled=False))
+        # The re-centring stays out too: in the hybrid its boxes are the same bit for bit on the
+        # six (NanoTrack's checks already pull a box that slid off the truck back), and it cost
+        # 12 % of the hybrid's CPU time (cpu x NanoTrack 1.19 -> 1.06; FAILURES.md, "fifth
+        # round, after the merge").
+        return dataclasses.replace(
+            p,
+            name="hybrid",
+            extent=dataclasses.replace(p.extent, enabled=False),
+            recentre=dataclasses.replace(p.recentre, enabled=False),
+        )
     return preset(name)
 
 
