@@ -387,6 +387,23 @@ def test_flow_median_is_numpy_s_median_bit_for_bit() -> None:
             assert np.array_equal(got, want, equal_nan=True), (v, axis, want, got)
 
 
+def test_row_norm_is_numpy_s_norm_bit_for_bit() -> None:
+    """flow.row_norm replaces np.linalg.norm(axis=1) on the FB errors, the consistency filter's
+    deviations and the camera fit's residuals: a last-bit difference would move boxes."""
+    from drotrack_annotate.tracker.flow import row_norm
+
+    rng = np.random.default_rng(11)
+    for t in range(3000):
+        n = int(rng.integers(0, 40))
+        dt = (np.float32, np.float64)[t % 2]
+        d = (rng.normal(size=(n, 2)) * 10.0 ** rng.integers(-6, 6)).astype(dt)
+        if t % 5 == 0 and n:
+            d.reshape(-1)[rng.integers(0, d.size)] = (np.nan, np.inf, -np.inf, 0.0, -0.0)[t // 5 % 5]
+        want, got = np.linalg.norm(d, axis=1), row_norm(d)
+        assert got.dtype == want.dtype and got.shape == want.shape
+        assert np.array_equal(got, want, equal_nan=True), (d, want, got)
+
+
 def test_extra_points_in_the_target_s_lk_call_leave_its_results_unchanged() -> None:
     """The re-centring's background corners ride along the target's forward LK call
     (flow.track_points_with): the target's points come out exactly as alone, and the extra

@@ -76,7 +76,7 @@ from drotrack_annotate.tracker import extent as extent_mod
 from drotrack_annotate.tracker import recentre as recentre_mod
 from drotrack_annotate.tracker import reentry as reentry_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
-from drotrack_annotate.tracker.flow import camera_transform, median, median_flow, roi_around, track_points, track_points_with, window_for
+from drotrack_annotate.tracker.flow import camera_transform, median, median_flow, roi_around, row_norm, track_points, track_points_with, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale, point_scale_xy
@@ -1340,7 +1340,7 @@ def _consistent(new: np.ndarray, old: np.ndarray, good: np.ndarray, tol: float) 
         return good
     d = new - old
     med = median(d[good], axis=0)
-    dev = np.linalg.norm(d - med, axis=1)
+    dev = row_norm(d - med)
     return good & (dev <= max(tol, 0.25 * float(median(dev[good])) * 4))
 
 

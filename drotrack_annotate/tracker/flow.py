@@ -42,6 +42,14 @@ def median(values: np.ndarray, axis: int | None = None) -> np.ndarray:
     return m
 
 
+def row_norm(d: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(d, axis=1)`` of (N, 2) displacements, bit for bit (the same squares,
+    one sum of the two in the array's dtype, one sqrt), without its dispatch: ~8 us a call,
+    three or four a frame."""
+    x, y = d[:, 0], d[:, 1]
+    return np.sqrt(x * x + y * y)
+
+
 def roi_around(
     box: tuple[float, float, float, float], frame_w: int, frame_h: int, params: FlowParams
 ) -> tuple[int, int, int, int]:
@@ -135,7 +143,7 @@ def track_points_with(
         p1, st1, err1 = p1[:n], st1[:n], err1[:n]
         p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur_gray, prev_gray, p1, None, **lk)
     p1 = p1.reshape(-1, 2)
-    fb = np.linalg.norm(p0r.reshape(-1, 2) - points.reshape(-1, 2), axis=1)
+    fb = row_norm(p0r.reshape(-1, 2) - points.reshape(-1, 2))
     err = err1.reshape(-1)
     ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1)
     hh, ww = cur_gray.shape[:2]

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from drotrack_annotate.tracker.extent import _bin_index
+from drotrack_annotate.tracker.flow import median, row_norm
 
 #: At most about this many pixels of the box are weighed (strided on a large box).
 MAX_SAMPLES = 4096
@@ -249,7 +250,7 @@ class CameraTracker:
         keep = np.flatnonzero(ok)[inl.reshape(-1) == 1]
         self._pts = (p1[keep] + o).astype(np.float32)
         a, b = p0[keep].reshape(-1, 2), p1[keep].reshape(-1, 2)
-        if float(np.median(np.linalg.norm(a @ m[:, :2].T + m[:, 2] - b, axis=1))) > self.rigid:
+        if float(median(row_norm(a @ m[:, :2].T + m[:, 2] - b))) > self.rigid:
             # A background that does not move as one (waves, spray): no camera to compare with.
             self._fail()
             return None
