@@ -404,6 +404,22 @@ def test_row_norm_is_numpy_s_norm_bit_for_bit() -> None:
         assert np.array_equal(got, want, equal_nan=True), (d, want, got)
 
 
+def test_corrected_centre_is_the_numpy_median_of_the_estimates() -> None:
+    """The relative correction's centre (the median of the points' centre estimates) comes from
+    flow.median now: it must stay np.median's value to the bit, for float32 and float64 offsets."""
+    from drotrack_annotate.tracker.correction import corrected_centre
+
+    rng = np.random.default_rng(13)
+    for t in range(500):
+        n = int(rng.integers(1, 12))
+        pts = (rng.uniform(0, 400, (n, 2))).astype(np.float32)
+        offs = rng.normal(size=(n, 2)).astype((np.float32, np.float64)[t % 2])
+        h = float(rng.uniform(5, 80))
+        (cx, cy), diag = corrected_centre(pts, offs, h, h, True)
+        want = np.median(pts + offs * h, axis=0)
+        assert (cx, cy) == (float(want[0]), float(want[1])) and diag.cx == cx and diag.cy == cy
+
+
 def test_extra_points_in_the_target_s_lk_call_leave_its_results_unchanged() -> None:
     """The re-centring's background corners ride along the target's forward LK call
     (flow.track_points_with): the target's points come out exactly as alone, and the extra

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from drotrack_annotate.tracker.diagnostics import CorrectionDiagnostics
+from drotrack_annotate.tracker.flow import median  # np.median bit for bit, without its ~10 us dispatch
 
 
 def anchor_offsets(points: np.ndarray, centre: tuple[float, float], h_ref: float) -> np.ndarray:
@@ -48,7 +49,7 @@ def corrected_centre(
     if not enabled:
         return cc, CorrectionDiagnostics(enabled=False, offset_x=0.0, offset_y=0.0, ratio=1.0, cx=cc[0], cy=cc[1])
     est = pts + offsets.reshape(-1, 2) * float(h_prev)
-    c = np.median(est, axis=0)
+    c = median(est, axis=0)
     cx, cy = float(c[0]), float(c[1])
     return (cx, cy), CorrectionDiagnostics(
         enabled=True,
