@@ -420,6 +420,33 @@ def test_corrected_centre_is_the_numpy_median_of_the_estimates() -> None:
         assert (cx, cy) == (float(want[0]), float(want[1])) and diag.cx == cx and diag.cy == cy
 
 
+def test_split_rect_is_the_boolean_mask_split() -> None:
+    """The spill and edge-spill diagnostics take the box's pixels as a slice and the ring by a
+    mask with the box zeroed: the same values in the same order as the outer-AND mask they
+    replaced, so the queue's means are bit for bit the same (and None where it gave none)."""
+    from drotrack_annotate.tracker.extent import _split_rect
+
+    rng = np.random.default_rng(17)
+    for t in range(2000):
+        h, w = int(rng.integers(1, 40)), int(rng.integers(1, 40))
+        a = rng.normal(size=(h, w)).astype((np.float32, np.int32)[t % 2])
+        if t % 3 == 0:
+            a = a[:, ::2]  # a strided view, as the sampled frames are
+            w = a.shape[1]
+        ys, xs = np.arange(h), np.arange(w)
+        y0, y1 = sorted(rng.uniform(-5, h + 5, 2))
+        x0, x1 = sorted(rng.uniform(-5, w + 5, 2))
+        rows, cols = (ys >= y0) & (ys < y1), (xs >= x0) & (xs < x1)
+        inside = rows[:, None] & cols[None, :]
+        got = _split_rect(a, rows, cols)
+        if not inside.any() or inside.all():
+            assert got is None
+            continue
+        assert got is not None
+        assert np.array_equal(got[0], a[inside]) and np.array_equal(got[1], a[~inside])
+        assert got[0].mean() == a[inside].mean() and got[1].mean() == a[~inside].mean()
+
+
 def test_extra_points_in_the_target_s_lk_call_leave_its_results_unchanged() -> None:
     """The re-centring's background corners ride along the target's forward LK call
     (flow.track_points_with): the target's points come out exactly as alone, and the extra

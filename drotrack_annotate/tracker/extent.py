@@ -58,12 +58,21 @@ def _box_and_ring(frame: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray] 
     big = frame[y0:y1:step, x0:x1:step]
     ys = np.arange(y0, y1, step)
     xs = np.arange(x0, x1, step)
-    # The row and column tests once each, then one outer AND (not four full-size comparisons).
-    inside = ((ys >= box.y) & (ys < box.y2))[:, None] & ((xs >= box.x) & (xs < box.x2))[None, :]
-    idx = _bin_index(big)
-    if not inside.any() or inside.all():
+    return _split_rect(_bin_index(big), (ys >= box.y) & (ys < box.y2), (xs >= box.x) & (xs < box.x2))
+
+
+def _split_rect(a: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``a[inside]`` and ``a[~inside]`` (1-D, C order) for ``inside = rows[:, None] & cols[None, :]``
+    where ``rows`` and ``cols`` each hold one run of True (a box's rows and columns on an
+    increasing grid); None when ``inside`` is empty or everything. The inside is a slice, not a
+    full-size mask test: the same values in the same order (so the same means, bit for bit)."""
+    r, c = np.flatnonzero(rows), np.flatnonzero(cols)
+    if not len(r) or not len(c) or (len(r) == len(rows) and len(c) == len(cols)):
         return None
-    return idx[inside], idx[~inside]
+    r0, r1, c0, c1 = int(r[0]), int(r[-1]) + 1, int(c[0]), int(c[-1]) + 1
+    ring = np.ones(a.shape[:2], bool)
+    ring[r0:r1, c0:c1] = False
+    return a[r0:r1, c0:c1].reshape(-1), a[ring]
 
 
 def target_likelihood(frame: np.ndarray, box: Box) -> np.ndarray | None:
@@ -107,11 +116,11 @@ def edge_spill(frame: np.ndarray, box: Box) -> float:
     # Pixel centres back in frame coordinates (the shrunk grid spans the same rectangle).
     ys = y0 + (np.arange(mag.shape[0]) + 0.5) * (y1 - y0) / mag.shape[0] - 0.5
     xs = x0 + (np.arange(mag.shape[1]) + 0.5) * (x1 - x0) / mag.shape[1] - 0.5
-    inside = ((ys >= box.y) & (ys < box.y2))[:, None] & ((xs >= box.x) & (xs < box.x2))[None, :]
-    if not inside.any() or inside.all():
+    parts = _split_rect(mag, (ys >= box.y) & (ys < box.y2), (xs >= box.x) & (xs < box.x2))
+    if parts is None:
         return float("nan")
-    m_in = float(mag[inside].mean())
-    return float(mag[~inside].mean()) / m_in if m_in > 1e-3 else float("nan")
+    m_in = float(parts[0].mean())
+    return float(parts[1].mean()) / m_in if m_in > 1e-3 else float("nan")
 
 
 # --------------------------------------------------------------------------- the box's extent
