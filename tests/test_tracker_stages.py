@@ -387,6 +387,66 @@ def test_flow_median_is_numpy_s_median_bit_for_bit() -> None:
             assert np.array_equal(got, want, equal_nan=True), (v, axis, want, got)
 
 
+def test_row_norm_is_numpy_s_norm_bit_for_bit() -> None:
+    """flow.row_norm replaces np.linalg.norm(axis=1) on the FB errors, the consistency filter's
+    deviations and the camera fit's residuals: a last-bit difference would move boxes."""
+    from drotrack_annotate.tracker.flow import row_norm
+
+    rng = np.random.default_rng(11)
+    for t in range(3000):
+        n = int(rng.integers(0, 40))
+        dt = (np.float32, np.float64)[t % 2]
+        d = (rng.normal(size=(n, 2)) * 10.0 ** rng.integers(-6, 6)).astype(dt)
+        if t % 5 == 0 and n:
+            d.reshape(-1)[rng.integers(0, d.size)] = (np.nan, np.inf, -np.inf, 0.0, -0.0)[t // 5 % 5]
+        want, got = np.linalg.norm(d, axis=1), row_norm(d)
+        assert got.dtype == want.dtype and got.shape == want.shape
+        assert np.array_equal(got, want, equal_nan=True), (d, want, got)
+
+
+def test_corrected_centre_is_the_numpy_median_of_the_estimates() -> None:
+    """The relative correction's centre (the median of the points' centre estimates) comes from
+    flow.median now: it must stay np.median's value to the bit, for float32 and float64 offsets."""
+    from drotrack_annotate.tracker.correction import corrected_centre
+
+    rng = np.random.default_rng(13)
+    for t in range(500):
+        n = int(rng.integers(1, 12))
+        pts = (rng.uniform(0, 400, (n, 2))).astype(np.float32)
+        offs = rng.normal(size=(n, 2)).astype((np.float32, np.float64)[t % 2])
+        h = float(rng.uniform(5, 80))
+        (cx, cy), diag = corrected_centre(pts, offs, h, h, True)
+        want = np.median(pts + offs * h, axis=0)
+        assert (cx, cy) == (float(want[0]), float(want[1])) and diag.cx == cx and diag.cy == cy
+
+
+def test_split_rect_is_the_boolean_mask_split() -> None:
+    """The spill and edge-spill diagnostics take the box's pixels as a slice and the ring by a
+    mask with the box zeroed: the same values in the same order as the outer-AND mask they
+    replaced, so the queue's means are bit for bit the same (and None where it gave none)."""
+    from drotrack_annotate.tracker.extent import _split_rect
+
+    rng = np.random.default_rng(17)
+    for t in range(2000):
+        h, w = int(rng.integers(1, 40)), int(rng.integers(1, 40))
+        a = rng.normal(size=(h, w)).astype((np.float32, np.int32)[t % 2])
+        if t % 3 == 0:
+            a = a[:, ::2]  # a strided view, as the sampled frames are
+            w = a.shape[1]
+        ys, xs = np.arange(h), np.arange(w)
+        y0, y1 = sorted(rng.uniform(-5, h + 5, 2))
+        x0, x1 = sorted(rng.uniform(-5, w + 5, 2))
+        rows, cols = (ys >= y0) & (ys < y1), (xs >= x0) & (xs < x1)
+        inside = rows[:, None] & cols[None, :]
+        got = _split_rect(a, rows, cols)
+        if not inside.any() or inside.all():
+            assert got is None
+            continue
+        assert got is not None
+        assert np.array_equal(got[0], a[inside]) and np.array_equal(got[1], a[~inside])
+        assert got[0].mean() == a[inside].mean() and got[1].mean() == a[~inside].mean()
+
+
 def test_extra_points_in_the_target_s_lk_call_leave_its_results_unchanged() -> None:
     """The re-centring's background corners ride along the target's forward LK call
     (flow.track_points_with): the target's points come out exactly as alone, and the extra
