@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from types import SimpleNamespace
 
 import pytest
@@ -21,6 +23,20 @@ from drotrack_annotate.ui.display import PANEL_IDLE_S, PANEL_MAX_STALE_S, panels
 from drotrack_annotate.ui.player import play_advance
 from drotrack_annotate.ui.state import ClientView, int_in, run_id_of
 from uikit import FakeClient, make_ui_session, token_query, wait_for
+
+
+@contextmanager
+def served(s: Session) -> Iterator[tuple[ReviewApp, ClientView]]:
+    """A real review server on ``s`` with one connected client, once its first frame is shown;
+    the client, server and session are closed after."""
+    app = ReviewApp(s, port=0, reviewer="pat").start()
+    c = FakeClient(app.port, query=token_query(app))
+    try:
+        yield app, wait_for(lambda: next((v for v in app.views() if v.shown_count), None), what="first frame")
+    finally:
+        c.close()
+        app.stop()
+        s.close()
 
 
 # -- player --------------------------------------------------------------------------------
@@ -133,10 +149,7 @@ def test_a_step_sends_the_frame_and_the_panels_follow_from_the_ticker(tmp_path):
     root = tmp_path / "p.session"
     make_ui_session(root, n=12)
     s = Session.open(root, autosave_s=None)
-    app = ReviewApp(s, port=0, reviewer="pat").start()
-    c = FakeClient(app.port, query=token_query(app))
-    try:
-        view = wait_for(lambda: next((v for v in app.views() if v.shown_count), None), what="first frame")
+    with served(s) as (app, view):
         wait_for(lambda: view.panels_due is None, what="the first panels")
         calls: list[tuple[int, bool]] = []
         real = app._update_panels
@@ -166,10 +179,6 @@ def test_a_step_sends_the_frame_and_the_panels_follow_from_the_ticker(tmp_path):
         calls.clear()
         app.new_track(view)
         assert (2, True) in calls
-    finally:
-        c.close()
-        app.stop()
-        s.close()
 
 
 # -- the wheel, through the camera's orbit distance ----------------------------------------------
@@ -199,10 +208,7 @@ def test_a_second_zoom_or_a_pan_before_the_first_zooms_picture_is_shown_keeps_th
     tid = s.add_track(reviewer="pat")
     box = Box(100, 60, 40, 30)  # far from the frame's centre (320, 180)
     s.set_box(tid, 0, box, "pat")
-    app = ReviewApp(s, port=0, reviewer="pat").start()
-    c = FakeClient(app.port, query=token_query(app))
-    try:
-        view = wait_for(lambda: next((v for v in app.views() if v.shown_count), None), what="first frame")
+    with served(s) as (app, view):
         fitted = view.shown_key
         app.zoom(view, 1.5)
         assert view.centre == (box.cx, box.cy)
@@ -213,10 +219,6 @@ def test_a_second_zoom_or_a_pan_before_the_first_zooms_picture_is_shown_keeps_th
         view.shown_key = fitted
         app.pan(view, +1, 0)  # a quarter of the 2.25x view, from where it is
         assert view.centre == pytest.approx((box.cx + zoomed.w / 4, box.cy))
-    finally:
-        c.close()
-        app.stop()
-        s.close()
 
 
 def test_the_panels_slider_write_never_navigates_or_deadlocks_when_the_frame_moved_meanwhile(tmp_path):
@@ -226,10 +228,7 @@ def test_the_panels_slider_write_never_navigates_or_deadlocks_when_the_frame_mov
     root = tmp_path / "d.session"
     make_ui_session(root, n=12)
     s = Session.open(root, autosave_s=None)
-    app = ReviewApp(s, port=0, reviewer="pat").start()
-    c = FakeClient(app.port, query=token_query(app))
-    try:
-        view = wait_for(lambda: next((v for v in app.views() if v.shown_count), None), what="first frame")
+    with served(s) as (app, view):
         # Another thread's goto lands while the panels write the slider (a callback that runs
         # first in the same write, as viser runs them in order, in the writer's thread).
         cbs = view.w.slider._impl.update_cb
@@ -242,10 +241,6 @@ def test_the_panels_slider_write_never_navigates_or_deadlocks_when_the_frame_mov
         assert not done.is_alive(), "refresh deadlocked on its own render_lock"
         cbs.pop(0)
         assert view.frame == 9 and view.shown_key[0] == 4  # the panels' write did not navigate
-    finally:
-        c.close()
-        app.stop()
-        s.close()
 
 
 # -- playback that skips rather than queues ----------------------------------------------------
