@@ -76,7 +76,7 @@ from drotrack_annotate.tracker import extent as extent_mod
 from drotrack_annotate.tracker import recentre as recentre_mod
 from drotrack_annotate.tracker import reentry as reentry_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
-from drotrack_annotate.tracker.flow import camera_transform, median, median_flow, roi_around, row_norm, track_points, track_points_with, window_for
+from drotrack_annotate.tracker.flow import camera_transform, displacement, median, median_flow, roi_around, row_norm, track_points, track_points_with, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
 from drotrack_annotate.tracker.scaling import angular_scale, point_scale, point_scale_xy
@@ -267,7 +267,7 @@ class DroTrack:
             roi_box = (prev_box[0] - x0, prev_box[1] - y0, self._w, self._h)
             self._frame_cam, self._frame_cam_done = camera_transform(self._prev_gray, cur_gray, roi_box, p.flow), True
             if self._frame_cam is not None:
-                self._cam = recentre_mod.displacement(self._frame_cam, roi_box, (0, 0))  # flow.camera_motion's figure
+                self._cam = displacement(self._frame_cam, roi_box, (0, 0))  # flow.camera_motion's figure
                 rel = self._rel_vel if p.flow.velocity_rate > 0 else np.zeros(2)
                 vel = (self._cam[0] + float(rel[0]), self._cam[1] + float(rel[1]))
             tm["camera"] = (time.perf_counter() - tcm) * _ms
@@ -741,7 +741,7 @@ class DroTrack:
                 nx, ny = cx + rp.blend * (sh.cx * s - cx), cy + rp.blend * (sh.cy * s - cy)
         if rp.gate:
             # This frame's camera estimate (update: the corners followed along the target's LK).
-            cam = None if self._frame_cam is None else recentre_mod.displacement(self._frame_cam, (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h), org)
+            cam = None if self._frame_cam is None else displacement(self._frame_cam, (self._cx - self._w / 2, self._cy - self._h / 2, self._w, self._h), org)
             ex, ey = (nx, ny) if rp.count_shift else (cx, cy)
             self._bg_lock.push(None if cam is None else (ex - self._cx - cam[0], ey - self._cy - cam[1]))
         return nx, ny, (nx, ny) != (cx, cy)

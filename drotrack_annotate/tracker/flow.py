@@ -234,10 +234,14 @@ def camera_motion(
     :func:`camera_transform` at the box centre is the camera's there.
     """
     m = camera_transform(prev_gray, cur_gray, box, params, n, max_side)
-    if m is None:
-        return None
+    return None if m is None else displacement(m, box, (0, 0))
+
+
+def displacement(m: np.ndarray, box: tuple[float, float, float, float], org: tuple[int, int]) -> tuple[float, float]:
+    """(dx, dy) that the 2x3 ROI-coordinate motion ``m`` gives the centre of ``box`` (x, y, w,
+    h, frame coordinates; the ROI's origin ``org``)."""
     x, y, w, h = box
-    c = np.array([x + w / 2, y + h / 2, 1.0])
+    c = np.array([x + w / 2 - org[0], y + h / 2 - org[1], 1.0])
     moved = m @ c
     return float(moved[0] - c[0]), float(moved[1] - c[1])
 

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from drotrack_annotate.tracker.extent import _bin_index
-from drotrack_annotate.tracker.flow import median, row_norm
+from drotrack_annotate.tracker.flow import displacement, median, row_norm
 
 #: At most about this many pixels of the box are weighed (strided on a large box).
 MAX_SAMPLES = 4096
@@ -255,12 +255,3 @@ class CameraTracker:
             self._fail()
             return None
         return m
-
-
-def displacement(m: np.ndarray, box: tuple[float, float, float, float], org: tuple[int, int]) -> tuple[float, float]:
-    """(dx, dy) that the 2x3 ROI-coordinate motion ``m`` gives the centre of ``box`` (x, y, w,
-    h, frame coordinates; the ROI's origin ``org``)."""
-    x, y, w, h = box
-    c = np.array([x + w / 2 - org[0], y + h / 2 - org[1], 1.0])
-    moved = m @ c
-    return float(moved[0] - c[0]), float(moved[1] - c[1])
