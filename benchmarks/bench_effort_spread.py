@@ -28,7 +28,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_quality import SEQS, effort, load, make, parse_sets  # noqa: E402
+from bench_quality import SEQS, SHARED, effort, load, make, parse_sets  # noqa: E402
+from drotrack_annotate.errors import InputError  # noqa: E402
 
 # Neutral perturbations: LK's stopping rule, not any stage's decision.
 JITTERS: tuple[tuple[str, dict], ...] = (
@@ -59,6 +60,15 @@ def main() -> None:
     sets = parse_sets(a.set)
     if any(n.split("+")[0] in ("nano", "hybrid", "nano-engine") for n in names):
         sys.exit("Error: the jitters are DroTrack's LK parameters; give DroTrack presets only")
+    # Bad names fail here, in one line, before any frame is decoded.
+    for n in names:
+        try:
+            make(n, {n: sets.get(n, {})})
+        except (InputError, ValueError, TypeError) as e:
+            sys.exit(f"Error: {n}: {e}")
+    missing = [s for s in seqs if not (SHARED / s / "img").is_dir()]
+    if missing:
+        sys.exit(f"Error: no sequence {', '.join(missing)} under {SHARED}")
     counts = {n: np.zeros((len(seqs), len(JITTERS)), int) for n in names}
     frames_n = []
     for i, s in enumerate(seqs):
