@@ -13,7 +13,10 @@ process run so speeds compare within the run:
   frames looked at, boxes drawn, frames left wrong);
 * the queue's AUROC after one forward run (overall and "silent": where a box is shown).
 
-``--write-results`` writes ``benchmarks/RESULTS.md``. ``--stage-timing`` also runs
+``--write-results`` writes ``benchmarks/RESULTS.md``. The OPE table's ``fps / nano`` is this
+process's (DroTrack on OpenCV's thread pool); ``CLI fps / nano`` and ``CLI CPU x nano`` are
+``benchmarks/bench_ratio.py``'s (``--cli-rounds``, 0 to skip): ``track --json-stats`` through
+the CLI, as ``shared/notes/measuring.md`` says the issues measure it. ``--stage-timing`` also runs
 ``benchmarks/bench_tracker.py`` (DroTrack per stage and preset; minutes more).
 
 Usage (repository root; build .venv-contrib first for CSRT/MedianFlow):
@@ -83,6 +86,29 @@ def pooled_fps(runs: list) -> float | None:
     return n / t if t > 0 else None
 
 
+def measured_as_judges(args: argparse.Namespace, trackers: list[str], nano_dir: Path) -> dict[str, list[str]]:
+    """``benchmarks/bench_ratio.py``'s pooled ratios (median round) per bench engine name:
+    ``[fps / nano, CPU x nano]``, the tool's engines through ``track --json-stats``."""
+    presets = [p for t, p in ENGINES.items() if t in trackers and p != "nano"]
+    if args.cli_rounds < 1 or not presets or args.max_frames:
+        return {}  # bench_ratio tracks the whole sequences of shared/data
+    import json
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "ratio.json"
+        print(f"bench_ratio.py: {', '.join(presets)} through the CLI, {args.cli_rounds} rounds", file=sys.stderr, flush=True)
+        p = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_ratio.py"), "--shared", str(args.data.parent),
+                            "--rounds", str(args.cli_rounds), "--presets", ",".join(presets), "--json", str(out)],
+                           capture_output=True, text=True, check=False, cwd=REPO)
+        if p.returncode != 0:
+            print(f"warning: bench_ratio.py failed: {p.stderr.strip()[-400:]}", file=sys.stderr)
+            return {}
+        ratios = json.loads(out.read_text())["ratios"]
+    med = lambda xs: f2(float(np.median([x for x in xs if x is not None]))) if any(x is not None for x in xs) else "n/a"  # noqa: E731
+    return {t: [med(ratios[p]["pooled"]["fps"]), med(ratios[p]["pooled"]["cpu"])] for t, p in ENGINES.items() if p in ratios}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
@@ -91,6 +117,7 @@ def main() -> int:
     ap.add_argument("--nano-models", type=Path, default=None)
     ap.add_argument("--write-results", action="store_true", help="write benchmarks/RESULTS.md")
     ap.add_argument("--stage-timing", action="store_true", help="also run benchmarks/bench_tracker.py")
+    ap.add_argument("--cli-rounds", type=int, default=2, help="rounds of benchmarks/bench_ratio.py (the CLI's ratio to NanoTrack; 0: skip)")
     args = ap.parse_args()
     trackers = [t for t in args.trackers.split(",") if t]
     try:
@@ -132,6 +159,7 @@ def main() -> int:
     wall = time.perf_counter() - t_start
 
     # -- OPE ------------------------------------------------------------------------------
+    cli_ratio = measured_as_judges(args, trackers, nano_dir) if nano_dir is not None and "nano" in trackers else {}
     nano_fps = pooled_fps([runs[("nano", s)] for s in names]) if "nano" in ok else None
     rows = []
     for t in ok:
@@ -141,8 +169,8 @@ def main() -> int:
         lost = sum(r.ope.lost_frames for r in rs)
         fps = pooled_fps(rs)
         rows.append([t, f3(m.precision_20), f3(m.auc), f"{100.0 * lost / targets:.1f} %" if targets else "n/a",
-                     f"{fps:.0f}" if fps else "n/a", f2(fps / nano_fps) if fps and nano_fps else "n/a"])
-    ope = md_table(["engine", "P@20", "AUC", "target frames lost", "tracker fps", "fps / nano"], rows)
+                     f"{fps:.0f}" if fps else "n/a", f2(fps / nano_fps) if fps and nano_fps else "n/a", *cli_ratio.get(t, ["", ""])])
+    ope = md_table(["engine", "P@20", "AUC", "target frames lost", "tracker fps", "fps / nano", "CLI fps / nano", "CLI CPU x nano"], rows)
     per_seq = md_table(["engine", *names], [[t, *(f"{runs[(t, s)].ope.auc:.3f} / {runs[(t, s)].ope.precision_20:.3f}" for s in names)] for t in ok])
 
     # -- effort ---------------------------------------------------------------------------
@@ -205,7 +233,13 @@ Machine: {machine()}.
 **All figures are from one run on a shared, loaded 2-core machine** (other engineers' jobs
 ran beside it): compare speeds only as ratios within this run (fps counts the tracker's own
 calls, frame decoding excluded, init frames excluded; `fps / nano` against NanoTrack's
-`update()` in the same run). Sequences: {', '.join(names)} ({frames} frames, `{args.data.name}/`).
+`update()` in the same run, DroTrack on OpenCV's thread pool in this process).
+`CLI fps / nano` is the figure as `shared/notes/measuring.md` measures it
+(`benchmarks/bench_ratio.py`, {args.cli_rounds} interleaved rounds, median, pooled over the
+sequences): `track --json-stats` `tracker_fps` through the CLI (DroTrack on one OpenCV thread,
+as the tool runs it) against `cv2.TrackerNano` `update()` alone on the same frames (OpenCV's
+default threads); `CLI CPU x nano` the same as CPU time a frame (NanoTrack's over the engine's;
+not shown for `hybrid`, whose NanoTrack runs on the pool). Sequences: {', '.join(names)} ({frames} frames, `{args.data.name}/`).
 Default preset: `{DEFAULT_PRESET}`. P@20 and AUC are means over sequences (pysot); lost =
 target frames without a box; corrections / 100 frames are pooled (total over total).
 

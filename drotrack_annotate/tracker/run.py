@@ -43,9 +43,15 @@ class LoopClock:
 
     frames_s: float = 0.0
     engine_s: float = 0.0
+    #: CPU time of the loop's thread in the engine's ``update`` calls (init frames excluded, as
+    #: in ``tracker_fps``; ``time.thread_time``): the engine's whole CPU time when it runs on
+    #: one OpenCV thread (DroTrack, :func:`_one_opencv_thread`), the decode-ahead threads left
+    #: out; an engine on OpenCV's pool (NanoTrack, hybrid) spends more than this.
+    update_cpu_s: float = 0.0
 
     def to_dict(self) -> dict[str, float]:
-        return {"frames_wait_s": round(self.frames_s, 4), "engine_s": round(self.engine_s, 4)}
+        return {"frames_wait_s": round(self.frames_s, 4), "engine_s": round(self.engine_s, 4),
+                "update_thread_cpu_s": round(self.update_cpu_s, 4)}
 
 
 def _iter(source: Frames, indices: range) -> Iterator[tuple[int, np.ndarray]]:
@@ -103,6 +109,7 @@ def track_sequence(
             t0 = time.perf_counter()
             item = next(frames, None)
             t1 = time.perf_counter()
+            c1 = time.thread_time()
             if item is None:
                 return
             i, frame = item
@@ -114,6 +121,7 @@ def track_sequence(
                 res = tracker.init(frame, reinit[i])
             else:
                 res = tracker.update(frame)
+                clock.update_cpu_s += time.thread_time() - c1
             clock.frames_s += t1 - t0
             clock.engine_s += time.perf_counter() - t1
             del frame, item  # the decoded frame is not held while the caller works on the result
