@@ -11,7 +11,9 @@ For each of the six real 1280x720 JPEG sequences of ``<shared>/data``, in each r
   the tracker's time is ``--json-stats``' ``tracker_fps`` (wall time in ``update``, decode and
   init excluded: ``ms_per_frame.total``), its CPU time ``split_s.update_thread_cpu_s`` (the
   loop thread's CPU in ``update``: all of DroTrack's on one OpenCV thread; for ``hybrid``,
-  whose NanoTrack runs on OpenCV's pool, a lower bound, so no CPU ratio is shown for it);
+  whose NanoTrack runs on OpenCV's pool, a lower bound, so no CPU ratio is shown for it); and
+  ``split_s.update_s``, the wall time of the ``update`` calls whole (DroTrack stamps its
+  ``timing.total`` before the queue's spill signals: ``tracker_fps`` leaves those out);
 * ``cv2.TrackerNano`` (the shared NanoTrack v2 models, OpenCV's default threads) initialised
   on the same first box and ``update()``-d alone on the same frames, decoded beforehand in this
   process: each call's wall time (perf_counter) and this process's CPU time (process_time,
@@ -51,8 +53,9 @@ class Timed:
     """One engine on one sequence in one round."""
 
     frames: int  # update calls (init excluded)
-    wall_s: float
+    wall_s: float  # the judges' figure: --json-stats tracker_fps's time (NanoTrack: its update calls)
     cpu_s: float | None  # None: not measurable (an engine on OpenCV's pool seen from one thread)
+    update_wall_s: float | None = None  # the update calls whole (split_s.update_s), where it differs
 
     @property
     def fps(self) -> float:
@@ -66,7 +69,7 @@ def run_cli(code: Path, q: Seq, preset: str, nano_dir: Path, work: Path) -> Time
     n = st["tracked_frames"]
     wall = st["ms_per_frame"]["total"] * n / 1e3  # the figure tracker_fps is (1000 / this mean)
     cpu = st["split_s"].get("update_thread_cpu_s")  # absent in a checkout before this benchmark
-    return Timed(n, wall, cpu if preset != "hybrid" else None)
+    return Timed(n, wall, cpu if preset != "hybrid" else None, st["split_s"].get("update_s"))
 
 
 def run_nano(nano_dir: Path, q: Seq, frames: list) -> Timed:
@@ -81,20 +84,23 @@ def run_nano(nano_dir: Path, q: Seq, frames: list) -> Timed:
         t.update(f)
         wall += time.perf_counter() - t0
         cpu += time.process_time() - c0
-    return Timed(len(frames) - q.start - 1, wall, cpu)
+    return Timed(len(frames) - q.start - 1, wall, cpu, wall)
 
 
 def ratio(a: Timed, b: Timed, what: str) -> float | None:
     if what == "fps":
         return a.fps / b.fps
+    if what == "update":
+        return None if a.update_wall_s is None or b.update_wall_s is None else b.update_wall_s / b.frames / (a.update_wall_s / a.frames)
     if a.cpu_s is None or b.cpu_s is None or a.cpu_s <= 0:
         return None
     return (b.cpu_s / b.frames) / (a.cpu_s / a.frames)
 
 
 def pooled(ts: list[Timed]) -> Timed:
-    cpus = [t.cpu_s for t in ts]
-    return Timed(sum(t.frames for t in ts), sum(t.wall_s for t in ts), None if None in cpus else sum(cpus))  # type: ignore[arg-type]
+    cpus, ups = [t.cpu_s for t in ts], [t.update_wall_s for t in ts]
+    return Timed(sum(t.frames for t in ts), sum(t.wall_s for t in ts), None if None in cpus else sum(cpus),  # type: ignore[arg-type]
+                 None if None in ups else sum(ups))  # type: ignore[arg-type]
 
 
 def cell(xs: list[float | None]) -> str:
@@ -138,7 +144,7 @@ def summary(runs: dict[str, dict[str, list[Timed]]], seqs: list[Seq]) -> dict[st
             continue
         out[e] = {}
         for name in [*(q.name for q in seqs), "pooled"]:
-            fr, cr, own, nano_own = [], [], [], []
+            fr, cr, ur, own, nano_own = [], [], [], [], []
             for r in range(rounds):
                 if name == "pooled":
                     a, b = pooled([per[q.name][r] for q in seqs]), pooled([runs[NANO][q.name][r] for q in seqs])
@@ -146,9 +152,10 @@ def summary(runs: dict[str, dict[str, list[Timed]]], seqs: list[Seq]) -> dict[st
                     a, b = per[name][r], runs[NANO][name][r]
                 fr.append(ratio(a, b, "fps"))
                 cr.append(ratio(a, b, "cpu"))
+                ur.append(ratio(a, b, "update"))
                 own.append(a.fps)
                 nano_own.append(b.fps)
-            out[e][name] = {"fps": fr, "cpu": cr, "own_fps": own, "nano_fps": nano_own}
+            out[e][name] = {"fps": fr, "cpu": cr, "update": ur, "own_fps": own, "nano_fps": nano_own}
     return out
 
 
@@ -183,7 +190,9 @@ def main() -> None:
           f"after {'/'.join(f'{x:.2f}' for x in load1)}; cv2 threads for NanoTrack: {__import__('cv2').getNumThreads()}\n")
     names = [*(q.name for q in seqs), "pooled"]
     for what, title in (("fps", "wall fps ratio (engine's tracker_fps / NanoTrack's update fps)"),
-                        ("cpu", "CPU ratio (NanoTrack's CPU ms a frame / the engine's)")):
+                        ("update", "wall ratio of the update() calls whole (split_s.update_s: with the spill signals "
+                                   "DroTrack computes after its timing.total)"),
+                        ("cpu", "CPU ratio (NanoTrack's CPU ms a frame / the engine's update() thread CPU)")):
         print(f"{title}:\n")
         print("| engine | " + " | ".join(names) + " |")
         print("|---|" + "---|" * len(names))

@@ -116,11 +116,11 @@ def test_cli_box_file_matches_the_plain_loop(tmp_path: Path) -> None:
     assert out.read_bytes() == ref_file.read_bytes()
     split = __import__("json").loads(p.stdout.splitlines()[-1])["split_s"]
     # The split names where the time went; its parts lie within the loop they are part of.
-    assert set(split) == {"open_s", "engine_load_s", "frames_wait_s", "engine_s", "update_thread_cpu_s", "loop_s", "write_s"}
+    assert set(split) == {"open_s", "engine_load_s", "frames_wait_s", "engine_s", "update_s", "update_thread_cpu_s", "loop_s", "write_s"}
     assert 0 < split["engine_s"] and split["frames_wait_s"] + split["engine_s"] <= split["loop_s"]
     # One thread's CPU in the update calls: not more than their wall time (DroTrack runs on one
     # OpenCV thread), the 4-decimal rounding allowed for.
-    assert 0 < split["update_thread_cpu_s"] <= split["engine_s"] + 1e-4
+    assert 0 < split["update_thread_cpu_s"] <= split["update_s"] + 1e-4 and split["update_s"] <= split["engine_s"]
 
 
 def test_cli_default_preset_does_not_import_torch(synth_folder: tuple[Path, list], tmp_path: Path) -> None:

@@ -48,10 +48,13 @@ class LoopClock:
     #: one OpenCV thread (DroTrack, :func:`_one_opencv_thread`), the decode-ahead threads left
     #: out; an engine on OpenCV's pool (NanoTrack, hybrid) spends more than this.
     update_cpu_s: float = 0.0
+    #: Wall time of the ``update`` calls, whole: DroTrack's per-frame ``timing.total`` (what
+    #: ``tracker_fps`` is made of) stops before the queue's spill signals, this does not.
+    update_s: float = 0.0
 
     def to_dict(self) -> dict[str, float]:
         return {"frames_wait_s": round(self.frames_s, 4), "engine_s": round(self.engine_s, 4),
-                "update_thread_cpu_s": round(self.update_cpu_s, 4)}
+                "update_s": round(self.update_s, 4), "update_thread_cpu_s": round(self.update_cpu_s, 4)}
 
 
 def _iter(source: Frames, indices: range) -> Iterator[tuple[int, np.ndarray]]:
@@ -122,6 +125,7 @@ def track_sequence(
             else:
                 res = tracker.update(frame)
                 clock.update_cpu_s += time.thread_time() - c1
+                clock.update_s += time.perf_counter() - t1
             clock.frames_s += t1 - t0
             clock.engine_s += time.perf_counter() - t1
             del frame, item  # the decoded frame is not held while the caller works on the result
