@@ -572,6 +572,14 @@ class RecentreParams:
     rigid: float = 0.25  # px (full res): the background's median residual to its fit, at most, to be compared with
     count_shift: bool = False  # a re-centring step counts as the box's own motion (one step, then the window refills)
     reach: float = 1.5  # the target-coloured pixels' centroid is taken over the box grown by this factor (the target has partly left the box by the time the lock fills)
+    # The gate's camera follow after a failed fit (waves, spray, a sky without corners) waits 5
+    # frames, then detects and tracks ~24 background corners again; on water it fails nearly
+    # every time (wakeboard4: 39 failed fits of 41 tries). Above 5 the wait doubles with each
+    # failure in a row up to this many frames (5 after a fit): where the background turns rigid
+    # (a shore), the gate's 20 fits start up to this many frames later. 20 (seventh round,
+    # speed): boxes and diagnostics bit for bit on the six, followed frames 26 -> 9 on
+    # wakeboard10, 82 -> 37 on car14, 41 -> 15 on wakeboard4 (benchmarks/FAILURES.md).
+    cooldown_max: int = 20  # frames (5: a fixed cool-down, as before the seventh round)
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "recentre.enabled", self.enabled, "true or false")
@@ -585,6 +593,7 @@ class RecentreParams:
         _check(_in(self.tol, 0.0, 100.0), "recentre.tol", self.tol, "in [0, 100]")
         _check(_in(self.rigid, 0.0, 100.0), "recentre.rigid", self.rigid, "in [0, 100]")
         _check(_in(self.reach, 1.0, 4.0), "recentre.reach", self.reach, "in [1, 4]")
+        _check(_int_ge(self.cooldown_max, 5) and self.cooldown_max <= 1000, "recentre.cooldown_max", self.cooldown_max, "an integer in [5, 1000]")
 
 
 @dataclass(frozen=True)

@@ -216,3 +216,56 @@ def test_camera_tracker_follows_a_rigid_ground_and_refuses_one_that_does_not_mov
     gx, gy = np.meshgrid(np.arange(200, dtype=np.float32), np.arange(200, dtype=np.float32))
     b = cv2.remap(a, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR)
     assert jitter.step(a, b, (100, 100), box) is None
+
+
+def _water_then_shore(rng: np.random.Generator, water: int, shore: int) -> list[np.ndarray]:
+    """Grey 200x200 ROIs (origin (100, 100)) of a textured ground: ``water`` frames where every
+    part moves on its own (a fresh smooth random warp each frame: no similarity fits), then
+    ``shore`` frames where it moves as one (1.5, -0.5 px a frame)."""
+    world = cv2.cvtColor(_ground(rng, 300, 300), cv2.COLOR_BGR2GRAY)
+    gx, gy = np.meshgrid(np.arange(300, dtype=np.float32), np.arange(300, dtype=np.float32))
+    frames = []
+    for _ in range(water):
+        flow = cv2.GaussianBlur(rng.normal(0, 1.2, (300, 300, 2)).astype(np.float32), (0, 0), 3) * 3
+        frames.append(cv2.remap(world, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR)[100:300, 100:300])
+    for i in range(shore):
+        m = np.array([[1, 0, 1.5 * i], [0, 1, -0.5 * i]], np.float64)
+        frames.append(cv2.warpAffine(world, m, (300, 300))[100:300, 100:300])
+    return frames
+
+
+@pytest.mark.parametrize("cooldown_max", [5, 20, 40])
+def test_camera_follow_backs_off_on_water_and_resumes_at_a_shore_within_its_cap(cooldown_max: int) -> None:
+    # recentre.cooldown_max: after failed fits in a row the camera follow waits 5, 10, 20, ...
+    # frames (the cost: fewer tries on water); where the ground turns rigid the fits start again
+    # at most cooldown_max frames later, and from then on every frame is fitted as with the
+    # fixed 5-frame cool-down (the slow path): the gate's 20 fits in a row start that much later.
+    from drotrack_annotate.tracker.recentre import CameraTracker
+
+    water, shore = 120, 60
+    frames = _water_then_shore(np.random.default_rng(5), water, shore)
+    box = (140.0, 140.0, 20.0, 20.0)
+
+    def run(cap: int) -> tuple[list[int], list[bool]]:
+        cam = CameraTracker(rigid=0.25, cooldown_max=cap)
+        tried, fitted = [], []
+        for i in range(1, len(frames)):
+            before = cam._cooldown
+            d = cam.step(frames[i - 1], frames[i], (100, 100), box)
+            if before == 0:
+                tried.append(i)
+            fitted.append(d is not None)
+        return tried, fitted
+
+    slow_tried, slow_fit = run(5)
+    fast_tried, fast_fit = run(cooldown_max)
+    on_water = lambda tried: sum(1 for i in tried if i < water)  # noqa: E731
+    first_fit = lambda fit: next(i for i, ok in enumerate(fit, 1) if ok)  # noqa: E731
+    assert not any(slow_fit[: water - 1]) and not any(fast_fit[: water - 1])  # water: no camera either way
+    assert water <= first_fit(slow_fit) <= water + 5
+    assert water <= first_fit(fast_fit) <= water + cooldown_max
+    if cooldown_max > 5:
+        assert on_water(fast_tried) <= on_water(slow_tried) / 2  # what it saves
+    # After its first fit on the shore the backed-off follow fits every frame, as the slow one does.
+    k = first_fit(fast_fit)
+    assert all(fast_fit[k - 1:]) and all(slow_fit[k - 1:])

@@ -159,18 +159,24 @@ class CameraTracker:
     #: would otherwise pay a detection every frame.
     COOLDOWN = 5
 
-    def __init__(self, n: int = 24, redetect: int = 10, min_points: int = 8, rigid: float = math.inf) -> None:
+    def __init__(self, n: int = 24, redetect: int = 10, min_points: int = 8, rigid: float = math.inf, cooldown_max: int = COOLDOWN) -> None:
+        """``cooldown_max`` > ``COOLDOWN``: the cool-down doubles after each failed fit in a row
+        (5, 10, 20, ... frames, at most ``cooldown_max``; ``recentre.cooldown_max``), back to
+        ``COOLDOWN`` after a fit."""
         self.n, self.redetect, self.min_points, self.rigid = n, redetect, min_points, rigid
+        self.cooldown_max = max(cooldown_max, self.COOLDOWN)
         self._pts: np.ndarray | None = None  # (K, 1, 2) float32, frame (work-res) coordinates
         self._age = 0
         self._cooldown = 0
+        self._fails = 0  # failed fits (or detections) since the last fit
 
     def reset(self) -> None:
         self._pts = None
 
     def _fail(self) -> None:
         self._pts = None
-        self._cooldown = self.COOLDOWN
+        self._cooldown = min(self.COOLDOWN << min(self._fails, 16), self.cooldown_max)
+        self._fails += 1
 
     def step(
         self, prev_gray: np.ndarray, cur_gray: np.ndarray, org: tuple[int, int], box: tuple[float, float, float, float]
@@ -254,4 +260,5 @@ class CameraTracker:
             # A background that does not move as one (waves, spray): no camera to compare with.
             self._fail()
             return None
+        self._fails = 0
         return m
