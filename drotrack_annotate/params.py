@@ -580,6 +580,11 @@ class RecentreParams:
     # speed): boxes and diagnostics bit for bit on the six, followed frames 26 -> 9 on
     # wakeboard10, 82 -> 37 on car14, 41 -> 15 on wakeboard4 (benchmarks/FAILURES.md).
     cooldown_max: int = 20  # frames (5: a fixed cool-down, as before the seventh round)
+    # The background corners the gate's camera follow detects outside the box: they ride in the
+    # target's LK call, with its window (21 px on four of the six), ~50 us each. Fewer move the
+    # boxes where the gate opens (seventh round: 16 -> truck4_1 AUC 0.291 -> 0.290 for ~1 % of
+    # the CPU time, within the load's noise; 12 -> truck4_1 P@20 1.000 -> 0.933): kept at 24.
+    corners: int = 24
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "recentre.enabled", self.enabled, "true or false")
@@ -593,6 +598,7 @@ class RecentreParams:
         _check(_in(self.tol, 0.0, 100.0), "recentre.tol", self.tol, "in [0, 100]")
         _check(_in(self.rigid, 0.0, 100.0), "recentre.rigid", self.rigid, "in [0, 100]")
         _check(_in(self.reach, 1.0, 4.0), "recentre.reach", self.reach, "in [1, 4]")
+        _check(_int_ge(self.corners, 6) and self.corners <= 200, "recentre.corners", self.corners, "an integer in [6, 200]")
         _check(_int_ge(self.cooldown_max, 5) and self.cooldown_max <= 1000, "recentre.cooldown_max", self.cooldown_max, "an integer in [5, 1000]")
 
 

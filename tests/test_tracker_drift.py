@@ -269,3 +269,38 @@ def test_camera_follow_backs_off_on_water_and_resumes_at_a_shore_within_its_cap(
     # After its first fit on the shore the backed-off follow fits every frame, as the slow one does.
     k = first_fit(fast_fit)
     assert all(fast_fit[k - 1:]) and all(slow_fit[k - 1:])
+
+
+def test_camera_follow_back_off_leaves_every_box_of_a_real_water_clip_unchanged(shared_data: Path) -> None:
+    # wakeboard4's water fails the camera fit nearly every time: the backed-off follow (the
+    # default recentre.cooldown_max) tries less often and, its gate never opening there, gives
+    # the fixed 5-frame cool-down's boxes, statuses and confidences on every frame.
+    import dataclasses
+
+    d = shared_data / "wakeboard4"
+    files = sorted((d / "img").glob("*.jpg"))[:120]
+    frames = [cv2.imread(str(f)) for f in files]
+    box = read_boxes(d / "wakeboard4.txt", expected=len(sorted((d / "img").glob("*.jpg"))))[0]
+    fast = preset("angular")
+    assert fast.recentre.cooldown_max > 5
+    slow = dataclasses.replace(fast, recentre=dataclasses.replace(fast.recentre, cooldown_max=5))
+
+    def run(p: DroTrackParams) -> tuple[list, int]:
+        t = DroTrack(p)
+        res = [t.init(frames[0], box)]
+        fits = 0
+        finish = t._cam_tracker.finish
+
+        def counted(*a, **k):  # noqa: ANN002, ANN003, ANN202
+            nonlocal fits
+            fits += 1
+            return finish(*a, **k)
+
+        t._cam_tracker.finish = counted  # type: ignore[method-assign]
+        res += [t.update(f) for f in frames[1:]]
+        return [(r.box, r.status, r.confidence) for r in res], fits
+
+    fast_res, fast_fits = run(fast)
+    slow_res, slow_fits = run(slow)
+    assert fast_res == slow_res
+    assert fast_fits < slow_fits

@@ -189,7 +189,7 @@ class DroTrack:
         self._likelihood = extent_mod.target_likelihood(frame, box)
         # Both tolerances are full-resolution pixels: a half-size preset halves every residual.
         self._bg_lock = recentre_mod.BackgroundLock(self.params.recentre.window, self.params.recentre.tol * s)
-        self._cam_tracker = recentre_mod.CameraTracker(rigid=self.params.recentre.rigid * s, cooldown_max=self.params.recentre.cooldown_max)
+        self._cam_tracker = recentre_mod.CameraTracker(n=self.params.recentre.corners, rigid=self.params.recentre.rigid * s, cooldown_max=self.params.recentre.cooldown_max)
         # The reviewer's box's own target-colour level, which recentre.below_first compares with
         # (only computed when that gate is used: it is off by default, and this runs on every re-init).
         rc = self.params.recentre
