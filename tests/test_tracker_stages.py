@@ -480,3 +480,30 @@ def test_dcf_features_cell_means_equal_numpy_s_reshape_mean() -> None:
         grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32) * (1.0 / 255.0)
         assert np.array_equal(f[..., 9], grey.reshape(gh, 4, gw, 4).mean(axis=(1, 3)) - 0.5)
         assert f.shape == (gh, gw, 10) and f.dtype == np.float32
+
+
+def test_without_the_queue_signals_every_box_and_diagnostic_but_the_spills_is_the_same(shared_data) -> None:  # noqa: ANN001
+    # DroTrack.queue_signals = False (track on a folder: only boxes are written) skips the
+    # spill and edge spill; nothing the tracker does reads them, so the rest is bit for bit.
+    import dataclasses
+
+    from drotrack_annotate.boxio import read_boxes
+    from drotrack_annotate.tracker import DroTrack
+
+    d = shared_data / "boat1"  # a large box: the spills' costliest case, and shown on every frame
+    files = sorted((d / "img").glob("*.jpg"))
+    frames = [cv2.imread(str(f)) for f in files[:60]]
+    box = read_boxes(d / "boat1.txt", expected=len(files))[0]
+
+    def run(signals: bool) -> list:
+        t = DroTrack("angular")
+        t.queue_signals = signals
+        return [t.init(frames[0], box)] + [t.update(f) for f in frames[1:]]
+
+    slow, fast = run(True), run(False)
+    assert sum(math.isfinite(r.diagnostics.confidence.spill) for r in slow) > 50  # the slow path computes them
+    for a, b in zip(slow, fast):
+        assert (a.box, a.status, a.confidence) == (b.box, b.status, b.confidence)
+        assert math.isnan(b.diagnostics.confidence.spill) and math.isnan(b.diagnostics.confidence.edges)
+        same = lambda r: dataclasses.replace(r.diagnostics, timing=None, confidence=dataclasses.replace(r.diagnostics.confidence, spill=0.0, edges=0.0))  # noqa: E731
+        assert repr(same(a)) == repr(same(b))

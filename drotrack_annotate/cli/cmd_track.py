@@ -144,6 +144,8 @@ def track(
         split["open_s"] = time.perf_counter() - t
         t = time.perf_counter()
         tracker = make_engine(preset_name, params=params, weights=weights, nano_dir=nano_models)
+        if hasattr(tracker, "queue_signals"):
+            tracker.queue_signals = False  # only boxes are written here: the queue's signals are not read
         split["engine_load_s"] = time.perf_counter() - t
         if params is not None and params.fcm.enabled and not tracker.cnn_available:
             click.echo(f"warning: {tracker.cnn_status}", err=True)

@@ -107,6 +107,11 @@ class DroTrack:
             params = preset(params)
         self.params: DroTrackParams = params
         self.s = params.scale
+        #: The review queue's box-too-small signals (``confidence.spill`` / ``edges``: ~11 % of
+        #: the tracker's CPU time on the six, after ``timing.total``). A caller that keeps no
+        #: diagnostics (``track`` on a folder or video, writing only boxes) sets this False:
+        #: they stay NaN, every box, status and confidence is the same.
+        self.queue_signals = True
         self._weights = weights
         self._extractor: FeatureExtractor | None = None
         self._cnn_reason = "FCM off"
@@ -1311,7 +1316,7 @@ class DroTrack:
         tot = (time.perf_counter() - t_start) * _ms
         if kdiag is not None and math.isfinite(self._frame_psr) and not math.isfinite(kdiag.psr):
             kdiag = replace(kdiag, psr=self._frame_psr)
-        if kdiag is not None and box is not None and self._likelihood is not None and self._frame is not None:
+        if kdiag is not None and box is not None and self._likelihood is not None and self._frame is not None and self.queue_signals:
             t = time.perf_counter()
             kdiag = replace(kdiag, spill=extent_mod.spill(self._frame, box, self._likelihood), edges=extent_mod.edge_spill(self._frame, box))
             tm["confidence"] = tm.get("confidence", 0.0) + (time.perf_counter() - t) * _ms
