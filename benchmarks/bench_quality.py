@@ -13,6 +13,8 @@ a box is shown) and tracker fps (``update`` alone, decode excluded), with ratios
     ... -t angular,full,nano --no-effort --repeat 3    # speed: the fastest of 3 runs each
     ... -t hybrid,nano --set hybrid:check_every=5 --set hybrid:dcf.enabled=false
                                                        # hybrid: HybridParams fields, else its DroTrack's
+    ... -t hybrid,hybrid@cv2,nano-engine,nano-engine@cv2,nano
+                                                       # the tool's NanoTrack nets on onnxruntime / cv2.dnn
 
 ``cpu x`` is the same ratio as ``x nano`` from process CPU time (all threads), which a loaded
 machine disturbs less than the wall clock; ``nets%`` the share of frames the hybrid ran
@@ -137,6 +139,21 @@ def _hybrid_with(over: dict):  # type: ignore[no-untyped-def]
 
 
 def make(name: str, sets: dict[str, dict]):  # type: ignore[no-untyped-def]
+    if "@" in name:
+        # NAME@RUNTIME: one of the tool's NanoTrack engines on that runtime of its nets
+        # (tracker/nanort.py: cv2 | onnxruntime), e.g. hybrid@cv2 beside hybrid, same run.
+        from drotrack_annotate.tracker.nanort import RUNTIME_ENV
+
+        base, rt = name.split("@", 1)
+        old = os.environ.get(RUNTIME_ENV)
+        os.environ[RUNTIME_ENV] = rt  # read once, when the engine loads its nets
+        try:
+            return make(base, {base: sets[name]} if name in sets else sets)
+        finally:
+            if old is None:
+                os.environ.pop(RUNTIME_ENV)
+            else:
+                os.environ[RUNTIME_ENV] = old
     if name == "nano":
         from drotrack_annotate.peers import make_nano
 

@@ -26,9 +26,10 @@ def _frames(shared_data: Path, seq: str, idx: list[int]) -> tuple[dict[int, np.n
     return {i: cv2.imread(str(files[i])) for i in idx}, gt
 
 
-@pytest.fixture(scope="module")
-def nets(nanotrack_dir: Path):  # type: ignore[no-untyped-def]
-    return load_nets(nanotrack_dir)
+@pytest.fixture(scope="module", params=["cv2", "onnxruntime"])
+def nets(nanotrack_dir: Path, request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
+    # Both runtimes of the nets (tracker/nanort.py): each must be cv2.TrackerNano's arithmetic.
+    return load_nets(nanotrack_dir, runtime=request.param)
 
 
 @pytest.mark.parametrize("seq", SEQS)
@@ -206,12 +207,12 @@ def test_the_rewritten_head_is_the_files_head_on_a_full_map(nanotrack_dir: Path,
     z = rng.normal(size=(1, 48, 8, 8)).astype(np.float32)
     x = rng.normal(size=(1, 48, 16, 16)).astype(np.float32)
     outs = []
-    for net in (nets.head, head_for(nanotrack_dir / "nanotrack_head_sim.onnx", 16)):
+    for net in (nets.head, head_for(nanotrack_dir / "nanotrack_head_sim.onnx", 16, nets._read)):
         net.setInput(z, "input1")
         net.setInput(x, "input2")
         outs.append([o.copy() for o in net.forward(["output1", "output2"])])
     assert all(np.array_equal(a, b) for a, b in zip(*outs, strict=True))
-    h12 = head_for(nanotrack_dir / "nanotrack_head_sim.onnx", 12)
+    h12 = head_for(nanotrack_dir / "nanotrack_head_sim.onnx", 12, nets._read)
     h12.setInput(z, "input1")
     h12.setInput(x[:, :, 2:14, 2:14].copy(), "input2")
     cls, loc = h12.forward(["output1", "output2"])

@@ -114,16 +114,44 @@ def nano_factory(nano_dir: Path | str | None = None) -> Any:
     return factory
 
 
-def load_nets(nano_dir: Path | str | None = None, params: "NanoSearchParams | None" = None) -> "NanoNets":
-    """NanoTrack's two nets for :mod:`.nanosearch`, from the found models (checked here)."""
-    from drotrack_annotate.tracker.nanosearch import NanoNets
+def nano_runtime(runtime: str | None = None) -> str:
+    """Which runtime runs the tool's NanoTrack nets: ``runtime`` if given, else
+    ``$DROTRACK_NANO_RUNTIME``, else ONNX Runtime where it is installed (1.6-1.8x cheaper per
+    step than cv2.dnn here, the same boxes: benchmarks/bench_nanort.py, FAILURES.md "Seventh
+    round: nanort"), else cv2.dnn. Asked for by name and not installed: one-line error."""
+    from drotrack_annotate.tracker.nanort import RUNTIME_ENV, RUNTIMES, onnxruntime_available, require_onnxruntime
+
+    where = "nano.runtime"
+    if runtime is None and os.environ.get(RUNTIME_ENV):
+        runtime, where = os.environ[RUNTIME_ENV], f"${RUNTIME_ENV}"
+    if runtime is None:
+        return "onnxruntime" if onnxruntime_available() else "cv2"
+    if runtime not in RUNTIMES:
+        raise InputError(f"{where}={runtime!r}: must be one of {', '.join(RUNTIMES)}")
+    if runtime == "onnxruntime":
+        require_onnxruntime()
+    return runtime
+
+
+def load_nets(nano_dir: Path | str | None = None, params: "NanoSearchParams | None" = None,
+              runtime: str | None = None) -> "NanoNets":
+    """NanoTrack's two nets for :mod:`.nanosearch`, from the found models (checked here), on
+    :func:`nano_runtime`'s runtime."""
+    from drotrack_annotate.tracker.nanosearch import NanoNets, read_cv2
 
     d = find_models(nano_dir)
+    rt = nano_runtime(runtime)
     _quiet_opencv()
+    if rt == "onnxruntime":
+        from drotrack_annotate.tracker.nanort import OrtNet
+
+        read = OrtNet
+    else:
+        read = read_cv2
     try:
-        return NanoNets(d, NANO_FILES, params)
-    except cv2.error as e:
-        raise NanoModelsMissing(f"NanoTrack: cannot load the ONNX models in {d}: {str(e).strip().splitlines()[-1]}") from None
+        return NanoNets(d, NANO_FILES, params, read)
+    except (cv2.error, RuntimeError) as e:  # onnxruntime's load errors are RuntimeErrors
+        raise NanoModelsMissing(f"NanoTrack: cannot load the ONNX models in {d} ({rt}): {str(e).strip().splitlines()[-1]}") from None
 
 
 def int_rect(box: Box) -> tuple[int, int, int, int]:
@@ -210,10 +238,10 @@ class NanoEngine:
     cnn_available = False
     cnn_status = "n/a (NanoTrack)"
 
-    def __init__(self, nano_dir: Path | str | None = None) -> None:
+    def __init__(self, nano_dir: Path | str | None = None, runtime: str | None = None) -> None:
         from drotrack_annotate.tracker.nanosearch import NanoTrackPy
 
-        self._nano = NanoTrackPy(load_nets(nano_dir))
+        self._nano = NanoTrackPy(load_nets(nano_dir, runtime=runtime))
         self._since = 0
         self._level = 1.0
         self._prev_area = 0.0

@@ -28,6 +28,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -108,18 +109,22 @@ _GRID = _grid(SCORE_SIZE)
 _MAP_SHAPE = np.array([1, -1, SCORE_SIZE, SCORE_SIZE], "<i8").tobytes()
 
 
-def head_for(path: Path, cells: int) -> "cv2.dnn.Net":
+def read_cv2(raw: bytes) -> "cv2.dnn.Net":
+    """An ONNX model's bytes as a cv2.dnn net (the default runtime; :mod:`.nanort` has another)."""
+    return cv2.dnn.readNetFromONNX(np.frombuffer(raw, np.uint8))
+
+
+def head_for(path: Path, cells: int, read: "Callable[[bytes], Any]" = read_cv2) -> "cv2.dnn.Net":
     """NanoTrack's head for a ``cells`` x ``cells`` search feature map: the ONNX file's map
-    shape constant rewritten in memory (same weights; ``cells`` = 16 is the file as it is).
-    Raises ValueError when the file does not hold that constant exactly once."""
+    shape constant rewritten in memory (same weights; ``cells`` = 16 is the file as it is),
+    loaded by ``read``. Raises ValueError when the file does not hold that constant exactly once."""
     raw = path.read_bytes()
     if cells == SCORE_SIZE:
-        return cv2.dnn.readNetFromONNX(np.frombuffer(raw, np.uint8))
+        return read(raw)
     n = raw.count(_MAP_SHAPE)
     if n != 1:  # one initializer, shared by the cls and reg branches
         raise ValueError(f"{path.name}: the score map shape constant found {n} times, expected once")
-    patched = raw.replace(_MAP_SHAPE, np.array([1, -1, cells, cells], "<i8").tobytes())
-    return cv2.dnn.readNetFromONNX(np.frombuffer(patched, np.uint8))
+    return read(raw.replace(_MAP_SHAPE, np.array([1, -1, cells, cells], "<i8").tobytes()))
 
 
 def _crop(frame: np.ndarray, cx: float, cy: float, original: int, size: int) -> np.ndarray:
@@ -170,11 +175,15 @@ def exemplar_side(w: float, h: float, context: float) -> float:
 
 
 class NanoNets:
-    """The backbone and head nets, loaded once (``cv2.dnn``); stateless between calls."""
+    """The backbone and head nets, loaded once by ``read`` (``cv2.dnn`` by default; any object
+    with cv2.dnn.Net's ``setInput`` / ``forward`` will do: :class:`.nanort.OrtNet`);
+    stateless between calls."""
 
-    def __init__(self, models_dir: Path, files: tuple[str, str], params: NanoSearchParams | None = None) -> None:
-        self.backbone = cv2.dnn.readNet(str(models_dir / files[0]))
-        self.head = cv2.dnn.readNet(str(models_dir / files[1]))
+    def __init__(self, models_dir: Path, files: tuple[str, str], params: NanoSearchParams | None = None,
+                 read: "Callable[[bytes], Any]" = read_cv2) -> None:
+        self._read = read
+        self.backbone = read((models_dir / files[0]).read_bytes())
+        self.head = read((models_dir / files[1]).read_bytes())
         self._head_path = models_dir / files[1]
         self._heads: dict[int, "cv2.dnn.Net | None"] = {SCORE_SIZE: self.head}
         self.params = params or NanoSearchParams()
@@ -187,8 +196,8 @@ class NanoNets:
         cannot be rewritten for it, and the full map is used)."""
         if cells not in self._heads:
             try:
-                self._heads[cells] = head_for(self._head_path, cells)
-            except (ValueError, cv2.error):
+                self._heads[cells] = head_for(self._head_path, cells, self._read)
+            except (ValueError, cv2.error, RuntimeError):  # onnxruntime's load errors are RuntimeErrors
                 self._heads[cells] = None
             # The smaller map is the full map's inner cells (its crop the full crop's centre, at
             # the same scale): the full map's window cut to them keeps the motion prior per px
