@@ -129,3 +129,15 @@ def test_nanonets_runs_on_any_reader(nanotrack_dir: Path) -> None:
 
     nets = NanoNets(nanotrack_dir, ("nanotrack_backbone_sim.onnx", "nanotrack_head_sim.onnx"), None, reader)
     assert nets.head_of(12) is not None and len(seen) == 3
+
+
+@pytest.mark.parametrize("runtime", ["cv2", "onnxruntime"])
+def test_a_broken_model_file_is_one_line(tmp_path: Path, nanotrack_dir: Path, runtime: str) -> None:
+    """A backbone file that is no ONNX model: on either runtime, NanoModelsMissing in one line."""
+    from drotrack_annotate.tracker.nano import NanoModelsMissing
+
+    (tmp_path / "nanotrack_backbone_sim.onnx").write_bytes(b"\x08\x07not a model" * 40)
+    (tmp_path / "nanotrack_head_sim.onnx").write_bytes((nanotrack_dir / "nanotrack_head_sim.onnx").read_bytes())
+    with pytest.raises(NanoModelsMissing, match=f"cannot load the ONNX models in .*{runtime}") as e:
+        load_nets(tmp_path, runtime=runtime)
+    assert "\n" not in str(e.value)

@@ -150,7 +150,7 @@ def load_nets(nano_dir: Path | str | None = None, params: "NanoSearchParams | No
         read = read_cv2
     try:
         return NanoNets(d, NANO_FILES, params, read)
-    except (cv2.error, RuntimeError) as e:  # onnxruntime's load errors are RuntimeErrors
+    except (cv2.error, RuntimeError) as e:  # nanort.OrtNet raises RuntimeError for a model it cannot load
         raise NanoModelsMissing(f"NanoTrack: cannot load the ONNX models in {d} ({rt}): {str(e).strip().splitlines()[-1]}") from None
 
 

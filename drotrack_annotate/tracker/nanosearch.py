@@ -1,4 +1,4 @@
-"""NanoTrack v2's two ONNX nets run by hand (cv2.dnn): a template encoded once, a search anywhere.
+"""NanoTrack v2's two ONNX nets run by hand (cv2.dnn, or ONNX Runtime: :mod:`.nanort`): a template encoded once, a search anywhere.
 
 ``cv2.TrackerNano`` keeps its own search centre and re-reads nothing but the next frame, so a
 caller cannot ask "is the target at DroTrack's box?" or "is it anywhere in this wider window?"
@@ -197,7 +197,7 @@ class NanoNets:
         if cells not in self._heads:
             try:
                 self._heads[cells] = head_for(self._head_path, cells, self._read)
-            except (ValueError, cv2.error, RuntimeError):  # onnxruntime's load errors are RuntimeErrors
+            except (ValueError, cv2.error, RuntimeError):  # nanort.OrtNet raises RuntimeError for a model it cannot load
                 self._heads[cells] = None
             # The smaller map is the full map's inner cells (its crop the full crop's centre, at
             # the same scale): the full map's window cut to them keeps the motion prior per px
