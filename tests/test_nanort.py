@@ -141,3 +141,13 @@ def test_a_broken_model_file_is_one_line(tmp_path: Path, nanotrack_dir: Path, ru
     with pytest.raises(NanoModelsMissing, match=f"cannot load the ONNX models in .*{runtime}") as e:
         load_nets(tmp_path, runtime=runtime)
     assert "\n" not in str(e.value)
+
+
+def test_the_thread_count_is_checked(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(nanort.THREADS_ENV, "2")
+    assert nanort.ort_threads() == 2
+    monkeypatch.setenv(nanort.THREADS_ENV, "two")
+    with pytest.raises(InputError, match="DROTRACK_ORT_THREADS='two': must be a whole number"):
+        nanort.ort_threads()
+    monkeypatch.delenv(nanort.THREADS_ENV)
+    assert nanort.ort_threads() == nanort.ORT_THREADS == 1

@@ -26,7 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from drotrack_annotate.errors import DroTrackError
+from drotrack_annotate.errors import DroTrackError, InputError
 
 RUNTIMES = ("cv2", "onnxruntime")
 #: ``$DROTRACK_NANO_RUNTIME`` overrides the preset's ``nano.runtime`` (a user without
@@ -35,6 +35,7 @@ RUNTIME_ENV = "DROTRACK_NANO_RUNTIME"
 #: onnxruntime's intra-op threads per session: 1, as measured best per step on a loaded 2-core
 #: machine (bench_nanort.py: 2 threads gain little on these small convolutions and spin).
 ORT_THREADS = 1
+THREADS_ENV = "DROTRACK_ORT_THREADS"
 
 
 class RuntimeMissing(DroTrackError):
@@ -50,6 +51,16 @@ def require_onnxruntime() -> Any:
             "(pip install onnxruntime==1.31.1, or set nano.runtime=cv2)"
         ) from None
     return onnxruntime
+
+
+def ort_threads() -> int:
+    """Intra-op threads: ``$DROTRACK_ORT_THREADS`` (a larger, quieter machine) else ORT_THREADS."""
+    v = os.environ.get(THREADS_ENV, "")
+    if not v:
+        return ORT_THREADS
+    if not v.isdigit() or not 1 <= int(v) <= 256:
+        raise InputError(f"${THREADS_ENV}={v!r}: must be a whole number of threads, 1 to 256")
+    return int(v)
 
 
 def onnxruntime_available() -> bool:
@@ -168,7 +179,7 @@ class OrtNet:
         ort = require_onnxruntime()
         raw = model.read_bytes() if isinstance(model, Path) else bytes(model)
         so = ort.SessionOptions()
-        so.intra_op_num_threads = threads or int(os.environ.get("DROTRACK_ORT_THREADS", ORT_THREADS))
+        so.intra_op_num_threads = threads or ort_threads()
         so.inter_op_num_threads = 1
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         so.log_severity_level = 3  # no warnings on a user's terminal
