@@ -13,8 +13,10 @@ the mean by more than that spread, not when it lowers one run's count.
     ... -t angular,angular+x --set angular+x:extent.every=1    # a candidate beside the default
     ... -t angular --seqs wakeboard4,Gull2
 
-The same tracker names and ``--set`` syntax as ``bench_quality.py`` (DroTrack presets only:
-the jitters are DroTrack's LK parameters).
+The same tracker names and ``--set`` syntax as ``bench_quality.py`` (DroTrack presets and
+``hybrid``, whose DroTrack gets the jitters: the jitters are DroTrack's LK parameters).
+
+    ... -t hybrid,hybrid+x --set hybrid+x:follow_up=3      # a hybrid candidate beside hybrid
 """
 
 from __future__ import annotations
@@ -58,8 +60,10 @@ def main() -> None:
     names = a.trackers.split(",")
     seqs = a.seqs.split(",")
     sets = parse_sets(a.set)
-    if any(n.split("+")[0] in ("nano", "hybrid", "nano-engine") for n in names):
-        sys.exit("Error: the jitters are DroTrack's LK parameters; give DroTrack presets only")
+    # hybrid's jitters go to its DroTrack (bench_quality's --set: what is not a HybridParams
+    # field is its DroTrack's); NanoTrack alone has no LK to jitter.
+    if any(n.split("+")[0] in ("nano", "nano-engine") for n in names):
+        sys.exit("Error: the jitters are DroTrack's LK parameters; give DroTrack presets or hybrid")
     # Bad names fail here, in one line, before any frame is decoded.
     for n in names:
         try:

@@ -128,10 +128,13 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
         hyb = d.get("hybrid")
         # hybrid output NanoTrack's box: DroTrack's appearance figure is about another box.
         other_box = isinstance(hyb, Mapping) and hyb.get("source") == "nano"
-        h = _num(conf.get("hist")) if isinstance(conf, Mapping) and not other_box else None
+        # The hybrid may ask for its colour spill / histogram to be left out (HybridParams).
+        spill = not (isinstance(hyb, Mapping) and hyb.get("queue_spill") is False)
+        colour = not (isinstance(hyb, Mapping) and hyb.get("queue_hist") is False)
+        h = _num(conf.get("hist")) if isinstance(conf, Mapping) and not other_box and colour else None
         if h is not None:
             out["hist"] = min(out.get("hist", h), h)
-        for key in ("spill", "edges"):
+        for key in ("spill", "edges") if spill else ("edges",):
             v = _num(conf.get(key)) if isinstance(conf, Mapping) and not other_box else None
             # hybrid measured them on the box it output (DroTrack's are about DroTrack's box).
             hv = _num(hyb.get(key)) if isinstance(hyb, Mapping) else None
@@ -143,7 +146,7 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
             out["peer_iou"] = min(out.get("peer_iou", pi), pi)
         if other_box and hyb.get("drotrack_status") == "lost":
             out["peer_only"] = 1.0
-        rh = _num(hyb.get("ref_hist")) if isinstance(hyb, Mapping) else None
+        rh = _num(hyb.get("ref_hist")) if isinstance(hyb, Mapping) and colour else None
         if rh is not None:  # the output box against the reviewer's first box (hybrid)
             out["hist"] = min(out.get("hist", rh), rh)
     return out

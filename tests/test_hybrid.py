@@ -157,12 +157,41 @@ def test_disagreement_lowers_the_confidence_and_enters_the_queue(shared_data: Pa
 
 @pytest.mark.parametrize("bad", [{"check_every": -1}, {"unsure_every": 1.5}, {"agree_iou": 2.0}, {"max_reach": 0.5},
                                  {"max_jump": -1.0}, {"lookalike_peak": 1.5}, {"output_extent": "yes"}, {"check_cells": 8},
-                                 {"check_cells": 17}])
+                                 {"check_cells": 17}, {"verdict_lookalike": -0.5}, {"verdict_overlap": 1}, {"spill_to_queue": "no"}, {"hist_to_queue": 0}])
 def test_bad_hybrid_params_are_refused(bad: dict) -> None:
     from drotrack_annotate.errors import InputError
 
     with pytest.raises(InputError, match="hybrid"):
         HybridParams(**bad)
+
+
+def _truck_run(shared_data: Path, nanotrack_dir: Path, **hp: object) -> tuple[list[Box | None], list[float], list[bool]]:
+    frames, gt = _clip(shared_data, "truck4_1")
+    eng = _hybrid(nanotrack_dir, **hp)
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    out = [eng.update(f) for f in frames[1:]]
+    fail = [r.box is None or box_iou(r.box, g) < 0.5 for r, g in zip(out, gt[1:], strict=True)]  # type: ignore[arg-type]
+    return [r.box for r in out], [r.confidence for r in out], fail
+
+
+def test_the_verdict_ranks_the_truck_boxes_a_few_px_off(shared_data: Path, nanotrack_dir: Path) -> None:
+    """truck4_1 (the 11x8 px truck, a quarter of whose frames fail by a box 1-3 px off): the
+    confidence ranks those failures better with a look-alike peak costing the verdict up to
+    all of the score (``verdict_lookalike`` 2.0) and with the verdict scaled by the two boxes'
+    IoU (``verdict_overlap``), each alone and more together; the boxes are the same."""
+    from drotrack_annotate.review_queue import auroc
+
+    old = {"verdict_lookalike": 0.5, "verdict_overlap": False}
+    boxes, conf, fail = _truck_run(shared_data, nanotrack_dir, **old)
+    assert sum(fail) >= 30  # the few-px misses are there to rank
+    base = auroc([1 - c for c in conf], fail)
+    got = {}
+    for name, hp in (("lookalike", {"verdict_overlap": False}), ("overlap", {"verdict_lookalike": 0.5}), ("both", {})):
+        b, c, f = _truck_run(shared_data, nanotrack_dir, **hp)
+        assert b == boxes and f == fail  # the confidence moves no box
+        got[name] = auroc([1 - x for x in c], f)
+    assert got["lookalike"] > base + 0.05 and got["overlap"] > base + 0.04
+    assert got["both"] > max(got["lookalike"], got["overlap"])
 
 
 def _gull2_with_a_right_but_unsure_drotrack(nanotrack_dir: Path, shared_data: Path, **hp: object) -> tuple[dict, list[Box | None]]:
@@ -200,7 +229,8 @@ def test_the_spill_and_edge_signals_are_measured_on_the_box_the_hybrid_outputs(s
     from drotrack_annotate.tracker import extent
 
     frames, gt = _clip(shared_data, "boat1", 10)
-    eng = _hybrid(nanotrack_dir, _Scripted(gt))
+    # The spill goes to the queue with spill_to_queue on (off by default: the test below).
+    eng = _hybrid(nanotrack_dir, _Scripted(gt), spill_to_queue=True)
     eng.init(frames[0], gt[0])  # type: ignore[arg-type]
     lik = extent.target_likelihood(frames[0], gt[0])  # type: ignore[arg-type]
     assert lik is not None
@@ -263,3 +293,34 @@ def test_hybrid_drotrack_leaves_out_the_stages_that_cost_it() -> None:
     assert not p.extent.enabled and not p.recentre.enabled
     base = preset("angular")
     assert dataclasses.replace(p, name=base.name, extent=base.extent, recentre=base.recentre) == base
+
+
+def _gull2_queue_auroc(shared_data: Path, nanotrack_dir: Path, **hp: object) -> tuple[float, list[Box | None]]:
+    """The review queue's AUROC on Gull2 after one forward run (``track --box GT0``, ``queue``)."""
+    from drotrack_annotate.effort import first_run
+    from drotrack_annotate.review_queue import frame_scores, queue_quality, rank, score_frames
+
+    frames, gt = _clip(shared_data, "Gull2")
+    h, w = frames[0].shape[:2]
+    labels, extras = first_run(lambda: _hybrid(nanotrack_dir, **hp), lambda i: frames[i], gt, w, h)
+    scores = frame_scores(rank(score_frames(labels, extras), None), len(gt))
+    boxes = [lab.box for lab in labels]
+    return queue_quality(scores, boxes, gt).auroc, boxes
+
+
+def test_the_queue_leaves_out_the_colour_spill_when_the_hybrid_says_so(shared_data: Path, nanotrack_dir: Path) -> None:
+    """Gull2: the output box's colour spill is higher on the right frames (the gull's wings
+    spread past any box) than on the failures; with ``spill_to_queue`` off the queue leaves it
+    out (the edges stay) and ranks the failures better; the boxes are the same."""
+    from drotrack_annotate.review_queue import diagnostic_signals
+
+    on, boxes_on = _gull2_queue_auroc(shared_data, nanotrack_dir, spill_to_queue=True)
+    off, boxes_off = _gull2_queue_auroc(shared_data, nanotrack_dir, spill_to_queue=False)
+    assert boxes_on == boxes_off
+    assert off > on + 0.02
+    d = {"confidence": {"spill": 1.2, "edges": 0.9, "hist": 0.4},
+         "hybrid": {"spill": 1.1, "edges": 0.8, "queue_spill": False, "source": "drotrack"}}
+    sig = diagnostic_signals([d])
+    assert "spill" not in sig and sig["edges"] == pytest.approx(0.8) and sig["hist"] == pytest.approx(0.4)
+    d["hybrid"]["queue_spill"] = True  # type: ignore[index]
+    assert diagnostic_signals([d])["spill"] == pytest.approx(1.1)

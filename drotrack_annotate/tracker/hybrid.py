@@ -19,8 +19,9 @@ search (``check_cells``: a 191 px crop instead of 255 at the same scale, a 12x12
 about 0.55x the nets' cost; :func:`.nanosearch.head_for`).
 
 Where the two agree (IoU >= ``agree_iou``) the output is DroTrack's box and the confidence
-rises with NanoTrack's score. Where they disagree the confidence falls with the disagreement
-(a reviewer should look), and NanoTrack's box is taken, DroTrack re-initialised on it, when
+rises with NanoTrack's score; it falls with a look-alike peak in NanoTrack's score map and with
+the two boxes' non-overlap (the verdict is scaled by their IoU). Where they disagree the
+confidence falls with the disagreement (a reviewer should look), and NanoTrack's box is taken, DroTrack re-initialised on it, when
 NanoTrack's score is at least ``takeover_score`` (``override_score`` against a confident
 DroTrack). A NanoTrack box that jumped more than ``max_jump`` target sides from where the
 hybrid's box was heading, while DroTrack's moved on smoothly and the score map has shown a
@@ -94,6 +95,28 @@ class HybridParams:
     # mostly context, and on the smaller map its checks came to agree with a DroTrack drifting
     # off it by a few px (truck4_1's 11x8 px truck: AUC 0.55 -> 0.04); the full map holds it.
     check_cells_from: float = 24.0
+    # The verdict of a check (the confidence, carried to the frames until the next): NanoTrack's
+    # score less ``verdict_lookalike`` per unit of the map's second peak above 0.5 (the `nano`
+    # preset's 0.5: a second peak of 1.0 costs half the score; at 2.0 it costs all of it: on
+    # the 6-20 px targets, where a failure is a box a few px off, a map with a second peak is
+    # a map that does not pin the box) ...
+    verdict_lookalike: float = 2.0
+    # ... times the IoU of the two trackers' boxes (``verdict_overlap``; off: times
+    # min(1, 0.5 + IoU), which no overlap of 0.5 or more lowers): two boxes that agree at 0.6
+    # say less than two at 0.95.
+    verdict_overlap: bool = True
+    # The output box's colour spill (the target's colour past it: a box too small) goes to the
+    # review queue (``spill_to_queue``), and so does the colour histogram against the
+    # reviewer's box and DroTrack's template (``hist_to_queue``). Off, the hybrid's diagnostics
+    # tell the queue to leave it out (``queue_spill`` / ``queue_hist``); the edges, the verdict
+    # (whose colour term stays) and the disagreement still rank. Alone, on the five clips with
+    # failures, the spill ranked them at AUROC 0.41 / 0.51 / 0.53 on Gull2 / truck4_1 /
+    # wakeboard4 (the gull's wings spread past any box on its right frames), the histogram at
+    # 0.26 / 0.31 / 0.32: in the hybrid NanoTrack's score is the appearance check. The spill
+    # left out ranks better on four of the five (FAILURES.md, seventh round); the histogram
+    # left out as well, on three only: it stays in.
+    spill_to_queue: bool = False
+    hist_to_queue: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
@@ -106,9 +129,10 @@ class HybridParams:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
         if not isinstance(self.check_cells, int) or isinstance(self.check_cells, bool) or not 9 <= self.check_cells <= 16:
             raise InputError(f"parameter hybrid.check_cells={self.check_cells!r}: must be an integer in [9, 16]")
-        if not isinstance(self.output_extent, bool):
-            raise InputError(f"parameter hybrid.output_extent={self.output_extent!r}: must be true or false")
-        for name in ("max_jump", "smooth_jump", "check_cells_from"):
+        for name in ("output_extent", "verdict_overlap", "spill_to_queue", "hist_to_queue"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"parameter hybrid.{name}={getattr(self, name)!r}: must be true or false")
+        for name in ("max_jump", "smooth_jump", "check_cells_from", "verdict_lookalike"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1000.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be a number in [0, 1000]")
@@ -146,6 +170,10 @@ class HybridDiagnostics(_Diag):
     # more where the target spills past the box (NaN when not measured).
     spill: float = float("nan")
     edges: float = float("nan")
+    # False: the queue leaves this frame's colour spill / histogram out (``HybridParams.spill_to_queue``,
+    # ``hist_to_queue``).
+    queue_spill: bool = True
+    queue_hist: bool = True
     ms_nano: float = 0.0
 
 
@@ -216,7 +244,8 @@ class HybridEngine:
         self._decoy, self._decoy_at, self._seconds = None, 0, []
         self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
-        h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms)
+        h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms,
+                              queue_spill=self.hp.spill_to_queue, queue_hist=self.hp.hist_to_queue)
         return FrameResult(res.box, res.status, res.confidence, _with_hybrid(res.diagnostics, h, ms))
 
     def _why(self, d: FrameResult) -> str:
@@ -308,7 +337,8 @@ class HybridEngine:
             self._moved(placed)
             self._lost_for = 0 if placed is not None else self._lost_for + 1
             h = HybridDiagnostics(drotrack_confidence=d.confidence, drotrack_status=d.status.value,
-                                  source="drotrack" if placed else "none", trust=self._trust)
+                                  source="drotrack" if placed else "none", trust=self._trust,
+                                  queue_spill=hp.spill_to_queue, queue_hist=hp.hist_to_queue)
             h, ms = self._extent(frame, h, placed)
             if placed is None:
                 return FrameResult(None, TrackStatus.LOST, 0.0, _with_hybrid(d.diagnostics, h, ms))
@@ -383,8 +413,10 @@ class HybridEngine:
             # The verdict: NanoTrack's confidence in the box (its score against its running
             # level, a look-alike, the colours against the reviewer's box), less where the
             # two trackers disagree; carried to the unchecked frames until the next check.
-            v = nano_confidence(r.score, self._level, r.second, ref, 0.0)
-            self._trust = v * min(1.0, 0.5 + iou) if math.isfinite(iou) else v
+            v = nano_confidence(r.score, self._level, r.second, ref, 0.0, hp.verdict_lookalike)
+            if math.isfinite(iou):
+                v *= iou if hp.verdict_overlap else min(1.0, 0.5 + iou)
+            self._trust = v
             self._level += 0.1 * (r.score - self._level)
         conf = self._trust if box is not None else 0.0
         status = TrackStatus.LOST if box is None else (TrackStatus.UNCERTAIN if conf < 0.5 else TrackStatus.TRACKING)
@@ -396,6 +428,7 @@ class HybridEngine:
             nano_box=list(r.box.as_tuple()), drotrack_box=list(d.box.as_tuple()) if d.box is not None else [],
             nano_jump=nano_jump, drotrack_jump=dt_jump, drotrack_confidence=d.confidence, drotrack_status=d.status.value, iou=iou,
             source=source, decision=decision, reinit=reinit, trust=self._trust, ref_hist=ref, ms_nano=ms,
+            queue_spill=hp.spill_to_queue, queue_hist=hp.hist_to_queue,
         )
         h, ms_ext = self._extent(frame, h, box)
         return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms + ms_ext))

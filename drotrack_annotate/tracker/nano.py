@@ -185,13 +185,15 @@ class NanoConfidence(_Diag):
     size_jump: float = 0.0  # |log| of the box's area change since the last frame
 
 
-def nano_confidence(score: float, level: float, second: float, hist: float, size_jump: float) -> float:
+def nano_confidence(score: float, level: float, second: float, hist: float, size_jump: float,
+                    lookalike: float = 0.5) -> float:
     """A confidence that ranks NanoTrack's failures: its score, less a drop below its running
-    level (the target changed or was occluded), less a look-alike's pull, less a box whose
-    colours are not the template's (a second gull, the background), less a size jump.
-    NanoTrack's score alone stays near 1 on a look-alike."""
+    level (the target changed or was occluded), less a look-alike's pull (``lookalike`` per
+    unit of a second peak above 0.5), less a box whose colours are not the template's (a
+    second gull, the background), less a size jump. NanoTrack's score alone stays near 1 on a
+    look-alike."""
     c = score - 1.5 * max(0.0, level - score)
-    c -= 0.5 * max(0.0, second - 0.5)
+    c -= lookalike * max(0.0, second - 0.5)
     if math.isfinite(hist):
         c -= 0.6 * max(0.0, 0.7 - hist)
     c -= 0.8 * min(size_jump, 1.0)
