@@ -108,7 +108,8 @@ class HybridParams:
     # The output box's colour spill (the target's colour past it: a box too small) goes to the
     # review queue (``spill_to_queue``), and so does the colour histogram against the
     # reviewer's box and DroTrack's template (``hist_to_queue``). Off, the hybrid's diagnostics
-    # tell the queue to leave it out (``queue_spill`` / ``queue_hist``); the edges, the verdict
+    # tell the queue to leave it out (``queue_spill`` / ``queue_hist``; the spill is then not
+    # measured at all, nor its colour model built at init); the edges, the verdict
     # (whose colour term stays) and the disagreement still rank. Alone, on the five clips with
     # failures, the spill ranked them at AUROC 0.41 / 0.51 / 0.53 on Gull2 / truck4_1 /
     # wakeboard4 (the gull's wings spread past any box on its right frames), the histogram at
@@ -237,7 +238,8 @@ class HybridEngine:
         t0 = time.perf_counter()
         self._tmpl = self._nets.template(frame, box)
         self._ref = box_hist(frame, box)
-        self._lik = extent.target_likelihood(frame, box) if self.hp.output_extent else None
+        # The colour model behind the spill: not built where the queue is not to read the spill.
+        self._lik = extent.target_likelihood(frame, box) if self.hp.output_extent and self.hp.spill_to_queue else None
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
         self._level = 1.0
