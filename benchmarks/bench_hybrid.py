@@ -105,11 +105,12 @@ def side_by_side(seq: str, frames: np.ndarray, gt: list[Box | None], over: dict,
             h = hr[f].diagnostics.hybrid
             rows.append(f"  {f:4d} hyb {ih:.2f} dt {idt:.2f} nano {ino:.2f} | {dec} ({h.why}) score {h.nano_score:.2f} iou {h.iou:.2f} conf {hr[f].confidence:.2f}")
     hit = lambda bs: float(np.mean([_iou(bs[f], gt[f]) >= 0.5 for f in range(1, len(gt)) if gt[f] is not None]))  # noqa: E731
-    out = {"success": (hit(hb), hit(db), hit(nb)), "fails": n_fail, "why": fails, "rows": rows}
-    return out
+    return {"success": (hit(hb), hit(db), hit(nb)), "fails": n_fail, "why": fails, "rows": rows}
 
 
 def corrections(seq: str, frames: np.ndarray, gt: list[Box | None], over: dict) -> tuple[int, list[str]]:
+    """The simulated reviewer's corrections, and a line per correction: the failing frame's
+    output IoU, DroTrack's and NanoTrack's own boxes' IoU (where consulted), the decision."""
     eng = make_hybrid(over)
     last: dict = {}
 
@@ -140,7 +141,8 @@ def corrections(seq: str, frames: np.ndarray, gt: list[Box | None], over: dict) 
     return n, log
 
 
-def queue_auroc(frames: np.ndarray, gt: list[Box | None], over: dict) -> tuple[float, float, int]:
+def queue_auroc(frames: np.ndarray, gt: list[Box | None], over: dict) -> tuple[float, float, list[float], list[Box | None]]:
+    """The queue's AUROC (overall, where shown) after one forward run, its frame scores and boxes."""
     h, w = frames.shape[1:3]
     labels, extras = first_run(lambda: make_hybrid(over), lambda i: np.ascontiguousarray(frames[i]), gt, w, h)
     scores = frame_scores(rank(score_frames(labels, extras), None), len(gt))
