@@ -180,8 +180,10 @@ def test_hybrid_disagreement_lowers_confidence_and_nano_redetects(gull, nanotrac
     # disagreement is in the diagnostics and the confidence falls below DroTrack's 0.9.
     assert h[9].consulted and h[9].iou < 0.5 and out[9].confidence < 0.9 * 0.7
     assert "disagree" in h[9].decision or h[9].decision == "nano took over"
-    # Agreeing frames keep (or raise) DroTrack's confidence.
-    assert all(out[f].confidence >= 0.9 for f in (3, 6) if h[f].decision == "agree") and h[3].decision == "agree"
+    # Agreeing frames keep a high verdict (NanoTrack's, >= 0.9), scaled by the two boxes' IoU
+    # (hybrid.verdict_overlap): far above the disagreeing frame's.
+    assert all(out[f].confidence >= 0.9 * h[f].iou for f in (3, 6) if h[f].decision == "agree") and h[3].decision == "agree"
+    assert min(out[f].confidence for f in (3, 6)) > out[9].confidence + 0.5
     # DroTrack lost: NanoTrack is consulted and its box offered, on the gull.
     assert h[15].consulted and h[15].why == "drotrack lost" and h[15].source == "nano"
     assert out[15].box is not None and box_iou(out[15].box, gt[15]) >= 0.5  # type: ignore[arg-type]
