@@ -12,6 +12,7 @@ the mean by more than that spread, not when it lowers one run's count.
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_effort_spread.py -t angular
     ... -t angular,angular+x --set angular+x:extent.every=1    # a candidate beside the default
     ... -t angular --seqs wakeboard4,Gull2
+    ... -t angular --stride 3                                   # the clips at 10 fps
 
 The same tracker names and ``--set`` syntax as ``bench_quality.py`` (DroTrack presets only:
 the jitters are DroTrack's LK parameters).
@@ -54,7 +55,10 @@ def main() -> None:
     ap.add_argument("-t", "--trackers", default="angular")
     ap.add_argument("--seqs", default=",".join(SEQS))
     ap.add_argument("--set", action="append", default=[], help="name:group.field=json (name may be base+tag)")
+    ap.add_argument("--stride", type=int, default=1, help="frames 0, K, 2K, ... with their gt rows (3: 10 fps)")
     a = ap.parse_args()
+    if a.stride < 1:
+        sys.exit(f"Error: --stride must be a positive integer, got {a.stride}")
     names = a.trackers.split(",")
     seqs = a.seqs.split(",")
     sets = parse_sets(a.set)
@@ -72,7 +76,7 @@ def main() -> None:
     counts = {n: np.zeros((len(seqs), len(JITTERS)), int) for n in names}
     frames_n = []
     for i, s in enumerate(seqs):
-        frames, gt = load(s)
+        frames, gt = load(s, a.stride)
         frames_n.append(len(gt))
         for n in names:
             for j, (_, jit) in enumerate(JITTERS):

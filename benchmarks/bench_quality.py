@@ -13,6 +13,7 @@ a box is shown) and tracker fps (``update`` alone, decode excluded), with ratios
     ... -t angular,full,nano --no-effort --repeat 3    # speed: the fastest of 3 runs each
     ... -t hybrid,nano --set hybrid:check_every=5 --set hybrid:dcf.enabled=false
                                                        # hybrid: HybridParams fields, else its DroTrack's
+    ... -t angular,hybrid,nano --stride 3              # every third frame: the clips at 10 fps
 
 ``cpu x`` is the same ratio as ``x nano`` from process CPU time (all threads), which a loaded
 machine disturbs less than the wall clock; ``nets%`` the share of frames the hybrid ran
@@ -40,6 +41,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from drotrack_annotate.boxio import read_boxes  # noqa: E402
+from drotrack_annotate.datasets import strided  # noqa: E402
 from drotrack_annotate.effort import simulate_corrections  # noqa: E402
 from drotrack_annotate.metrics import boxes_to_array, evaluate, iou  # noqa: E402
 from drotrack_annotate.params import DroTrackParams, preset  # noqa: E402
@@ -49,8 +51,9 @@ SHARED = REPO.parent / "shared" / "data"
 SEQS = ("Gull2", "wakeboard10", "boat1", "truck4_1", "car14", "wakeboard4")
 
 
-def load(name: str) -> tuple[np.ndarray, list[Box | None]]:
-    """(N, H, W, 3) uint8 frames (memory-mapped cache) and the ground truth."""
+def load(name: str, stride: int = 1) -> tuple[np.ndarray, list[Box | None]]:
+    """(N, H, W, 3) uint8 frames (memory-mapped cache) and the ground truth; with ``stride``
+    K > 1 frames 0, K, 2K, ... and their gt rows (``datasets.strided``: K = 3 is 10 fps)."""
     d = SHARED / name
     files = sorted((d / "img").glob("*.jpg"))
     gt = read_boxes(d / f"{name}.txt", expected=len(files))
@@ -64,7 +67,7 @@ def load(name: str) -> tuple[np.ndarray, list[Box | None]]:
         arr.flush()
         del arr
         os.replace(str(cache) + ".tmp.npy", cache)
-    return np.load(cache, mmap_mode="r"), gt
+    return strided(np.load(cache, mmap_mode="r"), gt, stride)
 
 
 def auroc(score: np.ndarray, positive: np.ndarray) -> float:
@@ -222,13 +225,17 @@ def main() -> None:
     ap.add_argument("--no-effort", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="OPE runs per tracker and sequence; fps from the fastest")
     ap.add_argument("--dump", help="write per-frame results (json) here")
+    ap.add_argument("--stride", type=int, default=1,
+                    help="evaluate frames 0, K, 2K, ... with their gt rows (3: a 30 fps clip at 10 fps, as UAV123_10fps)")
     a = ap.parse_args()
+    if a.stride < 1:
+        sys.exit(f"Error: --stride must be a positive integer, got {a.stride}")
     names = a.trackers.split(",")
     seqs = a.seqs.split(",")
     sets = parse_sets(a.set)
     res: dict[str, dict[str, dict]] = {n: {} for n in names}
     for s in seqs:
-        frames, gt = load(s)
+        frames, gt = load(s, a.stride)
         for n in names:
             trk = make(n, sets)
             r = run_ope(trk, frames, gt)

@@ -378,3 +378,19 @@ def _select(seqs: list[Sequence], names: list[str] | None, root: Path) -> list[S
         known = ", ".join(sorted(by_name)[:20])
         raise InputError(f"{root}: no sequence named {', '.join(unknown)} (have: {known})")
     return [by_name[n] for n in names]
+
+
+def strided(frames: np.ndarray | list, gt: list[Box | None], stride: int) -> tuple[np.ndarray | list, list[Box | None]]:
+    """Frames ``0, K, 2K, ...`` with their ground-truth rows: a 30 fps clip seen at ``30 / K`` fps.
+
+    UAV123_10fps is UAV123 with frames ``1, 4, 7, ...`` (1-based) kept, i.e. stride 3 from frame
+    0; the target and the camera move ``K`` times farther between the frames a tracker sees.
+    ``frames`` may be a memory-mapped ``(N, H, W, 3)`` array (the slice is a view, nothing is
+    read) or a list. Frame ``j`` of the result is input frame ``j * K`` and ``gt`` row ``j`` is
+    its box, so the OPE and the corrections are counted over the kept frames only.
+    """
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise InputError(f"stride must be a positive integer, got {stride!r}")
+    if len(frames) != len(gt):
+        raise InputError(f"{len(frames)} frames but {len(gt)} ground-truth rows")
+    return frames[::stride], list(gt[::stride])
