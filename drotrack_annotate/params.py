@@ -512,9 +512,14 @@ class DCFParams:
     scales: int = 1  # window scales searched (1, or 3/5: DSST-like size from the filter)
     scale_step: float = 1.03
     scale_penalty: float = 0.99  # a peak at another scale must beat the current one by this factor
+    # Off: at 10 fps (every third frame) it saves 4 of 64 corrections on the six (wakeboard4
+    # 19 -> 15, car14 8 -> 7), at 30 fps it costs 3.4 (wakeboard4 13.2 -> 15.6, car14 4 -> 5,
+    # means over bench_effort_spread's runs): benchmarks/FAILURES.md, seventh round (robust10).
+    ring: float = 0.0  # LK lost every point and the filter is unsure at the predicted centre: also search 8 windows around it, offset by this share of the window; a peak there needs override_psr (0 = off)
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "dcf.enabled", self.enabled, "true or false")
+        _check(_in(self.ring, 0.0, 2.0), "dcf.ring", self.ring, "in [0, 2] (0 = off)")
         _check(isinstance(self.color, bool), "dcf.color", self.color, "true or false")
         _check(_in(self.padding, 1.0, 8.0), "dcf.padding", self.padding, "in [1, 8]")
         _check(_in(self.min_window, 8.0, 1024.0), "dcf.min_window", self.min_window, "in [8, 1024]")

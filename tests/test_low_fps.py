@@ -110,3 +110,40 @@ def test_bench_loader_and_effort_see_the_same_strided_frames(seq, tmp_path: Path
     behind = OneBehind()
     assert bq.effort(behind, frames, gt) > 0
     assert all(i % 3 == 0 for i in behind.inits) and len(behind.inits) > 1
+
+
+def _iou(a, b) -> float:  # type: ignore[no-untyped-def]
+    return 0.0 if a is None else float(iou(np.array([a.as_tuple()]), np.array([b.as_tuple()]))[0])
+
+
+@pytest.mark.parametrize("start", [6, 39, 60, 180])
+def test_dcf_ring_finds_the_rider_a_box_side_away_at_10_fps(shared_data: Path, start: int) -> None:
+    """``dcf.ring`` (off in the default): wakeboard4 seen at 10 fps, the tracker initialised on
+    the reviewer's box and asked for the frame three later, where the rider is 0.9-1.6 box sides
+    away. LK loses every point and the filter's own window (2.5 boxes) does not reach the rider:
+    without the ring the track coasts onto the spray (IoU < 0.2); with it one of the 8 windows
+    around the prediction holds the rider's peak (IoU > 0.7 in each)."""
+    import cv2
+
+    from drotrack_annotate.boxio import read_boxes
+    from drotrack_annotate.params import DroTrackParams, preset
+    from drotrack_annotate.tracker import DroTrack
+
+    d = shared_data / "wakeboard4"
+    files = sorted((d / "img").glob("*.jpg"))
+    gt = read_boxes(d / "wakeboard4.txt", expected=len(files))
+    a, b = cv2.imread(str(files[start])), cv2.imread(str(files[start + 3]))
+    got = {}
+    for name, over in (("off", {}), ("ring", {"dcf": {"ring": 0.5}})):
+        t = DroTrack(DroTrackParams.from_dict(over, preset("angular")))
+        t.init(a, gt[start])
+        got[name] = _iou(t.update(b).box, gt[start + 3])
+    assert got["off"] < 0.2 and got["ring"] > 0.7, got
+
+
+def test_dcf_ring_is_off_in_the_default_and_validated() -> None:
+    from drotrack_annotate.params import DroTrackParams, preset
+
+    assert preset("angular").dcf.ring == 0.0
+    with pytest.raises(InputError, match="dcf.ring"):
+        DroTrackParams.from_dict({"dcf": {"ring": -0.5}}, preset("angular"))

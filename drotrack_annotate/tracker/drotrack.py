@@ -309,6 +309,15 @@ class DroTrack:
             self._cx, self._cy = self._cx + float(self._vel[0]), self._cy + float(self._vel[1])
             return self._declare_lost(frame, fdiag, cdiag, "target left the frame (its motion took it out)", tm, t_start)
         ddet = self._dcf_detect(frame, tm)
+        if p.dcf.ring > 0 and ddet is not None and not good.any() and not self._dcf_sure(ddet, p.dcf.take_psr):
+            # LK lost every point and the filter does not see the target in its window: it may
+            # have moved beyond both (a low frame rate, a jerk of the camera). A ring window's
+            # peak lies a box side or more from the prediction, where the filter never looked:
+            # it needs the PSR that overrules LK (override_psr), not take_psr (with take_psr it
+            # beat the coast's right match on car14 at 10 fps, 180). Off by default: it saves
+            # corrections at 10 fps and costs more at 30 (benchmarks/FAILURES.md, robust10).
+            ring = self._dcf_ring(frame, ddet, tm, p.dcf.override_psr)
+            ddet = ring if ring is not None else ddet
         if not good.any() and self._dcf_sure(ddet, p.dcf.take_psr):
             # LK lost every point (a target faster than its window, blur): the filter is sure.
             return self._dcf_step(frame, ddet, fdiag, cdiag, tm, t_start)
@@ -599,6 +608,27 @@ class DroTrack:
         self._frame_psr = det.psr
         tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
         return det
+
+    def _dcf_ring(self, frame: np.ndarray, det: dcf_mod.DCFDetection, tm: dict[str, float], min_psr: float) -> dcf_mod.DCFDetection | None:
+        """The filter in 8 windows around the predicted centre, ``dcf.ring`` of a window away
+        (its own window reaches about a box side from the centre): the surest clear peak among
+        them (``_dcf_sure`` at ``min_psr``, and above ``det``'s PSR), or None."""
+        assert self._dcf is not None
+        t = time.perf_counter()
+        p, s = self.params.dcf, self.s
+        vx, vy = (float(self._vel[0]), float(self._vel[1])) if self.params.flow.velocity_rate > 0 else (0.0, 0.0)
+        cx, cy = (self._dcf_c[0] + vx) / s, (self._dcf_c[1] + vy) / s
+        size = self._dcf_size()
+        ox, oy = p.ring * size[0] * self._dcf.pad[0], p.ring * size[1] * self._dcf.pad[1]
+        best: dcf_mod.DCFDetection | None = None
+        for kx, ky in ((-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)):
+            d = dcf_mod.detect(self._dcf, frame, (cx + kx * ox, cy + ky * oy), size, p)
+            if self._dcf_sure(d, min_psr) and d.psr > (det.psr if best is None else best.psr):
+                best = d
+        if best is not None:
+            self._frame_psr = best.psr
+        tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
+        return best
 
     def _dcf_learn(self, frame: np.ndarray, det: dcf_mod.DCFDetection | None, conf: float, tm: dict[str, float]) -> None:
         """Move the filter's own track and teach it: at its own peak while that is clear
