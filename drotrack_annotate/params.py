@@ -513,7 +513,7 @@ class DCFParams:
     scale_step: float = 1.03
     scale_penalty: float = 0.99  # a peak at another scale must beat the current one by this factor
     # Off: at 10 fps (every third frame) it saves 4 of 64 corrections on the six (wakeboard4
-    # 19 -> 15, car14 8 -> 7), at 30 fps it costs 3.4 (wakeboard4 13.2 -> 15.6, car14 4 -> 5,
+    # 19 -> 16, car14 8 -> 7), at 30 fps it costs 3.4 (wakeboard4 13.2 -> 15.6, car14 4 -> 5,
     # means over bench_effort_spread's runs): benchmarks/FAILURES.md, seventh round (robust10).
     ring: float = 0.0  # LK lost every point and the filter is unsure at the predicted centre: also search 8 windows around it, offset by this share of the window; a peak there needs override_psr (0 = off)
 
