@@ -129,7 +129,12 @@ def main() -> None:
             make(n, sets)
     except (InputError, ValueError, TypeError, KeyError) as e:
         sys.exit(f"Error: {e}")
-    peers: dict = json.loads(Path(a.peers).read_text()) if a.peers else {}
+    peers: dict = {}
+    if a.peers:
+        try:
+            peers = json.loads(Path(a.peers).read_text())
+        except (OSError, ValueError) as e:
+            sys.exit(f"Error: --peers {a.peers}: {e}")
     shown = names + [n for v in variants for n in peers.get(v, {}) if n not in names]
     shown = list(dict.fromkeys(shown))
     res: dict[str, dict[str, dict[str, dict]]] = {}
