@@ -15,7 +15,6 @@ a box is shown) and tracker fps (``update`` alone, decode excluded), with ratios
                                                        # hybrid: HybridParams fields, else its DroTrack's
     ... -t hybrid,hybrid@cv2,nano-engine,nano-engine@cv2,nano
                                                        # the tool's NanoTrack nets on onnxruntime / cv2.dnn
-
     ... -t angular,hybrid,nano --stride 3              # every third frame: the clips at 10 fps
 
 ``cpu x`` is the same ratio as ``x nano`` from process CPU time (all threads), which a loaded
