@@ -416,8 +416,11 @@ def start_ray(workers: int | None, ray_address: str | None) -> Any:
         else:
             # Every port on loopback: Ray binds its gRPC servers to loopback only when the node's
             # address is exactly 127.0.0.1 (single-machine mode keeps it so), else to all interfaces.
+            # address="local": a new Ray of its own, always. Without it ray.init joins whatever
+            # $RAY_ADDRESS or the last `ray start` on this machine names (a user's cluster, or
+            # one that is gone), and with num_cpus given that fails, so the job ran alone.
             with _lean_node():
-                ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
+                ray.init(address="local", num_cpus=workers, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
                          _node_ip_address=LOOPBACK, dashboard_host=LOOPBACK,
                          _system_config={"enable_metrics_collection": False}, **kw)
     except Exception as e:  # noqa: BLE001 - Ray raises bare Exception too ("node timed out during startup")

@@ -117,13 +117,16 @@ from drotrack_annotate.parallel import Task, run_tasks
 
 GATE = Path(sys.argv[1])
 DRIVER = os.getpid()
+FAILED = GATE.parent / (GATE.name + ".ray-failed")
 
 def work(key, progress=None):
     from drotrack_annotate import video
     (GATE / f"{key}.{os.getpid()}").write_text(str(video._ONE_CORE))  # each lane decodes in its own thread
     if os.getpid() == DRIVER:
         deadline = time.monotonic() + 300
-        while not any(int(p.suffix[1:]) != DRIVER for p in GATE.iterdir()):
+        while not any(p.suffix[1:].isdigit() and int(p.suffix[1:]) != DRIVER for p in GATE.iterdir()):
+            if FAILED.exists():  # Ray could not start: the driver runs every task (checked below)
+                break
             if time.monotonic() > deadline:
                 raise TimeoutError("no task ran on a Ray worker within 300 s")
             time.sleep(0.05)
@@ -153,21 +156,46 @@ def progress(k):
     frames[0] += k
 
 tasks = [Task(f"t{i}", work, (f"t{i}",), weight=10 - i) for i in range(6)]
-st = run_tasks(tasks, on_result, workers=2, progress=progress)
+def warn(line):
+    FAILED.write_text(line)
+
+st = run_tasks(tasks, on_result, workers=2, progress=progress, warn=warn)
 print(json.dumps({"driver": DRIVER, "seen": seen, "frames": frames[0], "on_driver": st.on_driver,
                   "on_ray": st.on_ray, "start_s": st.start_s, "run_s": st.run_s, "nice": NICE,
-                  "driver_nice": os.nice(0), "children": CHILDREN}))
+                  "driver_nice": os.nice(0), "children": CHILDREN,
+                  "ray_failed": FAILED.read_text() if FAILED.exists() else None}))
 """
 
 
 @pytest.mark.slow
-def test_embedded_mode_works_here_at_once_and_ray_workers_join(tmp_path: Path) -> None:
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+def _lanes_job(gate: Path) -> dict:
+    # A $RAY_ADDRESS naming a cluster that is gone (a user's, an earlier job's) must not capture
+    # the embedded Ray: before address="local" this job then ran alone and the driver's first
+    # task waited for a Ray worker that never came.
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ADDRESS="127.0.0.1:1")
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
-    p = subprocess.run([sys.executable, "-c", _LANES, str(tmp_path)], capture_output=True, text=True,
+    gate.mkdir()
+    p = subprocess.run([sys.executable, "-c", _LANES, str(gate)], capture_output=True, text=True,
                        timeout=600, env=env)
     assert p.returncode == 0, p.stdout + p.stderr
-    out = json.loads(p.stdout.strip().splitlines()[-1])
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_embedded_mode_works_here_at_once_and_ray_workers_join(tmp_path: Path) -> None:
+    # Ray gives its raylet 30 s to register (ray/_private/node.py, not configurable); on a
+    # machine at load 15-20, at RAY_NICE, it sometimes does not, and the job then warns once and
+    # finishes in this process, which is checked here too. The claim under test (Ray's worker
+    # joins while the driver works) needs a Ray that started: up to three jobs for one.
+    for attempt in range(3):
+        tmp_path = tmp_path.parent / f"{tmp_path.name}-{attempt}"
+        out = _lanes_job(tmp_path)
+        if out["ray_failed"] is None:
+            break
+        assert "cannot start an embedded Ray" in out["ray_failed"], out["ray_failed"]
+        assert sorted(k for k, _, _ in out["seen"]) == [f"t{i}" for i in range(6)]
+        assert out["on_driver"] == 6 and out["on_ray"] == 0 and out["frames"] == 60
+        assert {r for _, r, _ in out["seen"]} == {out["driver"]}
+    assert out["ray_failed"] is None, f"the embedded Ray did not start in three jobs: {out['ray_failed']}"
     keys = sorted(k for k, _, _ in out["seen"])
     assert keys == [f"t{i}" for i in range(6)]  # every task exactly once
     assert all(e is None for _, _, e in out["seen"])
