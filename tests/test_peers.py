@@ -60,7 +60,7 @@ def test_nano_on_real_drone_frames(shared_data: Path, nanotrack_dir: Path) -> No
     t = make_tracker("nano", nano_dir=nanotrack_dir)
     frames = [f for _, f in seq.iter_frames()]
     r = run(t, frames, list(seq.gt))
-    assert r.mean_iou > 0.5 and r.fps is not None and r.fps > 0  # measured, not judged: speed is for benchmarks (at load 30 it fell under 5)
+    assert r.mean_iou > 0.5 and r.fps is not None and r.fps > 0  # speed is for benchmarks (at load 30 < 5)
     assert t.last_confidence is not None and 0.0 <= t.last_confidence <= 1.0
 
 
