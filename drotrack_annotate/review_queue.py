@@ -14,6 +14,8 @@ testable without a session. Each signal adds to a frame's score and names itself
 * a small target (trackers fail most on boxes of a few pixels);
 * a large forward-backward LK error (``diagnostics.flow.fb_error``);
 * a second tracker that disagrees (``diagnostics.hybrid.iou``: NanoTrack in ``hybrid``);
+* the IoU a box would lose at its expected error in px (``diagnostics.hybrid.px_error``): a
+  pixel off fails an 8 px box, not a 150 px one;
 * forward and backward passes that disagree where they meet (``fb_iou`` of a ``both`` run);
 * an abrupt jump of scale or centre relative to the previous frame;
 * disagreement with linear interpolation between the surrounding keyframes;
@@ -72,6 +74,10 @@ PEER_IOU = 0.5
 PEER_WEIGHT = 0.8
 #: ... and a box only the second tracker found (DroTrack lost): a re-detection to confirm.
 PEER_ONLY_WEIGHT = 0.5
+#: A box's expected error in px (``px_error``, the hybrid's: its pixel floor plus DroTrack's drift
+#: between two checks) adds this times the IoU the box loses at that error on both axes
+#: (:func:`shifted_iou`): the same px cost a failure on an 8 px rider and nothing on a boat.
+PX_ERROR_WEIGHT = 1.0
 #: A frame scoring this much (or lost / uncertain) belongs to a run of suspicious frames.
 RUN_SCORE = 0.9
 #: ... and the frames just before it scoring this fraction of RUN_SCORE lead into it.
@@ -97,6 +103,14 @@ def box_iou(a: Box, b: Box) -> float:
     inter = iw * ih
     union = a.area + b.area - inter
     return inter / union if union > 0 else 0.0
+
+
+def shifted_iou(w: float, h: float, px: float) -> float:
+    """IoU of a ``w`` x ``h`` box with itself moved ``px`` along both axes (0 for an empty box)."""
+    if w <= 0 or h <= 0:
+        return 0.0
+    inter = max(w - px, 0.0) * max(h - px, 0.0)
+    return inter / (2.0 * w * h - inter)
 
 
 def _lerp(a: Box, b: Box, t: float) -> Box:
@@ -131,7 +145,11 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
         # The hybrid may ask for its colour spill / histogram to be left out (HybridParams).
         spill = not (isinstance(hyb, Mapping) and hyb.get("queue_spill") is False)
         colour = not (isinstance(hyb, Mapping) and hyb.get("queue_hist") is False)
-        h = _num(conf.get("hist")) if isinstance(conf, Mapping) and not other_box and colour else None
+        # The hybrid's own colour figure, relative to its run's usual level, replaces both others.
+        relative = isinstance(hyb, Mapping) and hyb.get("queue_hist_relative") is True
+        h = _num(conf.get("hist")) if isinstance(conf, Mapping) and not other_box and colour and not relative else None
+        if relative and colour:
+            h = _num(hyb.get("appearance"))
         if h is not None:
             out["hist"] = min(out.get("hist", h), h)
         for key in ("spill", "edges") if spill else ("edges",):
@@ -146,7 +164,10 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
             out["peer_iou"] = min(out.get("peer_iou", pi), pi)
         if other_box and hyb.get("drotrack_status") == "lost":
             out["peer_only"] = 1.0
-        rh = _num(hyb.get("ref_hist")) if isinstance(hyb, Mapping) and colour else None
+        pe = _num(hyb.get("px_error")) if isinstance(hyb, Mapping) else None
+        if pe is not None:
+            out["px_error"] = max(out.get("px_error", pe), pe)
+        rh = _num(hyb.get("ref_hist")) if isinstance(hyb, Mapping) and colour and not relative else None
         if rh is not None:  # the output box against the reviewer's first box (hybrid)
             out["hist"] = min(out.get("hist", rh), rh)
     return out
@@ -176,7 +197,8 @@ def signal_scores(
     (a second tracker's box against this one), ``spill`` (the target's colour in the box's
     ring over inside it: a box too small), ``edges`` (the same for gradient energy),
     ``peer_only`` (1: only the second tracker
-    found a box), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
+    found a box), ``px_error`` (the box's expected error in px: the IoU it would lose there
+    counts), ``fb_iou`` (forward/backward agreement of a two-way run) with ``fb_amb``
     (0 next to an anchor keyframe, 1 half-way) and, for
     imported labels, ``prop_iou`` / ``prop_conf`` (overlap with the tracker's proposal under it
     and that proposal's confidence).
@@ -225,6 +247,12 @@ def signal_scores(
                 score += SMALL_WEIGHT * (SMALL_SIDE - side) / SMALL_SIDE
                 if side < SMALL_SIDE / 2:
                     reasons.append(f"small target ({side:.0f} px)")
+        pe = ex.get("px_error")
+        if pe is not None and lab.box is not None:
+            loss = 1.0 - shifted_iou(lab.box.w, lab.box.h, max(pe, 0.0))
+            score += PX_ERROR_WEIGHT * loss
+            if loss >= 0.3:
+                reasons.append(f"{pe:.1f} px off would cost this box IoU {loss:.2f}")
         piou = ex.get("peer_iou")
         if piou is not None and lab.box is not None and piou < PEER_IOU:
             score += PEER_WEIGHT * (1.0 - piou / PEER_IOU)

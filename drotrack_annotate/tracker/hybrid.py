@@ -35,6 +35,7 @@ edges spilling past the output box) that the review queue reads.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 import time
@@ -118,6 +119,22 @@ class HybridParams:
     # left out as well, on three only: it stays in.
     spill_to_queue: bool = False
     hist_to_queue: bool = True
+    # The queue's colour figure (``hist_relative``): DroTrack's own histogram similarity to its
+    # template, only where the output box is DroTrack's, over its running median in this run
+    # (capped at 1; ``HybridDiagnostics.appearance``), instead of the lowest of DroTrack's and
+    # the reviewer's-box histogram. The two alternated frame by frame (the reviewer's box on
+    # the checks whose box is NanoTrack's, 0.3-0.5 on truck4_1, DroTrack's 0.8-0.9 between),
+    # and a target whose colours never match well (Gull2's grey gull, 0.05-0.1 on its right
+    # frames) queued every frame: measured against what this target's boxes usually score, a
+    # drop says more than the level. Better on all five clips with failures (FAILURES.md,
+    # eighth round).
+    hist_relative: bool = True
+    # The box's expected error in px for the queue (``px_error``; 0 = not reported): this floor
+    # (annotation and either tracker's pixel: a pixel off is IoU 0.8 on an 8 px box, 0.99 on a
+    # 150 px one) plus how far NanoTrack's offset from DroTrack moved between the last two
+    # checks (DroTrack's drift over the gap, in px). The queue turns it into the IoU the box
+    # would lose at that error (review_queue.shifted_iou): comparable across target sizes.
+    px_floor: float = 1.5
 
     def __post_init__(self) -> None:
         for name in ("lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
@@ -130,10 +147,10 @@ class HybridParams:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
         if not isinstance(self.check_cells, int) or isinstance(self.check_cells, bool) or not 9 <= self.check_cells <= 16:
             raise InputError(f"parameter hybrid.check_cells={self.check_cells!r}: must be an integer in [9, 16]")
-        for name in ("output_extent", "verdict_overlap", "spill_to_queue", "hist_to_queue"):
+        for name in ("output_extent", "verdict_overlap", "spill_to_queue", "hist_to_queue", "hist_relative"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"parameter hybrid.{name}={getattr(self, name)!r}: must be true or false")
-        for name in ("max_jump", "smooth_jump", "check_cells_from", "verdict_lookalike"):
+        for name in ("max_jump", "smooth_jump", "check_cells_from", "verdict_lookalike", "px_floor"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1000.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be a number in [0, 1000]")
@@ -175,6 +192,13 @@ class HybridDiagnostics(_Diag):
     # ``hist_to_queue``).
     queue_spill: bool = True
     queue_hist: bool = True
+    # ``HybridParams.hist_relative``: the colour figure the queue reads (DroTrack's histogram
+    # over its running median, capped at 1; NaN where the output box is NanoTrack's).
+    queue_hist_relative: bool = False
+    appearance: float = float("nan")
+    # The output box's expected error in px (``HybridParams.px_floor`` plus the last checks'
+    # offset change; NaN when not reported).
+    px_error: float = float("nan")
     ms_nano: float = 0.0
 
 
@@ -222,6 +246,9 @@ class HybridEngine:
         self._decoy: Box | None = None  # where NanoTrack last jumped to a look-alike ...
         self._decoy_at = 0  # ... and on which frame
         self._seconds: list[float] = []  # the score map's look-alike peak on the last consultations
+        self._hists: list[float] = []  # DroTrack's histogram similarity on this run's DroTrack boxes, sorted
+        self._nano_off: tuple[float, float] | None = None  # NanoTrack's centre minus DroTrack's at the last check
+        self._off_moved = 0.0  # how far that offset moved between the last two checks (px)
         self.consulted_frames: list[int] = []  # frames (since init) NanoTrack was run on
         self._f = 0
 
@@ -244,6 +271,7 @@ class HybridEngine:
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
         self._level = 1.0
         self._decoy, self._decoy_at, self._seconds = None, 0, []
+        self._hists, self._nano_off, self._off_moved = [], None, 0.0
         self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
         h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms,
@@ -281,6 +309,32 @@ class HybridEngine:
         sp = extent.spill(frame, b, self._lik) if self._lik is not None else float("nan")
         h = dataclasses.replace(h, spill=sp, edges=extent.edge_spill(frame, b))
         return h, (time.perf_counter() - t0) * 1000.0
+
+    def _queue_figures(self, h: HybridDiagnostics, d: FrameResult) -> HybridDiagnostics:
+        """``h`` with what the queue reads beside the confidence: the colour figure relative to
+        this run's usual (``hist_relative``) and the box's expected px error (``px_floor``)."""
+        hp = self.hp
+        app = float("nan")
+        v = getattr(getattr(d.diagnostics, "confidence", None), "hist", float("nan"))
+        if hp.hist_relative and h.source == "drotrack" and isinstance(v, float) and math.isfinite(v):
+            n = len(self._hists)
+            if n >= 3:  # the median of this run's earlier DroTrack boxes (a level, not one frame)
+                mid = n // 2
+                level = self._hists[mid] if n % 2 else 0.5 * (self._hists[mid - 1] + self._hists[mid])
+                app = min(1.0, v / max(level, 0.05))
+            else:
+                app = v
+            bisect.insort(self._hists, v)
+        px = hp.px_floor + self._off_moved if hp.px_floor > 0 else float("nan")
+        return dataclasses.replace(h, queue_hist_relative=hp.hist_relative, appearance=app, px_error=px)
+
+    def _offset_check(self, d: Box, n: Box) -> None:
+        """At a check with both boxes: how far NanoTrack's offset from DroTrack moved since the
+        last such check (px): DroTrack's drift over the gap, which the boxes in between carry."""
+        off = (n.cx - d.cx, n.cy - d.cy)
+        if self._nano_off is not None:
+            self._off_moved = math.hypot(off[0] - self._nano_off[0], off[1] - self._nano_off[1])
+        self._nano_off = off
 
     def _jump(self, b: Box | None) -> float:
         """How far ``b``'s centre is from the last output box moved on by its velocity, in
@@ -341,6 +395,7 @@ class HybridEngine:
             h = HybridDiagnostics(drotrack_confidence=d.confidence, drotrack_status=d.status.value,
                                   source="drotrack" if placed else "none", trust=self._trust,
                                   queue_spill=hp.spill_to_queue, queue_hist=hp.hist_to_queue)
+            h = self._queue_figures(h, d)
             h, ms = self._extent(frame, h, placed)
             if placed is None:
                 return FrameResult(None, TrackStatus.LOST, 0.0, _with_hybrid(d.diagnostics, h, ms))
@@ -356,6 +411,8 @@ class HybridEngine:
         self._follow = max(0, self._follow - 1)
         iou = box_iou(placed, nb) if placed is not None and nb is not None else float("nan")
         nano_jump, dt_jump = self._jump(nb), self._jump(placed)
+        if d.box is not None:
+            self._offset_check(d.box, r.box)
         self._seconds = [*self._seconds[-2:], r.second]
 
         box, source, decision, reinit = placed, "drotrack", "", False
@@ -432,5 +489,6 @@ class HybridEngine:
             source=source, decision=decision, reinit=reinit, trust=self._trust, ref_hist=ref, ms_nano=ms,
             queue_spill=hp.spill_to_queue, queue_hist=hp.hist_to_queue,
         )
+        h = self._queue_figures(h, d)
         h, ms_ext = self._extent(frame, h, box)
         return FrameResult(box, status, float(min(max(conf, 0.0), 1.0)), _with_hybrid(d.diagnostics, h, ms + ms_ext))
