@@ -157,7 +157,8 @@ def test_disagreement_lowers_the_confidence_and_enters_the_queue(shared_data: Pa
 
 @pytest.mark.parametrize("bad", [{"check_every": -1}, {"unsure_every": 1.5}, {"agree_iou": 2.0}, {"max_reach": 0.5},
                                  {"max_jump": -1.0}, {"lookalike_peak": 1.5}, {"output_extent": "yes"}, {"check_cells": 8},
-                                 {"check_cells": 17}, {"verdict_lookalike": -0.5}, {"verdict_overlap": 1}, {"spill_to_queue": "no"}, {"hist_to_queue": 0}])
+                                 {"check_cells": 17}, {"verdict_lookalike": -0.5}, {"verdict_overlap": 1}, {"spill_to_queue": "no"}, {"hist_to_queue": 0},
+                                 {"hist_relative": "on"}, {"px_floor": -1.0}])
 def test_bad_hybrid_params_are_refused(bad: dict) -> None:
     from drotrack_annotate.errors import InputError
 
@@ -324,3 +325,67 @@ def test_the_queue_leaves_out_the_colour_spill_when_the_hybrid_says_so(shared_da
     assert "spill" not in sig and sig["edges"] == pytest.approx(0.8) and sig["hist"] == pytest.approx(0.4)
     d["hybrid"]["queue_spill"] = True  # type: ignore[index]
     assert diagnostic_signals([d])["spill"] == pytest.approx(1.1)
+
+
+def test_the_hybrid_reports_its_colour_level_and_its_px_error(shared_data: Path, nanotrack_dir: Path) -> None:
+    """truck4_1, 40 frames: every frame's ``appearance`` is DroTrack's histogram similarity over
+    the median of this run's earlier ones (capped at 1; NaN where the box is NanoTrack's) and
+    its ``px_error`` the floor plus how far NanoTrack's offset from DroTrack moved between the
+    last two checks; both off, neither is reported. The boxes are the same either way."""
+    frames, gt = _clip(shared_data, "truck4_1", 40)
+    eng = _hybrid(nanotrack_dir)
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    out = [eng.update(f) for f in frames[1:]]
+    hists: list[float] = []
+    prev: tuple[float, float] | None = None
+    moved = 0.0
+    for r in out:
+        h = r.diagnostics.hybrid  # type: ignore[attr-defined]
+        if h.consulted and h.drotrack_box:
+            n, d = Box(*h.nano_box), Box(*h.drotrack_box)
+            off = (n.cx - d.cx, n.cy - d.cy)
+            moved = math.hypot(off[0] - prev[0], off[1] - prev[1]) if prev is not None else 0.0
+            prev = off
+        assert h.px_error == pytest.approx(1.5 + moved, abs=1e-9)
+        v = r.diagnostics.confidence.hist
+        assert h.queue_hist_relative
+        if h.source == "drotrack" and math.isfinite(v):
+            want = min(1.0, v / max(float(np.median(hists)), 0.05)) if len(hists) >= 3 else v
+            assert h.appearance == pytest.approx(want, abs=1e-9)
+            hists.append(v)
+        else:
+            assert math.isnan(h.appearance)
+    got = [r.diagnostics.hybrid for r in out]  # type: ignore[attr-defined]
+    assert any(h.px_error > 2.0 for h in got), "DroTrack drifts against NanoTrack on the truck"
+    assert any(h.appearance < 0.95 for h in got) and any(math.isnan(h.appearance) for h in got)
+    off = _hybrid(nanotrack_dir, hist_relative=False, px_floor=0.0)
+    off.init(frames[0], gt[0])  # type: ignore[arg-type]
+    off_out = [off.update(f) for f in frames[1:]]
+    assert [r.box for r in off_out] == [r.box for r in out]
+    assert all(math.isnan(r.diagnostics.hybrid.px_error) and not r.diagnostics.hybrid.queue_hist_relative for r in off_out)  # type: ignore[attr-defined]
+
+
+def _queue_auroc(shared_data: Path, nanotrack_dir: Path, seq: str, **hp: object) -> tuple[float, list[Box | None]]:
+    """The review queue's AUROC after one forward run (``track --box GT0``, ``queue``)."""
+    from drotrack_annotate.effort import first_run
+    from drotrack_annotate.review_queue import frame_scores, queue_quality, rank, score_frames
+
+    frames, gt = _clip(shared_data, seq)
+    h, w = frames[0].shape[:2]
+    labels, extras = first_run(lambda: _hybrid(nanotrack_dir, **hp), lambda i: frames[i], gt, w, h)
+    scores = frame_scores(rank(score_frames(labels, extras), None), len(gt))
+    boxes = [lab.box for lab in labels]
+    return queue_quality(scores, boxes, gt).auroc, boxes
+
+
+@pytest.mark.parametrize(("seq", "gain"), [("wakeboard10", 0.03), ("truck4_1", 0.02)])
+def test_the_queue_ranks_the_few_px_failures_better_with_the_colour_level_and_the_px_error(
+        shared_data: Path, nanotrack_dir: Path, seq: str, gain: float) -> None:
+    """wakeboard10's 6-30 px rider and truck4_1's 11x8 px truck, whose failures are boxes 1-3 px
+    off: the queue ranks them better with the colour figure against the run's usual level
+    (``hist_relative``) and the IoU a box would lose at its expected px error (``px_floor``)
+    than with both off (the seventh round's queue); the boxes are the same."""
+    on, boxes_on = _queue_auroc(shared_data, nanotrack_dir, seq)
+    off, boxes_off = _queue_auroc(shared_data, nanotrack_dir, seq, hist_relative=False, px_floor=0.0)
+    assert boxes_on == boxes_off
+    assert on > off + gain

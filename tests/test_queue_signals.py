@@ -380,3 +380,52 @@ def test_a_run_of_suspicious_frames_is_led_by_its_first_frame() -> None:
     assert led[2].score == pytest.approx(max(raw[f].score for f in range(2, 6)) + 0.01)
     assert [it.frame for it in rank(list(led.values()), None)][0] == 2, "the start leads the queue"
     assert all(led[f] == raw[f] for f in (3, 4, 5)), "only the first frame is raised"
+
+
+# -- the box's expected px error (px_error: the hybrid's) ----------------------------------------
+@pytest.mark.parametrize(("w", "h", "px", "expect"), [
+    (10, 10, 0, 1.0),
+    (10, 10, 1, 81 / 119),  # (9 x 9) / (200 - 81)
+    (8, 6, 2, 24 / 72),  # (6 x 4) / (96 - 24)
+    (150, 150, 1.5, 148.5 ** 2 / (2 * 150 ** 2 - 148.5 ** 2)),
+    (4, 4, 5, 0.0),  # moved past itself
+    (0, 10, 1, 0.0),  # empty
+])
+def test_shifted_iou_by_hand(w: float, h: float, px: float, expect: float) -> None:
+    assert rq.shifted_iou(w, h, px) == pytest.approx(expect, abs=1e-12)
+
+
+def test_the_same_px_error_costs_a_small_box_more_than_a_large_one() -> None:
+    """1.5 px off is IoU 0.54 on an 8 x 9 px rider and 0.98 on a 150 px boat: the queue adds
+    the IoU lost, so the same error ranks the small box far above the large one."""
+    small, large = Box(100, 100, 8, 9), Box(100, 100, 150, 150)
+    out = {}
+    for name, b in (("small", small), ("large", large)):
+        plain = _by_frame([_key(0, b), _prop(1, b, conf=1.0)]).get(1)
+        got = _by_frame([_key(0, b), _prop(1, b, conf=1.0)], {1: {"px_error": 1.5}})[1]
+        out[name] = got.score - (plain.score if plain else 0.0)
+        assert out[name] == pytest.approx(rq.PX_ERROR_WEIGHT * (1 - rq.shifted_iou(b.w, b.h, 1.5)), abs=1e-4)
+    assert out["small"] > 10 * out["large"] > 0
+    named = _by_frame([_key(0, small), _prop(1, small, conf=1.0)], {1: {"px_error": 1.5}})[1]
+    assert any("1.5 px off would cost this box IoU" in r for r in named.reasons)
+    # ... and a larger expected error costs more on the same box.
+    more = _by_frame([_key(0, small), _prop(1, small, conf=1.0)], {1: {"px_error": 3.0}})[1]
+    assert more.score > named.score
+
+
+def test_the_hybrid_relative_colour_figure_replaces_both_histograms() -> None:
+    """With ``queue_hist_relative`` the queue's colour figure is the hybrid's ``appearance``
+    (DroTrack's histogram over its run's usual level), not DroTrack's own figure nor the
+    reviewer's-box histogram; none where the hybrid has none (its box was NanoTrack's)."""
+    d = {"confidence": {"hist": 0.1}, "hybrid": {"source": "drotrack", "ref_hist": 0.05, "appearance": 0.9,
+                                                 "queue_hist_relative": True, "px_error": 2.5}}
+    sig = rq.diagnostic_signals([d])
+    assert sig["hist"] == pytest.approx(0.9) and sig["px_error"] == pytest.approx(2.5)
+    d["hybrid"]["appearance"] = None  # type: ignore[index]
+    assert "hist" not in rq.diagnostic_signals([d])
+    d["hybrid"]["queue_hist_relative"] = False  # type: ignore[index]
+    assert rq.diagnostic_signals([d])["hist"] == pytest.approx(0.05)  # the lower of the two, as before
+    d["hybrid"].update(queue_hist_relative=True, appearance=0.9, queue_hist=False)  # type: ignore[attr-defined]
+    assert "hist" not in rq.diagnostic_signals([d])
+    # Two passes: the larger expected error counts.
+    assert rq.diagnostic_signals([{"hybrid": {"px_error": 1.5}}, {"hybrid": {"px_error": 4.0}}])["px_error"] == 4.0
