@@ -30,7 +30,8 @@ NanoTrack keeps finding that look-alike. The verdict of the last consultation ca
 to the frames until the next (``trust``), so a clip's unverified frames after a doubtful
 check rank above those after a clean one. Every frame's diagnostics carry a ``hybrid`` section (consulted, why, NanoTrack's
 score, peak and distractor, the IoU, which box was output and why, the target's colour and
-edges spilling past the output box) that the review queue reads.
+edges spilling past the output box, DroTrack's colour figure against this run's usual level,
+and the box's expected error in px) that the review queue reads.
 """
 
 from __future__ import annotations
