@@ -15,7 +15,9 @@ a box is shown) and tracker fps (``update`` alone, decode excluded), with ratios
                                                        # hybrid: HybridParams fields, else its DroTrack's
     ... -t hybrid,hybrid@cv2,nano-engine,nano-engine@cv2,nano
                                                        # the tool's NanoTrack nets on onnxruntime / cv2.dnn
-    ... -t angular,hybrid,nano --stride 3              # every third frame: the clips at 10 fps
+    ... -t angular,hybrid,nano --stride 3              # every third frame: the UAV123@10fps clips at 3.3 fps,
+                                                       # Gull2 at 10; the engines told so (SEQ_FPS / 3)
+    ... -t angular --stride 3 --no-fps                 # the same frames, the engine told nothing (as before)
 
 ``cpu x`` is the same ratio as ``x nano`` from process CPU time (all threads), which a loaded
 machine disturbs less than the wall clock; ``nets%`` the share of frames the hybrid ran
@@ -51,6 +53,11 @@ from drotrack_annotate.types import Box  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
 SEQS = ("Gull2", "wakeboard10", "boat1", "truck4_1", "car14", "wakeboard4")
+#: Each shared clip's own frame rate (its SOURCE.txt): five are UAV123@10fps footage (UAV123's
+#: frames 1, 4, 7, ...: 301 of boat1's 901), Gull2 is DTB70's, taken as the 30 fps every folder
+#: gets. ``--stride K`` tells the engines ``fps / K`` (``--no-fps``: nothing, the engine as
+#: calibrated; ``--assume-fps F``: F / K for every clip, e.g. 30 as if all were 30 fps).
+SEQ_FPS = {"Gull2": 30.0, "wakeboard10": 10.0, "boat1": 10.0, "truck4_1": 10.0, "car14": 10.0, "wakeboard4": 10.0}
 
 
 def load(name: str, stride: int = 1) -> tuple[np.ndarray, list[Box | None]]:
@@ -106,10 +113,10 @@ def parse_sets(items: list[str]) -> dict[str, dict]:
 class Drot:
     """DroTrack behind init/update with timing, confidence and status kept."""
 
-    def __init__(self, params: DroTrackParams) -> None:
+    def __init__(self, params: DroTrackParams, fps: float | None = None) -> None:
         from drotrack_annotate.tracker import DroTrack
 
-        self.t = DroTrack(params)
+        self.t = DroTrack(params, fps=fps)
         self.last_time = 0.0
         self.last_confidence: float | None = None
         self.last_result = None
@@ -127,7 +134,7 @@ class Drot:
         return r.box
 
 
-def _hybrid_with(over: dict):  # type: ignore[no-untyped-def]
+def _hybrid_with(over: dict, fps: float | None = None):  # type: ignore[no-untyped-def]
     """``hybrid`` with overrides: HybridParams' fields, the rest for its DroTrack."""
     from drotrack_annotate.peers import DroTrackAdapter, find_nano_dir
     from drotrack_annotate.tracker.engines import engine_params
@@ -137,11 +144,11 @@ def _hybrid_with(over: dict):  # type: ignore[no-untyped-def]
     hp = HybridParams(**{k: v for k, v in over.items() if k in names})
     dp = DroTrackParams.from_dict({k: v for k, v in over.items() if k not in names}, engine_params("hybrid"))
     a = DroTrackAdapter("hybrid", nano_dir=find_nano_dir())
-    a._t = HybridEngine(dp, nano_dir=find_nano_dir(), hybrid=hp)
+    a._t = HybridEngine(dp, nano_dir=find_nano_dir(), hybrid=hp, fps=fps)
     return a
 
 
-def make(name: str, sets: dict[str, dict]):  # type: ignore[no-untyped-def]
+def make(name: str, sets: dict[str, dict], fps: float | None = None):  # type: ignore[no-untyped-def]
     if "@" in name:
         # NAME@RUNTIME: one of the tool's NanoTrack engines on that runtime of its nets
         # (tracker/nanort.py: cv2 | onnxruntime), e.g. hybrid@cv2 beside hybrid, same run.
@@ -151,7 +158,7 @@ def make(name: str, sets: dict[str, dict]):  # type: ignore[no-untyped-def]
         old = os.environ.get(RUNTIME_ENV)
         os.environ[RUNTIME_ENV] = rt  # read once, when the engine loads its nets
         try:
-            return make(base, {base: sets[name]} if name in sets else sets)
+            return make(base, {base: sets[name]} if name in sets else sets, fps)
         finally:
             if old is None:
                 os.environ.pop(RUNTIME_ENV)
@@ -162,18 +169,18 @@ def make(name: str, sets: dict[str, dict]):  # type: ignore[no-untyped-def]
 
         return make_nano()
     if name.split("+")[0] == "hybrid" and name in sets:
-        return _hybrid_with(sets[name])
+        return _hybrid_with(sets[name], fps)
     if name in ("hybrid", "nano-engine"):
         # The tool's engines (tracker/engines.py); nano-engine: the `nano` preset (its own
         # confidence), beside `nano`, the cv2.TrackerNano peer every fps ratio is against.
         from drotrack_annotate.peers import DroTrackAdapter, find_nano_dir
 
-        return DroTrackAdapter(name.split("-")[0], nano_dir=find_nano_dir())
+        return DroTrackAdapter(name.split("-")[0], nano_dir=find_nano_dir(), fps=fps)
     base = name.split("+")[0]
     p = preset(base)
     if name in sets:
         p = DroTrackParams.from_dict(sets[name], p)
-    return Drot(p)
+    return Drot(p, fps)
 
 
 def run_ope(trk, frames: np.ndarray, gt: list[Box | None]) -> dict:  # type: ignore[no-untyped-def]
@@ -244,21 +251,26 @@ def main() -> None:
     ap.add_argument("--dump", help="write per-frame results (json) here")
     ap.add_argument("--stride", type=int, default=1,
                     help="evaluate frames 0, K, 2K, ... with their gt rows (3: a 30 fps clip at 10 fps, as UAV123_10fps)")
+    ap.add_argument("--no-fps", action="store_true", help="tell the engines no frame rate (the engine as calibrated: the before figure)")
+    ap.add_argument("--assume-fps", type=float, help="every clip's own frame rate taken as this (default: each clip's, SEQ_FPS)")
     a = ap.parse_args()
     if a.stride < 1:
         sys.exit(f"Error: --stride must be a positive integer, got {a.stride}")
+    if a.assume_fps is not None and not a.assume_fps > 0:
+        sys.exit(f"Error: --assume-fps must be a positive number, got {a.assume_fps}")
     names = a.trackers.split(",")
     seqs = a.seqs.split(",")
     sets = parse_sets(a.set)
     res: dict[str, dict[str, dict]] = {n: {} for n in names}
     for s in seqs:
         frames, gt = load(s, a.stride)
+        fps = None if a.no_fps else (a.assume_fps or SEQ_FPS.get(s, 30.0)) / a.stride
         for n in names:
-            trk = make(n, sets)
+            trk = make(n, sets, fps)
             r = run_ope(trk, frames, gt)
             for _ in range(a.repeat - 1):
                 # Speed on a shared machine: the fastest of several runs is the least disturbed.
-                again = run_ope(make(n, sets), frames, gt)
+                again = run_ope(make(n, sets, fps), frames, gt)
                 if sum(again["times"]) < sum(r["times"]):
                     r["times"] = again["times"]
                 r["cpu"] = min(r["cpu"], again["cpu"])
@@ -269,7 +281,7 @@ def main() -> None:
             met["nets"] = r["nets"]
             met["updates"] = len(r["times"])
             met["frames"] = len(gt)
-            met["corr"] = effort(make(n, sets), frames, gt) if not a.no_effort else -1
+            met["corr"] = effort(make(n, sets, fps), frames, gt) if not a.no_effort else -1
             met["preds"] = [None if b is None else list(b.as_tuple()) for b in r["preds"]]
             res[n][s] = met
         del frames

@@ -111,6 +111,14 @@ def run_effort(tracker: Tracker, seq: DataSequence) -> EffortResult:
     )
 
 
+def tell_fps(tracker: Tracker, seq: DataSequence) -> None:
+    """The sequence's frame rate, where its layout knows it, to a tracker that uses one (the
+    tool's engines: ``set_fps``); the peers have none."""
+    set_fps = getattr(tracker, "set_fps", None)
+    if set_fps is not None:
+        set_fps(seq.fps)
+
+
 def bench(
     sequences: Sequence[DataSequence],
     trackers: Sequence[str],
@@ -145,6 +153,7 @@ def bench(
         for seq in sequences:
             failure = None
             try:
+                tell_fps(tracker, seq)
                 res.runs[(name, seq.name)] = run_ope(tracker, seq, valid_only=valid_only)
                 if progress:
                     progress(done + 1, total, f"{name} {seq.name}")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from drotrack_annotate.bench import BenchResult, Run, add_interpolation, run_effort, run_ope, summarise_tracker
+from drotrack_annotate.bench import BenchResult, Run, add_interpolation, run_effort, run_ope, summarise_tracker, tell_fps
 from drotrack_annotate.datasets import Sequence as DataSequence
 from drotrack_annotate.effort import EffortResult
 from drotrack_annotate.errors import DroTrackError
@@ -50,6 +50,7 @@ def run_pair(tracker: str, seq: DataSequence, *, nano_dir: Path | str | None = N
         return PairResult(tracker, seq.name, f"unavailable: {e}")
     _BUILT.pop(key, None)  # in use; put back only when it finished cleanly
     try:
+        tell_fps(trk, seq)
         run = run_ope(trk, seq, valid_only=valid_only)
         eff = run_effort(trk, seq) if effort else None
     except TrackerUnavailable as e:

@@ -26,6 +26,7 @@ converted to 0-based :class:`~drotrack_annotate.types.Box`; ``None`` where absen
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ import numpy as np
 
 from drotrack_annotate.boxio import read_boxes
 from drotrack_annotate.errors import InputError, SourceError
+from drotrack_annotate.limits import FPS_MAX, FPS_MIN
 from drotrack_annotate.types import Box
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp")
@@ -95,6 +97,9 @@ class Sequence:
     session: Path | None = None  # or a session folder (frames.mcap)
     cover: tuple[int, ...] | None = None
     meta: dict[str, str] = field(default_factory=dict, compare=False)
+    #: The frame rate where the layout states it (UAV123 / UAV123_10fps by version, a video's
+    #: container, a session's); None: unknown (the engines' 30 fps default). Engines are told it.
+    fps: float | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if len(self.absent) != len(self.gt):
@@ -121,7 +126,7 @@ class Sequence:
             name=self.name, layout=self.layout, gt=self.gt[:n], absent=self.absent[:n],
             frame_paths=self.frame_paths[:n] if self.frame_paths is not None else None,
             video=self.video, session=self.session,
-            cover=self.cover[:n] if self.cover is not None else None, meta=self.meta,
+            cover=self.cover[:n] if self.cover is not None else None, meta=self.meta, fps=self.fps,
         )
 
     def iter_frames(self) -> Iterator[tuple[int, np.ndarray]]:
@@ -254,10 +259,12 @@ def load_video(video: Path, gt_path: Path) -> Sequence:
     if not cap.isOpened():
         raise SourceError(f"{video}: cannot open video")
     count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    rate = float(cap.get(cv2.CAP_PROP_FPS))
     cap.release()
     if count > 0 and count < len(gt):
         raise InputError(f"{gt_path}: {len(gt)} ground-truth lines but {video.name} has {count} frames")
-    return Sequence(name=video.stem, layout="video", gt=tuple(gt), absent=tuple(b is None for b in gt), video=video)
+    fps = rate if FPS_MIN <= rate <= FPS_MAX else None  # NaN or 0: the container does not say
+    return Sequence(name=video.stem, layout="video", gt=tuple(gt), absent=tuple(b is None for b in gt), video=video, fps=fps)
 
 
 def load_session(session_dir: Path) -> Sequence:
@@ -269,8 +276,9 @@ def load_session(session_dir: Path) -> Sequence:
         raise InputError(f"{session_dir}: session has no imported ground truth (ingest it with --gt)")
     with FrameStore.open(session_dir) as fs:
         name = fs.info.name or session_dir.name
+        fps = fs.info.fps
     return Sequence(name=name, layout="session", gt=tuple(gt), absent=tuple(b is None for b in gt),
-                    session=session_dir)
+                    session=session_dir, fps=fps)
 
 
 def load_uav123(root: Path, version: str | None = None) -> list[Sequence]:
@@ -299,7 +307,8 @@ def load_uav123(root: Path, version: str | None = None) -> list[Sequence]:
                 raise SourceError(f"{missing[0]}: missing frame of {name} ({len(gt)} gt lines from frame {first})")
             seq = _make(name, "uav123", frames, gt, gt_path=gt_path)
             seq.meta["version"] = ver
-            out.append(seq)
+            # UAV123 and UAV20L are 30 fps; the 10 fps release keeps every third frame.
+            out.append(dataclasses.replace(seq, fps=30.0 / step))
     return out
 
 

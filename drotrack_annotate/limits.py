@@ -28,6 +28,16 @@ DEFAULT_MAX_PIXELS = 40_000_000
 MAX_PIXELS_ENV = "DROTRACK_MAX_PIXELS"
 
 
+def parse_fps(text: str, where: str = "--fps") -> float:
+    """A frame rate typed by a user (``track --fps``): a number within ``FPS_MIN .. FPS_MAX``,
+    else one InputError naming ``where`` (zero, negative, ``abc``, ``nan``)."""
+    try:
+        fps = float(text)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: frame rate must be a number, got {text!r}") from None
+    return check_fps(fps, where)
+
+
 def check_fps(fps: object, where: str = "fps") -> float:
     """``fps`` as a float within ``FPS_MIN .. FPS_MAX``; InputError naming ``where`` otherwise."""
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps):

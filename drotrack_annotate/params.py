@@ -729,6 +729,43 @@ class FreshParams:
 
 
 @dataclass(frozen=True)
+class RateParams:
+    """The frame-counted constants scaled by the frame interval (not in the paper,
+    :mod:`drotrack_annotate.tracker.framerate`). The engine counts in frames, but a window of
+    20 frames, a 5 % size step a frame or an EMA's rate a frame are times and rates: told the
+    clip's frame rate ``fps`` (``make_engine(..., fps=)``, ``track --fps``, a video's container
+    rate, a session's), an engine at ``fps`` below ``reference`` sees the target move
+    ``k = reference / fps`` times farther between frames, and each constant is rescaled to the
+    same time or rate (:func:`~drotrack_annotate.tracker.framerate.at_frame_rate`). At or above
+    ``reference``, or with the frame rate unknown, the engine is unchanged, bit for bit."""
+
+    enabled: bool = True
+    # The frame rate the frame-counted constants were calibrated at: five of the six shared
+    # sequences are UAV123@10fps footage (their SOURCE.txt, 301/443/193/157/233 frames of
+    # 901/1327/577/469/697 at 30 fps), the sixth (Gull2, DTB70) 30 fps. So 10, not 30: an engine
+    # told a UAV123@10fps clip's 10 fps must stay the engine those figures were measured with.
+    reference: float = 10.0
+    windows: bool = True  # frame windows (recentre.window, fresh.frames, recovery.every_uncertain / sparse_*, extent.every, fcm.run_every / min_interval) shorter by k
+    # Off: alone it changes no correction at 3.3 fps, beside the others it costs wakeboard10
+    # 2 -> 6 of 53 frames (the rider's box grown onto the spray); benchmarks/FAILURES.md, eighth round.
+    steps: bool = False  # per-frame limits (scaling/extent/hold.max_step) compounded over k frames, recovery.growth times k
+    emas: bool = True  # per-frame EMA rates (flow.velocity_rate) to the same time constant: 1 - (1 - r)^k
+    # dcf.ring (the filter's search a box side away when LK loses every point) at this offset
+    # once k reaches ring_from; 0 = never.
+    ring: float = 0.5
+    ring_from: float = 2.0
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "rate.enabled", self.enabled, "true or false")
+        _check(_in(self.reference, 0.1, 1000.0), "rate.reference", self.reference, "in [0.1, 1000] fps")
+        _check(isinstance(self.windows, bool), "rate.windows", self.windows, "true or false")
+        _check(isinstance(self.steps, bool), "rate.steps", self.steps, "true or false")
+        _check(isinstance(self.emas, bool), "rate.emas", self.emas, "true or false")
+        _check(_in(self.ring, 0.0, 2.0), "rate.ring", self.ring, "in [0, 2] (0 = off)")
+        _check(_in(self.ring_from, 0.0, 1000.0), "rate.ring_from", self.ring_from, "in [0, 1000] (0 = never)")
+
+
+@dataclass(frozen=True)
 class DroTrackParams:
     """Every DroTrack parameter. ``name`` is the preset it came from (informative only)."""
 
@@ -750,6 +787,7 @@ class DroTrackParams:
     extent: ExtentParams = field(default_factory=ExtentParams)
     hold: HoldParams = field(default_factory=HoldParams)
     fresh: FreshParams = field(default_factory=FreshParams)
+    rate: RateParams = field(default_factory=RateParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -805,6 +843,7 @@ _GROUPS: dict[str, type] = {
     "extent": ExtentParams,
     "hold": HoldParams,
     "fresh": FreshParams,
+    "rate": RateParams,
 }
 
 T = TypeVar("T")
@@ -870,6 +909,7 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         extent=dataclasses.replace(p.extent, enabled=False),
         hold=dataclasses.replace(p.hold, enabled=False),
         fresh=dataclasses.replace(p.fresh, enabled=False),
+        rate=dataclasses.replace(p.rate, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
         scaling=dataclasses.replace(p.scaling, point_weight=0.0),

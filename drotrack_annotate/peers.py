@@ -264,20 +264,30 @@ class DroTrackAdapter:
     """One of the tool's engines (DroTrack, the hybrid) behind the peer interface; confidence
     is the engine's own, ``last_result`` its FrameResult (diagnostics, status)."""
 
-    def __init__(self, preset_name: str, nano_dir: Path | str | None = None) -> None:
+    def __init__(self, preset_name: str, nano_dir: Path | str | None = None, fps: float | None = None) -> None:
         from drotrack_annotate.tracker.engines import ENGINE_PRESETS, make_engine
         from drotrack_annotate.tracker.nano import NanoModelsMissing
 
         self.name = preset_name if preset_name in ENGINE_PRESETS else f"drotrack-{preset_name}"
+        self._preset, self._nano_dir, self._fps = preset_name, nano_dir, fps
         self.last_time = 0.0
         self.last_confidence: float | None = None
         self.last_result: object | None = None
         # One instance for the whole bench: init re-initialises it (a reviewer's
         # correction), and the CNN weights are loaded once.
         try:
-            self._t = make_engine(preset_name, nano_dir=nano_dir)
+            self._t = make_engine(preset_name, nano_dir=nano_dir, fps=fps)
         except NanoModelsMissing as e:
             raise TrackerUnavailable(f"{self.name}: {e}") from None
+
+    def set_fps(self, fps: float | None) -> None:
+        """Tell the engine the next sequence's frame rate (a new engine when it changes: DroTrack
+        fixes its frame-counted constants on construction, :mod:`drotrack_annotate.tracker.framerate`)."""
+        if fps != self._fps:
+            from drotrack_annotate.tracker.engines import make_engine
+
+            self._t = make_engine(self._preset, nano_dir=self._nano_dir, fps=fps)
+            self._fps = fps
 
     def init(self, frame: np.ndarray, box: Box) -> None:
         t0 = time.perf_counter()

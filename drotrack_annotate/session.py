@@ -172,7 +172,9 @@ class Session(StoreMixin, LabelsMixin, HistoryMixin):
         run_id = new_run_id(track_id)
         covered = [f for p in passes for f in p.frames]
         span = (min(covered), max(covered)) if covered else (from_frame, from_frame)
-        make = tracker_factory or (lambda: make_engine(preset_name, params=params))
+        # The session's frame rate (its video's, or ingest --fps; 30 for a folder) reaches the
+        # engine: below rate.reference its frame-counted constants are rescaled (tracker/framerate.py).
+        make = tracker_factory or (lambda: make_engine(preset_name, params=params, fps=self.info.fps))
         tracker = make()  # before the run file: missing model files leave no empty run behind
         writer = RunWriter(
             self.root,

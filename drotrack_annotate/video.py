@@ -48,6 +48,17 @@ T = TypeVar("T")
 DEFAULT_FOLDER_FPS = 30.0
 #: Frame rate assumed when a video container reports none (some AVI/MKV files).
 DEFAULT_VIDEO_FPS = 30.0
+#: Frame folders whose dataset layout states their rate: UAV123's 10 fps release keeps frames
+#: under ``data_seq/UAV123_10fps/<sequence>/`` (UAV123's frames 1, 4, 7, ...).
+LAYOUT_FPS = {"uav123_10fps": 10.0}
+
+
+def layout_fps(folder: Path) -> float | None:
+    """The frame rate a dataset layout states for frame folder ``folder`` (``data_seq/<version>/<seq>``), or None."""
+    f = Path(os.path.abspath(folder))  # the path as given (a link into the layout counts), normalised
+    if f.parent.parent.name.lower() != "data_seq":
+        return None
+    return LAYOUT_FPS.get(f.parent.name.lower())
 
 IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"})
 JPEG_EXTENSIONS = frozenset({".jpg", ".jpeg"})
@@ -336,7 +347,7 @@ class FolderSource(FrameSource):
         # The sequence name: the folder, or its parent for OTB/DTB70's <seq>/img/.
         parent = self.files[0].parent
         self.name = parent.parent.name if parent.name == "img" else parent.name
-        self.fps = float(fps) if fps is not None else DEFAULT_FOLDER_FPS
+        self.fps = float(fps) if fps is not None else (layout_fps(parent) or DEFAULT_FOLDER_FPS)
         self.width, self.height = image_size(self.files[0])
         check_frame_size(self.width, self.height, str(self.files[0]), max_pixels)  # before any decode
         for p in self.files[1:]:
@@ -547,7 +558,8 @@ class SessionSource(FrameSource):
 def open_source(path: Path | str, fps: float | None = None, max_pixels: int | None = None) -> FrameSource:
     """Open a video file, an image folder or a session as a :class:`FrameSource`.
 
-    ``fps`` overrides the frame rate (image folders have none; default 30); it must be within
+    ``fps`` overrides the frame rate (image folders have none: 10 under UAV123_10fps's
+    ``data_seq/``, :func:`layout_fps`, else 30; videos: the container's); it must be within
     :data:`~drotrack_annotate.limits.FPS_MIN` .. ``FPS_MAX``. Frames larger than ``max_pixels``
     (default: :func:`~drotrack_annotate.limits.max_pixels`) are refused from their header,
     before anything is decoded.

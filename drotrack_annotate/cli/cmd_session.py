@@ -110,11 +110,12 @@ def track_session(
         check_output_path(output, force)
     run_ids: list[str] = []
     factory = None
-    if weights is not None or nano_dir is not None:
-        from drotrack_annotate.tracker.engines import make_engine
-
-        factory = lambda: make_engine(preset, params=params, weights=weights, nano_dir=nano_dir)  # noqa: E731
     with Session.open(session, autosave_s=None) as s:
+        if weights is not None or nano_dir is not None:
+            from drotrack_annotate.tracker.engines import make_engine
+
+            fps = s.info.fps  # as Session.retrack's own factory: the session's frame rate
+            factory = lambda: make_engine(preset, params=params, weights=weights, nano_dir=nano_dir, fps=fps)  # noqa: E731
         n = len(s)
         if from_frame is not None and not 0 <= from_frame < n:
             raise InputError(f"--from {from_frame}: out of range 0..{n - 1}")

@@ -76,6 +76,7 @@ from drotrack_annotate.tracker import extent as extent_mod
 from drotrack_annotate.tracker import recentre as recentre_mod
 from drotrack_annotate.tracker import reentry as reentry_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
+from drotrack_annotate.tracker.framerate import at_frame_rate
 from drotrack_annotate.tracker.flow import camera_transform, displacement, median, median_flow, roi_around, row_norm, track_points, track_points_with, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
@@ -100,11 +101,20 @@ def _check_frame(frame: object, what: str = "frame") -> np.ndarray:
 class DroTrack:
     """DroTrack-Angular / -FCM / full, as chosen by ``params`` (or a preset name)."""
 
-    def __init__(self, params: DroTrackParams | str | None = None, weights: str | Path | None = None) -> None:
+    def __init__(self, params: DroTrackParams | str | None = None, weights: str | Path | None = None,
+                 fps: float | None = None) -> None:
+        """``fps``: the clip's frame rate where known (a video's, a session's, ``--fps``); below
+        ``rate.reference`` the frame-counted constants are rescaled to it (``rate``,
+        :func:`~drotrack_annotate.tracker.framerate.at_frame_rate`); None: as calibrated."""
         if params is None:
             params = preset("full")
         elif isinstance(params, str):
             params = preset(params)
+        #: The frame rate the engine was told (None: unknown) and the parameters it runs with
+        #: at that rate (``params`` itself at or above ``rate.reference``).
+        self.fps = fps
+        self.given_params: DroTrackParams = params
+        params = at_frame_rate(params, fps)
         self.params: DroTrackParams = params
         self.s = params.scale
         #: The review queue's box-too-small signals (``confidence.spill`` / ``edges``: ~11 % of

@@ -121,10 +121,13 @@ def make_engine(
     params: DroTrackParams | None = None,
     weights: str | Path | None = None,
     nano_dir: Path | str | None = None,
+    fps: float | None = None,
 ) -> Engine:
     """A ready-to-init engine for preset ``name``. ``params`` replaces the preset's DroTrack
     parameters (``--params``; DroTrack presets and ``hybrid``); ``weights`` the CNN weights;
-    ``nano_dir`` the NanoTrack model folder. Missing models raise the one-line reason.
+    ``nano_dir`` the NanoTrack model folder; ``fps`` the clip's frame rate where known (DroTrack,
+    also inside ``hybrid``, rescales its frame-counted constants below ``rate.reference``:
+    :mod:`.framerate`; NanoTrack has none). Missing models raise the one-line reason.
     With ``params`` given, a name that is no engine preset means DroTrack on those params
     (a run's own parameter set, named after what it came from)."""
     if params is None or name in ENGINE_PRESETS:
@@ -137,7 +140,7 @@ def make_engine(
     if name == "hybrid":
         from drotrack_annotate.tracker.hybrid import HybridEngine
 
-        return HybridEngine(p, weights, nano_dir)
+        return HybridEngine(p, weights, nano_dir, fps=fps)
     from drotrack_annotate.tracker.drotrack import DroTrack
 
-    return DroTrack(p, weights)
+    return DroTrack(p, weights, fps=fps)

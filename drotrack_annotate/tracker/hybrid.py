@@ -201,9 +201,12 @@ class HybridEngine:
     name = "hybrid"
 
     def __init__(self, params: DroTrackParams | None = None, weights: str | Path | None = None,
-                 nano_dir: Path | str | None = None, hybrid: HybridParams | None = None) -> None:
+                 nano_dir: Path | str | None = None, hybrid: HybridParams | None = None, *,
+                 fps: float | None = None) -> None:
         self._nets = load_nets(nano_dir)  # models first: a missing file fails before torch loads
-        self._dt = DroTrack(params, weights)
+        # The frame rate goes to the DroTrack inside (its frame-counted constants, ``rate``); the
+        # hybrid's own schedule (check_every, ...) stays in frames: NanoTrack's cost is per call.
+        self._dt = DroTrack(params, weights, fps=fps)
         self.params = self._dt.params
         self.hp = hybrid or HybridParams()
         self._tmpl: Template | None = None
