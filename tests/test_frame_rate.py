@@ -106,8 +106,9 @@ def test_told_3_3_fps_the_engine_finds_the_rider_a_box_side_away(shared_data: Pa
 
 def test_told_3_3_fps_the_reviewer_corrects_wakeboard10_less(shared_data: Path) -> None:
     """wakeboard10 every third frame (53 frames at 3.3 fps), the effort simulation: the engine
-    told the frame rate (shorter windows: the fresh filter's, the re-centring's, the uncertain
-    search's) needs fewer corrections than the one told nothing (measured 2 against 5)."""
+    told the frame rate needs fewer corrections than the one told nothing (measured 2 against
+    5): its extent stage pulls the box's size every frame instead of every other (``extent.every``
+    2 -> 1, the same 0.2 s at 10 fps), and the rider grows 6.8x over the clip."""
     import cv2
 
     from drotrack_annotate.effort import simulate_corrections

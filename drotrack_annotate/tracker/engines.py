@@ -80,11 +80,17 @@ def engine_params(name: str) -> DroTrackParams | None:
         # six (NanoTrack's checks already pull a box that slid off the truck back), and it cost
         # 12 % of the hybrid's CPU time (cpu x NanoTrack 1.19 -> 1.06; FAILURES.md, "fifth
         # round, after the merge").
+        # And its DroTrack stays frame-counted (it is told the frame rate, ``rate`` is off): at
+        # 3.3 fps (the UAV123@10fps clips every third frame) the rescaled constants gave the
+        # hybrid 10.69 corrections /100 against 11.07 but car14 2.03 -> 3.38; at 5 fps 6.88 both
+        # ways (car14 better, wakeboard4 worse): two clips better, one worse, not the four of six
+        # (benchmarks/FAILURES.md, eighth round: fps). {"rate": {"enabled": true}} turns it on.
         return dataclasses.replace(
             p,
             name="hybrid",
             extent=dataclasses.replace(p.extent, enabled=False),
             recentre=dataclasses.replace(p.recentre, enabled=False),
+            rate=dataclasses.replace(p.rate, enabled=False),
         )
     return preset(name)
 
