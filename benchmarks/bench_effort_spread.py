@@ -12,7 +12,8 @@ the mean by more than that spread, not when it lowers one run's count.
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_effort_spread.py -t angular
     ... -t angular,angular+x --set angular+x:extent.every=1    # a candidate beside the default
     ... -t angular --seqs wakeboard4,Gull2
-    ... -t angular --stride 3                                   # the clips at 10 fps
+    ... -t angular --stride 3                                   # every third frame (3.3 fps; Gull2 10), engines told so
+    ... -t angular --stride 3 --no-fps                          # the same, the engines told nothing
 
 The same tracker names and ``--set`` syntax as ``bench_quality.py`` (DroTrack presets and
 ``hybrid``, whose DroTrack gets the jitters: the jitters are DroTrack's LK parameters).
@@ -31,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_quality import SEQS, SHARED, effort, load, make, parse_sets  # noqa: E402
+from bench_quality import SEQ_FPS, SEQS, SHARED, effort, load, make, parse_sets  # noqa: E402
 from drotrack_annotate.errors import InputError  # noqa: E402
 
 # Neutral perturbations: LK's stopping rule, not any stage's decision.
@@ -57,7 +58,8 @@ def main() -> None:
     ap.add_argument("-t", "--trackers", default="angular")
     ap.add_argument("--seqs", default=",".join(SEQS))
     ap.add_argument("--set", action="append", default=[], help="name:group.field=json (name may be base+tag)")
-    ap.add_argument("--stride", type=int, default=1, help="frames 0, K, 2K, ... with their gt rows (3: 10 fps)")
+    ap.add_argument("--stride", type=int, default=1, help="frames 0, K, 2K, ... with their gt rows (the engines told each clip's rate / K)")
+    ap.add_argument("--no-fps", action="store_true", help="tell the engines no frame rate (as bench_quality.py)")
     a = ap.parse_args()
     if a.stride < 1:
         sys.exit(f"Error: --stride must be a positive integer, got {a.stride}")
@@ -82,9 +84,10 @@ def main() -> None:
     for i, s in enumerate(seqs):
         frames, gt = load(s, a.stride)
         frames_n.append(len(gt))
+        fps = None if a.no_fps else SEQ_FPS.get(s, 30.0) / a.stride
         for n in names:
             for j, (_, jit) in enumerate(JITTERS):
-                counts[n][i, j] = effort(make(n, {n: merged(sets.get(n, {}), jit)}), frames, gt)
+                counts[n][i, j] = effort(make(n, {n: merged(sets.get(n, {}), jit)}, fps), frames, gt)
         del frames
     total = sum(frames_n)
     print(f"{'seq':12s} {'tracker':22s} " + " ".join(f"{lab:>8s}" for lab, _ in JITTERS) + f" {'mean':>6s} {'range':>5s}")

@@ -62,7 +62,7 @@ SEQ_FPS = {"Gull2": 30.0, "wakeboard10": 10.0, "boat1": 10.0, "truck4_1": 10.0, 
 
 def load(name: str, stride: int = 1) -> tuple[np.ndarray, list[Box | None]]:
     """(N, H, W, 3) uint8 frames (memory-mapped cache) and the ground truth; with ``stride``
-    K > 1 frames 0, K, 2K, ... and their gt rows (``datasets.strided``: K = 3 is 10 fps)."""
+    K > 1 frames 0, K, 2K, ... and their gt rows (``datasets.strided``: K = 3 is UAV123_10fps cut from UAV123; our UAV clips are that cut already, so 3.3 fps)."""
     d = SHARED / name
     files = sorted((d / "img").glob("*.jpg"))
     gt = read_boxes(d / f"{name}.txt", expected=len(files))
@@ -250,7 +250,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="OPE runs per tracker and sequence; fps from the fastest")
     ap.add_argument("--dump", help="write per-frame results (json) here")
     ap.add_argument("--stride", type=int, default=1,
-                    help="evaluate frames 0, K, 2K, ... with their gt rows (3: a 30 fps clip at 10 fps, as UAV123_10fps)")
+                    help="evaluate frames 0, K, 2K, ... with their gt rows (the engines told each clip's SEQ_FPS / K)")
     ap.add_argument("--no-fps", action="store_true", help="tell the engines no frame rate (the engine as calibrated: the before figure)")
     ap.add_argument("--assume-fps", type=float, help="every clip's own frame rate taken as this (default: each clip's, SEQ_FPS)")
     a = ap.parse_args()
