@@ -225,3 +225,15 @@ def test_track_refuses_fps_for_a_session(layout, tmp_path: Path) -> None:  # typ
     assert run("ingest", plain, "-o", tmp_path / "s").exit_code == 0
     res = run("track", tmp_path / "s", "--box", boxio.format_box(gt[0], decimals=4), "--fps", "5")
     one_line_error(res, "--fps", "ingest")
+
+
+def test_the_hybrid_is_told_the_rate_and_keeps_its_drotrack_frame_counted(nanotrack_dir: Path) -> None:
+    """``hybrid``'s DroTrack is built with the frame rate, its ``rate`` off in the preset (the
+    rescaled constants helped two clips and cost one at 3.3 fps, FAILURES.md); on, it rescales."""
+    from drotrack_annotate.tracker.engines import engine_params, make_engine
+
+    h = make_engine("hybrid", nano_dir=nanotrack_dir, fps=10.0 / 3)
+    assert h._dt.fps == pytest.approx(10.0 / 3) and h._dt.params is h._dt.given_params
+    on = DroTrackParams.from_dict({"rate": {"enabled": True}}, engine_params("hybrid"))
+    h = make_engine("hybrid", params=on, nano_dir=nanotrack_dir, fps=10.0 / 3)
+    assert h._dt.params.recentre.window == 7 and h._dt.params.dcf.ring == 0.5
