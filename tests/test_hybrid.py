@@ -284,15 +284,15 @@ def test_a_confident_drotrack_is_checked_on_the_smaller_map_a_lost_one_on_the_fu
 
 
 def test_hybrid_drotrack_leaves_out_the_stages_that_cost_it() -> None:
-    """The hybrid's DroTrack is `angular` without the extent stage and the re-centring (each
-    measured worse or no better inside the hybrid, at a CPU cost): a change to either default
-    must not slip into the hybrid unmeasured."""
+    """The hybrid's DroTrack is `angular` without the extent stage, the re-centring and the
+    frame-rate rescaling (each measured worse or no better inside the hybrid, at a CPU cost): a
+    change to any other default must not slip into the hybrid unmeasured."""
     p = engine_params("hybrid")
     assert p is not None and p.name == "hybrid"
-    assert preset("angular").extent.enabled and preset("angular").recentre.enabled
-    assert not p.extent.enabled and not p.recentre.enabled
+    assert preset("angular").extent.enabled and preset("angular").recentre.enabled and preset("angular").rate.enabled
+    assert not p.extent.enabled and not p.recentre.enabled and not p.rate.enabled
     base = preset("angular")
-    assert dataclasses.replace(p, name=base.name, extent=base.extent, recentre=base.recentre) == base
+    assert dataclasses.replace(p, name=base.name, extent=base.extent, recentre=base.recentre, rate=base.rate) == base
 
 
 def _gull2_queue_auroc(shared_data: Path, nanotrack_dir: Path, **hp: object) -> tuple[float, list[Box | None]]:
