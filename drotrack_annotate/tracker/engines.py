@@ -80,11 +80,17 @@ def engine_params(name: str) -> DroTrackParams | None:
         # six (NanoTrack's checks already pull a box that slid off the truck back), and it cost
         # 12 % of the hybrid's CPU time (cpu x NanoTrack 1.19 -> 1.06; FAILURES.md, "fifth
         # round, after the merge").
+        # And its DroTrack stays frame-counted (it is told the frame rate, ``rate`` is off): at
+        # 3.3 fps (the UAV123@10fps clips every third frame) the rescaled constants gave the
+        # hybrid 10.69 corrections /100 against 11.07 but car14 2.03 -> 3.38; at 5 fps 6.88 both
+        # ways (car14 better, wakeboard4 worse): two clips better, one worse, not the four of six
+        # (benchmarks/FAILURES.md, eighth round: fps). {"rate": {"enabled": true}} turns it on.
         return dataclasses.replace(
             p,
             name="hybrid",
             extent=dataclasses.replace(p.extent, enabled=False),
             recentre=dataclasses.replace(p.recentre, enabled=False),
+            rate=dataclasses.replace(p.rate, enabled=False),
         )
     return preset(name)
 
@@ -121,10 +127,13 @@ def make_engine(
     params: DroTrackParams | None = None,
     weights: str | Path | None = None,
     nano_dir: Path | str | None = None,
+    fps: float | None = None,
 ) -> Engine:
     """A ready-to-init engine for preset ``name``. ``params`` replaces the preset's DroTrack
     parameters (``--params``; DroTrack presets and ``hybrid``); ``weights`` the CNN weights;
-    ``nano_dir`` the NanoTrack model folder. Missing models raise the one-line reason.
+    ``nano_dir`` the NanoTrack model folder; ``fps`` the clip's frame rate where known (DroTrack,
+    also inside ``hybrid``, rescales its frame-counted constants below ``rate.reference``:
+    :mod:`.framerate`; NanoTrack has none). Missing models raise the one-line reason.
     With ``params`` given, a name that is no engine preset means DroTrack on those params
     (a run's own parameter set, named after what it came from)."""
     if params is None or name in ENGINE_PRESETS:
@@ -137,7 +146,7 @@ def make_engine(
     if name == "hybrid":
         from drotrack_annotate.tracker.hybrid import HybridEngine
 
-        return HybridEngine(p, weights, nano_dir)
+        return HybridEngine(p, weights, nano_dir, fps=fps)
     from drotrack_annotate.tracker.drotrack import DroTrack
 
-    return DroTrack(p, weights)
+    return DroTrack(p, weights, fps=fps)
