@@ -235,6 +235,15 @@ class ScalingParams:
     min_motion: float = 0.5  # px of centre motion below which "no motion" (case 1)
     aspect: bool = False  # the box's aspect follows the corners' x/y spread ratio (not in the paper)
     point_weight: float = 1.0  # weight of the tracked corners' spread ratio vs the angular factor (0 = the paper's angular only); the angular factor alone when < 2 corners survive
+    # Not in the paper (benchmarks/FAILURES.md, eighth round: zoom). On a frame whose camera
+    # motion is measured (the re-centring's RANSAC similarity of the background around the box,
+    # when the ground moves as one), the size follows the ground's zoom at the box and the
+    # corners' factor only moves it within ``camera_band`` of that zoom a frame: a target on
+    # the ground scales with the ground around it, and the corners' spread drifts (two motion
+    # layers, a smear, a magnified blob). A ``hold`` track (its corners are the background's)
+    # follows the zoom alone. Off: no camera figure is read.
+    camera: bool = False
+    camera_band: float = 0.01  # the corners' own change about the ground's zoom, at most, a frame
 
     def __post_init__(self) -> None:
         _check(isinstance(self.enabled, bool), "scaling.enabled", self.enabled, "true or false")
@@ -244,6 +253,8 @@ class ScalingParams:
         _check(_in(self.min_motion, 0.0, 100.0), "scaling.min_motion", self.min_motion, "in [0, 100]")
         _check(isinstance(self.aspect, bool), "scaling.aspect", self.aspect, "true or false")
         _check(_in(self.point_weight, 0.0, 1.0), "scaling.point_weight", self.point_weight, "in [0, 1]")
+        _check(isinstance(self.camera, bool), "scaling.camera", self.camera, "true or false")
+        _check(_in(self.camera_band, 0.0, 1.0), "scaling.camera_band", self.camera_band, "in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -707,6 +718,39 @@ class HoldParams:
 
 
 @dataclass(frozen=True)
+class ScaleFilterParams:
+    """A 1-D scale filter, DSST-style (not in the paper,
+    :mod:`drotrack_annotate.tracker.scalefilter`): the box's region sampled at ``n_scales``
+    sizes ``step**k`` (``padding`` times the box, each a ``side``-px patch), a correlation
+    filter along the scales learnt at ``learning_rate``; its peak's factor replaces the
+    corners' (``mode`` "replace") or is averaged with it (geometric, "fuse") when it beats the
+    response at the current size by ``margin`` (a ratio), else the corners' factor stands."""
+
+    enabled: bool = False
+    n_scales: int = 13
+    step: float = 1.02
+    padding: float = 1.5
+    side: int = 16
+    sigma: float = 0.25  # the label's Gaussian, times sqrt(n_scales) samples
+    lam: float = 1e-2
+    learning_rate: float = 0.025
+    margin: float = 1.0
+    mode: str = "replace"
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.enabled, bool), "scalefilter.enabled", self.enabled, "true or false")
+        _check(_int_ge(self.n_scales, 3) and self.n_scales <= 65 and self.n_scales % 2 == 1, "scalefilter.n_scales", self.n_scales, "an odd integer in [3, 65]")
+        _check(_in(self.step, 1.001, 1.5), "scalefilter.step", self.step, "in [1.001, 1.5]")
+        _check(_in(self.padding, 0.5, 4.0), "scalefilter.padding", self.padding, "in [0.5, 4]")
+        _check(_int_ge(self.side, 8) and self.side <= 64, "scalefilter.side", self.side, "an integer in [8, 64]")
+        _check(_in(self.sigma, 0.01, 4.0), "scalefilter.sigma", self.sigma, "in [0.01, 4]")
+        _check(_in(self.lam, 1e-8, 10.0), "scalefilter.lam", self.lam, "in [1e-8, 10]")
+        _check(_in(self.learning_rate, 0.0, 1.0), "scalefilter.learning_rate", self.learning_rate, "in [0, 1]")
+        _check(_in(self.margin, 1.0, 10.0), "scalefilter.margin", self.margin, "in [1, 10]")
+        _check(self.mode in ("replace", "fuse"), "scalefilter.mode", self.mode, '"replace" or "fuse"')
+
+
+@dataclass(frozen=True)
 class FreshParams:
     """The correlation filter may overrule LK whatever its points on the first ``frames``
     frames after an init (not in the paper). ``dcf.override_points`` trusts LK while it holds
@@ -750,6 +794,7 @@ class DroTrackParams:
     extent: ExtentParams = field(default_factory=ExtentParams)
     hold: HoldParams = field(default_factory=HoldParams)
     fresh: FreshParams = field(default_factory=FreshParams)
+    scalefilter: ScaleFilterParams = field(default_factory=ScaleFilterParams)
     version: int = PARAMS_VERSION
 
     def __post_init__(self) -> None:
@@ -805,6 +850,7 @@ _GROUPS: dict[str, type] = {
     "extent": ExtentParams,
     "hold": HoldParams,
     "fresh": FreshParams,
+    "scalefilter": ScaleFilterParams,
 }
 
 T = TypeVar("T")
@@ -872,7 +918,8 @@ def paper_only(p: DroTrackParams) -> DroTrackParams:
         fresh=dataclasses.replace(p.fresh, enabled=False),
         confidence=dataclasses.replace(p.confidence, keep_uncertain=False),
         recovery=dataclasses.replace(p.recovery, enabled=False, cnn=False),
-        scaling=dataclasses.replace(p.scaling, point_weight=0.0),
+        scaling=dataclasses.replace(p.scaling, point_weight=0.0, camera=False),
+        scalefilter=dataclasses.replace(p.scalefilter, enabled=False),
         fcm=dataclasses.replace(p.fcm, run_every=5, min_interval=5, run_below_confidence=0.0),
     )
 

@@ -107,6 +107,7 @@ class ScalingDiagnostics(_Diag):
     angular: float = 1.0  # the angular (Eq. 9) size factor
     points: float = float("nan")  # the tracked corners' spread ratio (not in the paper)
     factor: float = 1.0  # applied size factor (new / previous), after mixing and clamping
+    camera: float = float("nan")  # the ground's zoom this frame, when it set the factor (``scaling.camera``)
 
 
 @dataclass(frozen=True)

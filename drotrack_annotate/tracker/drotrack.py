@@ -74,12 +74,13 @@ from drotrack_annotate.tracker.diagnostics import (
 from drotrack_annotate.tracker import dcf as dcf_mod
 from drotrack_annotate.tracker import extent as extent_mod
 from drotrack_annotate.tracker import recentre as recentre_mod
+from drotrack_annotate.tracker import scalefilter as scalefilter_mod
 from drotrack_annotate.tracker import reentry as reentry_mod
 from drotrack_annotate.tracker.fcm import segments, sifcm
 from drotrack_annotate.tracker.flow import camera_transform, displacement, median, median_flow, roi_around, row_norm, track_points, track_points_with, window_for
 from drotrack_annotate.tracker.recovery import match_candidates, search_window
 from drotrack_annotate.tracker.refine import RefineResult, ncc_refine, search_region
-from drotrack_annotate.tracker.scaling import angular_scale, point_scale, point_scale_xy
+from drotrack_annotate.tracker.scaling import about_camera, angular_scale, camera_zoom, point_scale, point_scale_xy
 from drotrack_annotate.types import Box, TrackStatus
 
 if TYPE_CHECKING:
@@ -187,6 +188,8 @@ class DroTrack:
         # The correlation filter learns the reviewer's box from scratch (full-res coordinates).
         self._dcf = dcf_mod.init_model(frame, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.dcf) if self.params.dcf.enabled else None
         self._dcf_c = (self._cx, self._cy)  # where the filter itself tracks the target (work res)
+        # The 1-D scale filter learns the reviewer's box too (``scalefilter``, off by default).
+        self._sf = scalefilter_mod.init_model(frame, (box.x + box.w / 2, box.y + box.h / 2), (box.w, box.h), self.params.scalefilter) if self.params.scalefilter.enabled else None
         self._shape = (1.0, 1.0)  # the extent's accumulated (x, y) change of the box (``extent``)
         self._dcf_peak = float("nan")  # the response peak's recent level (EMA over learnt frames)
         self._frame_psr = float("nan")
@@ -205,6 +208,7 @@ class DroTrack:
         self._extent_recent: tuple[tuple[float, float], ...] = ()  # the last fits' sizes, for ``extent.median_of``
         self._extent_cal = extent_mod.calibrate(frame, box, self._likelihood, ("edges", "colour") if ep.cue == "auto" else (ep.cue,), ep.padding, ep.max_side, ep.tolerance, ep.min_contrast) if ep.enabled else None
         self._scaling = self._scaling_for(frame, box)
+        self._held = self._scaling != self.params.scaling  # a hold track (its corners are the background's)
         self._frame: np.ndarray | None = None
         self._min_size = self.params.scaling.min_size * s
         cdiag = self._detect(frame, "init")
@@ -381,6 +385,25 @@ class DroTrack:
             cx, cy = self._cx + mf[0], self._cy + mf[1]
             pf = mf[2]
         (w, h), sdiag = angular_scale((self._cx, self._cy), (cx, cy), (self._w, self._h), self._wsize, self._scaling, self._min_size, pf)
+        if p.scaling.enabled and p.scaling.camera and not overridden and mf is None and self._frame_cam_done:
+            # The ground's zoom at the box (the re-centring's similarity of the background, when
+            # measured this frame); a hold track's corners are the background's: the zoom alone.
+            zoom = camera_zoom(self._frame_cam)
+            k = about_camera(sdiag.factor, zoom, 0.0 if self._held else p.scaling.camera_band, p.scaling.max_step)
+            if k != sdiag.factor:
+                w, h = max(self._w * k, self._min_size), max(self._h * k, self._min_size)
+                sdiag = replace(sdiag, factor=k, camera=zoom)
+        if p.scaling.enabled and self._sf is not None and not overridden and mf is None:
+            # The scale filter's peak, when it beats the current size by the margin: the whole
+            # patch's appearance, not the corners' spread (a smear, a blob, two motion layers).
+            sp, s = p.scalefilter, self.s
+            est = scalefilter_mod.estimate(self._sf, frame, (cx / s, cy / s), (self._w / s, self._h / s), sp)
+            if est.margin >= sp.margin:
+                k = est.factor if sp.mode == "replace" else math.sqrt(est.factor * sdiag.factor)
+                m = self._scaling.max_step
+                k = min(1.0 + m, max(1.0 - m, k))
+                w, h = max(self._w * k, self._min_size), max(self._h * k, self._min_size)
+                sdiag = replace(sdiag, factor=k)
         ext_k = (1.0, 1.0)
         if p.scaling.enabled and p.scaling.aspect and mf is None:
             w, h = self._aspect_step(anchors, pts, w, h)
@@ -556,6 +579,10 @@ class DroTrack:
         # A re-centred box left the filter's own track on the background it was locked to: the
         # filter is put back on the box (else it overrules the box back onto it, truck4_1 108).
         self._dcf_learn(frame, None if recentred else ddet, conf, tm)
+        if self._sf is not None and conf >= p.dcf.learn_confidence:
+            t = time.perf_counter()
+            self._sf = scalefilter_mod.learn(self._sf, frame, (self._cx / self.s, self._cy / self.s), (self._w / self.s, self._h / self.s), p.scalefilter)
+            tm["scaling"] += (time.perf_counter() - t) * _ms
         t = time.perf_counter()
         self._store_prev(frame)
         tm["prepare"] += (time.perf_counter() - t) * _ms

@@ -153,3 +153,28 @@ def angular_scale(
         enabled=True, case=case, angle=theta, weight=weight, ratio=ratio, angular=angular,
         points=points_factor, factor=factor,
     )
+
+
+def camera_zoom(m: np.ndarray | None) -> float:
+    """The scale of a 2x3 similarity (the camera's motion of the background, prev -> cur):
+    ``sqrt(|det|)`` of its linear part; NaN without one or for a degenerate one."""
+    if m is None:
+        return float("nan")
+    k = math.sqrt(abs(float(m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0])))
+    return k if math.isfinite(k) and k > 0 else float("nan")
+
+
+def about_camera(factor: float, zoom: float, band: float, max_step: float) -> float:
+    """The size factor kept within ``band`` of the ground's ``zoom`` (ratio, geometric: a
+    factor between ``zoom / (1 + band)`` and ``zoom * (1 + band)``), then within ``max_step``
+    of 1; ``factor`` unchanged when ``zoom`` is not finite (no camera measured).
+
+    Not in the paper (``ScalingParams.camera``): a target on the ground scales with the ground
+    around it; the corners' spread only says how the target's own size departs from that,
+    and it drifts (two motion layers: truck4_1's truck and road; a smear under blur; a
+    magnified blob), so its departure is bounded a frame. ``band`` 0 follows the zoom alone.
+    """
+    if not math.isfinite(zoom):
+        return factor
+    k = min(zoom * (1.0 + band), max(zoom / (1.0 + band), factor))
+    return min(1.0 + max_step, max(1.0 - max_step, k))
