@@ -390,10 +390,10 @@ def _select(seqs: list[Sequence], names: list[str] | None, root: Path) -> list[S
 
 
 def strided(frames: np.ndarray | list, gt: list[Box | None], stride: int) -> tuple[np.ndarray | list, list[Box | None]]:
-    """Frames ``0, K, 2K, ...`` with their ground-truth rows: a 30 fps clip seen at ``30 / K`` fps.
+    """Frames ``0, K, 2K, ...`` with their ground-truth rows: a clip at ``fps`` seen at ``fps / K``.
 
     UAV123_10fps is UAV123 with frames ``1, 4, 7, ...`` (1-based) kept, i.e. stride 3 from frame
-    0; the target and the camera move ``K`` times farther between the frames a tracker sees.
+    0 (five of the six shared clips are that cut already: stride 3 shows them at 3.3 fps); the target and the camera move ``K`` times farther between the frames a tracker sees.
     ``frames`` may be a memory-mapped ``(N, H, W, 3)`` array (the slice is a view, nothing is
     read) or a list. Frame ``j`` of the result is input frame ``j * K`` and ``gt`` row ``j`` is
     its box, so the OPE and the corrections are counted over the kept frames only.

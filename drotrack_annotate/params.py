@@ -523,9 +523,11 @@ class DCFParams:
     scales: int = 1  # window scales searched (1, or 3/5: DSST-like size from the filter)
     scale_step: float = 1.03
     scale_penalty: float = 0.99  # a peak at another scale must beat the current one by this factor
-    # Off: at 10 fps (every third frame) it saves 4 of 64 corrections on the six (wakeboard4
-    # 19 -> 16, car14 8 -> 7), at 30 fps it costs 3.4 (wakeboard4 13.2 -> 15.6, car14 4 -> 5,
-    # means over bench_effort_spread's runs): benchmarks/FAILURES.md, seventh round (robust10).
+    # Off: at every third frame of the six (3.3 fps: five are UAV123@10fps footage already) it
+    # saves 4 of 64 corrections (wakeboard4 19 -> 16, car14 8 -> 7); on the clips as they are
+    # (10 fps) it costs 3.4 (wakeboard4 13.2 -> 15.6, car14 4 -> 5, means over
+    # bench_effort_spread's runs): benchmarks/FAILURES.md, seventh round (robust10). The
+    # engine turns it on itself below 5 fps when told the rate (rate.ring, eighth round: fps).
     ring: float = 0.0  # LK lost every point and the filter is unsure at the predicted centre: also search 8 windows around it, offset by this share of the window; a peak there needs override_psr (0 = off)
 
     def __post_init__(self) -> None:

@@ -1,4 +1,4 @@
-"""A 30 fps clip seen at 30 / K fps (``datasets.strided``, ``bench_quality.py --stride K``).
+"""A clip seen at 1 / K of its frame rate (``datasets.strided``, ``bench_quality.py --stride K``).
 
 The subsampling is checked on a synthetic sequence whose frames carry their own index and whose
 ground truth is exact: frame ``j`` of the strided clip must be input frame ``j * K`` and gt row
@@ -102,7 +102,7 @@ def test_bench_loader_and_effort_see_the_same_strided_frames(seq, tmp_path: Path
     assert bq.effort(oracle, frames, gt) == 0 and oracle.inits == [0]
 
     class OneBehind(Oracle):
-        """The box of the input frame before the one it sees: the 30 fps neighbour."""
+        """The box of the input frame before the one it sees: the neighbour at the full frame rate."""
 
         def update(self, frame: np.ndarray):  # type: ignore[no-untyped-def]
             return seq.boxes[max(0, read_frame_index(frame) - 3)]
@@ -117,8 +117,8 @@ def _iou(a, b) -> float:  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize("start", [6, 39, 60, 180])
-def test_dcf_ring_finds_the_rider_a_box_side_away_at_10_fps(shared_data: Path, start: int) -> None:
-    """``dcf.ring`` (off in the default): wakeboard4 seen at 10 fps, the tracker initialised on
+def test_dcf_ring_finds_the_rider_a_box_side_away_at_3_fps(shared_data: Path, start: int) -> None:
+    """``dcf.ring`` (off in the default): wakeboard4 (UAV123@10fps) seen at 3.3 fps, the tracker initialised on
     the reviewer's box and asked for the frame three later, where the rider is 0.9-1.6 box sides
     away. LK loses every point and the filter's own window (2.5 boxes) does not reach the rider:
     without the ring the track coasts onto the spray (IoU < 0.2); with it one of the 8 windows

@@ -333,8 +333,8 @@ class DroTrack:
             # have moved beyond both (a low frame rate, a jerk of the camera). A ring window's
             # peak lies a box side or more from the prediction, where the filter never looked:
             # it needs the PSR that overrules LK (override_psr), not take_psr (with take_psr it
-            # beat the coast's right match on car14 at 10 fps, 180). Off by default: it saves
-            # corrections at 10 fps and costs more at 30 (benchmarks/FAILURES.md, robust10).
+            # beat the coast's right match on car14 at 3.3 fps, 180). Off by default: it saves
+            # corrections at 3.3 fps and costs more at the clips' own 10 (FAILURES.md, robust10).
             ring = self._dcf_ring(frame, ddet, tm, p.dcf.override_psr)
             ddet = ring if ring is not None else ddet
         if not good.any() and self._dcf_sure(ddet, p.dcf.take_psr):
