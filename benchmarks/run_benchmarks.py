@@ -151,7 +151,7 @@ def main() -> int:
             if t not in trackers or res.status.get(t) != "ok":
                 continue
             print(f"[{k}/{len(seqs)}] {seq.name}: reviewing with {t}", file=sys.stderr, flush=True)
-            reviews[(t, seq.name)] = review_engine(lambda p=p: make_engine(p, nano_dir=nano_dir), cache)
+            reviews[(t, seq.name)] = review_engine(lambda p=p: make_engine(p, nano_dir=nano_dir, fps=cache.fps), cache)
         del cache
     ok = [t for t in trackers if all((t, s) in runs for s in names)]
     for t in ok:

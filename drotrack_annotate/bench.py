@@ -411,6 +411,7 @@ class FrameCache:
     def __init__(self, seq: DataSequence) -> None:
         self.name = seq.name
         self.gt = seq.gt
+        self.fps = seq.fps  # told to the tool's engines (``tell_fps``), as for the sequence itself
         self._seq = seq
         self.frames = [f for _i, f in seq.iter_frames()]
         self.height, self.width = self.frames[0].shape[:2]

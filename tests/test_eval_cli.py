@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -164,3 +165,29 @@ def test_bench_on_a_session_with_imported_gt(tmp_path: Path, shared_data: Path) 
     r = CliRunner().invoke(main, ["bench", str(sess), "-t", "drotrack-angular", "--no-effort", "-q"])
     assert r.exit_code == 0, r.output
     assert "wakeboard10" in r.output and "drotrack-angular" in r.output and "Labelling effort" not in r.output
+
+
+def test_bench_runs_the_tools_engine_on_a_frame_cache(tmp_path: Path) -> None:
+    """``run_benchmarks.py`` decodes each sequence once (``bench.FrameCache``) and benches the
+    tool's engines on it: the cache carries the sequence's frame rate to them as the sequence
+    does (it once lacked ``fps``, and every DroTrack engine failed there)."""
+    import cv2
+    import numpy as np
+
+    from drotrack_annotate.bench import FrameCache, bench
+    from drotrack_annotate.datasets import load_dataset
+
+    for i in range(8):
+        img = np.full((60, 80, 3), 40, np.uint8)
+        cv2.rectangle(img, (10 + 2 * i, 20), (25 + 2 * i, 35), (200, 220, 240), -1)
+        p = tmp_path / "s" / "img" / f"{i + 1:04d}.png"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(p), img)
+    (tmp_path / "s" / "s.txt").write_text("".join(f"{11 + 2 * i},21,16,16\n" for i in range(8)))
+    seq = dataclasses.replace(load_dataset(tmp_path)[0], fps=5.0)
+    cache = FrameCache(seq)
+    assert cache.fps == 5.0 and len(cache) == 8
+    res = bench([cache], ["drotrack-angular"])  # type: ignore[list-item]
+    assert res.status["drotrack-angular"] == "ok", res.status
+    run = res.runs[("drotrack-angular", "s")]
+    assert len(run.boxes) == 8 and run.ope.precision_20 > 0.5
