@@ -9,10 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from drotrack_annotate import boxio
-from drotrack_annotate.cli import main
 from drotrack_annotate.datasets import load_dataset, strided
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.metrics import iou
@@ -127,16 +125,7 @@ def test_told_3_3_fps_the_reviewer_corrects_wakeboard10_less(shared_data: Path) 
 
 # -- the tool tells the engine ---------------------------------------------------------------
 
-def run(*args: object):  # type: ignore[no-untyped-def]
-    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-
-
-def one_line_error(res, *fragments: str) -> None:  # type: ignore[no-untyped-def]
-    assert res.exit_code != 0
-    lines = [ln for ln in res.output.strip().splitlines() if not ln.startswith("warning:")]
-    assert len(lines) == 1 and lines[0].startswith("Error: "), res.output
-    for f in fragments:
-        assert f in lines[0], lines[0]
+from tests.test_track_cli import one_line_error, run  # noqa: E402  (the CLI helpers, one place)
 
 
 @pytest.fixture(scope="module")
