@@ -21,6 +21,7 @@ import os
 import signal
 import sys
 import threading
+import time
 
 ENV = "DROTRACK_TEST_PAUSE_AFTER_FRAME"
 MARKER = "drotrack-test: paused after frame"
@@ -42,13 +43,24 @@ def pause_point(done: int) -> None:
     if threading.current_thread() is not threading.main_thread():
         return
     _paused = True
-    # Block the signals first, then say so, then wait: a signal sent the moment the marker is
-    # read stays pending instead of slipping in before the wait.
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
+    # Catch the signals with Python handlers, then say so, then wait. Not sigwait() under a
+    # blocked mask: the mask is this thread's only, and a process-directed signal goes to any
+    # thread that does not block it -- a frame-decode worker -- where sigwait never sees it
+    # (ingest hung 120 s that way in CI). Python runs its handlers in the main thread whichever
+    # thread the kernel picked, so the flag is set in every case; a signal sent the moment the
+    # marker is read is caught too, as the handlers are in place before the marker is written.
+    got: list[int] = []
+
+    def note(signum: int, _frame: object) -> None:
+        got.append(signum)
+
+    old = {s: signal.signal(s, note) for s in _SIGNALS}
     try:
         sys.stderr.write(f"\n{MARKER} {done}\n")
         sys.stderr.flush()
-        sig = signal.sigwait(_SIGNALS)
+        while not got:
+            time.sleep(0.02)  # a handler interrupts the sleep when the main thread gets the signal
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-    signal.raise_signal(sig)  # handled as if it had arrived here, e.g. KeyboardInterrupt
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    signal.raise_signal(got[0])  # handled as if it had arrived here, e.g. KeyboardInterrupt

@@ -294,3 +294,32 @@ def test_the_pause_hook_arms_only_on_a_positive_integer(monkeypatch: pytest.Monk
             testhooks.pause_point(done)  # would block forever if armed
     monkeypatch.setenv(PAUSE_ENV, "5")
     assert testhooks._armed_frame() == 5
+
+
+def test_the_pause_hook_wakes_when_another_thread_gets_the_signal(tmp_path: Path) -> None:
+    """A process-directed Ctrl-C may land on any thread (ingest decodes frames on workers).
+
+    Here a worker thread raises SIGINT at itself, the worst case the kernel can pick: the paused
+    main thread must still wake and raise KeyboardInterrupt. (The hook once waited in sigwait()
+    under a main-thread-only mask; a signal taken by a decode worker left it waiting forever, and
+    ``ingest --force`` timed out in CI.)
+    """
+    script = tmp_path / "child.py"
+    script.write_text(
+        "import signal, sys, threading, time\n"
+        "from drotrack_annotate import testhooks\n"
+        "def worker():\n"
+        "    time.sleep(0.5)\n"
+        "    signal.raise_signal(signal.SIGINT)  # delivered to this thread, not the main one\n"
+        "threading.Thread(target=worker, daemon=True).start()\n"
+        "try:\n"
+        "    testhooks.pause_point(3)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted')\n"
+        "    sys.exit(7)\n"
+        "print('not paused')\n")
+    env = {**os.environ, PAUSE_ENV: "3"}
+    p = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=60,
+                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert p.returncode == 7 and p.stdout == "interrupted\n", (p.returncode, p.stdout, p.stderr)
+    assert f"{PAUSE_MARKER} 3" in p.stderr
