@@ -194,6 +194,11 @@ def one_core() -> Iterator[None]:
         _ONE_CORE = was
 
 
+def in_one_core() -> bool:
+    """Whether the caller runs inside :func:`one_core` (a lane of a parallel job)."""
+    return _ONE_CORE
+
+
 def _indexed(frame: Callable[[int], np.ndarray], i: int) -> tuple[int, np.ndarray]:
     return i, frame(i)
 

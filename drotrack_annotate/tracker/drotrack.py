@@ -49,7 +49,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_for
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -58,7 +59,7 @@ import cv2
 import numpy as np
 
 from drotrack_annotate.errors import InputError
-from drotrack_annotate.params import DroTrackParams, ScalingParams, preset
+from drotrack_annotate.params import DCFParams, DroTrackParams, ScalingParams, preset
 from drotrack_annotate.tracker import corners as corners_mod
 from drotrack_annotate.tracker.correction import anchor_offsets, corrected_centre
 from drotrack_annotate.tracker.diagnostics import (
@@ -123,6 +124,18 @@ class DroTrack:
         #: diagnostics (``track`` on a folder or video, writing only boxes) sets this False:
         #: they stay NaN, every box, status and confidence is the same.
         self.queue_signals = True
+        #: Run the correlation filter's detection on a thread of its own while this thread
+        #: converts the ROI and runs LK (numpy's FFTs and OpenCV release the GIL): a tracked
+        #: frame's two costliest stages on two cores. Its inputs are fixed when the frame
+        #: arrives (the filter's model, its own last peak, the box's motion and size), so every
+        #: box, status, confidence and diagnostic is the one the serial order gives
+        #: (benchmarks/check_identical.py). A caller with a core to spare sets it
+        #: (``run.track_sequence``) and calls :meth:`end_overlap` when its loop ends.
+        self.overlap = False
+        self._pool: ThreadPoolExecutor | None = None
+        #: CPU seconds the overlap's thread spent on this tracker's work (``time.thread_time``):
+        #: the loop thread's own CPU time leaves it out.
+        self.worker_cpu_s = 0.0
         self._weights = weights
         self._extractor: FeatureExtractor | None = None
         self._cnn_reason = "FCM off"
@@ -257,6 +270,16 @@ class DroTrack:
         self._frame = frame  # for the final box's colour spill (_result)
         if self._lost:
             return self._try_recover(frame, t_start)
+        ahead = self._dcf_ahead(frame)
+        try:
+            return self._update_tracked(frame, t_start, ahead)
+        finally:
+            if ahead is not None:
+                wait_for([ahead])  # a path that returned before reading it (the target left)
+
+    def _update_tracked(self, frame: np.ndarray, t_start: float, ahead: Future | None) -> FrameResult:
+        """:meth:`update` on a frame where the target was tracked; ``ahead``: the filter's
+        detection running on the overlap's thread (None: run here, in order)."""
         p = self.params
         tm: dict[str, float] = {}
 
@@ -327,7 +350,7 @@ class DroTrack:
             # nor the search takes the sliver of it, or the background, left at the edge.
             self._cx, self._cy = self._cx + float(self._vel[0]), self._cy + float(self._vel[1])
             return self._declare_lost(frame, fdiag, cdiag, "target left the frame (its motion took it out)", tm, t_start)
-        ddet = self._dcf_detect(frame, tm)
+        ddet = self._dcf_detect(frame, tm) if ahead is None else self._dcf_join(ahead, tm)
         if p.dcf.ring > 0 and ddet is not None and not good.any() and not self._dcf_sure(ddet, p.dcf.take_psr):
             # LK lost every point and the filter does not see the target in its window: it may
             # have moved beyond both (a low frame rate, a jerk of the camera). A ring window's
@@ -640,16 +663,45 @@ class DroTrack:
         if self._dcf is None:
             return None
         t = time.perf_counter()
+        det = dcf_mod.detect(self._dcf, frame, self._dcf_where(centre), self._dcf_size(), self.params.dcf)
+        self._frame_psr = det.psr
+        tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
+        return det
+
+    def _dcf_where(self, centre: tuple[float, float] | None) -> tuple[float, float]:
+        """The filter's search centre at its own scale: ``centre`` (work res), by default its
+        own last peak moved by the box's recent motion."""
         s = self.s
         if centre is None:
             # The filter runs as a tracker of its own (from its own last peak), so the flow's
             # drift does not carry it along; the box's recent motion predicts both.
             vx, vy = (float(self._vel[0]), float(self._vel[1])) if self.params.flow.velocity_rate > 0 else (0.0, 0.0)
             centre = (self._dcf_c[0] + vx, self._dcf_c[1] + vy)
-        det = dcf_mod.detect(self._dcf, frame, (centre[0] / s, centre[1] / s), self._dcf_size(), self.params.dcf)
+        return (centre[0] / s, centre[1] / s)
+
+    def _dcf_ahead(self, frame: np.ndarray) -> Future | None:
+        """The frame's default detection (:meth:`_dcf_detect`) started on the overlap's thread,
+        its inputs taken now; None when the overlap or the filter is off."""
+        if not self.overlap or self._dcf is None:
+            return None
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="drotrack-dcf")
+        return self._pool.submit(_timed_detect, self._dcf, frame, self._dcf_where(None), self._dcf_size(), self.params.dcf)
+
+    def _dcf_join(self, ahead: Future, tm: dict[str, float]) -> dcf_mod.DCFDetection:
+        """The overlap's detection, as :meth:`_dcf_detect` would have returned it."""
+        det, ms, cpu = ahead.result()
         self._frame_psr = det.psr
-        tm["dcf"] = tm.get("dcf", 0.0) + (time.perf_counter() - t) * _ms
+        tm["dcf"] = tm.get("dcf", 0.0) + ms
+        self.worker_cpu_s += cpu
         return det
+
+    def end_overlap(self) -> None:
+        """Stop the overlap (the loop that set it ended) and join its thread."""
+        self.overlap = False
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def _dcf_ring(self, frame: np.ndarray, det: dcf_mod.DCFDetection, tm: dict[str, float], min_psr: float) -> dcf_mod.DCFDetection | None:
         """The filter in 8 windows around the predicted centre, ``dcf.ring`` of a window away
@@ -1400,6 +1452,14 @@ class DroTrack:
         # Built once with every part (a replace() afterwards built it twice, every frame).
         d = FrameDiagnostics(frame=self._count, corners=cdiag, flow=fdiag, timing=timing, confidence=kdiag, **extra)
         return FrameResult(box=box, status=status, confidence=float(conf), diagnostics=d)
+
+
+def _timed_detect(model: dcf_mod.DCFModel, frame: np.ndarray, centre: tuple[float, float], size: tuple[float, float],
+                  p: DCFParams) -> tuple[dcf_mod.DCFDetection, float, float]:
+    """``dcf.detect`` on the overlap's thread: (detection, wall ms, this thread's CPU s)."""
+    c, t = time.thread_time(), time.perf_counter()
+    det = dcf_mod.detect(model, frame, centre, size, p)
+    return det, (time.perf_counter() - t) * _ms, time.thread_time() - c
 
 
 def _consistent(new: np.ndarray, old: np.ndarray, good: np.ndarray, tol: float) -> np.ndarray:

@@ -46,7 +46,8 @@ class LoopClock:
     #: CPU time of the loop's thread in the engine's ``update`` calls (init frames excluded, as
     #: in ``tracker_fps``; ``time.thread_time``): the engine's whole CPU time when it runs on
     #: one OpenCV thread (DroTrack, :func:`_one_opencv_thread`), the decode-ahead threads left
-    #: out; an engine on OpenCV's pool (NanoTrack, hybrid) spends more than this.
+    #: out, plus its overlap thread's (``DroTrack.worker_cpu_s``); an engine on OpenCV's pool
+    #: (NanoTrack, hybrid) spends more than this.
     update_cpu_s: float = 0.0
     #: Wall time of the ``update`` calls, whole: DroTrack's per-frame ``timing.total`` (what
     #: ``tracker_fps`` is made of) stops before the queue's spill signals, this does not.
@@ -107,6 +108,7 @@ def track_sequence(
     clock = clock if clock is not None else LoopClock()
     frames = _iter(source, indices)
     threads = _one_opencv_thread(tracker)
+    overlap = _start_overlap(tracker)
     try:
         for done in range(1, total + 1):
             t0 = time.perf_counter()
@@ -123,8 +125,9 @@ def track_sequence(
             elif i in reinit:
                 res = tracker.init(frame, reinit[i])
             else:
+                w1 = getattr(tracker, "worker_cpu_s", 0.0)
                 res = tracker.update(frame)
-                clock.update_cpu_s += time.thread_time() - c1
+                clock.update_cpu_s += time.thread_time() - c1 + getattr(tracker, "worker_cpu_s", 0.0) - w1
                 clock.update_s += time.perf_counter() - t1
             clock.frames_s += t1 - t0
             clock.engine_s += time.perf_counter() - t1
@@ -140,6 +143,20 @@ def track_sequence(
             close()
         if threads:
             _restore_opencv_threads()
+        if overlap:
+            tracker.end_overlap()  # type: ignore[attr-defined]
+
+
+def _start_overlap(tracker: object) -> bool:
+    """Let a DroTrack engine run its correlation filter beside LK on a second thread
+    (``DroTrack.overlap``) where this process has a second core to give it: not inside a
+    parallel job's lane (``video.one_core``: one core each). Boxes are the same either way."""
+    from drotrack_annotate import video
+
+    if not hasattr(tracker, "overlap") or video.in_one_core() or video.usable_cores() < 2:
+        return False
+    tracker.overlap = True  # type: ignore[attr-defined]
+    return True
 
 
 def _one_opencv_thread(tracker: object) -> bool:
