@@ -1,7 +1,7 @@
 """The tool's speed against NanoTrack's, measured as the judges do (``shared/notes/measuring.md``).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_ratio.py [--shared ../shared] [--rounds 3]
-        [--presets angular,hybrid] [--seqs Gull2,car14] [--baseline DIR] [--json OUT]
+        [--presets angular,hybrid] [--seqs Gull2,car14] [--baseline DIR [--baseline DIR2]] [--json OUT]
 
 For each of the six real 1280x720 JPEG sequences of ``<shared>/data``, in each round:
 
@@ -110,7 +110,7 @@ def cell(xs: list[float | None]) -> str:
     return f"{statistics.median(v):.2f} ({min(v):.2f}-{max(v):.2f})" if len(v) > 1 else f"{v[0]:.2f}"
 
 
-def measure(seqs: list[Seq], engines: list[str], rounds: int, nano_dir: Path, baseline: Path | None) -> dict[str, dict[str, list[Timed]]]:
+def measure(seqs: list[Seq], engines: list[str], rounds: int, nano_dir: Path, baselines: dict[str, Path]) -> dict[str, dict[str, list[Timed]]]:
     """``{engine: {sequence: [Timed per round]}}``; the engines include ``NANO``."""
     from drotrack_annotate.video import open_source
 
@@ -127,8 +127,8 @@ def measure(seqs: list[Seq], engines: list[str], rounds: int, nano_dir: Path, ba
                 for e in rot:
                     if e == NANO:
                         runs[e][q.name].append(run_nano(nano_dir, q, frames[q.name]))
-                    elif e.startswith("baseline "):
-                        runs[e][q.name].append(run_cli(baseline, q, e.split(" ", 1)[1], nano_dir, Path(work)))  # type: ignore[arg-type]
+                    elif e.split(" ", 1)[0] in baselines:
+                        runs[e][q.name].append(run_cli(baselines[e.split(" ", 1)[0]], q, e.split(" ", 1)[1], nano_dir, Path(work)))
                     else:
                         runs[e][q.name].append(run_cli(REPO, q, e, nano_dir, Path(work)))
             print(f"round {r + 1}/{rounds} done, load {os.getloadavg()[0]:.2f}", file=sys.stderr, flush=True)
@@ -165,7 +165,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--presets", default="angular,hybrid")
     ap.add_argument("--seqs", default=",".join(SEQUENCES))
-    ap.add_argument("--baseline", type=Path, help="another checkout whose CLI runs `angular` in the same rounds")
+    ap.add_argument("--baseline", type=Path, action="append", default=[],
+                    help="another checkout whose CLI runs `angular` in the same rounds (repeatable: baseline, baseline2, ...)")
     ap.add_argument("--json", type=Path, help="also write the per-round ratios as JSON here")
     args = ap.parse_args()
     shared = args.shared.resolve()
@@ -176,10 +177,12 @@ def main() -> None:
         raise SystemExit(f"Error: unknown sequence {bad[0]!r} (one of {', '.join(SEQUENCES)})" if bad else "Error: --rounds must be >= 1")
     seqs = [q for q in load_sequences(shared / "data") if q.name in want]
     engines = [p for p in args.presets.split(",") if p]
-    if args.baseline is not None:
-        engines.append("baseline angular")
+    baselines = {("baseline" if k == 0 else f"baseline{k + 1}"): d.resolve() for k, d in enumerate(args.baseline)}
+    engines += [f"{b} angular" for b in baselines]
+    for b, d in baselines.items():
+        print(f"{b}: {d}", file=sys.stderr)
     load0 = os.getloadavg()
-    runs = measure(seqs, engines, args.rounds, nano_dir, args.baseline.resolve() if args.baseline else None)
+    runs = measure(seqs, engines, args.rounds, nano_dir, baselines)
     load1 = os.getloadavg()
     s = summary(runs, seqs)
     n = sum(t.frames for t in (runs[NANO][q.name][0] for q in seqs))
