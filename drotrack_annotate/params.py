@@ -511,6 +511,12 @@ class DCFParams:
     learn_psr: float = 5.0  # the filter follows and learns its own peak at this PSR ...
     learn_confidence: float = 0.5  # ... else it is put back on the final box, learnt there at this confidence
     blend: float = 0.0  # when the two agree, this share of the way from the corners' centre to the filter's
+    # When the two agree and at most ``blend_points`` LK points survive (inside the gate above),
+    # the filter's sub-cell peak counts as one more point of the centre's average: 1 / (n + 1)
+    # of the way to it for n points (replaces ``blend``; 0 = off). A small target under blur
+    # keeps one or two corners on a smear, which slide 1-3 px a frame along it while the filter,
+    # on the whole patch, stays within 1 px (wakeboard10 under blur, frames 1-23).
+    blend_points: int = 0
     take_psr: float = 6.0  # LK lost its points: the filter's peak takes the box at this PSR
     override_psr: float = 8.0  # LK holds but disagrees: the filter wins at this PSR (0 = never)
     disagree: float = 0.5  # box sides (sqrt of its area) between the two centres to disagree
@@ -544,6 +550,7 @@ class DCFParams:
         _check(_in(self.learn_confidence, 0.0, 1.0), "dcf.learn_confidence", self.learn_confidence, "in [0, 1]")
         _check(_in(self.learn_psr, 0.0, 100.0), "dcf.learn_psr", self.learn_psr, "in [0, 100]")
         _check(_in(self.blend, 0.0, 1.0), "dcf.blend", self.blend, "in [0, 1]")
+        _check(_int_ge(self.blend_points, 0), "dcf.blend_points", self.blend_points, "an integer >= 0 (0 = off)")
         _check(_in(self.take_psr, 0.0, 100.0), "dcf.take_psr", self.take_psr, "in [0, 100]")
         _check(_in(self.override_psr, 0.0, 100.0), "dcf.override_psr", self.override_psr, "in [0, 100] (0 = never)")
         _check(_in(self.disagree, 0.0, 10.0), "dcf.disagree", self.disagree, "in [0, 10]")

@@ -217,8 +217,38 @@ def test_switch_on_changes_the_boxes_where_it_acts() -> None:
 @pytest.mark.parametrize(
     "field,value",
     [("padding", 0.5), ("min_window", 0.0), ("cell", 0), ("model_side", 8), ("lam", 0.0), ("learning_rate", 1.5),
-     ("take_psr", -1.0), ("psr_high", 1.0), ("scales", 2), ("enabled", "yes"), ("blend", 2.0)],
+     ("take_psr", -1.0), ("psr_high", 1.0), ("scales", 2), ("enabled", "yes"), ("blend", 2.0),
+     ("blend_points", -1), ("blend_points", 1.5)],
 )
 def test_bad_dcf_parameters_are_refused_by_name(field: str, value: object) -> None:
     with pytest.raises(InputError, match=f"dcf.{field}"):
         DroTrackParams.from_dict({"dcf": {field: value}})
+
+
+def test_the_filter_as_one_more_point_steadies_a_blurred_small_target(shared_data) -> None:  # type: ignore[no-untyped-def]
+    """``dcf.blend_points`` (off in ``angular``: it cost wakeboard4 a correction on the plain
+    clips, FAILURES.md ninth round, stress2): wakeboard10 under the stress round's blur (the
+    opening stretch from frame 0, 15-25 px at 1280 wide), the 8x8 rider with one LK point on
+    the smear. LK's point slides 1-4 px a frame along the smear where the filter stays within
+    ~1 px, so with the filter counted as a second point the simulated reviewer corrects fewer
+    of the first 30 frames (6 -> 3 on this code)."""
+    from drotrack_annotate.boxio import read_boxes
+    from drotrack_annotate.effort import simulate_corrections
+    from drotrack_annotate.stress import blur_plan, motion_blur
+
+    d = shared_data / "wakeboard10"
+    files = sorted((d / "img").glob("*.jpg"))
+    gt = read_boxes(d / "wakeboard10.txt", expected=len(files))
+    n = 30
+    first = cv2.imread(str(files[0]))
+    plan = blur_plan(len(files), first.shape[1], 0)  # the whole clip's plan: bench_stress's frames
+    frames = [motion_blur(cv2.imread(str(f)), plan[i]) for i, f in enumerate(files[:n])]
+    assert all(plan[i].length > 10 for i in range(n)), "the opening stretch is no longer blurred"
+
+    def corrections(blend_points: int) -> int:
+        t = DroTrack(DroTrackParams.from_dict({"dcf": {"blend_points": blend_points}}, preset("angular")))
+        return simulate_corrections("x", t.init, lambda f: t.update(f).box, enumerate(frames), gt[:n]).corrections
+
+    off, on = corrections(0), corrections(1)
+    assert off >= 4, f"the blur no longer costs the default corrections ({off}): the test proves nothing"
+    assert on <= off - 2, (off, on)

@@ -375,9 +375,11 @@ class DroTrack:
             if math.hypot(dx, dy) > p.dcf.disagree * math.sqrt(self._w * self._h):
                 cx, cy = ddet.centre[0] * self.s, ddet.centre[1] * self.s
                 overridden = True
-            elif p.dcf.blend > 0:
-                # They agree: the filter's sub-cell peak and the corners' centre, averaged.
-                cx, cy = cx + p.dcf.blend * dx, cy + p.dcf.blend * dy
+            elif 0 < fdiag.survived <= p.dcf.blend_points or p.dcf.blend > 0:
+                # They agree: the filter's sub-cell peak and the corners' centre, averaged (as
+                # one more point beside LK's few survivors with ``blend_points``).
+                b = 1.0 / (fdiag.survived + 1) if 0 < fdiag.survived <= p.dcf.blend_points else p.dcf.blend
+                cx, cy = cx + b * dx, cy + b * dy
 
         # -- stage 6: relative angular scaling (size from the motion of the centre)
         t = time.perf_counter()
