@@ -511,11 +511,14 @@ class DCFParams:
     learn_psr: float = 5.0  # the filter follows and learns its own peak at this PSR ...
     learn_confidence: float = 0.5  # ... else it is put back on the final box, learnt there at this confidence
     blend: float = 0.0  # when the two agree, this share of the way from the corners' centre to the filter's
-    # When the two agree and at most ``blend_points`` LK points survive (inside the gate above),
-    # the filter's sub-cell peak counts as one more point of the centre's average: 1 / (n + 1)
-    # of the way to it for n points (replaces ``blend``; 0 = off). A small target under blur
-    # keeps one or two corners on a smear, which slide 1-3 px a frame along it while the filter,
-    # on the whole patch, stays within 1 px (wakeboard10 under blur, frames 1-23).
+    # When the two agree, at most ``blend_points`` LK points survive (inside the gate above) and
+    # the filter's PSR reaches ``psr_high``, its sub-cell peak counts as one more point of the
+    # centre's average: 1 / (n + 1) of the way to it for n points (replaces ``blend``; 0 = off).
+    # A small target under blur keeps one corner on a smear, which slides 1-4 px a frame along
+    # it while the filter, on the whole patch, stays within ~1 px (wakeboard10 under blur, frames
+    # 1-23). Off: 1 saves corrections under blur (3.96 -> 3.84 /100) and zoomin (3.90 -> 3.71),
+    # the plain six's corrections are the same on all six, but Gull2's OPE falls (P@20 0.857 ->
+    # 0.789; FAILURES.md, ninth round: stress2).
     blend_points: int = 0
     take_psr: float = 6.0  # LK lost its points: the filter's peak takes the box at this PSR
     override_psr: float = 8.0  # LK holds but disagrees: the filter wins at this PSR (0 = never)

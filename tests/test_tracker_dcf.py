@@ -226,8 +226,8 @@ def test_bad_dcf_parameters_are_refused_by_name(field: str, value: object) -> No
 
 
 def test_the_filter_as_one_more_point_steadies_a_blurred_small_target(shared_data) -> None:  # type: ignore[no-untyped-def]
-    """``dcf.blend_points`` (off in ``angular``: it cost wakeboard4 a correction on the plain
-    clips, FAILURES.md ninth round, stress2): wakeboard10 under the stress round's blur (the
+    """``dcf.blend_points`` (off in ``angular``: the plain six's corrections unchanged, but
+    Gull2's OPE lower; FAILURES.md ninth round, stress2): wakeboard10 under the stress round's blur (the
     opening stretch from frame 0, 15-25 px at 1280 wide), the 8x8 rider with one LK point on
     the smear. LK's point slides 1-4 px a frame along the smear where the filter stays within
     ~1 px, so with the filter counted as a second point the simulated reviewer corrects fewer

@@ -375,10 +375,12 @@ class DroTrack:
             if math.hypot(dx, dy) > p.dcf.disagree * math.sqrt(self._w * self._h):
                 cx, cy = ddet.centre[0] * self.s, ddet.centre[1] * self.s
                 overridden = True
-            elif 0 < fdiag.survived <= p.dcf.blend_points or p.dcf.blend > 0:
+            elif (as_point := 0 < fdiag.survived <= p.dcf.blend_points and ddet.psr >= p.dcf.psr_high) or p.dcf.blend > 0:
                 # They agree: the filter's sub-cell peak and the corners' centre, averaged (as
-                # one more point beside LK's few survivors with ``blend_points``).
-                b = 1.0 / (fdiag.survived + 1) if 0 < fdiag.survived <= p.dcf.blend_points else p.dcf.blend
+                # one more point beside LK's few survivors with ``blend_points``, while the
+                # filter's PSR maps to full confidence: at 6-10 it is its own drifting track,
+                # wakeboard4 183, 10 px off where LK's one point was 4).
+                b = 1.0 / (fdiag.survived + 1) if as_point else p.dcf.blend
                 cx, cy = cx + b * dx, cy + b * dy
 
         # -- stage 6: relative angular scaling (size from the motion of the centre)
