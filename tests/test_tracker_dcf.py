@@ -228,7 +228,7 @@ def test_bad_dcf_parameters_are_refused_by_name(field: str, value: object) -> No
 def test_the_filter_as_one_more_point_steadies_a_blurred_small_target(shared_data) -> None:  # type: ignore[no-untyped-def]
     """``dcf.blend_points`` (off in ``angular``: the plain six's corrections unchanged, but
     Gull2's OPE lower; FAILURES.md ninth round, stress2): wakeboard10 under the stress round's blur (the
-    opening stretch from frame 0, 15-25 px at 1280 wide), the 8x8 rider with one LK point on
+    opening stretch from frame 0, 9-21 px here), the 8x8 rider with one LK point on
     the smear. LK's point slides 1-4 px a frame along the smear where the filter stays within
     ~1 px, so with the filter counted as a second point the simulated reviewer corrects fewer
     of the first 30 frames (6 -> 3 on this code)."""
@@ -243,7 +243,7 @@ def test_the_filter_as_one_more_point_steadies_a_blurred_small_target(shared_dat
     first = cv2.imread(str(files[0]))
     plan = blur_plan(len(files), first.shape[1], 0)  # the whole clip's plan: bench_stress's frames
     frames = [motion_blur(cv2.imread(str(f)), plan[i]) for i, f in enumerate(files[:n])]
-    assert all(plan[i].length > 10 for i in range(n)), "the opening stretch is no longer blurred"
+    assert all(plan[i].length > 8 for i in range(n)), "the opening stretch is no longer blurred"
 
     def corrections(blend_points: int) -> int:
         t = DroTrack(DroTrackParams.from_dict({"dcf": {"blend_points": blend_points}}, preset("angular")))
