@@ -234,6 +234,8 @@ class HybridEngine:
         self._dt = DroTrack(params, weights, fps=fps)
         self.params = self._dt.params
         self.hp = hybrid or HybridParams()
+        self._queue_signals = True
+        self.queue_signals = True  # (the setter: DroTrack's own spill/edges off, below)
         self._tmpl: Template | None = None
         self._last: Box | None = None  # the last box the hybrid output
         self._size: tuple[float, float] = (1.0, 1.0)  # NanoTrack's own estimate of the target's size
@@ -257,6 +259,22 @@ class HybridEngine:
         self._f = 0
 
     @property
+    def queue_signals(self) -> bool:
+        """Whether the review queue's box-extent signals are measured (``DroTrack.queue_signals``:
+        ``track`` writing only boxes sets it False; every box, status and confidence is the same)."""
+        return self._queue_signals
+
+    @queue_signals.setter
+    def queue_signals(self, on: bool) -> None:
+        self._queue_signals = bool(on)
+        # With ``output_extent`` the queue reads the hybrid's spill/edges of its output box in
+        # place of DroTrack's (review_queue.diagnostic_signals), so DroTrack's own, on a box the
+        # hybrid does not output, are never read: 2-4 ms a frame of work for nothing (~7 % of
+        # the hybrid's time on car14 / truck4_1 / wakeboard4). Without this property the CLI's
+        # ``track`` could not switch the hybrid's off either, as it does DroTrack's.
+        self._dt.queue_signals = self._queue_signals and not self.hp.output_extent
+
+    @property
     def cnn_available(self) -> bool:
         return self._dt.cnn_available
 
@@ -270,7 +288,8 @@ class HybridEngine:
         self._tmpl = self._nets.template(frame, box)
         self._ref = box_hist(frame, box)
         # The colour model behind the spill: not built where the queue is not to read the spill.
-        self._lik = extent.target_likelihood(frame, box) if self.hp.output_extent and self.hp.spill_to_queue else None
+        self._lik = (extent.target_likelihood(frame, box)
+                     if self.hp.output_extent and self.hp.spill_to_queue and self._queue_signals else None)
         ms = (time.perf_counter() - t0) * 1000.0
         self._last, self._since_check, self._follow, self._lost_for, self._trust, self._f = res.box, 0, 0, 0, 1.0, 0
         self._level = 1.0
@@ -307,7 +326,7 @@ class HybridEngine:
 
     def _extent(self, frame: np.ndarray, h: HybridDiagnostics, b: Box | None) -> tuple[HybridDiagnostics, float]:
         """``h`` with the spill/edge signals of the output box ``b`` (when on), and the ms spent."""
-        if b is None or not self.hp.output_extent:
+        if b is None or not self.hp.output_extent or not self._queue_signals:
             return h, 0.0
         t0 = time.perf_counter()
         sp = extent.spill(frame, b, self._lik) if self._lik is not None else float("nan")
