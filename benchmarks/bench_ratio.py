@@ -1,7 +1,7 @@
 """The tool's speed against NanoTrack's, measured as the judges do (``shared/notes/measuring.md``).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_ratio.py [--shared ../shared] [--rounds 3]
-        [--presets angular,hybrid] [--seqs Gull2,car14] [--baseline DIR] [--json OUT]
+        [--presets angular,hybrid] [--seqs Gull2,car14] [--baseline DIR [--baseline-presets hybrid]] [--json OUT]
 
 For each of the six real 1280x720 JPEG sequences of ``<shared>/data``, in each round:
 
@@ -166,6 +166,7 @@ def main() -> None:
     ap.add_argument("--presets", default="angular,hybrid")
     ap.add_argument("--seqs", default=",".join(SEQUENCES))
     ap.add_argument("--baseline", type=Path, help="another checkout whose CLI runs `angular` in the same rounds")
+    ap.add_argument("--baseline-presets", default="angular", help="the presets the --baseline checkout runs (e.g. hybrid: a before/after A/B)")
     ap.add_argument("--json", type=Path, help="also write the per-round ratios as JSON here")
     args = ap.parse_args()
     shared = args.shared.resolve()
@@ -177,7 +178,7 @@ def main() -> None:
     seqs = [q for q in load_sequences(shared / "data") if q.name in want]
     engines = [p for p in args.presets.split(",") if p]
     if args.baseline is not None:
-        engines.append("baseline angular")
+        engines += [f"baseline {p}" for p in args.baseline_presets.split(",") if p]
     load0 = os.getloadavg()
     runs = measure(seqs, engines, args.rounds, nano_dir, args.baseline.resolve() if args.baseline else None)
     load1 = os.getloadavg()

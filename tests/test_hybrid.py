@@ -389,3 +389,32 @@ def test_the_queue_ranks_the_few_px_failures_better_with_the_colour_level_and_th
     off, boxes_off = _queue_auroc(shared_data, nanotrack_dir, seq, hist_relative=False, px_floor=0.0)
     assert boxes_on == boxes_off
     assert on > off + gain
+
+
+def test_the_extent_signals_are_measured_once_and_not_at_all_where_track_writes_only_boxes(shared_data: Path, nanotrack_dir: Path) -> None:
+    """truck4_1, 20 frames: inside the hybrid DroTrack's own spill/edges (on a box the hybrid
+    does not output, and which the queue does not read) are not measured, the output box's are;
+    ``queue_signals`` off (``track`` writing boxes only: it looks for the attribute) measures
+    neither. Every box, status and confidence is the same three ways."""
+    from drotrack_annotate.tracker.engines import make_engine
+
+    frames, gt = _clip(shared_data, "truck4_1", 20)
+    assert make_engine("hybrid", nano_dir=nanotrack_dir).queue_signals is True  # type: ignore[union-attr]
+    runs = []
+    for signals in (True, False):
+        eng = HybridEngine(engine_params("hybrid"), nano_dir=nanotrack_dir)
+        eng.queue_signals = signals
+        assert eng._dt.queue_signals is False  # type: ignore[attr-defined]
+        eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+        runs.append([eng.update(f) for f in frames[1:]])
+    on, off = runs
+    for a, b in zip(on, off):
+        assert a.box == b.box and a.status == b.status and a.confidence == b.confidence
+        assert math.isnan(a.diagnostics.confidence.edges) and math.isnan(a.diagnostics.confidence.spill)  # type: ignore[attr-defined]
+        assert math.isfinite(a.diagnostics.hybrid.edges)  # type: ignore[attr-defined]
+        assert math.isnan(b.diagnostics.hybrid.edges)  # type: ignore[attr-defined]
+    # Without the output box's own signals, DroTrack's are the queue's: measured again.
+    eng = HybridEngine(engine_params("hybrid"), nano_dir=nanotrack_dir, hybrid=HybridParams(output_extent=False))
+    assert eng._dt.queue_signals is True  # type: ignore[attr-defined]
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    assert math.isfinite(eng.update(frames[1]).diagnostics.confidence.edges)  # type: ignore[attr-defined]

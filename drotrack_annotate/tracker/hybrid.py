@@ -47,7 +47,7 @@ import numpy as np
 
 from drotrack_annotate.errors import InputError
 from drotrack_annotate.params import DroTrackParams
-from drotrack_annotate.review_queue import box_iou
+from drotrack_annotate.review_queue import box_iou, shifted_iou
 from drotrack_annotate.tracker.corners import hist_similarity
 from drotrack_annotate.tracker import extent
 from drotrack_annotate.tracker.diagnostics import FrameDiagnostics, FrameResult, _Diag
@@ -136,13 +136,27 @@ class HybridParams:
     # checks (DroTrack's drift over the gap, in px). The queue turns it into the IoU the box
     # would lose at that error (review_queue.shifted_iou): comparable across target sizes.
     px_floor: float = 1.5
+    # The periodic check's spacing from the drift it is there to catch (``drift_budget``; 0 =
+    # off: every ``check_every`` frames). After a check that agreed with a confident DroTrack,
+    # the next is put off one frame at a time, up to ``max_check_every``, while the drift
+    # measured between the last two checks (the change of NanoTrack's offset from DroTrack, px
+    # per frame, NanoTrack's own jitter included) would cost the box at most this much IoU over
+    # the longer gap (review_queue.shifted_iou): a 150 px boat drifting a pixel a frame loses
+    # 0.02 over 3 frames, an 11 px truck 0.5. The error counted is ``drift_floor`` px (either
+    # tracker's and the annotation's pixel and a half, as ``px_floor``) plus the drift over the
+    # gap: one pair of checks that happened to agree to a tenth of a pixel is no measured rate
+    # (without the floor truck4_1's checks spread out and its AUC fell 0.57 -> 0.32). Any other
+    # check (disagreement, an unsure DroTrack) brings the spacing back to ``check_every``.
+    drift_budget: float = 0.0
+    drift_floor: float = 1.5
+    max_check_every: int = 8
 
     def __post_init__(self) -> None:
-        for name in ("lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
+        for name in ("drift_budget", "lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be in [0, 1]")
-        for name in ("check_every", "unsure_every", "follow_up"):
+        for name in ("check_every", "unsure_every", "follow_up", "max_check_every"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
@@ -151,7 +165,7 @@ class HybridParams:
         for name in ("output_extent", "verdict_overlap", "spill_to_queue", "hist_to_queue", "hist_relative"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"parameter hybrid.{name}={getattr(self, name)!r}: must be true or false")
-        for name in ("max_jump", "smooth_jump", "check_cells_from", "verdict_lookalike", "px_floor"):
+        for name in ("max_jump", "smooth_jump", "check_cells_from", "verdict_lookalike", "px_floor", "drift_floor"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1000.0:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be a number in [0, 1000]")
@@ -255,6 +269,9 @@ class HybridEngine:
         self._hists: list[float] = []  # DroTrack's histogram similarity on this run's DroTrack boxes, sorted
         self._nano_off: tuple[float, float] | None = None  # NanoTrack's centre minus DroTrack's at the last check
         self._off_moved = 0.0  # how far that offset moved between the last two checks (px)
+        self._off_at = 0  # the frame of the last such check
+        self._off_gap = 1  # frames between the last two such checks
+        self._gap = self.hp.check_every  # frames to the next periodic check (``drift_budget``)
         self.consulted_frames: list[int] = []  # frames (since init) NanoTrack was run on
         self._f = 0
 
@@ -295,6 +312,7 @@ class HybridEngine:
         self._level = 1.0
         self._decoy, self._decoy_at, self._seconds = None, 0, []
         self._hists, self._nano_off, self._off_moved = [], None, 0.0
+        self._off_at, self._off_gap, self._gap = 0, 1, self.hp.check_every
         self._size, self._offset, self._size_at, self._vel = (box.w, box.h), (0.0, 0.0), 0, (0.0, 0.0)
         self.consulted_frames = []
         h = HybridDiagnostics(consulted=True, why="init", nano_score=1.0, nano_box=list(box.as_tuple()), source="drotrack", ms_nano=ms,
@@ -312,7 +330,7 @@ class HybridEngine:
             return "drotrack uncertain"
         if d.confidence < hp.consult_below and due >= hp.unsure_every:
             return f"drotrack confidence {d.confidence:.2f}"
-        if hp.check_every and due >= hp.check_every:
+        if hp.check_every and due >= max(self._gap, hp.check_every):
             return "periodic check"
         return ""
 
@@ -357,7 +375,21 @@ class HybridEngine:
         off = (n.cx - d.cx, n.cy - d.cy)
         if self._nano_off is not None:
             self._off_moved = math.hypot(off[0] - self._nano_off[0], off[1] - self._nano_off[1])
-        self._nano_off = off
+            self._off_gap = max(1, self._f - self._off_at)
+        self._nano_off, self._off_at = off, self._f
+
+    def _next_gap(self, decision: str, confident: bool) -> int:
+        """Frames to the next periodic check (``drift_budget``): longer while the drift measured
+        between the last two checks would cost the box at most the budget's IoU over the gap."""
+        hp = self.hp
+        if not hp.drift_budget or decision != "agree" or not confident or self._nano_off is None:
+            return hp.check_every
+        rate = self._off_moved / self._off_gap  # px a frame
+        w, h = self._size
+        g = hp.check_every
+        while g < hp.max_check_every and 1.0 - shifted_iou(w, h, hp.drift_floor + rate * (g + 1)) <= hp.drift_budget:
+            g += 1
+        return g
 
     def _jump(self, b: Box | None) -> float:
         """How far ``b``'s centre is from the last output box moved on by its velocity, in
@@ -501,6 +533,7 @@ class HybridEngine:
             self._trust = v
             self._level += 0.1 * (r.score - self._level)
         conf = self._trust if box is not None else 0.0
+        self._gap = self._next_gap(decision, d.box is not None and d.status is TrackStatus.TRACKING and d.confidence >= hp.consult_below)
         status = TrackStatus.LOST if box is None else (TrackStatus.UNCERTAIN if conf < 0.5 else TrackStatus.TRACKING)
         self._moved(box)
         self._lost_for = 0 if box is not None else self._lost_for + 1
