@@ -87,7 +87,7 @@ def test_nano_runs_only_on_the_scheduled_frames(shared_data: Path, nanotrack_dir
     every 2nd while DroTrack is unsure, and on no other frame."""
     frames, gt = _clip(shared_data, "boat1", 25)
     dt = _Scripted(gt, unsure={10, 11, 12, 13})
-    eng = _hybrid(nanotrack_dir, dt, check_every=3, unsure_every=2)
+    eng = _hybrid(nanotrack_dir, dt, check_every=3, unsure_every=2, drift_budget=0.0)  # (the spacing by drift: below)
     eng.init(frames[0], gt[0])  # type: ignore[arg-type]
     out = [eng.update(f) for f in frames[1:]]
     expected = [3, 6, 9, 11, 13, 16, 19, 22]
@@ -418,3 +418,38 @@ def test_the_extent_signals_are_measured_once_and_not_at_all_where_track_writes_
     assert eng._dt.queue_signals is True  # type: ignore[attr-defined]
     eng.init(frames[0], gt[0])  # type: ignore[arg-type]
     assert math.isfinite(eng.update(frames[1]).diagnostics.confidence.edges)  # type: ignore[attr-defined]
+
+
+def test_the_periodic_checks_are_spaced_by_the_drift_they_catch(shared_data: Path, nanotrack_dir: Path) -> None:
+    """DroTrack confident on the ground truth: on boat1's 155x319 px boat the drift measured
+    between checks (NanoTrack's offset from DroTrack) costs the box under ``drift_budget``'s IoU
+    over longer gaps, and the checks spread out (up to ``max_check_every``); on truck4_1's 11x8
+    px truck the 1.5 px floor alone costs more, and the checks stay every 3rd frame; with the
+    budget 0 both are every 3rd frame."""
+    frames, gt = _clip(shared_data, "boat1", 40)
+    eng = _hybrid(nanotrack_dir, _Scripted(gt))
+    eng.init(frames[0], gt[0])  # type: ignore[arg-type]
+    out = [eng.update(f) for f in frames[1:]]
+    gaps = np.diff([0, *eng.consulted_frames])
+    assert gaps.min() >= 3 and gaps.max() > 3 and gaps.max() <= HybridParams().max_check_every
+    assert len(eng.consulted_frames) < 13
+    assert min(box_iou(r.box, g) for r, g in zip(out, gt[1:], strict=True)) >= 0.7  # type: ignore[arg-type]
+    off = _hybrid(nanotrack_dir, _Scripted(gt), drift_budget=0.0)
+    off.init(frames[0], gt[0])  # type: ignore[arg-type]
+    for f in frames[1:]:
+        off.update(f)
+    assert off.consulted_frames == list(range(3, 40, 3))
+    frames, gt = _clip(shared_data, "truck4_1", 30)
+    truck = _hybrid(nanotrack_dir, _Scripted(gt))
+    truck.init(frames[0], gt[0])  # type: ignore[arg-type]
+    for f in frames[1:]:
+        truck.update(f)
+    assert truck.consulted_frames == list(range(3, 30, 3))
+
+
+def test_bad_drift_spacing_values_are_refused() -> None:
+    from drotrack_annotate.errors import InputError
+
+    for bad in ({"drift_budget": 1.5}, {"drift_budget": -0.1}, {"drift_floor": -1.0}, {"max_check_every": -1}, {"max_check_every": 2.5}):
+        with pytest.raises(InputError):
+            HybridParams(**bad)  # type: ignore[arg-type]

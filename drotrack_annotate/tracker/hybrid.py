@@ -7,7 +7,9 @@ at DroTrack's box? A search is made
 
 * on every frame where DroTrack is lost;
 * every ``unsure_every`` frames while DroTrack is uncertain or below ``consult_below``;
-* every ``check_every`` frames anyway (verification of a confident DroTrack);
+* every ``check_every`` frames anyway (verification of a confident DroTrack), spaced out up
+  to ``max_check_every`` while the drift measured between checks costs a large box little
+  IoU (``drift_budget``);
 * on the ``follow_up`` frames after they disagreed or NanoTrack took over.
 
 The search is centred on DroTrack's box (or, DroTrack lost, on the last box the hybrid stood
@@ -147,7 +149,7 @@ class HybridParams:
     # gap: one pair of checks that happened to agree to a tenth of a pixel is no measured rate
     # (without the floor truck4_1's checks spread out and its AUC fell 0.57 -> 0.32). Any other
     # check (disagreement, an unsure DroTrack) brings the spacing back to ``check_every``.
-    drift_budget: float = 0.0
+    drift_budget: float = 0.1
     drift_floor: float = 1.5
     max_check_every: int = 8
 
