@@ -142,7 +142,7 @@ def test_disagreement_lowers_the_confidence_and_enters_the_queue(shared_data: Pa
 
     frames, gt = _clip(shared_data, "boat1", 16)
     dt = _Scripted(gt, wrong={9, 10, 11})
-    eng = _hybrid(nanotrack_dir, dt, check_every=3)
+    eng = _hybrid(nanotrack_dir, dt, check_every=3, drift_budget=0.0)  # a check on frame 9
     eng.init(frames[0], gt[0])  # type: ignore[arg-type]
     out = {i: eng.update(frames[i]) for i in range(1, 16)}
     h9 = out[9].diagnostics.hybrid  # type: ignore[attr-defined]
@@ -256,7 +256,7 @@ def test_a_confident_drotrack_is_checked_on_the_smaller_map_a_lost_one_on_the_fu
     the checks on the small map still agree with DroTrack's right box."""
     frames, gt = _clip(shared_data, "boat1", 16)
     dt = _Scripted(gt, lost={8, 9, 10})
-    eng = _hybrid(nanotrack_dir, dt)
+    eng = _hybrid(nanotrack_dir, dt, drift_budget=0.0)  # checks on frames 3 and 6
     cells: dict[int, int] = {}
     search = eng._nets.search
 
