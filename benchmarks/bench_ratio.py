@@ -1,7 +1,7 @@
 """The tool's speed against NanoTrack's, measured as the judges do (``shared/notes/measuring.md``).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_ratio.py [--shared ../shared] [--rounds 3]
-        [--presets angular,hybrid] [--seqs Gull2,car14] [--baseline DIR [--baseline DIR2]] [--json OUT]
+        [--presets angular,hybrid] [--seqs Gull2,car14] [--baseline DIR [--baseline DIR2]] [--baseline-presets hybrid] [--json OUT]
 
 For each of the six real 1280x720 JPEG sequences of ``<shared>/data``, in each round:
 
@@ -166,7 +166,8 @@ def main() -> None:
     ap.add_argument("--presets", default="angular,hybrid")
     ap.add_argument("--seqs", default=",".join(SEQUENCES))
     ap.add_argument("--baseline", type=Path, action="append", default=[],
-                    help="another checkout whose CLI runs `angular` in the same rounds (repeatable: baseline, baseline2, ...)")
+                    help="another checkout whose CLI runs --baseline-presets in the same rounds (repeatable: baseline, baseline2, ...)")
+    ap.add_argument("--baseline-presets", default="angular", help="the presets the --baseline checkouts run (e.g. hybrid: a before/after A/B)")
     ap.add_argument("--json", type=Path, help="also write the per-round ratios as JSON here")
     args = ap.parse_args()
     shared = args.shared.resolve()
@@ -178,7 +179,7 @@ def main() -> None:
     seqs = [q for q in load_sequences(shared / "data") if q.name in want]
     engines = [p for p in args.presets.split(",") if p]
     baselines = {("baseline" if k == 0 else f"baseline{k + 1}"): d.resolve() for k, d in enumerate(args.baseline)}
-    engines += [f"{b} angular" for b in baselines]
+    engines += [f"{b} {p}" for b in baselines for p in args.baseline_presets.split(",") if p]
     for b, d in baselines.items():
         print(f"{b}: {d}", file=sys.stderr)
     load0 = os.getloadavg()
