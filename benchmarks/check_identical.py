@@ -26,20 +26,28 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def _clock(name: str) -> bool:
+    """A wall-clock field (different on every run): ``timing``, ``ms``, ``ms_nano``..."""
+    return name in ("timing", "ms") or name.startswith("ms_")
+
+
 def flatten(res: Any) -> dict[str, str]:
     """``{field path: repr}`` of a ``FrameResult`` (box, status, confidence, its diagnostics,
-    recursively), the wall-clock figures left out (``timing``, the recovery's ``ms``). Defined
+    recursively), the wall-clock figures left out (``timing``, the recovery's ``ms``, the
+    hybrid's ``ms_*``). Defined
     here, not in the library, so that a baseline from before this script is flattened the same
     way (the baseline's process runs this file with its own package)."""
     dc = dataclasses
     out: dict[str, str] = {}
     if dc.is_dataclass(res) and not isinstance(res, type):
         for f in dc.fields(res):
-            if f.name not in ("timing", "ms"):
+            if not _clock(f.name):
                 out.update({f"{f.name}.{k}" if k else f.name: v for k, v in flatten(getattr(res, f.name)).items()})
     elif isinstance(res, dict):
         for k in sorted(res, key=str):
-            if k not in ("timing", "ms"):
+            if not _clock(str(k)):
                 out.update({f"{k}.{kk}" if kk else str(k): v for kk, v in flatten(res[k]).items()})
     elif isinstance(res, (list, tuple)):
         for i, v in enumerate(res):
@@ -92,6 +100,8 @@ def main() -> int:
     ap.add_argument("--dump-json", type=Path, help=argparse.SUPPRESS)  # the baseline's subprocess
     a = ap.parse_args()
     seqs = a.seqs.split(",")
+    # `hybrid` / `nano` need NanoTrack's model files: the shared copy unless the user set theirs.
+    os.environ.setdefault("DROTRACK_NANOTRACK_DIR", str(a.shared / "models" / "nanotrackv2"))
     if a.dump_json is not None:
         a.dump_json.write_text(json.dumps(dump(a.shared, a.preset, seqs, not a.no_queue_signals)))
         return 0

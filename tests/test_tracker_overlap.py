@@ -115,3 +115,37 @@ def test_track_sequence_overlaps_where_a_core_is_free(shared_data: Path, monkeyp
     assert on == one == lane
     # The loop's CPU figure counts the overlap thread's work too (the judges' CPU ratio).
     assert eng_on.worker_cpu_s > 0 and clock_on.update_cpu_s >= eng_on.worker_cpu_s
+
+
+def test_the_hybrid_overlaps_its_drotrack_and_tracks_the_same(shared_data: Path, nanotrack_dir: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hybrid``'s DroTrack gets the second thread too (through ``track_sequence``, as the CLI,
+    sessions and the UI run it): the same boxes, statuses and confidences as without it, and
+    NanoTrack runs only after DroTrack's update, whose detection ends inside it."""
+    from drotrack_annotate.tracker.engines import engine_params
+    from drotrack_annotate.tracker.hybrid import HybridEngine
+
+    flatten = _flatten()
+    gt = read_boxes(shared_data / "wakeboard4" / "wakeboard4.txt")
+
+    def run(cores: int) -> tuple[list, HybridEngine]:
+        monkeypatch.setattr(video, "usable_cores", lambda: cores)
+        eng = HybridEngine(engine_params("hybrid"), nano_dir=nanotrack_dir)
+        inner = eng._dt.update
+        seen: list[bool] = []
+
+        def update(frame):  # type: ignore[no-untyped-def]
+            seen.append(eng.overlap)
+            return inner(frame)  # (its detection joined inside it: test_a_frame_that_ends_early...)
+
+        eng._dt.update = update  # type: ignore[method-assign]
+        with open_source(shared_data / "wakeboard4" / "img") as src:
+            out = [flatten(r) for _i, r in track_sequence(src, gt[0], stop=60, tracker=eng)]
+        assert all(seen) == (cores > 1) and any(seen) == (cores > 1)
+        assert not eng.overlap
+        return out, eng
+
+    on, eng_on = run(2)
+    off, eng_off = run(1)
+    assert on == off
+    assert eng_on.worker_cpu_s > 0 and eng_off.worker_cpu_s == 0

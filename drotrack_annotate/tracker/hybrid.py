@@ -294,6 +294,26 @@ class HybridEngine:
         self._dt.queue_signals = self._queue_signals and not self.hp.output_extent
 
     @property
+    def overlap(self) -> bool:
+        """Whether the DroTrack inside runs its correlation filter beside LK on a second thread
+        (``DroTrack.overlap``; ``run.track_sequence`` sets it where a second core is free). Its
+        detection ends inside DroTrack's own ``update``, before NanoTrack runs, so the two never
+        compete for the cores, and every box is the same either way."""
+        return self._dt.overlap
+
+    @overlap.setter
+    def overlap(self, on: bool) -> None:
+        self._dt.overlap = bool(on)
+
+    def end_overlap(self) -> None:
+        self._dt.end_overlap()
+
+    @property
+    def worker_cpu_s(self) -> float:
+        """CPU seconds the overlap's thread spent (``DroTrack.worker_cpu_s``)."""
+        return self._dt.worker_cpu_s
+
+    @property
     def cnn_available(self) -> bool:
         return self._dt.cnn_available
 
