@@ -92,6 +92,10 @@ class QueueItem:
     score: float
     reasons: tuple[str, ...]
     track_id: int = 0
+    # The score that decides whether the frame belongs to a run of suspicious frames
+    # (:func:`mark_failure_starts`); None: ``score``. Leaves out the terms that are a prior
+    # for the whole clip rather than a sign of this frame (``px_in_runs``).
+    run_score: float | None = None
 
 
 def box_iou(a: Box, b: Box) -> float:
@@ -167,6 +171,10 @@ def diagnostic_signals(diags: Sequence[Mapping]) -> dict[str, float]:
         pe = _num(hyb.get("px_error")) if isinstance(hyb, Mapping) else None
         if pe is not None:
             out["px_error"] = max(out.get("px_error", pe), pe)
+            if hyb.get("px_in_runs") is False:
+                out["px_in_runs"] = 0.0
+        if isinstance(hyb, Mapping) and hyb.get("lead_after_key") is False:
+            out["key_start"] = 0.0
         rh = _num(hyb.get("ref_hist")) if isinstance(hyb, Mapping) and colour and not relative else None
         if rh is not None:  # the output box against the reviewer's first box (hybrid)
             out["hist"] = min(out.get("hist", rh), rh)
@@ -181,7 +189,7 @@ def score_frames(
     """Score every proposed, unreviewed frame of one track, each failure's first frame raised
     to lead it (:func:`mark_failure_starts`); unsorted, ``score > 0`` only. See
     :func:`signal_scores` for ``labels`` and ``extras``."""
-    return mark_failure_starts(signal_scores(labels, extras, track_id), labels)
+    return mark_failure_starts(signal_scores(labels, extras, track_id), labels, extras)
 
 
 def signal_scores(
@@ -213,6 +221,7 @@ def signal_scores(
         while ki < len(keys) and keys[ki] < f:
             ki += 1
         score = 0.0
+        prior = 0.0  # the part of the score that does not count toward a run (``run_score``)
         reasons: list[str] = []
         if lab.status is TrackStatus.LOST:
             score += LOST_WEIGHT
@@ -251,6 +260,8 @@ def signal_scores(
         if pe is not None and lab.box is not None:
             loss = 1.0 - shifted_iou(lab.box.w, lab.box.h, max(pe, 0.0))
             score += PX_ERROR_WEIGHT * loss
+            if ex.get("px_in_runs") == 0.0:
+                prior += PX_ERROR_WEIGHT * loss
             if loss >= 0.3:
                 reasons.append(f"{pe:.1f} px off would cost this box IoU {loss:.2f}")
         piou = ex.get("peer_iou")
@@ -303,21 +314,29 @@ def signal_scores(
         if score > 0 and not reasons and lab.confidence is not None:
             reasons.append(f"confidence {lab.confidence:.2f}")
         if score > 0:
-            out.append(QueueItem(f, round(score, 4), tuple(reasons), track_id))
+            out.append(QueueItem(f, round(score, 4), tuple(reasons), track_id, round(score - prior, 4) if prior else None))
     return out
 
 
-def mark_failure_starts(items: Sequence[QueueItem], labels: Sequence[FrameLabel]) -> list[QueueItem]:
+def mark_failure_starts(items: Sequence[QueueItem], labels: Sequence[FrameLabel],
+                        extras: Mapping[int, Mapping[str, float]] | None = None) -> list[QueueItem]:
     """Raise the first frame of every run of two or more suspicious frames (lost, uncertain,
     or scoring ``RUN_SCORE`` or more; keyframes end a run) just above the run's worst score, with the
-    reason "failure starts" and the run's extent."""
+    reason "failure starts" and the run's extent. A run whose first frame follows a drawn box
+    and says ``key_start`` 0 (the hybrid's ``lead_after_key`` off) is not raised: the
+    tracker restarted on that box a frame before, so its first frame is the run's likeliest
+    right one, and its frames rank by their own scores."""
     by = {it.frame: it for it in items}
+    extras = extras or {}
+
+    def run_score(it: QueueItem) -> float:
+        return it.score if it.run_score is None else it.run_score
 
     def suspicious(f: int) -> bool:
         lab, it = labels[f], by.get(f)
         if it is None:
             return False
-        return lab.status in (TrackStatus.LOST, TrackStatus.UNCERTAIN) or it.score >= RUN_SCORE
+        return lab.status in (TrackStatus.LOST, TrackStatus.UNCERTAIN) or run_score(it) >= RUN_SCORE
 
     out = dict(by)
     out_starts: set[int] = set()
@@ -333,13 +352,18 @@ def mark_failure_starts(items: Sequence[QueueItem], labels: Sequence[FrameLabel]
             f += 1
             continue
         # A tracker drifts before it doubts: the run starts where the score began to rise.
-        while f > 0 and (f - 1) in by and not labels[f - 1].is_keyframe and by[f - 1].score >= RUN_SCORE * LEAD_IN and (f - 1) not in out_starts:
+        while f > 0 and (f - 1) in by and not labels[f - 1].is_keyframe and run_score(by[f - 1]) >= RUN_SCORE * LEAD_IN and (f - 1) not in out_starts:
             f -= 1
+        prev = labels[f - 1] if f > 0 else None
+        if prev is not None and prev.is_keyframe and prev.box is not None and extras.get(f, {}).get("key_start") == 0.0:
+            out_starts.update(range(f, e + 1))
+            f = e + 1
+            continue
         worst = max(by[g].score for g in range(f, e + 1))
         it = by[f]
         what = "lost" if all(labels[g].status is TrackStatus.LOST for g in range(f, e + 1)) else "suspicious"
         reason = f"failure starts: {e - f + 1} {what} frames {f}-{e}"
-        out[f] = QueueItem(f, round(worst + 0.01, 4), (reason, *it.reasons), it.track_id)
+        out[f] = QueueItem(f, round(worst + 0.01, 4), (reason, *it.reasons), it.track_id, it.run_score)
         out_starts.update(range(f, e + 1))
         f = e + 1
     return [out[k] for k in sorted(out)]

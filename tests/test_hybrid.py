@@ -158,7 +158,8 @@ def test_disagreement_lowers_the_confidence_and_enters_the_queue(shared_data: Pa
 @pytest.mark.parametrize("bad", [{"check_every": -1}, {"unsure_every": 1.5}, {"agree_iou": 2.0}, {"max_reach": 0.5},
                                  {"max_jump": -1.0}, {"lookalike_peak": 1.5}, {"output_extent": "yes"}, {"check_cells": 8},
                                  {"check_cells": 17}, {"verdict_lookalike": -0.5}, {"verdict_overlap": 1}, {"spill_to_queue": "no"}, {"hist_to_queue": 0},
-                                 {"hist_relative": "on"}, {"px_floor": -1.0}])
+                                 {"hist_relative": "on"}, {"px_floor": -1.0}, {"px_in_runs": "no"},
+                                 {"lead_after_key": 0}])
 def test_bad_hybrid_params_are_refused(bad: dict) -> None:
     from drotrack_annotate.errors import InputError
 
@@ -389,3 +390,29 @@ def test_the_queue_ranks_the_few_px_failures_better_with_the_colour_level_and_th
     off, boxes_off = _queue_auroc(shared_data, nanotrack_dir, seq, hist_relative=False, px_floor=0.0)
     assert boxes_on == boxes_off
     assert on > off + gain
+
+
+def test_the_queue_leads_no_run_from_the_frame_after_a_drawn_box_nor_with_the_px_prior(shared_data: Path, nanotrack_dir: Path) -> None:
+    """truck4_1's 11x8 px truck: its box is suspicious on nearly every frame (the edge term),
+    so one run spans the clip from the frame after the reviewer's box, and with
+    ``lead_after_key`` on that frame, right, was raised to the top of the queue. Off (the
+    hybrid's default), frame 1 ranks by its own signals and the queue ranks the failures
+    better; ``px_in_runs`` is reported as set; the boxes are the same."""
+    from drotrack_annotate.effort import first_run
+    from drotrack_annotate.review_queue import frame_scores, queue_quality, rank, score_frames
+
+    frames, gt = _clip(shared_data, "truck4_1")
+    h, w = frames[0].shape[:2]
+    got = {}
+    for lead in (True, False):
+        labels, extras = first_run(lambda: _hybrid(nanotrack_dir, lead_after_key=lead), lambda i: frames[i], gt, w, h)
+        items = {it.frame: it for it in score_frames(labels, extras)}
+        scores = frame_scores(rank(list(items.values()), None), len(gt))
+        got[lead] = (items, queue_quality(scores, [lab.box for lab in labels], gt).auroc, [lab.box for lab in labels], extras)
+    (led, auroc_led, boxes_led, _), (own, auroc_own, boxes_own, ex) = got[True], got[False]
+    assert boxes_led == boxes_own
+    assert box_iou(boxes_own[1], gt[1]) >= 0.5, "frame 1 is right"  # type: ignore[arg-type]
+    assert led[1].reasons[0].startswith("failure starts") and not own[1].reasons[0].startswith("failure starts")
+    assert own[1].score < led[1].score
+    assert auroc_own > auroc_led
+    assert all(e.get("key_start") == 0.0 and e.get("px_in_runs") == 0.0 for f, e in ex.items() if "px_error" in e)

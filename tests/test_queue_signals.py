@@ -429,3 +429,29 @@ def test_the_hybrid_relative_colour_figure_replaces_both_histograms() -> None:
     assert "hist" not in rq.diagnostic_signals([d])
     # Two passes: the larger expected error counts.
     assert rq.diagnostic_signals([{"hybrid": {"px_error": 1.5}}, {"hybrid": {"px_error": 4.0}}])["px_error"] == 4.0
+
+
+def test_the_px_prior_ranks_frames_but_starts_no_run_when_the_hybrid_says_so() -> None:
+    """``px_in_runs`` 0 (the hybrid's ``px_in_runs`` off): the px term still adds to a frame's
+    score, but a small box's right frames that only its px prior lifts past ``RUN_SCORE`` no
+    longer join the lost frames after them into one run, so the run is led by its first lost
+    frame, not by the clip's first frame."""
+    small = Box(100, 100, 8, 9)
+    labs = [_key(0, small)] + [_prop(f, small, conf=0.75) for f in (1, 2, 3)]
+    labs += [_prop(f, small, conf=None, status=TrackStatus.LOST) for f in (4, 5, 6)] + [_prop(7, small)]
+    plain = {f: {"px_error": 1.5} for f in range(1, 8)}
+    raw = _by_frame(labs, plain)
+    assert raw[1].score >= rq.RUN_SCORE > raw[1].score - rq.PX_ERROR_WEIGHT * (1 - rq.shifted_iou(8, 9, 1.5))
+    led = {it.frame: it for it in score_frames(labs, plain)}
+    assert led[1].reasons[0] == "failure starts: 6 suspicious frames 1-6"
+    out = {f: {"px_error": 1.5, "px_in_runs": 0.0} for f in range(1, 8)}
+    raw_out = _by_frame(labs, out)
+    assert all(raw_out[f].score == raw[f].score for f in range(1, 8)), "the px term still ranks"
+    led_out = {it.frame: it for it in score_frames(labs, out)}
+    assert led_out[4].reasons[0] == "failure starts: 3 lost frames 4-6"
+    assert all(led_out[f].score == raw[f].score for f in (1, 2, 3, 5, 6, 7))
+    assert [it.frame for it in rank(list(led_out.values()), None)][0] == 4
+    # The hybrid's diagnostics say so per frame; without the flag the term counts as before.
+    assert rq.diagnostic_signals([{"hybrid": {"px_error": 1.5, "px_in_runs": False}}])["px_in_runs"] == 0.0
+    assert "px_in_runs" not in rq.diagnostic_signals([{"hybrid": {"px_error": 1.5, "px_in_runs": True}}])
+    assert "px_in_runs" not in rq.diagnostic_signals([{"hybrid": {"px_error": 1.5}}])

@@ -136,6 +136,19 @@ class HybridParams:
     # checks (DroTrack's drift over the gap, in px). The queue turns it into the IoU the box
     # would lose at that error (review_queue.shifted_iou): comparable across target sizes.
     px_floor: float = 1.5
+    # Whether that px term counts toward a run of suspicious frames (review_queue's "failure
+    # starts": the first frame of a run is raised to lead it). The term is a size prior, about
+    # the same on every frame of a small target: counted, it joined truck4_1's whole clip into
+    # one run and pulled car14's run start back 9 right frames before the car leaves the view,
+    # so the reviewer was led to frames in the middle of the failures and drew more boxes
+    # (FAILURES.md, ninth round). Off, it still ranks the frames; it only no longer starts runs.
+    px_in_runs: bool = False
+    # Whether a run of suspicious frames that starts on the frame after a drawn box is raised
+    # to lead the queue ("failure starts"). Off: its frames rank by their own scores. The
+    # hybrid restarted on that box a frame before, so the run's first frame is its likeliest
+    # right one: on truck4_1 (its 11x8 px box suspicious on nearly every frame) such starts
+    # were right on every look the simulated reviewer spent on them (FAILURES.md, ninth round).
+    lead_after_key: bool = False
 
     def __post_init__(self) -> None:
         for name in ("lookalike_peak", "consult_below", "agree_iou", "takeover_score", "override_score", "lost_score", "redetect_window", "check_window", "colour_margin"):
@@ -148,7 +161,7 @@ class HybridParams:
                 raise InputError(f"parameter hybrid.{name}={v!r}: must be an integer >= 0")
         if not isinstance(self.check_cells, int) or isinstance(self.check_cells, bool) or not 9 <= self.check_cells <= 16:
             raise InputError(f"parameter hybrid.check_cells={self.check_cells!r}: must be an integer in [9, 16]")
-        for name in ("output_extent", "verdict_overlap", "spill_to_queue", "hist_to_queue", "hist_relative"):
+        for name in ("output_extent", "verdict_overlap", "spill_to_queue", "hist_to_queue", "hist_relative", "px_in_runs", "lead_after_key"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"parameter hybrid.{name}={getattr(self, name)!r}: must be true or false")
         for name in ("max_jump", "smooth_jump", "check_cells_from", "verdict_lookalike", "px_floor"):
@@ -200,6 +213,12 @@ class HybridDiagnostics(_Diag):
     # The output box's expected error in px (``HybridParams.px_floor`` plus the last checks'
     # offset change; NaN when not reported).
     px_error: float = float("nan")
+    # ``HybridParams.px_in_runs``: False, the queue leaves the px term out of the score that
+    # decides whether the frame belongs to a run of suspicious frames.
+    px_in_runs: bool = True
+    # ``HybridParams.lead_after_key``: False, a run that starts right after a drawn box is not
+    # raised to lead the queue.
+    lead_after_key: bool = True
     ms_nano: float = 0.0
 
 
@@ -330,7 +349,8 @@ class HybridEngine:
                 app = v
             bisect.insort(self._hists, v)
         px = hp.px_floor + self._off_moved if hp.px_floor > 0 else float("nan")
-        return dataclasses.replace(h, queue_hist_relative=hp.hist_relative, appearance=app, px_error=px)
+        return dataclasses.replace(h, queue_hist_relative=hp.hist_relative, appearance=app, px_error=px, px_in_runs=hp.px_in_runs,
+                                   lead_after_key=hp.lead_after_key)
 
     def _offset_check(self, d: Box, n: Box) -> None:
         """At a check with both boxes: how far NanoTrack's offset from DroTrack moved since the
