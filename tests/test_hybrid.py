@@ -392,12 +392,12 @@ def test_the_queue_ranks_the_few_px_failures_better_with_the_colour_level_and_th
     assert on > off + gain
 
 
-def test_the_queue_leads_no_run_from_the_frame_after_a_drawn_box_nor_with_the_px_prior(shared_data: Path, nanotrack_dir: Path) -> None:
+def test_the_queue_leads_no_run_from_the_frame_after_a_drawn_box(shared_data: Path, nanotrack_dir: Path) -> None:
     """truck4_1's 11x8 px truck: its box is suspicious on nearly every frame (the edge term),
     so one run spans the clip from the frame after the reviewer's box, and with
     ``lead_after_key`` on that frame, right, was raised to the top of the queue. Off (the
     hybrid's default), frame 1 ranks by its own signals and the queue ranks the failures
-    better; ``px_in_runs`` is reported as set; the boxes are the same."""
+    better; the boxes are the same."""
     from drotrack_annotate.effort import first_run
     from drotrack_annotate.review_queue import frame_scores, queue_quality, rank, score_frames
 
@@ -415,4 +415,4 @@ def test_the_queue_leads_no_run_from_the_frame_after_a_drawn_box_nor_with_the_px
     assert led[1].reasons[0].startswith("failure starts") and not own[1].reasons[0].startswith("failure starts")
     assert own[1].score < led[1].score
     assert auroc_own > auroc_led
-    assert all(e.get("key_start") == 0.0 and e.get("px_in_runs") == 0.0 for f, e in ex.items() if "px_error" in e)
+    assert all(e.get("key_start") == 0.0 and "px_in_runs" not in e for f, e in ex.items() if "px_error" in e)

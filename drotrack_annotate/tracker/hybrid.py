@@ -137,17 +137,18 @@ class HybridParams:
     # would lose at that error (review_queue.shifted_iou): comparable across target sizes.
     px_floor: float = 1.5
     # Whether that px term counts toward a run of suspicious frames (review_queue's "failure
-    # starts": the first frame of a run is raised to lead it). The term is a size prior, about
-    # the same on every frame of a small target: counted, it joined truck4_1's whole clip into
-    # one run and pulled car14's run start back 9 right frames before the car leaves the view,
-    # so the reviewer was led to frames in the middle of the failures and drew more boxes
-    # (FAILURES.md, ninth round). Off, it still ranks the frames; it only no longer starts runs.
-    px_in_runs: bool = False
+    # starts": the first frame of a run is raised to lead it; off: it still ranks the frames).
+    # Counted, it pulled car14's run start back to a right frame 9 before the car leaves the
+    # view, and the reviewer drew 4 boxes more (off: 84 -> 29 frames looked at, 7 -> 3
+    # corrections); but off, wakeboard10's queue AUROC fell 0.833 -> 0.813 and its review took
+    # 81 -> 118 looks: kept on (FAILURES.md, ninth round).
+    px_in_runs: bool = True
     # Whether a run of suspicious frames that starts on the frame after a drawn box is raised
     # to lead the queue ("failure starts"). Off: its frames rank by their own scores. The
     # hybrid restarted on that box a frame before, so the run's first frame is its likeliest
     # right one: on truck4_1 (its 11x8 px box suspicious on nearly every frame) such starts
-    # were right on every look the simulated reviewer spent on them (FAILURES.md, ninth round).
+    # were right on every look the simulated reviewer spent on them. Off: fewer looks on all
+    # five clips with failures, the same boxes drawn (FAILURES.md, ninth round).
     lead_after_key: bool = False
 
     def __post_init__(self) -> None:
