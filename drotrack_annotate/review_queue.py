@@ -27,7 +27,9 @@ Keyframes (reviewed frames) never enter the queue; frames with nothing proposed 
 Failures come in runs (a tracker that lost or drifted stays wrong until re-initialised), and
 the run's first frame is the one to fix: correcting it and re-tracking repairs the rest. So
 the first frame of every run of suspicious frames (lost, uncertain or scoring at least
-``RUN_SCORE``) is ranked just above the run's worst frame, with the reason "failure starts".
+``RUN_SCORE``) is ranked just above the run's worst frame, with the reason "failure starts"
+(the hybrid can ask for a run that starts right after a drawn box to be left to its own scores,
+and for its px term to stay out of the run test: ``key_start`` / ``px_in_runs``).
 """
 
 from __future__ import annotations
