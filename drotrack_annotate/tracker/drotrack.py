@@ -276,6 +276,8 @@ class DroTrack:
         finally:
             if ahead is not None:
                 wait_for([ahead])  # a path that returned before reading it (the target left)
+                if ahead.exception() is None:  # its CPU counts whether or not a stage read it
+                    self.worker_cpu_s += ahead.result()[2]
 
     def _update_tracked(self, frame: np.ndarray, t_start: float, ahead: Future | None) -> FrameResult:
         """:meth:`update` on a frame where the target was tracked; ``ahead``: the filter's
@@ -694,10 +696,9 @@ class DroTrack:
 
     def _dcf_join(self, ahead: Future, tm: dict[str, float]) -> dcf_mod.DCFDetection:
         """The overlap's detection, as :meth:`_dcf_detect` would have returned it."""
-        det, ms, cpu = ahead.result()
+        det, ms, _cpu = ahead.result()  # (its CPU is counted in update, on every path)
         self._frame_psr = det.psr
         tm["dcf"] = tm.get("dcf", 0.0) + ms
-        self.worker_cpu_s += cpu
         return det
 
     def end_overlap(self) -> None:
